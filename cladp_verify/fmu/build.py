@@ -1,0 +1,183 @@
+"""Compile source-code FMUs with the system C compiler, cached by content hash.
+
+An FMU (a ``.fmu`` archive or an unzipped folder) that has sources but no binary for this
+platform is extracted into the cache, its C sources are compiled against the FMI headers
+that fmpy ships, and the shared library is put where fmpy looks for it. The cache key is
+the SHA-256 of the FMU's content, so the second load of the same FMU costs one hash.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+import zipfile
+from pathlib import Path
+
+import fmpy
+from fmpy.model_description import read_model_description
+
+from ..errors import BuildError, FMUError
+
+HEADERS = Path(fmpy.__file__).parent / "c-code"
+_SUFFIX = {"linux": ".so", "darwin": ".dylib", "windows": ".dll"}[fmpy.system]
+
+
+def cache_root() -> Path:
+    """Folder of compiled FMUs: ``$CLADP_VERIFY_CACHE`` or ``~/.cache/cladp-verify``."""
+    env = os.environ.get("CLADP_VERIFY_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "cladp-verify"
+
+
+def content_hash(path: Path) -> str:
+    """SHA-256 over an FMU archive's bytes, or over a folder's relative paths and bytes."""
+    h = hashlib.sha256()
+    if path.is_dir():
+        for f in sorted(p for p in path.rglob("*") if p.is_file()):
+            h.update(f.relative_to(path).as_posix().encode() + b"\0")
+            h.update(f.read_bytes())
+    else:
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def safe_extract(archive: Path, target: Path) -> None:
+    """Extract ``archive`` into ``target``, refusing members that would land outside it."""
+    try:
+        with zipfile.ZipFile(archive) as z:
+            root = target.resolve()
+            for member in z.infolist():
+                dest = (target / member.filename).resolve()
+                if not dest.is_relative_to(root):
+                    raise FMUError(f"archive member {member.filename!r} would be written outside "
+                                   "the extraction folder", file=str(archive))
+            z.extractall(target)
+    except zipfile.BadZipFile as e:
+        raise FMUError(f"not a valid FMU archive ({e})", file=str(archive)) from None
+
+
+def binary_dir(fmi_version: str) -> str:
+    """Platform folder name of the FMI version (``linux64`` / ``x86_64-linux``)."""
+    return fmpy.platform if fmi_version.startswith("2") else fmpy.platform_tuple
+
+
+def _identifiers(md) -> list[str]:
+    ids = []
+    for kind in (md.modelExchange, md.coSimulation):
+        if kind is not None and kind.modelIdentifier not in ids:
+            ids.append(kind.modelIdentifier)
+    return ids
+
+
+def _source_files(md, unzipdir: Path, identifier: str) -> tuple[list[str], list[str]]:
+    """C sources and preprocessor definitions for one model identifier."""
+    if md.buildConfigurations:
+        for bc in md.buildConfigurations:
+            if bc.modelIdentifier == identifier:
+                files, defs = [], []
+                for sfs in bc.sourceFileSets:
+                    files += sfs.sourceFiles
+                    defs += [f"{d.name}={d.value}" if d.value else d.name for d in sfs.preprocessorDefinitions]
+                return files, defs
+    for kind in (md.modelExchange, md.coSimulation):
+        if kind is not None and kind.modelIdentifier == identifier and kind.sourceFiles:
+            return list(kind.sourceFiles), []
+    return sorted(p.name for p in (unzipdir / "sources").glob("*.c")), []
+
+
+def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Path]:
+    """Compile the shared library of every model identifier of an extracted FMU.
+
+    Raises :class:`BuildError` with the full command and the compiler's output on failure.
+    """
+    cc = compiler or os.environ.get("CC", "cc")
+    out_dir = unzipdir / "binaries" / binary_dir(md.fmiVersion)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    built = []
+    for identifier in _identifiers(md):
+        files, defs = _source_files(md, unzipdir, identifier)
+        if not files:
+            raise BuildError("the FMU has neither a binary for this platform nor C sources",
+                             file=str(unzipdir))
+        out = out_dir / (identifier + _SUFFIX)
+        cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=default",
+               f"-I{unzipdir / 'sources'}", f"-I{HEADERS}",
+               *[f"-D{d}" for d in defs],
+               *[str(unzipdir / "sources" / f) for f in files if not f.endswith(".h")],
+               "-o", str(out), "-lm"]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        except FileNotFoundError:
+            raise BuildError(f"C compiler {cc!r} not found (set CC)", file=str(unzipdir)) from None
+        if proc.returncode != 0:
+            output = (proc.stderr or proc.stdout).strip()
+            raise BuildError(f"compilation failed: {shlex.join(cmd)}\n{output}", file=str(unzipdir))
+        built.append(out)
+    return built
+
+
+def has_binary(unzipdir: Path, md) -> bool:
+    bdir = unzipdir / "binaries" / binary_dir(md.fmiVersion)
+    return all((bdir / (i + _SUFFIX)).is_file() for i in _identifiers(md))
+
+
+def prepare(path: str | Path) -> tuple[Path, bool]:
+    """Return an unzipped folder of ``path`` with a binary for this platform.
+
+    FMUs that already carry a binary are extracted once into the cache; source-only FMUs
+    are compiled there. Returns ``(folder, compiled_now)``.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FMUError("FMU file not found", file=str(path))
+    key = content_hash(path)
+    target = cache_root() / "fmus" / key
+    if (target / ".complete").is_file():
+        return target, False
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=key[:12] + ".", dir=target.parent))
+    try:
+        if path.is_dir():
+            shutil.copytree(path, tmp, dirs_exist_ok=True)
+        else:
+            safe_extract(path, tmp)
+        md = read_model_description_checked(tmp, path)
+        compiled = False
+        if not has_binary(tmp, md):
+            compile_binaries(tmp, md)
+            compiled = True
+        (tmp / ".complete").write_text(str(path))
+        try:
+            tmp.rename(target)
+        except OSError:          # another process finished first: use its copy
+            shutil.rmtree(tmp, ignore_errors=True)
+        return target, compiled
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def read_model_description_checked(unzipdir: Path, origin: Path):
+    """Read and validate the model description; any problem is an :class:`FMUError`."""
+    if not (unzipdir / "modelDescription.xml").is_file():
+        raise FMUError("no modelDescription.xml in the FMU", file=str(origin))
+    try:
+        md = read_model_description(str(unzipdir), validate=True)
+    except Exception as e:  # fmpy raises plain Exceptions with the validation messages
+        raise FMUError(f"invalid model description: {e}".replace("\n", " "), file=str(origin)) from None
+    if md.fmiVersion not in ("2.0", "3.0"):
+        raise FMUError(f"FMI version {md.fmiVersion} is not supported (2.0 and 3.0 are)", file=str(origin))
+    return md
+
+
+def build_fmu(path: str | Path, out: str | Path | None = None) -> Path:
+    """Compile a source FMU and write a ``.fmu`` archive that carries the binary."""
+    path = Path(path)
+    folder, _ = prepare(path)
+    out = Path(out) if out else path.with_name(path.stem + ".binary.fmu" if path.suffix == ".fmu" else path.name + ".fmu")
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+        for f in sorted(p for p in folder.rglob("*") if p.is_file() and p.name != ".complete"):
+            z.write(f, f.relative_to(folder).as_posix())
+    return out
