@@ -1,0 +1,94 @@
+"""Linearization of an FMU plant at an operating point, from the FMU itself.
+
+``A = d f / d x`` and ``B = d f / d u`` by central differences of the Model Exchange
+derivatives. The step for variable ``z`` is ``h = REL_STEP * max(|z0|, |nominal|, 1)``;
+with ``REL_STEP = 6e-6`` (about the cube root of machine epsilon) truncation and roundoff
+errors balance at roughly 1e-10 relative for smooth models.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FMUError
+from .plant import Plant
+
+REL_STEP = 6e-6
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """``xdot ~= A (x - x0) + B (u - u0)``, rows and columns named by ``states``/``inputs``."""
+
+    A: np.ndarray
+    B: np.ndarray
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    x0: np.ndarray
+    u0: np.ndarray
+
+
+def linearize(path: str | Path, inputs: list[str], values: dict[str, float] | None = None,
+              x0=None, u0=None, states: list[str] | None = None) -> Linearization:
+    """Linearize the FMU at ``path`` about ``(x0, u0)`` (default: the origin).
+
+    Parameters
+    ----------
+    path : str or Path
+        The FMU. Its Model Exchange side is used whatever kind a run uses; a
+        Co-Simulation-only FMU cannot be linearized and raises :class:`FMUError`.
+    inputs : list of str
+        Input variables, the columns of ``B``.
+    values : dict, optional
+        Parameters set before initialization (the true plant of the run).
+    x0, u0 : array_like, optional
+        Operating point, in the order of ``states`` and ``inputs``.
+    states : list of str, optional
+        The FMU state variables in the order wanted for the rows and columns of ``A``
+        (default: the FMU's own order).
+    """
+    try:
+        plant = Plant(path, "ME", instance_name="linearization")
+    except FMUError as e:
+        if "but not ME" in e.message:
+            raise FMUError("linearization needs Model Exchange derivatives; this FMU offers "
+                           "only Co-Simulation", file=str(path)) from None
+        raise
+    with plant:
+        plant.setup(values)
+        order = list(plant.info.states)
+        names = list(states) if states is not None else order
+        missing = [s for s in names if s not in order]
+        if missing:
+            raise FMUError(f"{', '.join(missing)} are not continuous states of the FMU "
+                           f"(states: {', '.join(order)})", file=str(path))
+        perm = np.array([order.index(s) for s in names])
+        n, m = len(names), len(inputs)
+        x0 = np.zeros(n) if x0 is None else np.asarray(x0, float)
+        u0 = np.zeros(m) if u0 is None else np.asarray(u0, float)
+        usel = plant.select(list(inputs), key="inputs")
+
+        def f(x, u):
+            full = np.empty(n)
+            full[perm] = x
+            plant.set_states(full)
+            plant.set(usel, u)
+            return plant.derivatives()[perm]
+
+        def step(name, z):
+            nominal = plant.info.variables[name].nominal or 1.0
+            return REL_STEP * max(abs(z), abs(nominal), 1.0)
+
+        A = np.empty((n, n))
+        for j in range(n):
+            h = step(names[j], x0[j])
+            e = np.zeros(n); e[j] = h
+            A[:, j] = (f(x0 + e, u0) - f(x0 - e, u0)) / (2 * h)
+        B = np.empty((n, m))
+        for j in range(m):
+            h = step(inputs[j], u0[j])
+            e = np.zeros(m); e[j] = h
+            B[:, j] = (f(x0, u0 + e) - f(x0, u0 - e)) / (2 * h)
+    return Linearization(A, B, tuple(names), tuple(inputs), x0, u0)

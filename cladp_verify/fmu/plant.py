@@ -1,0 +1,393 @@
+"""The plant contract: one small interface over FMI 2.0 and 3.0, Model Exchange and
+Co-Simulation.
+
+The co-simulation master uses only :class:`Plant`. The FMI version is handled by the two
+small adapters :class:`_Fmi2` and :class:`_Fmi3` (raw calls on fmpy's ``FMU2Model``,
+``FMU2Slave``, ``FMU3Model``, ``FMU3Slave``), the kind by which of ME's or CS's calls the
+master makes. Variable names are resolved to value references once, into a
+:class:`Selection`; FMI 3.0 array elements are addressed as ``name[k]`` (1-based, as in
+Modelica). Every failing FMI call becomes a :class:`~cladp_verify.errors.FMUCallError`
+naming the FMU, the call and the simulation time.
+"""
+from __future__ import annotations
+
+import ctypes
+import re
+from ctypes import POINTER, byref, c_double, c_size_t, c_uint
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy.fmi1 import FMICallException
+
+from ..errors import FMUCallError, FMUError, InputError
+from . import build
+from .info import FMUInfo, read_info
+
+KINDS = ("ME", "CS")
+_ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
+
+
+@dataclass(frozen=True, eq=False)
+class Selection:
+    """Variables resolved once for repeated batched reads and writes.
+
+    ``vrs`` are the value references read in one call, ``n_values`` the number of values
+    that call returns (arrays count all their elements), and ``take`` the positions of the
+    requested elements in that flat result.
+    """
+
+    names: tuple[str, ...]
+    vrs: tuple[int, ...]
+    n_values: int
+    take: np.ndarray
+    vr_array: object = field(repr=False, default=None)   # ctypes array of vrs, built once
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+
+def _fmi_errors(method):
+    """Turn fmpy's FMICallException into FMUCallError with FMU name, call and time."""
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except FMICallException as e:
+            raise FMUCallError(self.info.file_name, e.function, self.time,
+                               self._fmi.last_message or f"status {e.status}") from None
+    wrapper.__name__, wrapper.__doc__ = method.__name__, method.__doc__
+    return wrapper
+
+
+class Plant:
+    """An FMU plant, as the co-simulation master sees it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.fmu`` archive or unzipped FMU folder. Source-only FMUs are compiled once and
+        cached (see :mod:`cladp_verify.fmu.build`).
+    kind : {"ME", "CS"}
+        Model Exchange (the master integrates the plant's derivatives) or Co-Simulation
+        (the FMU advances itself between communication points).
+    """
+
+    def __init__(self, path: str | Path, kind: str = "ME", instance_name: str = "plant"):
+        if kind not in KINDS:
+            raise InputError(f"kind must be one of {KINDS}, not {kind!r}", key="plant.kind")
+        self.path = Path(path)
+        self.kind = kind
+        folder, self.compiled = build.prepare(self.path)
+        self.info: FMUInfo = read_info(folder, self.path)
+        if kind not in self.info.kinds:
+            raise FMUError(f"the FMU offers {', '.join(self.info.kinds)} but not {kind}",
+                           file=str(self.path))
+        adapter = _Fmi2 if self.info.fmi_version.startswith("2") else _Fmi3
+        self._fmi = adapter(self.info, folder, kind, instance_name)
+        self.time = 0.0
+        self._x = np.zeros(self.info.n_states)
+        self._dx = np.zeros(self.info.n_states)
+        self._xp = self._x.ctypes.data_as(POINTER(c_double))
+        self._dxp = self._dx.ctypes.data_as(POINTER(c_double))
+        self._initialized = False
+
+    # ---- variables -------------------------------------------------------
+
+    def select(self, names: list[str] | tuple[str, ...], key: str | None = None) -> Selection:
+        """Resolve variable names (``"x1"``, ``"y[2]"``) once for :meth:`get` / :meth:`set`."""
+        vrs: list[int] = []
+        sizes: list[int] = []
+        take: list[int] = []
+        for name in names:
+            base, element = name, None
+            m = _ELEMENT.match(name)
+            if m and m.group("base") in self.info.variables:
+                base, element = m.group("base"), int(m.group("index"))
+            var = self.info.variables.get(base)
+            if var is None:
+                have = ", ".join(sorted(self.info.variables))
+                raise InputError(f"the FMU has no variable {name!r}; it has: {have}",
+                                 file=str(self.path), key=key or name)
+            if element is not None and not 1 <= element <= var.size:
+                raise InputError(f"{base!r} has {var.size} element(s); {name!r} is out of range "
+                                 "(indices are 1-based)", file=str(self.path), key=key or name)
+            if element is None and var.size != 1:
+                raise InputError(f"{name!r} is an array of {var.size}; name one element as "
+                                 f"{name}[k]", file=str(self.path), key=key or name)
+            if var.vr not in vrs:
+                vrs.append(var.vr)
+                sizes.append(var.size)
+            start = sum(sizes[:vrs.index(var.vr)])
+            take.append(start + (element - 1 if element else 0))
+        return Selection(tuple(names), tuple(vrs), sum(sizes), np.asarray(take, dtype=int),
+                         (c_uint * len(vrs))(*vrs))
+
+    @_fmi_errors
+    def get(self, sel: Selection) -> np.ndarray:
+        """Current values of the selected variables."""
+        return self._fmi.get_float(sel)[sel.take]
+
+    @_fmi_errors
+    def set(self, sel: Selection, values) -> None:
+        """Set the selected variables (inputs at any time; parameters and start values before
+        :meth:`setup` finishes initialization)."""
+        values = np.asarray(values, dtype=float).reshape(-1)
+        if sel.n_values == len(sel):
+            flat = np.empty(sel.n_values)
+        else:  # array elements: read the whole arrays, patch the named elements, write back
+            flat = self._fmi.get_float(sel)
+        flat[sel.take] = values
+        self._fmi.set_float(sel, flat)
+
+    # ---- life cycle --------------------------------------------------------
+
+    @_fmi_errors
+    def setup(self, values: dict[str, float] | None = None, start_time: float = 0.0) -> None:
+        """Instantiate, set parameters and start values, and initialize.
+
+        Model Exchange runs the FMI event iteration after initialization and enters
+        continuous-time mode; Co-Simulation enters step mode.
+        """
+        self.time = start_time
+        self._fmi.instantiate()
+        for name, value in (values or {}).items():
+            self.set(self.select([name], key=name), [value])
+        self._fmi.initialize(start_time)
+        if self.kind == "ME":
+            self._fmi.event_iteration()
+            self._fmi.enter_continuous()
+        self._initialized = True
+
+    @_fmi_errors
+    def reset(self) -> None:
+        """Return to the state right after instantiation (call :meth:`setup` again)."""
+        self._fmi.reset()
+        self._initialized = False
+
+    def close(self) -> None:
+        """Terminate and free the instance; safe to call more than once."""
+        self._fmi.close(self._initialized)
+        self._initialized = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ---- Model Exchange ----------------------------------------------------
+
+    @property
+    def n_states(self) -> int:
+        return self.info.n_states
+
+    @_fmi_errors
+    def get_states(self) -> np.ndarray:
+        """The continuous state vector, in the FMU's order (:attr:`FMUInfo.states`)."""
+        self._fmi.get_states(self._xp, self.n_states)
+        return self._x.copy()
+
+    @_fmi_errors
+    def set_states(self, x, time: float | None = None) -> None:
+        """Set the continuous states (and the time, where given)."""
+        if time is not None:
+            self.time = time
+            self._fmi.set_time(time)
+        self._x[:] = x
+        self._fmi.set_states(self._xp, self.n_states)
+
+    @_fmi_errors
+    def derivatives(self) -> np.ndarray:
+        """State derivatives at the current time, states and inputs."""
+        self._fmi.derivatives(self._dxp, self.n_states)
+        if not np.all(np.isfinite(self._dx)):
+            raise FMUCallError(self.info.file_name, self._fmi.names["derivatives"], self.time,
+                               "derivatives are not finite")
+        return self._dx.copy()
+
+    @_fmi_errors
+    def completed_step(self) -> None:
+        """Tell the FMU an integrator step is complete; a requested event is an error,
+        since the toolkit's fixed-step master cannot locate it."""
+        enter_event, terminate = self._fmi.completed_step()
+        if enter_event:
+            raise FMUCallError(self.info.file_name, self._fmi.names["completed"], self.time,
+                               "the FMU requests event handling, which cladp-verify does not support")
+        if terminate:
+            raise FMUCallError(self.info.file_name, self._fmi.names["completed"], self.time,
+                               "the FMU requested termination")
+
+    # ---- Co-Simulation -----------------------------------------------------
+
+    @_fmi_errors
+    def advance(self, h: float, t: float | None = None) -> None:
+        """Advance the FMU by one communication step ``h`` with the inputs held."""
+        t = self.time if t is None else t
+        self._fmi.do_step(t, h)
+        self.time = t + h
+
+
+class _Adapter:
+    """What both FMI versions share: fmpy instance, captured log messages, raw I/O."""
+
+    names: dict[str, str]
+
+    def __init__(self, info: FMUInfo, folder: Path, kind: str, instance_name: str):
+        self.info, self.kind = info, kind
+        ident = info.model_identifier[kind]
+        cls = self.classes[kind]
+        try:
+            self.fmu = cls(guid=info.guid, unzipDirectory=str(folder), modelIdentifier=ident,
+                           instanceName=instance_name)
+        except Exception as e:
+            raise FMUError(f"cannot load the FMU's binary: {e}", file=str(info.path)) from None
+        self.last_message = ""
+        self._instantiated = False
+
+    def _log(self, message: bytes | None) -> None:
+        if message:
+            self.last_message = message.decode("utf-8", "replace")
+
+    def close(self, initialized: bool) -> None:
+        if not self._instantiated:
+            return
+        try:
+            if initialized:
+                self.fmu.terminate()
+        except FMICallException:
+            pass
+        self.fmu.freeInstance()
+        self._instantiated = False
+
+
+class _Fmi2(_Adapter):
+    from fmpy.fmi2 import FMU2Model, FMU2Slave
+    classes = {"ME": FMU2Model, "CS": FMU2Slave}
+    names = {"derivatives": "fmi2GetDerivatives", "completed": "fmi2CompletedIntegratorStep"}
+
+    def instantiate(self):
+        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+        from fmpy import calloc, free
+        from fmpy.logging import addLoggerProxy
+        if self._instantiated:
+            self.close(False)
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, cat, msg: self._log(msg))
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(cb))
+        self._callbacks = cb            # keep alive
+        try:
+            self.fmu.instantiate(callbacks=cb)
+        except Exception as e:
+            raise FMUCallError(self.info.file_name, "fmi2Instantiate", 0.0, self.last_message or str(e)) from None
+        self._instantiated = True
+
+    def initialize(self, t0):
+        self.fmu.setupExperiment(startTime=t0)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+
+    def event_iteration(self):
+        while True:
+            new_needed, terminate, *_ = self.fmu.newDiscreteStates()
+            if terminate:
+                raise FMICallException("fmi2NewDiscreteStates", 3)
+            if not new_needed:
+                break
+
+    def enter_continuous(self):
+        self.fmu.enterContinuousTimeMode()
+
+    def get_float(self, sel):
+        buf = np.empty(sel.n_values)
+        self.fmu.fmi2GetReal(self.fmu.component, sel.vr_array, len(sel.vrs), buf.ctypes.data_as(POINTER(c_double)))
+        return buf
+
+    def set_float(self, sel, values):
+        values = np.ascontiguousarray(values, dtype=float)
+        self.fmu.fmi2SetReal(self.fmu.component, sel.vr_array, len(sel.vrs), values.ctypes.data_as(POINTER(c_double)))
+
+    def get_states(self, ptr, n):
+        self.fmu.fmi2GetContinuousStates(self.fmu.component, ptr, n)
+
+    def set_states(self, ptr, n):
+        self.fmu.fmi2SetContinuousStates(self.fmu.component, ptr, n)
+
+    def set_time(self, t):
+        self.fmu.fmi2SetTime(self.fmu.component, t)
+
+    def derivatives(self, ptr, n):
+        self.fmu.fmi2GetDerivatives(self.fmu.component, ptr, n)
+
+    def completed_step(self):
+        return self.fmu.completedIntegratorStep()
+
+    def do_step(self, t, h):
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+    def reset(self):
+        self.fmu.reset()
+
+
+class _Fmi3(_Adapter):
+    from fmpy.fmi3 import FMU3Model, FMU3Slave
+    classes = {"ME": FMU3Model, "CS": FMU3Slave}
+    names = {"derivatives": "fmi3GetContinuousStateDerivatives", "completed": "fmi3CompletedIntegratorStep"}
+
+    def instantiate(self):
+        if self._instantiated:
+            self.close(False)
+        try:
+            self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self._log(msg))
+        except Exception as e:
+            call = "fmi3InstantiateModelExchange" if self.kind == "ME" else "fmi3InstantiateCoSimulation"
+            raise FMUCallError(self.info.file_name, call, 0.0, self.last_message or str(e)) from None
+        self._instantiated = True
+
+    def initialize(self, t0):
+        self.fmu.enterInitializationMode(startTime=t0)
+        self.fmu.exitInitializationMode()
+
+    def event_iteration(self):
+        while True:
+            needs_update, terminate, *_ = self.fmu.updateDiscreteStates()
+            if terminate:
+                raise FMICallException("fmi3UpdateDiscreteStates", 3)
+            if not needs_update:
+                break
+
+    def enter_continuous(self):
+        self.fmu.enterContinuousTimeMode()
+
+    def get_float(self, sel):
+        buf = np.empty(sel.n_values)
+        self.fmu.fmi3GetFloat64(self.fmu.component, sel.vr_array, len(sel.vrs),
+                                buf.ctypes.data_as(POINTER(c_double)), sel.n_values)
+        return buf
+
+    def set_float(self, sel, values):
+        values = np.ascontiguousarray(values, dtype=float)
+        self.fmu.fmi3SetFloat64(self.fmu.component, sel.vr_array, len(sel.vrs),
+                                values.ctypes.data_as(POINTER(c_double)), len(values))
+
+    def get_states(self, ptr, n):
+        self.fmu.fmi3GetContinuousStates(self.fmu.component, ptr, n)
+
+    def set_states(self, ptr, n):
+        self.fmu.fmi3SetContinuousStates(self.fmu.component, ptr, n)
+
+    def set_time(self, t):
+        self.fmu.fmi3SetTime(self.fmu.component, t)
+
+    def derivatives(self, ptr, n):
+        self.fmu.fmi3GetContinuousStateDerivatives(self.fmu.component, ptr, n)
+
+    def completed_step(self):
+        return self.fmu.completedIntegratorStep()
+
+    def do_step(self, t, h):
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+    def reset(self):
+        self.fmu.reset()
