@@ -1,0 +1,153 @@
+"""The concurrent-learning actor-critic controller: its state, gains and right-hand side.
+
+:class:`ControllerState` is the controller's whole state as one structured object, packed
+into one vector for integration. :meth:`Controller.rates` composes the pure update laws of
+:mod:`identifier`, :mod:`critic` and :mod:`actor` into the controller's ODE; the history
+stack (changed only at sampling instants) is read, never written, here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import actor, critic, identifier
+from .extrapolation import PointTerms
+from .model import ControlAffineModel
+
+LAWS = ("paper", "published-code")
+ACTOR_LAWS = ("full", "reduced")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Gains of `eq:observer`, `eq:ThetaUpdate`, `eq:criticupdate` and `eq:actorupdate`."""
+
+    eta_c1: float
+    eta_c2: float
+    eta_a1: float
+    eta_a2: float
+    beta: float
+    nu: float
+    Gamma_bar: float
+    k_theta: float
+    k_x: np.ndarray          # (n, n)
+    Gamma_theta: np.ndarray  # (p, p)
+
+
+@dataclass
+class ControllerState:
+    """``x_hat`` (n), ``theta`` (p), ``Wc`` (L), ``Wa`` (L), ``Gamma`` (L, L)."""
+
+    x_hat: np.ndarray
+    theta: np.ndarray
+    Wc: np.ndarray
+    Wa: np.ndarray
+    Gamma: np.ndarray
+
+    def pack(self) -> np.ndarray:
+        return np.concatenate([self.x_hat, self.theta, self.Wc, self.Wa, self.Gamma.ravel()])
+
+
+class Layout:
+    """Slices of the packed controller vector."""
+
+    def __init__(self, n: int, p: int, L: int):
+        cuts = np.cumsum([n, p, L, L])
+        self.n, self.p, self.L = n, p, L
+        self.size = int(cuts[-1] + L * L)
+        self.x_hat, self.theta = slice(0, cuts[0]), slice(cuts[0], cuts[1])
+        self.Wc, self.Wa, self.Gamma = slice(cuts[1], cuts[2]), slice(cuts[2], cuts[3]), slice(cuts[3], None)
+
+    def unpack(self, z: np.ndarray) -> ControllerState:
+        L = self.L
+        return ControllerState(z[self.x_hat], z[self.theta], z[self.Wc], z[self.Wa],
+                               z[self.Gamma].reshape(L, L))
+
+
+class Controller:
+    """Right-hand side of the controller's ODE for given model, cost, gains and points.
+
+    Parameters
+    ----------
+    model : ControlAffineModel
+    Q, R : ndarray
+        Cost ``r = x'Qx + u'Ru``.
+    gains : Gains
+    points : PointTerms
+        Precomputed terms at the extrapolation points.
+    history : identifier.HistoryStack
+    laws : {"paper", "published-code"}
+        The paper's identifier and gain laws, or the published code's variant.
+    actor_law : {"full", "reduced"}
+        `eq:actorupdate`, or the reduced ``Wa_dot = eta_a1 (Wc - Wa)``.
+    """
+
+    def __init__(self, model: ControlAffineModel, Q, R, gains: Gains, points: PointTerms,
+                 history: identifier.HistoryStack, laws: str = "paper", actor_law: str = "full"):
+        if laws not in LAWS or actor_law not in ACTOR_LAWS:
+            raise ValueError(f"laws must be in {LAWS} and actor_law in {ACTOR_LAWS}")
+        self.model, self.Q, self.R = model, np.asarray(Q, float), np.asarray(R, float)
+        self.Rinv = np.linalg.inv(self.R)
+        self.gains, self.points, self.history = gains, points, history
+        self.laws, self.actor_law = laws, actor_law
+        self.layout = Layout(model.n, model.p, model.L)
+
+    def control(self, x: np.ndarray, Wa: np.ndarray, terms=None) -> np.ndarray:
+        """The policy `eq:Vu` at the measured state."""
+        t = terms or self.model.terms(x)
+        return actor.policy(self.Rinv, t.g, t.dsigma, Wa)
+
+    def evaluate(self, x: np.ndarray, z: np.ndarray) -> dict:
+        """Every per-step quantity at measured state ``x`` and controller vector ``z``:
+        the control, the Bellman errors on the trajectory and at the points, and the rates."""
+        s = self.layout.unpack(z)
+        k, P = self.gains, self.points
+        t = self.model.terms(x)
+        u = actor.policy(self.Rinv, t.g, t.dsigma, s.Wa)
+        f_hat = t.f0 + t.Y @ s.theta
+        omega = critic.regressor(t.dsigma, f_hat, t.g, u)
+        rho = critic.normalization(omega, s.Gamma, k.nu)
+        delta = critic.bellman_error(omega, s.Wc, x @ self.Q @ x, u @ self.R @ u)
+        # extrapolation points: u_i, omega_i, rho_i, delta_i (`eq:deltai1`)
+        u_i = actor.policy_at(self.Rinv, P.Bg, s.Wa)
+        omega_i = P.c + P.A @ s.theta + np.einsum("ilm,im->il", P.Bg, u_i)
+        rho_i = critic.normalization_at(omega_i, s.Gamma, k.nu)
+        delta_i = critic.bellman_error_at(omega_i, s.Wc, P.xQx, np.einsum("im,mk,ik->i", u_i, self.R, u_i))
+        return dict(s=s, t=t, u=u, omega=omega, rho=rho, delta=delta, f_hat=f_hat,
+                    omega_i=omega_i, rho_i=rho_i, delta_i=delta_i)
+
+    def rates(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(z_dot, u)``: the controller's ODE at measured state ``x``."""
+        e = self.evaluate(x, z)
+        s, t, k, H = e["s"], e["t"], self.gains, self.history
+        x_tilde = x - s.x_hat
+        x_hat_dot = identifier.observer_rate(e["f_hat"] + t.g @ e["u"], k.k_x, x_tilde)
+        gamma_norm = float(np.linalg.eigvalsh(s.Gamma)[-1])
+        if self.laws == "paper":
+            theta_dot = identifier.parameter_rate(t.Y, x_tilde, s.theta, H.S, H.b, k.Gamma_theta, k.k_theta)
+            Gamma_dot = critic.gamma_rate(s.Gamma, e["omega"], e["rho"], k.beta, k.eta_c1, k.Gamma_bar, gamma_norm)
+        else:
+            theta_dot = identifier.parameter_rate_published(s.theta, H.S, H.b, H.count, k.Gamma_theta, k.k_theta)
+            Gamma_dot = critic.gamma_rate_published(s.Gamma, e["omega"], e["rho"], k.beta, k.Gamma_bar, gamma_norm)
+        Wc_dot = critic.critic_rate(s.Gamma, e["omega"], e["rho"], e["delta"], e["omega_i"], e["rho_i"],
+                                    e["delta_i"], k.eta_c1, k.eta_c2)
+        if self.actor_law == "full":
+            G_sigma = t.dsigma @ t.g @ self.Rinv @ t.g.T @ t.dsigma.T
+            Wa_dot = actor.actor_rate(s.Wa, s.Wc, k.eta_a1, k.eta_a2, k.eta_c1, k.eta_c2, G_sigma,
+                                      e["omega"], e["rho"], self.points.G, e["omega_i"], e["rho_i"])
+        else:
+            Wa_dot = actor.actor_rate_reduced(s.Wa, s.Wc, k.eta_a1)
+        z_dot = np.concatenate([x_hat_dot, theta_dot, Wc_dot, Wa_dot, Gamma_dot.ravel()])
+        return z_dot, e["u"]
+
+    def diagnostics(self, x: np.ndarray, z: np.ndarray) -> dict[str, float]:
+        """Recorded quantities: Bellman errors, ``||Gamma||``, and both rank conditions."""
+        e = self.evaluate(x, z)
+        return {
+            "bellman_error": e["delta"],
+            "bellman_error_points_rms": float(np.sqrt(np.mean(e["delta_i"] ** 2))) if len(e["delta_i"]) else 0.0,
+            "gamma_norm": float(np.linalg.eigvalsh(e["s"].Gamma)[-1]),
+            "excitation": critic.extrapolation_excitation(e["omega_i"], e["rho_i"]),
+            "history_lambda_min": self.history.lambda_min,
+        }

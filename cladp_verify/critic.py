@@ -1,0 +1,69 @@
+"""Critic: approximate Bellman errors and the least-squares critic update.
+
+Pure functions on arrays. Functions ending in ``_at`` take stacked quantities at the N
+extrapolation points (leading axis N).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def regressor(dsigma: np.ndarray, f_hat: np.ndarray, g: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``omega = sigma'(x) (f_hat(x, theta_hat) + g(x) u)``, the regressor of `eq:delta3`."""
+    return dsigma @ (f_hat + g @ u)
+
+
+def bellman_error(omega: np.ndarray, Wc: np.ndarray, xQx: float, uRu: float) -> float:
+    """`eq:delta3`: ``delta = omega' Wc + x'Qx + u'Ru``."""
+    return float(omega @ Wc + xQx + uRu)
+
+
+def normalization(omega: np.ndarray, Gamma: np.ndarray, nu: float) -> float:
+    """``rho = 1 + nu omega' Gamma omega`` (defined with `eq:PEFreeCond`)."""
+    return float(1.0 + nu * omega @ Gamma @ omega)
+
+
+def bellman_error_at(omega: np.ndarray, Wc: np.ndarray, xQx: np.ndarray, uRu: np.ndarray) -> np.ndarray:
+    """`eq:deltai1` at N points: ``delta_i = omega_i' Wc + x_i'Qx_i + u_i'Ru_i``."""
+    return omega @ Wc + xQx + uRu
+
+
+def normalization_at(omega: np.ndarray, Gamma: np.ndarray, nu: float) -> np.ndarray:
+    """``rho_i = 1 + nu omega_i' Gamma omega_i`` for the N rows of ``omega``."""
+    return 1.0 + nu * np.einsum("il,lk,ik->i", omega, Gamma, omega)
+
+
+def critic_rate(Gamma, omega, rho, delta, omega_i, rho_i, delta_i, eta_c1, eta_c2) -> np.ndarray:
+    """Critic weights of `eq:criticupdate`:
+    ``Wc_dot = -eta_c1 Gamma omega delta / rho - (eta_c2/N) Gamma sum_i omega_i delta_i / rho_i``."""
+    N = len(rho_i)
+    extrap = (omega_i * (delta_i / rho_i)[:, None]).sum(axis=0) / N if N else 0.0
+    return -Gamma @ (eta_c1 * omega * (delta / rho) + eta_c2 * extrap)
+
+
+def gamma_rate(Gamma, omega, rho, beta, eta_c1, Gamma_bar, gamma_norm) -> np.ndarray:
+    """Least-squares gain of `eq:criticupdate`:
+    ``Gamma_dot = (beta Gamma - eta_c1 Gamma omega omega' Gamma / rho) 1{||Gamma|| <= Gamma_bar}``."""
+    if gamma_norm > Gamma_bar:
+        return np.zeros_like(Gamma)
+    Go = Gamma @ omega
+    return beta * Gamma - eta_c1 * np.outer(Go, Go) / rho
+
+
+def gamma_rate_published(Gamma, omega, rho, beta, Gamma_bar, gamma_norm) -> np.ndarray:
+    """Published-code variant of the gain law:
+    ``Gamma_dot = (beta Gamma - Gamma omega omega' Gamma / rho^2) 1{||Gamma|| <= Gamma_bar}``."""
+    if gamma_norm > Gamma_bar:
+        return np.zeros_like(Gamma)
+    Go = Gamma @ omega
+    return beta * Gamma - np.outer(Go, Go) / rho ** 2
+
+
+def extrapolation_excitation(omega_i: np.ndarray, rho_i: np.ndarray) -> float:
+    """``lambda_min(sum_i omega_i omega_i' / rho_i) / N``, the inner quantity of `eq:cbar`
+    (positive exactly when the rank condition `eq:PEFreeCond` holds)."""
+    N = len(rho_i)
+    if N == 0:
+        return 0.0
+    Sw = np.einsum("il,ik->lk", omega_i / rho_i[:, None], omega_i)
+    return float(np.linalg.eigvalsh(Sw)[0]) / N

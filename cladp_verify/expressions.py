@@ -1,0 +1,209 @@
+"""Expressions written in scenario files: a whitelisting parser and a compiler to numbers.
+
+User text is parsed with :func:`ast.parse` and walked node by node; only numbers, the
+declared names, ``+ - * / ** ^`` (``^`` is read as ``**``, as in MATLAB), unary minus and calls of
+the functions in :data:`FUNCTIONS` are accepted. The tree is rebuilt as a SymPy
+expression from those nodes (no ``eval``, ``exec`` or ``sympify`` of user text), so
+gradients are derived symbolically. :class:`Program` turns a list of SymPy expressions
+into a closure tree over common subexpressions, evaluated at one point (floats, ``math``)
+or at many points at once (arrays, ``numpy``).
+"""
+from __future__ import annotations
+
+import ast
+import difflib
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+import sympy as sp
+
+from .errors import InputError
+
+MAX_LENGTH = 2000
+MAX_DEPTH = 40
+
+FUNCTIONS: dict[str, Callable] = {
+    "sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "asin": sp.asin, "acos": sp.acos,
+    "atan": sp.atan, "sinh": sp.sinh, "cosh": sp.cosh, "tanh": sp.tanh, "exp": sp.exp,
+    "log": sp.log, "sqrt": sp.sqrt, "abs": sp.Abs, "sign": sp.sign,
+}
+CONSTANTS = {"pi": sp.pi, "e": sp.E}
+
+_BINOPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
+           ast.Mult: lambda a, b: a * b, ast.Div: lambda a, b: a / b,
+           ast.Pow: lambda a, b: a ** b}
+
+
+def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
+          key: str | None = None) -> sp.Expr:
+    """Parse one expression over ``names`` (symbol name -> SymPy expression).
+
+    Raises :class:`InputError` naming ``file`` and ``key`` for anything outside the
+    whitelist: unknown names or functions, attribute access, subscripts, lambdas,
+    comprehensions, strings, keyword arguments, over-long or too deeply nested input.
+    """
+    def bad(msg: str) -> InputError:
+        return InputError(f"{msg} in expression {text[:80]!r}", file=file, key=key)
+
+    if isinstance(text, (int, float)) and not isinstance(text, bool):
+        return sp.Float(text) if isinstance(text, float) else sp.Integer(text)
+    if not isinstance(text, str):
+        raise InputError(f"expected an expression (string or number), got {type(text).__name__}",
+                         file=file, key=key)
+    if len(text) > MAX_LENGTH:
+        raise bad(f"expression longer than {MAX_LENGTH} characters")
+    try:
+        # '^' means power with the precedence of '**' (strings are rejected, so this is safe)
+        tree = ast.parse(text.strip().replace("^", "**"), mode="eval")
+    except SyntaxError as e:
+        raise bad(f"syntax error ({e.msg})") from None
+    except (ValueError, RecursionError, MemoryError):
+        raise bad("unparseable input") from None
+
+    def walk(node, depth):
+        if depth > MAX_DEPTH:
+            raise bad(f"nesting deeper than {MAX_DEPTH}")
+        if isinstance(node, ast.Expression):
+            return walk(node.body, depth + 1)
+        if isinstance(node, ast.Constant):
+            if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
+                raise bad(f"only numbers are allowed as constants, not {node.value!r}")
+            return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
+        if isinstance(node, ast.Name):
+            if node.id in names:
+                return names[node.id]
+            if node.id in CONSTANTS:
+                return CONSTANTS[node.id]
+            near = difflib.get_close_matches(node.id, list(names) + list(CONSTANTS), n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise bad(f"unknown symbol {node.id!r}{hint}; known: {', '.join(names)}")
+        if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+            return _BINOPS[type(node.op)](walk(node.left, depth + 1), walk(node.right, depth + 1))
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            v = walk(node.operand, depth + 1)
+            return -v if isinstance(node.op, ast.USub) else v
+        if isinstance(node, ast.Call):
+            if not isinstance(node.func, ast.Name):
+                raise bad("only calls of plain function names are allowed")
+            fn = FUNCTIONS.get(node.func.id)
+            if fn is None:
+                near = difflib.get_close_matches(node.func.id, FUNCTIONS, n=1)
+                hint = f" (did you mean {near[0]!r}?)" if near else ""
+                raise bad(f"unknown function {node.func.id!r}{hint}")
+            if node.keywords or len(node.args) != 1:
+                raise bad(f"{node.func.id}() takes exactly one positional argument")
+            return fn(walk(node.args[0], depth + 1))
+        raise bad(f"{type(node).__name__} is not allowed")
+
+    try:
+        return walk(tree, 0)
+    except RecursionError:
+        raise bad("nesting too deep") from None
+
+
+def parse_definitions(defs: dict[str, str], symbols: dict[str, sp.Symbol], file=None,
+                      key="system.definitions") -> dict[str, sp.Expr]:
+    """Parse named intermediate expressions, each over the symbols and earlier definitions."""
+    names: dict[str, sp.Expr] = dict(symbols)
+    out = {}
+    for name, text in defs.items():
+        if not name.isidentifier() or name in FUNCTIONS or name in CONSTANTS or name in symbols:
+            raise InputError(f"{name!r} cannot be used as a definition name", file=file, key=f"{key}.{name}")
+        out[name] = names[name] = parse(text, names, file, f"{key}.{name}")
+    return out
+
+
+# ---- evaluation -------------------------------------------------------------
+
+_SCALAR = {sp.sin: math.sin, sp.cos: math.cos, sp.tan: math.tan, sp.asin: math.asin,
+           sp.acos: math.acos, sp.atan: math.atan, sp.sinh: math.sinh, sp.cosh: math.cosh,
+           sp.tanh: math.tanh, sp.exp: math.exp, sp.log: math.log, sp.Abs: abs,
+           sp.sign: lambda v: math.copysign(1.0, v) if v else 0.0}
+_VECTOR = {sp.sin: np.sin, sp.cos: np.cos, sp.tan: np.tan, sp.asin: np.arcsin,
+           sp.acos: np.arccos, sp.atan: np.arctan, sp.sinh: np.sinh, sp.cosh: np.cosh,
+           sp.tanh: np.tanh, sp.exp: np.exp, sp.log: np.log, sp.Abs: np.abs, sp.sign: np.sign}
+
+
+def _compile(expr: sp.Expr, slot: dict[sp.Symbol, int], lib: dict, sqrt) -> Callable:
+    if expr.is_Symbol:
+        i = slot[expr]
+        return lambda env: env[i]
+    if expr.is_Number or expr in (sp.pi, sp.E):
+        c = float(expr)
+        return lambda env: c
+    args = [_compile(a, slot, lib, sqrt) for a in expr.args]
+    if expr.is_Add:
+        if len(args) == 2:
+            a, b = args
+            return lambda env: a(env) + b(env)
+        return lambda env: sum(f(env) for f in args)
+    if expr.is_Mul:
+        if len(args) == 2:
+            a, b = args
+            return lambda env: a(env) * b(env)
+
+        def mul(env):
+            v = args[0](env)
+            for f in args[1:]:
+                v = v * f(env)
+            return v
+        return mul
+    if expr.is_Pow:
+        base, ex = args[0], expr.args[1]
+        if ex == 2:
+            return lambda env: (lambda v: v * v)(base(env))
+        if ex == -1:
+            return lambda env: 1.0 / base(env)
+        if ex == sp.Rational(1, 2):
+            return lambda env: sqrt(base(env))
+        p = args[1]
+        return lambda env: base(env) ** p(env)
+    fn = lib.get(expr.func)
+    if fn is None:
+        raise InputError(f"cannot evaluate {expr.func}")
+    a = args[0]
+    return lambda env: fn(a(env))
+
+
+class Program:
+    """Evaluate many expressions of the same symbols, sharing common subexpressions.
+
+    Parameters
+    ----------
+    exprs : sequence of sympy.Expr
+        The outputs, flattened.
+    symbols : sequence of sympy.Symbol
+        The inputs, in the order of the argument vector.
+    """
+
+    def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
+        subs, reduced = sp.cse(list(exprs), symbols=sp.numbered_symbols("_cse"))
+        slot = {s: i for i, s in enumerate(symbols)}
+        for s, _ in subs:
+            slot[s] = len(slot)
+        self.n_in, self.n_out, self.n_env = len(symbols), len(reduced), len(slot)
+        self._steps = {}
+        for mode, lib, sqrt in (("scalar", _SCALAR, math.sqrt), ("vector", _VECTOR, np.sqrt)):
+            self._steps[mode] = ([(slot[s], _compile(e, slot, lib, sqrt)) for s, e in subs],
+                                 [_compile(e, slot, lib, sqrt) for e in reduced])
+
+    def scalar(self, x) -> np.ndarray:
+        """All outputs at one point ``x`` (length ``n_in``)."""
+        env = [float(v) for v in x] + [0.0] * (self.n_env - self.n_in)
+        pre, outs = self._steps["scalar"]
+        for i, f in pre:
+            env[i] = f(env)
+        return np.array([f(env) for f in outs], dtype=float)
+
+    def vector(self, X) -> np.ndarray:
+        """All outputs at the rows of ``X`` (shape ``(N, n_in)``); returns ``(N, n_out)``."""
+        X = np.asarray(X, dtype=float)
+        env: list = [X[:, k] for k in range(self.n_in)] + [None] * (self.n_env - self.n_in)
+        pre, outs = self._steps["vector"]
+        for i, f in pre:
+            env[i] = f(env)
+        out = np.empty((X.shape[0], self.n_out))
+        for k, f in enumerate(outs):
+            out[:, k] = f(env)
+        return out

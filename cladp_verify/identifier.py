@@ -1,0 +1,122 @@
+"""System identifier: state observer and concurrent-learning parameter update.
+
+The update laws are pure functions on arrays. The history stack keeps the recorded
+samples ``(Y_j, xdot_j - f0_j - g_j u_j)`` and their sums; the Savitzky-Golay
+differentiator supplies ``xdot_j`` from sampled states.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import savgol_coeffs
+
+
+def observer_rate(x_hat_model_rate: np.ndarray, k_x: np.ndarray, x_tilde: np.ndarray) -> np.ndarray:
+    """`eq:observer`: ``x_hat_dot = f_hat + g u + k_x x_tilde``.
+
+    ``x_hat_model_rate`` is ``f0(x) + Y(x) theta_hat + g(x) u`` at the measured state.
+    """
+    return x_hat_model_rate + k_x @ x_tilde
+
+
+def parameter_rate(Y: np.ndarray, x_tilde: np.ndarray, theta: np.ndarray, S: np.ndarray,
+                   b: np.ndarray, Gamma_theta: np.ndarray, k_theta: float) -> np.ndarray:
+    """`eq:ThetaUpdate` (paper's law):
+    ``theta_dot = Gamma_theta Y' x_tilde + Gamma_theta k_theta sum_j Y_j'(xdot_j - g_j u_j - Y_j theta)``.
+
+    ``S = sum_j Y_j' Y_j`` and ``b = sum_j Y_j' (xdot_j - f0_j - g_j u_j)`` come from the
+    history stack, so the sum costs O(p^2) whatever M is.
+    """
+    return Gamma_theta @ (Y.T @ x_tilde) + k_theta * (Gamma_theta @ (b - S @ theta))
+
+
+def parameter_rate_published(theta: np.ndarray, S: np.ndarray, b: np.ndarray, M: int,
+                             Gamma_theta: np.ndarray, k_theta: float) -> np.ndarray:
+    """Published-code variant of `eq:ThetaUpdate`: observer term off, sum averaged over M:
+    ``theta_dot = k_theta Gamma_theta (1/M) sum_j Y_j'(xdot_j - f0_j - g_j u_j - Y_j theta)``."""
+    if M == 0:
+        return np.zeros_like(theta)
+    return (k_theta / M) * (Gamma_theta @ (b - S @ theta))
+
+
+def min_eig(S: np.ndarray) -> float:
+    """Smallest eigenvalue of a symmetric matrix (the quantity of `eq:RankCond`)."""
+    return float(np.linalg.eigvalsh(S)[0]) if S.size else 0.0
+
+
+@dataclass
+class HistoryStack:
+    """The history stack of `eq:RankCond`: at most ``size`` recorded samples.
+
+    A candidate is appended while the stack is not full; afterwards it replaces the stored
+    sample whose replacement gives the largest ``lambda_min(sum_j Y_j' Y_j)``, and only if
+    that is larger than the current one. All M replacements are tested in one batched
+    eigenvalue call.
+    """
+
+    size: int
+    n: int
+    p: int
+    Y: np.ndarray = field(init=False)
+    d: np.ndarray = field(init=False)
+    count: int = 0
+    replacements: int = 0
+
+    def __post_init__(self):
+        self.Y = np.zeros((self.size, self.n, self.p))
+        self.d = np.zeros((self.size, self.n))
+        self._YtY = np.zeros((self.size, self.p, self.p))
+        self.S = np.zeros((self.p, self.p))
+        self.b = np.zeros(self.p)
+        self.lambda_min = 0.0
+
+    def offer(self, Yc: np.ndarray, dc: np.ndarray) -> bool:
+        """Offer sample ``(Y_c, d_c)`` with ``d_c = xdot_c - f0_c - g_c u_c``; True if stored."""
+        YtYc = Yc.T @ Yc
+        if self.count < self.size:
+            j = self.count
+            self.count += 1
+        else:
+            trial = self.S[None] - self._YtY + YtYc[None]
+            lam = np.linalg.eigvalsh(trial)[:, 0]
+            j = int(np.argmax(lam))
+            if lam[j] <= self.lambda_min * (1 + 1e-12):
+                return False
+            self.replacements += 1
+        self.Y[j], self.d[j], self._YtY[j] = Yc, dc, YtYc
+        self._recompute()
+        return True
+
+    def _recompute(self):
+        k = self.count
+        self.S = self._YtY[:k].sum(axis=0)
+        self.b = np.einsum("jnp,jn->p", self.Y[:k], self.d[:k])
+        self.lambda_min = min_eig(self.S)
+
+
+class SavitzkyGolay:
+    """Derivative of sampled states by a Savitzky-Golay filter (scipy.signal.savgol_coeffs).
+
+    The derivative at a sample is available ``(window - 1) / 2`` samples later, because the
+    filter is centred: it uses samples before and after the recorded instant.
+    """
+
+    def __init__(self, window: int, order: int, dt: float, n: int):
+        if window % 2 == 0 or window <= order:
+            raise ValueError("the window must be odd and longer than the polynomial order")
+        self.window, self.delay = window, (window - 1) // 2
+        # coefficients for the centre sample, in the order oldest -> newest
+        self.coeffs = savgol_coeffs(window, order, deriv=1, delta=dt, use="dot")
+        self.buf = np.zeros((window, n))
+        self.count = 0
+
+    def push(self, x: np.ndarray) -> np.ndarray | None:
+        """Add the newest sample; return the derivative at the sample ``delay`` steps back,
+        once the window is full, else None."""
+        self.buf[:-1] = self.buf[1:]
+        self.buf[-1] = x
+        self.count += 1
+        if self.count < self.window:
+            return None
+        return self.coeffs @ self.buf

@@ -1,0 +1,82 @@
+"""The controller's model of the plant and its value-function basis.
+
+``xdot = f0(x) + Y(x) theta + g(x) u`` (`eq:dynamics` with the drift linearly
+parametrized as in Section "System Identification", plus a known part ``f0``), and the
+basis ``sigma(x)`` of `eq:V*NN` with its Jacobian ``sigma'(x)`` derived symbolically.
+All terms are evaluated by one :class:`~cladp_verify.expressions.Program`, at the current
+state (floats) or at many points at once (arrays).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import sympy as sp
+
+from .expressions import Program
+
+
+class Terms(NamedTuple):
+    """Model terms at one point (shapes as given) or at N points (leading axis N)."""
+
+    f0: np.ndarray       # (n,)
+    Y: np.ndarray        # (n, p)
+    g: np.ndarray        # (n, m)
+    dsigma: np.ndarray   # (L, n)
+
+
+@dataclass
+class ControlAffineModel:
+    """Symbolic model; build it with SymPy matrices over ``symbols``.
+
+    Parameters
+    ----------
+    symbols : list of sympy.Symbol
+        State symbols, in the controller's state order.
+    f0 : sympy.Matrix, shape (n, 1)
+    Y : sympy.Matrix, shape (n, p)
+    g : sympy.Matrix, shape (n, m)
+    basis : sympy.Matrix, shape (L, 1)
+    """
+
+    symbols: list
+    f0: sp.Matrix
+    Y: sp.Matrix
+    g: sp.Matrix
+    basis: sp.Matrix
+    dsigma: sp.Matrix = field(init=False)
+
+    def __post_init__(self):
+        self.n, self.p = self.Y.shape
+        self.m = self.g.shape[1]
+        self.L = self.basis.shape[0]
+        self.dsigma = self.basis.jacobian(self.symbols)
+        flat = list(self.f0) + list(self.Y) + list(self.g) + list(self.dsigma)
+        self._terms = Program(flat, self.symbols)
+        self._sigma = Program(list(self.basis), self.symbols)
+        n, p, m, L = self.n, self.p, self.m, self.L
+        self._cuts = np.cumsum([n, n * p, n * m])
+        self._shapes = ((n,), (n, p), (n, m), (L, n))
+
+    def terms(self, x) -> Terms:
+        """``f0, Y, g, sigma'`` at one state ``x``."""
+        v = self._terms.scalar(x)
+        parts = np.split(v, self._cuts)
+        return Terms(*(a.reshape(s) for a, s in zip(parts, self._shapes)))
+
+    def terms_at(self, X) -> Terms:
+        """``f0, Y, g, sigma'`` at the rows of ``X`` (N, n), each with a leading axis N."""
+        V = self._terms.vector(np.atleast_2d(X))
+        parts = np.split(V, self._cuts, axis=1)
+        N = V.shape[0]
+        return Terms(*(a.reshape((N,) + s) for a, s in zip(parts, self._shapes)))
+
+    def sigma_at(self, X) -> np.ndarray:
+        """``sigma(x)`` at the rows of ``X``: shape (N, L)."""
+        return self._sigma.vector(np.atleast_2d(X))
+
+    def dynamics(self, x, theta, u) -> np.ndarray:
+        """``f0(x) + Y(x) theta + g(x) u`` at one point (the controller's model)."""
+        t = self.terms(x)
+        return t.f0 + t.Y @ theta + t.g @ u
