@@ -117,13 +117,14 @@ class Controller:
         return dict(s=s, t=t, u=u, omega=omega, rho=rho, delta=delta, f_hat=f_hat,
                     omega_i=omega_i, rho_i=rho_i, delta_i=delta_i)
 
-    def rates(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(z_dot, u)``: the controller's ODE at measured state ``x``."""
+    def rates(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+        """``(z_dot, u, e)``: the controller's ODE at measured state ``x``; ``e`` holds the
+        evaluated quantities for :meth:`diagnostics`."""
         e = self.evaluate(x, z)
         s, t, k, H = e["s"], e["t"], self.gains, self.history
         x_tilde = x - s.x_hat
         x_hat_dot = identifier.observer_rate(e["f_hat"] + t.g @ e["u"], k.k_x, x_tilde)
-        gamma_norm = float(np.linalg.eigvalsh(s.Gamma)[-1])
+        gamma_norm = e["gamma_norm"] = float(np.linalg.eigvalsh(s.Gamma)[-1])
         if self.laws == "paper":
             theta_dot = identifier.parameter_rate(t.Y, x_tilde, s.theta, H.S, H.b, k.Gamma_theta, k.k_theta)
             Gamma_dot = critic.gamma_rate(s.Gamma, e["omega"], e["rho"], k.beta, k.eta_c1, k.Gamma_bar, gamma_norm)
@@ -133,21 +134,23 @@ class Controller:
         Wc_dot = critic.critic_rate(s.Gamma, e["omega"], e["rho"], e["delta"], e["omega_i"], e["rho_i"],
                                     e["delta_i"], k.eta_c1, k.eta_c2)
         if self.actor_law == "full":
-            G_sigma = t.dsigma @ t.g @ self.Rinv @ t.g.T @ t.dsigma.T
+            Bg = t.dsigma @ t.g
+            G_sigma = Bg @ self.Rinv @ Bg.T
             Wa_dot = actor.actor_rate(s.Wa, s.Wc, k.eta_a1, k.eta_a2, k.eta_c1, k.eta_c2, G_sigma,
                                       e["omega"], e["rho"], self.points.G, e["omega_i"], e["rho_i"])
         else:
             Wa_dot = actor.actor_rate_reduced(s.Wa, s.Wc, k.eta_a1)
         z_dot = np.concatenate([x_hat_dot, theta_dot, Wc_dot, Wa_dot, Gamma_dot.ravel()])
-        return z_dot, e["u"]
+        return z_dot, e["u"], e
 
-    def diagnostics(self, x: np.ndarray, z: np.ndarray) -> dict[str, float]:
-        """Recorded quantities: Bellman errors, ``||Gamma||``, and both rank conditions."""
-        e = self.evaluate(x, z)
+    def diagnostics(self, e: dict) -> dict[str, float]:
+        """Recorded quantities from an evaluation ``e`` of :meth:`rates`: Bellman errors,
+        ``||Gamma||`` and both rank conditions (`eq:RankCond`, `eq:PEFreeCond`)."""
+        d = e["delta_i"]
         return {
             "bellman_error": e["delta"],
-            "bellman_error_points_rms": float(np.sqrt(np.mean(e["delta_i"] ** 2))) if len(e["delta_i"]) else 0.0,
-            "gamma_norm": float(np.linalg.eigvalsh(e["s"].Gamma)[-1]),
+            "bellman_error_points_rms": float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0,
+            "gamma_norm": e.get("gamma_norm", float(np.linalg.eigvalsh(e["s"].Gamma)[-1])),
             "excitation": critic.extrapolation_excitation(e["omega_i"], e["rho_i"]),
             "history_lambda_min": self.history.lambda_min,
         }

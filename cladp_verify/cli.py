@@ -1,0 +1,199 @@
+"""The ``cladp-verify`` command line.
+
+Data flows one way: scenario -> reference -> simulation -> results -> gates -> saved
+files. User errors print one line naming the file and key and exit with code 2
+(``--debug`` shows the traceback); a failed gate exits ``gate`` with 1.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import CladpError, InputError
+
+EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        print(f"cladp-verify: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_INPUT)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="cladp-verify", description="Verify concurrent-learning approximate optimal "
+                "regulation controllers on FMU plants.")
+    p.add_argument("--version", action="version", version=f"cladp-verify {__version__}")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    run = sub.add_parser("run", help="run one scenario, print a summary, write results")
+    run.add_argument("scenario")
+    run.add_argument("--out", help="results folder (default: reports/<scenario name>)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a scenario key, e.g. gains.eta_c2=2.0 (repeatable)")
+    run.add_argument("--format", choices=("npz", "csv"), help="time-series format (default: scenario's)")
+
+    gate = sub.add_parser("gate", help="run scenarios and exit 0 when every gate passes, 1 otherwise")
+    gate.add_argument("scenarios", nargs="+")
+    gate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    gate.add_argument("--out-root", default="reports", help="folder for each scenario's results")
+    gate.add_argument("--junit", help="write a JUnit XML file, one test case per gate")
+
+    fmu = sub.add_parser("fmu", help="inspect or build FMUs")
+    fsub = fmu.add_subparsers(dest="fmu_command", required=True, parser_class=_Parser)
+    ins = fsub.add_parser("inspect", help="print an FMU's facts")
+    ins.add_argument("path")
+    ins.add_argument("--json", action="store_true", help="print JSON")
+    bld = fsub.add_parser("build", help="compile a source FMU into a .fmu with a binary")
+    bld.add_argument("path")
+    bld.add_argument("-o", "--output")
+    return p
+
+
+def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None):
+    """Load, run, gate and save one scenario; returns its :class:`Results`."""
+    from . import gates, reference, scenario, simulation
+    scn = scenario.load(path, overrides)
+    for w in scn.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    ref = reference.resolve(scn)
+    res = simulation.simulate(scn)
+    res.reference = ref.as_dict()
+    res.gates = gates.evaluate_all(scn.config.gates, res, ref)
+    res.save(out or Path("reports") / scn.name, fmt or scn.config.output.format)
+    return res
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+    return str(v)
+
+
+def print_summary(res, out_dir) -> None:
+    f = res.final
+    print(f"scenario  {res.scenario['name']}  ({res.status}, {res.wall_time:.1f} s wall, "
+          f"{res.settings['kind']}, {res.settings['laws']} laws)")
+    if res.failure:
+        print(f"FAILED    {res.failure['message']}")
+    rows = [("t final", f["time"]), ("critic Wc", list(f["critic_weights"])),
+            ("actor Wa", list(f["actor_weights"])), ("reference W", res.reference["critic_weights"]),
+            ("theta", list(f["parameters"]))]
+    if res.reference.get("parameters") is not None:
+        rows.append(("theta true", res.reference["parameters"]))
+    rows.append(("x final", list(f["state"])))
+    for name, value in rows:
+        print(f"  {name:<12}{_fmt(value)}")
+    if res.gates:
+        print(f"  {'gate':<22}{'value':>12}{'limit':>12}  result")
+        for g in res.gates:
+            print(f"  {g['name']:<22}{_fmt(g['value']):>12}{_fmt(g['limit']):>12}  {'pass' if g['passed'] else 'FAIL'}")
+    print(f"  results   {Path(out_dir) / 'results.json'}")
+
+
+def _cmd_run(args) -> int:
+    from .scenario import load  # noqa: F401  (import errors surface before the run)
+    out = args.out
+    res = run_scenario(args.scenario, args.set, out, args.format)
+    print_summary(res, out or Path("reports") / res.scenario["name"])
+    return EXIT_OK if res.status == "completed" else EXIT_FAILED
+
+
+def _cmd_gate(args) -> int:
+    from .scenario import load
+    # validate every scenario first: bad input is exit 2 before anything runs
+    names = [load(p, args.set).name for p in args.scenarios]
+    suites, ok = [], True
+    for path, name in zip(args.scenarios, names):
+        out = Path(args.out_root) / name
+        res = run_scenario(path, args.set, str(out))
+        print_summary(res, out)
+        suites.append((name, path, res))
+        ok &= res.passed
+    if args.junit:
+        write_junit(args.junit, suites)
+    print(f"gate: {sum(r.passed for *_, r in suites)}/{len(suites)} scenarios passed")
+    return EXIT_OK if ok else EXIT_FAILED
+
+
+def write_junit(path: str, suites) -> None:
+    """JUnit XML: one testsuite per scenario, one testcase per gate."""
+    import xml.etree.ElementTree as ET
+    root = ET.Element("testsuites", name="cladp-verify")
+    for name, scenario_path, res in suites:
+        cases = res.gates
+        suite = ET.SubElement(root, "testsuite", name=name, tests=str(len(cases)),
+                              failures=str(sum(not g["passed"] for g in cases)), time=f"{res.wall_time:.3f}")
+        for g in cases:
+            case = ET.SubElement(suite, "testcase", classname=name, name=g["name"])
+            if not g["passed"]:
+                fail = ET.SubElement(case, "failure", message=f"value {_fmt(g['value'])} limit {_fmt(g['limit'])}")
+                fail.text = g.get("detail", "")
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+
+
+def _cmd_fmu(args) -> int:
+    from .fmu import build, info
+    if args.fmu_command == "build":
+        out = build.build_fmu(args.path, args.output)
+        print(out)
+        return EXIT_OK
+    folder, _ = build.prepare(args.path)
+    facts = info.read_info(folder, args.path)
+    d = facts.as_dict()
+    if args.json:
+        print(json.dumps(d, indent=2))
+        return EXIT_OK
+    print(f"{d['model_name']}  ({Path(args.path).name})")
+    print(f"  FMI version      {d['fmi_version']}")
+    print(f"  kinds            {', '.join('Model Exchange' if k == 'ME' else 'Co-Simulation' for k in d['kinds'])}")
+    print(f"  generation tool  {d['generation_tool']}")
+    print(f"  GUID / token     {d['guid']}")
+    v = facts.variables
+
+    def describe(name):
+        var = v[name]
+        size = f"[{var.size}]" if var.size > 1 else ""
+        unit = f" {var.unit}" if var.unit else ""
+        return f"{name}{size}{unit}"
+    print(f"  states           {', '.join(describe(s) for s in d['states'])}")
+    print(f"  inputs           {', '.join(describe(s) for s in d['inputs'])}")
+    print(f"  outputs          {', '.join(describe(s) for s in d['outputs'])}")
+    print("  parameters")
+    for p in d["parameters"]:
+        unit = f" {p['unit']}" if p["unit"] else ""
+        size = f"[{p['size']}]" if p["size"] > 1 else ""
+        print(f"    {p['name'] + size:<14} = {p['start']}{unit}   {p['description'] or ''}")
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return _cmd_run(args)
+        if args.command == "gate":
+            return _cmd_gate(args)
+        return _cmd_fmu(args)
+    except InputError as e:
+        if args.debug:
+            raise
+        print(f"cladp-verify: error: {e.one_line()}", file=sys.stderr)
+        return EXIT_INPUT
+    except CladpError as e:
+        if args.debug:
+            raise
+        print(f"cladp-verify: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,100 @@
+"""Results of a run: a named, structured object that is saved, verified and reported.
+
+``results.json`` holds the summary (scenario, status, final values, reference, gates);
+the time series go to ``timeseries.npz`` (or ``.csv``), one array per recorded quantity.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+SERIES = ("t", "x", "u", "x_hat", "theta", "Wc", "Wa", "gamma_norm", "bellman_error",
+          "bellman_error_points_rms", "excitation", "history_lambda_min")
+
+
+@dataclass
+class Results:
+    scenario: dict
+    status: str                       # "completed" | "failed"
+    series: dict[str, np.ndarray]
+    final: dict
+    settings: dict
+    fmu: dict
+    failure: dict | None = None
+    wall_time: float = 0.0
+    warnings: list[str] = field(default_factory=list)
+    reference: dict | None = None
+    gates: list[dict] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "completed" and all(g["passed"] for g in self.gates)
+
+    def as_dict(self) -> dict:
+        return _clean({
+            "scenario": self.scenario, "status": self.status, "passed": self.passed,
+            "failure": self.failure, "final": self.final, "reference": self.reference,
+            "gates": self.gates, "settings": self.settings, "fmu": self.fmu,
+            "wall_time": self.wall_time, "warnings": self.warnings,
+            "series": sorted(self.series),
+        })
+
+    def save(self, out: str | Path, fmt: str = "npz") -> Path:
+        """Write ``results.json`` and the time series into folder ``out``."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        if fmt == "csv":
+            _write_csv(out / "timeseries.csv", self.series)
+        else:
+            np.savez_compressed(out / "timeseries.npz", **self.series)
+        tmp = out / "results.json.tmp"
+        tmp.write_text(json.dumps(self.as_dict(), indent=2))
+        tmp.replace(out / "results.json")
+        return out / "results.json"
+
+
+def _clean(obj):
+    """JSON-safe: arrays to lists, non-finite floats to strings."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else str(v)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def _write_csv(path: Path, series: dict[str, np.ndarray]) -> None:
+    cols, names = [], []
+    for key in SERIES:
+        if key not in series:
+            continue
+        a = np.asarray(series[key])
+        a2 = a.reshape(len(a), -1)
+        cols.append(a2)
+        names += [key] if a.ndim == 1 else [f"{key}[{i + 1}]" for i in range(a2.shape[1])]
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(names)
+        w.writerows(np.hstack(cols).tolist() if cols else [])
+
+
+def load(out: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """Read back ``results.json`` and the time series of a results folder."""
+    out = Path(out)
+    summary = json.loads((out / "results.json").read_text())
+    npz = out / "timeseries.npz"
+    series = dict(np.load(npz)) if npz.exists() else {}
+    return summary, series

@@ -1,0 +1,220 @@
+"""The co-simulation master: the controller steps alongside the FMU plant.
+
+Model Exchange: the plant's derivatives are integrated jointly with the controller's
+states (explicit Euler, RK4 at the fixed step, or an adaptive scipy solver over each step).
+Co-Simulation: the FMU advances itself over each communication step with the input held,
+while the controller advances its own states over the same step with the measured state
+held. Time is ``t0 + k*dt`` from the integer step count. Sampling for the history stack,
+recording and failure handling are objects outside the loop.
+"""
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+
+from . import __version__
+from .controller import Controller, ControllerState
+from .errors import FMUCallError
+from .fmu.plant import Plant
+from .identifier import HistoryStack, SavitzkyGolay
+from .extrapolation import PointTerms
+from .results import Results
+from .scenario import Scenario
+
+MAX_RECORDS = 20000
+
+
+class Recorder:
+    """Preallocated time series, one row every ``every`` steps."""
+
+    def __init__(self, n_rows: int, n: int, m: int, p: int, L: int):
+        self.k = 0
+        shapes = {"t": (), "x": (n,), "u": (m,), "x_hat": (n,), "theta": (p,), "Wc": (L,), "Wa": (L,),
+                  "gamma_norm": (), "bellman_error": (), "bellman_error_points_rms": (),
+                  "excitation": (), "history_lambda_min": ()}
+        self.data = {key: np.full((n_rows,) + s, np.nan) for key, s in shapes.items()}
+
+    def record(self, t: float, x, u, s: ControllerState, diag: dict) -> None:
+        if self.k >= len(self.data["t"]):
+            return
+        row = {"t": t, "x": x, "u": u, "x_hat": s.x_hat, "theta": s.theta, "Wc": s.Wc, "Wa": s.Wa, **diag}
+        for key, arr in self.data.items():
+            arr[self.k] = row[key]
+        self.k += 1
+
+    def series(self) -> dict[str, np.ndarray]:
+        return {key: arr[:self.k].copy() for key, arr in self.data.items()}
+
+
+class Sampler:
+    """Feeds the history stack: Savitzky-Golay derivatives of the sampled states (available
+    ``delay`` samples after the recorded instant), or the plant's exact derivative."""
+
+    def __init__(self, scn: Scenario, stack: HistoryStack, dt: float):
+        h = scn.config.history
+        self.model, self.stack = scn.model, stack
+        self.exact = scn.config.controller.derivatives == "exact"
+        n, m = scn.model.n, scn.model.m
+        self.sg = None if self.exact else SavitzkyGolay(h.savgol_window, h.savgol_order, dt, n)
+        self.u_buf = np.zeros((h.savgol_window, m))
+        self.x_buf = np.zeros((h.savgol_window, n))
+
+    def sample(self, x: np.ndarray, u: np.ndarray, xdot: np.ndarray | None = None) -> None:
+        if self.exact:
+            self._offer(x, u, xdot)
+            return
+        self.x_buf[:-1], self.u_buf[:-1] = self.x_buf[1:], self.u_buf[1:]
+        self.x_buf[-1], self.u_buf[-1] = x, u
+        d = self.sg.push(x)
+        if d is not None:
+            c = self.sg.delay
+            self._offer(self.x_buf[-1 - c], self.u_buf[-1 - c], d)
+
+    def _offer(self, x, u, xdot):
+        t = self.model.terms(x)
+        self.stack.offer(t.Y, xdot - t.f0 - t.g @ u)
+
+
+class Diverged(Exception):
+    pass
+
+
+def build_controller(scn: Scenario) -> tuple[Controller, np.ndarray]:
+    """The controller of ``scn`` and its packed initial state."""
+    model, cfg = scn.model, scn.config
+    points = PointTerms.build(model, scn.points, scn.Q, np.linalg.inv(scn.R))
+    stack = HistoryStack(cfg.history.size, model.n, model.p)
+    ctrl = Controller(model, scn.Q, scn.R, scn.gains, points, stack, cfg.controller.laws, cfg.controller.actor)
+    ini = cfg.initial
+    s0 = ControllerState(np.asarray(ini.x_hat if ini.x_hat is not None else np.zeros(model.n), float),
+                         np.asarray(ini.theta, float), np.asarray(ini.Wc, float),
+                         np.asarray(ini.Wa, float), scn.Gamma0.copy())
+    return ctrl, s0.pack()
+
+
+def simulate(scn: Scenario, progress=None) -> Results:
+    """Run scenario ``scn`` and return its :class:`Results` (status ``failed`` with the
+    reason, time and last good state when the FMU fails or the run diverges)."""
+    cfg = scn.config
+    dt, n_steps = cfg.dt, int(round(cfg.duration / cfg.dt))
+    kind, integrator = cfg.plant.kind, cfg.plant.integrator
+    every = cfg.output.record_every or max(1, -(-n_steps // MAX_RECORDS))
+    ctrl, z = build_controller(scn)
+    lay, model = ctrl.layout, scn.model
+    rec = Recorder(n_steps // every + 2, model.n, model.m, model.p, model.L)
+    sampler = Sampler(scn, ctrl.history, dt)
+    failure = None
+    wall = _time.perf_counter()
+    plant = Plant(scn.fmu_path, kind)
+    t = 0.0
+    x = np.asarray(cfg.plant.x0, float)
+    try:
+        start = dict(cfg.plant.parameters)
+        start.update(zip(scn.state_vars, cfg.plant.x0))
+        plant.setup(start)
+        xsel, usel = plant.select(scn.state_vars, "plant.variables"), plant.select(scn.input_vars, "plant.variables")
+        order = list(plant.info.states)
+        nf = plant.n_states
+        perm = np.array([order.index(v) for v in scn.state_vars]) if all(v in order for v in scn.state_vars) else None
+        limit = cfg.plant.divergence_limit
+
+        def rhs(tt, y):
+            plant.set_states(y[:nf], tt)
+            xm = plant.get(xsel)
+            zd, u, e = ctrl.rates(xm, y[nf:])
+            plant.set(usel, u)
+            return np.concatenate([plant.derivatives(), zd]), xm, u, e
+
+        if kind == "ME":
+            y = np.concatenate([plant.get_states(), z])
+        x = plant.get(xsel)
+        for k in range(n_steps + 1):
+            t = k * dt
+            if kind == "ME":
+                dy, x, u, e = rhs(t, y)
+            else:
+                x = plant.get(xsel)
+                zd, u, e = ctrl.rates(x, z)
+            _check(x, y[nf:] if kind == "ME" else z, limit, t)
+            if k % every == 0 or k == n_steps:
+                rec.record(t, x, u, lay.unpack(y[nf:] if kind == "ME" else z), ctrl.diagnostics(e))
+            if k == n_steps:
+                break
+            sampler.sample(x, u, dy[:nf][perm] if (sampler.exact and perm is not None) else None)
+            if kind == "ME":
+                y = _advance(rhs, y, t, dt, dy, integrator, cfg.plant.rtol, cfg.plant.atol)
+                plant.set_states(y[:nf], t + dt)
+                plant.completed_step()
+            else:
+                plant.set(usel, u)
+                z = _advance_held(ctrl, x, z, dt, zd, integrator)
+                plant.advance(dt, t)
+            if progress is not None and k % 1000 == 0:
+                progress(k, n_steps)
+    except FMUCallError as err:
+        failure = {"reason": "fmu_error", "message": str(err), "call": err.call, "time": err.time,
+                   "last_good_state": _last(rec, "x")}
+    except Diverged as err:
+        failure = {"reason": "diverged", "message": str(err), "time": t, "last_good_state": _last(rec, "x")}
+    except (FloatingPointError, OverflowError, np.linalg.LinAlgError, ValueError) as err:
+        failure = {"reason": "numerical", "message": f"{type(err).__name__}: {err}", "time": t,
+                   "last_good_state": _last(rec, "x")}
+    finally:
+        plant.close()
+    wall = _time.perf_counter() - wall
+    series = rec.series()
+    last = {key: (arr[-1] if len(arr) else None) for key, arr in series.items()}
+    final = {"time": last["t"], "state": last["x"], "critic_weights": last["Wc"],
+             "actor_weights": last["Wa"], "parameters": last["theta"], "observer_state": last["x_hat"],
+             "gamma_norm": last["gamma_norm"], "excitation": last["excitation"],
+             "history_stack": {"count": ctrl.history.count, "size": ctrl.history.size,
+                               "replacements": ctrl.history.replacements,
+                               "lambda_min": ctrl.history.lambda_min}}
+    settings = {"dt": dt, "duration": cfg.duration, "steps": n_steps, "record_every": every, "kind": kind,
+                "integrator": integrator if kind == "ME" else f"fmu internal + controller {integrator}",
+                "laws": cfg.controller.laws, "actor": cfg.controller.actor,
+                "derivatives": cfg.controller.derivatives, "extrapolation_points": len(scn.points),
+                "toolkit_version": __version__}
+    return Results(scenario=scn.describe(), status="completed" if failure is None else "failed",
+                   series=series, final=final, settings=settings,
+                   fmu={**plant.info.as_dict(), "kind_used": kind, "compiled_now": plant.compiled},
+                   failure=failure, wall_time=wall, warnings=list(scn.warnings))
+
+
+def _last(rec: Recorder, key: str):
+    return rec.data[key][rec.k - 1].tolist() if rec.k else None
+
+
+def _check(x, z, limit, t):
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(z))):
+        raise Diverged(f"non-finite state or controller weights at t = {t:.6g}")
+    nx = float(np.linalg.norm(x))
+    if nx > limit:
+        raise Diverged(f"||x|| = {nx:.3g} exceeded plant.divergence_limit = {limit:.3g} at t = {t:.6g}")
+
+
+def _advance(rhs, y, t, dt, k1, integrator, rtol, atol):
+    """One step of the joint plant+controller ODE (Model Exchange)."""
+    if integrator == "euler":
+        return y + dt * k1
+    if integrator == "rk4":
+        k2 = rhs(t + dt / 2, y + dt / 2 * k1)[0]
+        k3 = rhs(t + dt / 2, y + dt / 2 * k2)[0]
+        k4 = rhs(t + dt, y + dt * k3)[0]
+        return y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    from scipy.integrate import solve_ivp
+    sol = solve_ivp(lambda tt, yy: rhs(tt, yy)[0], (t, t + dt), y, method="RK45", rtol=rtol, atol=atol)
+    if not sol.success:
+        raise FloatingPointError(f"scipy solver failed: {sol.message}")
+    return sol.y[:, -1]
+
+
+def _advance_held(ctrl: Controller, x, z, dt, k1, integrator):
+    """One step of the controller's ODE with the measured state held (Co-Simulation)."""
+    if integrator == "euler":
+        return z + dt * k1
+    k2 = ctrl.rates(x, z + dt / 2 * k1)[0]
+    k3 = ctrl.rates(x, z + dt / 2 * k2)[0]
+    k4 = ctrl.rates(x, z + dt * k3)[0]
+    return z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
