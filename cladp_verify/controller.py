@@ -124,7 +124,7 @@ class Controller:
         s, t, k, H = e["s"], e["t"], self.gains, self.history
         x_tilde = x - s.x_hat
         x_hat_dot = identifier.observer_rate(e["f_hat"] + t.g @ e["u"], k.k_x, x_tilde)
-        gamma_norm = e["gamma_norm"] = float(np.linalg.eigvalsh(s.Gamma)[-1])
+        gamma_norm = e["gamma_norm"] = critic.gamma_norm(s.Gamma, k.Gamma_bar)
         if self.laws == "paper":
             theta_dot = identifier.parameter_rate(t.Y, x_tilde, s.theta, H.S, H.b, k.Gamma_theta, k.k_theta)
             Gamma_dot = critic.gamma_rate(s.Gamma, e["omega"], e["rho"], k.beta, k.eta_c1, k.Gamma_bar, gamma_norm)
@@ -150,7 +150,7 @@ class Controller:
         return {
             "bellman_error": e["delta"],
             "bellman_error_points_rms": float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0,
-            "gamma_norm": e.get("gamma_norm", float(np.linalg.eigvalsh(e["s"].Gamma)[-1])),
+            "gamma_norm": float(np.linalg.eigvalsh(e["s"].Gamma)[-1]),
             "excitation": critic.extrapolation_excitation(e["omega_i"], e["rho_i"]),
             "history_lambda_min": self.history.lambda_min,
         }

@@ -59,6 +59,16 @@ def gamma_rate_published(Gamma, omega, rho, beta, Gamma_bar, gamma_norm) -> np.n
     return beta * Gamma - np.outer(Go, Go) / rho ** 2
 
 
+def gamma_norm(Gamma: np.ndarray, Gamma_bar: float) -> float:
+    """``||Gamma||`` (spectral norm) as far as the saturation test of `eq:criticupdate` needs
+    it: the Frobenius norm bounds it from above, so the eigenvalues are computed only when
+    that bound exceeds ``Gamma_bar``."""
+    fro = float(np.sqrt(np.einsum("ij,ij->", Gamma, Gamma)))
+    if fro <= Gamma_bar:
+        return fro
+    return float(np.abs(np.linalg.eigvalsh(Gamma)).max())
+
+
 def extrapolation_excitation(omega_i: np.ndarray, rho_i: np.ndarray) -> float:
     """``lambda_min(sum_i omega_i omega_i' / rho_i) / N``, the inner quantity of `eq:cbar`
     (positive exactly when the rank condition `eq:PEFreeCond` holds)."""

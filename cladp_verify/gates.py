@@ -49,8 +49,9 @@ def evaluate(gate: GateConfig, res: Results, ref: Reference) -> dict:
         window = s[key][t >= gate.after]
         v = float(np.min(window)) if len(window) else float("nan")
         eq = "eq:RankCond" if gate.kind == "history_rank" else "eq:PEFreeCond"
-        out.update(value=v, limit=0.0, passed=bool(np.isfinite(v) and v > 0),
-                   detail=f"min over t >= {gate.after:g} s of the minimum eigenvalue ({eq})")
+        limit = gate.tol or 0.0
+        out.update(value=v, limit=limit, passed=bool(np.isfinite(v) and v > limit),
+                   detail=f"min over t >= {gate.after:g} s of the minimum eigenvalue ({eq}); must exceed the limit")
     return out
 
 

@@ -56,21 +56,20 @@ class ControlAffineModel:
         self._terms = Program(flat, self.symbols)
         self._sigma = Program(list(self.basis), self.symbols)
         n, p, m, L = self.n, self.p, self.m, self.L
-        self._cuts = np.cumsum([n, n * p, n * m])
+        cuts = np.cumsum([0, n, n * p, n * m, L * n])
+        self._slices = tuple(slice(a, b) for a, b in zip(cuts[:-1], cuts[1:]))
         self._shapes = ((n,), (n, p), (n, m), (L, n))
 
     def terms(self, x) -> Terms:
         """``f0, Y, g, sigma'`` at one state ``x``."""
         v = self._terms.scalar(x)
-        parts = np.split(v, self._cuts)
-        return Terms(*(a.reshape(s) for a, s in zip(parts, self._shapes)))
+        return Terms(*(v[sl].reshape(s) for sl, s in zip(self._slices, self._shapes)))
 
     def terms_at(self, X) -> Terms:
         """``f0, Y, g, sigma'`` at the rows of ``X`` (N, n), each with a leading axis N."""
         V = self._terms.vector(np.atleast_2d(X))
-        parts = np.split(V, self._cuts, axis=1)
         N = V.shape[0]
-        return Terms(*(a.reshape((N,) + s) for a, s in zip(parts, self._shapes)))
+        return Terms(*(V[:, sl].reshape((N,) + s) for sl, s in zip(self._slices, self._shapes)))
 
     def sigma_at(self, X) -> np.ndarray:
         """``sigma(x)`` at the rows of ``X``: shape (N, L)."""
