@@ -211,7 +211,9 @@ def _model_for(path: tuple, root=ScenarioConfig):
 
 
 def _validation_error(e: ValidationError, file: str, text: str) -> InputError:
-    err = e.errors()[0]
+    # an unknown key is usually the typo behind a "missing" one: report it first
+    errors = sorted(e.errors(), key=lambda x: x["type"] != "extra_forbidden")
+    err = errors[0]
     loc = tuple(err["loc"])
     key = ".".join(str(p) for p in loc)
     msg = err["msg"]

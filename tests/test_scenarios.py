@@ -1,0 +1,164 @@
+"""The shipped scenarios run from the CLI as a user would (issue: the controller of the paper)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from cladp_verify import scenario, simulation
+from cladp_verify.cli import main
+
+from conftest import ROOT, SCENARIOS
+
+W_STAR = np.array([0.5, 0.0, 1.0])
+THETA_STAR = np.array([-1.0, 1.0, -0.5, -0.5])
+
+
+@pytest.fixture(scope="module")
+def gate_run(tmp_path_factory):
+    """`cladp-verify gate scenarios/*.toml --junit ...`, once for the module."""
+    out = tmp_path_factory.mktemp("gate")
+    files = sorted(str(p) for p in SCENARIOS.glob("*.toml"))
+    code = main(["gate", *files, "--out-root", str(out), "--junit", str(out / "gates.xml")])
+    return code, out, files
+
+
+def test_every_shipped_scenario_passes_its_gates(gate_run):
+    code, out, files = gate_run
+    assert len(files) == 5
+    assert code == 0
+    for f in files:
+        name = scenario.load(f).name
+        res = json.loads((out / name / "results.json").read_text())
+        assert res["passed"] and res["status"] == "completed", name
+        assert res["gates"] and all(g["passed"] for g in res["gates"])
+        assert (out / name / "timeseries.npz").exists()
+
+
+@pytest.mark.parametrize("name", ["paper_two_state", "paper_two_state_published_code"])
+def test_two_state_scenarios_reach_the_known_optimum(gate_run, name):
+    res = json.loads((gate_run[1] / name / "results.json").read_text())
+    f = res["final"]
+    assert f["time"] == pytest.approx(10.0)
+    assert np.max(np.abs(np.array(f["critic_weights"]) - W_STAR)) < 0.02
+    assert np.max(np.abs(np.array(f["parameters"]) - THETA_STAR)) < 0.02
+    assert np.linalg.norm(f["state"]) < 1e-3
+    # the leakage biases the actor to eta_a1/(eta_a1 + eta_a2) = 0.990 times the critic
+    ratio = np.array(f["actor_weights"])[[0, 2]] / np.array(f["critic_weights"])[[0, 2]]
+    np.testing.assert_allclose(ratio, 10 / 10.1, atol=2e-3)
+
+
+@pytest.mark.parametrize("name", ["mass_spring_damper_lqr", "dc_motor_lqr"])
+def test_linear_scenarios_reach_the_lqr_weights(gate_run, name):
+    res = json.loads((gate_run[1] / name / "results.json").read_text())
+    W, ref = np.array(res["final"]["critic_weights"]), np.array(res["reference"]["critic_weights"])
+    assert res["reference"]["source"] == "lqr"
+    assert np.linalg.norm(W - ref) / np.linalg.norm(ref) < 0.02
+
+
+def test_results_json_has_the_documented_keys(gate_run):
+    res = json.loads((gate_run[1] / "paper_two_state" / "results.json").read_text())
+    assert set(res["scenario"]) >= {"name", "path", "sha256"}
+    assert set(res["final"]) >= {"time", "state", "critic_weights", "actor_weights", "parameters"}
+    assert set(res["reference"]) >= {"critic_weights", "source"}
+    for g in res["gates"]:
+        assert set(g) >= {"name", "passed", "value", "limit", "detail"}
+    assert isinstance(res["passed"], bool)
+    import hashlib
+    assert res["scenario"]["sha256"] == hashlib.sha256((SCENARIOS / "paper_two_state.toml").read_bytes()).hexdigest()
+
+
+def test_robot_history_stack_is_poorly_excited_and_recorded(gate_run):
+    """Near the origin viscous and Coulomb friction look alike; the record must show it."""
+    d = np.load(gate_run[1] / "two_link_robot" / "timeseries.npz")
+    lam = d["history_lambda_min"]
+    assert lam[-1] > 0 and lam[-1] < 1e-3 * np.max(d["excitation"]) + 1e-4
+    assert np.all(np.diff(lam[~np.isnan(lam)]) >= -1e-12)   # the replacement rule never lowers it
+
+
+def test_junit_has_one_case_per_gate(gate_run):
+    code, out, files = gate_run
+    root = ET.parse(out / "gates.xml").getroot()
+    suites = root.findall("testsuite")
+    assert len(suites) == len(files)
+    for s in suites:
+        res = json.loads((out / s.get("name") / "results.json").read_text())
+        assert len(s.findall("testcase")) == len(res["gates"])
+        assert s.get("failures") == "0"
+
+
+def test_model_exchange_and_co_simulation_agree():
+    finals = {}
+    for kind in ("ME", "CS"):
+        scn = scenario.load(SCENARIOS / "paper_two_state.toml", [f'plant.kind="{kind}"'])
+        finals[kind] = simulation.simulate(scn).final
+    for key in ("critic_weights", "actor_weights"):
+        assert np.max(np.abs(finals["ME"][key] - finals["CS"][key])) < 1e-3
+
+
+def test_rk4_scipy_and_exact_derivatives_options_run(tmp_path):
+    for opts in (['plant.integrator="rk4"'], ['plant.integrator="scipy"', "duration=0.2"],
+                 ['controller.derivatives="exact"']):
+        scn = scenario.load(SCENARIOS / "paper_two_state.toml", opts + (["duration=3"] if "duration=0.2" not in opts else []))
+        res = simulation.simulate(scn)
+        assert res.status == "completed"
+        if "duration=0.2" not in opts:
+            assert np.max(np.abs(res.final["critic_weights"] - W_STAR)) < 0.02
+
+
+def test_run_with_set_prints_summary_and_writes_csv(tmp_path, capsys):
+    out = tmp_path / "r"
+    code = main(["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "gains.eta_c2=2.0",
+                 "--set", "duration=2", "--out", str(out), "--format", "csv"])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "critic Wc" in text and "critic_weights" in text and "results.json" in text
+    header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t", "x[1]", "x[2]"] and "Wc[3]" in header
+    res = json.loads((out / "results.json").read_text())
+    assert res["final"]["time"] == pytest.approx(2.0)
+
+
+def test_gate_exits_1_when_a_gate_fails(tmp_path):
+    code = main(["gate", str(SCENARIOS / "paper_two_state.toml"), "--set", "duration=0.5",
+                 "--out-root", str(tmp_path)])
+    assert code == 1
+    res = json.loads((tmp_path / "paper_two_state" / "results.json").read_text())
+    assert not res["passed"] and any(not g["passed"] for g in res["gates"])
+
+
+def _cli(*args, cwd=ROOT):
+    env = dict(os.environ)
+    return subprocess.run([sys.executable, "-m", "cladp_verify", *args], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=300)
+
+
+def test_bad_input_is_one_line_exit_2_without_traceback(tmp_path):
+    bad = tmp_path / "bad.toml"
+    text = (SCENARIOS / "paper_two_state.toml").read_text().replace("eta_c2 = 0.5", "eta_c22 = 0.5")
+    text = text.replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{ROOT / "fmus" / "two_state.fmu"}"')
+    bad.write_text(text)
+    for args in (["run", str(bad)], ["gate", str(bad)],
+                 ["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "gains.eta_c3=1"]):
+        p = _cli(*args)
+        assert p.returncode == 2, p.stderr
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in p.stderr
+    p = _cli("run", str(bad))
+    assert "bad.toml" in p.stderr and "gains.eta_c22" in p.stderr and "did you mean 'eta_c2'" in p.stderr
+
+
+def test_failed_run_still_writes_truthful_results(tmp_path):
+    """A diverging run (a destabilizing initial critic) records the failure and exits 1."""
+    out = tmp_path / "div"
+    code = main(["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "initial.Wa=[1, 1, -5]",
+                 "--set", "initial.Wc=[1, 1, -5]", "--set", "plant.divergence_limit=50", "--out", str(out)])
+    res = json.loads((out / "results.json").read_text())
+    assert code == 1 and res["status"] == "failed" and not res["passed"]
+    assert res["failure"]["reason"] == "diverged" and res["failure"]["last_good_state"] is not None
+    assert res["gates"][0]["name"] == "completed" and not res["gates"][0]["passed"]
