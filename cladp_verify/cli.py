@@ -44,6 +44,10 @@ def _parser() -> argparse.ArgumentParser:
     gate.add_argument("--out-root", default="reports", help="folder for each scenario's results")
     gate.add_argument("--junit", help="write a JUnit XML file, one test case per gate")
 
+    rep = sub.add_parser("report", help="rebuild HTML reports (and an index) from saved results")
+    rep.add_argument("results", nargs="+", help="results folders written by run or gate")
+    rep.add_argument("--index", help="also write an index page here")
+
     fmu = sub.add_parser("fmu", help="inspect or build FMUs")
     fsub = fmu.add_subparsers(dest="fmu_command", required=True, parser_class=_Parser)
     ins = fsub.add_parser("inspect", help="print an FMU's facts")
@@ -65,8 +69,25 @@ def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | No
     res = simulation.simulate(scn)
     res.reference = ref.as_dict()
     res.gates = gates.evaluate_all(scn.config.gates, res, ref)
-    res.save(out or Path("reports") / scn.name, fmt or scn.config.output.format)
+    out_dir = Path(out or Path("reports") / scn.name)
+    res.save(out_dir, fmt or scn.config.output.format)
+    _write_maps(scn, res, ref, out_dir)
+    from .report import write_report
+    write_report(out_dir)
     return res
+
+
+def _write_maps(scn, res, ref, out_dir: Path) -> None:
+    """Value and policy maps for the report (skipped when the final weights are not finite)."""
+    import numpy as np
+    from . import maps
+    f = res.final
+    (out_dir / "maps.npz").unlink(missing_ok=True)
+    if f["critic_weights"] is None or not (np.all(np.isfinite(f["critic_weights"])) and np.all(np.isfinite(f["actor_weights"]))):
+        return
+    x = res.series["x"]
+    np.savez_compressed(out_dir / "maps.npz", **maps.compute(scn, f["critic_weights"], f["actor_weights"],
+                                                             ref.critic_weights, x[np.all(np.isfinite(x), axis=1)]))
 
 
 def _fmt(v) -> str:
@@ -96,6 +117,7 @@ def print_summary(res, out_dir) -> None:
         for g in res.gates:
             print(f"  {g['name']:<22}{_fmt(g['value']):>12}{_fmt(g['limit']):>12}  {'pass' if g['passed'] else 'FAIL'}")
     print(f"  results   {Path(out_dir) / 'results.json'}")
+    print(f"  report    {Path(out_dir) / 'report.html'}")
 
 
 def _cmd_run(args) -> int:
@@ -119,8 +141,36 @@ def _cmd_gate(args) -> int:
         ok &= res.passed
     if args.junit:
         write_junit(args.junit, suites)
-    print(f"gate: {sum(r.passed for *_, r in suites)}/{len(suites)} scenarios passed")
+    _write_overview([Path(args.out_root) / name for name, *_ in suites], Path(args.out_root))
+    print(f"gate: {sum(r.passed for *_, r in suites)}/{len(suites)} scenarios passed; "
+          f"index {Path(args.out_root) / 'index.html'}")
     return EXIT_OK if ok else EXIT_FAILED
+
+
+def _write_overview(run_dirs: list[Path], root: Path) -> None:
+    """index.html and summary.md under ``root``; the summary is appended to
+    $GITHUB_STEP_SUMMARY when that is set."""
+    import os
+    from .report import markdown_summary, write_index
+    write_index(run_dirs, root / "index.html")
+    md = markdown_summary(run_dirs)
+    (root / "summary.md").write_text(md, encoding="utf-8")
+    target = os.environ.get("GITHUB_STEP_SUMMARY")
+    if target:
+        with open(target, "a", encoding="utf-8") as f:
+            f.write("## cladp-verify\n\n" + md)
+
+
+def _cmd_report(args) -> int:
+    from .report import write_index, write_report
+    dirs = [Path(d) for d in args.results]
+    for d in dirs:
+        if not (d / "results.json").is_file():
+            raise InputError("no results.json in this folder", file=str(d))
+        print(write_report(d))
+    if args.index:
+        print(write_index(dirs, Path(args.index)))
+    return EXIT_OK
 
 
 def write_junit(path: str, suites) -> None:
@@ -182,6 +232,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_run(args)
         if args.command == "gate":
             return _cmd_gate(args)
+        if args.command == "report":
+            return _cmd_report(args)
         return _cmd_fmu(args)
     except InputError as e:
         if args.debug:

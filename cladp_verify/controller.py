@@ -150,7 +150,7 @@ class Controller:
         return {
             "bellman_error": e["delta"],
             "bellman_error_points_rms": float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0,
-            "gamma_norm": float(np.linalg.eigvalsh(e["s"].Gamma)[-1]),
+            "gamma_norm": float(np.linalg.eigvalsh(e["s"].Gamma)[-1]) if np.all(np.isfinite(e["s"].Gamma)) else float("nan"),
             "excitation": critic.extrapolation_excitation(e["omega_i"], e["rho_i"]),
             "history_lambda_min": self.history.lambda_min,
         }

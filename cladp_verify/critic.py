@@ -64,7 +64,7 @@ def gamma_norm(Gamma: np.ndarray, Gamma_bar: float) -> float:
     it: the Frobenius norm bounds it from above, so the eigenvalues are computed only when
     that bound exceeds ``Gamma_bar``."""
     fro = float(np.sqrt(np.einsum("ij,ij->", Gamma, Gamma)))
-    if fro <= Gamma_bar:
+    if fro <= Gamma_bar or not np.isfinite(fro):
         return fro
     return float(np.abs(np.linalg.eigvalsh(Gamma)).max())
 
@@ -76,4 +76,6 @@ def extrapolation_excitation(omega_i: np.ndarray, rho_i: np.ndarray) -> float:
     if N == 0:
         return 0.0
     Sw = np.einsum("il,ik->lk", omega_i / rho_i[:, None], omega_i)
+    if not np.all(np.isfinite(Sw)):
+        return float("nan")
     return float(np.linalg.eigvalsh(Sw)[0]) / N

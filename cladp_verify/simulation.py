@@ -131,6 +131,7 @@ def simulate(scn: Scenario, progress=None) -> Results:
         x = plant.get(xsel)
         for k in range(n_steps + 1):
             t = k * dt
+            _check(x, y if kind == "ME" else z, limit, t)      # before any evaluation uses them
             if kind == "ME":
                 dy, x, u, e = rhs(t, y)
             else:

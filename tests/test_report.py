@@ -1,0 +1,138 @@
+"""HTML reports, the index, JUnit and the Markdown summary, looked at in a real browser
+(issue: HTML verification reports and CI outputs)."""
+from __future__ import annotations
+
+import json
+import shutil
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from cladp_verify.cli import main
+from cladp_verify.report import plotly_js
+
+from conftest import ROOT, SCENARIOS
+
+ARTIFACTS = ROOT / "reports" / "test-artifacts"
+PLOTS = ("states", "weights", "parameters", "gamma", "rank", "bellman", "value", "policy", "plane")
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("reports")
+    hostile = root / "hostile.toml"
+    text = (SCENARIOS / "mass_spring_damper_lqr.toml").read_text()
+    text = text.replace('name = "mass_spring_damper_lqr"', 'name = "hostile"')
+    text = text.replace('description = "Mass-spring-damper, LQR ground truth from the FMU\'s linearization"',
+                        'description = "<script>alert(1)</script><img src=x onerror=alert(2)>"')
+    text = text.replace('fmu = "../fmus/mass_spring_damper.fmu"', f'fmu = "{ROOT / "fmus" / "mass_spring_damper.fmu"}"')
+    hostile.write_text(text)
+    code = main(["gate", str(SCENARIOS / "paper_two_state.toml"), str(hostile), "--set", "duration=4",
+                 "--out-root", str(root), "--junit", str(root / "gates.xml")])
+    failed = root / "failed"
+    main(["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "initial.Wa=[1, 1, -5]", "--set",
+          "initial.Wc=[1, 1, -5]", "--set", "plant.divergence_limit=50", "--out", str(failed)])
+    return code, root
+
+
+def test_report_files_are_written_and_self_contained(runs):
+    _, root = runs
+    for name in ("paper_two_state", "hostile", "failed"):
+        html = (root / name / "report.html").read_text()
+        assert html.startswith("<!DOCTYPE html>")
+        assert plotly_js() in html                 # plotly.js inlined, not fetched
+        html = html.replace(plotly_js(), "")
+        for remote in ('src="http', "src='http", 'href="http', "<link", "@import", "url(http"):
+            assert remote not in html, remote
+        assert len(html.encode()) < 8 * 1024 * 1024
+    html = (root / "hostile" / "report.html").read_text()
+    assert "<script>alert(1)</script>" not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html
+
+
+def test_index_junit_and_markdown_summary(runs, tmp_path, monkeypatch):
+    code, root = runs
+    assert code == 1      # the 4 s runs do not all meet the gates: exercised on purpose
+    index = (root / "index.html").read_text()
+    assert "paper_two_state" in index and "hostile" in index and "&lt;script&gt;" not in index.split("<table", 1)[0]
+    for link in ("paper_two_state/report.html", "hostile/report.html"):
+        assert f'href="{link}"' in index and (root / link).exists()
+    tree = ET.parse(root / "gates.xml").getroot()
+    assert tree.tag == "testsuites" and len(tree.findall("testsuite")) == 2
+    for suite in tree.findall("testsuite"):
+        res = json.loads((root / suite.get("name") / "results.json").read_text())
+        cases = suite.findall("testcase")
+        assert len(cases) == len(res["gates"])
+        assert int(suite.get("failures")) == sum(c.find("failure") is not None for c in cases)
+    md = (root / "summary.md").read_text()
+    assert md.startswith("| scenario | verdict | gates |") and "paper_two_state" in md
+    step = tmp_path / "step.md"
+    monkeypatch.setenv("GITHUB_STEP_SUMMARY", str(step))
+    assert main(["gate", str(SCENARIOS / "paper_two_state.toml"), "--set", "duration=0.2",
+                 "--out-root", str(tmp_path / "r")]) == 1
+    text = step.read_text()
+    assert "## cladp-verify" in text and "paper_two_state" in text and len(text.encode()) < 1024 * 1024
+
+
+def test_report_command_rebuilds_from_saved_results(runs):
+    _, root = runs
+    path = root / "paper_two_state" / "report.html"
+    path.unlink()
+    assert main(["report", str(root / "paper_two_state"), "--index", str(root / "index2.html")]) == 0
+    assert path.exists() and (root / "index2.html").exists()
+    assert main(["report", str(root)]) == 2          # no results.json there: input error
+
+
+def _browser():
+    from playwright.sync_api import sync_playwright
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        pytest.fail("Debian's chromium is required for the browser test (.ci/run installs it)")
+    pw = sync_playwright().start()
+    return pw, pw.chromium.launch(executable_path=exe, args=CHROMIUM_FLAGS)
+
+
+@pytest.mark.parametrize("name", ["paper_two_state", "hostile", "failed"])
+def test_report_renders_in_chromium_without_errors(runs, name):
+    _, root = runs
+    pw, browser = _browser()
+    try:
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        problems = []
+        page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+        page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+        page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url}"))
+        page.on("dialog", lambda d: (problems.append(f"dialog opened: {d.message}"), d.dismiss()))
+        page.on("request", lambda r: problems.append(f"network request: {r.url}") if not r.url.startswith(("file:", "data:", "blob:")) else None)
+        page.goto((root / name / "report.html").as_uri())
+        page.wait_for_load_state("load")
+        expected = PLOTS if name != "failed" else PLOTS[:6]
+        for plot in expected:
+            page.wait_for_selector(f"#plot-{plot} .main-svg", timeout=20000)
+            n_traces = page.evaluate(f"document.getElementById('plot-{plot}')._fullData.length")
+            assert n_traces > 0, plot
+        assert page.locator("#gates tr").count() >= 2
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+        assert problems == []
+    finally:
+        browser.close()
+        pw.stop()
+
+
+def test_index_renders_in_chromium(runs):
+    _, root = runs
+    pw, browser = _browser()
+    try:
+        page = browser.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto((root / "index.html").as_uri())
+        assert page.locator("#index tr").count() == 3
+        page.screenshot(path=str(ARTIFACTS / "index.png"), full_page=True)
+        assert errors == []
+    finally:
+        browser.close()
+        pw.stop()
