@@ -37,6 +37,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario key, e.g. gains.eta_c2=2.0 (repeatable)")
     run.add_argument("--format", choices=("npz", "csv"), help="time-series format (default: scenario's)")
+    run.add_argument("--isolate", action="store_true",
+                     help="run the plant (the whole run) in a child process, so a native crash of the FMU "
+                          "is recorded as a failed run instead of ending cladp-verify")
 
     gate = sub.add_parser("gate", help="run scenarios and exit 0 when every gate passes, 1 otherwise")
     gate.add_argument("scenarios", nargs="+")
@@ -85,12 +88,17 @@ def _write_maps(scn, res, ref, out_dir: Path) -> None:
     (out_dir / "maps.npz").unlink(missing_ok=True)
     if f["critic_weights"] is None or not (np.all(np.isfinite(f["critic_weights"])) and np.all(np.isfinite(f["actor_weights"]))):
         return
+    from .results import atomic_path
     x = res.series["x"]
-    np.savez_compressed(out_dir / "maps.npz", **maps.compute(scn, f["critic_weights"], f["actor_weights"],
-                                                             ref.critic_weights, x[np.all(np.isfinite(x), axis=1)]))
+    data = maps.compute(scn, f["critic_weights"], f["actor_weights"], ref.critic_weights,
+                        x[np.all(np.isfinite(x), axis=1)])
+    with atomic_path(out_dir / "maps.npz") as tmp, tmp.open("wb") as fh:
+        np.savez_compressed(fh, **data)
 
 
 def _fmt(v) -> str:
+    if v is None:
+        return "n/a"
     if isinstance(v, float):
         return f"{v:.4g}"
     if isinstance(v, list):
@@ -98,34 +106,80 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def print_summary(res, out_dir) -> None:
-    f = res.final
-    print(f"scenario  {res.scenario['name']}  ({res.status}, {res.wall_time:.1f} s wall, "
-          f"{res.settings['kind']}, {res.settings['laws']} laws)")
-    if res.failure:
-        print(f"FAILED    {res.failure['message']}")
-    rows = [("t final", f["time"]), ("critic Wc", list(f["critic_weights"])),
-            ("actor Wa", list(f["actor_weights"])), ("reference W", res.reference["critic_weights"]),
-            ("theta", list(f["parameters"]))]
-    if res.reference.get("parameters") is not None:
-        rows.append(("theta true", res.reference["parameters"]))
-    rows.append(("x final", list(f["state"])))
+def print_summary(s: dict, out_dir) -> None:
+    """The summary table of one run, from its ``results.json`` content."""
+    f = s["final"]
+    st = s["settings"]
+    print(f"scenario  {s['scenario']['name']}  ({s['status']}, {s['wall_time']:.1f} s wall, "
+          f"{st.get('kind', '?')}, {st.get('laws', '?')} laws)")
+    if s.get("failure"):
+        print(f"FAILED    {s['failure']['message']}")
+    ref = s.get("reference") or {}
+    rows = [("t final", f.get("time")), ("critic Wc", f.get("critic_weights")), ("actor Wa", f.get("actor_weights")),
+            ("reference W", ref.get("critic_weights")), ("theta", f.get("parameters"))]
+    if ref.get("parameters") is not None:
+        rows.append(("theta true", ref["parameters"]))
+    rows.append(("x final", f.get("state")))
     for name, value in rows:
         print(f"  {name:<12}{_fmt(value)}")
-    if res.gates:
+    if s["gates"]:
         print(f"  {'gate':<22}{'value':>12}{'limit':>12}  result")
-        for g in res.gates:
+        for g in s["gates"]:
             print(f"  {g['name']:<22}{_fmt(g['value']):>12}{_fmt(g['limit']):>12}  {'pass' if g['passed'] else 'FAIL'}")
     print(f"  results   {Path(out_dir) / 'results.json'}")
     print(f"  report    {Path(out_dir) / 'report.html'}")
 
 
+def _child(path, overrides, out, fmt, queue):
+    try:
+        run_scenario(path, overrides, out, fmt)
+        queue.put(None)
+    except CladpError as e:
+        queue.put(e)
+
+
+def run_isolated(path: str, overrides: list[str], out: str, fmt: str | None) -> dict:
+    """:func:`run_scenario` in a child process. A child that dies (a native crash in the
+    FMU) leaves a truthful failed ``results.json`` written by the parent."""
+    import multiprocessing as mp
+    from .results import Results
+    from .scenario import load
+    scn = load(path, overrides)                     # input errors surface here, in the parent
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(path, overrides, out, fmt, queue))
+    proc.start()
+    proc.join()
+    if proc.exitcode == 0:
+        err = queue.get()
+        if err is not None:
+            raise err
+        from .results import load as load_results
+        return load_results(out)[0]
+    how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
+    res = Results(scenario=scn.describe(), status="failed", series={}, final={}, settings={"isolated": True},
+                  fmu={"path": str(scn.fmu_path)},
+                  failure={"reason": "crash", "message": f"the plant process died ({how}); the FMU crashed",
+                           "time": None, "last_good_state": None}, warnings=list(scn.warnings))
+    res.save(out, fmt or scn.config.output.format)
+    from .report import write_report
+    write_report(out)
+    return res.as_dict()
+
+
 def _cmd_run(args) -> int:
     from .scenario import load  # noqa: F401  (import errors surface before the run)
     out = args.out
-    res = run_scenario(args.scenario, args.set, out, args.format)
-    print_summary(res, out or Path("reports") / res.scenario["name"])
-    return EXIT_OK if res.status == "completed" else EXIT_FAILED
+    if args.isolate:
+        scn_name = load(args.scenario, args.set).name
+        out = out or str(Path("reports") / scn_name)
+        summary = run_isolated(args.scenario, args.set, out, args.format)
+    else:
+        res = run_scenario(args.scenario, args.set, out, args.format)
+        summary = res.as_dict()
+        out = out or Path("reports") / res.scenario["name"]
+    print_summary(summary, out)
+    return EXIT_OK if summary["status"] == "completed" else EXIT_FAILED
 
 
 def _cmd_gate(args) -> int:
@@ -136,7 +190,7 @@ def _cmd_gate(args) -> int:
     for path, name in zip(args.scenarios, names):
         out = Path(args.out_root) / name
         res = run_scenario(path, args.set, str(out))
-        print_summary(res, out)
+        print_summary(res.as_dict(), out)
         suites.append((name, path, res))
         ok &= res.passed
     if args.junit:
@@ -154,7 +208,8 @@ def _write_overview(run_dirs: list[Path], root: Path) -> None:
     from .report import markdown_summary, write_index
     write_index(run_dirs, root / "index.html")
     md = markdown_summary(run_dirs)
-    (root / "summary.md").write_text(md, encoding="utf-8")
+    from .results import write_text
+    write_text(root / "summary.md", md)
     target = os.environ.get("GITHUB_STEP_SUMMARY")
     if target:
         with open(target, "a", encoding="utf-8") as f:
@@ -186,8 +241,9 @@ def write_junit(path: str, suites) -> None:
             if not g["passed"]:
                 fail = ET.SubElement(case, "failure", message=f"value {_fmt(g['value'])} limit {_fmt(g['limit'])}")
                 fail.text = g.get("detail", "")
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+    from .results import atomic_path
+    with atomic_path(path) as tmp:
+        ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
 
 
 def _cmd_fmu(args) -> int:

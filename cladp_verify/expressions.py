@@ -22,6 +22,7 @@ from .errors import InputError
 
 MAX_LENGTH = 2000
 MAX_DEPTH = 40
+MAX_EXPONENT = 64
 
 FUNCTIONS: dict[str, Callable] = {
     "sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "asin": sp.asin, "acos": sp.acos,
@@ -79,7 +80,10 @@ def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
             hint = f" (did you mean {near[0]!r}?)" if near else ""
             raise bad(f"unknown symbol {node.id!r}{hint}; known: {', '.join(names)}")
         if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
-            return _BINOPS[type(node.op)](walk(node.left, depth + 1), walk(node.right, depth + 1))
+            left, right = walk(node.left, depth + 1), walk(node.right, depth + 1)
+            if isinstance(node.op, ast.Pow) and right.is_Number and abs(float(right)) > MAX_EXPONENT:
+                raise bad(f"exponent {right} is larger than {MAX_EXPONENT} in magnitude")
+            return _BINOPS[type(node.op)](left, right)
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
             v = walk(node.operand, depth + 1)
             return -v if isinstance(node.op, ast.USub) else v

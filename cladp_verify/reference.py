@@ -43,8 +43,14 @@ def resolve(scn: Scenario) -> Reference:
         W, resid = lqr_mod.project(sig, V)
         return Reference(W, "analytic", theta, {"expression": r.value, "fit_residual": resid,
                                                  "representable": resid < lqr_mod.EXACT})
+    from .errors import FMUError, InputError
     from .fmu.linearize import linearize
-    lin = linearize(scn.fmu_path, scn.input_vars, scn.config.plant.parameters, states=scn.state_vars)
+    try:
+        lin = linearize(scn.fmu_path, scn.input_vars, scn.config.plant.parameters, states=scn.state_vars)
+    except FMUError as e:
+        raise InputError(f"the LQR reference linearizes the FMU itself: {e.message}; map every state in "
+                         "plant.variables to a continuous state of the FMU, or use another reference.source",
+                         file=str(scn.path), key="reference.source") from None
     res = lqr_mod.lqr(lin.A, lin.B, scn.Q, scn.R)
     V = np.einsum("in,nk,ik->i", X, res.P, X)
     W, resid = lqr_mod.project(sig, V)

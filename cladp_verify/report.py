@@ -153,9 +153,7 @@ def write_report(out_dir: str | Path) -> Path:
     maps = dict(np.load(maps_file)) if maps_file.exists() else None
     html = _env.get_template("report.html.j2").render(
         s=summary, figures=figures(summary, series, maps), versions=versions(), plotly_js=plotly_js())
-    path = out_dir / "report.html"
-    path.write_text(html, encoding="utf-8")
-    return path
+    return results_mod.write_text(out_dir / "report.html", html)
 
 
 def write_index(run_dirs: list[Path], out: str | Path) -> Path:
@@ -167,9 +165,7 @@ def write_index(run_dirs: list[Path], out: str | Path) -> Path:
         rows.append({"name": s["scenario"]["name"], "passed": s["passed"], "status": s["status"],
                      "link": os.path.relpath(Path(d) / "report.html", out.parent),
                      "gates": s["gates"], "failure": s.get("failure")})
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(_env.get_template("index.html.j2").render(rows=rows, versions=versions()), encoding="utf-8")
-    return out
+    return results_mod.write_text(out, _env.get_template("index.html.j2").render(rows=rows, versions=versions()))
 
 
 def markdown_summary(run_dirs: list[Path]) -> str:

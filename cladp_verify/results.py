@@ -5,9 +5,12 @@ the time series go to ``timeseries.npz`` (or ``.csv``), one array per recorded q
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
+import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,13 +52,35 @@ class Results:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         if fmt == "csv":
-            _write_csv(out / "timeseries.csv", self.series)
+            with atomic_path(out / "timeseries.csv") as tmp:
+                _write_csv(tmp, self.series)
         else:
-            np.savez_compressed(out / "timeseries.npz", **self.series)
-        tmp = out / "results.json.tmp"
-        tmp.write_text(json.dumps(self.as_dict(), indent=2))
-        tmp.replace(out / "results.json")
-        return out / "results.json"
+            with atomic_path(out / "timeseries.npz") as tmp, tmp.open("wb") as f:
+                np.savez_compressed(f, **self.series)
+        return write_text(out / "results.json", json.dumps(self.as_dict(), indent=2))
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path):
+    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``, so a
+    killed process never leaves a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Atomically write UTF-8 text."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
 
 
 def _clean(obj):

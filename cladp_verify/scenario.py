@@ -56,7 +56,7 @@ class PlantConfig(_Strict):
     atol: float = Field(1e-10, gt=0)
     variables: dict[str, str] = Field(default_factory=dict)
     parameters: dict[str, float] = Field(default_factory=dict)
-    x0: list[float]
+    x0: list[float] | None = None
     divergence_limit: float = Field(1e6, gt=0)
 
 
@@ -64,6 +64,7 @@ class ControllerConfig(_Strict):
     laws: Literal["paper", "published-code"] = "paper"
     actor: Literal["full", "reduced"] = "full"
     derivatives: Literal["savitzky-golay", "exact"] = "savitzky-golay"
+    divergence_limit: float = Field(1e6, gt=0)
 
 
 class GainsConfig(_Strict):
@@ -178,6 +179,8 @@ class Scenario:
 def _line_of(text: str, key: str) -> int | None:
     """Best-effort line of a dotted key in TOML text (table header, then the key)."""
     parts = [p for p in key.split(".") if not p.isdigit()]
+    if not parts:
+        return None
     lines = text.splitlines()
     start = 0
     for depth in range(len(parts) - 1, 0, -1):
@@ -324,11 +327,11 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
         m = re.search(r"line (\d+)", str(e))
         raise InputError(f"TOML syntax error: {e}", file=file, line=int(m.group(1)) if m else None) from None
     for item in overrides or []:
-        key, value = parse_override(item)
         try:
+            key, value = parse_override(item)
             apply_override(data, key, value)
         except InputError as e:
-            raise InputError(e.message, file=file, key=key) from None
+            raise InputError(e.message, file=file, key=e.key) from None
     try:
         cfg = ScenarioConfig.model_validate(data)
     except ValidationError as e:
@@ -411,7 +414,8 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, text: str = "") -> Scena
     _vector(ini.theta, p, file, "initial.theta", "one per parameter")
     if ini.x_hat is not None:
         _vector(ini.x_hat, n, file, "initial.x_hat", "one per state")
-    _vector(cfg.plant.x0, n, file, "plant.x0", "one per state")
+    if cfg.plant.x0 is not None:
+        _vector(cfg.plant.x0, n, file, "plant.x0", "one per state")
 
     h = cfg.history
     if h.savgol_window % 2 == 0 or h.savgol_window <= h.savgol_order:
@@ -448,8 +452,35 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, text: str = "") -> Scena
         raise err(f"{unknown[0]!r} is neither a state nor an input of system", f"plant.variables.{unknown[0]}")
     state_vars = [cfg.plant.variables.get(x, x) for x in s.states]
     input_vars = [cfg.plant.variables.get(u, u) for u in s.inputs]
+    _check_fmu_names(cfg, fmu_path, state_vars, input_vars, file, text)
     return Scenario(cfg, path, sha256, model, Q, R, gains, Gamma0, points, fmu_path, state_vars,
                     input_vars, symbols, defs, warnings)
+
+
+def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars, input_vars, file: str, text: str) -> None:
+    """Every FMU variable the scenario names must exist (read from the model description
+    alone; nothing is extracted or compiled here)."""
+    from .fmu.info import read_info
+    info = read_info(fmu_path, fmu_path)
+    names = list(zip(cfg.system.states, state_vars)) + list(zip(cfg.system.inputs, input_vars))
+    for ctrl_name, var in names:
+        key = f"plant.variables.{ctrl_name}"
+        try:
+            v, _ = info.resolve(var, key)
+        except InputError as e:
+            raise InputError(e.message, file=file, key=key, line=_line_of(text, key)) from None
+        if cfg.plant.x0 is not None and ctrl_name in cfg.system.states and not v.accepts_start:
+            raise InputError(f"plant.x0 cannot be written to {var!r} (initial = {v.initial}); map {ctrl_name} to a "
+                             "variable with a start value, or leave plant.x0 out to start from the FMU's own "
+                             "start values", file=file, key="plant.x0", line=_line_of(text, "plant.x0"))
+    for name in cfg.plant.parameters:
+        key = f"plant.parameters.{name}"
+        try:
+            var, _ = info.resolve(name, key)
+        except InputError as e:
+            raise InputError(e.message, file=file, key=key, line=_line_of(text, "plant.parameters")) from None
+        if var.causality not in ("parameter", "input") and var.variability != "continuous":
+            raise InputError(f"{name!r} is not a parameter of the FMU", file=file, key=key)
 
 
 def _points(e: ExtrapolationConfig, n: int, file: str, text: str) -> np.ndarray:

@@ -77,7 +77,11 @@ class Sampler:
 
 
 class Diverged(Exception):
-    pass
+    """The run blew up; ``quantity`` names what (state, theta, Wc, Wa, x_hat, Gamma)."""
+
+    def __init__(self, quantity: str, message: str):
+        super().__init__(message)
+        self.quantity = quantity
 
 
 def build_controller(scn: Scenario) -> tuple[Controller, np.ndarray]:
@@ -108,16 +112,17 @@ def simulate(scn: Scenario, progress=None) -> Results:
     wall = _time.perf_counter()
     plant = Plant(scn.fmu_path, kind)
     t = 0.0
-    x = np.asarray(cfg.plant.x0, float)
+    x = np.full(model.n, np.nan)
     try:
         start = dict(cfg.plant.parameters)
-        start.update(zip(scn.state_vars, cfg.plant.x0))
+        if cfg.plant.x0 is not None:
+            start.update(zip(scn.state_vars, cfg.plant.x0))
         plant.setup(start)
         xsel, usel = plant.select(scn.state_vars, "plant.variables"), plant.select(scn.input_vars, "plant.variables")
         order = list(plant.info.states)
         nf = plant.n_states
         perm = np.array([order.index(v) for v in scn.state_vars]) if all(v in order for v in scn.state_vars) else None
-        limit = cfg.plant.divergence_limit
+        limits = (cfg.plant.divergence_limit, cfg.controller.divergence_limit)
 
         def rhs(tt, y):
             plant.set_states(y[:nf], tt)
@@ -128,16 +133,16 @@ def simulate(scn: Scenario, progress=None) -> Results:
 
         if kind == "ME":
             y = np.concatenate([plant.get_states(), z])
-        x = plant.get(xsel)
+        x = plant.get(xsel) if kind == "CS" else np.full(model.n, 0.0)
         for k in range(n_steps + 1):
             t = k * dt
-            _check(x, y if kind == "ME" else z, limit, t)      # before any evaluation uses them
+            _check(x, y[nf:] if kind == "ME" else z, lay, scn.config.system.states, limits, t)  # before any law uses them
             if kind == "ME":
                 dy, x, u, e = rhs(t, y)
             else:
                 x = plant.get(xsel)
                 zd, u, e = ctrl.rates(x, z)
-            _check(x, y[nf:] if kind == "ME" else z, limit, t)
+            _check(x, y[nf:] if kind == "ME" else z, lay, scn.config.system.states, limits, t)
             if k % every == 0 or k == n_steps:
                 rec.record(t, x, u, lay.unpack(y[nf:] if kind == "ME" else z), ctrl.diagnostics(e))
             if k == n_steps:
@@ -157,7 +162,8 @@ def simulate(scn: Scenario, progress=None) -> Results:
         failure = {"reason": "fmu_error", "message": str(err), "call": err.call, "time": err.time,
                    "last_good_state": _last(rec, "x")}
     except Diverged as err:
-        failure = {"reason": "diverged", "message": str(err), "time": t, "last_good_state": _last(rec, "x")}
+        failure = {"reason": "diverged", "quantity": err.quantity, "message": str(err), "time": t,
+                   "last_good_state": _last(rec, "x")}
     except (FloatingPointError, OverflowError, np.linalg.LinAlgError, ValueError) as err:
         failure = {"reason": "numerical", "message": f"{type(err).__name__}: {err}", "time": t,
                    "last_good_state": _last(rec, "x")}
@@ -179,7 +185,7 @@ def simulate(scn: Scenario, progress=None) -> Results:
                 "toolkit_version": __version__}
     return Results(scenario=scn.describe(), status="completed" if failure is None else "failed",
                    series=series, final=final, settings=settings,
-                   fmu={**plant.info.as_dict(), "kind_used": kind, "compiled_now": plant.compiled},
+                   fmu={**plant.info.as_dict(), "kind_used": kind},
                    failure=failure, wall_time=wall, warnings=list(scn.warnings))
 
 
@@ -187,12 +193,26 @@ def _last(rec: Recorder, key: str):
     return rec.data[key][rec.k - 1].tolist() if rec.k else None
 
 
-def _check(x, z, limit, t):
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(z))):
-        raise Diverged(f"non-finite state or controller weights at t = {t:.6g}")
+def _check(x, z, lay, names, limits, t):
+    """Stop with a diagnosis naming the quantity when the measured state or any part of the
+    controller's state is non-finite or beyond its scenario limit."""
+    x_limit, w_limit = limits
+    bad = ~np.isfinite(x)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise Diverged("state", f"state {names[k]!r} read from the FMU is {x[k]} at t = {t:.6g}")
     nx = float(np.linalg.norm(x))
-    if nx > limit:
-        raise Diverged(f"||x|| = {nx:.3g} exceeded plant.divergence_limit = {limit:.3g} at t = {t:.6g}")
+    if nx > x_limit:
+        raise Diverged("state", f"||x|| = {nx:.3g} exceeded plant.divergence_limit = {x_limit:.3g} at t = {t:.6g}")
+    s = lay.unpack(z)
+    for label, value in (("parameter estimates theta", s.theta), ("critic weights Wc", s.Wc),
+                         ("actor weights Wa", s.Wa), ("observer state x_hat", s.x_hat), ("gain Gamma", s.Gamma)):
+        if not np.all(np.isfinite(value)):
+            raise Diverged(label.split()[-1], f"{label} became non-finite at t = {t:.6g}")
+        big = float(np.max(np.abs(value))) if value.size else 0.0
+        if label != "gain Gamma" and big > w_limit:
+            raise Diverged(label.split()[-1], f"{label} reached {big:.3g}, beyond controller.divergence_limit = "
+                                              f"{w_limit:.3g}, at t = {t:.6g}")
 
 
 def _advance(rhs, y, t, dt, k1, integrator, rtol, atol):

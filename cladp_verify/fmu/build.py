@@ -82,9 +82,11 @@ def _source_files(md, unzipdir: Path, identifier: str) -> tuple[list[str], list[
                     defs += [f"{d.name}={d.value}" if d.value else d.name for d in sfs.preprocessorDefinitions]
                 return files, defs
     for kind in (md.modelExchange, md.coSimulation):
-        if kind is not None and kind.modelIdentifier == identifier and kind.sourceFiles:
-            return list(kind.sourceFiles), []
-    return sorted(p.name for p in (unzipdir / "sources").glob("*.c")), []
+        files = getattr(kind, "sourceFiles", None) if kind is not None else None
+        if kind is not None and kind.modelIdentifier == identifier and files:
+            return list(files), []
+    sources = unzipdir / "sources"
+    return (sorted(p.name for p in sources.glob("*.c")) if sources.is_dir() else []), []
 
 
 def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Path]:
@@ -159,17 +161,44 @@ def prepare(path: str | Path) -> tuple[Path, bool]:
         raise
 
 
-def read_model_description_checked(unzipdir: Path, origin: Path):
-    """Read and validate the model description; any problem is an :class:`FMUError`."""
-    if not (unzipdir / "modelDescription.xml").is_file():
-        raise FMUError("no modelDescription.xml in the FMU", file=str(origin))
+def read_model_description_checked(fmu: Path, origin: Path):
+    """Read and validate the model description of an unzipped folder or a ``.fmu``
+    archive (read in place, nothing extracted); any problem is an :class:`FMUError`."""
+    fmu = Path(fmu)
+    if fmu.is_dir():
+        if not (fmu / "modelDescription.xml").is_file():
+            raise FMUError("no modelDescription.xml in the FMU", file=str(origin))
+    else:
+        try:
+            with zipfile.ZipFile(fmu) as z:
+                if "modelDescription.xml" not in z.namelist():
+                    raise FMUError("no modelDescription.xml in the FMU", file=str(origin))
+        except (zipfile.BadZipFile, OSError) as e:
+            raise FMUError(f"not a valid FMU archive ({e})", file=str(origin)) from None
+    version = _fmi_version(fmu, origin)
+    if version not in ("2.0", "3.0"):
+        raise FMUError(f"FMI version {version} is not supported (2.0 and 3.0 are)", file=str(origin))
     try:
-        md = read_model_description(str(unzipdir), validate=True)
+        md = read_model_description(str(fmu), validate=True)
     except Exception as e:  # fmpy raises plain Exceptions with the validation messages
         raise FMUError(f"invalid model description: {e}".replace("\n", " "), file=str(origin)) from None
     if md.fmiVersion not in ("2.0", "3.0"):
         raise FMUError(f"FMI version {md.fmiVersion} is not supported (2.0 and 3.0 are)", file=str(origin))
     return md
+
+
+def _fmi_version(fmu: Path, origin: Path) -> str | None:
+    """The ``fmiVersion`` attribute of the model description, read before validation."""
+    import xml.etree.ElementTree as ET
+    try:
+        if fmu.is_dir():
+            root = ET.parse(fmu / "modelDescription.xml").getroot()
+        else:
+            with zipfile.ZipFile(fmu) as z:
+                root = ET.fromstring(z.read("modelDescription.xml"))
+    except ET.ParseError as e:
+        raise FMUError(f"modelDescription.xml is not well-formed XML ({e})", file=str(origin)) from None
+    return root.get("fmiVersion")
 
 
 def build_fmu(path: str | Path, out: str | Path | None = None) -> Path:

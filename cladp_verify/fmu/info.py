@@ -5,8 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import FMUError
+import difflib
+import re
+
+from ..errors import FMUError, InputError
 from .build import read_model_description_checked
+
+_ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
 
 _FLOAT_TYPES = ("Real", "Float64")
 
@@ -22,6 +27,12 @@ class VariableInfo:
     unit: str | None = None
     description: str | None = None
     nominal: float | None = None
+    initial: str | None = None
+
+    @property
+    def accepts_start(self) -> bool:
+        """Whether a start value may be set before initialization."""
+        return self.causality in ("parameter", "input") or self.initial in ("exact", "approx")
 
 
 @dataclass(frozen=True)
@@ -46,6 +57,28 @@ class FMUInfo:
     @property
     def n_states(self) -> int:
         return len(self.states)
+
+    def resolve(self, name: str, key: str | None = None) -> tuple[VariableInfo, int | None]:
+        """The variable and 1-based element (None for scalars) that ``name`` denotes:
+        ``"x1"`` or, for FMI 3.0 arrays, ``"y[2]"``. Raises :class:`InputError` naming
+        ``key`` and listing the FMU's variables when there is no such variable."""
+        base, element = name, None
+        m = _ELEMENT.match(name)
+        if m and m.group("base") in self.variables:
+            base, element = m.group("base"), int(m.group("index"))
+        var = self.variables.get(base)
+        where = dict(file=str(self.path), key=key or name)
+        if var is None:
+            near = difflib.get_close_matches(name, list(self.variables), n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise InputError(f"the FMU has no variable {name!r}{hint}; it has: {', '.join(sorted(self.variables))}",
+                             **where)
+        if element is not None and not 1 <= element <= var.size:
+            raise InputError(f"{base!r} has {var.size} element(s); {name!r} is out of range (indices are 1-based)",
+                             **where)
+        if element is None and var.size != 1:
+            raise InputError(f"{name!r} is an array of {var.size}; name one element as {name}[k]", **where)
+        return var, element
 
     def as_dict(self) -> dict:
         """JSON-ready facts, as recorded in results and printed by ``fmu inspect``."""
@@ -87,7 +120,8 @@ def read_info(folder: str | Path, origin: str | Path) -> FMUInfo:
         variables[var.name] = VariableInfo(var.name, var.valueReference, var.causality or "local",
                                            var.variability or "continuous", _size(var, origin),
                                            var.start, var.unit or None, var.description,
-                                           float(var.nominal) if getattr(var, 'nominal', None) else None)
+                                           float(var.nominal) if getattr(var, 'nominal', None) else None,
+                                           var.initial)
     states = tuple(d.variable.derivative.name for d in md.derivatives if d.variable.derivative is not None)
     by_causality = lambda c: tuple(n for n, v in variables.items() if v.causality == c)
     return FMUInfo(path=origin, model_name=md.modelName, fmi_version=md.fmiVersion, kinds=tuple(kinds),

@@ -12,7 +12,6 @@ naming the FMU, the call and the simulation time.
 from __future__ import annotations
 
 import ctypes
-import re
 from ctypes import POINTER, byref, c_double, c_size_t, c_uint
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +24,6 @@ from . import build
 from .info import FMUInfo, read_info
 
 KINDS = ("ME", "CS")
-_ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,21 +97,7 @@ class Plant:
         sizes: list[int] = []
         take: list[int] = []
         for name in names:
-            base, element = name, None
-            m = _ELEMENT.match(name)
-            if m and m.group("base") in self.info.variables:
-                base, element = m.group("base"), int(m.group("index"))
-            var = self.info.variables.get(base)
-            if var is None:
-                have = ", ".join(sorted(self.info.variables))
-                raise InputError(f"the FMU has no variable {name!r}; it has: {have}",
-                                 file=str(self.path), key=key or name)
-            if element is not None and not 1 <= element <= var.size:
-                raise InputError(f"{base!r} has {var.size} element(s); {name!r} is out of range "
-                                 "(indices are 1-based)", file=str(self.path), key=key or name)
-            if element is None and var.size != 1:
-                raise InputError(f"{name!r} is an array of {var.size}; name one element as "
-                                 f"{name}[k]", file=str(self.path), key=key or name)
+            var, element = self.info.resolve(name, key)
             if var.vr not in vrs:
                 vrs.append(var.vr)
                 sizes.append(var.size)
