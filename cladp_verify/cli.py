@@ -47,6 +47,16 @@ def _parser() -> argparse.ArgumentParser:
     gate.add_argument("--out-root", default="reports", help="folder for each scenario's results")
     gate.add_argument("--junit", help="write a JUnit XML file, one test case per gate")
 
+    ver = sub.add_parser("verify", help="run a scenario with the verification engine and print its findings")
+    ver.add_argument("scenario")
+    ver.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ver.add_argument("--out", help="results folder (default: reports/<scenario name>)")
+
+    tune = sub.add_parser("tune", help="smallest gains meeting the paper's sufficient conditions, as a --set line")
+    tune.add_argument("scenario")
+    tune.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    tune.add_argument("--out", help="results folder of the run the constants come from")
+
     rep = sub.add_parser("report", help="rebuild HTML reports (and an index) from saved results")
     rep.add_argument("results", nargs="+", help="results folders written by run or gate")
     rep.add_argument("--index", help="also write an index page here")
@@ -62,16 +72,22 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None):
-    """Load, run, gate and save one scenario; returns its :class:`Results`."""
+def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None,
+                 verification: bool = False):
+    """Load, run, verify (when the scenario asks, or ``verification``), gate and save one
+    scenario; returns its :class:`Results`."""
     from . import gates, reference, scenario, simulation
     scn = scenario.load(path, overrides)
     for w in scn.warnings:
         print(f"warning: {w}", file=sys.stderr)
     ref = reference.resolve(scn)
     res = simulation.simulate(scn)
+    res.settings["overrides"] = list(overrides)
     res.reference = ref.as_dict()
-    res.gates = gates.evaluate_all(scn.config.gates, res, ref)
+    if verification or scn.config.verification.enabled:
+        from .verify import verify
+        res.verification = verify(scn, res.as_dict(), res.series, ref)
+    res.gates = gates.evaluate_all(scn.config.gates, res, ref, res.verification)
     out_dir = Path(out or Path("reports") / scn.name)
     res.save(out_dir, fmt or scn.config.output.format)
     _write_maps(scn, res, ref, out_dir)
@@ -216,6 +232,91 @@ def _write_overview(run_dirs: list[Path], root: Path) -> None:
             f.write("## cladp-verify\n\n" + md)
 
 
+def _print_verification(v: dict) -> None:
+    if v.get("skipped"):
+        print(f"verification skipped: {v['skipped']}")
+        return
+    rc = v["rank_conditions"]
+    for name, eq in (("history", "eq:RankCond"), ("extrapolation", "eq:PEFreeCond")):
+        r = rc[name]
+        print(f"  rank {name:<14} inf after {r['warmup']:g} s = {_fmt(r['infimum_after_warmup'])}, "
+              f"first positive at t = {_fmt(r['first_positive_time'])} ({eq})")
+    c = v["constants"]
+    print(f"  constants on chi ({v['chi']['kind']}, {v['chi']['samples']} samples): L_f = {_fmt(c['L_f'])}, "
+          f"L_Y = {_fmt(c['L_Y'])}, sup|sigma'| = {_fmt(c['sup_dsigma'])}, sup|G_sigma| = {_fmt(c['sup_G_sigma'])}, "
+          f"eps' = {_fmt(c['eps_prime'])}, W_bar = {_fmt(c['W_bar'])}, Gamma_lower = {_fmt(c['Gamma_lower'])}, "
+          f"y = {_fmt(c['y_lower'])}, c = {_fmt(c['c_lower'])}, Z_bar = {_fmt(c['Z_bar'])}")
+    gc = v["gain_conditions"]
+    print(f"  gain conditions (eq:conditions1): {'FEASIBLE' if gc['feasible'] else 'NOT satisfied'}"
+          + (f", zeta_1 = {_fmt(gc['zeta_1'])}, zeta_2 = {_fmt(gc['zeta_2'])}" if gc.get("zeta_1") else ""))
+    for name, m in gc["margins"].items():
+        print(f"    {name:<8} value {_fmt(m['value']):>10}  needs > {_fmt(m['bound']):>10}  margin {_fmt(m['margin'])}")
+    if gc.get("radius") is not None:
+        print(f"  ultimate bound: iota = {_fmt(gc['iota'])}, radius ||Z|| <= {_fmt(gc['radius'])} "
+              f"(observed tail max {_fmt(v['observed_Z']['tail_max'])})")
+    d = v["decay_rate"]
+    if d.get("learned"):
+        print(f"  decay rate (LMI, certified {d['learned']['certified']}): learned {_fmt(d['learned']['alpha'])}, "
+              f"LQR {_fmt(d['lqr']['alpha'])}, ratio {_fmt(d['ratio_to_lqr'])}")
+    roa = v["region_of_attraction"]
+    print(f"  region of attraction: V_hat <= {_fmt(roa['level'])} (radius {_fmt(roa['radius'])}), "
+          f"x(0) {'inside' if roa['x0_inside'] else 'OUTSIDE'} (V_hat(x0) = {_fmt(roa['V_hat_x0'])})")
+    o = v["optimality"]
+    print(f"  optimality: sup|u_hat - u*| = {_fmt(o['sup_policy_error'])} ({_fmt(o['sup_policy_error_relative'])} rel), "
+          f"sup|V_hat - V*| = {_fmt(o['sup_value_error'])}, J(x0) = {_fmt(o['realised_cost'])} vs V*(x0) = "
+          f"{_fmt(o['reference_value_x0'])}")
+
+
+def _cmd_verify(args) -> int:
+    res = run_scenario(args.scenario, args.set, args.out, verification=True)
+    out = args.out or Path("reports") / res.scenario["name"]
+    print_summary(res.as_dict(), out)
+    _print_verification(res.verification)
+    return EXIT_OK if res.status == "completed" else EXIT_FAILED
+
+
+def _cmd_tune(args) -> int:
+    import numpy as np
+    from . import conditions, reference, scenario
+    res = run_scenario(args.scenario, args.set, args.out, verification=True)
+    v = res.verification
+    if v.get("skipped"):
+        print(f"tune: {v['skipped']}")
+        return EXIT_FAILED
+    scn = scenario.load(args.scenario, args.set)
+    ref = reference.resolve(scn)
+    from .verify import chi_samples
+    X, _, _ = chi_samples(scn, res.series)
+    W_star = np.asarray(ref.critic_weights, float)
+    theta = ref.theta if ref.theta is not None else np.asarray(res.final["parameters"], float)
+    c, extra = conditions.constants(scn, res.series, W_star, theta, X, scn.config.verification.warmup, ref.source)
+
+    def v_of(eta_c2):
+        from dataclasses import replace
+        scn.gains = replace(scn.gains, eta_c2=eta_c2)
+        return conditions.varthetas(scn, c, W_star, extra)
+    syn = conditions.synthesize(c, v_of, scn.gains.eta_a1)
+    gc = v["gain_conditions"]
+    print(f"current gains: eq:conditions1 {'feasible' if gc['feasible'] else 'NOT satisfied'}")
+    for name, m in gc["margins"].items():
+        print(f"  {name:<8} value {_fmt(m['value']):>10}  needs > {_fmt(m['bound']):>10}")
+    if not syn["feasible"]:
+        print(f"tune: no gains satisfy the sufficient conditions for this run's constants: {syn['reason']}")
+        return EXIT_FAILED
+    line = (f"--set gains.eta_c2={syn['eta_c2']:.6g} --set gains.eta_a2={syn['eta_a2']:.6g} "
+            f"--set gains.k_theta={syn['k_theta']:.6g}")
+    if syn["q_min"] > c.q_lower:
+        scale = syn["q_min"] / c.q_lower
+        Q = (np.asarray(scn.Q) * scale).tolist()
+        line += f" --set 'system.Q={Q}'"
+    print(f"gains that satisfy eq:conditions1 for this run's constants (zeta_1 = {syn['zeta_1']:.3g}, "
+          f"zeta_2 = {syn['zeta_2']:.3g}):")
+    print(line)
+    print("note: the conditions are sufficient, not necessary, and the constants change with the gains; "
+          "re-run `cladp-verify verify` with these to check")
+    return EXIT_OK
+
+
 def _cmd_report(args) -> int:
     from .report import write_index, write_report
     dirs = [Path(d) for d in args.results]
@@ -282,6 +383,9 @@ def _cmd_fmu(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import signal
+    if hasattr(signal, "SIGPIPE") and argv is None:
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
     args = _parser().parse_args(argv)
     try:
         if args.command == "run":
@@ -290,6 +394,10 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_gate(args)
         if args.command == "report":
             return _cmd_report(args)
+        if args.command == "verify":
+            return _cmd_verify(args)
+        if args.command == "tune":
+            return _cmd_tune(args)
         return _cmd_fmu(args)
     except InputError as e:
         if args.debug:

@@ -106,16 +106,21 @@ class Controller:
         t = self.model.terms(x)
         u = actor.policy(self.Rinv, t.g, t.dsigma, s.Wa)
         f_hat = t.f0 + t.Y @ s.theta
-        omega = critic.regressor(t.dsigma, f_hat, t.g, u)
+        sgu = t.dsigma @ (t.g @ u)                            # sigma' g u
+        omega = t.dsigma @ f_hat + sgu                        # critic.regressor, reusing sigma' g u
         rho = critic.normalization(omega, s.Gamma, k.nu)
         delta = critic.bellman_error(omega, s.Wc, x @ self.Q @ x, u @ self.R @ u)
         # extrapolation points: u_i, omega_i, rho_i, delta_i (`eq:deltai1`)
-        u_i = actor.policy_at(self.Rinv, P.Bg, s.Wa)
-        omega_i = P.c + P.A @ s.theta + np.einsum("ilm,im->il", P.Bg, u_i)
+        N, L = P.c.shape
+        u_i = actor.policy_at(self.Rinv, P.Bg, s.Wa, P.BgT_flat)
+        sgu_i = P.Bg_cols[0] * u_i[:, :1]                    # Bg_i u_i, one input at a time
+        for j in range(1, u_i.shape[1]):
+            sgu_i += P.Bg_cols[j] * u_i[:, j:j + 1]
+        omega_i = P.c + (P.A_flat @ s.theta).reshape(N, L) + sgu_i
         rho_i = critic.normalization_at(omega_i, s.Gamma, k.nu)
-        delta_i = critic.bellman_error_at(omega_i, s.Wc, P.xQx, np.einsum("im,mk,ik->i", u_i, self.R, u_i))
-        return dict(s=s, t=t, u=u, omega=omega, rho=rho, delta=delta, f_hat=f_hat,
-                    omega_i=omega_i, rho_i=rho_i, delta_i=delta_i)
+        delta_i = critic.bellman_error_at(omega_i, s.Wc, P.xQx, np.einsum("im,im->i", u_i @ self.R, u_i))
+        return dict(s=s, t=t, u=u, omega=omega, rho=rho, delta=delta, f_hat=f_hat, sgu=sgu,
+                    omega_i=omega_i, rho_i=rho_i, delta_i=delta_i, sgu_i=sgu_i)
 
     def rates(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
         """``(z_dot, u, e)``: the controller's ODE at measured state ``x``; ``e`` holds the
@@ -134,10 +139,9 @@ class Controller:
         Wc_dot = critic.critic_rate(s.Gamma, e["omega"], e["rho"], e["delta"], e["omega_i"], e["rho_i"],
                                     e["delta_i"], k.eta_c1, k.eta_c2)
         if self.actor_law == "full":
-            Bg = t.dsigma @ t.g
-            G_sigma = Bg @ self.Rinv @ Bg.T
-            Wa_dot = actor.actor_rate(s.Wa, s.Wc, k.eta_a1, k.eta_a2, k.eta_c1, k.eta_c2, G_sigma,
-                                      e["omega"], e["rho"], self.points.G, e["omega_i"], e["rho_i"])
+            Wa_dot = actor.actor_rate(s.Wa, s.Wc, k.eta_a1, k.eta_a2, k.eta_c1, k.eta_c2,
+                                      actor.g_sigma_wa(e["sgu"]), e["omega"], e["rho"],
+                                      actor.g_sigma_wa(e["sgu_i"]), e["omega_i"], e["rho_i"])
         else:
             Wa_dot = actor.actor_rate_reduced(s.Wa, s.Wc, k.eta_a1)
         z_dot = np.concatenate([x_hat_dot, theta_dot, Wc_dot, Wa_dot, Gamma_dot.ravel()])
@@ -147,10 +151,13 @@ class Controller:
         """Recorded quantities from an evaluation ``e`` of :meth:`rates`: Bellman errors,
         ``||Gamma||`` and both rank conditions (`eq:RankCond`, `eq:PEFreeCond`)."""
         d = e["delta_i"]
+        G = e["s"].Gamma
+        eig = np.linalg.eigvalsh(G) if np.all(np.isfinite(G)) else np.array([np.nan])
         return {
             "bellman_error": e["delta"],
             "bellman_error_points_rms": float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0,
-            "gamma_norm": float(np.linalg.eigvalsh(e["s"].Gamma)[-1]) if np.all(np.isfinite(e["s"].Gamma)) else float("nan"),
+            "gamma_norm": float(eig[-1]),
+            "gamma_min": float(eig[0]),
             "excitation": critic.extrapolation_excitation(e["omega_i"], e["rho_i"]),
             "history_lambda_min": self.history.lambda_min,
         }

@@ -30,14 +30,14 @@ def bellman_error_at(omega: np.ndarray, Wc: np.ndarray, xQx: np.ndarray, uRu: np
 
 def normalization_at(omega: np.ndarray, Gamma: np.ndarray, nu: float) -> np.ndarray:
     """``rho_i = 1 + nu omega_i' Gamma omega_i`` for the N rows of ``omega``."""
-    return 1.0 + nu * np.einsum("il,lk,ik->i", omega, Gamma, omega)
+    return 1.0 + nu * np.einsum("il,il->i", omega @ Gamma, omega)
 
 
 def critic_rate(Gamma, omega, rho, delta, omega_i, rho_i, delta_i, eta_c1, eta_c2) -> np.ndarray:
     """Critic weights of `eq:criticupdate`:
     ``Wc_dot = -eta_c1 Gamma omega delta / rho - (eta_c2/N) Gamma sum_i omega_i delta_i / rho_i``."""
     N = len(rho_i)
-    extrap = (omega_i * (delta_i / rho_i)[:, None]).sum(axis=0) / N if N else 0.0
+    extrap = ((delta_i / rho_i) @ omega_i) / N if N else 0.0
     return -Gamma @ (eta_c1 * omega * (delta / rho) + eta_c2 * extrap)
 
 

@@ -55,6 +55,14 @@ class PointTerms:
     G: np.ndarray
     xQx: np.ndarray
 
+    def __post_init__(self):
+        # flat, contiguous views for the per-step products (BLAS matrix-vector products)
+        N, L = self.c.shape
+        m = self.Bg.shape[2]
+        object.__setattr__(self, "A_flat", np.ascontiguousarray(self.A.reshape(N * L, -1)))
+        object.__setattr__(self, "BgT_flat", np.ascontiguousarray(self.Bg.transpose(0, 2, 1).reshape(N * m, L)))
+        object.__setattr__(self, "Bg_cols", np.ascontiguousarray(self.Bg.transpose(2, 0, 1)))   # (m, N, L)
+
     @classmethod
     def build(cls, model: ControlAffineModel, X: np.ndarray, Q: np.ndarray, Rinv: np.ndarray) -> "PointTerms":
         X = np.asarray(X, float).reshape(-1, model.n)

@@ -19,7 +19,7 @@ def _error(value, ref, metric: str) -> float:
     return float(np.max(np.abs(value - ref)))
 
 
-def evaluate(gate: GateConfig, res: Results, ref: Reference) -> dict:
+def evaluate(gate: GateConfig, res: Results, ref: Reference, verification: dict | None = None) -> dict:
     """Evaluate one gate."""
     name = gate.name or gate.kind
     done = res.status == "completed"
@@ -43,6 +43,25 @@ def evaluate(gate: GateConfig, res: Results, ref: Reference) -> dict:
     elif gate.kind == "final_state_norm":
         v = float(np.linalg.norm(f["state"]))
         out.update(value=v, passed=v <= gate.tol, detail="||x(T)||")
+    elif gate.kind in ("gain_conditions", "decay_rate", "region_of_attraction"):
+        ver = verification or {}
+        if ver.get("skipped"):
+            out["detail"] = f"verification skipped: {ver['skipped']}"
+            return out
+        if gate.kind == "gain_conditions":
+            gc = ver.get("gain_conditions", {})
+            worst = min((m["margin"] for m in gc.get("margins", {}).values()), default=float("nan"))
+            out.update(value=worst, limit=0.0, passed=bool(gc.get("feasible")),
+                       detail="smallest margin of eq:conditions1 (feasible when every margin is positive)")
+        elif gate.kind == "decay_rate":
+            ratio = (ver.get("decay_rate") or {}).get("ratio_to_lqr")
+            v = abs(ratio - 1) if ratio is not None else float("nan")
+            out.update(value=v, passed=bool(ratio is not None and v <= gate.tol),
+                       detail=f"|alpha_learned / alpha_LQR - 1| (ratio {ratio})")
+        else:
+            roa = ver.get("region_of_attraction", {})
+            out.update(value=roa.get("level"), limit=roa.get("V_hat_x0"), passed=bool(roa.get("x0_inside")),
+                       detail="level of the estimated region of attraction; V_hat(x0) must lie below it")
     else:
         key = "history_lambda_min" if gate.kind == "history_rank" else "excitation"
         t = s["t"]
@@ -55,9 +74,9 @@ def evaluate(gate: GateConfig, res: Results, ref: Reference) -> dict:
     return out
 
 
-def evaluate_all(gates: list[GateConfig], res: Results, ref: Reference) -> list[dict]:
+def evaluate_all(gates: list[GateConfig], res: Results, ref: Reference, verification: dict | None = None) -> list[dict]:
     """Every gate of the scenario; a failed run also gets a ``completed`` gate."""
-    out = [evaluate(g, res, ref) for g in gates]
+    out = [evaluate(g, res, ref, verification) for g in gates]
     if res.status != "completed" and not any(g.kind == "completed" for g in gates):
         out.insert(0, evaluate(GateConfig(kind="completed"), res, ref))
     return out

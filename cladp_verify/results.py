@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-SERIES = ("t", "x", "u", "x_hat", "theta", "Wc", "Wa", "gamma_norm", "bellman_error",
+SERIES = ("t", "x", "u", "x_hat", "theta", "Wc", "Wa", "gamma_norm", "gamma_min", "bellman_error",
           "bellman_error_points_rms", "excitation", "history_lambda_min")
 
 
@@ -33,6 +33,7 @@ class Results:
     warnings: list[str] = field(default_factory=list)
     reference: dict | None = None
     gates: list[dict] = field(default_factory=list)
+    verification: dict | None = None
 
     @property
     def passed(self) -> bool:
@@ -42,7 +43,7 @@ class Results:
         return _clean({
             "scenario": self.scenario, "status": self.status, "passed": self.passed,
             "failure": self.failure, "final": self.final, "reference": self.reference,
-            "gates": self.gates, "settings": self.settings, "fmu": self.fmu,
+            "gates": self.gates, "verification": self.verification, "settings": self.settings, "fmu": self.fmu,
             "wall_time": self.wall_time, "warnings": self.warnings,
             "series": sorted(self.series),
         })

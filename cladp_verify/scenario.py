@@ -116,11 +116,23 @@ class ReferenceConfig(_Strict):
 
 class GateConfig(_Strict):
     kind: Literal["critic_weights", "actor_weights", "parameters", "final_state_norm",
-                  "history_rank", "extrapolation_rank", "completed"]
+                  "history_rank", "extrapolation_rank", "completed", "gain_conditions",
+                  "decay_rate", "region_of_attraction"]
     name: str | None = None
     tol: float | None = Field(None, gt=0)
     metric: Literal["max_abs", "rel_norm"] = "max_abs"
     after: float = Field(0.0, ge=0)
+
+
+class VerificationConfig(_Strict):
+    enabled: bool = False
+    chi: Literal["ball", "box"] = "ball"
+    radius: float | None = Field(None, gt=0)
+    lower: list[float] | None = None
+    upper: list[float] | None = None
+    samples: int = Field(20000, gt=0, le=1_000_000)
+    seed: int = 0
+    warmup: float = Field(1.0, ge=0)
 
 
 class OutputConfig(_Strict):
@@ -142,6 +154,7 @@ class ScenarioConfig(_Strict):
     extrapolation: ExtrapolationConfig
     reference: ReferenceConfig
     gates: list[GateConfig] = Field(default_factory=list)
+    verification: VerificationConfig = Field(default_factory=VerificationConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
 
 
@@ -438,11 +451,21 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, text: str = "") -> Scena
         _vector(r.weights, L, file, "reference.weights", "one per basis term")
     if r.theta is not None:
         _vector(r.theta, p, file, "reference.theta", "one per parameter")
+    vc = cfg.verification
+    if vc.chi == "box":
+        if vc.lower is None or vc.upper is None:
+            raise err("verification.chi = \"box\" needs lower and upper", "verification.chi")
+        _vector(vc.lower, n, file, "verification.lower", "one per state")
+        _vector(vc.upper, n, file, "verification.upper", "one per state")
     for i, gate in enumerate(cfg.gates):
         if gate.kind in ("critic_weights", "actor_weights", "parameters", "final_state_norm") and gate.tol is None:
             raise err(f"a {gate.kind} gate needs tol", f"gates.{i}.tol")
         if gate.kind == "parameters" and r.theta is None:
             raise err("a parameters gate needs reference.theta (the true parameters)", f"gates.{i}.kind")
+        if gate.kind in ("gain_conditions", "decay_rate", "region_of_attraction") and not vc.enabled:
+            raise err(f"a {gate.kind} gate needs verification.enabled = true", f"gates.{i}.kind")
+        if gate.kind == "decay_rate" and gate.tol is None:
+            raise err("a decay_rate gate needs tol (allowed relative difference from LQR's)", f"gates.{i}.tol")
 
     fmu_path = (path.parent / cfg.plant.fmu).resolve() if not Path(cfg.plant.fmu).is_absolute() else Path(cfg.plant.fmu)
     if not fmu_path.exists():

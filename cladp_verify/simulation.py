@@ -22,7 +22,7 @@ from .extrapolation import PointTerms
 from .results import Results
 from .scenario import Scenario
 
-MAX_RECORDS = 20000
+MAX_RECORDS = 5000
 
 
 class Recorder:
@@ -31,7 +31,7 @@ class Recorder:
     def __init__(self, n_rows: int, n: int, m: int, p: int, L: int):
         self.k = 0
         shapes = {"t": (), "x": (n,), "u": (m,), "x_hat": (n,), "theta": (p,), "Wc": (L,), "Wa": (L,),
-                  "gamma_norm": (), "bellman_error": (), "bellman_error_points_rms": (),
+                  "gamma_norm": (), "gamma_min": (), "bellman_error": (), "bellman_error_points_rms": (),
                   "excitation": (), "history_lambda_min": ()}
         self.data = {key: np.full((n_rows,) + s, np.nan) for key, s in shapes.items()}
 
@@ -84,12 +84,12 @@ class Diverged(Exception):
         self.quantity = quantity
 
 
-def build_controller(scn: Scenario) -> tuple[Controller, np.ndarray]:
+def build_controller(scn: Scenario, controller_class=Controller) -> tuple[Controller, np.ndarray]:
     """The controller of ``scn`` and its packed initial state."""
     model, cfg = scn.model, scn.config
     points = PointTerms.build(model, scn.points, scn.Q, np.linalg.inv(scn.R))
     stack = HistoryStack(cfg.history.size, model.n, model.p)
-    ctrl = Controller(model, scn.Q, scn.R, scn.gains, points, stack, cfg.controller.laws, cfg.controller.actor)
+    ctrl = controller_class(model, scn.Q, scn.R, scn.gains, points, stack, cfg.controller.laws, cfg.controller.actor)
     ini = cfg.initial
     s0 = ControllerState(np.asarray(ini.x_hat if ini.x_hat is not None else np.zeros(model.n), float),
                          np.asarray(ini.theta, float), np.asarray(ini.Wc, float),
@@ -97,14 +97,15 @@ def build_controller(scn: Scenario) -> tuple[Controller, np.ndarray]:
     return ctrl, s0.pack()
 
 
-def simulate(scn: Scenario, progress=None) -> Results:
+def simulate(scn: Scenario, progress=None, controller_class=Controller) -> Results:
     """Run scenario ``scn`` and return its :class:`Results` (status ``failed`` with the
-    reason, time and last good state when the FMU fails or the run diverges)."""
+    reason, time and last good state when the FMU fails or the run diverges).
+    ``controller_class`` exists for the benchmarks' straightforward reference."""
     cfg = scn.config
     dt, n_steps = cfg.dt, int(round(cfg.duration / cfg.dt))
     kind, integrator = cfg.plant.kind, cfg.plant.integrator
     every = cfg.output.record_every or max(1, -(-n_steps // MAX_RECORDS))
-    ctrl, z = build_controller(scn)
+    ctrl, z = build_controller(scn, controller_class)
     lay, model = ctrl.layout, scn.model
     rec = Recorder(n_steps // every + 2, model.n, model.m, model.p, model.L)
     sampler = Sampler(scn, ctrl.history, dt)
@@ -136,13 +137,14 @@ def simulate(scn: Scenario, progress=None) -> Results:
         x = plant.get(xsel) if kind == "CS" else np.full(model.n, 0.0)
         for k in range(n_steps + 1):
             t = k * dt
-            _check(x, y[nf:] if kind == "ME" else z, lay, scn.config.system.states, limits, t)  # before any law uses them
             if kind == "ME":
                 dy, x, u, e = rhs(t, y)
             else:
                 x = plant.get(xsel)
+                _check(x, z, lay, scn.config.system.states, limits, t)   # before any law uses them
                 zd, u, e = ctrl.rates(x, z)
-            _check(x, y[nf:] if kind == "ME" else z, lay, scn.config.system.states, limits, t)
+            if kind == "ME":
+                _check(x, y[nf:], lay, scn.config.system.states, limits, t)
             if k % every == 0 or k == n_steps:
                 rec.record(t, x, u, lay.unpack(y[nf:] if kind == "ME" else z), ctrl.diagnostics(e))
             if k == n_steps:
@@ -197,6 +199,9 @@ def _check(x, z, lay, names, limits, t):
     """Stop with a diagnosis naming the quantity when the measured state or any part of the
     controller's state is non-finite or beyond its scenario limit."""
     x_limit, w_limit = limits
+    if (np.isfinite(x).all() and x @ x <= x_limit * x_limit and np.isfinite(z).all()
+            and np.abs(z[:lay.Gamma.start]).max(initial=0.0) <= w_limit):
+        return                                        # the common case, checked in one pass
     bad = ~np.isfinite(x)
     if bad.any():
         k = int(np.argmax(bad))

@@ -146,11 +146,22 @@ def test_actor_rate_against_hand_computation():
     Gi = np.array([[[1.0, 0.0], [0.0, 2.0]]])
     w, wi = np.array([1.0, 1.0]), np.array([[2.0, 0.0]])
     rho, rhoi = 2.0, np.array([4.0])
-    got = actor.actor_rate(Wa, Wc, 10.0, 0.1, 0.1, 0.5, Gs, w, rho, Gi, wi, rhoi)
+    got = actor.actor_rate(Wa, Wc, 10.0, 0.1, 0.1, 0.5, Gs @ Wa, w, rho, np.einsum("ilk,k->il", Gi, Wa), wi, rhoi)
     own = 0.1 * (Gs @ Wa) * (w @ Wc) / (4 * rho)             # (Gs Wa w' / 4 rho) Wc
     pts = 0.5 * (Gi[0] @ Wa) * (wi[0] @ Wc) / (4 * 1 * rhoi[0])
     np.testing.assert_allclose(got, -10 * (Wa - Wc) - 0.1 * Wa + own + pts, rtol=1e-14)
     np.testing.assert_allclose(actor.actor_rate_reduced(Wa, Wc, 0.1), 0.1 * (Wc - Wa))
+
+
+def test_g_sigma_times_wa_is_minus_two_sigma_g_u():
+    """The identity the actor law's vectorization rests on, at random points of the robot."""
+    scn = scenario.load(SCENARIOS / "two_link_robot.toml")
+    X = box([-1] * 4, [1] * 4, 50, seed=3)
+    Wa = np.random.default_rng(1).normal(size=10)
+    P = PointTerms.build(scn.model, X, scn.Q, np.linalg.inv(scn.R))
+    u = actor.policy_at(np.linalg.inv(scn.R), P.Bg, Wa, P.BgT_flat)
+    np.testing.assert_allclose(actor.g_sigma_wa(np.einsum("ilm,im->il", P.Bg, u)),
+                               np.einsum("ilk,k->il", P.G, Wa), rtol=1e-12, atol=1e-12)
 
 
 def test_extrapolation_point_sets_are_seeded_and_shaped():

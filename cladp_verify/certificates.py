@@ -1,0 +1,82 @@
+"""Certificates of the learned controller: a local exponential-stability certificate by an
+LMI, a region-of-attraction estimate of the learned value function, and optimality gaps.
+
+Every LMI solution is checked numerically with eigenvalues before it is reported.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+BISECTION_STEPS = 40
+
+
+def decay_lmi_feasible(A: np.ndarray, alpha: float, margin: float = 1e-7):
+    """Find ``P`` with ``A'P + PA + 2 alpha P << 0`` and ``P >> I`` (cvxpy, Clarabel).
+
+    Returns ``P`` when the solver finds one *and* the eigenvalue check confirms it, else None.
+    """
+    import cvxpy as cp
+    n = A.shape[0]
+    P = cp.Variable((n, n), symmetric=True)
+    M = A.T @ P + P @ A + 2 * alpha * P
+    cons = [P >> np.eye(n), (M + M.T) / 2 << -margin * np.eye(n)]
+    prob = cp.Problem(cp.Minimize(cp.trace(P)), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError:
+        return None
+    if prob.status not in ("optimal", "optimal_inaccurate") or P.value is None:
+        return None
+    Pv = (P.value + P.value.T) / 2
+    Mv = A.T @ Pv + Pv @ A + 2 * alpha * Pv
+    if np.linalg.eigvalsh(Pv)[0] < 1 - 1e-6 or np.linalg.eigvalsh((Mv + Mv.T) / 2)[-1] >= 0:
+        return None
+    return Pv
+
+
+def decay_rate(A: np.ndarray, tol: float = 1e-4) -> dict:
+    """Largest ``alpha`` for which the decay LMI is feasible, by bisection; for a Hurwitz
+    ``A`` it approaches ``-max Re eig(A)`` from below. Returns ``alpha``, the certificate
+    ``P`` and the eigenvalue bound for comparison."""
+    eig_bound = float(-np.max(np.linalg.eigvals(A).real))
+    if eig_bound <= 0 or decay_lmi_feasible(A, 0.0) is None:
+        return {"alpha": None, "certified": False, "eigenvalue_bound": eig_bound}
+    lo, hi, P = 0.0, eig_bound, decay_lmi_feasible(A, 0.0)
+    for _ in range(BISECTION_STEPS):
+        if hi - lo <= tol * max(hi, 1e-12):
+            break
+        mid = (lo + hi) / 2
+        Pm = decay_lmi_feasible(A, mid)
+        if Pm is not None:
+            lo, P = mid, Pm
+        else:
+            hi = mid
+    return {"alpha": lo, "certified": True, "P": P.tolist(), "eigenvalue_bound": eig_bound}
+
+
+def policy_gain(model, Rinv: np.ndarray, Wa: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """``K = du/dx`` at the origin of the policy `eq:Vu` with weights ``Wa`` (central
+    differences), so that the closed loop's linearization is ``A + B K``."""
+    n = model.n
+    cols = []
+    for j in range(n):
+        e = np.zeros(n); e[j] = h
+        tp, tm = model.terms(e), model.terms(-e)
+        up = -0.5 * Rinv @ tp.g.T @ tp.dsigma.T @ Wa
+        um = -0.5 * Rinv @ tm.g.T @ tm.dsigma.T @ Wa
+        cols.append((up - um) / (2 * h))
+    return np.stack(cols, axis=1)
+
+
+def region_of_attraction(V: np.ndarray, Vdot: np.ndarray, X: np.ndarray, x0: np.ndarray, V0: float,
+                         boundary_level: float, r_min: float = 1e-3) -> dict:
+    """Largest level ``c`` with ``{V_hat <= c}`` inside chi and ``dV_hat/dt < 0`` at every
+    sample of it (except a small ball of radius ``r_min`` about the origin)."""
+    nx = np.linalg.norm(X, axis=1)
+    bad = (Vdot >= 0) & (nx > r_min)
+    level = min(float(np.min(V[bad])) if bad.any() else np.inf, boundary_level)
+    inside = V < level
+    outside = ~inside
+    radius = float(np.min(nx[outside])) if outside.any() else float(np.max(nx))
+    return {"level": level, "radius": radius, "x0_inside": bool(V0 < level), "V_hat_x0": float(V0),
+            "samples": int(len(X)), "violations": int(bad.sum())}

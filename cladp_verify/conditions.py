@@ -1,0 +1,241 @@
+"""The paper's conditions, checked on a run: rank conditions over time, the constants of
+the stability analysis on the compact set chi, vartheta_1..7 and the sufficient gain
+conditions `eq:conditions1` with the free constants chosen by a convex program.
+
+Suprema over chi are estimated by dense seeded sampling (the sample count is reported);
+a sampled supremum is an estimate, never a proof, and the report says so.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .expressions import Program, parse
+from .scenario import Scenario
+
+SAMPLES = 20000
+
+
+# ---- rank conditions over time ----------------------------------------------------
+
+def rank_summary(t: np.ndarray, values: np.ndarray, warmup: float) -> dict:
+    """Infimum after ``warmup`` and the first time the quantity became positive
+    (`eq:RankCond` for the history stack, `eq:PEFreeCond`/`eq:cbar` for the points)."""
+    t, v = np.asarray(t), np.asarray(values)
+    pos = np.flatnonzero(v > 0)
+    after = v[t >= warmup]
+    return {"infimum_after_warmup": float(np.min(after)) if len(after) else None, "warmup": warmup,
+            "first_positive_time": float(t[pos[0]]) if len(pos) else None,
+            "final": float(v[-1]) if len(v) else None, "positive_throughout_after_warmup": bool(len(after) and np.min(after) > 0)}
+
+
+# ---- the compact set chi and the constants on it ------------------------------------
+
+def sample_chi(kind: str, n: int, seed: int, count: int, radius=None, lower=None, upper=None) -> np.ndarray:
+    """Seeded uniform samples of chi (a ball about the origin or a box)."""
+    rng = np.random.default_rng(seed)
+    if kind == "box":
+        return rng.uniform(np.asarray(lower, float), np.asarray(upper, float), size=(count, n))
+    d = rng.standard_normal((count, n))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return d * (radius * rng.uniform(size=(count, 1)) ** (1.0 / n))
+
+
+def _spec(M: np.ndarray) -> np.ndarray:
+    """Spectral norms of a stack of matrices (N, a, b)."""
+    return np.linalg.norm(M, ord=2, axis=(1, 2))
+
+
+@dataclass
+class Constants:
+    """The constants of the analysis (names as in the paper), with how each was obtained."""
+
+    L_f: float
+    L_Y: float
+    sup_dsigma: float
+    sup_G_sigma: float
+    eps_bar: float
+    eps_prime: float
+    W_bar: float
+    Gamma_lower: float
+    nu: float
+    y_lower: float
+    c_lower: float
+    q_lower: float
+    Z_bar: float
+    samples: int
+    notes: list
+
+
+def constants(scn: Scenario, series: dict, W_star: np.ndarray, theta_star: np.ndarray, X: np.ndarray,
+              warmup: float, reference_source: str) -> tuple[Constants, dict]:
+    """Estimate the constants on chi (rows of ``X``) and from the run's series."""
+    model, notes = scn.model, []
+    t = model.terms_at(X)
+    nx = np.linalg.norm(X, axis=1)
+    keep = nx > 1e-9
+    f = t.f0 + np.einsum("inp,p->in", t.Y, theta_star)
+    L_f = float(np.max(np.linalg.norm(f[keep], axis=1) / nx[keep]))
+    L_Y = float(np.max(_spec(t.Y[keep]) / nx[keep]))
+    Rinv = np.linalg.inv(scn.R)
+    Bg = np.einsum("iln,inm->ilm", t.dsigma, t.g)
+    G_sigma = np.einsum("ilm,mk,ijk->ilj", Bg, Rinv, Bg)
+    sup_dsigma = float(np.max(_spec(t.dsigma)))
+    sup_G_sigma = float(np.max(_spec(G_sigma)))
+    # reconstruction error eps = V* - W*'sigma and its gradient
+    if reference_source == "analytic":
+        expr = parse(scn.config.reference.value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
+        syms = list(scn.symbols.values())
+        prog = Program([expr] + [expr.diff(s) for s in syms], syms)
+        vals = prog.vector(X)
+        V, dV = vals[:, 0], vals[:, 1:]
+    else:
+        V = model.sigma_at(X) @ W_star
+        dV = np.einsum("iln,l->in", t.dsigma, W_star)
+        notes.append("eps and eps' are measured against the reference's own quadratic value function; "
+                     "that this is V* on chi is an assumption (exact for a linear plant)")
+    eps = V - model.sigma_at(X) @ W_star
+    eps_grad = dV - np.einsum("iln,l->in", t.dsigma, W_star)
+    s = series
+    after = s["t"] >= warmup
+    Gamma_lower = float(np.nanmin(s["gamma_min"][after])) if "gamma_min" in s else float("nan")
+    y_lower = float(np.nanmin(s["history_lambda_min"][after]))
+    c_lower = float(np.nanmin(s["excitation"][after]))
+    # ||Z|| = ||[x, Wc~, Wa~, x~, theta~]|| observed over the run
+    Z = np.sqrt(np.sum(s["x"] ** 2, 1) + np.sum((W_star - s["Wc"]) ** 2, 1) + np.sum((W_star - s["Wa"]) ** 2, 1)
+                + np.sum((s["x"] - s["x_hat"]) ** 2, 1) + np.sum((theta_star - s["theta"]) ** 2, 1))
+    c = Constants(L_f=L_f, L_Y=L_Y, sup_dsigma=sup_dsigma, sup_G_sigma=sup_G_sigma,
+                  eps_bar=float(np.max(np.abs(eps))), eps_prime=float(np.max(np.linalg.norm(eps_grad, axis=1))),
+                  W_bar=float(np.linalg.norm(W_star)), Gamma_lower=Gamma_lower, nu=scn.gains.nu,
+                  y_lower=y_lower, c_lower=c_lower, q_lower=float(np.linalg.eigvalsh(scn.Q)[0]),
+                  Z_bar=float(np.max(Z)), samples=len(X), notes=notes)
+    extra = {"Z": Z, "eps_grad": eps_grad, "G_sigma": G_sigma, "terms": t}
+    return c, extra
+
+
+@dataclass
+class Varthetas:
+    v1: float
+    v2: float
+    v3: float
+    v4: float
+    v5: float
+    v6: float
+    v7: float
+
+
+def varthetas(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict) -> Varthetas:
+    """vartheta_1 ... vartheta_7 of the stability analysis. ``vartheta_5`` is bounded with
+    `eq:RegBound` (``||omega/rho|| <= 1/(2 sqrt(nu Gamma_lower))``), and the sums over the
+    extrapolation points use the scenario's points."""
+    k = scn.gains
+    root = np.sqrt(c.nu * c.Gamma_lower)
+    model = scn.model
+    P = model.terms_at(scn.points)
+    Rinv = np.linalg.inv(scn.R)
+    N = len(scn.points)
+    sig_Y = _spec(np.einsum("iln,inp->ilp", P.dsigma, P.Y))
+    Bg_i = np.einsum("iln,inm->ilm", P.dsigma, P.g)
+    G_i = _spec(np.einsum("ilm,mk,ijk->ilj", Bg_i, Rinv, Bg_i))
+    v1 = k.eta_c1 * c.L_f * c.eps_prime / (4 * root)
+    v2 = float(np.sum(k.eta_c2 * sig_Y * c.W_bar / (4 * N * root)))
+    v3 = c.L_Y * k.eta_c1 * c.W_bar * c.sup_dsigma / (4 * root)
+    t = extra["terms"]
+    G = np.einsum("inm,mk,ijk->inj", t.g, Rinv, t.g)                       # g R^-1 g'
+    eg = extra["eps_grad"]
+    G_eps = np.einsum("in,inj,ij->i", eg, G, eg)
+    v4 = float(np.max(np.abs(G_eps))) / 4
+    cross = np.einsum("l,iln,inj,ij->i", W_star, t.dsigma, G, eg)            # W' sigma' G eps'
+    # Delta_i at the points is bounded by the same sampled sups (eps' on chi)
+    Delta_bar = 0.5 * c.W_bar * c.sup_dsigma * float(np.max(_spec(G))) * c.eps_prime + v4 + c.eps_prime * c.L_f * float(
+        np.max(np.linalg.norm(scn.points, axis=1))) if N else 0.0
+    v5 = k.eta_c1 * float(np.max(np.abs(2 * cross + G_eps))) / (8 * root) + k.eta_c2 * Delta_bar / (2 * root)
+    v7 = k.eta_c1 * c.sup_G_sigma / (8 * root) + float(np.sum(k.eta_c2 * G_i / (8 * N * root)))
+    half = 0.5 * np.einsum("l,ilj->ij", W_star, extra["G_sigma"]) + 0.5 * np.einsum(
+        "in,inj,ilj->il", eg, G, t.dsigma)
+    v6 = float(np.max(np.linalg.norm(half, axis=1))) + v7 * c.W_bar ** 2 + k.eta_a2 * c.W_bar
+    return Varthetas(v1, v2, v3, v4, v5, v6, v7)
+
+
+def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta) -> dict:
+    """The four sufficient conditions of `eq:conditions1`, with zeta_1, zeta_2 chosen by a
+    convex program (cvxpy; ``s = 1/(2 zeta_2)``) that maximizes the smallest relative
+    margin. Returns the margins, the feasibility verdict, ``iota`` and the radius of the
+    ultimate bound on ``||Z||``."""
+    import cvxpy as cp
+    W, Z, y, cb = c.W_bar, c.Z_bar, c.y_lower, c.c_lower
+    out = {"zeta_1": None, "zeta_2": None, "feasible": False, "margins": {}, "notes": []}
+    m3 = c.q_lower - v.v1
+    if not (y > 0 and cb > 0 and np.isfinite(y) and np.isfinite(cb)):
+        out["notes"].append("a rank condition is not positive on the run, so eq:conditions1 cannot hold")
+        out["margins"] = {"q": {"value": c.q_lower, "bound": v.v1, "margin": m3}}
+        return out
+    z1, s, r = cp.Variable(pos=True), cp.Variable(pos=True), cp.Variable()
+    m1 = eta_a2 + eta_a1 / 2 - v.v7 * W * (1 + s)
+    m2 = k_theta - v.v2 / y * cp.inv_pos(z1) - v.v3 * Z / y
+    m4 = eta_c2 - (v.v7 * W * cp.inv_pos(s) / 2 + eta_a1 + 2 * (v.v1 + z1 * v.v2 + v.v3 * Z)) / (2 * cb)
+    prob = cp.Problem(cp.Maximize(r), [m1 >= r * max(eta_a2, 1e-12), m2 >= r * k_theta, m4 >= r * eta_c2,
+                                       z1 <= 1e8, s <= 1e8, z1 >= 1e-8, s >= 1e-8])
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError:
+        prob.solve()
+    zeta1, zeta2 = float(z1.value), float(1 / (2 * s.value))
+    b1 = -eta_a1 / 2 + v.v7 * W * (2 * zeta2 + 1) / (2 * zeta2)
+    b2 = (v.v2 + zeta1 * v.v3 * Z) / (y * zeta1)
+    b4 = (zeta2 * v.v7 * W + eta_a1 + 2 * (v.v1 + zeta1 * v.v2 + v.v3 * Z)) / (2 * cb)
+    margins = {"eta_a2": {"value": eta_a2, "bound": b1, "margin": eta_a2 - b1},
+               "k_theta": {"value": k_theta, "bound": b2, "margin": k_theta - b2},
+               "q": {"value": c.q_lower, "bound": v.v1, "margin": m3},
+               "eta_c2": {"value": eta_c2, "bound": b4, "margin": eta_c2 - b4}}
+    feasible = all(m["margin"] > 0 for m in margins.values())
+    out.update(zeta_1=zeta1, zeta_2=zeta2, margins=margins, feasible=feasible, status=prob.status)
+    iota_c = eta_c2 * cb - v.v1 - zeta1 * v.v2 - (zeta2 * v.v7 * W + eta_a1) / 2 - v.v3 * Z
+    iota_a = eta_a1 / 2 + eta_a2 - v.v7 * W * (2 * zeta2 + 1) / (2 * zeta2)
+    iota_x = c.q_lower - v.v1
+    iota_theta = k_theta * y - v.v2 / zeta1 - v.v3 * Z
+    out["iota_terms"] = {"iota_x": iota_x, "iota_c": iota_c, "iota_a": iota_a, "iota_theta": iota_theta}
+    if feasible and iota_c > 0 and iota_a > 0 and iota_theta > 0:
+        iota = v.v5 ** 2 / (2 * iota_c) + v.v6 ** 2 / (2 * iota_a) + v.v4
+        kappa = min(iota_x, iota_c / 2, iota_a / 2, iota_theta)
+        out["iota"] = iota
+        out["radius"] = float(np.sqrt(iota / kappa))
+    return out
+
+
+def synthesize(c: Constants, v_at, eta_a1: float) -> dict:
+    """Smallest gains (eta_c2, eta_a2, k_theta, q) that satisfy `eq:conditions1` for the
+    run's constants.
+
+    ``v_at(eta_c2)`` gives the varthetas; vartheta_2 and vartheta_7 are affine in eta_c2
+    (the others do not depend on it), so for fixed zeta_1, zeta_2 the eta_c2 condition
+    solves in closed form: ``eta_c2 (2c - zeta_2 b_7 W - 2 zeta_1 b_2) > zeta_2 a_7 W +
+    eta_a1 + 2 (vartheta_1 + vartheta_3 Z)``. The free constants are chosen on a log grid
+    to minimize the geometric mean of (eta_c2, eta_a2, k_theta). The conditions are
+    sufficient and conservative; they may demand gains no fixed-step run can use.
+    """
+    W, Z, y, cb = c.W_bar, c.Z_bar, c.y_lower, c.c_lower
+    if not (y > 0 and cb > 0):
+        return {"feasible": False, "reason": "a rank condition is not positive on the run"}
+    v0, v1_ = v_at(0.0), v_at(1.0)
+    a7, b7 = v0.v7, v1_.v7 - v0.v7
+    b2 = v1_.v2 - v0.v2
+    best = None
+    grid = np.logspace(-10, 3, 66)
+    for z1 in grid:
+        for z2 in grid:
+            den = 2 * cb - z2 * b7 * W - 2 * z1 * b2
+            if den <= 0:
+                continue
+            eta_c2 = 1.01 * (z2 * a7 * W + eta_a1 + 2 * (v0.v1 + v0.v3 * Z)) / den
+            v7 = a7 + b7 * eta_c2
+            eta_a2 = 1.01 * max(-eta_a1 / 2 + v7 * W * (2 * z2 + 1) / (2 * z2), 1e-12)
+            k_theta = 1.01 * (b2 * eta_c2 + z1 * v0.v3 * Z) / (y * z1)
+            score = np.log(eta_c2) + np.log(eta_a2) + np.log(k_theta)
+            if best is None or score < best[0]:
+                best = (score, dict(eta_c2=eta_c2, eta_a2=eta_a2, k_theta=k_theta, zeta_1=float(z1), zeta_2=float(z2)))
+    if best is None:
+        return {"feasible": False, "reason": "for every zeta_1, zeta_2 on the grid the eta_c2 condition cannot "
+                                             "hold: its right-hand side grows faster with eta_c2 than eta_c2 (c is too small)"}
+    return {"feasible": True, **best[1], "q_min": 1.01 * v0.v1}

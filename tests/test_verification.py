@@ -1,0 +1,78 @@
+"""The verification engine against independent oracles (issue: verification engine)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cladp_verify import certificates, conditions, scenario
+from cladp_verify.cli import main
+
+from conftest import SCENARIOS
+
+
+@pytest.mark.parametrize("A", [np.array([[-1.0, 2.0], [0.0, -3.0]]),
+                               np.array([[-0.5, 10.0], [0.0, -0.7]]),
+                               np.array([[0.0, 1.0], [-2.0, -0.4]])])
+def test_lmi_decay_rate_matches_the_eigenvalue_closed_form(A):
+    res = certificates.decay_rate(A, tol=1e-5)
+    alpha_star = -np.max(np.linalg.eigvals(A).real)
+    assert res["certified"]
+    assert res["alpha"] <= alpha_star and res["alpha"] == pytest.approx(alpha_star, rel=2e-3)
+    P = np.array(res["P"])
+    M = A.T @ P + P @ A + 2 * res["alpha"] * P
+    assert np.linalg.eigvalsh(M)[-1] < 0 and np.linalg.eigvalsh(P)[0] >= 1 - 1e-6
+
+
+def test_unstable_matrix_gets_no_certificate():
+    res = certificates.decay_rate(np.array([[0.1, 0.0], [0.0, -1.0]]))
+    assert not res["certified"] and res["alpha"] is None
+
+
+def test_lipschitz_constants_of_a_plant_with_known_constants():
+    """Mass-spring-damper: f(x) = A x, so L_f = ||A||_2; Y(x) = [[0, 0], [-x1, -x2]], so L_Y = 1."""
+    scn = scenario.load(SCENARIOS / "mass_spring_damper_lqr.toml")
+    X = conditions.sample_chi("ball", 2, 0, 20000, radius=1.0)
+    series = {"t": np.array([0.0, 1.0]), "x": np.zeros((2, 2)), "Wc": np.zeros((2, 3)), "Wa": np.zeros((2, 3)),
+              "x_hat": np.zeros((2, 2)), "theta": np.zeros((2, 2)), "gamma_min": np.ones(2),
+              "history_lambda_min": np.ones(2), "excitation": np.ones(2)}
+    c, _ = conditions.constants(scn, series, np.array([1.9, 0.47, 0.81]), np.array([2.0, 0.5]), X, 0.0, "weights")
+    A = np.array([[0, 1], [-2, -0.5]])
+    assert c.L_f <= np.linalg.norm(A, 2) + 1e-12 and c.L_f == pytest.approx(np.linalg.norm(A, 2), rel=1e-4)
+    assert c.L_Y == pytest.approx(1.0, rel=1e-12)
+    assert c.samples == 20000
+
+
+def test_rank_summary_reports_infimum_and_first_positive_time():
+    t = np.linspace(0, 5, 501)
+    v = np.where(t < 0.7, 0.0, 1.0 + t)
+    r = conditions.rank_summary(t, v, warmup=1.0)
+    assert r["first_positive_time"] == pytest.approx(0.7) and r["infimum_after_warmup"] == pytest.approx(2.0)
+
+
+def test_flagship_verification(tmp_path):
+    out = tmp_path / "v"
+    assert main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    v = res["verification"]
+    rc = v["rank_conditions"]
+    assert rc["history"]["infimum_after_warmup"] > 0 and rc["extrapolation"]["infimum_after_warmup"] > 0
+    assert rc["history"]["first_positive_time"] is not None and rc["history"]["first_positive_time"] < 1.0
+    gc = v["gain_conditions"]
+    assert set(gc["margins"]) == {"eta_a2", "k_theta", "q", "eta_c2"} and isinstance(gc["feasible"], bool)
+    # the published gains are far from the sufficient conditions: said plainly, with the numbers
+    assert not gc["feasible"] and gc["margins"]["eta_c2"]["bound"] > 100 * gc["margins"]["eta_c2"]["value"]
+    d = v["decay_rate"]
+    assert d["learned"]["certified"] and abs(d["ratio_to_lqr"] - 1) < 0.05
+    assert v["region_of_attraction"]["x0_inside"]
+    assert v["optimality"]["sup_policy_error_relative"] < 0.05
+    assert v["constants"]["eps_prime"] < 1e-10                       # V* lies in the basis
+    html = (out / "report.html").read_text()
+    assert "verification-conditions" in html and "not satisfied" in html
+
+
+def test_tune_prints_a_set_line(tmp_path, capsys):
+    code = main(["tune", str(SCENARIOS / "paper_two_state.toml"), "--out", str(tmp_path / "t")])
+    text = capsys.readouterr().out
+    assert code == 0 and "--set gains.eta_c2=" in text and "--set gains.k_theta=" in text
