@@ -131,19 +131,44 @@ def bench_startup():
            f"{t_help * 1e3:.0f} ms vs {t_np * 1e3:.0f} ms")
 
 
+def bench_sweep(runs: int = 12):
+    """Sweep speed-up on 2 local Dask workers over 1, same runs (flagship, 3 s each)."""
+    import tempfile
+    from cladp_verify.cli import main as cli
+    times = {}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            cli(["sweep", str(FLAGSHIP), "--runs", str(runs), "--vary", "x0=uniform(-1.5,1.5)", "--set", "duration=3",
+                 "--workers", str(workers), "--out", d, "--no-progress"])
+            times[workers] = time.perf_counter() - t0
+    speedup = times[1] / times[2]
+    report("6 sweep speed-up, 2 workers over 1", speedup, ">= 1.6x", speedup >= 1.6, "x",
+           f"{runs} runs: {times[1]:.1f} s on 1 worker, {times[2]:.1f} s on 2 (cluster start-up included)")
+
+
+BENCHES = {"overhead": bench_overhead, "naive": bench_naive, "scaling": bench_scaling, "memory": None,
+           "startup": bench_startup, "sweep": bench_sweep}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--long", type=float, default=1000.0, help="simulated seconds of the memory run")
+    ap.add_argument("--only", nargs="+", choices=sorted(BENCHES), help="run only these (merged into results.json)")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}")
-    bench_overhead()
-    bench_naive()
-    bench_scaling()
-    bench_memory(args.long)
-    bench_startup()
+    for name in args.only or BENCHES:
+        if name == "memory":
+            bench_memory(args.long)
+        else:
+            BENCHES[name]()
     out = Path(__file__).parent / "results.json"
+    previous = json.loads(out.read_text())["results"] if args.only and out.exists() else []
+    mine = {r["benchmark"] for r in rows}
+    merged = [r for r in previous if r["benchmark"] not in mine] + rows
+    merged.sort(key=lambda r: r["benchmark"])
     out.write_text(json.dumps({"machine": {"arch": platform.machine(), "cores": os.cpu_count(),
-                                           "python": platform.python_version()}, "results": rows}, indent=2))
+                                           "python": platform.python_version()}, "results": merged}, indent=2))
     print(f"wrote {out}")
 
 

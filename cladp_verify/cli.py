@@ -57,6 +57,21 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     tune.add_argument("--out", help="results folder of the run the constants come from")
 
+    sw = sub.add_parser("sweep", help="run many variations of a scenario on Dask and report the distribution")
+    sw.add_argument("scenario")
+    sw.add_argument("--runs", type=int, help="number of runs (default: the scenario's [sweep] runs)")
+    sw.add_argument("--vary", action="append", default=[], metavar="KEY=SPEC",
+                    help="uniform(a,b), normal(mu,sigma), loguniform(a,b), grid(a,b,n) or [v1,v2,...]; "
+                         "KEY is x0, plant.theta_scale or any scenario key (repeatable)")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="applied to every run")
+    sw.add_argument("--seed", type=int, help="seed of the draws (default: the scenario's [sweep] seed)")
+    sw.add_argument("--out", help="sweep folder (default: reports/sweep_<scenario name>)")
+    sw.add_argument("--scheduler", help="address of an existing dask.distributed scheduler")
+    sw.add_argument("--workers", type=int, help="local workers (default: one per core)")
+    sw.add_argument("--time-limit", type=float, help="seconds after which a run is stopped and recorded as failed")
+    sw.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+
     rep = sub.add_parser("report", help="rebuild HTML reports (and an index) from saved results")
     rep.add_argument("results", nargs="+", help="results folders written by run or gate")
     rep.add_argument("--index", help="also write an index page here")
@@ -317,6 +332,68 @@ def _cmd_tune(args) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args) -> int:
+    import hashlib
+    from . import scenario, sweep
+    from .report import write_sweep_report
+    from .results import write_text
+    scn = scenario.load(args.scenario, args.set)
+    sc = scn.config.sweep
+    specs = dict(sc.vary)
+    for item in args.vary:
+        v = sweep.Variation.parse(item)
+        specs[v.key] = item.split("=", 1)[1].strip()
+    variations = [sweep.Variation.parse(f"{k}={v}") for k, v in specs.items()]
+    runs = args.runs or sc.runs
+    seed = sc.seed if args.seed is None else args.seed
+    if runs < 1:
+        raise InputError("--runs must be at least 1", key="--runs")
+    jobs = sweep.plan(scn, variations, runs, seed)
+    for job in jobs[:1] + jobs[-1:]:          # every key must exist: validate before anything runs
+        scenario.load(args.scenario, args.set + job["overrides"])
+    for job in jobs:
+        job["overrides"] = list(args.set) + job["overrides"]
+    out = Path(args.out or Path("reports") / f"sweep_{scn.name}")
+    spec = {"scenario": str(args.scenario), "sha256": hashlib.sha256(Path(args.scenario).read_bytes()).hexdigest(),
+            "runs": runs, "seed": seed, "vary": specs, "set": list(args.set)}
+    done = []
+    if args.resume:
+        old = out / "sweep.json"
+        if not old.exists():
+            raise InputError("nothing to resume: no sweep.json", file=str(out), key="--resume")
+        prev = json.loads(old.read_text())["spec"]
+        if prev != spec:
+            raise InputError("--resume needs the same scenario, runs, seed, variations and --set as the "
+                             "interrupted sweep", file=str(old), key="--resume")
+        done = sweep._read_rows(out / "runs.csv")
+    elif (out / "runs.csv").exists():
+        (out / "runs.csv").unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "sweep.json", json.dumps({"spec": spec}, indent=2))
+    todo = [j for j in jobs if j["run"] not in {r["run"] for r in done}]
+    t0 = __import__("time").perf_counter()
+    try:
+        rows = done + sweep.execute(str(args.scenario), todo, out, workers=args.workers, scheduler=args.scheduler,
+                                    time_limit=args.time_limit or sc.time_limit, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"interrupted: finished rows are kept in {out / 'runs.csv'}; continue with --resume", file=sys.stderr)
+        return EXIT_FAILED
+    wall = __import__("time").perf_counter() - t0
+    rows.sort(key=lambda r: r["run"])
+    summary = sweep.summarize(rows, str(args.scenario), spec)
+    summary["wall_time"] = wall
+    write_text(out / "sweep.json", json.dumps(summary, indent=2, default=float))
+    write_sweep_report(out, summary, rows)
+    print(f"sweep {scn.name}: {summary['runs']} runs, {summary['failed']} failed "
+          f"({', '.join(f'{k} {v}' for k, v in summary['failure_reasons'].items()) or 'none'}), {wall:.1f} s wall")
+    print(f"  {'gate':<24}{'passed':>8}{'rate':>8}   95 % interval")
+    for name, r in summary["success"].items():
+        print(f"  {name:<24}{r['passed']:>5}/{r['runs']:<3}{r['rate']:>7.1%}   [{r['ci95'][0]:.1%}, {r['ci95'][1]:.1%}]")
+    print(f"  rows      {out / 'runs.csv'}")
+    print(f"  report    {out / 'sweep.html'}")
+    return EXIT_OK
+
+
 def _cmd_report(args) -> int:
     from .report import write_index, write_report
     dirs = [Path(d) for d in args.results]
@@ -394,6 +471,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_gate(args)
         if args.command == "report":
             return _cmd_report(args)
+        if args.command == "sweep":
+            return _cmd_sweep(args)
         if args.command == "verify":
             return _cmd_verify(args)
         if args.command == "tune":

@@ -178,3 +178,20 @@ def markdown_summary(run_dirs: list[Path]) -> str:
         name = s["scenario"]["name"].replace("|", "\\|")
         lines.append(f"| {name} | {'PASS' if s['passed'] else 'FAIL'} | {gates.replace('|', '/')} |")
     return "\n".join(lines) + "\n"
+
+
+def write_sweep_report(out_dir: Path, summary: dict, rows: list[dict]) -> Path:
+    """``sweep.html``: success rates with confidence intervals, error and convergence-time
+    distributions, failure reasons and the worst runs with the command that re-runs each."""
+    def hist(key, title, xlabel, log=False):
+        vals = [r[key] for r in rows if r.get(key) is not None and np.isfinite(r[key])]
+        if log:
+            vals = [np.log10(max(v, 1e-300)) for v in vals]
+        return {"id": key, "data": [{"type": "histogram", "x": _finite(vals), "nbinsx": 30, "name": key}],
+                "layout": _layout(title, xlabel, "runs")}
+    figs = [hist("critic_error", "Final critic weight error (log10 of max |Wc - W*|)", "log10 error", log=True),
+            hist("parameter_error", "Final parameter error (max |theta_hat - theta*|)", "error"),
+            hist("convergence_time", "Time for the critic to stay within 2 % of W*", "time t [s]")]
+    html = _env.get_template("sweep.html.j2").render(s=summary, rows=rows, figures=figs, versions=versions(),
+                                                     plotly_js=plotly_js())
+    return results_mod.write_text(Path(out_dir) / "sweep.html", html)

@@ -135,6 +135,13 @@ class VerificationConfig(_Strict):
     warmup: float = Field(1.0, ge=0)
 
 
+class SweepConfig(_Strict):
+    runs: int = Field(20, gt=0)
+    seed: int = 0
+    vary: dict[str, str] = Field(default_factory=dict)
+    time_limit: float | None = Field(None, gt=0)
+
+
 class OutputConfig(_Strict):
     record_every: int | None = Field(None, gt=0)
     format: Literal["npz", "csv"] = "npz"
@@ -155,6 +162,7 @@ class ScenarioConfig(_Strict):
     reference: ReferenceConfig
     gates: list[GateConfig] = Field(default_factory=list)
     verification: VerificationConfig = Field(default_factory=VerificationConfig)
+    sweep: SweepConfig = Field(default_factory=SweepConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
 
 

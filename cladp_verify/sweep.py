@@ -1,0 +1,272 @@
+"""Sweeps: many variations of one scenario on a Dask cluster, and their distribution.
+
+A sweep is a seeded list of runs, each a set of ``--set`` overrides drawn from the
+variation specs (distributions, lists, grids). Runs execute in Dask workers (a local
+cluster of single-threaded processes by default, or ``--scheduler ADDRESS``), each of which
+loads the scenario and the FMU itself: nothing but strings crosses the wire. A worker that
+dies (a native crash in the FMU) fails only its run: the scheduler is told not to retry
+tasks whose worker died (``allowed-failures = 0``), so a deterministic crash is not
+repeated. Rows are appended to ``runs.csv`` as runs finish, so an interrupted sweep keeps
+them and ``--resume`` runs only the rest.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_DIST = re.compile(rf"^(uniform|normal|loguniform|grid)\(\s*({_NUM})\s*,\s*({_NUM})\s*(?:,\s*(\d+)\s*)?\)$")
+ROW_KEYS = ("run", "seed", "status", "reason", "passed", "critic_error", "parameter_error", "final_state_norm",
+            "convergence_time", "wall_time", "overrides", "gates")
+
+
+@dataclass(frozen=True)
+class Variation:
+    """One ``--vary KEY=SPEC``: ``uniform(a,b)``, ``normal(mu,sigma)``, ``loguniform(a,b)``,
+    ``grid(a,b,n)`` (cycled) or a list ``[v1, v2, ...]`` (cycled)."""
+
+    key: str
+    kind: str
+    args: tuple
+
+    @classmethod
+    def parse(cls, text: str) -> "Variation":
+        if "=" not in text:
+            raise InputError(f"--vary expects KEY=SPEC, got {text!r}", key="--vary")
+        key, spec = (s.strip() for s in text.split("=", 1))
+        m = _DIST.match(spec.replace(" ", ""))
+        if m:
+            kind, a, b, n = m.group(1), float(m.group(2)), float(m.group(3)), m.group(4)
+            if kind == "grid":
+                if n is None or int(n) < 1:
+                    raise InputError("grid(a, b, n) needs a count n >= 1", key=f"--vary {key}")
+                return cls(key, "list", tuple(np.linspace(a, b, int(n)).tolist()))
+            if n is not None:
+                raise InputError(f"{kind}(a, b) takes two numbers", key=f"--vary {key}")
+            if kind == "normal" and b < 0 or kind in ("uniform", "loguniform") and b < a or kind == "loguniform" and a <= 0:
+                raise InputError(f"invalid parameters for {kind}: {a}, {b}", key=f"--vary {key}")
+            return cls(key, kind, (a, b))
+        if spec.startswith("[") and spec.endswith("]"):
+            items = [s.strip() for s in spec[1:-1].split(",") if s.strip()]
+            if not items or not all(re.fullmatch(_NUM, s) for s in items):
+                raise InputError(f"a list must hold numbers, got {spec!r}", key=f"--vary {key}")
+            return cls(key, "list", tuple(float(s) for s in items))
+        raise InputError(f"unknown variation {spec!r}; use uniform(a,b), normal(mu,sigma), loguniform(a,b), "
+                         "grid(a,b,n) or [v1, v2, ...]", key=f"--vary {key}")
+
+    def draw(self, rng: np.random.Generator, run: int, size: int | None = None):
+        if self.kind == "list":
+            return self.args[run % len(self.args)] if size is None else [self.args[run % len(self.args)]] * size
+        a, b = self.args
+        f = {"uniform": lambda: rng.uniform(a, b, size), "normal": lambda: rng.normal(a, b, size),
+             "loguniform": lambda: np.exp(rng.uniform(math.log(a), math.log(b), size))}[self.kind]
+        v = f()
+        return float(v) if size is None else [float(x) for x in v]
+
+
+def plan(scn, variations: list[Variation], runs: int, seed: int) -> list[dict]:
+    """The overrides of every run, seeded: run i always gets the same draws."""
+    cfg = scn.config
+    out = []
+    for i in range(runs):
+        rng = np.random.default_rng([seed, i])
+        sets, values = [], {}
+        for v in variations:
+            if v.key == "x0":
+                x0 = v.draw(rng, i, size=scn.model.n)
+                sets.append(f"plant.x0={json.dumps(x0)}")
+                values["x0"] = x0
+            elif v.key == "plant.theta_scale":
+                # scale the true plant: the FMU parameters named like the unknown parameters
+                names = [p for p in cfg.system.parameters]
+                scales = v.draw(rng, i, size=len(names))
+                info = _fmu_parameters(scn)
+                for name, s in zip(names, scales):
+                    if name not in info:
+                        raise InputError(f"plant.theta_scale scales FMU parameters named like system.parameters; "
+                                         f"the FMU has no parameter {name!r}", key="--vary plant.theta_scale")
+                    nominal = cfg.plant.parameters.get(name, float(info[name]))
+                    sets.append(f"plant.parameters.{name}={nominal * s!r}")
+                if cfg.reference.theta is not None:
+                    theta = [t * s for t, s in zip(cfg.reference.theta, scales)]
+                    sets.append(f"reference.theta={json.dumps(theta)}")
+                values["theta_scale"] = scales
+            else:
+                value = v.draw(rng, i)
+                sets.append(f"{v.key}={value!r}")
+                values[v.key] = value
+        out.append({"run": i, "seed": seed, "overrides": sets, "values": values})
+    return out
+
+
+def _fmu_parameters(scn) -> dict:
+    from .fmu.info import read_info
+    info = read_info(scn.fmu_path, scn.fmu_path)
+    return {p: info.variables[p].start for p in info.parameters}
+
+
+class RunTimeout(Exception):
+    pass
+
+
+def run_one(scenario_path: str, overrides: list[str], time_limit: float | None) -> dict:
+    """One run of a sweep, in a worker: load, simulate, gate; a row of plain values."""
+    from . import gates, reference, scenario, simulation
+    t0 = time.perf_counter()
+    try:
+        scn = scenario.load(scenario_path, overrides)
+        ref = reference.resolve(scn)
+
+        def progress(k, n):
+            if time_limit is not None and time.perf_counter() - t0 > time_limit:
+                raise RunTimeout(f"run exceeded the time limit of {time_limit:g} s")
+        res = simulation.simulate(scn, progress=progress)
+        res.reference = ref.as_dict()
+        if scn.config.verification.enabled:      # the scenario's gates may need it
+            from .verify import verify
+            res.verification = verify(scn, res.as_dict(), res.series, ref)
+        res.gates = gates.evaluate_all(scn.config.gates, res, ref, res.verification)
+    except RunTimeout as e:
+        return {"status": "failed", "reason": "timeout", "passed": False, "detail": str(e),
+                "wall_time": time.perf_counter() - t0}
+    except InputError as e:
+        return {"status": "failed", "reason": "input_error", "passed": False, "detail": e.one_line(),
+                "wall_time": time.perf_counter() - t0}
+    f, s = res.final, res.series
+    W = np.asarray(ref.critic_weights, float)
+    err = np.max(np.abs(s["Wc"] - W), axis=1) if len(s["t"]) else np.array([np.nan])
+    conv = None
+    if len(err) and np.all(np.isfinite(err)):
+        ok = err <= 0.02 * max(np.max(np.abs(W)), 1e-12)
+        bad = np.flatnonzero(~ok)
+        conv = float(s["t"][bad[-1] + 1]) if len(bad) and bad[-1] + 1 < len(ok) else (0.0 if not len(bad) else None)
+    row = {"status": res.status, "reason": (res.failure or {}).get("reason", ""), "passed": res.passed,
+           "detail": (res.failure or {}).get("message", ""),
+           "critic_error": float(err[-1]) if len(err) else None,
+           "parameter_error": float(np.max(np.abs(f["parameters"] - ref.theta))) if ref.theta is not None and f["parameters"] is not None else None,
+           "final_state_norm": float(np.linalg.norm(f["state"])) if f["state"] is not None else None,
+           "convergence_time": conv, "gates": {g["name"]: bool(g["passed"]) for g in res.gates},
+           "wall_time": time.perf_counter() - t0}
+    return row
+
+
+def _read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        rows = []
+        for r in csv.DictReader(f):
+            r["run"] = int(r["run"])
+            r["gates"] = json.loads(r["gates"] or "{}")
+            r["overrides"] = json.loads(r["overrides"] or "[]")
+            r["values"] = json.loads(r.get("values") or "{}")
+            r["passed"] = r["passed"] == "True"
+            for k in ("critic_error", "parameter_error", "final_state_norm", "convergence_time", "wall_time"):
+                r[k] = float(r[k]) if r.get(k) not in (None, "", "None") else None
+            rows.append(r)
+        return rows
+
+
+FIELDS = ("run", "seed", "status", "reason", "passed", "critic_error", "parameter_error", "final_state_norm",
+          "convergence_time", "wall_time", "values", "overrides", "gates", "detail")
+
+
+def _append(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        if new:
+            w.writeheader()
+        w.writerow({k: json.dumps(row.get(k)) if k in ("gates", "overrides", "values") else row.get(k) for k in FIELDS})
+        f.flush()
+
+
+def execute(scenario_path: str, jobs: list[dict], out: Path, workers: int | None = None,
+            scheduler: str | None = None, time_limit: float | None = None, progress: bool = True) -> list[dict]:
+    """Run ``jobs`` on Dask, appending each finished row to ``out/runs.csv``."""
+    import dask
+    from dask.distributed import Client, LocalCluster, as_completed
+    from distributed.scheduler import KilledWorker
+    from tqdm import tqdm
+
+    csv_path = out / "runs.csv"
+    rows = []
+    dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                     "distributed.worker.daemon": False})
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        import os
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=40)
+        client = Client(cluster)
+    try:
+        futures = {client.submit(run_one, scenario_path, job["overrides"], time_limit, pure=False,
+                                 key=f"cladp-run-{job['run']}-{time.time_ns()}"): job for job in jobs}
+        failures = 0
+        bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="sweep")
+        for fut in as_completed(futures):
+            job = futures[fut]
+            try:
+                row = fut.result()
+            except KilledWorker:
+                row = {"status": "failed", "reason": "crash", "passed": False,
+                       "detail": "the worker process died while running this run (a native crash in the FMU?)"}
+            except Exception as e:  # noqa: BLE001 - recorded in the row, the sweep goes on
+                row = {"status": "failed", "reason": "error", "passed": False, "detail": f"{type(e).__name__}: {e}"}
+            row.update(run=job["run"], seed=job["seed"], overrides=job["overrides"], values=job["values"])
+            _append(csv_path, row)
+            rows.append(row)
+            failures += row["status"] != "completed"
+            bar.set_postfix(failed=failures)
+            bar.update()
+        bar.close()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return rows
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a success rate k/n (95 % by default)."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (c - h, c + h)
+
+
+def summarize(rows: list[dict], scenario_path: str, spec: dict) -> dict:
+    n = len(rows)
+    names = sorted({g for r in rows for g in (r.get("gates") or {})})
+    rates = {}
+    for g in names + ["all gates"]:
+        k = sum(1 for r in rows if (r["passed"] if g == "all gates" else (r.get("gates") or {}).get(g)))
+        lo, hi = wilson(k, n)
+        rates[g] = {"passed": k, "runs": n, "rate": k / n if n else float("nan"), "ci95": [lo, hi]}
+    failed = [r for r in rows if r["status"] != "completed"]
+    reasons = {}
+    for r in failed:
+        reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+
+    def rerun(r):
+        sets = " ".join(f"--set '{s}'" for s in r["overrides"])
+        return f"cladp-verify run {scenario_path} {sets}".strip()
+    ranked = sorted(rows, key=lambda r: (r["status"] == "completed", -(r.get("critic_error") or math.inf)))
+    worst = [{"run": r["run"], "status": r["status"], "reason": r.get("reason"), "critic_error": r.get("critic_error"),
+              "detail": r.get("detail"), "command": rerun(r)} for r in ranked[:10]]
+    return {"spec": spec, "runs": n, "failed": len(failed), "failure_reasons": reasons, "success": rates,
+            "worst": worst}

@@ -1,0 +1,120 @@
+"""Sweeps on Dask (issue: sweeps at scale)."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cladp_verify import scenario, sweep
+from cladp_verify.cli import main
+from cladp_verify.errors import InputError
+from cladp_verify.fmu import source
+
+from conftest import FMUS, SCENARIOS
+
+
+def test_variation_specs():
+    rng = np.random.default_rng(0)
+    u = sweep.Variation.parse("x0=uniform(-2, 2)")
+    assert u.kind == "uniform" and all(-2 <= v <= 2 for v in u.draw(rng, 0, size=100))
+    assert sweep.Variation.parse("gains.eta_c2=[0.5,1,5]").args == (0.5, 1.0, 5.0)
+    assert sweep.Variation.parse("gains.eta_c2=grid(1,3,3)").args == (1.0, 2.0, 3.0)
+    assert [sweep.Variation.parse("k=[1,2]").draw(rng, i) for i in range(4)] == [1, 2, 1, 2]
+    for bad in ("x0", "x0=uniform(2,1)", "x0=normal(0,-1)", "x0=poisson(1)", "k=[a,b]", "k=__import__('os')"):
+        with pytest.raises(InputError):
+            sweep.Variation.parse(bad)
+
+
+def test_wilson_interval_hand_computed():
+    lo, hi = sweep.wilson(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
+    assert sweep.wilson(0, 20)[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_plan_is_seeded_and_scales_the_true_plant():
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml")
+    vs = [sweep.Variation.parse("x0=uniform(-2,2)"), sweep.Variation.parse("plant.theta_scale=normal(1,0.1)")]
+    a, b = sweep.plan(scn, vs, 5, seed=3), sweep.plan(scn, vs, 5, seed=3)
+    assert a == b and sweep.plan(scn, vs, 5, seed=4) != a
+    sets = dict(s.split("=", 1) for s in a[0]["overrides"])
+    scale = a[0]["values"]["theta_scale"]
+    assert float(sets["plant.parameters.theta1"]) == pytest.approx(-1.0 * scale[0])
+    assert json.loads(sets["reference.theta"])[3] == pytest.approx(-0.5 * scale[3])
+
+
+def test_bad_vary_key_is_exit_2(capsys, tmp_path):
+    code = main(["sweep", str(SCENARIOS / "paper_two_state.toml"), "--runs", "2", "--vary", "gains.eta_c9=[1,2]",
+                 "--out", str(tmp_path / "s"), "--no-progress"])
+    assert code == 2 and "eta_c9" in capsys.readouterr().err
+    assert not (tmp_path / "s" / "runs.csv").exists()
+
+
+def _crasher(copy_model, tmp_path) -> Path:
+    d = copy_model("two_state")
+    d = d.rename(d.parent / "sometimes_crashes")
+    (d / "model.toml").write_text((d / "model.toml").read_text().replace('name = "two_state"', 'name = "sometimes_crashes"'))
+    (d / "model.c").write_text('''#include <math.h>
+#include <stdlib.h>
+#include "model.h"
+int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
+    const double g = cos(2.0 * x[X_x1]) + 2.0;
+    if (p[P_theta1] > 0.0 && t > 0.05) abort();      /* a native crash, deterministic per run */
+    dx[X_x1] = p[P_theta1] * x[X_x1] + p[P_theta2] * x[X_x2];
+    dx[X_x2] = p[P_theta3] * x[X_x1] + p[P_theta4] * x[X_x2] * (1.0 - g * g) + g * u[U_u];
+    return 0;
+}
+''')
+    fmu = source.pack(d, tmp_path / "sometimes_crashes.fmu")
+    text = (SCENARIOS / "paper_two_state_published_code.toml").read_text()
+    text = text.replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{fmu}"')
+    path = tmp_path / "crashy.toml"
+    path.write_text(text)
+    return path
+
+
+def test_crashing_runs_fail_with_a_reason_and_the_others_complete(copy_model, tmp_path):
+    path = _crasher(copy_model, tmp_path)
+    out = tmp_path / "sweep"
+    code = main(["sweep", str(path), "--runs", "6", "--vary", "plant.parameters.theta1=[-1, 0.5]",
+                 "--set", "duration=0.5", "--workers", "2", "--out", str(out), "--no-progress"])
+    assert code == 0
+    rows = list(csv.DictReader((out / "runs.csv").open()))
+    assert sorted(int(r["run"]) for r in rows) == list(range(6))
+    for r in rows:
+        crashed = "theta1=0.5" in r["overrides"]
+        if crashed:
+            assert r["status"] == "failed" and r["reason"] == "crash" and "died" in r["detail"]
+        else:
+            assert r["status"] == "completed", r
+    summary = json.loads((out / "sweep.json").read_text())
+    assert summary["failed"] == 3 and summary["failure_reasons"] == {"crash": 3}
+    assert any("cladp-verify run" in w["command"] and "theta1=0.5" in w["command"] for w in summary["worst"])
+    assert (out / "sweep.html").exists()
+
+
+def test_resume_runs_only_what_is_missing(tmp_path):
+    out = tmp_path / "s"
+    args = ["sweep", str(SCENARIOS / "paper_two_state_published_code.toml"), "--runs", "4", "--vary", "x0=uniform(-1.5,1.5)",
+            "--set", "duration=0.3", "--workers", "2", "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    rows = list(csv.DictReader((out / "runs.csv").open()))
+    keep = [r for r in rows if int(r["run"]) in (0, 2)]
+    with (out / "runs.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=rows[0].keys())
+        w.writeheader()
+        w.writerows(keep)
+    assert main(args + ["--resume"]) == 0
+    again = list(csv.DictReader((out / "runs.csv").open()))
+    assert sorted(int(r["run"]) for r in again) == [0, 1, 2, 3]
+    by_run = {int(r["run"]): r for r in again}
+    for r in keep:
+        assert by_run[int(r["run"])]["critic_error"] == r["critic_error"]
+    # same draws as the first sweep for the re-run rows
+    first = {int(r["run"]): r for r in rows}
+    assert by_run[1]["overrides"] == first[1]["overrides"] and by_run[1]["critic_error"] == first[1]["critic_error"]
+    bad = args[:]
+    bad[bad.index("4")] = "5"
+    assert main(bad + ["--resume"]) == 2
