@@ -131,15 +131,15 @@ def bench_startup():
            f"{t_help * 1e3:.0f} ms vs {t_np * 1e3:.0f} ms")
 
 
-def bench_sweep(runs: int = 12):
-    """Sweep speed-up on 2 local Dask workers over 1, same runs (flagship, 3 s each)."""
+def bench_sweep(runs: int = 20):
+    """Sweep speed-up on 2 local Dask workers over 1, same runs (the flagship as shipped, 10 s each)."""
     import tempfile
     from cladp_verify.cli import main as cli
     times = {}
     for workers in (1, 2):
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
-            cli(["sweep", str(FLAGSHIP), "--runs", str(runs), "--vary", "x0=uniform(-1.5,1.5)", "--set", "duration=3",
+            cli(["sweep", str(FLAGSHIP), "--runs", str(runs), "--vary", "x0=uniform(-1.5,1.5)",
                  "--workers", str(workers), "--out", d, "--no-progress"])
             times[workers] = time.perf_counter() - t0
     speedup = times[1] / times[2]
