@@ -14,7 +14,7 @@ from cladp_verify.controller import Controller
 
 
 class NaiveController(Controller):
-    def evaluate(self, x, z):
+    def evaluate(self, x, z, time=0.0):
         s = self.layout.unpack(z)
         k = self.gains
         Rinv, R, Q = self.Rinv, self.R, self.Q
@@ -35,7 +35,7 @@ class NaiveController(Controller):
         return dict(s=s, t=t, u=u, omega=omega, rho=rho, delta=delta, f_hat=f_hat,
                     omega_i=np.array(omega_i), rho_i=np.array(rho_i), delta_i=np.array(delta_i))
 
-    def rates(self, x, z):
+    def rates(self, x, z, time=0.0):
         e = self.evaluate(x, z)
         s, t, k, H = e["s"], e["t"], self.gains, self.history
         N, L = len(self.points.X), self.model.L

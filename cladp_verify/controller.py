@@ -98,15 +98,20 @@ class Controller:
         t = terms or self.model.terms(x)
         return actor.policy(self.Rinv, t.g, t.dsigma, Wa)
 
-    def evaluate(self, x: np.ndarray, z: np.ndarray) -> dict:
+    probe = None   # optional probing signal, a callable (t, m) -> added control
+
+    def evaluate(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> dict:
         """Every per-step quantity at measured state ``x`` and controller vector ``z``:
-        the control, the Bellman errors on the trajectory and at the points, and the rates."""
+        the control (with the probing signal at ``time``, when there is one), the Bellman
+        errors on the trajectory and at the points, and the rates."""
         s = self.layout.unpack(z)
         k, P = self.gains, self.points
         t = self.model.terms(x)
-        u = actor.policy(self.Rinv, t.g, t.dsigma, s.Wa)
+        u_policy = actor.policy(self.Rinv, t.g, t.dsigma, s.Wa)
+        u = u_policy + self.probe(time, len(u_policy)) if self.probe is not None else u_policy
         f_hat = t.f0 + t.Y @ s.theta
-        sgu = t.dsigma @ (t.g @ u)                            # sigma' g u
+        sgu_policy = t.dsigma @ (t.g @ u_policy)              # sigma' g u (policy part)
+        sgu = sgu_policy if self.probe is None else t.dsigma @ (t.g @ u)
         omega = t.dsigma @ f_hat + sgu                        # critic.regressor, reusing sigma' g u
         rho = critic.normalization(omega, s.Gamma, k.nu)
         delta = critic.bellman_error(omega, s.Wc, x @ self.Q @ x, u @ self.R @ u)
@@ -119,13 +124,13 @@ class Controller:
         omega_i = P.c + (P.A_flat @ s.theta).reshape(N, L) + sgu_i
         rho_i = critic.normalization_at(omega_i, s.Gamma, k.nu)
         delta_i = critic.bellman_error_at(omega_i, s.Wc, P.xQx, np.einsum("im,im->i", u_i @ self.R, u_i))
-        return dict(s=s, t=t, u=u, omega=omega, rho=rho, delta=delta, f_hat=f_hat, sgu=sgu,
+        return dict(s=s, t=t, u=u, omega=omega, rho=rho, delta=delta, f_hat=f_hat, sgu=sgu, sgu_policy=sgu_policy,
                     omega_i=omega_i, rho_i=rho_i, delta_i=delta_i, sgu_i=sgu_i)
 
-    def rates(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    def rates(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, dict]:
         """``(z_dot, u, e)``: the controller's ODE at measured state ``x``; ``e`` holds the
         evaluated quantities for :meth:`diagnostics`."""
-        e = self.evaluate(x, z)
+        e = self.evaluate(x, z, time)
         s, t, k, H = e["s"], e["t"], self.gains, self.history
         x_tilde = x - s.x_hat
         x_hat_dot = identifier.observer_rate(e["f_hat"] + t.g @ e["u"], k.k_x, x_tilde)
@@ -140,7 +145,7 @@ class Controller:
                                     e["delta_i"], k.eta_c1, k.eta_c2)
         if self.actor_law == "full":
             Wa_dot = actor.actor_rate(s.Wa, s.Wc, k.eta_a1, k.eta_a2, k.eta_c1, k.eta_c2,
-                                      actor.g_sigma_wa(e["sgu"]), e["omega"], e["rho"],
+                                      actor.g_sigma_wa(e["sgu_policy"]), e["omega"], e["rho"],
                                       actor.g_sigma_wa(e["sgu_i"]), e["omega_i"], e["rho_i"])
         else:
             Wa_dot = actor.actor_rate_reduced(s.Wa, s.Wc, k.eta_a1)

@@ -59,7 +59,7 @@ class PointTerms:
         # flat, contiguous views for the per-step products (BLAS matrix-vector products)
         N, L = self.c.shape
         m = self.Bg.shape[2]
-        object.__setattr__(self, "A_flat", np.ascontiguousarray(self.A.reshape(N * L, -1)))
+        object.__setattr__(self, "A_flat", np.ascontiguousarray(self.A.reshape(N * L, self.A.shape[2])))
         object.__setattr__(self, "BgT_flat", np.ascontiguousarray(self.Bg.transpose(0, 2, 1).reshape(N * m, L)))
         object.__setattr__(self, "Bg_cols", np.ascontiguousarray(self.Bg.transpose(2, 0, 1)))   # (m, N, L)
 

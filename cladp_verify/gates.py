@@ -43,6 +43,14 @@ def evaluate(gate: GateConfig, res: Results, ref: Reference, verification: dict 
     elif gate.kind == "final_state_norm":
         v = float(np.linalg.norm(f["state"]))
         out.update(value=v, passed=v <= gate.tol, detail="||x(T)||")
+    elif gate.kind == "convergence_time":
+        t_conv = convergence_time(s["t"], s["Wc"], ref.critic_weights, gate.within)
+        if gate.expect == "converges":
+            out.update(value=t_conv, passed=t_conv is not None and t_conv <= gate.tol,
+                       detail=f"time from which the critic stays within {gate.within:.0%} (max norm) of the reference")
+        else:
+            out.update(value=t_conv, limit="never", passed=t_conv is None,
+                       detail=f"the critic must not settle within {gate.within:.0%} of the reference in the run")
     elif gate.kind in ("gain_conditions", "decay_rate", "region_of_attraction"):
         ver = verification or {}
         if ver.get("skipped"):
@@ -72,6 +80,18 @@ def evaluate(gate: GateConfig, res: Results, ref: Reference, verification: dict 
         out.update(value=v, limit=limit, passed=bool(np.isfinite(v) and v > limit),
                    detail=f"min over t >= {gate.after:g} s of the minimum eigenvalue ({eq}); must exceed the limit")
     return out
+
+
+def convergence_time(t, Wc, W_ref, within: float = 0.02):
+    """First time from which ``max|Wc - W*| <= within * max|W*|`` holds to the end of the
+    run, or None when it never settles."""
+    W_ref = np.asarray(W_ref, float)
+    err = np.max(np.abs(np.asarray(Wc) - W_ref), axis=1)
+    ok = err <= within * max(np.max(np.abs(W_ref)), 1e-300)
+    if not len(ok) or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return float(t[0]) if not len(bad) else float(t[bad[-1] + 1])
 
 
 def evaluate_all(gates: list[GateConfig], res: Results, ref: Reference, verification: dict | None = None) -> list[dict]:

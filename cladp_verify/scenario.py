@@ -61,6 +61,7 @@ class PlantConfig(_Strict):
 
 
 class ControllerConfig(_Strict):
+    algorithm: Literal["cl", "pe-actor-critic"] = "cl"
     laws: Literal["paper", "published-code"] = "paper"
     actor: Literal["full", "reduced"] = "full"
     derivatives: Literal["savitzky-golay", "exact"] = "savitzky-golay"
@@ -79,6 +80,15 @@ class GainsConfig(_Strict):
     k_theta: float = Field(gt=0)
     Gamma_theta: Matrixish
     k_x: Matrixish
+    f2: float = Field(1.0, gt=0)
+
+
+class ProbingConfig(_Strict):
+    amplitudes: list[float] = Field(min_length=1)
+    frequencies: list[float] = Field(min_length=1)
+    phases: list[float] | None = None
+    decay: float | None = Field(None, gt=0)
+    off_time: float | None = Field(None, ge=0)
 
 
 class InitialConfig(_Strict):
@@ -115,7 +125,9 @@ class ReferenceConfig(_Strict):
 
 
 class GateConfig(_Strict):
-    kind: Literal["critic_weights", "actor_weights", "parameters", "final_state_norm",
+    expect: Literal["converges", "does_not_converge"] = "converges"
+    within: float = Field(0.02, gt=0)
+    kind: Literal["convergence_time", "critic_weights", "actor_weights", "parameters", "final_state_norm",
                   "history_rank", "extrapolation_rank", "completed", "gain_conditions",
                   "decay_rate", "region_of_attraction"]
     name: str | None = None
@@ -158,6 +170,7 @@ class ScenarioConfig(_Strict):
     gains: GainsConfig
     initial: InitialConfig
     history: HistoryConfig = Field(default_factory=HistoryConfig)
+    probing: ProbingConfig | None = None
     extrapolation: ExtrapolationConfig
     reference: ReferenceConfig
     gates: list[GateConfig] = Field(default_factory=list)
@@ -459,6 +472,10 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, text: str = "") -> Scena
         _vector(r.weights, L, file, "reference.weights", "one per basis term")
     if r.theta is not None:
         _vector(r.theta, p, file, "reference.theta", "one per parameter")
+    if cfg.probing is not None:
+        pr = cfg.probing
+        if len(pr.frequencies) != len(pr.amplitudes) or (pr.phases is not None and len(pr.phases) != len(pr.amplitudes)):
+            raise err("amplitudes, frequencies (and phases) need the same length", "probing.frequencies")
     vc = cfg.verification
     if vc.chi == "box":
         if vc.lower is None or vc.upper is None:
@@ -472,6 +489,8 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, text: str = "") -> Scena
             raise err("a parameters gate needs reference.theta (the true parameters)", f"gates.{i}.kind")
         if gate.kind in ("gain_conditions", "decay_rate", "region_of_attraction") and not vc.enabled:
             raise err(f"a {gate.kind} gate needs verification.enabled = true", f"gates.{i}.kind")
+        if gate.kind == "convergence_time" and gate.expect == "converges" and gate.tol is None:
+            raise err("a convergence_time gate needs tol (the latest allowed convergence time, s)", f"gates.{i}.tol")
         if gate.kind == "decay_rate" and gate.tol is None:
             raise err("a decay_rate gate needs tol (allowed relative difference from LQR's)", f"gates.{i}.tol")
 
@@ -536,6 +555,8 @@ def _points(e: ExtrapolationConfig, n: int, file: str, text: str) -> np.ndarray:
         _vector(center, n, file, "extrapolation.center", "one per state")
         return extrapolation.ball(center, e.radius, e.count, e.seed)
     need("points")
+    if len(e.points) == 0:
+        return np.zeros((0, n))
     pts = np.asarray(e.points, float)
     if pts.ndim != 2 or pts.shape[1] != n:
         raise InputError(f"each point needs {n} coordinates", file=file, key="extrapolation.points")

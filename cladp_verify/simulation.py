@@ -84,12 +84,21 @@ class Diverged(Exception):
         self.quantity = quantity
 
 
-def build_controller(scn: Scenario, controller_class=Controller) -> tuple[Controller, np.ndarray]:
-    """The controller of ``scn`` and its packed initial state."""
+def build_controller(scn: Scenario, controller_class=None) -> tuple[Controller, np.ndarray]:
+    """The controller of ``scn`` (the paper's, or the PE baseline) and its packed initial state."""
     model, cfg = scn.model, scn.config
+    if controller_class is None:
+        from .baseline import PEActorCritic
+        controller_class = PEActorCritic if cfg.controller.algorithm == "pe-actor-critic" else Controller
     points = PointTerms.build(model, scn.points, scn.Q, np.linalg.inv(scn.R))
     stack = HistoryStack(cfg.history.size, model.n, model.p)
     ctrl = controller_class(model, scn.Q, scn.R, scn.gains, points, stack, cfg.controller.laws, cfg.controller.actor)
+    if cfg.probing is not None:
+        from .baseline import Probing
+        p = cfg.probing
+        ctrl.probe = Probing(tuple(p.amplitudes), tuple(p.frequencies), tuple(p.phases or ()), p.decay, p.off_time)
+    if cfg.controller.algorithm == "pe-actor-critic":
+        ctrl.f2 = cfg.gains.f2
     ini = cfg.initial
     s0 = ControllerState(np.asarray(ini.x_hat if ini.x_hat is not None else np.zeros(model.n), float),
                          np.asarray(ini.theta, float), np.asarray(ini.Wc, float),
@@ -97,7 +106,7 @@ def build_controller(scn: Scenario, controller_class=Controller) -> tuple[Contro
     return ctrl, s0.pack()
 
 
-def simulate(scn: Scenario, progress=None, controller_class=Controller) -> Results:
+def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     """Run scenario ``scn`` and return its :class:`Results` (status ``failed`` with the
     reason, time and last good state when the FMU fails or the run diverges).
     ``controller_class`` exists for the benchmarks' straightforward reference."""
@@ -128,7 +137,7 @@ def simulate(scn: Scenario, progress=None, controller_class=Controller) -> Resul
         def rhs(tt, y):
             plant.set_states(y[:nf], tt)
             xm = plant.get(xsel)
-            zd, u, e = ctrl.rates(xm, y[nf:])
+            zd, u, e = ctrl.rates(xm, y[nf:], tt)
             plant.set(usel, u)
             return np.concatenate([plant.derivatives(), zd]), xm, u, e
 
@@ -142,7 +151,7 @@ def simulate(scn: Scenario, progress=None, controller_class=Controller) -> Resul
             else:
                 x = plant.get(xsel)
                 _check(x, z, lay, scn.config.system.states, limits, t)   # before any law uses them
-                zd, u, e = ctrl.rates(x, z)
+                zd, u, e = ctrl.rates(x, z, t)
             if kind == "ME":
                 _check(x, y[nf:], lay, scn.config.system.states, limits, t)
             if k % every == 0 or k == n_steps:
@@ -156,7 +165,7 @@ def simulate(scn: Scenario, progress=None, controller_class=Controller) -> Resul
                 plant.completed_step()
             else:
                 plant.set(usel, u)
-                z = _advance_held(ctrl, x, z, dt, zd, integrator)
+                z = _advance_held(ctrl, x, z, dt, zd, integrator, t)
                 plant.advance(dt, t)
             if progress is not None and k % 1000 == 0:
                 progress(k, n_steps)
@@ -236,11 +245,11 @@ def _advance(rhs, y, t, dt, k1, integrator, rtol, atol):
     return sol.y[:, -1]
 
 
-def _advance_held(ctrl: Controller, x, z, dt, k1, integrator):
+def _advance_held(ctrl: Controller, x, z, dt, k1, integrator, t=0.0):
     """One step of the controller's ODE with the measured state held (Co-Simulation)."""
     if integrator == "euler":
         return z + dt * k1
-    k2 = ctrl.rates(x, z + dt / 2 * k1)[0]
-    k3 = ctrl.rates(x, z + dt / 2 * k2)[0]
-    k4 = ctrl.rates(x, z + dt * k3)[0]
+    k2 = ctrl.rates(x, z + dt / 2 * k1, t + dt / 2)[0]
+    k3 = ctrl.rates(x, z + dt / 2 * k2, t + dt / 2)[0]
+    k4 = ctrl.rates(x, z + dt * k3, t + dt)[0]
     return z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)

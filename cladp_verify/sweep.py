@@ -144,11 +144,7 @@ def run_one(scenario_path: str, overrides: list[str], time_limit: float | None) 
     f, s = res.final, res.series
     W = np.asarray(ref.critic_weights, float)
     err = np.max(np.abs(s["Wc"] - W), axis=1) if len(s["t"]) else np.array([np.nan])
-    conv = None
-    if len(err) and np.all(np.isfinite(err)):
-        ok = err <= 0.02 * max(np.max(np.abs(W)), 1e-12)
-        bad = np.flatnonzero(~ok)
-        conv = float(s["t"][bad[-1] + 1]) if len(bad) and bad[-1] + 1 < len(ok) else (0.0 if not len(bad) else None)
+    conv = gates.convergence_time(s["t"], s["Wc"], W) if len(s["t"]) else None
     row = {"status": res.status, "reason": (res.failure or {}).get("reason", ""), "passed": res.passed,
            "detail": (res.failure or {}).get("message", ""),
            "critic_error": float(err[-1]) if len(err) else None,
@@ -253,8 +249,14 @@ def summarize(rows: list[dict], scenario_path: str, spec: dict) -> dict:
     n = len(rows)
     names = sorted({g for r in rows for g in (r.get("gates") or {})})
     rates = {}
-    for g in names + ["all gates"]:
-        k = sum(1 for r in rows if (r["passed"] if g == "all gates" else (r.get("gates") or {}).get(g)))
+    names = [g for g in names if g != "completed"]
+    for g in ["completed"] + names + ["all gates"]:
+        if g == "completed":
+            k = sum(1 for r in rows if r["status"] == "completed")
+        elif g == "all gates":
+            k = sum(1 for r in rows if r["passed"])
+        else:          # a run that failed fails every gate
+            k = sum(1 for r in rows if (r.get("gates") or {}).get(g))
         lo, hi = wilson(k, n)
         rates[g] = {"passed": k, "runs": n, "rate": k / n if n else float("nan"), "ci95": [lo, hi]}
     failed = [r for r in rows if r["status"] != "completed"]

@@ -30,7 +30,7 @@ def gate_run(tmp_path_factory):
 
 def test_every_shipped_scenario_passes_its_gates(gate_run):
     code, out, files = gate_run
-    assert len(files) == 5
+    assert len(files) == 8
     assert code == 0
     for f in files:
         name = scenario.load(f).name
@@ -79,6 +79,28 @@ def test_robot_history_stack_is_poorly_excited_and_recorded(gate_run):
     lam = d["history_lambda_min"]
     assert lam[-1] > 0 and lam[-1] < 1e-3 * np.max(d["excitation"]) + 1e-4
     assert np.all(np.diff(lam[~np.isnan(lam)]) >= -1e-12)   # the replacement rule never lowers it
+
+
+def test_the_papers_claim_cl_converges_without_probing_pe_does_not(gate_run):
+    out = gate_run[1]
+    conv = {}
+    for name in ("pe_comparison_cl", "pe_comparison_pe_probing", "pe_comparison_pe_no_probing"):
+        res = json.loads((out / name / "results.json").read_text())
+        conv[name] = next(g["value"] for g in res["gates"] if g["kind"] == "convergence_time")
+    assert conv["pe_comparison_cl"] is not None and conv["pe_comparison_cl"] < 3.0
+    assert conv["pe_comparison_pe_probing"] is not None and 10 * conv["pe_comparison_cl"] < conv["pe_comparison_pe_probing"] < 100
+    assert conv["pe_comparison_pe_no_probing"] is None
+    res = json.loads((out / "pe_comparison_pe_no_probing" / "results.json").read_text())
+    assert np.max(np.abs(np.array(res["final"]["critic_weights"]) - W_STAR)) > 0.1
+
+
+def test_probing_signal():
+    from cladp_verify.baseline import Probing
+    p = Probing((0.5, 0.2), (1.0, 3.0), off_time=2.0)
+    assert p(1.0, 1)[0] == pytest.approx(0.5 * np.sin(1.0) + 0.2 * np.sin(3.0))
+    assert not p(2.0, 2).any()
+    d = Probing((1.0,), (2.0,), decay=4.0)
+    assert d(1.0, 1)[0] == pytest.approx(np.sin(2.0) * np.exp(-0.25))
 
 
 def test_junit_has_one_case_per_gate(gate_run):
