@@ -102,7 +102,12 @@ def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | No
     if verification or scn.config.verification.enabled:
         from .verify import verify
         res.verification = verify(scn, res.as_dict(), res.series, ref)
-    res.gates = gates.evaluate_all(scn.config.gates, res, ref, res.verification)
+    oc = scn.config.optimal_control
+    if oc.enabled and res.status == "completed":
+        from .optimal import reference_table
+        res.optimal_control = reference_table(scn, res.final["critic_weights"], res.final["actor_weights"], ref.theta,
+                                              oc.initial_states, oc.horizon, oc.mesh, oc.refinements)
+    res.gates = gates.evaluate_all(scn.config.gates, res, ref, res.verification, res.optimal_control)
     out_dir = Path(out or Path("reports") / scn.name)
     res.save(out_dir, fmt or scn.config.output.format)
     _write_maps(scn, res, ref, out_dir)

@@ -19,7 +19,8 @@ def _error(value, ref, metric: str) -> float:
     return float(np.max(np.abs(value - ref)))
 
 
-def evaluate(gate: GateConfig, res: Results, ref: Reference, verification: dict | None = None) -> dict:
+def evaluate(gate: GateConfig, res: Results, ref: Reference, verification: dict | None = None,
+             optimal: dict | None = None) -> dict:
     """Evaluate one gate."""
     name = gate.name or gate.kind
     done = res.status == "completed"
@@ -43,6 +44,13 @@ def evaluate(gate: GateConfig, res: Results, ref: Reference, verification: dict 
     elif gate.kind == "final_state_norm":
         v = float(np.linalg.norm(f["state"]))
         out.update(value=v, passed=v <= gate.tol, detail="||x(T)||")
+    elif gate.kind == "optimality_gap":
+        rows = (optimal or {}).get("rows", [])
+        gap = max((r["gap_learned"] for r in rows), default=float("nan"))
+        converged = all(r["mesh_converged"] for r in rows)
+        out.update(value=gap, passed=bool(rows) and converged and gap <= gate.tol,
+                   detail=f"max over {len(rows)} initial states of (J_learned - J*)/J*; J* converged under mesh "
+                          f"refinement: {converged}")
     elif gate.kind == "convergence_time":
         t_conv = convergence_time(s["t"], s["Wc"], ref.critic_weights, gate.within)
         if gate.expect == "converges":
@@ -94,9 +102,10 @@ def convergence_time(t, Wc, W_ref, within: float = 0.02):
     return float(t[0]) if not len(bad) else float(t[bad[-1] + 1])
 
 
-def evaluate_all(gates: list[GateConfig], res: Results, ref: Reference, verification: dict | None = None) -> list[dict]:
+def evaluate_all(gates: list[GateConfig], res: Results, ref: Reference, verification: dict | None = None,
+                 optimal: dict | None = None) -> list[dict]:
     """Every gate of the scenario; a failed run also gets a ``completed`` gate."""
-    out = [evaluate(g, res, ref, verification) for g in gates]
+    out = [evaluate(g, res, ref, verification, optimal) for g in gates]
     if res.status != "completed" and not any(g.kind == "completed" for g in gates):
         out.insert(0, evaluate(GateConfig(kind="completed"), res, ref))
     return out

@@ -119,6 +119,16 @@ def figures(summary: dict, series: dict, maps: dict | None) -> list[dict]:
     figs.append({"id": "bellman", "data": _lines(t, pos(np.abs(S["bellman_error"])), ["|delta| on the trajectory (eq:delta3)"]) +
                  _lines(t, pos(S["bellman_error_points_rms"]), ["RMS delta_i over the points (eq:deltai1)"]),
                  "layout": _layout("Bellman error", "time t [s]", "|delta|", log=True)})
+    oc = summary.get("optimal_control")
+    if oc and oc.get("rows"):
+        idx_x = list(range(1, len(oc["rows"]) + 1))
+        figs.append({"id": "optimal", "data": [
+            {"type": "scatter", "mode": "markers+lines", "x": idx_x, "y": [r["J_star"] for r in oc["rows"]], "name": "J*(x0)"},
+            {"type": "scatter", "mode": "markers+lines", "x": idx_x, "y": [r["V_hat"] for r in oc["rows"]], "name": "V_hat(x0)",
+             "line": {"dash": "dot"}},
+            {"type": "scatter", "mode": "markers+lines", "x": idx_x, "y": [r["J_learned"] for r in oc["rows"]],
+             "name": "realised cost, learned policy", "line": {"dash": "dash"}}],
+            "layout": _layout("Optimal cost, learned value and realised cost per initial state", "initial state #", "cost")})
     if maps:
         a1, a2 = _finite(maps["axis1"]), _finite(maps["axis2"])
         grid = lambda z: [_finite(row) for row in np.asarray(z)]

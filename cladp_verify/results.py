@@ -34,6 +34,7 @@ class Results:
     reference: dict | None = None
     gates: list[dict] = field(default_factory=list)
     verification: dict | None = None
+    optimal_control: dict | None = None
 
     @property
     def passed(self) -> bool:
@@ -43,7 +44,7 @@ class Results:
         return _clean({
             "scenario": self.scenario, "status": self.status, "passed": self.passed,
             "failure": self.failure, "final": self.final, "reference": self.reference,
-            "gates": self.gates, "verification": self.verification, "settings": self.settings, "fmu": self.fmu,
+            "gates": self.gates, "verification": self.verification, "optimal_control": self.optimal_control, "settings": self.settings, "fmu": self.fmu,
             "wall_time": self.wall_time, "warnings": self.warnings,
             "series": sorted(self.series),
         })

@@ -129,7 +129,7 @@ class GateConfig(_Strict):
     within: float = Field(0.02, gt=0)
     kind: Literal["convergence_time", "critic_weights", "actor_weights", "parameters", "final_state_norm",
                   "history_rank", "extrapolation_rank", "completed", "gain_conditions",
-                  "decay_rate", "region_of_attraction"]
+                  "decay_rate", "region_of_attraction", "optimality_gap"]
     name: str | None = None
     tol: float | None = Field(None, gt=0)
     metric: Literal["max_abs", "rel_norm"] = "max_abs"
@@ -145,6 +145,14 @@ class VerificationConfig(_Strict):
     samples: int = Field(20000, gt=0, le=1_000_000)
     seed: int = 0
     warmup: float = Field(1.0, ge=0)
+
+
+class OptimalControlConfig(_Strict):
+    enabled: bool = False
+    initial_states: list[list[float]] = Field(default_factory=list)
+    horizon: float = Field(20.0, gt=0)
+    mesh: float = Field(0.04, gt=0)
+    refinements: int = Field(2, ge=1, le=5)
 
 
 class SweepConfig(_Strict):
@@ -176,6 +184,7 @@ class ScenarioConfig(_Strict):
     gates: list[GateConfig] = Field(default_factory=list)
     verification: VerificationConfig = Field(default_factory=VerificationConfig)
     sweep: SweepConfig = Field(default_factory=SweepConfig)
+    optimal_control: OptimalControlConfig = Field(default_factory=OptimalControlConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
 
 
@@ -476,6 +485,14 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, text: str = "") -> Scena
         pr = cfg.probing
         if len(pr.frequencies) != len(pr.amplitudes) or (pr.phases is not None and len(pr.phases) != len(pr.amplitudes)):
             raise err("amplitudes, frequencies (and phases) need the same length", "probing.frequencies")
+    oc = cfg.optimal_control
+    if oc.enabled:
+        if not oc.initial_states:
+            raise err("optimal_control.enabled needs initial_states", "optimal_control.initial_states")
+        for j, x in enumerate(oc.initial_states):
+            _vector(x, n, file, f"optimal_control.initial_states.{j}", "one per state")
+        if r.theta is None:
+            raise err("the optimal-control reference needs reference.theta (the true parameters)", "reference.theta")
     vc = cfg.verification
     if vc.chi == "box":
         if vc.lower is None or vc.upper is None:
@@ -491,6 +508,8 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, text: str = "") -> Scena
             raise err(f"a {gate.kind} gate needs verification.enabled = true", f"gates.{i}.kind")
         if gate.kind == "convergence_time" and gate.expect == "converges" and gate.tol is None:
             raise err("a convergence_time gate needs tol (the latest allowed convergence time, s)", f"gates.{i}.tol")
+        if gate.kind == "optimality_gap" and (not cfg.optimal_control.enabled or gate.tol is None):
+            raise err("an optimality_gap gate needs optimal_control.enabled = true and tol", f"gates.{i}.kind")
         if gate.kind == "decay_rate" and gate.tol is None:
             raise err("a decay_rate gate needs tol (allowed relative difference from LQR's)", f"gates.{i}.tol")
 

@@ -103,6 +103,18 @@ def test_probing_signal():
     assert d(1.0, 1)[0] == pytest.approx(np.sin(2.0) * np.exp(-0.25))
 
 
+def test_robot_reports_optimal_cost_value_and_realised_cost(gate_run):
+    res = json.loads((gate_run[1] / "two_link_robot" / "results.json").read_text())
+    rows = res["optimal_control"]["rows"]
+    assert len(rows) >= 5
+    for r in rows:
+        assert r["mesh_converged"] and len(r["meshes"]) == 3
+        assert r["J_star"] > 0 and r["J_learned"] >= r["J_star"] * (1 - 1e-3)   # nothing beats the optimum
+        assert abs(r["V_hat"] - r["J_star"]) < 0.1 * r["J_star"]
+    html = (gate_run[1] / "two_link_robot" / "report.html").read_text()
+    assert 'id="optimal-control"' in html
+
+
 def test_junit_has_one_case_per_gate(gate_run):
     code, out, files = gate_run
     root = ET.parse(out / "gates.xml").getroot()

@@ -76,3 +76,23 @@ def test_tune_prints_a_set_line(tmp_path, capsys):
     code = main(["tune", str(SCENARIOS / "paper_two_state.toml"), "--out", str(tmp_path / "t")])
     text = capsys.readouterr().out
     assert code == 0 and "--set gains.eta_c2=" in text and "--set gains.k_theta=" in text
+
+
+def test_optimal_control_reference_converges_to_the_lqr_cost_under_mesh_refinement():
+    """Mass-spring-damper: the continuous optimum from x0 is x0'Px (ARE); the direct
+    method's J* approaches it as the mesh is refined, at first order."""
+    import scipy.linalg
+    from cladp_verify.optimal import reference_table
+    scn = scenario.load(SCENARIOS / "mass_spring_damper_lqr.toml")
+    A, B = np.array([[0, 1], [-2, -0.5]]), np.array([[0], [1]])
+    P = scipy.linalg.solve_continuous_are(A, B, scn.Q, scn.R)
+    x0 = np.array([1.0, -0.5])
+    out = reference_table(scn, [P[0, 0], 2 * P[0, 1], P[1, 1]], [P[0, 0], 2 * P[0, 1], P[1, 1]], [2.0, 0.5],
+                          [x0], horizon=20.0, h=0.02, refinements=2)
+    row = out["rows"][0]
+    errs = [abs(m["J"] - x0 @ P @ x0) for m in row["meshes"]]
+    assert errs[0] > errs[1] > errs[2] and errs[2] < 1e-2 * (x0 @ P @ x0)
+    assert errs[1] / errs[2] == pytest.approx(2.0, rel=0.2)            # first order in h
+    assert row["mesh_converged"]
+    assert row["V_hat"] == pytest.approx(x0 @ P @ x0, rel=1e-9)
+    assert abs(row["J_learned"] - row["J_star"]) < 1e-2 * row["J_star"]   # the LQR policy is optimal
