@@ -60,12 +60,20 @@ PLANTS = {
 
 
 @pytest.fixture
-def copy_model(tmp_path):
-    """Copy a shipped model folder (with the shared layer) so a test can alter it."""
-    def copy(name: str) -> Path:
-        dst = tmp_path / "src"
-        if not (dst / "common").exists():
-            shutil.copytree(FMUS / "src" / "common", dst / "common")
-        shutil.copytree(FMUS / "src" / name, dst / name)
-        return dst / name
-    return copy
+def make_fmu(tmp_path):
+    """A source FMU made from a shipped model with its equations replaced: ``make_fmu(base,
+    name, body)`` copies ``fmus/src/<base>`` and the shared layer, renames the model, puts
+    ``body`` (C, after the standard includes) into ``model.c`` and packs ``<name>.fmu``."""
+    from cladp_verify.fmu import source
+
+    def make(base: str, name: str, body: str) -> Path:
+        src = tmp_path / "src"
+        if not (src / "common").exists():
+            shutil.copytree(FMUS / "src" / "common", src / "common")
+        d = src / name
+        shutil.copytree(FMUS / "src" / base, d)
+        toml = d / "model.toml"
+        toml.write_text(toml.read_text().replace(f'name = "{base}"', f'name = "{name}"'))
+        (d / "model.c").write_text('#include <math.h>\n#include <stdlib.h>\n#include "model.h"\n' + body)
+        return source.pack(d, tmp_path / f"{name}.fmu")
+    return make

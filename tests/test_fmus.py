@@ -190,16 +190,8 @@ def test_missing_variable_names_it_and_lists_the_fmu_variables():
     assert "'x3'" in str(e.value) and "x1, x2" in str(e.value)
 
 
-def _make_model(copy_model, tmp_path, body: str, name="faulty"):
-    d = copy_model("mass_spring_damper")
-    d = d.rename(d.parent / name)
-    (d / "model.toml").write_text((d / "model.toml").read_text().replace('name = "mass_spring_damper"', f'name = "{name}"'))
-    (d / "model.c").write_text('#include <math.h>\n#include "model.h"\n' + body)
-    return source.pack(d, tmp_path / f"{name}.fmu")
-
-
-def test_failing_fmu_call_names_fmu_call_and_time(copy_model, tmp_path):
-    fmu = _make_model(copy_model, tmp_path, """
+def test_failing_fmu_call_names_fmu_call_and_time(make_fmu):
+    fmu = make_fmu("mass_spring_damper", "faulty", """
 int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
     dx[0] = x[1];
     dx[1] = log(0.5 - t);   /* NaN after t = 0.5 */
@@ -220,8 +212,8 @@ int model_derivatives(double t, const double *x, const double *u, const double *
         assert "not finite" in str(err)
 
 
-def test_failed_compile_shows_command_and_compiler_output(copy_model, tmp_path):
-    fmu = _make_model(copy_model, tmp_path, "int model_derivatives(double t { syntax error", name="broken")
+def test_failed_compile_shows_command_and_compiler_output(make_fmu):
+    fmu = make_fmu("mass_spring_damper", "broken", "int model_derivatives(double t { syntax error")
     with pytest.raises(BuildError) as e:
         build.prepare(fmu)
     msg = str(e.value)

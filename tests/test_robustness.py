@@ -18,7 +18,7 @@ from cladp_verify import scenario
 from cladp_verify.cli import main
 from cladp_verify.errors import InputError
 from cladp_verify.expressions import parse
-from cladp_verify.fmu import build, source
+from cladp_verify.fmu import build
 
 from conftest import FMUS, ROOT, SCENARIOS
 
@@ -268,22 +268,14 @@ def test_zip_slip_archive_is_refused_and_writes_nothing_outside(tmp_path):
     assert not list(build.cache_root().parent.rglob("escaped.txt"))
 
 
-def _faulty_model(copy_model, tmp_path, body: str, name: str) -> Path:
-    d = copy_model("two_state")
-    d = d.rename(d.parent / name)
-    (d / "model.toml").write_text((d / "model.toml").read_text().replace('name = "two_state"', f'name = "{name}"'))
-    (d / "model.c").write_text('#include <math.h>\n#include <stdlib.h>\n#include "model.h"\n' + body)
-    return source.pack(d, tmp_path / f"{name}.fmu")
-
-
-def test_fmu_error_status_mid_run_is_recorded_and_reported(copy_model, tmp_path):
-    fmu = _faulty_model(copy_model, tmp_path, """
+def test_fmu_error_status_mid_run_is_recorded_and_reported(make_fmu, tmp_path):
+    fmu = make_fmu("two_state", "nan_after", """
 int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
     double g = cos(2.0 * x[0]) + 2.0;
     dx[0] = p[0] * x[0] + p[1] * x[1];
     dx[1] = p[2] * x[0] + p[3] * x[1] * (1.0 - g * g) + g * u[0] + log(0.3 - t);
     return 0;
-}""", "nan_after")
+}""")
     for kind in ("ME", "CS"):
         out = tmp_path / f"out-{kind}"
         code = main(["run", str(_with_fmu(tmp_path, fmu)), "--set", f'plant.kind="{kind}"', "--set",
@@ -296,13 +288,13 @@ int model_derivatives(double t, const double *x, const double *u, const double *
         assert (out / "report.html").exists() and "nan_after.fmu" in (out / "report.html").read_text()
 
 
-def test_native_crash_is_contained_with_isolate(copy_model, tmp_path, capsys):
-    fmu = _faulty_model(copy_model, tmp_path, """
+def test_native_crash_is_contained_with_isolate(make_fmu, tmp_path, capsys):
+    fmu = make_fmu("two_state", "crasher", """
 int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
     dx[0] = x[1]; dx[1] = -x[0] + u[0];
     if (t > 0.2) abort();
     return 0;
-}""", "crasher")
+}""")
     out = tmp_path / "out"
     code = main(["run", str(_with_fmu(tmp_path, fmu)), "--isolate", "--set", 'reference.source="weights"',
                  "--set", "reference.weights=[0.5, 0, 1]", "--out", str(out)])

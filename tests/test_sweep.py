@@ -11,7 +11,6 @@ import pytest
 from cladp_verify import scenario, sweep
 from cladp_verify.cli import main
 from cladp_verify.errors import InputError
-from cladp_verify.fmu import source
 
 from conftest import FMUS, SCENARIOS
 
@@ -52,13 +51,8 @@ def test_bad_vary_key_is_exit_2(capsys, tmp_path):
     assert not (tmp_path / "s" / "runs.csv").exists()
 
 
-def _crasher(copy_model, tmp_path) -> Path:
-    d = copy_model("two_state")
-    d = d.rename(d.parent / "sometimes_crashes")
-    (d / "model.toml").write_text((d / "model.toml").read_text().replace('name = "two_state"', 'name = "sometimes_crashes"'))
-    (d / "model.c").write_text('''#include <math.h>
-#include <stdlib.h>
-#include "model.h"
+def _crasher(make_fmu, tmp_path) -> Path:
+    fmu = make_fmu("two_state", "sometimes_crashes", '''
 int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
     const double g = cos(2.0 * x[X_x1]) + 2.0;
     if (p[P_theta1] > 0.0 && t > 0.05) abort();      /* a native crash, deterministic per run */
@@ -67,7 +61,6 @@ int model_derivatives(double t, const double *x, const double *u, const double *
     return 0;
 }
 ''')
-    fmu = source.pack(d, tmp_path / "sometimes_crashes.fmu")
     text = (SCENARIOS / "paper_two_state_published_code.toml").read_text()
     text = text.replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{fmu}"')
     path = tmp_path / "crashy.toml"
@@ -75,8 +68,8 @@ int model_derivatives(double t, const double *x, const double *u, const double *
     return path
 
 
-def test_crashing_runs_fail_with_a_reason_and_the_others_complete(copy_model, tmp_path):
-    path = _crasher(copy_model, tmp_path)
+def test_crashing_runs_fail_with_a_reason_and_the_others_complete(make_fmu, tmp_path):
+    path = _crasher(make_fmu, tmp_path)
     out = tmp_path / "sweep"
     code = main(["sweep", str(path), "--runs", "6", "--vary", "plant.parameters.theta1=[-1, 0.5]",
                  "--set", "duration=0.5", "--workers", "2", "--out", str(out), "--no-progress"])
