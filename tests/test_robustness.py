@@ -333,6 +333,10 @@ def test_writes_are_atomic(tmp_path, monkeypatch):
             raise RuntimeError("killed")
     assert target.read_text() == '{"old": true}'
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
+    results_mod.write_text(target, "{}")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask      # an ordinary file, not mkstemp's 0600
 
 
 def test_same_scenario_gives_identical_results(tmp_path):
