@@ -181,7 +181,7 @@ def _loads_or_input_error(text: str, tmp: Path):
         pass
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=mutated())
 def test_loader_on_mutated_scenarios_only_returns_or_raises_input_error(data, tmp_path):
     try:
@@ -191,7 +191,7 @@ def test_loader_on_mutated_scenarios_only_returns_or_raises_input_error(data, tm
     _loads_or_input_error(text, tmp_path)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(pos=st.integers(0, len(BASE) - 1), junk=st.text(max_size=6), cut=st.booleans())
 def test_loader_on_corrupted_text_only_returns_or_raises_input_error(pos, junk, cut, tmp_path):
     text = BASE[:pos] + ("" if cut else junk) + BASE[pos + (len(junk) if cut else 0):]
