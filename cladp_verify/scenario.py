@@ -104,8 +104,20 @@ class HistoryConfig(_Strict):
     savgol_order: int = Field(5, gt=0)
 
 
+class CandidatesConfig(_Strict):
+    kind: Literal["grid", "box", "ball"]
+    lower: list[float] | None = None
+    upper: list[float] | None = None
+    per_axis: int | list[int] | None = None
+    count: int | None = Field(None, gt=0)
+    seed: int = 0
+    center: list[float] | None = None
+    radius: float | None = Field(None, gt=0)
+
+
 class ExtrapolationConfig(_Strict):
-    kind: Literal["grid", "box", "ball", "list"]
+    kind: Literal["grid", "box", "ball", "list", "e-optimal"]
+    candidates: CandidatesConfig | None = None
     lower: list[float] | None = None
     upper: list[float] | None = None
     per_axis: int | list[int] | None = None
@@ -207,6 +219,7 @@ class Scenario:
     symbols: dict[str, sp.Symbol]
     definitions: dict[str, sp.Expr]
     warnings: list[str] = field(default_factory=list)
+    design: dict | None = None
 
     @property
     def name(self) -> str:
@@ -467,7 +480,11 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, text: str = "") -> Scena
         raise err("exact derivatives come from the FMU's Model Exchange derivatives; use plant.kind = \"ME\"",
                   "controller.derivatives")
 
-    points = _points(cfg.extrapolation, n, file, text)
+    design = None
+    if cfg.extrapolation.kind == "e-optimal":
+        points, design = _design(cfg, model, Q, R, gains, Gamma0, n, file, text)
+    else:
+        points = _points(cfg.extrapolation, n, file, text)
     if len(points) < L:
         warnings.append(f"{file} [extrapolation]: {len(points)} points for {L} basis terms; the rank "
                         "condition eq:PEFreeCond cannot hold with fewer points than basis terms")
@@ -523,7 +540,7 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, text: str = "") -> Scena
     input_vars = [cfg.plant.variables.get(u, u) for u in s.inputs]
     _check_fmu_names(cfg, fmu_path, state_vars, input_vars, file, text)
     return Scenario(cfg, path, sha256, model, Q, R, gains, Gamma0, points, fmu_path, state_vars,
-                    input_vars, symbols, defs, warnings)
+                    input_vars, symbols, defs, warnings, design)
 
 
 def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars, input_vars, file: str, text: str) -> None:
@@ -550,6 +567,33 @@ def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars, input_vars
             raise InputError(e.message, file=file, key=key, line=_line_of(text, "plant.parameters")) from None
         if var.causality not in ("parameter", "input") and var.variability != "continuous":
             raise InputError(f"{name!r} is not a parameter of the FMU", file=file, key=key)
+
+
+def _design(cfg, model, Q, R, gains, Gamma0, n, file, text):
+    """E-optimal points from the candidate cloud at the initial estimates, with the
+    relaxation bound and a grid of about the same size for comparison."""
+    from . import design
+    from .extrapolation import PointTerms
+    e = cfg.extrapolation
+    if e.candidates is None or e.count is None:
+        raise InputError("extrapolation.kind = \"e-optimal\" needs candidates (a grid, box or ball) and count",
+                         file=file, key="extrapolation.candidates", line=_line_of(text, "extrapolation.kind"))
+    cand = _points(ExtrapolationConfig(**e.candidates.model_dump()), n, file, text)
+    if e.count > len(cand):
+        raise InputError(f"count {e.count} exceeds the {len(cand)} candidates", file=file, key="extrapolation.count")
+    Rinv = np.linalg.inv(R)
+    ini = cfg.initial
+    info = lambda X: design.information(PointTerms.build(model, X, Q, Rinv), Rinv, np.asarray(ini.theta, float),
+                                        np.asarray(ini.Wa, float), Gamma0, gains.nu)
+    res = design.e_optimal(info(cand), e.count)
+    chosen = cand[res["chosen"]]
+    lo = cand.min(axis=0)
+    hi = cand.max(axis=0)
+    k = max(2, int(round(e.count ** (1.0 / n))))
+    G = extrapolation.grid(lo, hi, k)
+    res.update(candidates=len(cand), count=e.count, grid_points=len(G),
+               grid_lambda_min=float(np.linalg.eigvalsh(info(G).sum(axis=0))[0]))
+    return chosen, res
 
 
 def _points(e: ExtrapolationConfig, n: int, file: str, text: str) -> np.ndarray:

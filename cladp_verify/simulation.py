@@ -193,6 +193,7 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
                 "integrator": integrator if kind == "ME" else f"fmu internal + controller {integrator}",
                 "laws": cfg.controller.laws, "actor": cfg.controller.actor,
                 "derivatives": cfg.controller.derivatives, "extrapolation_points": len(scn.points),
+                "point_design": scn.design,
                 "toolkit_version": __version__}
     return Results(scenario=scn.describe(), status="completed" if failure is None else "failed",
                    series=series, final=final, settings=settings,

@@ -96,3 +96,27 @@ def test_optimal_control_reference_converges_to_the_lqr_cost_under_mesh_refineme
     assert row["mesh_converged"]
     assert row["V_hat"] == pytest.approx(x0 @ P @ x0, rel=1e-9)
     assert abs(row["J_learned"] - row["J_star"]) < 1e-2 * row["J_star"]   # the LQR policy is optimal
+
+
+def test_e_optimal_design_finds_the_enumeration_optimum():
+    """Random information matrices: the design's lambda_min equals the best over all
+    C(10, 3) subsets, and never exceeds the relaxation bound."""
+    from itertools import combinations
+    from cladp_verify.design import e_optimal
+    rng = np.random.default_rng(7)
+    for trial in range(3):
+        W = rng.normal(size=(10, 3)) * rng.uniform(0.2, 2.0, size=(10, 1))
+        M = np.einsum("il,ik->ilk", W, W)
+        best = max(np.linalg.eigvalsh(M[list(c)].sum(axis=0))[0] for c in combinations(range(10), 3))
+        res = e_optimal(M, 3)
+        assert res["lambda_min"] == pytest.approx(best, rel=1e-9)
+        assert res["lambda_min"] <= res["relaxation_bound"] * (1 + 1e-6) + 1e-9
+
+
+def test_e_optimal_points_in_a_scenario_beat_the_grid():
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", [
+        'extrapolation.kind="e-optimal"', "extrapolation.count=9",
+        'extrapolation.candidates={kind="grid", lower=[-2, -2], upper=[2, 2], per_axis=9}'])
+    d = scn.design
+    assert len(scn.points) == 9 and d["candidates"] == 81 and d["grid_points"] == 9
+    assert d["lambda_min"] >= d["grid_lambda_min"] and d["lambda_min"] <= d["relaxation_bound"] * (1 + 1e-6)
