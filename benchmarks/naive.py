@@ -38,7 +38,7 @@ class NaiveController(Controller):
     def rates(self, x, z, time=0.0):
         e = self.evaluate(x, z)
         s, t, k, H = e["s"], e["t"], self.gains, self.history
-        N, L = len(self.points.X), self.model.L
+        N = len(self.points.X)
         x_tilde = x - s.x_hat
         x_hat_dot = e["f_hat"] + t.g @ e["u"] + k.k_x @ x_tilde
         gamma_norm = np.linalg.norm(s.Gamma, 2)

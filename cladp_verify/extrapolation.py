@@ -68,7 +68,7 @@ class PointTerms:
         X = np.asarray(X, float).reshape(-1, model.n)
         t = model.terms_at(X) if len(X) else None
         if t is None:
-            L, n, p, m = model.L, model.n, model.p, model.m
+            L, p, m = model.L, model.p, model.m
             z = np.zeros
             return cls(X, z((0, L)), z((0, L, p)), z((0, L, m)), z((0, L, L)), z(0))
         c = np.einsum("iln,in->il", t.dsigma, t.f0)

@@ -30,7 +30,6 @@ class TrueModel:
     def jacobians(self, X, U):
         """``A_k = df/dx``, ``B_k = df/du`` at every row (central differences, one batch)."""
         K, n = X.shape
-        m = U.shape[1]
         E = np.eye(n) * FD_STEP
         Xp = (X[:, None, :] + E[None]).reshape(-1, n)
         Xm = (X[:, None, :] - E[None]).reshape(-1, n)

@@ -9,7 +9,6 @@ embedded with ``tojson``.
 from __future__ import annotations
 
 import importlib.metadata as md
-import json
 import os
 from pathlib import Path
 

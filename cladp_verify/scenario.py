@@ -18,7 +18,7 @@ from typing import Any, Literal, Union
 
 import numpy as np
 import sympy as sp
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .controller import Gains
 from .errors import InputError

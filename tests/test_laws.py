@@ -4,7 +4,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
-import sympy as sp
 
 from cladp_verify import actor, critic, identifier, reference, scenario
 from cladp_verify.extrapolation import PointTerms, ball, box, grid

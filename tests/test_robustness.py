@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import zipfile
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from cladp_verify.errors import InputError
 from cladp_verify.expressions import parse
 from cladp_verify.fmu import build
 
-from conftest import FMUS, ROOT, SCENARIOS
+from conftest import FMUS, SCENARIOS
 
 BASE = (SCENARIOS / "paper_two_state.toml").read_text().replace(
     'fmu = "../fmus/two_state.fmu"', f'fmu = "{FMUS / "two_state.fmu"}"')

@@ -12,7 +12,7 @@ from cladp_verify import scenario, sweep
 from cladp_verify.cli import main
 from cladp_verify.errors import InputError
 
-from conftest import FMUS, SCENARIOS
+from conftest import SCENARIOS
 
 
 def test_variation_specs():

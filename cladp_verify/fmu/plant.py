@@ -11,8 +11,8 @@ naming the FMU, the call and the simulation time.
 """
 from __future__ import annotations
 
-import ctypes
-from ctypes import POINTER, byref, c_double, c_size_t, c_uint
+
+from ctypes import POINTER, byref, c_double, c_uint
 from dataclasses import dataclass, field
 from pathlib import Path
 
