@@ -102,8 +102,11 @@ def figures(summary: dict, series: dict, maps: dict | None) -> list[dict]:
         _lines(t, S["Wa"], [f"Wa{k + 1}" for k in range(L)], dash="dot", group="a")
     if ref.get("critic_weights"):
         wdata += _hlines(t, ref["critic_weights"], [f"W*{k + 1} ({ref.get('source')})" for k in range(L)])
-    figs.append({"id": "weights", "data": wdata,
-                 "layout": _layout("Critic (solid) and actor (dotted) weights; reference dashed", "time t [s]", "weight")})
+    wlay = _layout("Critic (solid) and actor (dotted) weights; reference dashed", "time t [s]", "weight")
+    if L > 4:   # many weights: a scrollable legend beside the plot keeps the plot readable
+        wlay["legend"] = {"orientation": "v", "x": 1.02, "y": 1.0, "font": {"size": 10}}
+        wlay["margin"]["r"] = 140
+    figs.append({"id": "weights", "data": wdata, "layout": wlay})
     tdata = _lines(t, S["theta"], [f"theta_hat{k + 1}" for k in range(p)])
     if ref.get("parameters"):
         tdata += _hlines(t, ref["parameters"], [f"theta*{k + 1}" for k in range(p)])
