@@ -93,11 +93,6 @@ class Controller:
         self.laws, self.actor_law = laws, actor_law
         self.layout = Layout(model.n, model.p, model.L)
 
-    def control(self, x: np.ndarray, Wa: np.ndarray, terms=None) -> np.ndarray:
-        """The policy `eq:Vu` at the measured state."""
-        t = terms or self.model.terms(x)
-        return actor.policy(self.Rinv, t.g, t.dsigma, Wa)
-
     probe = None   # optional probing signal, a callable (t, m) -> added control
 
     def evaluate(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> dict:

@@ -25,10 +25,6 @@ from .errors import InputError
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _DIST = re.compile(rf"^(uniform|normal|loguniform|grid)\(\s*({_NUM})\s*,\s*({_NUM})\s*(?:,\s*(\d+)\s*)?\)$")
-ROW_KEYS = ("run", "seed", "status", "reason", "passed", "critic_error", "parameter_error", "final_state_norm",
-            "convergence_time", "wall_time", "overrides", "gates")
-
-
 @dataclass(frozen=True)
 class Variation:
     """One ``--vary KEY=SPEC``: ``uniform(a,b)``, ``normal(mu,sigma)``, ``loguniform(a,b)``,
