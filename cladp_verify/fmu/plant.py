@@ -232,6 +232,16 @@ class _Adapter:
         if message:
             self.last_message = message.decode("utf-8", "replace")
 
+    # the same fmpy method names in both versions
+    def completed_step(self):
+        return self.fmu.completedIntegratorStep()
+
+    def do_step(self, t, h):
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+    def reset(self):
+        self.fmu.reset()
+
     def close(self, initialized: bool) -> None:
         if not self._instantiated:
             return
@@ -304,15 +314,6 @@ class _Fmi2(_Adapter):
     def derivatives(self, ptr, n):
         self.fmu.fmi2GetDerivatives(self.fmu.component, ptr, n)
 
-    def completed_step(self):
-        return self.fmu.completedIntegratorStep()
-
-    def do_step(self, t, h):
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-
-    def reset(self):
-        self.fmu.reset()
-
 
 class _Fmi3(_Adapter):
     from fmpy.fmi3 import FMU3Model, FMU3Slave
@@ -366,12 +367,3 @@ class _Fmi3(_Adapter):
 
     def derivatives(self, ptr, n):
         self.fmu.fmi3GetContinuousStateDerivatives(self.fmu.component, ptr, n)
-
-    def completed_step(self):
-        return self.fmu.completedIntegratorStep()
-
-    def do_step(self, t, h):
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-
-    def reset(self):
-        self.fmu.reset()
