@@ -105,6 +105,7 @@ class HistoryConfig(_Strict):
 
 
 class CandidatesConfig(_Strict):
+    """A generated point set: a grid, or seeded samples in a box or a ball."""
     kind: Literal["grid", "box", "ball"]
     lower: list[float] | None = None
     upper: list[float] | None = None
@@ -115,16 +116,11 @@ class CandidatesConfig(_Strict):
     radius: float | None = Field(None, gt=0)
 
 
-class ExtrapolationConfig(_Strict):
+class ExtrapolationConfig(CandidatesConfig):
+    """The extrapolation points: a generated set, an explicit list, or an E-optimal choice
+    of ``count`` points from ``candidates``."""
     kind: Literal["grid", "box", "ball", "list", "e-optimal"]
     candidates: CandidatesConfig | None = None
-    lower: list[float] | None = None
-    upper: list[float] | None = None
-    per_axis: int | list[int] | None = None
-    count: int | None = Field(None, gt=0)
-    seed: int = 0
-    center: list[float] | None = None
-    radius: float | None = Field(None, gt=0)
     points: list[list[float]] | None = None
 
 
