@@ -174,13 +174,15 @@ def _child(path, overrides, out, fmt, queue):
         queue.put(e)
 
 
-def run_isolated(path: str, overrides: list[str], out: str, fmt: str | None) -> dict:
+def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | None) -> tuple[dict, str]:
     """:func:`run_scenario` in a child process. A child that dies (a native crash in the
-    FMU) leaves a truthful failed ``results.json`` written by the parent."""
+    FMU) leaves a truthful failed ``results.json`` written by the parent. Returns the
+    summary and the results folder."""
     import multiprocessing as mp
     from .results import Results
     from .scenario import load
     scn = load(path, overrides)                     # input errors surface here, in the parent
+    out = out or str(Path("reports") / scn.name)
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     proc = ctx.Process(target=_child, args=(path, overrides, out, fmt, queue))
@@ -191,7 +193,7 @@ def run_isolated(path: str, overrides: list[str], out: str, fmt: str | None) -> 
         if err is not None:
             raise err
         from .results import load as load_results
-        return load_results(out)[0]
+        return load_results(out)[0], out
     how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
     res = Results(scenario=scn.describe(), status="failed", series={}, final={}, settings={"isolated": True},
                   fmu={"path": str(scn.fmu_path)},
@@ -200,16 +202,13 @@ def run_isolated(path: str, overrides: list[str], out: str, fmt: str | None) -> 
     res.save(out, fmt or scn.config.output.format)
     from .report import write_report
     write_report(out)
-    return res.as_dict()
+    return res.as_dict(), out
 
 
 def _cmd_run(args) -> int:
-    from .scenario import load  # noqa: F401  (import errors surface before the run)
     out = args.out
     if args.isolate:
-        scn_name = load(args.scenario, args.set).name
-        out = out or str(Path("reports") / scn_name)
-        summary = run_isolated(args.scenario, args.set, out, args.format)
+        summary, out = run_isolated(args.scenario, args.set, out, args.format)
     else:
         res = run_scenario(args.scenario, args.set, out, args.format)
         summary = res.as_dict()
