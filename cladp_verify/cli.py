@@ -55,7 +55,10 @@ def _parser() -> argparse.ArgumentParser:
     tune = sub.add_parser("tune", help="smallest gains meeting the paper's sufficient conditions, as a --set line")
     tune.add_argument("scenario")
     tune.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    tune.add_argument("--out", help="results folder of the run the constants come from")
+    tune.add_argument("--out", help="results folder of the run the constants come from (re-runs go to OUT/tune/round-K)")
+    tune.add_argument("--rounds", type=int, default=3, help="re-runs with proposed gains before giving up (default 3)")
+    tune.add_argument("--margin", type=float, default=1.1,
+                      help="each gain is this factor above its bound, since the constants move with the gains (default 1.1)")
 
     sw = sub.add_parser("sweep", help="run many variations of a scenario on Dask and report the distribution")
     sw.add_argument("scenario")
@@ -295,45 +298,76 @@ def _cmd_verify(args) -> int:
 
 
 def _cmd_tune(args) -> int:
-    import numpy as np
-    from . import conditions, reference, scenario
+    """Propose gains for `eq:conditions1` and re-run with them until a re-run passes."""
+    from . import tuning
     res = run_scenario(args.scenario, args.set, args.out, verification=True)
-    v = res.verification
+    out = Path(args.out or Path("reports") / res.scenario["name"])
+    v = res.verification or {}
     if v.get("skipped"):
         print(f"tune: {v['skipped']}")
         return EXIT_FAILED
-    scn = scenario.load(args.scenario, args.set)
-    ref = reference.resolve(scn)
-    from .verify import chi_samples
-    X, _, _ = chi_samples(scn, res.series)
-    W_star = np.asarray(ref.critic_weights, float)
-    theta = ref.theta if ref.theta is not None else np.asarray(res.final["parameters"], float)
-    c, extra = conditions.constants(scn, res.series, W_star, theta, X, scn.config.verification.warmup, ref.source)
-
-    def v_of(eta_c2):
-        from dataclasses import replace
-        scn.gains = replace(scn.gains, eta_c2=eta_c2)
-        return conditions.varthetas(scn, c, W_star, extra)
-    syn = conditions.synthesize(c, v_of, scn.gains.eta_a1)
     gc = v["gain_conditions"]
-    print(f"current gains: eq:conditions1 {'feasible' if gc['feasible'] else 'NOT satisfied'}")
+    print(f"current gains: eq:conditions1 {'feasible' if gc['feasible'] else 'NOT satisfied'} on the run in {out}")
     for name, m in gc["margins"].items():
         print(f"  {name:<8} value {_fmt(m['value']):>10}  needs > {_fmt(m['bound']):>10}")
-    if not syn["feasible"]:
-        print(f"tune: no gains satisfy the sufficient conditions for this run's constants: {syn['reason']}")
+
+    def rerun(path, overrides, folder):
+        return run_scenario(path, overrides, folder, verification=True)
+
+    def report(k, rnd):
+        _print_proposal(rnd.proposal, k)
+        g = rnd.gain_conditions or {}
+        if rnd.status != "completed":
+            print(f"  re-run ({rnd.out}): FAILED, {rnd.failure.get('message', rnd.failure.get('reason'))}")
+        else:
+            print(f"  re-run ({rnd.out}): completed; eq:conditions1 on the re-run's constants "
+                  f"{'feasible' if g.get('feasible') else 'NOT satisfied'}"
+                  + "".join(f"; {k} margin {_fmt(m['margin'])}" for k, m in g.get("margins", {}).items()))
+            if g.get("radius") is not None:
+                print(f"  ultimate bound: ||Z|| <= {_fmt(g['radius'])} (observed ||Z||: max "
+                      f"{_fmt((rnd.observed_Z or {}).get('max'))})")
+
+    last, rounds = tuning.round_trip(args.scenario, args.set, res, rerun, out / "tune", args.rounds,
+                                     args.margin, on_round=report)
+    if rounds and rounds[-1].passed:
+        print(f"tune: a re-run with these gains passes eq:conditions1 (round {len(rounds)}):")
+        print(" ".join(f"--set '{o}'" for o in rounds[-1].proposal.overrides()))
+        return EXIT_OK
+    if not last.feasible:
+        print(f"tune: no gains satisfy the sufficient conditions for this run's constants: {last.reason}")
         return EXIT_FAILED
-    line = (f"--set gains.eta_c2={syn['eta_c2']:.6g} --set gains.eta_a2={syn['eta_a2']:.6g} "
-            f"--set gains.k_theta={syn['k_theta']:.6g}")
-    if syn["q_min"] > c.q_lower:
-        scale = syn["q_min"] / c.q_lower
-        Q = (np.asarray(scn.Q) * scale).tolist()
-        line += f" --set 'system.Q={Q}'"
-    print(f"gains that satisfy eq:conditions1 for this run's constants (zeta_1 = {syn['zeta_1']:.3g}, "
-          f"zeta_2 = {syn['zeta_2']:.3g}):")
-    print(line)
-    print("note: the conditions are sufficient, not necessary, and the constants change with the gains; "
-          "re-run `cladp-verify verify` with these to check")
-    return EXIT_OK
+    if not rounds or rounds[-1].status == "completed":
+        _print_proposal(last, len(rounds) + 1)
+        print(f"tune: after {len(rounds)} re-run(s) the check still fails on the re-run's constants; "
+              "run tune again from the last round, or raise --margin")
+        return EXIT_FAILED
+    p = rounds[-1].proposal
+    b, lim = p.bias, p.limit
+    print("tune: the gains that satisfy eq:conditions1 for this run's constants do not give a working run.")
+    if b is not None and not b["stabilizing"]:
+        print(f"  Their leakage eta_a2 holds the actor at alpha = eta_a1/(eta_a1 + eta_a2) = {_fmt(b['alpha'])} of the "
+              f"critic; the plant's linearization (open-loop eigenvalue {_fmt(b['open_loop_max_real_eig'])}) needs "
+              f"alpha >= {_fmt(b['alpha_min'])} under the reference policy, so no integrator makes that run converge.")
+        if lim is not None and b["alpha_min"] is not None and lim["alpha"] < b["alpha_min"]:
+            print(f"  No gains do better: for every eta_a1 and zeta_1, eq:conditions1 with these constants allow at most "
+                  f"alpha < {_fmt(lim['alpha'])} (c / (b_7 W) = {_fmt(lim['ratio_c_to_b7W'])}), below "
+                  f"{_fmt(b['alpha_min'])}: on this plant the sufficient conditions are not attainable by a stabilizing "
+                  "controller.")
+    return EXIT_FAILED
+
+
+def _print_proposal(p, k: int) -> None:
+    s = p.synthesis
+    print(f"round {k}: gains that satisfy eq:conditions1 with margin x{_fmt(s['margin'])} "
+          f"(zeta_1 = {_fmt(s['zeta_1'])}, zeta_2 = {_fmt(s['zeta_2'])}):")
+    print("  " + " ".join(f"--set '{o}'" for o in p.overrides()))
+    if s["eta_a2_bound"] <= 0:
+        print(f"  eta_a2: its bound {_fmt(s['eta_a2_bound'])} is not positive, so the scenario's value is kept")
+    b = p.bias
+    if b is not None:
+        print(f"  actor bias from the leakage: alpha = {_fmt(b['alpha'])}; closed loop A + alpha B K* has max real "
+              f"eigenvalue {_fmt(b['closed_loop_max_real_eig'])} "
+              f"({'stable' if b['stabilizing'] else 'UNSTABLE'}; stable for alpha >= {_fmt(b['alpha_min'])})")
 
 
 def _cmd_sweep(args) -> int:

@@ -7,6 +7,7 @@ a sampled supremum is an estimate, never a proof, and the report says so.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -161,8 +162,9 @@ def varthetas(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict) -> V
 def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta) -> dict:
     """The four sufficient conditions of `eq:conditions1`, with zeta_1, zeta_2 chosen by a
     convex program (cvxpy; ``s = 1/(2 zeta_2)``) that maximizes the smallest relative
-    margin. Returns the margins, the feasibility verdict, ``iota`` and the radius of the
-    ultimate bound on ``||Z||``."""
+    margin; the solver's answer and the best point of a coarse global grid are then polished
+    on local grids (:func:`_polish`). Returns the margins, the feasibility verdict, ``iota``
+    and the radius beyond which ``dV_L/dt < 0`` (`eq:VLdot`), the ultimate bound on ``||Z||``."""
     import cvxpy as cp
     W, Z, y, cb = c.W_bar, c.Z_bar, c.y_lower, c.c_lower
     out = {"zeta_1": None, "zeta_2": None, "feasible": False, "margins": {}, "notes": []}
@@ -172,16 +174,30 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta)
         out["margins"] = {"q": {"value": c.q_lower, "bound": v.v1, "margin": m3}}
         return out
     z1, s, r = cp.Variable(pos=True), cp.Variable(pos=True), cp.Variable()
-    m1 = eta_a2 + eta_a1 / 2 - v.v7 * W * (1 + s)
-    m2 = k_theta - v.v2 / y * cp.inv_pos(z1) - v.v3 * Z / y
-    m4 = eta_c2 - (v.v7 * W * cp.inv_pos(s) / 2 + eta_a1 + 2 * (v.v1 + z1 * v.v2 + v.v3 * Z)) / (2 * cb)
-    prob = cp.Problem(cp.Maximize(r), [m1 >= r * max(eta_a2, 1e-12), m2 >= r * k_theta, m4 >= r * eta_c2,
-                                       z1 <= 1e8, s <= 1e8, z1 >= 1e-8, s >= 1e-8])
-    try:
-        prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError:
-        prob.solve()
-    zeta1, zeta2 = float(z1.value), float(1 / (2 * s.value))
+    g1 = max(eta_a2, 1e-12)
+    m1 = (eta_a2 + eta_a1 / 2 - v.v7 * W * (1 + s)) / g1
+    m2 = (k_theta - v.v2 / y * cp.inv_pos(z1) - v.v3 * Z / y) / k_theta
+    m4 = (eta_c2 - (v.v7 * W * cp.inv_pos(s) / 2 + eta_a1 + 2 * (v.v1 + z1 * v.v2 + v.v3 * Z)) / (2 * cb)) / eta_c2
+    prob = cp.Problem(cp.Maximize(r), [m1 >= r, m2 >= r, m4 >= r, z1 <= 1e8, s <= 1e8, z1 >= 1e-8, s >= 1e-8])
+    start = []
+    for solver in (cp.CLARABEL, None):
+        try:
+            with warnings.catch_warnings():          # an inaccurate solution is polished below
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(solver=solver) if solver else prob.solve()
+        except cp.error.SolverError:
+            continue
+        if z1.value is not None and s.value is not None:
+            start.append((float(z1.value), float(1 / (2 * s.value))))
+            break
+    # a coarse global grid as well: the solver can stop short on badly scaled constants
+    grid = np.logspace(-8, 8, 33)
+    G1, G2 = np.meshgrid(grid, 1 / (2 * grid), indexing="ij")
+    M = _relative_margin(G1, G2, c, v, eta_a1, eta_a2, eta_c2, k_theta)
+    k = np.unravel_index(int(np.nanargmax(M)), M.shape)
+    start.append((float(G1[k]), float(G2[k])))
+    zeta1, zeta2 = max((_polish(a, b, c, v, eta_a1, eta_a2, eta_c2, k_theta) for a, b in start),
+                       key=lambda z: float(_relative_margin(z[0], z[1], c, v, eta_a1, eta_a2, eta_c2, k_theta)))
     b1 = -eta_a1 / 2 + v.v7 * W * (2 * zeta2 + 1) / (2 * zeta2)
     b2 = (v.v2 + zeta1 * v.v3 * Z) / (y * zeta1)
     b4 = (zeta2 * v.v7 * W + eta_a1 + 2 * (v.v1 + zeta1 * v.v2 + v.v3 * Z)) / (2 * cb)
@@ -190,7 +206,8 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta)
                "q": {"value": c.q_lower, "bound": v.v1, "margin": m3},
                "eta_c2": {"value": eta_c2, "bound": b4, "margin": eta_c2 - b4}}
     feasible = all(m["margin"] > 0 for m in margins.values())
-    out.update(zeta_1=zeta1, zeta_2=zeta2, margins=margins, feasible=feasible, status=prob.status)
+    out.update(zeta_1=zeta1, zeta_2=zeta2, margins=margins, feasible=feasible, status=prob.status,
+               solver_found_start=len(start) == 2)
     iota_c = eta_c2 * cb - v.v1 - zeta1 * v.v2 - (zeta2 * v.v7 * W + eta_a1) / 2 - v.v3 * Z
     iota_a = eta_a1 / 2 + eta_a2 - v.v7 * W * (2 * zeta2 + 1) / (2 * zeta2)
     iota_x = c.q_lower - v.v1
@@ -204,16 +221,42 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta)
     return out
 
 
-def synthesize(c: Constants, v_at, eta_a1: float) -> dict:
+def _relative_margin(z1, z2, c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta):
+    """The smallest relative margin of the three zeta-dependent conditions (vectorized)."""
+    W, Z, y, cb = c.W_bar, c.Z_bar, c.y_lower, c.c_lower
+    m1 = (eta_a2 + eta_a1 / 2 - v.v7 * W * (2 * z2 + 1) / (2 * z2)) / max(eta_a2, 1e-12)
+    m2 = (k_theta - (v.v2 + z1 * v.v3 * Z) / (y * z1)) / k_theta
+    m4 = (eta_c2 - (z2 * v.v7 * W + eta_a1 + 2 * (v.v1 + z1 * v.v2 + v.v3 * Z)) / (2 * cb)) / eta_c2
+    return np.minimum(np.minimum(m1, m2), m4)
+
+
+def _polish(z1: float, z2: float, c, v, *gains) -> tuple[float, float]:
+    """Refine the solver's zeta_1, zeta_2 on shrinking local log grids, keeping the best
+    smallest relative margin: the margins are steep in zeta_1 (``vartheta_2 / zeta_1``),
+    and an interior-point solution can be a percent off, enough to flip a thin verdict."""
+    best = (float(_relative_margin(z1, z2, c, v, *gains)), z1, z2)
+    for width in (1.0, 0.1, 0.01, 0.001):
+        d = 10 ** np.linspace(-width, width, 41)
+        Z1, Z2 = np.meshgrid(best[1] * d, best[2] * d, indexing="ij")
+        M = _relative_margin(Z1, Z2, c, v, *gains)
+        k = np.unravel_index(int(np.nanargmax(M)), M.shape)
+        if M[k] > best[0]:
+            best = (float(M[k]), float(Z1[k]), float(Z2[k]))
+    return best[1], best[2]
+
+
+def synthesize(c: Constants, v_at, eta_a1: float, eta_a2: float, margin: float = 1.1) -> dict:
     """Smallest gains (eta_c2, eta_a2, k_theta, q) that satisfy `eq:conditions1` for the
-    run's constants.
+    run's constants, each ``margin`` times its bound (the constants move when the gains do).
 
     ``v_at(eta_c2)`` gives the varthetas; vartheta_2 and vartheta_7 are affine in eta_c2
     (the others do not depend on it), so for fixed zeta_1, zeta_2 the eta_c2 condition
     solves in closed form: ``eta_c2 (2c - zeta_2 b_7 W - 2 zeta_1 b_2) > zeta_2 a_7 W +
     eta_a1 + 2 (vartheta_1 + vartheta_3 Z)``. The free constants are chosen on a log grid
-    to minimize the geometric mean of (eta_c2, eta_a2, k_theta). The conditions are
-    sufficient and conservative; they may demand gains no fixed-step run can use.
+    to minimize the geometric mean of (eta_c2, eta_a2, k_theta). A condition whose bound is
+    not positive holds for every positive gain; that gain keeps its value ``eta_a2``.
+    The conditions are sufficient and conservative; they may demand gains no run can use,
+    which :func:`actor_bias` and the re-run show.
     """
     W, Z, y, cb = c.W_bar, c.Z_bar, c.y_lower, c.c_lower
     if not (y > 0 and cb > 0):
@@ -228,14 +271,66 @@ def synthesize(c: Constants, v_at, eta_a1: float) -> dict:
             den = 2 * cb - z2 * b7 * W - 2 * z1 * b2
             if den <= 0:
                 continue
-            eta_c2 = 1.01 * (z2 * a7 * W + eta_a1 + 2 * (v0.v1 + v0.v3 * Z)) / den
+            eta_c2 = margin * (z2 * a7 * W + eta_a1 + 2 * (v0.v1 + v0.v3 * Z)) / den
             v7 = a7 + b7 * eta_c2
-            eta_a2 = 1.01 * max(-eta_a1 / 2 + v7 * W * (2 * z2 + 1) / (2 * z2), 1e-12)
-            k_theta = 1.01 * (b2 * eta_c2 + z1 * v0.v3 * Z) / (y * z1)
-            score = np.log(eta_c2) + np.log(eta_a2) + np.log(k_theta)
+            bound_a2 = -eta_a1 / 2 + v7 * W * (2 * z2 + 1) / (2 * z2)
+            a2 = margin * bound_a2 if bound_a2 > 0 else eta_a2
+            k_theta = margin * (b2 * eta_c2 + z1 * v0.v3 * Z) / (y * z1)
+            score = np.log(eta_c2) + np.log(max(a2, 1e-300)) + np.log(k_theta)
             if best is None or score < best[0]:
-                best = (score, dict(eta_c2=eta_c2, eta_a2=eta_a2, k_theta=k_theta, zeta_1=float(z1), zeta_2=float(z2)))
+                best = (score, dict(eta_c2=eta_c2, eta_a2=a2, k_theta=k_theta, zeta_1=float(z1), zeta_2=float(z2),
+                                    eta_a2_bound=bound_a2))
     if best is None:
         return {"feasible": False, "reason": "for every zeta_1, zeta_2 on the grid the eta_c2 condition cannot "
                                              "hold: its right-hand side grows faster with eta_c2 than eta_c2 (c is too small)"}
-    return {"feasible": True, **best[1], "q_min": 1.01 * v0.v1}
+    return {"feasible": True, **best[1], "q_min": margin * v0.v1 if v0.v1 > 0 else 0.0, "margin": margin}
+
+
+def largest_actor_fraction(c: Constants, v_at) -> dict:
+    """An upper bound on the actor fraction ``alpha = eta_a1 / (eta_a1 + eta_a2)`` that
+    gains satisfying `eq:conditions1` can have, for every eta_a1 > 0 and zeta_1 > 0.
+
+    With ``vartheta_7 = a_7 + b_7 eta_c2``, ``vartheta_2 = b_2 eta_c2`` and ``k = b_7 W``,
+    the eta_c2 condition gives ``eta_c2 > eta_a1 / (2c - zeta_2 k - 2 zeta_1 b_2) >=
+    eta_a1 / (2c - zeta_2 k)`` (every dropped term is positive), so the eta_a2 condition
+    needs ``eta_a2 > eta_a1 (X(zeta_2) - 1/2)`` with ``X = k (1 + 1/(2 zeta_2)) / (2c -
+    zeta_2 k)``. Hence ``alpha < 1 / (1/2 + min X)`` when ``min X > 1/2`` (else 1), the
+    minimum over ``0 < zeta_2 < 2c/k`` taken on a dense log grid.
+
+    It is the test of attainability: when this bound is below the fraction the plant needs
+    to be stabilized (:func:`actor_bias`), every gain set that satisfies the conditions
+    makes the leakage of `eq:actorupdate` shrink the policy too far.
+    """
+    k = (v_at(1.0).v7 - v_at(0.0).v7) * c.W_bar
+    cb = c.c_lower
+    if k <= 0:
+        return {"alpha": 1.0, "X_min": 0.0, "zeta_2": None}
+    z2 = np.logspace(-12, np.log10(2 * cb / k), 200001)[:-1]
+    X = k * (1 + 1 / (2 * z2)) / (2 * cb - z2 * k)
+    i = int(np.argmin(X))
+    alpha = 1.0 if X[i] <= 0.5 else float(1 / (0.5 + X[i]))
+    return {"alpha": alpha, "X_min": float(X[i]), "zeta_2": float(z2[i]), "ratio_c_to_b7W": float(cb / k)}
+
+
+def actor_bias(A: np.ndarray, B: np.ndarray, K_star: np.ndarray, eta_a1: float, eta_a2: float,
+               samples: int = 2001) -> dict:
+    """What the leakage ``-eta_a2 Wa`` of `eq:actorupdate` does to the learned policy.
+
+    With the critic at ``W*`` the leakage alone holds the actor at ``alpha = eta_a1 /
+    (eta_a1 + eta_a2)`` times the critic, so the policy is about ``alpha K* x`` near the
+    origin. Returns ``alpha``, the smallest ``alpha_min`` such that ``A + a B K*`` is
+    Hurwitz for every ``a`` in ``[alpha_min, 1]`` (scanned on ``samples`` points), and
+    whether ``alpha`` reaches it.
+    """
+    alpha = eta_a1 / (eta_a1 + eta_a2)
+    grid = np.linspace(0.0, 1.0, samples)
+    stable = np.array([np.max(np.linalg.eigvals(A + a * B @ K_star).real) < 0 for a in grid])
+    if not stable[-1]:
+        alpha_min = None
+    else:
+        bad = np.flatnonzero(~stable)
+        alpha_min = float(grid[bad[-1] + 1]) if len(bad) else 0.0
+    at_alpha = float(np.max(np.linalg.eigvals(A + alpha * B @ K_star).real))
+    return {"alpha": alpha, "alpha_min": alpha_min, "closed_loop_max_real_eig": at_alpha,
+            "stabilizing": bool(at_alpha < 0),
+            "open_loop_max_real_eig": float(np.max(np.linalg.eigvals(A).real))}

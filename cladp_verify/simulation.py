@@ -165,7 +165,7 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
                 plant.completed_step()
             else:
                 plant.set(usel, u)
-                z = _advance_held(ctrl, x, z, dt, zd, integrator, t)
+                z = _advance_held(ctrl, x, z, dt, zd, integrator, t, cfg.plant.rtol, cfg.plant.atol)
                 plant.advance(dt, t)
             if progress is not None and k % 1000 == 0:
                 progress(k, n_steps)
@@ -239,17 +239,29 @@ def _advance(rhs, y, t, dt, k1, integrator, rtol, atol):
         k3 = rhs(t + dt / 2, y + dt / 2 * k2)[0]
         k4 = rhs(t + dt, y + dt * k3)[0]
         return y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return _solve(lambda tt, yy: rhs(tt, yy)[0], t, dt, y, integrator, rtol, atol)
+
+
+_SCIPY_METHODS = {"scipy": "RK45", "radau": "Radau", "bdf": "BDF"}
+
+
+def _solve(fun, t, dt, y, integrator, rtol, atol):
+    """One master step by scipy's ``solve_ivp``: RK45 (``scipy``), or the implicit Radau IIA
+    and BDF methods for stiff gains (large ``eta_c2``, ``eta_a2`` or ``k_theta``, as the
+    sufficient conditions of `eq:conditions1` often demand)."""
     from scipy.integrate import solve_ivp
-    sol = solve_ivp(lambda tt, yy: rhs(tt, yy)[0], (t, t + dt), y, method="RK45", rtol=rtol, atol=atol)
+    sol = solve_ivp(fun, (t, t + dt), y, method=_SCIPY_METHODS[integrator], rtol=rtol, atol=atol)
     if not sol.success:
-        raise FloatingPointError(f"scipy solver failed: {sol.message}")
+        raise FloatingPointError(f"scipy solver ({_SCIPY_METHODS[integrator]}) failed: {sol.message}")
     return sol.y[:, -1]
 
 
-def _advance_held(ctrl: Controller, x, z, dt, k1, integrator, t=0.0):
+def _advance_held(ctrl: Controller, x, z, dt, k1, integrator, t=0.0, rtol=1e-8, atol=1e-10):
     """One step of the controller's ODE with the measured state held (Co-Simulation)."""
     if integrator == "euler":
         return z + dt * k1
+    if integrator in _SCIPY_METHODS:
+        return _solve(lambda tt, zz: ctrl.rates(x, zz, tt)[0], t, dt, z, integrator, rtol, atol)
     k2 = ctrl.rates(x, z + dt / 2 * k1, t + dt / 2)[0]
     k3 = ctrl.rates(x, z + dt / 2 * k2, t + dt / 2)[0]
     k4 = ctrl.rates(x, z + dt * k3, t + dt)[0]

@@ -117,7 +117,9 @@ def verify(scn: Scenario, summary: dict, series: dict, ref: Reference) -> dict:
         learned = certificates.decay_rate(A + B_ @ K)
         base = lqr(A, B_, scn.Q, scn.R)
         lqr_rate = certificates.decay_rate(A - B_ @ base.K)
-        cert = {"K_learned": K.tolist(), "learned": learned, "lqr": lqr_rate,
+        cert = {"A": np.asarray(A).tolist(), "B": np.asarray(B_).tolist(),
+                "K_reference": certificates.policy_gain(model, Rinv, W_star).tolist(),
+                "K_learned": K.tolist(), "learned": learned, "lqr": lqr_rate,
                 "ratio_to_lqr": (learned["alpha"] / lqr_rate["alpha"]) if learned["alpha"] and lqr_rate["alpha"] else None}
     out["decay_rate"] = cert
 

@@ -46,6 +46,10 @@ def msd(x, u, m=1.0, c=0.5, k=2.0):
     return np.array([x[1], (-k * x[0] - c * x[1] + u[0]) / m])
 
 
+def first_order(x, u, a=-1.0, b=1.0):
+    return np.array([a * x[0] + b * u[0]])
+
+
 def dc_motor(x, u, J=0.01, b=0.1, K=0.01, Ra=1.0, La=0.5):
     return np.array([x[1], (-b * x[1] + K * x[2]) / J, (-K * x[1] - Ra * x[2] + u[0]) / La])
 
@@ -56,6 +60,7 @@ PLANTS = {
     "two_link_robot": ("two_link_robot.fmu", robot, ["q1", "q2", "dq1", "dq2"], ["u1", "u2"], [1.0, 1.0, 0.0, 0.0]),
     "mass_spring_damper": ("mass_spring_damper.fmu", msd, ["pos", "vel"], ["u"], [1.0, 0.0]),
     "dc_motor": ("dc_motor.fmu", dc_motor, ["angle", "speed", "current"], ["u"], [1.0, 0.0, 0.0]),
+    "first_order": ("first_order.fmu", first_order, ["x"], ["u"], [1.0]),
 }
 
 

@@ -72,10 +72,79 @@ def test_flagship_verification(tmp_path):
     assert "verification-conditions" in html and "not satisfied" in html
 
 
-def test_tune_prints_a_set_line(tmp_path, capsys):
-    code = main(["tune", str(SCENARIOS / "paper_two_state.toml"), "--out", str(tmp_path / "t")])
+def test_tune_round_trip_passes_on_a_plant_where_the_conditions_are_attainable(tmp_path, capsys):
+    """first_order_conditions starts with eta_c2 below its bound; tune raises it, re-runs,
+    and the re-run's own constants satisfy eq:conditions1 (checked again from its results)."""
+    out = tmp_path / "t"
+    code = main(["tune", str(SCENARIOS / "first_order_conditions.toml"), "--out", str(out)])
     text = capsys.readouterr().out
-    assert code == 0 and "--set gains.eta_c2=" in text and "--set gains.k_theta=" in text
+    first = json.loads((out / "results.json").read_text())["verification"]["gain_conditions"]
+    assert not first["feasible"] and first["margins"]["eta_c2"]["margin"] < 0
+    assert code == 0 and "a re-run with these gains passes eq:conditions1" in text
+    rerun = json.loads((out / "tune" / "round-1" / "results.json").read_text())
+    assert rerun["status"] == "completed" and rerun["verification"]["gain_conditions"]["feasible"]
+    assert all(m["margin"] > 0 for m in rerun["verification"]["gain_conditions"]["margins"].values())
+    line = text.strip().splitlines()[-1]
+    eta_c2 = float(line.split("gains.eta_c2=")[1].split("'")[0])
+    assert eta_c2 > first["margins"]["eta_c2"]["bound"]
+    assert rerun["settings"]["overrides"] == [o.strip("'") for o in line.replace("--set ", "").split()]
+    # the tuned run still learns: the critic within 2 % of the ARE weight sqrt(2) - 1
+    assert abs(rerun["final"]["critic_weights"][0] - (np.sqrt(2) - 1)) < 0.02 * (np.sqrt(2) - 1)
+
+
+def test_tune_says_the_conditions_are_unattainable_on_the_flagship(tmp_path, capsys):
+    """paper_two_state: any gains satisfying eq:conditions1 leak the actor below the
+    fraction alpha = 3.5/9 that the linearization needs (closed form), and the re-run fails."""
+    code = main(["tune", str(SCENARIOS / "paper_two_state.toml"), "--set", "duration=3", "--out", str(tmp_path / "t")])
+    text = capsys.readouterr().out
+    assert code == 1
+    assert "re-run" in text and "FAILED" in text and "not attainable by a stabilizing controller" in text
+    rerun = json.loads((tmp_path / "t" / "tune" / "round-1" / "results.json").read_text())
+    assert rerun["status"] == "failed" and rerun["failure"]["reason"] == "diverged"
+
+
+def test_actor_fraction_that_stabilizes_the_two_state_linearization_matches_closed_form():
+    """A + a B K* = [[-1, 1], [-0.5, 4 - 9a]] with K* = [0, -3]: Hurwitz iff 9a - 3.5 > 0
+    and 3 - 9a < 0, so a > 3.5/9."""
+    A, B, K = np.array([[-1.0, 1.0], [-0.5, 4.0]]), np.array([[0.0], [3.0]]), np.array([[0.0, -3.0]])
+    b = conditions.actor_bias(A, B, K, eta_a1=10.0, eta_a2=0.1, samples=9001)
+    assert b["alpha"] == pytest.approx(10 / 10.1) and b["stabilizing"]
+    assert b["alpha_min"] == pytest.approx(3.5 / 9, abs=1.5 / 9000)
+    assert not conditions.actor_bias(A, B, K, eta_a1=1.0, eta_a2=1.6)["stabilizing"]   # a = 0.385 < 0.389
+
+
+def test_largest_actor_fraction_bounds_every_feasible_gain_set():
+    """Gain sets built to satisfy eq:conditions1 (checked by gain_conditions) never have an
+    actor fraction above the bound, and the bound is approached as eta_a1 grows."""
+    c = conditions.Constants(L_f=1, L_Y=1, sup_dsigma=1, sup_G_sigma=1, eps_bar=0, eps_prime=0, W_bar=1.2,
+                             Gamma_lower=1, nu=1, y_lower=2.0, c_lower=0.1, q_lower=1, Z_bar=2.0, samples=1, notes=[])
+    a7, b7, b2, v1, v3 = 0.05, 0.1, 0.2, 0.0, 0.01
+
+    def v_at(eta_c2):
+        return conditions.Varthetas(v1, b2 * eta_c2, v3, 0, 0, 0, a7 + b7 * eta_c2)
+
+    bound = conditions.largest_actor_fraction(c, v_at)["alpha"]
+    k = b7 * c.W_bar
+    from scipy.optimize import minimize_scalar
+    X = minimize_scalar(lambda z: k * (1 + 1 / (2 * z)) / (2 * c.c_lower - z * k), bounds=(1e-9, 2 * c.c_lower / k - 1e-9),
+                        method="bounded", options={"xatol": 1e-12}).fun
+    assert bound == pytest.approx(1 / (0.5 + X), rel=1e-6)
+    rng = np.random.default_rng(3)
+    best = 0.0
+    for _ in range(60):
+        a1, z1, z2 = 10 ** rng.uniform(-2, 4), 10 ** rng.uniform(-4, 0), 10 ** rng.uniform(-1.5, 0.2)
+        den = 2 * c.c_lower - z2 * k - 2 * z1 * b2
+        if den <= 0:
+            continue
+        eta_c2 = 1.001 * (z2 * a7 * c.W_bar + a1 + 2 * (v1 + v3 * c.Z_bar)) / den
+        eta_a2 = max(1.001 * (-a1 / 2 + v_at(eta_c2).v7 * c.W_bar * (2 * z2 + 1) / (2 * z2)), 1e-9)
+        k_theta = 1.001 * (v_at(eta_c2).v2 + z1 * v3 * c.Z_bar) / (c.y_lower * z1)
+        gc = conditions.gain_conditions(c, v_at(eta_c2), a1, eta_a2, eta_c2, k_theta)
+        assert gc["feasible"]
+        alpha = a1 / (a1 + eta_a2)
+        assert alpha < bound
+        best = max(best, alpha)
+    assert best > 0.5 * bound
 
 
 def test_optimal_control_reference_converges_to_the_lqr_cost_under_mesh_refinement():

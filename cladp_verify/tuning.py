@@ -1,0 +1,142 @@
+"""Gain synthesis for the sufficient conditions `eq:conditions1`, checked by re-running.
+
+The conditions' constants (``c``, ``y``, ``Gamma_lower``, ``Z_bar``) come from a run, and
+they move when the gains do; so a gain proposal is only worth printing once a run *with*
+those gains passes the same check. :func:`propose` turns one run's verification into a
+proposal; :func:`round_trip` alternates proposals and re-runs until a re-run passes, a
+proposal is impossible, or a re-run fails.
+
+Two facts of the analysis shape the proposals:
+
+- ``k_theta`` enters the conditions only as ``k_theta * y`` (the identifier's Lyapunov
+  function `eq:V0` weighs ``theta~`` by ``Gamma_theta^-1``), while the identifier's speed is
+  ``k_theta Gamma_theta y``. A proposal that changes ``k_theta`` scales ``Gamma_theta`` the
+  other way, so the identifier keeps the speed the scenario gave it and a large ``k_theta``
+  does not make the run stiff.
+- A large ``eta_a2`` satisfies its condition cheaply but, through the leakage of
+  `eq:actorupdate`, shrinks the policy; :func:`conditions.actor_bias` says whether the
+  shrunken policy still stabilizes the plant's linearization.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import conditions
+from .reference import Reference
+from .scenario import Scenario
+
+
+@dataclass
+class Proposal:
+    """Gains that satisfy `eq:conditions1` for one run's constants, and what they imply."""
+
+    feasible: bool
+    gains: dict = field(default_factory=dict)        # dotted scenario key -> value
+    synthesis: dict = field(default_factory=dict)
+    bias: dict | None = None
+    limit: dict | None = None                        # conditions.largest_actor_fraction
+    reason: str | None = None
+
+    def overrides(self) -> list[str]:
+        return [f"{key}={_toml(value)}" for key, value in self.gains.items()]
+
+
+@dataclass
+class Round:
+    """One re-run with a proposal's gains."""
+
+    proposal: Proposal
+    status: str
+    failure: dict | None
+    gain_conditions: dict | None
+    observed_Z: dict | None
+    out: str
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "completed" and bool(self.gain_conditions and self.gain_conditions.get("feasible"))
+
+
+def _toml(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return f"{float(value):.6g}"
+
+
+def _scaled(value, factor: float):
+    """``value`` (a scalar or a nested list, as the scenario wrote it) times ``factor``."""
+    if isinstance(value, (list, tuple)):
+        return [_scaled(v, factor) for v in value]
+    return float(value) * factor
+
+
+def propose(scn: Scenario, results: dict, series: dict, ref: Reference, margin: float = 1.1) -> Proposal:
+    """Synthesize gains from the run ``results`` of ``scn`` (its verification included)."""
+    from .verify import chi_samples
+    v = results.get("verification") or {}
+    if v.get("skipped"):
+        return Proposal(False, reason=v["skipped"])
+    X, _, _ = chi_samples(scn, series)
+    W_star = np.asarray(ref.critic_weights, float)
+    theta = ref.theta if ref.theta is not None else np.asarray(results["final"]["parameters"], float)
+    c, extra = conditions.constants(scn, series, W_star, theta, X, scn.config.verification.warmup, ref.source)
+    g = scn.gains
+
+    def v_at(eta_c2):
+        return conditions.varthetas(replace_gains(scn, eta_c2=eta_c2), c, W_star, extra)
+
+    syn = conditions.synthesize(c, v_at, g.eta_a1, g.eta_a2, margin)
+    if not syn["feasible"]:
+        return Proposal(False, synthesis=syn, reason=syn["reason"])
+    gains = {"gains.eta_c2": syn["eta_c2"], "gains.eta_a2": syn["eta_a2"], "gains.k_theta": syn["k_theta"],
+             "gains.Gamma_theta": _scaled(scn.config.gains.Gamma_theta, g.k_theta / syn["k_theta"])}
+    if syn["q_min"] > c.q_lower:
+        gains["system.Q"] = (np.asarray(scn.Q) * syn["q_min"] / c.q_lower).tolist()
+    cert = v.get("decay_rate") or {}
+    bias = None
+    if "A" in cert:
+        bias = conditions.actor_bias(np.asarray(cert["A"]), np.asarray(cert["B"]), np.asarray(cert["K_reference"]),
+                                     g.eta_a1, syn["eta_a2"])
+    return Proposal(True, gains=gains, synthesis=syn, bias=bias, limit=conditions.largest_actor_fraction(c, v_at))
+
+
+def replace_gains(scn: Scenario, **changes) -> Scenario:
+    """A shallow copy of ``scn`` with some gains changed (for evaluating varthetas)."""
+    out = copy.copy(scn)
+    out.gains = replace(scn.gains, **changes)
+    return out
+
+
+def round_trip(path: str, overrides: list[str], first, run, out: Path, rounds: int = 3,
+               margin: float = 1.1, on_round=None) -> tuple[Proposal, list[Round]]:
+    """Propose gains from the run ``first`` and re-run with them, up to ``rounds`` times.
+
+    ``run(path, overrides, out)`` runs and verifies a scenario and returns its Results;
+    each re-run is written to ``out/round-<k>``. After a re-run that completes but fails
+    the check, the next proposal comes from the re-run's constants. Returns the last
+    proposal and the rounds run; the last round passed when ``rounds[-1].passed``.
+    """
+    from . import reference, scenario
+    done: list[Round] = []
+    tuned: dict = {}
+    res = first
+    while True:
+        current = overrides + [f"{k}={_toml(v)}" for k, v in tuned.items()]
+        scn = scenario.load(path, current)
+        prop = propose(scn, res.as_dict(), res.series, reference.resolve(scn), margin)
+        if not prop.feasible or len(done) >= rounds:
+            return prop, done
+        tuned.update(prop.gains)
+        folder = out / f"round-{len(done) + 1}"
+        res = run(path, overrides + [f"{k}={_toml(v)}" for k, v in tuned.items()], str(folder))
+        ver = res.verification or {}
+        rnd = Round(prop, res.status, res.failure, ver.get("gain_conditions"), ver.get("observed_Z"), str(folder))
+        done.append(rnd)
+        if on_round is not None:
+            on_round(len(done), rnd)
+        if rnd.passed or res.status != "completed":
+            return prop, done
