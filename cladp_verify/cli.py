@@ -276,6 +276,13 @@ def _print_verification(v: dict) -> None:
     if gc.get("radius") is not None:
         print(f"  ultimate bound: iota = {_fmt(gc['iota'])}, radius ||Z|| <= {_fmt(gc['radius'])} "
               f"(observed tail max {_fmt(v['observed_Z']['tail_max'])})")
+    att = v.get("attainability") or {}
+    if att.get("attainable_with_stabilizing_actor") is not None:
+        print(f"  attainability: gains meeting eq:conditions1 leave the actor at most alpha < "
+              f"{_fmt(att['alpha_upper_bound'])} of the critic; the linearization needs alpha >= "
+              f"{_fmt(att['alpha_min_stabilizing'])}: "
+              + ("attainable with a stabilizing actor" if att["attainable_with_stabilizing_actor"]
+                 else "NOT attainable with a stabilizing actor"))
     d = v["decay_rate"]
     if d.get("learned"):
         print(f"  decay rate (LMI, certified {d['learned']['certified']}): learned {_fmt(d['learned']['alpha'])}, "

@@ -159,6 +159,19 @@ def varthetas(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict) -> V
     return Varthetas(v1, v2, v3, v4, v5, v6, v7)
 
 
+def vartheta_map(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict):
+    """``eta_c2 -> Varthetas`` for ``scn`` with only eta_c2 changed (vartheta_2 and
+    vartheta_7 are affine in it), as :func:`synthesize` and the bounds below need."""
+    import copy
+    from dataclasses import replace
+
+    def v_at(eta_c2: float) -> Varthetas:
+        other = copy.copy(scn)
+        other.gains = replace(scn.gains, eta_c2=eta_c2)
+        return varthetas(other, c, W_star, extra)
+    return v_at
+
+
 def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta) -> dict:
     """The four sufficient conditions of `eq:conditions1`, with zeta_1, zeta_2 chosen by a
     convex program (cvxpy; ``s = 1/(2 zeta_2)``) that maximizes the smallest relative

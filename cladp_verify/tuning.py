@@ -19,8 +19,7 @@ Two facts of the analysis shape the proposals:
 """
 from __future__ import annotations
 
-import copy
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -85,9 +84,7 @@ def propose(scn: Scenario, results: dict, series: dict, ref: Reference, margin: 
     theta = ref.theta if ref.theta is not None else np.asarray(results["final"]["parameters"], float)
     c, extra = conditions.constants(scn, series, W_star, theta, X, scn.config.verification.warmup, ref.source)
     g = scn.gains
-
-    def v_at(eta_c2):
-        return conditions.varthetas(replace_gains(scn, eta_c2=eta_c2), c, W_star, extra)
+    v_at = conditions.vartheta_map(scn, c, W_star, extra)
 
     syn = conditions.synthesize(c, v_at, g.eta_a1, g.eta_a2, margin)
     if not syn["feasible"]:
@@ -102,13 +99,6 @@ def propose(scn: Scenario, results: dict, series: dict, ref: Reference, margin: 
         bias = conditions.actor_bias(np.asarray(cert["A"]), np.asarray(cert["B"]), np.asarray(cert["K_reference"]),
                                      g.eta_a1, syn["eta_a2"])
     return Proposal(True, gains=gains, synthesis=syn, bias=bias, limit=conditions.largest_actor_fraction(c, v_at))
-
-
-def replace_gains(scn: Scenario, **changes) -> Scenario:
-    """A shallow copy of ``scn`` with some gains changed (for evaluating varthetas)."""
-    out = copy.copy(scn)
-    out.gains = replace(scn.gains, **changes)
-    return out
 
 
 def round_trip(path: str, overrides: list[str], first, run, out: Path, rounds: int = 3,

@@ -123,6 +123,18 @@ def verify(scn: Scenario, summary: dict, series: dict, ref: Reference) -> dict:
                 "ratio_to_lqr": (learned["alpha"] / lqr_rate["alpha"]) if learned["alpha"] and lqr_rate["alpha"] else None}
     out["decay_rate"] = cert
 
+    # can eq:conditions1 hold at all with an actor that still stabilizes the plant?
+    limit = conditions.largest_actor_fraction(c, conditions.vartheta_map(scn, c, W_star, extra))
+    att = {"alpha_upper_bound": limit["alpha"], "ratio_c_to_b7W": limit.get("ratio_c_to_b7W"),
+           "alpha_min_stabilizing": None, "attainable_with_stabilizing_actor": None,
+           "note": "alpha = eta_a1/(eta_a1 + eta_a2) is the fraction of the critic the leakage of eq:actorupdate "
+                   "leaves the actor; the bound holds for every eta_a1 and zeta_1 with this run's constants"}
+    if A is not None:
+        need = conditions.actor_bias(A, B_, np.asarray(cert["K_reference"]), g.eta_a1, g.eta_a2)["alpha_min"]
+        att["alpha_min_stabilizing"] = need
+        att["attainable_with_stabilizing_actor"] = bool(need is not None and limit["alpha"] > need)
+    out["attainability"] = att
+
     # region of attraction of the learned value function under the learned policy
     t_X = model.terms_at(X)
     Bg = np.einsum("iln,inm->ilm", t_X.dsigma, t_X.g)

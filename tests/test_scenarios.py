@@ -30,7 +30,7 @@ def gate_run(tmp_path_factory):
 
 def test_every_shipped_scenario_passes_its_gates(gate_run):
     code, out, files = gate_run
-    assert len(files) == 8
+    assert len(files) == 9
     assert code == 0
     for f in files:
         name = scenario.load(f).name
@@ -143,6 +143,23 @@ def test_rk4_scipy_and_exact_derivatives_options_run(tmp_path):
         assert res.status == "completed"
         if "duration=0.2" not in opts:
             assert np.max(np.abs(res.final["critic_weights"] - W_STAR)) < 0.02
+
+
+def test_implicit_integrators_agree_with_rk4():
+    """Radau and BDF over each master step (for stiff tuned gains) give the same run, RK4
+    nearly so, on the scalar plant, and the critic reaches the ARE weight sqrt(2) - 1."""
+    finals = {}
+    for method in ("rk4", "radau", "bdf"):
+        scn = scenario.load(SCENARIOS / "first_order_conditions.toml",
+                            [f'plant.integrator="{method}"', "duration=2", "dt=0.005", "gains.eta_c2=1.0"])
+        res = simulation.simulate(scn)
+        assert res.status == "completed" and res.settings["integrator"] == method
+        finals[method] = res.final
+    for key in ("critic_weights", "actor_weights", "parameters", "state"):
+        # the two adaptive implicit methods agree closely; RK4's own step error at dt = 5 ms is ~1e-4
+        np.testing.assert_allclose(finals["radau"][key], finals["bdf"][key], rtol=2e-5, atol=1e-8)
+        np.testing.assert_allclose(finals["radau"][key], finals["rk4"][key], rtol=2e-3, atol=1e-6)
+    assert abs(finals["rk4"]["critic_weights"][0] - (np.sqrt(2) - 1)) < 1e-3
 
 
 def test_run_with_set_prints_summary_and_writes_csv(tmp_path, capsys):
