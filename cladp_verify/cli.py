@@ -56,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("scenario")
     tune.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     tune.add_argument("--out", help="results folder of the run the constants come from (re-runs go to OUT/tune/round-K)")
-    tune.add_argument("--rounds", type=int, default=3, help="re-runs with proposed gains before giving up (default 3)")
+    tune.add_argument("--rounds", type=int, default=3, help="re-runs with proposed gains before giving up, at least 1 (default 3)")
     tune.add_argument("--margin", type=float, default=1.1,
                       help="each gain is this factor above its bound, since the constants move with the gains (default 1.1)")
 
@@ -307,6 +307,10 @@ def _cmd_verify(args) -> int:
 def _cmd_tune(args) -> int:
     """Propose gains for `eq:conditions1` and re-run with them until a re-run passes."""
     from . import tuning
+    if args.rounds < 1:
+        raise InputError("--rounds must be at least 1: tune only reports gains a re-run has checked", key="--rounds")
+    if not args.margin >= 1.0:
+        raise InputError("--margin must be at least 1 (each gain is this factor above its bound)", key="--margin")
     res = run_scenario(args.scenario, args.set, args.out, verification=True)
     out = Path(args.out or Path("reports") / res.scenario["name"])
     v = res.verification or {}
@@ -343,7 +347,7 @@ def _cmd_tune(args) -> int:
     if not last.feasible:
         print(f"tune: no gains satisfy the sufficient conditions for this run's constants: {last.reason}")
         return EXIT_FAILED
-    if not rounds or rounds[-1].status == "completed":
+    if rounds[-1].status == "completed":
         _print_proposal(last, len(rounds) + 1)
         print(f"tune: after {len(rounds)} re-run(s) the check still fails on the re-run's constants; "
               "run tune again from the last round, or raise --margin")

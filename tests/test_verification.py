@@ -189,3 +189,11 @@ def test_e_optimal_points_in_a_scenario_beat_the_grid():
     d = scn.design
     assert len(scn.points) == 9 and d["candidates"] == 81 and d["grid_points"] == 9
     assert d["lambda_min"] >= d["grid_lambda_min"] and d["lambda_min"] <= d["relaxation_bound"] * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("args, key", [(["--rounds", "0"], "--rounds"), (["--margin", "0.5"], "--margin")])
+def test_tune_rejects_bad_options_with_exit_2(tmp_path, capsys, args, key):
+    code = main(["tune", str(SCENARIOS / "first_order_conditions.toml"), "--out", str(tmp_path / "t"), *args])
+    err = capsys.readouterr().err
+    assert code == 2 and key in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "t").exists()                        # nothing run, nothing written
