@@ -306,7 +306,7 @@ def _cmd_verify(args) -> int:
 
 def _cmd_tune(args) -> int:
     """Propose gains for `eq:conditions1` and re-run with them until a re-run passes."""
-    from . import tuning
+    from . import scenario, tuning
     if args.rounds < 1:
         raise InputError("--rounds must be at least 1: tune only reports gains a re-run has checked", key="--rounds")
     if not args.margin >= 1.0:
@@ -355,6 +355,12 @@ def _cmd_tune(args) -> int:
     p = rounds[-1].proposal
     b, lim = p.bias, p.limit
     print("tune: the gains that satisfy eq:conditions1 for this run's constants do not give a working run.")
+    cfg = scenario.load(args.scenario, args.set).config
+    rate = cfg.gains.eta_a1 + p.gains["gains.eta_a2"]
+    if cfg.plant.integrator in ("euler", "rk4") and rate * cfg.dt > 2:
+        print(f"  The actor's leakage mode decays at eta_a1 + eta_a2 = {_fmt(rate)} /s, so {cfg.plant.integrator} at "
+              f"dt = {_fmt(cfg.dt)} is unstable on it (rate * dt = {_fmt(rate * cfg.dt)} > 2); an implicit integrator "
+              "(--set 'plant.integrator=\"radau\"' or \"bdf\") can take it, slowly.")
     if b is not None and not b["stabilizing"]:
         print(f"  Their leakage eta_a2 holds the actor at alpha = eta_a1/(eta_a1 + eta_a2) = {_fmt(b['alpha'])} of the "
               f"critic; the plant's linearization (open-loop eigenvalue {_fmt(b['open_loop_max_real_eig'])}) needs "
