@@ -340,6 +340,9 @@ def _cmd_tune(args) -> int:
 
     last, rounds = tuning.round_trip(args.scenario, args.set, res, rerun, out / "tune", args.rounds,
                                      args.margin, on_round=report)
+    import json
+    from .results import json_safe, write_text
+    write_text(out / "tune" / "tune.json", json.dumps(json_safe(tuning.summary(gc, last, rounds)), indent=2))
     if rounds and rounds[-1].passed:
         print(f"tune: a re-run with these gains passes eq:conditions1 (round {len(rounds)}):")
         print(" ".join(f"--set '{o}'" for o in rounds[-1].proposal.overrides()))

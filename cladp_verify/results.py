@@ -41,7 +41,7 @@ class Results:
         return self.status == "completed" and all(g["passed"] for g in self.gates)
 
     def as_dict(self) -> dict:
-        return _clean({
+        return json_safe({
             "scenario": self.scenario, "status": self.status, "passed": self.passed,
             "failure": self.failure, "final": self.final, "reference": self.reference,
             "gates": self.gates, "verification": self.verification, "optimal_control": self.optimal_control, "settings": self.settings, "fmu": self.fmu,
@@ -88,14 +88,14 @@ def write_text(path: str | Path, text: str) -> Path:
     return Path(path)
 
 
-def _clean(obj):
+def json_safe(obj):
     """JSON-safe: arrays to lists, non-finite floats to strings."""
     if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
+        return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
+        return [json_safe(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
+        return json_safe(obj.tolist())
     if isinstance(obj, (np.floating, float)):
         v = float(obj)
         return v if math.isfinite(v) else str(v)

@@ -130,3 +130,19 @@ def round_trip(path: str, overrides: list[str], first, run, out: Path, rounds: i
             on_round(len(done), rnd)
         if rnd.passed or res.status != "completed":
             return prop, done
+
+
+def summary(first: dict, last: Proposal, rounds: list[Round]) -> dict:
+    """What ``tune`` found, for ``tune.json``: the first run's check, each round's proposal
+    and re-run, and the verdict."""
+    def prop(p: Proposal) -> dict:
+        return {"feasible": p.feasible, "gains": p.gains, "synthesis": p.synthesis, "actor_bias": p.bias,
+                "attainability": p.limit, "reason": p.reason}
+    return {"first_run": first,
+            "rounds": [{"proposal": prop(r.proposal), "out": r.out, "status": r.status, "failure": r.failure,
+                        "gain_conditions": r.gain_conditions, "observed_Z": r.observed_Z, "passed": r.passed}
+                       for r in rounds],
+            "last_proposal": prop(last),
+            "passed": bool(rounds and rounds[-1].passed),
+            "set": rounds[-1].proposal.overrides() if rounds and rounds[-1].passed else None}
+

@@ -88,6 +88,9 @@ def test_tune_round_trip_passes_on_a_plant_where_the_conditions_are_attainable(t
     eta_c2 = float(line.split("gains.eta_c2=")[1].split("'")[0])
     assert eta_c2 > first["margins"]["eta_c2"]["bound"]
     assert rerun["settings"]["overrides"] == [o.strip("'") for o in line.replace("--set ", "").split()]
+    summary = json.loads((out / "tune" / "tune.json").read_text())
+    assert summary["passed"] and summary["set"] == rerun["settings"]["overrides"]
+    assert summary["rounds"][0]["proposal"]["actor_bias"]["stabilizing"]
     # the tuned run still learns: the critic within 2 % of the ARE weight sqrt(2) - 1
     assert abs(rerun["final"]["critic_weights"][0] - (np.sqrt(2) - 1)) < 0.02 * (np.sqrt(2) - 1)
 
@@ -101,6 +104,11 @@ def test_tune_says_the_conditions_are_unattainable_on_the_flagship(tmp_path, cap
     assert "re-run" in text and "FAILED" in text and "not attainable by a stabilizing controller" in text
     rerun = json.loads((tmp_path / "t" / "tune" / "round-1" / "results.json").read_text())
     assert rerun["status"] == "failed" and rerun["failure"]["reason"] == "diverged"
+    summary = json.loads((tmp_path / "t" / "tune" / "tune.json").read_text())
+    p = summary["rounds"][0]["proposal"]
+    assert not summary["passed"] and summary["set"] is None
+    assert p["actor_bias"]["alpha_min"] == pytest.approx(3.5 / 9, abs=1e-3)
+    assert p["actor_bias"]["alpha"] <= p["attainability"]["alpha"] < p["actor_bias"]["alpha_min"]
 
 
 def test_actor_fraction_that_stabilizes_the_two_state_linearization_matches_closed_form():
