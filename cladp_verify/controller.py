@@ -147,6 +147,16 @@ class Controller:
         z_dot = np.concatenate([x_hat_dot, theta_dot, Wc_dot, Wa_dot, Gamma_dot.ravel()])
         return z_dot, e["u"], e
 
+    def parameter_jacobian(self) -> np.ndarray:
+        """``d theta_dot / d theta_hat`` of `eq:ThetaUpdate`: ``-k_theta Gamma_theta S`` with
+        ``S = sum_j Y_j' Y_j`` (divided by M in the published variant). It is the stiff part
+        of the controller far from the origin, where ``S`` is large; the ``"imex"``
+        integrator takes it implicitly."""
+        k, H = self.gains, self.history
+        if self.laws == "paper":
+            return -k.k_theta * (k.Gamma_theta @ H.S)
+        return -(k.k_theta / H.count) * (k.Gamma_theta @ H.S) if H.count else np.zeros((self.model.p, self.model.p))
+
     def diagnostics(self, e: dict) -> dict[str, float]:
         """Recorded quantities from an evaluation ``e`` of :meth:`rates`: Bellman errors,
         ``||Gamma||`` and both rank conditions (`eq:RankCond`, `eq:PEFreeCond`)."""

@@ -51,7 +51,7 @@ class SystemConfig(_Strict):
 class PlantConfig(_Strict):
     fmu: str
     kind: Literal["ME", "CS"] = "ME"
-    integrator: Literal["euler", "rk4", "scipy", "radau", "bdf"] = "euler"
+    integrator: Literal["euler", "imex", "rk4", "scipy", "radau", "bdf"] = "euler"
     rtol: float = Field(1e-8, gt=0)
     atol: float = Field(1e-10, gt=0)
     variables: dict[str, str] = Field(default_factory=dict)

@@ -158,14 +158,17 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
                 rec.record(t, x, u, lay.unpack(y[nf:] if kind == "ME" else z), ctrl.diagnostics(e))
             if k == n_steps:
                 break
+            J = ctrl.parameter_jacobian() if integrator == "imex" else None    # with the stack k1 saw
             sampler.sample(x, u, dy[:nf][perm] if (sampler.exact and perm is not None) else None)
             if kind == "ME":
-                y = _advance(rhs, y, t, dt, dy, integrator, cfg.plant.rtol, cfg.plant.atol)
+                y = (imex_step(y, dy, dt, _shift(lay.theta, nf), J) if integrator == "imex"
+                     else _advance(rhs, y, t, dt, dy, integrator, cfg.plant.rtol, cfg.plant.atol))
                 plant.set_states(y[:nf], t + dt)
                 plant.completed_step()
             else:
                 plant.set(usel, u)
-                z = _advance_held(ctrl, x, z, dt, zd, integrator, t, cfg.plant.rtol, cfg.plant.atol)
+                z = (imex_step(z, zd, dt, lay.theta, J) if integrator == "imex"
+                     else _advance_held(ctrl, x, z, dt, zd, integrator, t, cfg.plant.rtol, cfg.plant.atol))
                 plant.advance(dt, t)
             if progress is not None and k % 1000 == 0:
                 progress(k, n_steps)
@@ -228,6 +231,20 @@ def _check(x, z, lay, names, limits, t):
         if label != "gain Gamma" and big > w_limit:
             raise Diverged(label.split()[-1], f"{label} reached {big:.3g}, beyond controller.divergence_limit = "
                                               f"{w_limit:.3g}, at t = {t:.6g}")
+
+
+def imex_step(y: np.ndarray, k1: np.ndarray, dt: float, block: slice, J: np.ndarray) -> np.ndarray:
+    """Explicit Euler on ``y`` except the ``block`` (the parameter estimates), which takes a
+    linearly implicit Euler step with its own Jacobian ``J``:
+    ``y_b <- y_b + dt (I - dt J)^-1 k1_b``. For ``J = -k_theta Gamma_theta S`` this is
+    stable for every step size, where explicit Euler needs ``dt * lambda_max < 2``."""
+    out = y + dt * k1
+    out[block] = y[block] + dt * np.linalg.solve(np.eye(len(J)) - dt * J, k1[block])
+    return out
+
+
+def _shift(block: slice, offset: int) -> slice:
+    return slice(block.start + offset, block.stop + offset)
 
 
 def _advance(rhs, y, t, dt, k1, integrator, rtol, atol):

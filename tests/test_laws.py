@@ -169,3 +169,20 @@ def test_extrapolation_point_sets_are_seeded_and_shaped():
     np.testing.assert_array_equal(box([-1] * 3, [1] * 3, 10, 7), box([-1] * 3, [1] * 3, 10, 7))
     b = ball([1.0, 0.0], 0.5, 200, 3)
     assert np.all(np.linalg.norm(b - [1.0, 0.0], axis=1) <= 0.5 + 1e-12)
+
+
+def test_imex_step_is_the_linearly_implicit_euler_step_on_the_parameter_block():
+    """theta_dot = -a (theta - theta*) with the rest explicit: the step is
+    theta + dt * (-a (theta - theta*)) / (1 + dt a) (hand-computed), and it contracts for
+    any dt * a, where explicit Euler needs dt * a < 2."""
+    from cladp_verify.simulation import imex_step
+    a, theta_star, dt = 5000.0, 0.7, 1e-3
+    y = np.array([3.0, 2.0, -1.0])                       # [other, theta, other]
+    k1 = np.array([1.0, -a * (2.0 - theta_star), 4.0])
+    out = imex_step(y, k1, dt, slice(1, 2), np.array([[-a]]))
+    assert out[1] == pytest.approx(2.0 + dt * (-a * (2.0 - theta_star)) / (1 + dt * a), rel=1e-14)
+    assert out[0] == 3.0 + dt * 1.0 and out[2] == -1.0 + dt * 4.0
+    th = 2.0
+    for _ in range(20):
+        th = imex_step(np.array([th]), np.array([-a * (th - theta_star)]), dt, slice(0, 1), np.array([[-a]]))[0]
+    assert abs(th - theta_star) < (1 / (1 + dt * a)) ** 19 * abs(2.0 - theta_star)

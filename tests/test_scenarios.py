@@ -162,6 +162,21 @@ def test_implicit_integrators_agree_with_rk4():
     assert abs(finals["rk4"]["critic_weights"][0] - (np.sqrt(2) - 1)) < 1e-3
 
 
+def test_imex_integrator_converges_from_a_far_initial_state_where_euler_diverges():
+    """From x(0) = [2, 2] the history-stack term of eq:ThetaUpdate is stiff at 1 kHz
+    (k_theta Gamma_theta lambda_max(S) dt >> 2): explicit Euler diverges, and the
+    linearly implicit step on theta reaches W* and theta* with the same dt."""
+    runs = {m: simulation.simulate(scenario.load(SCENARIOS / "paper_two_state.toml",
+                                                 [f'plant.integrator="{m}"', "plant.x0=[2.0, 2.0]"]))
+            for m in ("euler", "imex")}
+    assert runs["euler"].status == "failed" and runs["euler"].failure["quantity"] == "theta"
+    f = runs["imex"].final
+    assert runs["imex"].status == "completed"
+    assert np.max(np.abs(f["critic_weights"] - W_STAR)) < 0.02
+    assert np.max(np.abs(f["parameters"] - THETA_STAR)) < 0.02
+    assert np.linalg.norm(f["state"]) < 1e-3
+
+
 def test_run_with_set_prints_summary_and_writes_csv(tmp_path, capsys):
     out = tmp_path / "r"
     code = main(["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "gains.eta_c2=2.0",
