@@ -273,6 +273,8 @@ def _print_verification(v: dict) -> None:
           + (f", zeta_1 = {_fmt(gc['zeta_1'])}, zeta_2 = {_fmt(gc['zeta_2'])}" if gc.get("zeta_1") else ""))
     for name, m in gc["margins"].items():
         print(f"    {name:<8} value {_fmt(m['value']):>10}  needs > {_fmt(m['bound']):>10}  margin {_fmt(m['margin'])}")
+    for note in gc.get("notes", []):
+        print(f"    note: {note}")
     if gc.get("radius") is not None:
         print(f"  ultimate bound: iota = {_fmt(gc['iota'])}, radius ||Z|| <= {_fmt(gc['radius'])} "
               f"(observed tail max {_fmt(v['observed_Z']['tail_max'])})")
@@ -311,6 +313,13 @@ def _cmd_tune(args) -> int:
         raise InputError("--rounds must be at least 1: tune only reports gains a re-run has checked", key="--rounds")
     if not args.margin >= 1.0:
         raise InputError("--margin must be at least 1 (each gain is this factor above its bound)", key="--margin")
+    ctl = scenario.load(args.scenario, args.set).config.controller
+    if ctl.algorithm != "cl" or ctl.actor != "full":
+        key, value, want = (("controller.algorithm", ctl.algorithm, "cl") if ctl.algorithm != "cl"
+                            else ("controller.actor", ctl.actor, "full"))
+        raise InputError(f"tune synthesizes gains for the paper's concurrent-learning laws with the full actor law "
+                         f"eq:actorupdate, and this scenario has {key} = {value!r}; add --set '{key}=\"{want}\"' "
+                         "to tune those laws", file=args.scenario, key=key)
     res = run_scenario(args.scenario, args.set, args.out, verification=True)
     out = Path(args.out or Path("reports") / res.scenario["name"])
     v = res.verification or {}

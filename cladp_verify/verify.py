@@ -66,6 +66,22 @@ def _true_rates(scn: Scenario, X: np.ndarray, U: np.ndarray, theta_star: np.ndar
             "the scenario's model with the true parameters")
 
 
+def law_notes(scn: Scenario) -> list[str]:
+    """Where the run's laws differ from those `eq:conditions1` were derived for."""
+    ctl, notes = scn.config.controller, []
+    if ctl.algorithm != "cl":
+        notes.append(f"the run uses controller.algorithm = {ctl.algorithm!r}; eq:conditions1 are the paper's "
+                     "conditions for its concurrent-learning laws, so they describe those laws with these gains")
+    if ctl.actor != "full":
+        notes.append("the run uses the reduced actor law Wa_dot = eta_a1 (Wc - Wa); eq:conditions1 are derived for "
+                     "eq:actorupdate (with the eta_a2 leakage and the G_sigma terms), so they describe that law "
+                     "with these gains, not this run")
+    if ctl.laws != "paper":
+        notes.append("the run uses the published code's laws (Gamma and theta updates differ from eq:criticupdate "
+                     "and eq:ThetaUpdate); eq:conditions1 are derived for the paper's")
+    return notes
+
+
 def verify(scn: Scenario, summary: dict, series: dict, ref: Reference) -> dict:
     """Everything the verification engine reports, for results.json and the gates."""
     v = scn.config.verification
@@ -89,6 +105,7 @@ def verify(scn: Scenario, summary: dict, series: dict, ref: Reference) -> dict:
     th = conditions.varthetas(scn, c, W_star, extra)
     g = scn.gains
     gc = conditions.gain_conditions(c, th, g.eta_a1, g.eta_a2, g.eta_c2, g.k_theta)
+    gc["notes"] += law_notes(scn)
     out["constants"] = {k: val for k, val in c.__dict__.items()}
     if ref.theta is None:
         out["constants"]["notes"].append("no reference.theta: the final estimates stand in for theta*")

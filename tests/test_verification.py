@@ -205,3 +205,14 @@ def test_tune_rejects_bad_options_with_exit_2(tmp_path, capsys, args, key):
     err = capsys.readouterr().err
     assert code == 2 and key in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "t").exists()                        # nothing run, nothing written
+
+
+@pytest.mark.parametrize("name, key", [("two_link_robot", "controller.actor"),
+                                       ("pe_comparison_pe_probing", "controller.algorithm")])
+def test_tune_refuses_laws_the_conditions_are_not_derived_for(tmp_path, capsys, name, key):
+    """eq:conditions1 are for the concurrent-learning laws with eq:actorupdate; the robot's
+    reduced actor has no eta_a2 at all, so tuning it would be meaningless."""
+    code = main(["tune", str(SCENARIOS / f"{name}.toml"), "--out", str(tmp_path / "t")])
+    err = capsys.readouterr().err
+    assert code == 2 and key in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "t").exists()
