@@ -157,17 +157,16 @@ class Controller:
             return -k.k_theta * (k.Gamma_theta @ H.S)
         return -(k.k_theta / H.count) * (k.Gamma_theta @ H.S) if H.count else np.zeros((self.model.p, self.model.p))
 
-    def diagnostics(self, e: dict) -> dict[str, float]:
-        """Recorded quantities from an evaluation ``e`` of :meth:`rates`: Bellman errors,
-        ``||Gamma||`` and both rank conditions (`eq:RankCond`, `eq:PEFreeCond`)."""
+    def diagnostics(self, e: dict) -> dict:
+        """Recorded quantities from an evaluation ``e`` of :meth:`rates`: Bellman errors, the
+        history stack's rank condition (`eq:RankCond`), and the matrices Gamma and
+        ``sum_i w_i w_i'/rho_i / N`` (`eq:PEFreeCond`), whose eigenvalues the recorder takes
+        in one batched call at the end of the run."""
         d = e["delta_i"]
-        G = e["s"].Gamma
-        eig = np.linalg.eigvalsh(G) if np.all(np.isfinite(G)) else np.array([np.nan])
         return {
             "bellman_error": e["delta"],
             "bellman_error_points_rms": float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0,
-            "gamma_norm": float(eig[-1]),
-            "gamma_min": float(eig[0]),
-            "excitation": critic.extrapolation_excitation(e["omega_i"], e["rho_i"]),
             "history_lambda_min": self.history.lambda_min,
+            "Gamma": e["s"].Gamma,
+            "excitation_matrix": critic.excitation_matrix(e["omega_i"], e["rho_i"]),
         }

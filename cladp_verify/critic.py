@@ -69,13 +69,23 @@ def gamma_norm(Gamma: np.ndarray, Gamma_bar: float) -> float:
     return float(np.abs(np.linalg.eigvalsh(Gamma)).max())
 
 
-def extrapolation_excitation(omega_i: np.ndarray, rho_i: np.ndarray) -> float:
-    """``lambda_min(sum_i omega_i omega_i' / rho_i) / N``, the inner quantity of `eq:cbar`
-    (positive exactly when the rank condition `eq:PEFreeCond` holds)."""
-    N = len(rho_i)
+def excitation_matrix(omega_i: np.ndarray, rho_i: np.ndarray) -> np.ndarray:
+    """``sum_i omega_i omega_i' / rho_i / N``, whose smallest eigenvalue is the inner
+    quantity of `eq:cbar` (positive exactly when the rank condition `eq:PEFreeCond` holds)."""
+    N, L = omega_i.shape
     if N == 0:
-        return 0.0
-    Sw = np.einsum("il,ik->lk", omega_i / rho_i[:, None], omega_i)
-    if not np.all(np.isfinite(Sw)):
-        return float("nan")
-    return float(np.linalg.eigvalsh(Sw)[0]) / N
+        return np.zeros((L, L))
+    return np.einsum("il,ik->lk", omega_i / rho_i[:, None], omega_i) / N
+
+
+def eigenvalue_range(M: np.ndarray) -> np.ndarray:
+    """``(lambda_min, lambda_max)`` of each matrix in a stack of symmetric matrices, in one
+    batched call; NaN for a matrix with a non-finite entry."""
+    out = np.full((len(M), 2), np.nan)
+    if not len(M):
+        return out
+    ok = np.all(np.isfinite(M.reshape(len(M), -1)), axis=1)
+    if ok.any():
+        eig = np.linalg.eigvalsh(M[ok])
+        out[ok, 0], out[ok, 1] = eig[:, 0], eig[:, -1]
+    return out

@@ -13,7 +13,7 @@ import time as _time
 
 import numpy as np
 
-from . import __version__
+from . import __version__, critic
 from .controller import Controller, ControllerState
 from .errors import FMUCallError
 from .fmu.plant import Plant
@@ -31,8 +31,8 @@ class Recorder:
     def __init__(self, n_rows: int, n: int, m: int, p: int, L: int):
         self.k = 0
         shapes = {"t": (), "x": (n,), "u": (m,), "x_hat": (n,), "theta": (p,), "Wc": (L,), "Wa": (L,),
-                  "gamma_norm": (), "gamma_min": (), "bellman_error": (), "bellman_error_points_rms": (),
-                  "excitation": (), "history_lambda_min": ()}
+                  "bellman_error": (), "bellman_error_points_rms": (), "history_lambda_min": (),
+                  "Gamma": (L, L), "excitation_matrix": (L, L)}
         self.data = {key: np.full((n_rows,) + s, np.nan) for key, s in shapes.items()}
 
     def record(self, t: float, x, u, s: ControllerState, diag: dict) -> None:
@@ -44,7 +44,14 @@ class Recorder:
         self.k += 1
 
     def series(self) -> dict[str, np.ndarray]:
-        return {key: arr[:self.k].copy() for key, arr in self.data.items()}
+        """The recorded rows; ``||Gamma||``, its smallest eigenvalue and the excitation
+        ``lambda_min(sum_i w_i w_i'/rho_i)/N`` come from batched eigenvalue calls here."""
+        out = {key: arr[:self.k].copy() for key, arr in self.data.items()
+               if key not in ("Gamma", "excitation_matrix")}
+        g = critic.eigenvalue_range(self.data["Gamma"][:self.k])
+        out["gamma_norm"], out["gamma_min"] = g[:, 1], g[:, 0]
+        out["excitation"] = critic.eigenvalue_range(self.data["excitation_matrix"][:self.k])[:, 0]
+        return out
 
 
 class Sampler:

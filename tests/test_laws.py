@@ -186,3 +186,18 @@ def test_imex_step_is_the_linearly_implicit_euler_step_on_the_parameter_block():
     for _ in range(20):
         th = imex_step(np.array([th]), np.array([-a * (th - theta_star)]), dt, slice(0, 1), np.array([[-a]]))[0]
     assert abs(th - theta_star) < (1 / (1 + dt * a)) ** 19 * abs(2.0 - theta_star)
+
+
+def test_recorded_eigenvalues_are_batched_exactly():
+    """The recorder's batched eigenvalues equal per-matrix eigvalsh, with NaN for a
+    non-finite matrix and an empty result for an empty record."""
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(6, 3, 3))
+    M = A @ A.transpose(0, 2, 1)
+    M[2, 0, 1] = np.nan
+    out = critic.eigenvalue_range(M)
+    for k in (0, 1, 3, 4, 5):
+        e = np.linalg.eigvalsh(M[k])
+        assert out[k, 0] == pytest.approx(e[0], rel=1e-12) and out[k, 1] == pytest.approx(e[-1], rel=1e-12)
+    assert np.isnan(out[2]).all()
+    assert critic.eigenvalue_range(np.zeros((0, 3, 3))).shape == (0, 2)
