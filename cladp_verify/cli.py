@@ -392,6 +392,9 @@ def _print_proposal(p, k: int) -> None:
     print("  " + " ".join(f"--set '{o}'" for o in p.overrides()))
     if s["eta_a2_bound"] <= 0:
         print(f"  eta_a2: its bound {_fmt(s['eta_a2_bound'])} is not positive, so the scenario's value is kept")
+    if "system.Q" in p.gains:
+        print("  Q is scaled up so that q > vartheta_1: that changes the cost, so the optimal value changes too "
+              "(an lqr reference is recomputed for the re-run; an analytic reference.value is not)")
     b = p.bias
     if b is not None:
         print(f"  actor bias from the leakage: alpha = {_fmt(b['alpha'])}; closed loop A + alpha B K* has max real "
