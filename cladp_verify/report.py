@@ -192,6 +192,26 @@ def markdown_summary(run_dirs: list[Path]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _outcome_by_initial_state(rows: list[dict]) -> dict | None:
+    """Where the runs of a sweep over ``x0`` started, by outcome (first two state components;
+    the run number and the failure are in the hover text). None when x0 was not varied."""
+    runs = [r for r in rows if isinstance(r.get("values"), dict) and r["values"].get("x0")]
+    if not runs:
+        return None
+    groups = {("all gates passed", "#2ca02c"): [r for r in runs if r.get("passed")],
+              ("completed, a gate failed", "#ff7f0e"): [r for r in runs if r.get("status") == "completed" and not r.get("passed")],
+              ("failed (diverged, FMU error, crash)", "#d62728"): [r for r in runs if r.get("status") != "completed"]}
+    data = []
+    for (name, color), rs in groups.items():
+        x0 = [r["values"]["x0"] for r in rs]
+        data.append({"type": "scatter", "mode": "markers", "name": f"{name} ({len(rs)})",
+                     "x": [float(v[0]) for v in x0], "y": [float(v[1]) if len(v) > 1 else 0.0 for v in x0],
+                     "text": [f"run {r['run']}: {r.get('detail') or r.get('status')}" for r in rs],
+                     "marker": {"size": 7, "color": color}})
+    return {"id": "outcome_by_x0", "data": data,
+            "layout": _layout("Outcome by initial state", "x0[0]", "x0[1]")}
+
+
 def write_sweep_report(out_dir: Path, summary: dict, rows: list[dict]) -> Path:
     """``sweep.html``: success rates with confidence intervals, error and convergence-time
     distributions, failure reasons and the worst runs with the command that re-runs each."""
@@ -204,6 +224,9 @@ def write_sweep_report(out_dir: Path, summary: dict, rows: list[dict]) -> Path:
     figs = [hist("critic_error", "Final critic weight error (log10 of max |Wc - W*|)", "log10 error", log=True),
             hist("parameter_error", "Final parameter error (max |theta_hat - theta*|)", "error"),
             hist("convergence_time", "Time for the critic to stay within 2 % of W*", "time t [s]")]
+    outcome = _outcome_by_initial_state(rows)
+    if outcome is not None:
+        figs.append(outcome)
     html = _env.get_template("sweep.html.j2").render(s=summary, rows=rows, figures=figs, versions=versions(),
                                                      plotly_js=plotly_js())
     return results_mod.write_text(Path(out_dir) / "sweep.html", html)

@@ -135,3 +135,31 @@ def test_index_renders_in_chromium(runs):
     finally:
         browser.close()
         pw.stop()
+
+
+def test_sweep_page_renders_in_chromium(tmp_path):
+    """sweep.html of a small sweep over x0: every plot (the histograms and the outcome map
+    by initial state) renders, with no errors and no network requests."""
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(SCENARIOS / "paper_two_state_published_code.toml"), "--runs", "4",
+                 "--vary", "x0=uniform(-1.5,1.5)", "--set", "duration=0.3", "--workers", "1", "--out", str(out),
+                 "--no-progress"]) == 0
+    pw, browser = _browser()
+    try:
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        problems = []
+        page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+        page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+        page.on("request", lambda r: problems.append(f"network request: {r.url}") if not r.url.startswith(("file:", "data:", "blob:")) else None)
+        page.goto((out / "sweep.html").as_uri())
+        page.wait_for_load_state("load")
+        for plot in ("critic_error", "parameter_error", "convergence_time", "outcome_by_x0"):
+            page.wait_for_selector(f"#plot-{plot} .main-svg", timeout=20000)
+        points = page.evaluate("document.getElementById('plot-outcome_by_x0')._fullData.map(t => t.x.length)")
+        assert sum(points) == 4
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "sweep.png"), full_page=True)
+        assert problems == []
+    finally:
+        browser.close()
+        pw.stop()
