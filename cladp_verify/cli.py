@@ -369,7 +369,7 @@ def _cmd_tune(args) -> int:
     print("tune: the gains that satisfy eq:conditions1 for this run's constants do not give a working run.")
     cfg = scenario.load(args.scenario, args.set).config
     rate = cfg.gains.eta_a1 + p.gains["gains.eta_a2"]
-    if cfg.plant.integrator in ("euler", "rk4") and rate * cfg.dt > 2:
+    if cfg.plant.integrator in ("euler", "imex", "rk4") and rate * cfg.dt > 2:   # all explicit on Wa
         print(f"  The actor's leakage mode decays at eta_a1 + eta_a2 = {_fmt(rate)} /s, so {cfg.plant.integrator} at "
               f"dt = {_fmt(cfg.dt)} is unstable on it (rate * dt = {_fmt(rate * cfg.dt)} > 2); an implicit integrator "
               "(--set 'plant.integrator=\"radau\"' or \"bdf\") can take it, slowly.")
