@@ -1,7 +1,8 @@
 """The co-simulation master: the controller steps alongside the FMU plant.
 
 Model Exchange: the plant's derivatives are integrated jointly with the controller's
-states (explicit Euler, RK4 at the fixed step, or an adaptive scipy solver over each step).
+states (explicit Euler, Euler with the parameter block implicit, RK4 at the fixed step, or a
+scipy solver over each step: RK45, Radau, BDF); :func:`step` is that one step.
 Co-Simulation: the FMU advances itself over each communication step with the input held,
 while the controller advances its own states over the same step with the measured state
 held. Time is ``t0 + k*dt`` from the integer step count. Sampling for the history stack,
@@ -151,16 +152,16 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
         if kind == "ME":
             y = np.concatenate([plant.get_states(), z])
         x = plant.get(xsel) if kind == "CS" else np.full(model.n, 0.0)
+        tol = (cfg.plant.rtol, cfg.plant.atol)
         for k in range(n_steps + 1):
             t = k * dt
             if kind == "ME":
                 dy, x, u, e = rhs(t, y)
+                _check(x, y[nf:], lay, scn.config.system.states, limits, t)
             else:
                 x = plant.get(xsel)
                 _check(x, z, lay, scn.config.system.states, limits, t)   # before any law uses them
                 zd, u, e = ctrl.rates(x, z, t)
-            if kind == "ME":
-                _check(x, y[nf:], lay, scn.config.system.states, limits, t)
             if k % every == 0 or k == n_steps:
                 rec.record(t, x, u, lay.unpack(y[nf:] if kind == "ME" else z), ctrl.diagnostics(e))
             if k == n_steps:
@@ -168,14 +169,12 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
             J = ctrl.parameter_jacobian() if integrator == "imex" else None    # with the stack k1 saw
             sampler.sample(x, u, dy[:nf][perm] if (sampler.exact and perm is not None) else None)
             if kind == "ME":
-                y = (imex_step(y, dy, dt, _shift(lay.theta, nf), J) if integrator == "imex"
-                     else _advance(rhs, y, t, dt, dy, integrator, cfg.plant.rtol, cfg.plant.atol))
+                y = step(lambda tt, yy: rhs(tt, yy)[0], t, y, dt, dy, integrator, *tol, J, _shift(lay.theta, nf))
                 plant.set_states(y[:nf], t + dt)
                 plant.completed_step()
             else:
                 plant.set(usel, u)
-                z = (imex_step(z, zd, dt, lay.theta, J) if integrator == "imex"
-                     else _advance_held(ctrl, x, z, dt, zd, integrator, t, cfg.plant.rtol, cfg.plant.atol))
+                z = step(lambda tt, zz: ctrl.rates(x, zz, tt)[0], t, z, dt, zd, integrator, *tol, J, lay.theta)
                 plant.advance(dt, t)
             if progress is not None and k % 1000 == 0:
                 progress(k, n_steps)
@@ -254,16 +253,21 @@ def _shift(block: slice, offset: int) -> slice:
     return slice(block.start + offset, block.stop + offset)
 
 
-def _advance(rhs, y, t, dt, k1, integrator, rtol, atol):
-    """One step of the joint plant+controller ODE (Model Exchange)."""
+def step(fun, t, y, dt, k1, integrator, rtol, atol, J=None, block=None) -> np.ndarray:
+    """One master step of ``y' = fun(t, y)`` with ``k1 = fun(t, y)`` already evaluated: the
+    joint plant+controller ODE in Model Exchange, the controller's ODE with the measured
+    state held in Co-Simulation. ``J`` and ``block`` are the parameter block's Jacobian
+    and slice, for ``"imex"``."""
     if integrator == "euler":
         return y + dt * k1
+    if integrator == "imex":
+        return imex_step(y, k1, dt, block, J)
     if integrator == "rk4":
-        k2 = rhs(t + dt / 2, y + dt / 2 * k1)[0]
-        k3 = rhs(t + dt / 2, y + dt / 2 * k2)[0]
-        k4 = rhs(t + dt, y + dt * k3)[0]
+        k2 = fun(t + dt / 2, y + dt / 2 * k1)
+        k3 = fun(t + dt / 2, y + dt / 2 * k2)
+        k4 = fun(t + dt, y + dt * k3)
         return y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return _solve(lambda tt, yy: rhs(tt, yy)[0], t, dt, y, integrator, rtol, atol)
+    return _solve(fun, t, dt, y, integrator, rtol, atol)
 
 
 _SCIPY_METHODS = {"scipy": "RK45", "radau": "Radau", "bdf": "BDF"}
@@ -278,15 +282,3 @@ def _solve(fun, t, dt, y, integrator, rtol, atol):
     if not sol.success:
         raise FloatingPointError(f"scipy solver ({_SCIPY_METHODS[integrator]}) failed: {sol.message}")
     return sol.y[:, -1]
-
-
-def _advance_held(ctrl: Controller, x, z, dt, k1, integrator, t=0.0, rtol=1e-8, atol=1e-10):
-    """One step of the controller's ODE with the measured state held (Co-Simulation)."""
-    if integrator == "euler":
-        return z + dt * k1
-    if integrator in _SCIPY_METHODS:
-        return _solve(lambda tt, zz: ctrl.rates(x, zz, tt)[0], t, dt, z, integrator, rtol, atol)
-    k2 = ctrl.rates(x, z + dt / 2 * k1, t + dt / 2)[0]
-    k3 = ctrl.rates(x, z + dt / 2 * k2, t + dt / 2)[0]
-    k4 = ctrl.rates(x, z + dt * k3, t + dt)[0]
-    return z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
