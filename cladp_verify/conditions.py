@@ -211,9 +211,7 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta)
     start.append((float(G1[k]), float(G2[k])))
     zeta1, zeta2 = max((_polish(a, b, c, v, eta_a1, eta_a2, eta_c2, k_theta) for a, b in start),
                        key=lambda z: float(_relative_margin(z[0], z[1], c, v, eta_a1, eta_a2, eta_c2, k_theta)))
-    b1 = -eta_a1 / 2 + v.v7 * W * (2 * zeta2 + 1) / (2 * zeta2)
-    b2 = (v.v2 + zeta1 * v.v3 * Z) / (y * zeta1)
-    b4 = (zeta2 * v.v7 * W + eta_a1 + 2 * (v.v1 + zeta1 * v.v2 + v.v3 * Z)) / (2 * cb)
+    b1, b2, b4 = (float(b) for b in _bounds(zeta1, zeta2, c, v, eta_a1))
     margins = {"eta_a2": {"value": eta_a2, "bound": b1, "margin": eta_a2 - b1},
                "k_theta": {"value": k_theta, "bound": b2, "margin": k_theta - b2},
                "q": {"value": c.q_lower, "bound": v.v1, "margin": m3},
@@ -234,13 +232,20 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta)
     return out
 
 
+def _bounds(z1, z2, c: Constants, v: Varthetas, eta_a1):
+    """The right-hand sides of the three zeta-dependent conditions of `eq:conditions1`,
+    the bounds on (eta_a2, k_theta, eta_c2), at zeta_1 = ``z1``, zeta_2 = ``z2`` (vectorized)."""
+    W, Z, y, cb = c.W_bar, c.Z_bar, c.y_lower, c.c_lower
+    return (-eta_a1 / 2 + v.v7 * W * (2 * z2 + 1) / (2 * z2),
+            (v.v2 + z1 * v.v3 * Z) / (y * z1),
+            (z2 * v.v7 * W + eta_a1 + 2 * (v.v1 + z1 * v.v2 + v.v3 * Z)) / (2 * cb))
+
+
 def _relative_margin(z1, z2, c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta):
     """The smallest relative margin of the three zeta-dependent conditions (vectorized)."""
-    W, Z, y, cb = c.W_bar, c.Z_bar, c.y_lower, c.c_lower
-    m1 = (eta_a2 + eta_a1 / 2 - v.v7 * W * (2 * z2 + 1) / (2 * z2)) / max(eta_a2, 1e-12)
-    m2 = (k_theta - (v.v2 + z1 * v.v3 * Z) / (y * z1)) / k_theta
-    m4 = (eta_c2 - (z2 * v.v7 * W + eta_a1 + 2 * (v.v1 + z1 * v.v2 + v.v3 * Z)) / (2 * cb)) / eta_c2
-    return np.minimum(np.minimum(m1, m2), m4)
+    b1, b2, b4 = _bounds(z1, z2, c, v, eta_a1)
+    return np.minimum(np.minimum((eta_a2 - b1) / max(eta_a2, 1e-12), (k_theta - b2) / k_theta),
+                      (eta_c2 - b4) / eta_c2)
 
 
 def _polish(z1: float, z2: float, c, v, *gains) -> tuple[float, float]:

@@ -41,7 +41,7 @@ class Proposal:
     reason: str | None = None
 
     def overrides(self) -> list[str]:
-        return [f"{key}={_toml(value)}" for key, value in self.gains.items()]
+        return assignments(self.gains)
 
 
 @dataclass
@@ -58,6 +58,12 @@ class Round:
     @property
     def passed(self) -> bool:
         return self.status == "completed" and bool(self.gain_conditions and self.gain_conditions.get("feasible"))
+
+
+def assignments(gains: dict) -> list[str]:
+    """``--set`` items for ``{dotted key: value}``, with values rounded as printed, so a
+    re-run uses exactly the gains the printed line gives."""
+    return [f"{key}={_toml(value)}" for key, value in gains.items()]
 
 
 def _toml(value) -> str:
@@ -115,14 +121,13 @@ def round_trip(path: str, overrides: list[str], first, run, out: Path, rounds: i
     tuned: dict = {}
     res = first
     while True:
-        current = overrides + [f"{k}={_toml(v)}" for k, v in tuned.items()]
-        scn = scenario.load(path, current)
+        scn = scenario.load(path, overrides + assignments(tuned))
         prop = propose(scn, res.as_dict(), res.series, reference.resolve(scn), margin)
         if not prop.feasible or len(done) >= rounds:
             return prop, done
         tuned.update(prop.gains)
         folder = out / f"round-{len(done) + 1}"
-        res = run(path, overrides + [f"{k}={_toml(v)}" for k, v in tuned.items()], str(folder))
+        res = run(path, overrides + assignments(tuned), str(folder))
         ver = res.verification or {}
         rnd = Round(prop, res.status, res.failure, ver.get("gain_conditions"), ver.get("observed_Z"), str(folder))
         done.append(rnd)
