@@ -313,7 +313,8 @@ def _cmd_tune(args) -> int:
         raise InputError("--rounds must be at least 1: tune only reports gains a re-run has checked", key="--rounds")
     if not args.margin >= 1.0:
         raise InputError("--margin must be at least 1 (each gain is this factor above its bound)", key="--margin")
-    ctl = scenario.load(args.scenario, args.set).config.controller
+    cfg = scenario.load(args.scenario, args.set).config
+    ctl = cfg.controller
     if ctl.algorithm != "cl" or ctl.actor != "full":
         key, value, want = (("controller.algorithm", ctl.algorithm, "cl") if ctl.algorithm != "cl"
                             else ("controller.actor", ctl.actor, "full"))
@@ -349,7 +350,6 @@ def _cmd_tune(args) -> int:
 
     last, rounds = tuning.round_trip(args.scenario, args.set, res, rerun, out / "tune", args.rounds,
                                      args.margin, on_round=report)
-    import json
     from .results import json_safe, write_text
     write_text(out / "tune" / "tune.json", json.dumps(json_safe(tuning.summary(gc, last, rounds)), indent=2))
     if rounds and rounds[-1].passed:
@@ -367,7 +367,6 @@ def _cmd_tune(args) -> int:
     p = rounds[-1].proposal
     b, lim = p.bias, p.limit
     print("tune: the gains that satisfy eq:conditions1 for this run's constants do not give a working run.")
-    cfg = scenario.load(args.scenario, args.set).config
     rate = cfg.gains.eta_a1 + p.gains["gains.eta_a2"]
     if cfg.plant.integrator in ("euler", "imex", "rk4") and rate * cfg.dt > 2:   # all explicit on Wa
         print(f"  The actor's leakage mode decays at eta_a1 + eta_a2 = {_fmt(rate)} /s, so {cfg.plant.integrator} at "
@@ -404,6 +403,7 @@ def _print_proposal(p, k: int) -> None:
 
 def _cmd_sweep(args) -> int:
     import hashlib
+    import time
     from . import scenario, sweep
     from .report import write_sweep_report
     from .results import write_text
@@ -441,14 +441,14 @@ def _cmd_sweep(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "sweep.json", json.dumps({"spec": spec}, indent=2))
     todo = [j for j in jobs if j["run"] not in {r["run"] for r in done}]
-    t0 = __import__("time").perf_counter()
+    t0 = time.perf_counter()
     try:
         rows = done + sweep.execute(str(args.scenario), todo, out, workers=args.workers, scheduler=args.scheduler,
                                     time_limit=args.time_limit or sc.time_limit, progress=not args.no_progress)
     except KeyboardInterrupt:
         print(f"interrupted: finished rows are kept in {out / 'runs.csv'}; continue with --resume", file=sys.stderr)
         return EXIT_FAILED
-    wall = __import__("time").perf_counter() - t0
+    wall = time.perf_counter() - t0
     rows.sort(key=lambda r: r["run"])
     summary = sweep.summarize(rows, str(args.scenario), spec)
     summary["wall_time"] = wall
@@ -534,20 +534,10 @@ def main(argv: list[str] | None = None) -> int:
     if hasattr(signal, "SIGPIPE") and argv is None:
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
     args = _parser().parse_args(argv)
+    commands = {"run": _cmd_run, "gate": _cmd_gate, "report": _cmd_report, "sweep": _cmd_sweep,
+                "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu}
     try:
-        if args.command == "run":
-            return _cmd_run(args)
-        if args.command == "gate":
-            return _cmd_gate(args)
-        if args.command == "report":
-            return _cmd_report(args)
-        if args.command == "sweep":
-            return _cmd_sweep(args)
-        if args.command == "verify":
-            return _cmd_verify(args)
-        if args.command == "tune":
-            return _cmd_tune(args)
-        return _cmd_fmu(args)
+        return commands[args.command](args)
     except InputError as e:
         if args.debug:
             raise
