@@ -93,18 +93,26 @@ def _browser():
     return pw, pw.chromium.launch(executable_path=exe, args=CHROMIUM_FLAGS)
 
 
+def _watched_page(browser):
+    """A page and the list every problem lands in: JS errors, console errors, failed or
+    network requests, dialogs."""
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    problems = []
+    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+    page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+    page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url}"))
+    page.on("dialog", lambda d: (problems.append(f"dialog opened: {d.message}"), d.dismiss()))
+    page.on("request", lambda r: problems.append(f"network request: {r.url}")
+            if not r.url.startswith(("file:", "data:", "blob:")) else None)
+    return page, problems
+
+
 @pytest.mark.parametrize("name", ["paper_two_state", "hostile", "failed"])
 def test_report_renders_in_chromium_without_errors(runs, name):
     _, root = runs
     pw, browser = _browser()
     try:
-        page = browser.new_page(viewport={"width": 1280, "height": 900})
-        problems = []
-        page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
-        page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
-        page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url}"))
-        page.on("dialog", lambda d: (problems.append(f"dialog opened: {d.message}"), d.dismiss()))
-        page.on("request", lambda r: problems.append(f"network request: {r.url}") if not r.url.startswith(("file:", "data:", "blob:")) else None)
+        page, problems = _watched_page(browser)
         page.goto((root / name / "report.html").as_uri())
         page.wait_for_load_state("load")
         expected = PLOTS if name != "failed" else PLOTS[:6]
@@ -146,11 +154,7 @@ def test_sweep_page_renders_in_chromium(tmp_path):
                  "--no-progress"]) == 0
     pw, browser = _browser()
     try:
-        page = browser.new_page(viewport={"width": 1280, "height": 900})
-        problems = []
-        page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
-        page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
-        page.on("request", lambda r: problems.append(f"network request: {r.url}") if not r.url.startswith(("file:", "data:", "blob:")) else None)
+        page, problems = _watched_page(browser)
         page.goto((out / "sweep.html").as_uri())
         page.wait_for_load_state("load")
         for plot in ("critic_error", "parameter_error", "convergence_time", "outcome_by_x0"):
