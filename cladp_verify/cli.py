@@ -368,11 +368,12 @@ def _cmd_tune(args) -> int:
     b, lim = p.bias, p.limit
     print("tune: the gains that satisfy eq:conditions1 for this run's constants do not give a working run.")
     rate = cfg.gains.eta_a1 + p.gains["gains.eta_a2"]
-    if cfg.plant.integrator in ("euler", "imex", "rk4") and rate * cfg.dt > 2:   # all explicit on Wa
+    stabilizing = b is None or b["stabilizing"]          # else no integrator helps, said below
+    if stabilizing and cfg.plant.integrator in ("euler", "imex", "rk4") and rate * cfg.dt > 2:   # explicit on Wa
         print(f"  The actor's leakage mode decays at eta_a1 + eta_a2 = {_fmt(rate)} /s, so {cfg.plant.integrator} at "
               f"dt = {_fmt(cfg.dt)} is unstable on it (rate * dt = {_fmt(rate * cfg.dt)} > 2); an implicit integrator "
               "(--set 'plant.integrator=\"radau\"' or \"bdf\") can take it, slowly.")
-    if b is not None and not b["stabilizing"]:
+    if not stabilizing:
         print(f"  Their leakage eta_a2 holds the actor at alpha = eta_a1/(eta_a1 + eta_a2) = {_fmt(b['alpha'])} of the "
               f"critic; the plant's linearization (open-loop eigenvalue {_fmt(b['open_loop_max_real_eig'])}) needs "
               f"alpha >= {_fmt(b['alpha_min'])} under the reference policy, so no integrator makes that run converge.")
