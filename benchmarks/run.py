@@ -133,6 +133,7 @@ def bench_startup():
 def bench_sweep(runs: int = 20):
     """Sweep speed-up on 2 local Dask workers over 1, same runs (the flagship as shipped, 10 s each)."""
     import tempfile
+
     from cladp_verify.cli import main as cli
     times = {}
     for workers in (1, 2):

@@ -122,6 +122,7 @@ def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | No
 def _write_maps(scn, res, ref, out_dir: Path) -> None:
     """Value and policy maps for the report (skipped when the final weights are not finite)."""
     import numpy as np
+
     from . import maps
     f = res.final
     (out_dir / "maps.npz").unlink(missing_ok=True)
@@ -182,6 +183,7 @@ def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | No
     FMU) leaves a truthful failed ``results.json`` written by the parent. Returns the
     summary and the results folder."""
     import multiprocessing as mp
+
     from .results import Results
     from .scenario import load
     scn = load(path, overrides)                     # input errors surface here, in the parent
@@ -243,6 +245,7 @@ def _write_overview(run_dirs: list[Path], root: Path) -> None:
     """index.html and summary.md under ``root``; the summary is appended to
     $GITHUB_STEP_SUMMARY when that is set."""
     import os
+
     from .report import markdown_summary, write_index
     write_index(run_dirs, root / "index.html")
     md = markdown_summary(run_dirs)
@@ -405,6 +408,7 @@ def _print_proposal(p, k: int) -> None:
 def _cmd_sweep(args) -> int:
     import hashlib
     import time
+
     from . import scenario, sweep
     from .report import write_sweep_report
     from .results import write_text

@@ -13,7 +13,7 @@ from __future__ import annotations
 import ast
 import difflib
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import sympy as sp

@@ -64,7 +64,7 @@ class PointTerms:
         object.__setattr__(self, "Bg_cols", np.ascontiguousarray(self.Bg.transpose(2, 0, 1)))   # (m, N, L)
 
     @classmethod
-    def build(cls, model: ControlAffineModel, X: np.ndarray, Q: np.ndarray, Rinv: np.ndarray) -> "PointTerms":
+    def build(cls, model: ControlAffineModel, X: np.ndarray, Q: np.ndarray, Rinv: np.ndarray) -> PointTerms:
         X = np.asarray(X, float).reshape(-1, model.n)
         t = model.terms_at(X) if len(X) else None
         if t is None:

@@ -59,7 +59,7 @@ def ilqr(tm: TrueModel, x0, Q, R, h, T, U0=None, iters=200, tol=1e-9) -> dict:
     X = rollout(tm, x0, U, h)
     J = cost(X, U, Q, R, h)
     mu = 1e-6
-    for it in range(iters):
+    for it in range(iters):  # noqa: B007 - the count is reported after the loop
         A, G = tm.jacobians(X[:-1], U)
         Ad = np.eye(n)[None] + h * A
         Bd = h * G

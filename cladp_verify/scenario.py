@@ -14,20 +14,20 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import Any, Literal
 
 import numpy as np
 import sympy as sp
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from . import extrapolation
 from .controller import Gains
 from .errors import InputError
 from .expressions import parse, parse_definitions
 from .model import ControlAffineModel
-from . import extrapolation
 
-Expr = Union[str, float, int]
-Matrixish = Union[float, list[float], list[list[float]]]
+Expr = str | float | int
+Matrixish = float | list[float] | list[list[float]]
 
 
 class _Strict(BaseModel):

@@ -17,9 +17,9 @@ import numpy as np
 from . import __version__, critic
 from .controller import Controller, ControllerState
 from .errors import FMUCallError
+from .extrapolation import PointTerms
 from .fmu.plant import Plant
 from .identifier import HistoryStack, SavitzkyGolay
-from .extrapolation import PointTerms
 from .results import Results
 from .scenario import Scenario
 

@@ -35,7 +35,7 @@ class Variation:
     args: tuple
 
     @classmethod
-    def parse(cls, text: str) -> "Variation":
+    def parse(cls, text: str) -> Variation:
         if "=" not in text:
             raise InputError(f"--vary expects KEY=SPEC, got {text!r}", key="--vary")
         key, spec = (s.strip() for s in text.split("=", 1))

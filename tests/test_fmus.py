@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import FMUS, PLANTS
 from fmpy import simulate_fmu
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
@@ -12,8 +13,6 @@ from cladp_verify.errors import BuildError, FMUCallError, FMUError, InputError
 from cladp_verify.fmu import build, source
 from cladp_verify.fmu.linearize import linearize
 from cladp_verify.fmu.plant import Plant
-
-from conftest import FMUS, PLANTS
 
 
 def input_signal(t, m):
@@ -65,7 +64,7 @@ def test_fmpy_simulate_fmu_matches_independent_solution(name, kind):
                        output=states, relative_tolerance=1e-9 if kind == "ModelExchange" else None)
     x, ref = np.array(x0, float), [np.array(x0, float)]
     for k in range(len(tgrid) - 1):
-        x = solve_ivp(lambda t, xx: f(xx, ugrid[k]), (tgrid[k], tgrid[k + 1]), x, rtol=1e-12, atol=1e-12,
+        x = solve_ivp(lambda t, xx, uk=ugrid[k]: f(xx, uk), (tgrid[k], tgrid[k + 1]), x, rtol=1e-12, atol=1e-12,
                       method="DOP853").y[:, -1]
         ref.append(x)
     got = np.stack([res[s] for s in states], axis=1)
@@ -100,7 +99,7 @@ def test_plant_contract_steps_like_the_equations(kind):
     ref = np.array(x0, float)
     for k in range(1000):
         u = input_signal(np.array(k * h), 1)
-        ref = solve_ivp(lambda t, xx: f(xx, u), (k * h, (k + 1) * h), ref, rtol=1e-12, atol=1e-12).y[:, -1]
+        ref = solve_ivp(lambda t, xx, u=u: f(xx, u), (k * h, (k + 1) * h), ref, rtol=1e-12, atol=1e-12).y[:, -1]
     assert np.max(np.abs(x - ref)) < 1e-9
 
 

@@ -4,12 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
+from conftest import SCENARIOS
 
 from cladp_verify import actor, critic, identifier, reference, scenario
 from cladp_verify.extrapolation import PointTerms, ball, box, grid
 from cladp_verify.identifier import HistoryStack, SavitzkyGolay, min_eig
-
-from conftest import SCENARIOS
 
 
 def bellman_errors(scn, W, theta, X):

@@ -7,11 +7,10 @@ import shutil
 import xml.etree.ElementTree as ET
 
 import pytest
+from conftest import ROOT, SCENARIOS
 
 from cladp_verify.cli import main
 from cladp_verify.report import plotly_js
-
-from conftest import ROOT, SCENARIOS
 
 ARTIFACTS = ROOT / "reports" / "test-artifacts"
 PLOTS = ("states", "weights", "parameters", "gamma", "rank", "bellman", "value", "policy", "plane")

@@ -4,22 +4,22 @@ from __future__ import annotations
 
 import json
 import os
+import tomllib
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import tomli_w
-import tomllib
-from hypothesis import HealthCheck, given, settings, strategies as st
+from conftest import FMUS, SCENARIOS
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from cladp_verify import scenario
 from cladp_verify.cli import main
 from cladp_verify.errors import InputError
 from cladp_verify.expressions import parse
 from cladp_verify.fmu import build
-
-from conftest import FMUS, SCENARIOS
 
 BASE = (SCENARIOS / "paper_two_state.toml").read_text().replace(
     'fmu = "../fmus/two_state.fmu"', f'fmu = "{FMUS / "two_state.fmu"}"')

@@ -9,11 +9,10 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from conftest import ROOT, SCENARIOS
 
 from cladp_verify import scenario, simulation
 from cladp_verify.cli import main
-
-from conftest import ROOT, SCENARIOS
 
 W_STAR = np.array([0.5, 0.0, 1.0])
 THETA_STAR = np.array([-1.0, 1.0, -0.5, -0.5])

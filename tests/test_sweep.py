@@ -7,12 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 
 from cladp_verify import scenario, sweep
 from cladp_verify.cli import main
 from cladp_verify.errors import InputError
-
-from conftest import SCENARIOS
 
 
 def test_variation_specs():

@@ -5,11 +5,10 @@ import json
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 
 from cladp_verify import certificates, conditions, scenario
 from cladp_verify.cli import main
-
-from conftest import SCENARIOS
 
 
 @pytest.mark.parametrize("A", [np.array([[-1.0, 2.0], [0.0, -3.0]]),
@@ -159,6 +158,7 @@ def test_optimal_control_reference_converges_to_the_lqr_cost_under_mesh_refineme
     """Mass-spring-damper: the continuous optimum from x0 is x0'Px (ARE); the direct
     method's J* approaches it as the mesh is refined, at first order."""
     import scipy.linalg
+
     from cladp_verify.optimal import reference_table
     scn = scenario.load(SCENARIOS / "mass_spring_damper_lqr.toml")
     A, B = np.array([[0, 1], [-2, -0.5]]), np.array([[0], [1]])
@@ -179,9 +179,10 @@ def test_e_optimal_design_finds_the_enumeration_optimum():
     """Random information matrices: the design's lambda_min equals the best over all
     C(10, 3) subsets, and never exceeds the relaxation bound."""
     from itertools import combinations
+
     from cladp_verify.design import e_optimal
     rng = np.random.default_rng(7)
-    for trial in range(3):
+    for _ in range(3):
         W = rng.normal(size=(10, 3)) * rng.uniform(0.2, 2.0, size=(10, 1))
         M = np.einsum("il,ik->ilk", W, W)
         best = max(np.linalg.eigvalsh(M[list(c)].sum(axis=0))[0] for c in combinations(range(10), 3))

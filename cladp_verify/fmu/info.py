@@ -2,11 +2,10 @@
 and what the plant adapters need (value references, array sizes, state order)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from pathlib import Path
-
 import difflib
 import re
+from dataclasses import dataclass, field
+from pathlib import Path
 
 from ..errors import FMUError, InputError
 from .build import read_model_description_checked

@@ -11,7 +11,6 @@ naming the FMU, the call and the simulation time.
 """
 from __future__ import annotations
 
-
 from ctypes import POINTER, byref, c_double, c_uint
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -260,8 +259,13 @@ class _Fmi2(_Adapter):
     names = {"derivatives": "fmi2GetDerivatives", "completed": "fmi2CompletedIntegratorStep"}
 
     def instantiate(self):
-        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
         from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
         from fmpy.logging import addLoggerProxy
         if self._instantiated:
             self.close(False)
