@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cladp_verify.controller import Controller
+from cladp_verify.controller import Controller, Evaluation
 
 
 class NaiveController(Controller):
@@ -24,19 +24,22 @@ class NaiveController(Controller):
         omega = t.dsigma @ (f_hat + t.g @ u)
         rho = 1.0 + k.nu * omega @ s.Gamma @ omega
         delta = omega @ s.Wc + x @ Q @ x + u @ R @ u
-        omega_i, rho_i, delta_i = [], [], []
+        omega_i, rho_i, delta_i, sgu_i = [], [], [], []
         for xi in self.points.X:
             ti = self.model.terms(xi)
             ui = -0.5 * Rinv @ ti.g.T @ ti.dsigma.T @ s.Wa
             wi = ti.dsigma @ (ti.f0 + ti.Y @ s.theta + ti.g @ ui)
             omega_i.append(wi)
+            sgu_i.append(ti.dsigma @ ti.g @ ui)
             rho_i.append(1.0 + k.nu * wi @ s.Gamma @ wi)
             delta_i.append(wi @ s.Wc + xi @ Q @ xi + ui @ R @ ui)
-        return dict(s=s, t=t, u=u, omega=omega, rho=rho, delta=delta, f_hat=f_hat,
-                    omega_i=np.array(omega_i), rho_i=np.array(rho_i), delta_i=np.array(delta_i))
+        N, L = len(self.points.X), self.model.L
+        return Evaluation(s, t, u, u, f_hat, t.dsigma @ t.g @ u, omega, rho, delta,
+                          np.array(omega_i).reshape(N, L), np.array(rho_i), np.array(delta_i),
+                          np.array(sgu_i).reshape(N, L))
 
     def rates(self, x, z, time=0.0):
-        e = self.evaluate(x, z)
+        e = self.evaluate(x, z)._asdict()
         s, t, k, H = e["s"], e["t"], self.gains, self.history
         N = len(self.points.X)
         x_tilde = x - s.x_hat
@@ -63,5 +66,5 @@ class NaiveController(Controller):
                 Wa_dot = Wa_dot + k.eta_c2 * np.outer(Gi.T @ s.Wa, e["omega_i"][i]) @ s.Wc / (4 * N * e["rho_i"][i])
         else:
             Wa_dot = k.eta_a1 * (s.Wc - s.Wa)
-        e["gamma_norm"] = gamma_norm
-        return np.concatenate([x_hat_dot, theta_dot, Wc_dot, Wa_dot, Gamma_dot.ravel()]), e["u"], e
+        return (np.concatenate([x_hat_dot, theta_dot, Wc_dot, Wa_dot, Gamma_dot.ravel()]), e["u"],
+                Evaluation(**e))

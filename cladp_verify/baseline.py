@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import actor, identifier
+from . import actor
 from .controller import Controller
 
 
@@ -52,24 +52,17 @@ class PEActorCritic(Controller):
 
     def rates(self, x, z, t: float = 0.0):
         e = self.evaluate(x, z, t)
-        s, tt, k, H = e["s"], e["t"], self.gains, self.history
-        u = e["u"]                                         # applied control, probing included
-        x_tilde = x - s.x_hat
-        x_hat_dot = identifier.observer_rate(e["f_hat"] + tt.g @ u, k.k_x, x_tilde)
-        if self.laws == "paper":
-            theta_dot = identifier.parameter_rate(tt.Y, x_tilde, s.theta, H.S, H.b, k.Gamma_theta, k.k_theta)
-        else:
-            theta_dot = identifier.parameter_rate_published(s.theta, H.S, H.b, H.count, k.Gamma_theta, k.k_theta)
+        s, tt, k = e.s, e.t, self.gains
+        x_hat_dot, theta_dot = self.identifier_rates(x, e)       # probing included in u
         # Bellman residual of the actor's policy (without the probing signal) along the
         # probed trajectory: the probing excites x, it is not part of the evaluated policy
-        u_pol = actor.policy(self.Rinv, tt.g, tt.dsigma, s.Wa)
-        s2 = tt.dsigma @ e["f_hat"] + e["sgu_policy"]
+        u_pol = e.u_policy
+        s2 = tt.dsigma @ e.f_hat + e.sgu_policy
         den = s2 @ s2 + 1.0
         delta = s2 @ s.Wc + x @ self.Q @ x + u_pol @ self.R @ u_pol
         W1_dot = -k.eta_c1 * s2 / den ** 2 * delta
         msig = s2 / den ** 2
-        D1Wa = actor.g_sigma_wa(e["sgu_policy"])          # D1 W2 = -2 sigma' g u_policy
+        D1Wa = actor.g_sigma_wa(e.sgu_policy)             # D1 W2 = -2 sigma' g u_policy
         W2_dot = -k.eta_a1 * (self.f2 * (s.Wa - s.Wc) - 0.25 * D1Wa * (msig @ s.Wc))
-        e["gamma_norm"] = float("nan")
         z_dot = np.concatenate([x_hat_dot, theta_dot, W1_dot, W2_dot, np.zeros(self.model.L ** 2)])
-        return z_dot, u, e
+        return z_dot, e.u, e

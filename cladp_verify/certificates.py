@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import actor
+from .model import sigma_g
+
 BISECTION_STEPS = 40
 
 
@@ -57,18 +60,12 @@ def decay_rate(A: np.ndarray, tol: float = 1e-4) -> dict:
 def policy_gain(model, Rinv: np.ndarray, Wa: np.ndarray, h: float = 1e-6) -> np.ndarray:
     """``K = du/dx`` at the origin of the policy `eq:Vu` with weights ``Wa`` (central
     differences), so that the closed loop's linearization is ``A + B K``."""
-    n = model.n
-    cols = []
-    for j in range(n):
-        e = np.zeros(n); e[j] = h
-        tp, tm = model.terms(e), model.terms(-e)
-        up = -0.5 * Rinv @ tp.g.T @ tp.dsigma.T @ Wa
-        um = -0.5 * Rinv @ tm.g.T @ tm.dsigma.T @ Wa
-        cols.append((up - um) / (2 * h))
-    return np.stack(cols, axis=1)
+    E = np.eye(model.n) * h
+    u = actor.policy_at(Rinv, sigma_g(model.terms_at(np.vstack([E, -E]))), np.asarray(Wa, float))
+    return ((u[:model.n] - u[model.n:]) / (2 * h)).T
 
 
-def region_of_attraction(V: np.ndarray, Vdot: np.ndarray, X: np.ndarray, x0: np.ndarray, V0: float,
+def region_of_attraction(V: np.ndarray, Vdot: np.ndarray, X: np.ndarray, V0: float,
                          boundary_level: float, r_min: float = 1e-3) -> dict:
     """Largest level ``c`` with ``{V_hat <= c}`` inside chi and ``dV_hat/dt < 0`` at every
     sample of it (except a small ball of radius ``r_min`` about the origin)."""

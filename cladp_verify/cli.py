@@ -91,49 +91,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None,
-                 verification: bool = False):
-    """Load, run, verify (when the scenario asks, or ``verification``), gate and save one
-    scenario; returns its :class:`Results`."""
-    from . import gates, reference, scenario, simulation
-    scn = scenario.load(path, overrides)
-    for w in scn.warnings:
+                 verification: bool | None = None):
+    """Load, run, verify, gate and save one scenario (:func:`pipeline.run_file`), printing
+    the scenario's warnings; returns ``(Results, results folder)``."""
+    from . import pipeline
+    res, out_dir = pipeline.run_file(path, overrides, out, fmt, verification=verification)
+    for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    ref = reference.resolve(scn)
-    res = simulation.simulate(scn)
-    res.settings["overrides"] = list(overrides)
-    res.reference = ref.as_dict()
-    if verification or scn.config.verification.enabled:
-        from .verify import verify
-        res.verification = verify(scn, res.as_dict(), res.series, ref)
-    oc = scn.config.optimal_control
-    if oc.enabled and res.status == "completed":
-        from .optimal import reference_table
-        res.optimal_control = reference_table(scn, res.final["critic_weights"], res.final["actor_weights"], ref.theta,
-                                              oc.initial_states, oc.horizon, oc.mesh, oc.refinements)
-    res.gates = gates.evaluate_all(scn.config.gates, res, ref, res.verification, res.optimal_control)
-    out_dir = Path(out or Path("reports") / scn.name)
-    res.save(out_dir, fmt or scn.config.output.format)
-    _write_maps(scn, res, ref, out_dir)
-    from .report import write_report
-    write_report(out_dir)
-    return res
-
-
-def _write_maps(scn, res, ref, out_dir: Path) -> None:
-    """Value and policy maps for the report (skipped when the final weights are not finite)."""
-    import numpy as np
-
-    from . import maps
-    f = res.final
-    (out_dir / "maps.npz").unlink(missing_ok=True)
-    if f["critic_weights"] is None or not (np.all(np.isfinite(f["critic_weights"])) and np.all(np.isfinite(f["actor_weights"]))):
-        return
-    from .results import atomic_path
-    x = res.series["x"]
-    data = maps.compute(scn, f["critic_weights"], f["actor_weights"], ref.critic_weights,
-                        x[np.all(np.isfinite(x), axis=1)])
-    with atomic_path(out_dir / "maps.npz") as tmp, tmp.open("wb") as fh:
-        np.savez_compressed(fh, **data)
+    return res, out_dir
 
 
 def _fmt(v) -> str:
@@ -178,48 +143,40 @@ def _child(path, overrides, out, fmt, queue):
         queue.put(e)
 
 
-def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | None) -> tuple[dict, str]:
+def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | None):
     """:func:`run_scenario` in a child process. A child that dies (a native crash in the
-    FMU) leaves a truthful failed ``results.json`` written by the parent. Returns the
-    summary and the results folder."""
+    FMU) leaves a truthful failed ``results.json`` written by the parent. Returns
+    ``(Results, results folder)``."""
     import multiprocessing as mp
 
-    from .results import Results
+    from . import pipeline, results
     from .scenario import load
     scn = load(path, overrides)                     # input errors surface here, in the parent
-    out = out or str(Path("reports") / scn.name)
+    out = Path(out) if out else pipeline.default_out(scn)
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    proc = ctx.Process(target=_child, args=(path, overrides, out, fmt, queue))
+    proc = ctx.Process(target=_child, args=(path, overrides, str(out), fmt, queue))
     proc.start()
     proc.join()
     if proc.exitcode == 0:
         err = queue.get()
         if err is not None:
             raise err
-        from .results import load as load_results
-        return load_results(out)[0], out
+        return results.load(out), out
     how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
-    res = Results(scenario=scn.describe(), status="failed", series={}, final={}, settings={"isolated": True},
-                  fmu={"path": str(scn.fmu_path)},
-                  failure={"reason": "crash", "message": f"the plant process died ({how}); the FMU crashed",
-                           "time": None, "last_good_state": None}, warnings=list(scn.warnings))
-    res.save(out, fmt or scn.config.output.format)
-    from .report import write_report
-    write_report(out)
-    return res.as_dict(), out
+    res = results.Results(scenario=results.ScenarioInfo(**scn.describe()), status="failed", series={},
+                          final=results.Final(), settings=results.Settings(isolated=True, overrides=list(overrides)),
+                          fmu={"path": str(scn.fmu_path)},
+                          failure=results.Failure("crash", f"the plant process died ({how}); the FMU crashed"),
+                          warnings=list(scn.warnings))
+    return res, pipeline.save(res, out, fmt or scn.config.output.format)
 
 
 def _cmd_run(args) -> int:
-    out = args.out
-    if args.isolate:
-        summary, out = run_isolated(args.scenario, args.set, out, args.format)
-    else:
-        res = run_scenario(args.scenario, args.set, out, args.format)
-        summary = res.as_dict()
-        out = out or Path("reports") / res.scenario["name"]
-    print_summary(summary, out)
-    return EXIT_OK if summary["status"] == "completed" else EXIT_FAILED
+    run = run_isolated if args.isolate else run_scenario
+    res, out = run(args.scenario, args.set, args.out, args.format)
+    print_summary(res.as_dict(), out)
+    return EXIT_OK if res.status == "completed" else EXIT_FAILED
 
 
 def _cmd_gate(args) -> int:
@@ -228,15 +185,14 @@ def _cmd_gate(args) -> int:
     names = [load(p, args.set).name for p in args.scenarios]
     suites, ok = [], True
     for path, name in zip(args.scenarios, names):
-        out = Path(args.out_root) / name
-        res = run_scenario(path, args.set, str(out))
+        res, out = run_scenario(path, args.set, str(Path(args.out_root) / name))
         print_summary(res.as_dict(), out)
-        suites.append((name, path, res))
+        suites.append((name, res))
         ok &= res.passed
     if args.junit:
         write_junit(args.junit, suites)
-    _write_overview([Path(args.out_root) / name for name, *_ in suites], Path(args.out_root))
-    print(f"gate: {sum(r.passed for *_, r in suites)}/{len(suites)} scenarios passed; "
+    _write_overview([Path(args.out_root) / name for name, _ in suites], Path(args.out_root))
+    print(f"gate: {sum(r.passed for _, r in suites)}/{len(suites)} scenarios passed; "
           f"index {Path(args.out_root) / 'index.html'}")
     return EXIT_OK if ok else EXIT_FAILED
 
@@ -302,59 +258,54 @@ def _print_verification(v: dict) -> None:
 
 
 def _cmd_verify(args) -> int:
-    res = run_scenario(args.scenario, args.set, args.out, verification=True)
-    out = args.out or Path("reports") / res.scenario["name"]
-    print_summary(res.as_dict(), out)
-    _print_verification(res.verification)
+    res, out = run_scenario(args.scenario, args.set, args.out, verification=True)
+    d = res.as_dict()
+    print_summary(d, out)
+    _print_verification(d["verification"])
     return EXIT_OK if res.status == "completed" else EXIT_FAILED
+
+
+def _print_round(k: int, rnd) -> None:
+    _print_proposal(rnd.proposal, k)
+    g = rnd.gain_conditions or {}
+    if rnd.status != "completed":
+        print(f"  re-run ({rnd.out}): FAILED, {rnd.failure.message or rnd.failure.reason}")
+        return
+    print(f"  re-run ({rnd.out}): completed; eq:conditions1 on the re-run's constants "
+          f"{'feasible' if g.get('feasible') else 'NOT satisfied'}"
+          + "".join(f"; {k} margin {_fmt(m['margin'])}" for k, m in g.get("margins", {}).items()))
+    if g.get("radius") is not None:
+        print(f"  ultimate bound: ||Z|| <= {_fmt(g['radius'])} (observed ||Z||: max "
+              f"{_fmt((rnd.observed_Z or {}).get('max'))})")
 
 
 def _cmd_tune(args) -> int:
     """Propose gains for `eq:conditions1` and re-run with them until a re-run passes."""
     from . import scenario, tuning
+    from .results import json_safe, write_text
     if args.rounds < 1:
         raise InputError("--rounds must be at least 1: tune only reports gains a re-run has checked", key="--rounds")
     if not args.margin >= 1.0:
         raise InputError("--margin must be at least 1 (each gain is this factor above its bound)", key="--margin")
     cfg = scenario.load(args.scenario, args.set).config
-    ctl = cfg.controller
-    if ctl.algorithm != "cl" or ctl.actor != "full":
-        key, value, want = (("controller.algorithm", ctl.algorithm, "cl") if ctl.algorithm != "cl"
-                            else ("controller.actor", ctl.actor, "full"))
+    refused = tuning.refusal(cfg)
+    if refused is not None:
+        key, value, want = refused
         raise InputError(f"tune synthesizes gains for the paper's concurrent-learning laws with the full actor law "
                          f"eq:actorupdate, and this scenario has {key} = {value!r}; add --set '{key}=\"{want}\"' "
                          "to tune those laws", file=args.scenario, key=key)
-    res = run_scenario(args.scenario, args.set, args.out, verification=True)
-    out = Path(args.out or Path("reports") / res.scenario["name"])
-    v = res.verification or {}
-    if v.get("skipped"):
-        print(f"tune: {v['skipped']}")
+    res, out = run_scenario(args.scenario, args.set, args.out, verification=True)
+    v = res.verification
+    if v.skipped:
+        print(f"tune: {v.skipped}")
         return EXIT_FAILED
-    gc = v["gain_conditions"]
+    gc = v.gain_conditions
     print(f"current gains: eq:conditions1 {'feasible' if gc['feasible'] else 'NOT satisfied'} on the run in {out}")
     for name, m in gc["margins"].items():
         print(f"  {name:<8} value {_fmt(m['value']):>10}  needs > {_fmt(m['bound']):>10}")
-
-    def rerun(path, overrides, folder):
-        return run_scenario(path, overrides, folder, verification=True)
-
-    def report(k, rnd):
-        _print_proposal(rnd.proposal, k)
-        g = rnd.gain_conditions or {}
-        if rnd.status != "completed":
-            print(f"  re-run ({rnd.out}): FAILED, {rnd.failure.get('message', rnd.failure.get('reason'))}")
-        else:
-            print(f"  re-run ({rnd.out}): completed; eq:conditions1 on the re-run's constants "
-                  f"{'feasible' if g.get('feasible') else 'NOT satisfied'}"
-                  + "".join(f"; {k} margin {_fmt(m['margin'])}" for k, m in g.get("margins", {}).items()))
-            if g.get("radius") is not None:
-                print(f"  ultimate bound: ||Z|| <= {_fmt(g['radius'])} (observed ||Z||: max "
-                      f"{_fmt((rnd.observed_Z or {}).get('max'))})")
-
-    last, rounds = tuning.round_trip(args.scenario, args.set, res, rerun, out / "tune", args.rounds,
-                                     args.margin, on_round=report)
-    from .results import json_safe, write_text
-    write_text(out / "tune" / "tune.json", json.dumps(json_safe(tuning.summary(gc, last, rounds)), indent=2))
+    last, rounds = tuning.round_trip(args.scenario, args.set, res, Path(out) / "tune", args.rounds, args.margin,
+                                     on_round=_print_round)
+    write_text(Path(out) / "tune" / "tune.json", json.dumps(json_safe(tuning.summary(gc, last, rounds)), indent=2))
     if rounds and rounds[-1].passed:
         print(f"tune: a re-run with these gains passes eq:conditions1 (round {len(rounds)}):")
         print(" ".join(f"--set '{o}'" for o in rounds[-1].proposal.overrides()))
@@ -367,24 +318,9 @@ def _cmd_tune(args) -> int:
         print(f"tune: after {len(rounds)} re-run(s) the check still fails on the re-run's constants; "
               "run tune again from the last round, or raise --margin")
         return EXIT_FAILED
-    p = rounds[-1].proposal
-    b, lim = p.bias, p.limit
     print("tune: the gains that satisfy eq:conditions1 for this run's constants do not give a working run.")
-    rate = cfg.gains.eta_a1 + p.gains["gains.eta_a2"]
-    stabilizing = b is None or b["stabilizing"]          # else no integrator helps, said below
-    if stabilizing and cfg.plant.integrator in ("euler", "imex", "rk4") and rate * cfg.dt > 2:   # explicit on Wa
-        print(f"  The actor's leakage mode decays at eta_a1 + eta_a2 = {_fmt(rate)} /s, so {cfg.plant.integrator} at "
-              f"dt = {_fmt(cfg.dt)} is unstable on it (rate * dt = {_fmt(rate * cfg.dt)} > 2); an implicit integrator "
-              "(--set 'plant.integrator=\"radau\"' or \"bdf\") can take it, slowly.")
-    if not stabilizing:
-        print(f"  Their leakage eta_a2 holds the actor at alpha = eta_a1/(eta_a1 + eta_a2) = {_fmt(b['alpha'])} of the "
-              f"critic; the plant's linearization (open-loop eigenvalue {_fmt(b['open_loop_max_real_eig'])}) needs "
-              f"alpha >= {_fmt(b['alpha_min'])} under the reference policy, so no integrator makes that run converge.")
-        if lim is not None and b["alpha_min"] is not None and lim["alpha"] < b["alpha_min"]:
-            print(f"  No gains do better: for every eta_a1 and zeta_1, eq:conditions1 with these constants allow at most "
-                  f"alpha < {_fmt(lim['alpha'])} (c / (b_7 W) = {_fmt(lim['ratio_c_to_b7W'])}), below "
-                  f"{_fmt(b['alpha_min'])}: on this plant the sufficient conditions are not attainable by a stabilizing "
-                  "controller.")
+    for line in tuning.why_rerun_failed(cfg, rounds[-1].proposal):
+        print(f"  {line}")
     return EXIT_FAILED
 
 
@@ -406,61 +342,17 @@ def _print_proposal(p, k: int) -> None:
 
 
 def _cmd_sweep(args) -> int:
-    import hashlib
-    import time
-
-    from . import scenario, sweep
-    from .report import write_sweep_report
-    from .results import write_text
-    scn = scenario.load(args.scenario, args.set)
-    sc = scn.config.sweep
-    specs = dict(sc.vary)
-    for item in args.vary:
-        v = sweep.Variation.parse(item)
-        specs[v.key] = item.split("=", 1)[1].strip()
-    variations = [sweep.Variation.parse(f"{k}={v}") for k, v in specs.items()]
-    runs = args.runs or sc.runs
-    seed = sc.seed if args.seed is None else args.seed
-    if runs < 1:
-        raise InputError("--runs must be at least 1", key="--runs")
-    jobs = sweep.plan(scn, variations, runs, seed)
-    for job in jobs[:1] + jobs[-1:]:          # every key must exist: validate before anything runs
-        scenario.load(args.scenario, args.set + job["overrides"])
-    for job in jobs:
-        job["overrides"] = list(args.set) + job["overrides"]
-    out = Path(args.out or Path("reports") / f"sweep_{scn.name}")
-    spec = {"scenario": str(args.scenario), "sha256": hashlib.sha256(Path(args.scenario).read_bytes()).hexdigest(),
-            "runs": runs, "seed": seed, "vary": specs, "set": list(args.set)}
-    done = []
-    if args.resume:
-        old = out / "sweep.json"
-        if not old.exists():
-            raise InputError("nothing to resume: no sweep.json", file=str(out), key="--resume")
-        prev = json.loads(old.read_text())["spec"]
-        if prev != spec:
-            raise InputError("--resume needs the same scenario, runs, seed, variations and --set as the "
-                             "interrupted sweep", file=str(old), key="--resume")
-        done = sweep._read_rows(out / "runs.csv")
-    elif (out / "runs.csv").exists():
-        (out / "runs.csv").unlink()
-    out.mkdir(parents=True, exist_ok=True)
-    write_text(out / "sweep.json", json.dumps({"spec": spec}, indent=2))
-    todo = [j for j in jobs if j["run"] not in {r["run"] for r in done}]
-    t0 = time.perf_counter()
+    from . import sweep
     try:
-        rows = done + sweep.execute(str(args.scenario), todo, out, workers=args.workers, scheduler=args.scheduler,
-                                    time_limit=args.time_limit or sc.time_limit, progress=not args.no_progress)
-    except KeyboardInterrupt:
-        print(f"interrupted: finished rows are kept in {out / 'runs.csv'}; continue with --resume", file=sys.stderr)
+        scn, out, summary = sweep.run(args.scenario, args.set, args.vary, args.runs, args.seed, args.out, args.resume,
+                                      workers=args.workers, scheduler=args.scheduler, time_limit=args.time_limit,
+                                      progress=not args.no_progress)
+    except sweep.Interrupted as e:
+        print(f"interrupted: finished rows are kept in {e.rows}; continue with --resume", file=sys.stderr)
         return EXIT_FAILED
-    wall = time.perf_counter() - t0
-    rows.sort(key=lambda r: r["run"])
-    summary = sweep.summarize(rows, str(args.scenario), spec)
-    summary["wall_time"] = wall
-    write_text(out / "sweep.json", json.dumps(summary, indent=2, default=float))
-    write_sweep_report(out, summary, rows)
     print(f"sweep {scn.name}: {summary['runs']} runs, {summary['failed']} failed "
-          f"({', '.join(f'{k} {v}' for k, v in summary['failure_reasons'].items()) or 'none'}), {wall:.1f} s wall")
+          f"({', '.join(f'{k} {v}' for k, v in summary['failure_reasons'].items()) or 'none'}), "
+          f"{summary['wall_time']:.1f} s wall")
     print(f"  {'gate':<24}{'passed':>8}{'rate':>8}   95 % interval")
     for name, r in summary["success"].items():
         print(f"  {name:<24}{r['passed']:>5}/{r['runs']:<3}{r['rate']:>7.1%}   [{r['ci95'][0]:.1%}, {r['ci95'][1]:.1%}]")
@@ -485,15 +377,16 @@ def write_junit(path: str, suites) -> None:
     """JUnit XML: one testsuite per scenario, one testcase per gate."""
     import xml.etree.ElementTree as ET
     root = ET.Element("testsuites", name="cladp-verify")
-    for name, scenario_path, res in suites:
+    for name, res in suites:
         cases = res.gates
         suite = ET.SubElement(root, "testsuite", name=name, tests=str(len(cases)),
-                              failures=str(sum(not g["passed"] for g in cases)), time=f"{res.wall_time:.3f}")
+                              failures=str(sum(not g.passed for g in cases)), time=f"{res.wall_time:.3f}")
         for g in cases:
-            case = ET.SubElement(suite, "testcase", classname=name, name=g["name"])
-            if not g["passed"]:
-                fail = ET.SubElement(case, "failure", message=f"value {_fmt(g['value'])} limit {_fmt(g['limit'])}")
-                fail.text = g.get("detail", "")
+            case = ET.SubElement(suite, "testcase", classname=name, name=g.name)
+            if not g.passed:
+                fail = ET.SubElement(case, "failure", message=f"value {_fmt(g.value)} limit {g.relation} "
+                                                              f"{_fmt(g.limit)}")
+                fail.text = g.detail
     from .results import atomic_path
     with atomic_path(path) as tmp:
         ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)

@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .expressions import Program, parse
-from .scenario import Scenario
+from . import extrapolation
+from . import reference as reference_mod
+from .model import g_sigma, sigma_g
 
-SAMPLES = 20000
+if TYPE_CHECKING:
+    from .reference import Reference
+    from .scenario import Scenario
 
 
 # ---- rank conditions over time ----------------------------------------------------
@@ -35,12 +39,9 @@ def rank_summary(t: np.ndarray, values: np.ndarray, warmup: float) -> dict:
 
 def sample_chi(kind: str, n: int, seed: int, count: int, radius=None, lower=None, upper=None) -> np.ndarray:
     """Seeded uniform samples of chi (a ball about the origin or a box)."""
-    rng = np.random.default_rng(seed)
     if kind == "box":
-        return rng.uniform(np.asarray(lower, float), np.asarray(upper, float), size=(count, n))
-    d = rng.standard_normal((count, n))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return d * (radius * rng.uniform(size=(count, 1)) ** (1.0 / n))
+        return extrapolation.box(lower, upper, count, seed)
+    return extrapolation.ball(np.zeros(n), radius, count, seed)
 
 
 def _spec(M: np.ndarray) -> np.ndarray:
@@ -69,10 +70,11 @@ class Constants:
     notes: list
 
 
-def constants(scn: Scenario, series: dict, W_star: np.ndarray, theta_star: np.ndarray, X: np.ndarray,
-              warmup: float, reference_source: str) -> tuple[Constants, dict]:
+def constants(scn: Scenario, series: dict, ref: Reference, theta_star: np.ndarray, X: np.ndarray,
+              warmup: float) -> tuple[Constants, dict]:
     """Estimate the constants on chi (rows of ``X``) and from the run's series."""
     model, notes = scn.model, []
+    W_star = np.asarray(ref.critic_weights, float)
     t = model.terms_at(X)
     nx = np.linalg.norm(X, axis=1)
     keep = nx > 1e-9
@@ -80,20 +82,12 @@ def constants(scn: Scenario, series: dict, W_star: np.ndarray, theta_star: np.nd
     L_f = float(np.max(np.linalg.norm(f[keep], axis=1) / nx[keep]))
     L_Y = float(np.max(_spec(t.Y[keep]) / nx[keep]))
     Rinv = np.linalg.inv(scn.R)
-    Bg = np.einsum("iln,inm->ilm", t.dsigma, t.g)
-    G_sigma = np.einsum("ilm,mk,ijk->ilj", Bg, Rinv, Bg)
+    G_sigma = g_sigma(sigma_g(t), Rinv)
     sup_dsigma = float(np.max(_spec(t.dsigma)))
     sup_G_sigma = float(np.max(_spec(G_sigma)))
     # reconstruction error eps = V* - W*'sigma and its gradient
-    if reference_source == "analytic":
-        expr = parse(scn.config.reference.value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
-        syms = list(scn.symbols.values())
-        prog = Program([expr] + [expr.diff(s) for s in syms], syms)
-        vals = prog.vector(X)
-        V, dV = vals[:, 0], vals[:, 1:]
-    else:
-        V = model.sigma_at(X) @ W_star
-        dV = np.einsum("iln,l->in", t.dsigma, W_star)
+    V, dV = reference_mod.value(scn, ref, X)
+    if ref.source != "analytic":
         notes.append("eps and eps' are measured against the reference's own quadratic value function; "
                      "that this is V* on chi is an assumption (exact for a linear plant)")
     eps = V - model.sigma_at(X) @ W_star
@@ -137,8 +131,7 @@ def varthetas(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict) -> V
     Rinv = np.linalg.inv(scn.R)
     N = len(scn.points)
     sig_Y = _spec(np.einsum("iln,inp->ilp", P.dsigma, P.Y))
-    Bg_i = np.einsum("iln,inm->ilm", P.dsigma, P.g)
-    G_i = _spec(np.einsum("ilm,mk,ijk->ilj", Bg_i, Rinv, Bg_i))
+    G_i = _spec(g_sigma(sigma_g(P), Rinv))
     v1 = k.eta_c1 * c.L_f * c.eps_prime / (4 * root)
     v2 = float(np.sum(k.eta_c2 * sig_Y * c.W_bar / (4 * N * root)))
     v3 = c.L_Y * k.eta_c1 * c.W_bar * c.sup_dsigma / (4 * root)

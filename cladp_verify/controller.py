@@ -8,12 +8,13 @@ stack (changed only at sampling instants) is read, never written, here.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from . import actor, critic, identifier
 from .extrapolation import PointTerms
-from .model import ControlAffineModel
+from .model import ControlAffineModel, Terms
 
 LAWS = ("paper", "published-code")
 ACTOR_LAWS = ("full", "reduced")
@@ -47,6 +48,35 @@ class ControllerState:
 
     def pack(self) -> np.ndarray:
         return np.concatenate([self.x_hat, self.theta, self.Wc, self.Wa, self.Gamma.ravel()])
+
+
+class Evaluation(NamedTuple):
+    """Every per-step quantity of :meth:`Controller.evaluate`, at the measured state and
+    at the N extrapolation points (arrays with a leading axis N end in ``_i``)."""
+
+    s: ControllerState        # the unpacked controller state
+    t: Terms                  # model terms at the measured state
+    u: np.ndarray             # applied control (probing included)
+    u_policy: np.ndarray      # the actor's policy `eq:Vu`
+    f_hat: np.ndarray         # f0 + Y theta_hat
+    sgu_policy: np.ndarray    # sigma' g u_policy
+    omega: np.ndarray         # regressor of `eq:delta3`
+    rho: float                # normalization 1 + nu omega' Gamma omega
+    delta: float              # Bellman error `eq:delta3`
+    omega_i: np.ndarray       # (N, L)
+    rho_i: np.ndarray         # (N,)
+    delta_i: np.ndarray       # (N,) `eq:deltai1`
+    sgu_i: np.ndarray         # (N, L) sigma'_i g_i u_i
+
+
+class Diagnostics(NamedTuple):
+    """What the recorder keeps of a step besides the states."""
+
+    bellman_error: float
+    bellman_error_points_rms: float
+    history_lambda_min: float
+    Gamma: np.ndarray
+    excitation_matrix: np.ndarray
 
 
 class Layout:
@@ -95,7 +125,7 @@ class Controller:
 
     probe = None   # optional probing signal, a callable (t, m) -> added control
 
-    def evaluate(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> dict:
+    def evaluate(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> Evaluation:
         """Every per-step quantity at measured state ``x`` and controller vector ``z``:
         the control (with the probing signal at ``time``, when there is one), the Bellman
         errors on the trajectory and at the points, and the rates."""
@@ -119,33 +149,39 @@ class Controller:
         omega_i = P.c + (P.A_flat @ s.theta).reshape(N, L) + sgu_i
         rho_i = critic.normalization_at(omega_i, s.Gamma, k.nu)
         delta_i = critic.bellman_error_at(omega_i, s.Wc, P.xQx, np.einsum("im,im->i", u_i @ self.R, u_i))
-        return dict(s=s, t=t, u=u, omega=omega, rho=rho, delta=delta, f_hat=f_hat, sgu=sgu, sgu_policy=sgu_policy,
-                    omega_i=omega_i, rho_i=rho_i, delta_i=delta_i, sgu_i=sgu_i)
+        return Evaluation(s, t, u, u_policy, f_hat, sgu_policy, omega, rho, delta, omega_i, rho_i, delta_i, sgu_i)
 
-    def rates(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, dict]:
+    def identifier_rates(self, x: np.ndarray, e: Evaluation) -> tuple[np.ndarray, np.ndarray]:
+        """``(x_hat_dot, theta_dot)``: `eq:observer` and `eq:ThetaUpdate` (or the published
+        code's parameter law)."""
+        s, t, k, H = e.s, e.t, self.gains, self.history
+        x_tilde = x - s.x_hat
+        x_hat_dot = identifier.observer_rate(e.f_hat + t.g @ e.u, k.k_x, x_tilde)
+        if self.laws == "paper":
+            return x_hat_dot, identifier.parameter_rate(t.Y, x_tilde, s.theta, H.S, H.b, k.Gamma_theta, k.k_theta)
+        return x_hat_dot, identifier.parameter_rate_published(s.theta, H.S, H.b, H.count, k.Gamma_theta, k.k_theta)
+
+    def rates(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, Evaluation]:
         """``(z_dot, u, e)``: the controller's ODE at measured state ``x``; ``e`` holds the
         evaluated quantities for :meth:`diagnostics`."""
         e = self.evaluate(x, z, time)
-        s, t, k, H = e["s"], e["t"], self.gains, self.history
-        x_tilde = x - s.x_hat
-        x_hat_dot = identifier.observer_rate(e["f_hat"] + t.g @ e["u"], k.k_x, x_tilde)
-        gamma_norm = e["gamma_norm"] = critic.gamma_norm(s.Gamma, k.Gamma_bar)
+        s, k = e.s, self.gains
+        x_hat_dot, theta_dot = self.identifier_rates(x, e)
+        gamma_norm = critic.gamma_norm(s.Gamma, k.Gamma_bar)
         if self.laws == "paper":
-            theta_dot = identifier.parameter_rate(t.Y, x_tilde, s.theta, H.S, H.b, k.Gamma_theta, k.k_theta)
-            Gamma_dot = critic.gamma_rate(s.Gamma, e["omega"], e["rho"], k.beta, k.eta_c1, k.Gamma_bar, gamma_norm)
+            Gamma_dot = critic.gamma_rate(s.Gamma, e.omega, e.rho, k.beta, k.eta_c1, k.Gamma_bar, gamma_norm)
         else:
-            theta_dot = identifier.parameter_rate_published(s.theta, H.S, H.b, H.count, k.Gamma_theta, k.k_theta)
-            Gamma_dot = critic.gamma_rate_published(s.Gamma, e["omega"], e["rho"], k.beta, k.Gamma_bar, gamma_norm)
-        Wc_dot = critic.critic_rate(s.Gamma, e["omega"], e["rho"], e["delta"], e["omega_i"], e["rho_i"],
-                                    e["delta_i"], k.eta_c1, k.eta_c2)
+            Gamma_dot = critic.gamma_rate_published(s.Gamma, e.omega, e.rho, k.beta, k.Gamma_bar, gamma_norm)
+        Wc_dot = critic.critic_rate(s.Gamma, e.omega, e.rho, e.delta, e.omega_i, e.rho_i, e.delta_i,
+                                    k.eta_c1, k.eta_c2)
         if self.actor_law == "full":
             Wa_dot = actor.actor_rate(s.Wa, s.Wc, k.eta_a1, k.eta_a2, k.eta_c1, k.eta_c2,
-                                      actor.g_sigma_wa(e["sgu_policy"]), e["omega"], e["rho"],
-                                      actor.g_sigma_wa(e["sgu_i"]), e["omega_i"], e["rho_i"])
+                                      actor.g_sigma_wa(e.sgu_policy), e.omega, e.rho,
+                                      actor.g_sigma_wa(e.sgu_i), e.omega_i, e.rho_i)
         else:
             Wa_dot = actor.actor_rate_reduced(s.Wa, s.Wc, k.eta_a1)
         z_dot = np.concatenate([x_hat_dot, theta_dot, Wc_dot, Wa_dot, Gamma_dot.ravel()])
-        return z_dot, e["u"], e
+        return z_dot, e.u, e
 
     def parameter_jacobian(self) -> np.ndarray:
         """``d theta_dot / d theta_hat`` of `eq:ThetaUpdate`: ``-k_theta Gamma_theta S`` with
@@ -157,16 +193,11 @@ class Controller:
             return -k.k_theta * (k.Gamma_theta @ H.S)
         return -(k.k_theta / H.count) * (k.Gamma_theta @ H.S) if H.count else np.zeros((self.model.p, self.model.p))
 
-    def diagnostics(self, e: dict) -> dict:
+    def diagnostics(self, e: Evaluation) -> Diagnostics:
         """Recorded quantities from an evaluation ``e`` of :meth:`rates`: Bellman errors, the
         history stack's rank condition (`eq:RankCond`), and the matrices Gamma and
         ``sum_i w_i w_i'/rho_i / N`` (`eq:PEFreeCond`), whose eigenvalues the recorder takes
         in one batched call at the end of the run."""
-        d = e["delta_i"]
-        return {
-            "bellman_error": e["delta"],
-            "bellman_error_points_rms": float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0,
-            "history_lambda_min": self.history.lambda_min,
-            "Gamma": e["s"].Gamma,
-            "excitation_matrix": critic.excitation_matrix(e["omega_i"], e["rho_i"]),
-        }
+        d = e.delta_i
+        return Diagnostics(e.delta, float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0, self.history.lambda_min,
+                           e.s.Gamma, critic.excitation_matrix(e.omega_i, e.rho_i))

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import ControlAffineModel
+from .model import ControlAffineModel, g_sigma, sigma_g
 
 
 def grid(lower, upper, per_axis) -> np.ndarray:
@@ -73,8 +73,8 @@ class PointTerms:
             return cls(X, z((0, L)), z((0, L, p)), z((0, L, m)), z((0, L, L)), z(0))
         c = np.einsum("iln,in->il", t.dsigma, t.f0)
         A = np.einsum("iln,inp->ilp", t.dsigma, t.Y)
-        Bg = np.einsum("iln,inm->ilm", t.dsigma, t.g)
-        G = np.einsum("ilm,mk,ijk->ilj", Bg, Rinv, Bg)
+        Bg = sigma_g(t)
+        G = g_sigma(Bg, Rinv)
         xQx = np.einsum("in,nk,ik->i", X, Q, X)
         return cls(X, c, A, Bg, G, xQx)
 

@@ -8,16 +8,22 @@ can be rebuilt without re-running.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from . import actor
-from .expressions import Program, parse
-from .scenario import Scenario
+from . import reference as reference_mod
+from .model import sigma_g
+
+if TYPE_CHECKING:
+    from .reference import Reference
+    from .scenario import Scenario
 
 GRID = 61
 
 
-def compute(scn: Scenario, final_Wc, final_Wa, ref_W, x_traj) -> dict[str, np.ndarray]:
+def compute(scn: Scenario, final_Wc, final_Wa, ref: Reference, x_traj) -> dict[str, np.ndarray]:
     model = scn.model
     n = model.n
     pts = np.vstack([scn.points[:, :2], np.asarray(x_traj)[:, :2]]) if len(x_traj) else scn.points[:, :2]
@@ -31,15 +37,11 @@ def compute(scn: Scenario, final_Wc, final_Wa, ref_W, x_traj) -> dict[str, np.nd
         X[:, 1] = B.ravel()
     sig = model.sigma_at(X)
     V_hat = sig @ np.asarray(final_Wc, float)
-    r = scn.config.reference
-    if r.source == "analytic":
-        expr = parse(r.value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
-        V_ref = Program([expr], list(scn.symbols.values())).vector(X)[:, 0]
-    else:
-        V_ref = sig @ np.asarray(ref_W, float)
+    V_ref = reference_mod.value(scn, ref, X)[0]
+    ref_W = ref.critic_weights
     t = model.terms_at(X)
     Rinv = np.linalg.inv(scn.R)
-    Bg = np.einsum("iln,inm->ilm", t.dsigma, t.g)
+    Bg = sigma_g(t)
     u_hat = actor.policy_at(Rinv, Bg, np.asarray(final_Wa, float))
     u_ref = actor.policy_at(Rinv, Bg, np.asarray(ref_W, float))
     shape = A.shape

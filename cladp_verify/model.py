@@ -75,7 +75,14 @@ class ControlAffineModel:
         """``sigma(x)`` at the rows of ``X``: shape (N, L)."""
         return self._sigma.vector(np.atleast_2d(X))
 
-    def dynamics(self, x, theta, u) -> np.ndarray:
-        """``f0(x) + Y(x) theta + g(x) u`` at one point (the controller's model)."""
-        t = self.terms(x)
-        return t.f0 + t.Y @ theta + t.g @ u
+
+
+def sigma_g(t: Terms) -> np.ndarray:
+    """``sigma'(x_i) g(x_i)`` at N points (N, L, m), from stacked :class:`Terms`."""
+    return np.einsum("iln,inm->ilm", t.dsigma, t.g)
+
+
+def g_sigma(Bg: np.ndarray, Rinv: np.ndarray) -> np.ndarray:
+    """``G_sigma_i = sigma'_i g_i R^-1 g_i' sigma'_i'`` of `eq:actorupdate` (N, L, L), from
+    ``Bg = sigma' g`` (N, L, m)."""
+    return np.einsum("ilm,mk,ijk->ilj", Bg, Rinv, Bg)

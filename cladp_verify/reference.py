@@ -8,12 +8,15 @@ basis. ``weights``: given explicitly.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import lqr as lqr_mod
 from .expressions import Program, parse
-from .scenario import Scenario
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 
 @dataclass
@@ -27,6 +30,32 @@ class Reference:
         return {"critic_weights": self.critic_weights.tolist(), "source": self.source,
                 "parameters": None if self.theta is None else self.theta.tolist(), **self.detail}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Reference:
+        """The inverse of :meth:`as_dict`."""
+        detail = {k: v for k, v in d.items() if k not in ("critic_weights", "source", "parameters")}
+        theta = d.get("parameters")
+        return cls(np.asarray(d["critic_weights"], float), d["source"],
+                   None if theta is None else np.asarray(theta, float), detail)
+
+
+def analytic_program(scn: Scenario, gradient: bool = False) -> Program:
+    """``V*`` of ``reference.value`` (and its gradient, as the next n outputs), compiled."""
+    expr = parse(scn.config.reference.value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
+    syms = list(scn.symbols.values())
+    return Program([expr] + ([expr.diff(s) for s in syms] if gradient else []), syms)
+
+
+def value(scn: Scenario, ref: Reference, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The reference value ``V*`` and its gradient at the rows of ``X``: the analytic
+    expression where the scenario gives one, else the reference weights on the basis."""
+    X = np.atleast_2d(np.asarray(X, float))
+    if ref.source == "analytic":
+        vals = analytic_program(scn, gradient=True).vector(X)
+        return vals[:, 0], vals[:, 1:]
+    t = scn.model.terms_at(X)
+    return scn.model.sigma_at(X) @ ref.critic_weights, np.einsum("iln,l->in", t.dsigma, ref.critic_weights)
+
 
 def resolve(scn: Scenario) -> Reference:
     """Compute the reference of ``scn`` (linearizing the FMU for ``lqr``)."""
@@ -38,8 +67,7 @@ def resolve(scn: Scenario) -> Reference:
     if r.source == "weights":
         return Reference(np.asarray(r.weights, float), "weights", theta)
     if r.source == "analytic":
-        expr = parse(r.value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
-        V = Program([expr], list(scn.symbols.values())).vector(X)[:, 0]
+        V = analytic_program(scn).vector(X)[:, 0]
         W, resid = lqr_mod.project(sig, V)
         return Reference(W, "analytic", theta, {"expression": r.value, "fit_residual": resid,
                                                  "representable": resid < lqr_mod.EXACT})

@@ -160,11 +160,10 @@ def figures(summary: dict, series: dict, maps: dict | None) -> list[dict]:
 def write_report(out_dir: str | Path) -> Path:
     """Write ``report.html`` for the results folder ``out_dir``."""
     out_dir = Path(out_dir)
-    summary, series = results_mod.load(out_dir)
-    maps_file = out_dir / "maps.npz"
-    maps = dict(np.load(maps_file)) if maps_file.exists() else None
+    res = results_mod.load(out_dir)
+    summary = res.as_dict()
     html = _env.get_template("report.html.j2").render(
-        s=summary, figures=figures(summary, series, maps), versions=versions(), plotly_js=plotly_js())
+        s=summary, figures=figures(summary, res.series, res.maps), versions=versions(), plotly_js=plotly_js())
     return results_mod.write_text(out_dir / "report.html", html)
 
 
@@ -173,7 +172,7 @@ def write_index(run_dirs: list[Path], out: str | Path) -> Path:
     out = Path(out)
     rows = []
     for d in run_dirs:
-        s, _ = results_mod.load(d)
+        s = results_mod.load(d).as_dict()
         rows.append({"name": s["scenario"]["name"], "passed": s["passed"], "status": s["status"],
                      "link": os.path.relpath(Path(d) / "report.html", out.parent),
                      "gates": s["gates"], "failure": s.get("failure")})
@@ -184,11 +183,11 @@ def markdown_summary(run_dirs: list[Path]) -> str:
     """A short Markdown table of verdicts and gates (for CI step summaries)."""
     lines = ["| scenario | verdict | gates |", "|---|---|---|"]
     for d in run_dirs:
-        s, _ = results_mod.load(d)
-        gates = "; ".join(f"{g['name']} {'pass' if g['passed'] else 'FAIL'} ({_env.filters['num'](g['value'])})"
-                          for g in s["gates"])
-        name = s["scenario"]["name"].replace("|", "\\|")
-        lines.append(f"| {name} | {'PASS' if s['passed'] else 'FAIL'} | {gates.replace('|', '/')} |")
+        res = results_mod.load(d)
+        gates = "; ".join(f"{g.name} {'pass' if g.passed else 'FAIL'} ({_env.filters['num'](g.value)})"
+                          for g in res.gates)
+        name = res.scenario.name.replace("|", "\\|")
+        lines.append(f"| {name} | {'PASS' if res.passed else 'FAIL'} | {gates.replace('|', '/')} |")
     return "\n".join(lines) + "\n"
 
 

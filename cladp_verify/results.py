@@ -1,14 +1,17 @@
 """Results of a run: a named, structured object that is saved, verified and reported.
 
-``results.json`` holds the summary (scenario, status, final values, reference, gates);
-the time series go to ``timeseries.npz`` (or ``.csv``), one array per recorded quantity.
+A :class:`Results` is made of typed records (:class:`Final`, :class:`Failure`,
+:class:`Settings`, :class:`GateResult`, :class:`Verification`, :class:`OptimalControl`);
+:meth:`Results.save` writes ``results.json`` (the summary), the time series
+(``timeseries.npz`` or ``.csv``, one array or column group per recorded quantity) and the
+value and policy maps (``maps.npz``), and :func:`load` reads a results folder back into the
+same types.
 """
 from __future__ import annotations
 
 import contextlib
 import csv
 import json
-import math
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -16,49 +19,187 @@ from pathlib import Path
 
 import numpy as np
 
+from .records import from_json, to_json
+from .reference import Reference
+
 SERIES = ("t", "x", "u", "x_hat", "theta", "Wc", "Wa", "gamma_norm", "gamma_min", "bellman_error",
           "bellman_error_points_rms", "excitation", "history_lambda_min")
 
 
 @dataclass
+class HistoryStackSummary:
+    """The history stack of `eq:RankCond` at the end of the run."""
+
+    count: int = 0
+    size: int = 0
+    replacements: int = 0
+    lambda_min: float = 0.0
+
+
+@dataclass
+class Final:
+    """The last recorded values (None where the run recorded nothing)."""
+
+    time: float | None = None
+    state: np.ndarray | None = None
+    critic_weights: np.ndarray | None = None
+    actor_weights: np.ndarray | None = None
+    parameters: np.ndarray | None = None
+    observer_state: np.ndarray | None = None
+    gamma_norm: float | None = None
+    excitation: float | None = None
+    history_stack: HistoryStackSummary = field(default_factory=HistoryStackSummary)
+
+
+@dataclass
+class Failure:
+    """Why a run did not complete: ``reason`` is ``fmu_error``, ``diverged``,
+    ``numerical`` or ``crash``; ``quantity`` names what diverged, ``call`` the FMI call."""
+
+    reason: str
+    message: str
+    time: float | None = None
+    last_good_state: list | None = None
+    quantity: str | None = None
+    call: str | None = None
+
+
+@dataclass
+class Settings:
+    """How the run was made."""
+
+    dt: float | None = None
+    duration: float | None = None
+    steps: int | None = None
+    record_every: int | None = None
+    kind: str | None = None
+    integrator: str | None = None
+    laws: str | None = None
+    actor: str | None = None
+    derivatives: str | None = None
+    extrapolation_points: int | None = None
+    point_design: dict | None = None
+    toolkit_version: str | None = None
+    overrides: list[str] = field(default_factory=list)
+    isolated: bool = False
+
+
+@dataclass
+class GateResult:
+    """One gate's verdict: ``value`` compared with ``limit`` by ``relation``
+    (``<=``, ``<``, ``>``, ``==`` or ``never``)."""
+
+    name: str
+    kind: str
+    passed: bool = False
+    value: float | str | None = None
+    limit: float | str | None = None
+    relation: str = "<="
+    detail: str = ""
+
+
+@dataclass
+class Verification:
+    """What the verification engine found (:mod:`cladp_verify.verify`); ``skipped`` says
+    why nothing was checked. Each part is a JSON-ready dict documented in the docs'
+    results format."""
+
+    samples_note: str = ""
+    skipped: str | None = None
+    rank_conditions: dict | None = None
+    chi: dict | None = None
+    constants: dict | None = None
+    varthetas: dict | None = None
+    gain_conditions: dict | None = None
+    observed_Z: dict | None = None
+    decay_rate: dict | None = None
+    attainability: dict | None = None
+    region_of_attraction: dict | None = None
+    optimality: dict | None = None
+
+
+@dataclass
+class OptimalControl:
+    """The optimal-control reference (:mod:`cladp_verify.optimal`): one row per initial state."""
+
+    method: str
+    model: str
+    horizon: float
+    rows: list[dict] = field(default_factory=list)
+
+
+@dataclass
+class ScenarioInfo:
+    name: str
+    path: str = ""
+    sha256: str = ""
+    description: str = ""
+
+
+@dataclass
 class Results:
-    scenario: dict
+    """A run: its summary records, the recorded time series and the maps."""
+
+    scenario: ScenarioInfo
     status: str                       # "completed" | "failed"
     series: dict[str, np.ndarray]
-    final: dict
-    settings: dict
+    final: Final
+    settings: Settings
     fmu: dict
-    failure: dict | None = None
+    failure: Failure | None = None
     wall_time: float = 0.0
     warnings: list[str] = field(default_factory=list)
-    reference: dict | None = None
-    gates: list[dict] = field(default_factory=list)
-    verification: dict | None = None
-    optimal_control: dict | None = None
+    reference: Reference | None = None
+    gates: list[GateResult] = field(default_factory=list)
+    verification: Verification | None = None
+    optimal_control: OptimalControl | None = None
+    maps: dict[str, np.ndarray] | None = None
 
     @property
     def passed(self) -> bool:
-        return self.status == "completed" and all(g["passed"] for g in self.gates)
+        return self.status == "completed" and all(g.passed for g in self.gates)
 
     def as_dict(self) -> dict:
-        return json_safe({
+        """The content of ``results.json``."""
+        return to_json({
             "scenario": self.scenario, "status": self.status, "passed": self.passed,
-            "failure": self.failure, "final": self.final, "reference": self.reference,
-            "gates": self.gates, "verification": self.verification, "optimal_control": self.optimal_control, "settings": self.settings, "fmu": self.fmu,
-            "wall_time": self.wall_time, "warnings": self.warnings,
+            "failure": self.failure, "final": self.final,
+            "reference": self.reference.as_dict() if self.reference is not None else None,
+            "gates": self.gates, "verification": self.verification, "optimal_control": self.optimal_control,
+            "settings": self.settings, "fmu": self.fmu, "wall_time": self.wall_time, "warnings": self.warnings,
             "series": sorted(self.series),
         })
 
+    @classmethod
+    def from_dict(cls, d: dict, series: dict | None = None, maps: dict | None = None) -> Results:
+        """The inverse of :meth:`as_dict` (with the series and maps read separately)."""
+        return cls(scenario=from_json(ScenarioInfo, d["scenario"]), status=d["status"], series=series or {},
+                   final=from_json(Final, d.get("final") or {}), settings=from_json(Settings, d.get("settings") or {}),
+                   fmu=d.get("fmu") or {}, failure=from_json(Failure, d.get("failure")),
+                   wall_time=float(d.get("wall_time") or 0.0), warnings=list(d.get("warnings") or []),
+                   reference=Reference.from_dict(d["reference"]) if d.get("reference") else None,
+                   gates=from_json(list[GateResult], d.get("gates") or []),
+                   verification=from_json(Verification, d.get("verification")),
+                   optimal_control=from_json(OptimalControl, d.get("optimal_control")), maps=maps)
+
     def save(self, out: str | Path, fmt: str = "npz") -> Path:
-        """Write ``results.json`` and the time series into folder ``out``."""
+        """Write ``results.json``, the time series in ``fmt`` (``npz`` or ``csv``) and
+        ``maps.npz`` into folder ``out``; files of the other series format, or maps of an
+        earlier run, are removed so that the folder describes this run only."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         if fmt == "csv":
             with atomic_path(out / "timeseries.csv") as tmp:
                 _write_csv(tmp, self.series)
+            (out / "timeseries.npz").unlink(missing_ok=True)
         else:
             with atomic_path(out / "timeseries.npz") as tmp, tmp.open("wb") as f:
                 np.savez_compressed(f, **self.series)
+            (out / "timeseries.csv").unlink(missing_ok=True)
+        (out / "maps.npz").unlink(missing_ok=True)
+        if self.maps:
+            with atomic_path(out / "maps.npz") as tmp, tmp.open("wb") as f:
+                np.savez_compressed(f, **self.maps)
         return write_text(out / "results.json", json.dumps(self.as_dict(), indent=2))
 
 
@@ -88,22 +229,7 @@ def write_text(path: str | Path, text: str) -> Path:
     return Path(path)
 
 
-def json_safe(obj):
-    """JSON-safe: arrays to lists, non-finite floats to strings."""
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_safe(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else str(v)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
+json_safe = to_json
 
 
 def _write_csv(path: Path, series: dict[str, np.ndarray]) -> None:
@@ -121,10 +247,25 @@ def _write_csv(path: Path, series: dict[str, np.ndarray]) -> None:
         w.writerows(np.hstack(cols).tolist() if cols else [])
 
 
-def load(out: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
-    """Read back ``results.json`` and the time series of a results folder."""
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    """The series of a ``timeseries.csv`` (columns ``key`` or ``key[i]``), as arrays."""
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return {}
+    header, data = rows[0], np.asarray(rows[1:], dtype=float).reshape(len(rows) - 1, len(rows[0]))
+    out: dict[str, list[int]] = {}
+    for j, name in enumerate(header):
+        out.setdefault(name.split("[", 1)[0], []).append(j)
+    return {key: (data[:, cols[0]] if "[" not in header[cols[0]] else data[:, cols]) for key, cols in out.items()}
+
+
+def load(out: str | Path) -> Results:
+    """Read a results folder (``results.json``, the series in whichever format was
+    written, and ``maps.npz`` when present) back into :class:`Results`."""
     out = Path(out)
     summary = json.loads((out / "results.json").read_text())
-    npz = out / "timeseries.npz"
-    series = dict(np.load(npz)) if npz.exists() else {}
-    return summary, series
+    npz, csv_file, maps_file = out / "timeseries.npz", out / "timeseries.csv", out / "maps.npz"
+    series = dict(np.load(npz)) if npz.exists() else _read_csv(csv_file) if csv_file.exists() else {}
+    maps = dict(np.load(maps_file)) if maps_file.exists() else None
+    return Results.from_dict(summary, series, maps)

@@ -1,26 +1,28 @@
 """The co-simulation master: the controller steps alongside the FMU plant.
 
-Model Exchange: the plant's derivatives are integrated jointly with the controller's
-states (explicit Euler, Euler with the parameter block implicit, RK4 at the fixed step, or a
-scipy solver over each step: RK45, Radau, BDF); :func:`step` is that one step.
-Co-Simulation: the FMU advances itself over each communication step with the input held,
-while the controller advances its own states over the same step with the measured state
-held. Time is ``t0 + k*dt`` from the integer step count. Sampling for the history stack,
-recording and failure handling are objects outside the loop.
+Model Exchange (:func:`_run_me`): the plant's derivatives are integrated jointly with the
+controller's states by one of :mod:`cladp_verify.integrators`. Co-Simulation
+(:func:`_run_cs`): the FMU advances itself over each communication step with the input
+held, while the controller advances its own states over the same step with the measured
+state held. Both loops share :class:`_Run` (the controller, its integrator, recording,
+sampling for the history stack and the divergence check); time is ``k*dt`` from the
+integer step count.
 """
 from __future__ import annotations
 
 import time as _time
+from dataclasses import dataclass
 
 import numpy as np
 
-from . import __version__, critic
-from .controller import Controller, ControllerState
+from . import __version__, critic, integrators
+from .controller import Controller, ControllerState, Diagnostics
 from .errors import FMUCallError
 from .extrapolation import PointTerms
 from .fmu.plant import Plant
 from .identifier import HistoryStack, SavitzkyGolay
-from .results import Results
+from .integrators import Stiff
+from .results import Failure, Final, HistoryStackSummary, Results, ScenarioInfo, Settings
 from .scenario import Scenario
 
 MAX_RECORDS = 5000
@@ -36,10 +38,10 @@ class Recorder:
                   "Gamma": (L, L), "excitation_matrix": (L, L)}
         self.data = {key: np.full((n_rows,) + s, np.nan) for key, s in shapes.items()}
 
-    def record(self, t: float, x, u, s: ControllerState, diag: dict) -> None:
+    def record(self, t: float, x, u, s: ControllerState, diag: Diagnostics) -> None:
         if self.k >= len(self.data["t"]):
             return
-        row = {"t": t, "x": x, "u": u, "x_hat": s.x_hat, "theta": s.theta, "Wc": s.Wc, "Wa": s.Wa, **diag}
+        row = {"t": t, "x": x, "u": u, "x_hat": s.x_hat, "theta": s.theta, "Wc": s.Wc, "Wa": s.Wa, **diag._asdict()}
         for key, arr in self.data.items():
             arr[self.k] = row[key]
         self.k += 1
@@ -114,100 +116,153 @@ def build_controller(scn: Scenario, controller_class=None) -> tuple[Controller, 
     return ctrl, s0.pack()
 
 
+@dataclass
+class _Run:
+    """What the ME and CS loops share: the controller and its integrator, the recorder,
+    the sampler of the history stack, and the limits of the divergence check."""
+
+    scn: Scenario
+    ctrl: Controller
+    z0: np.ndarray
+    integrator: integrators.Integrator
+    rec: Recorder
+    sampler: Sampler
+    n_steps: int
+    every: int
+    progress: object = None
+    t: float = 0.0
+
+    @property
+    def dt(self) -> float:
+        return self.scn.config.dt
+
+    def check(self, x, z) -> None:
+        cfg = self.scn.config
+        _check(x, z, self.ctrl.layout, cfg.system.states, (cfg.plant.divergence_limit,
+                                                            cfg.controller.divergence_limit), self.t)
+
+    def record(self, k: int, x, u, z, e) -> None:
+        if k % self.every == 0 or k == self.n_steps:
+            self.rec.record(self.t, x, u, self.ctrl.layout.unpack(z), self.ctrl.diagnostics(e))
+
+    def stiff(self, offset: int) -> Stiff | None:
+        """The parameter block and its Jacobian, for integrators that take it implicitly
+        (evaluated with the history stack the step's first stage saw)."""
+        if not self.integrator.needs_jacobian:
+            return None
+        b = self.ctrl.layout.theta
+        return Stiff(slice(b.start + offset, b.stop + offset), self.ctrl.parameter_jacobian())
+
+    def tick(self, k: int) -> None:
+        if self.progress is not None and k % 1000 == 0:
+            self.progress(k, self.n_steps)
+
+
+def _run_me(run: _Run, plant: Plant, xsel, usel) -> None:
+    """Model Exchange: one ODE for the plant's continuous states and the controller's."""
+    ctrl, nf, dt = run.ctrl, plant.n_states, run.dt
+    order = plant.state_order(run.scn.state_vars)
+    exact = run.sampler.exact and order is not None
+
+    def rhs(tt, y):
+        plant.set_states(y[:nf], tt)
+        xm = plant.get(xsel)
+        zd, u, e = ctrl.rates(xm, y[nf:], tt)
+        plant.set(usel, u)
+        return np.concatenate([plant.derivatives(), zd]), xm, u, e
+
+    fun = lambda tt, yy: rhs(tt, yy)[0]
+    y = np.concatenate([plant.get_states(), run.z0])
+    for k in range(run.n_steps + 1):
+        run.t = t = k * dt
+        dy, x, u, e = rhs(t, y)
+        run.check(x, y[nf:])
+        run.record(k, x, u, y[nf:], e)
+        if k == run.n_steps:
+            return
+        stiff = run.stiff(nf)
+        run.sampler.sample(x, u, dy[:nf][order] if exact else None)
+        y = run.integrator.step(fun, t, y, dt, dy, stiff)
+        plant.set_states(y[:nf], t + dt)
+        plant.completed_step()
+        run.tick(k)
+
+
+def _run_cs(run: _Run, plant: Plant, xsel, usel) -> None:
+    """Co-Simulation: the FMU steps itself; the controller's ODE with ``x`` held."""
+    ctrl, dt, z = run.ctrl, run.dt, run.z0
+    for k in range(run.n_steps + 1):
+        run.t = t = k * dt
+        x = plant.get(xsel)
+        run.check(x, z)                                  # before any law uses them
+        zd, u, e = ctrl.rates(x, z, t)
+        run.record(k, x, u, z, e)
+        if k == run.n_steps:
+            return
+        stiff = run.stiff(0)
+        run.sampler.sample(x, u, None)
+        plant.set(usel, u)
+        z = run.integrator.step(lambda tt, zz, x=x: ctrl.rates(x, zz, tt)[0], t, z, dt, zd, stiff)
+        plant.advance(dt, t)
+        run.tick(k)
+
+
+_LOOPS = {"ME": _run_me, "CS": _run_cs}
+
+
 def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     """Run scenario ``scn`` and return its :class:`Results` (status ``failed`` with the
-    reason, time and last good state when the FMU fails or the run diverges).
-    ``controller_class`` exists for the benchmarks' straightforward reference."""
+    reason, time and last good state when the FMU fails or the run diverges). Gates,
+    reference and verification are not part of a simulation (:mod:`cladp_verify.pipeline`
+    adds them). ``controller_class`` exists for the benchmarks' straightforward reference."""
     cfg = scn.config
-    dt, n_steps = cfg.dt, int(round(cfg.duration / cfg.dt))
-    kind, integrator = cfg.plant.kind, cfg.plant.integrator
+    n_steps = int(round(cfg.duration / cfg.dt))
     every = cfg.output.record_every or max(1, -(-n_steps // MAX_RECORDS))
     ctrl, z = build_controller(scn, controller_class)
-    lay, model = ctrl.layout, scn.model
-    rec = Recorder(n_steps // every + 2, model.n, model.m, model.p, model.L)
-    sampler = Sampler(scn, ctrl.history, dt)
+    model = scn.model
+    run = _Run(scn, ctrl, z, integrators.make(cfg.plant.integrator, cfg.plant.rtol, cfg.plant.atol),
+               Recorder(n_steps // every + 2, model.n, model.m, model.p, model.L),
+               Sampler(scn, ctrl.history, cfg.dt), n_steps, every, progress)
     failure = None
     wall = _time.perf_counter()
-    plant = Plant(scn.fmu_path, kind)
-    t = 0.0
-    x = np.full(model.n, np.nan)
+    plant = Plant(scn.fmu_path, cfg.plant.kind)
     try:
         start = dict(cfg.plant.parameters)
         if cfg.plant.x0 is not None:
             start.update(zip(scn.state_vars, cfg.plant.x0))
         plant.setup(start)
         xsel, usel = plant.select(scn.state_vars, "plant.variables"), plant.select(scn.input_vars, "plant.variables")
-        order = list(plant.info.states)
-        nf = plant.n_states
-        perm = np.array([order.index(v) for v in scn.state_vars]) if all(v in order for v in scn.state_vars) else None
-        limits = (cfg.plant.divergence_limit, cfg.controller.divergence_limit)
-
-        def rhs(tt, y):
-            plant.set_states(y[:nf], tt)
-            xm = plant.get(xsel)
-            zd, u, e = ctrl.rates(xm, y[nf:], tt)
-            plant.set(usel, u)
-            return np.concatenate([plant.derivatives(), zd]), xm, u, e
-
-        if kind == "ME":
-            y = np.concatenate([plant.get_states(), z])
-        x = plant.get(xsel) if kind == "CS" else np.full(model.n, 0.0)
-        tol = (cfg.plant.rtol, cfg.plant.atol)
-        for k in range(n_steps + 1):
-            t = k * dt
-            if kind == "ME":
-                dy, x, u, e = rhs(t, y)
-                _check(x, y[nf:], lay, scn.config.system.states, limits, t)
-            else:
-                x = plant.get(xsel)
-                _check(x, z, lay, scn.config.system.states, limits, t)   # before any law uses them
-                zd, u, e = ctrl.rates(x, z, t)
-            if k % every == 0 or k == n_steps:
-                rec.record(t, x, u, lay.unpack(y[nf:] if kind == "ME" else z), ctrl.diagnostics(e))
-            if k == n_steps:
-                break
-            J = ctrl.parameter_jacobian() if integrator == "imex" else None    # with the stack k1 saw
-            sampler.sample(x, u, dy[:nf][perm] if (sampler.exact and perm is not None) else None)
-            if kind == "ME":
-                y = step(lambda tt, yy: rhs(tt, yy)[0], t, y, dt, dy, integrator, *tol, J, _shift(lay.theta, nf))
-                plant.set_states(y[:nf], t + dt)
-                plant.completed_step()
-            else:
-                plant.set(usel, u)
-                z = step(lambda tt, zz: ctrl.rates(x, zz, tt)[0], t, z, dt, zd, integrator, *tol, J, lay.theta)
-                plant.advance(dt, t)
-            if progress is not None and k % 1000 == 0:
-                progress(k, n_steps)
+        _LOOPS[cfg.plant.kind](run, plant, xsel, usel)
     except FMUCallError as err:
-        failure = {"reason": "fmu_error", "message": str(err), "call": err.call, "time": err.time,
-                   "last_good_state": _last(rec, "x")}
+        failure = Failure("fmu_error", str(err), err.time, _last(run.rec, "x"), call=err.call)
     except Diverged as err:
-        failure = {"reason": "diverged", "quantity": err.quantity, "message": str(err), "time": t,
-                   "last_good_state": _last(rec, "x")}
+        failure = Failure("diverged", str(err), run.t, _last(run.rec, "x"), quantity=err.quantity)
     except (FloatingPointError, OverflowError, np.linalg.LinAlgError, ValueError) as err:
-        failure = {"reason": "numerical", "message": f"{type(err).__name__}: {err}", "time": t,
-                   "last_good_state": _last(rec, "x")}
+        failure = Failure("numerical", f"{type(err).__name__}: {err}", run.t, _last(run.rec, "x"))
     finally:
         plant.close()
     wall = _time.perf_counter() - wall
-    series = rec.series()
-    last = {key: (arr[-1] if len(arr) else None) for key, arr in series.items()}
-    final = {"time": last["t"], "state": last["x"], "critic_weights": last["Wc"],
-             "actor_weights": last["Wa"], "parameters": last["theta"], "observer_state": last["x_hat"],
-             "gamma_norm": last["gamma_norm"], "excitation": last["excitation"],
-             "history_stack": {"count": ctrl.history.count, "size": ctrl.history.size,
-                               "replacements": ctrl.history.replacements,
-                               "lambda_min": ctrl.history.lambda_min}}
-    settings = {"dt": dt, "duration": cfg.duration, "steps": n_steps, "record_every": every, "kind": kind,
-                "integrator": integrator if kind == "ME" else f"fmu internal + controller {integrator}",
-                "laws": cfg.controller.laws, "actor": cfg.controller.actor,
-                "derivatives": cfg.controller.derivatives, "extrapolation_points": len(scn.points),
-                "point_design": scn.design,
-                "toolkit_version": __version__}
-    return Results(scenario=scn.describe(), status="completed" if failure is None else "failed",
-                   series=series, final=final, settings=settings,
-                   fmu={**plant.info.as_dict(), "kind_used": kind},
+    return Results(scenario=ScenarioInfo(**scn.describe()), status="completed" if failure is None else "failed",
+                   series=(series := run.rec.series()), final=_final(series, ctrl.history),
+                   settings=_settings(scn, run), fmu={**plant.info.as_dict(), "kind_used": cfg.plant.kind},
                    failure=failure, wall_time=wall, warnings=list(scn.warnings))
+
+
+def _final(series: dict, stack: HistoryStack) -> Final:
+    last = {key: (arr[-1] if len(arr) else None) for key, arr in series.items()}
+    return Final(time=last["t"], state=last["x"], critic_weights=last["Wc"], actor_weights=last["Wa"],
+                 parameters=last["theta"], observer_state=last["x_hat"], gamma_norm=last["gamma_norm"],
+                 excitation=last["excitation"],
+                 history_stack=HistoryStackSummary(stack.count, stack.size, stack.replacements, stack.lambda_min))
+
+
+def _settings(scn: Scenario, run: _Run) -> Settings:
+    cfg = scn.config
+    name = cfg.plant.integrator
+    return Settings(dt=cfg.dt, duration=cfg.duration, steps=run.n_steps, record_every=run.every, kind=cfg.plant.kind,
+                    integrator=name if cfg.plant.kind == "ME" else f"fmu internal + controller {name}",
+                    laws=cfg.controller.laws, actor=cfg.controller.actor, derivatives=cfg.controller.derivatives,
+                    extrapolation_points=len(scn.points), point_design=scn.design, toolkit_version=__version__)
 
 
 def _last(rec: Recorder, key: str):
@@ -237,48 +292,3 @@ def _check(x, z, lay, names, limits, t):
         if label != "gain Gamma" and big > w_limit:
             raise Diverged(label.split()[-1], f"{label} reached {big:.3g}, beyond controller.divergence_limit = "
                                               f"{w_limit:.3g}, at t = {t:.6g}")
-
-
-def imex_step(y: np.ndarray, k1: np.ndarray, dt: float, block: slice, J: np.ndarray) -> np.ndarray:
-    """Explicit Euler on ``y`` except the ``block`` (the parameter estimates), which takes a
-    linearly implicit Euler step with its own Jacobian ``J``:
-    ``y_b <- y_b + dt (I - dt J)^-1 k1_b``. For ``J = -k_theta Gamma_theta S`` this is
-    stable for every step size, where explicit Euler needs ``dt * lambda_max < 2``."""
-    out = y + dt * k1
-    out[block] = y[block] + dt * np.linalg.solve(np.eye(len(J)) - dt * J, k1[block])
-    return out
-
-
-def _shift(block: slice, offset: int) -> slice:
-    return slice(block.start + offset, block.stop + offset)
-
-
-def step(fun, t, y, dt, k1, integrator, rtol, atol, J=None, block=None) -> np.ndarray:
-    """One master step of ``y' = fun(t, y)`` with ``k1 = fun(t, y)`` already evaluated: the
-    joint plant+controller ODE in Model Exchange, the controller's ODE with the measured
-    state held in Co-Simulation. ``J`` and ``block`` are the parameter block's Jacobian
-    and slice, for ``"imex"``."""
-    if integrator == "euler":
-        return y + dt * k1
-    if integrator == "imex":
-        return imex_step(y, k1, dt, block, J)
-    if integrator == "rk4":
-        k2 = fun(t + dt / 2, y + dt / 2 * k1)
-        k3 = fun(t + dt / 2, y + dt / 2 * k2)
-        k4 = fun(t + dt, y + dt * k3)
-        return y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return _solve(fun, t, dt, y, integrator, rtol, atol)
-
-
-_SCIPY_METHODS = {"scipy": "RK45", "radau": "Radau", "bdf": "BDF"}
-
-
-def _solve(fun, t, dt, y, integrator, rtol, atol):
-    """One master step by scipy's ``solve_ivp``: RK45 (``scipy``), or the implicit Radau IIA
-    and BDF methods for stiff gains (large ``eta_c2``, ``eta_a2`` or ``k_theta``, as the
-    sufficient conditions of `eq:conditions1` often demand)."""
-    from scipy.integrate import solve_ivp
-    sol = solve_ivp(fun, (t, t + dt), y, method=_SCIPY_METHODS[integrator], rtol=rtol, atol=atol)
-    if not sol.success:
-        raise FloatingPointError(f"scipy solver ({_SCIPY_METHODS[integrator]}) failed: {sol.message}")
-    return sol.y[:, -1]

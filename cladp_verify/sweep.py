@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import gates
 from .errors import InputError
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
@@ -115,43 +116,39 @@ class RunTimeout(Exception):
 
 
 def run_one(scenario_path: str, overrides: list[str], time_limit: float | None) -> dict:
-    """One run of a sweep, in a worker: load, simulate, gate; a row of plain values."""
-    from . import gates, reference, scenario, simulation
+    """One run of a sweep, in a worker: the same :func:`pipeline.run` as a plain ``run``
+    (reference, verification, optimal-control reference, gates), as a row of plain values."""
+    from . import pipeline, scenario
     t0 = time.perf_counter()
+
+    def progress(k, n):
+        if time_limit is not None and time.perf_counter() - t0 > time_limit:
+            raise RunTimeout(f"run exceeded the time limit of {time_limit:g} s")
     try:
         scn = scenario.load(scenario_path, overrides)
-        ref = reference.resolve(scn)
-
-        def progress(k, n):
-            if time_limit is not None and time.perf_counter() - t0 > time_limit:
-                raise RunTimeout(f"run exceeded the time limit of {time_limit:g} s")
-        res = simulation.simulate(scn, progress=progress)
-        res.reference = ref.as_dict()
-        if scn.config.verification.enabled:      # the scenario's gates may need it
-            from .verify import verify
-            res.verification = verify(scn, res.as_dict(), res.series, ref)
-        res.gates = gates.evaluate_all(scn.config.gates, res, ref, res.verification)
+        res = pipeline.run(scn, progress=progress, overrides=overrides)
     except RunTimeout as e:
         return {"status": "failed", "reason": "timeout", "passed": False, "detail": str(e),
                 "wall_time": time.perf_counter() - t0}
     except InputError as e:
         return {"status": "failed", "reason": "input_error", "passed": False, "detail": e.one_line(),
                 "wall_time": time.perf_counter() - t0}
-    f, s = res.final, res.series
+    f, s, ref = res.final, res.series, res.reference
     W = np.asarray(ref.critic_weights, float)
     err = np.max(np.abs(s["Wc"] - W), axis=1) if len(s["t"]) else np.array([np.nan])
     conv = gates.convergence_time(s["t"], s["Wc"], W) if len(s["t"]) else None
-    row = {"status": res.status, "reason": (res.failure or {}).get("reason", ""), "passed": res.passed,
-           "detail": (res.failure or {}).get("message", ""),
-           "critic_error": float(err[-1]) if len(err) else None,
-           "parameter_error": float(np.max(np.abs(f["parameters"] - ref.theta))) if ref.theta is not None and f["parameters"] is not None else None,
-           "final_state_norm": float(np.linalg.norm(f["state"])) if f["state"] is not None else None,
-           "convergence_time": conv, "gates": {g["name"]: bool(g["passed"]) for g in res.gates},
-           "wall_time": time.perf_counter() - t0}
-    return row
+    theta_ok = ref.theta is not None and f.parameters is not None
+    return {"status": res.status, "reason": res.failure.reason if res.failure else "", "passed": res.passed,
+            "detail": res.failure.message if res.failure else "",
+            "critic_error": float(err[-1]) if len(err) else None,
+            "parameter_error": float(np.max(np.abs(f.parameters - ref.theta))) if theta_ok else None,
+            "final_state_norm": float(np.linalg.norm(f.state)) if f.state is not None else None,
+            "convergence_time": conv, "gates": {g.name: bool(g.passed) for g in res.gates},
+            "wall_time": time.perf_counter() - t0}
 
 
-def _read_rows(path: Path) -> list[dict]:
+def read_rows(path: Path) -> list[dict]:
+    """The rows of a ``runs.csv`` written by :func:`execute`."""
     if not path.exists():
         return []
     with path.open() as f:
@@ -268,3 +265,80 @@ def summarize(rows: list[dict], scenario_path: str, spec: dict) -> dict:
               "detail": r.get("detail"), "command": rerun(r)} for r in ranked[:10]]
     return {"spec": spec, "runs": n, "failed": len(failed), "failure_reasons": reasons, "success": rates,
             "worst": worst}
+
+
+class Interrupted(Exception):
+    """Ctrl-C during a sweep; ``rows`` is the ``runs.csv`` that keeps the finished runs."""
+
+    def __init__(self, rows: Path):
+        super().__init__(str(rows))
+        self.rows = rows
+
+
+def _jobs(scenario_path: str, sets: list[str], vary: list[str], runs: int | None, seed: int | None):
+    """The scenario, the variations' specs, the seeded jobs and the run count and seed."""
+    from . import scenario
+    scn = scenario.load(scenario_path, sets)
+    sc = scn.config.sweep
+    specs = dict(sc.vary)
+    for item in vary:
+        v = Variation.parse(item)
+        specs[v.key] = item.split("=", 1)[1].strip()
+    variations = [Variation.parse(f"{k}={v}") for k, v in specs.items()]
+    runs = runs or sc.runs
+    seed = sc.seed if seed is None else seed
+    if runs < 1:
+        raise InputError("--runs must be at least 1", key="--runs")
+    jobs = plan(scn, variations, runs, seed)
+    for job in jobs[:1] + jobs[-1:]:          # every key must exist: validate before anything runs
+        scenario.load(scenario_path, sets + job["overrides"])
+    for job in jobs:
+        job["overrides"] = list(sets) + job["overrides"]
+    return scn, specs, jobs, runs, seed
+
+
+def _previous(out: Path, spec: dict, resume: bool) -> list[dict]:
+    """The rows an interrupted sweep in ``out`` kept (``--resume``), after checking that it
+    is the same sweep; without ``--resume`` an old ``runs.csv`` is removed."""
+    if not resume:
+        (out / "runs.csv").unlink(missing_ok=True)
+        return []
+    old = out / "sweep.json"
+    if not old.exists():
+        raise InputError("nothing to resume: no sweep.json", file=str(out), key="--resume")
+    if json.loads(old.read_text())["spec"] != spec:
+        raise InputError("--resume needs the same scenario, runs, seed, variations and --set as the "
+                         "interrupted sweep", file=str(old), key="--resume")
+    return read_rows(out / "runs.csv")
+
+
+def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None = None, seed: int | None = None,
+        out: str | Path | None = None, resume: bool = False, workers: int | None = None,
+        scheduler: str | None = None, time_limit: float | None = None, progress: bool = True):
+    """Plan, run (or resume) and summarize a sweep into ``out`` (``runs.csv``,
+    ``sweep.json``, ``sweep.html``); returns ``(scenario, out, summary)``."""
+    import hashlib
+
+    from .report import write_sweep_report
+    from .results import write_text
+    scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
+    out = Path(out or Path("reports") / f"sweep_{scn.name}")
+    spec = {"scenario": str(scenario_path), "sha256": hashlib.sha256(Path(scenario_path).read_bytes()).hexdigest(),
+            "runs": runs, "seed": seed, "vary": specs, "set": list(sets)}
+    done = _previous(out, spec, resume)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "sweep.json", json.dumps({"spec": spec}, indent=2))
+    finished = {r["run"] for r in done}
+    t0 = time.perf_counter()
+    try:
+        rows = done + execute(str(scenario_path), [j for j in jobs if j["run"] not in finished], out,
+                              workers=workers, scheduler=scheduler,
+                              time_limit=time_limit or scn.config.sweep.time_limit, progress=progress)
+    except KeyboardInterrupt:
+        raise Interrupted(out / "runs.csv") from None
+    rows.sort(key=lambda r: r["run"])
+    summary = summarize(rows, str(scenario_path), spec)
+    summary["wall_time"] = time.perf_counter() - t0
+    write_text(out / "sweep.json", json.dumps(summary, indent=2, default=float))
+    write_sweep_report(out, summary, rows)
+    return scn, out, summary

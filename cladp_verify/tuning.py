@@ -21,12 +21,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import conditions
-from .reference import Reference
-from .scenario import Scenario
+from . import conditions, integrators
+
+if TYPE_CHECKING:
+    from .reference import Reference
+    from .results import Results
+    from .scenario import Scenario, ScenarioConfig
 
 
 @dataclass
@@ -79,16 +83,16 @@ def _scaled(value, factor: float):
     return float(value) * factor
 
 
-def propose(scn: Scenario, results: dict, series: dict, ref: Reference, margin: float = 1.1) -> Proposal:
-    """Synthesize gains from the run ``results`` of ``scn`` (its verification included)."""
+def propose(scn: Scenario, res: Results, ref: Reference, margin: float = 1.1) -> Proposal:
+    """Synthesize gains from the run ``res`` of ``scn`` (its verification included)."""
     from .verify import chi_samples
-    v = results.get("verification") or {}
-    if v.get("skipped"):
-        return Proposal(False, reason=v["skipped"])
-    X, _, _ = chi_samples(scn, series)
+    v = res.verification
+    if v is None or v.skipped:
+        return Proposal(False, reason=v.skipped if v is not None else "the run was not verified")
+    X, _, _ = chi_samples(scn, res.series)
     W_star = np.asarray(ref.critic_weights, float)
-    theta = ref.theta if ref.theta is not None else np.asarray(results["final"]["parameters"], float)
-    c, extra = conditions.constants(scn, series, W_star, theta, X, scn.config.verification.warmup, ref.source)
+    theta = ref.theta if ref.theta is not None else np.asarray(res.final.parameters, float)
+    c, extra = conditions.constants(scn, res.series, ref, theta, X, scn.config.verification.warmup)
     g = scn.gains
     v_at = conditions.vartheta_map(scn, c, W_star, extra)
 
@@ -99,7 +103,7 @@ def propose(scn: Scenario, results: dict, series: dict, ref: Reference, margin: 
              "gains.Gamma_theta": _scaled(scn.config.gains.Gamma_theta, g.k_theta / syn["k_theta"])}
     if syn["q_min"] > c.q_lower:
         gains["system.Q"] = (np.asarray(scn.Q) * syn["q_min"] / c.q_lower).tolist()
-    cert = v.get("decay_rate") or {}
+    cert = v.decay_rate or {}
     bias = None
     if "A" in cert:
         bias = conditions.actor_bias(np.asarray(cert["A"]), np.asarray(cert["B"]), np.asarray(cert["K_reference"]),
@@ -107,29 +111,30 @@ def propose(scn: Scenario, results: dict, series: dict, ref: Reference, margin: 
     return Proposal(True, gains=gains, synthesis=syn, bias=bias, limit=conditions.largest_actor_fraction(c, v_at))
 
 
-def round_trip(path: str, overrides: list[str], first, run, out: Path, rounds: int = 3,
+def round_trip(path: str, overrides: list[str], first: Results, out: Path, rounds: int = 3,
                margin: float = 1.1, on_round=None) -> tuple[Proposal, list[Round]]:
     """Propose gains from the run ``first`` and re-run with them, up to ``rounds`` times.
 
-    ``run(path, overrides, out)`` runs and verifies a scenario and returns its Results;
-    each re-run is written to ``out/round-<k>``. After a re-run that completes but fails
-    the check, the next proposal comes from the re-run's constants. Returns the last
-    proposal and the rounds run; the last round passed when ``rounds[-1].passed``.
+    Each re-run goes through :func:`cladp_verify.pipeline.run_file` (verification on) into
+    ``out/round-<k>``. After a re-run that completes but fails the check, the next
+    proposal comes from the re-run's constants. Returns the last proposal and the rounds
+    run; the last round passed when ``rounds[-1].passed``.
     """
-    from . import reference, scenario
+    from . import pipeline, scenario
     done: list[Round] = []
     tuned: dict = {}
     res = first
     while True:
         scn = scenario.load(path, overrides + assignments(tuned))
-        prop = propose(scn, res.as_dict(), res.series, reference.resolve(scn), margin)
+        prop = propose(scn, res, res.reference, margin)
         if not prop.feasible or len(done) >= rounds:
             return prop, done
         tuned.update(prop.gains)
         folder = out / f"round-{len(done) + 1}"
-        res = run(path, overrides + assignments(tuned), str(folder))
-        ver = res.verification or {}
-        rnd = Round(prop, res.status, res.failure, ver.get("gain_conditions"), ver.get("observed_Z"), str(folder))
+        res, _ = pipeline.run_file(path, overrides + assignments(tuned), folder, verification=True)
+        ver = res.verification
+        rnd = Round(prop, res.status, res.failure, ver.gain_conditions if ver else None,
+                    ver.observed_Z if ver else None, str(folder))
         done.append(rnd)
         if on_round is not None:
             on_round(len(done), rnd)
@@ -151,3 +156,45 @@ def summary(first: dict, last: Proposal, rounds: list[Round]) -> dict:
             "passed": bool(rounds and rounds[-1].passed),
             "set": rounds[-1].proposal.overrides() if rounds and rounds[-1].passed else None}
 
+
+
+def refusal(cfg: ScenarioConfig) -> tuple[str, str, str] | None:
+    """``(key, value, wanted)`` when the scenario's laws are not those `eq:conditions1`
+    are derived for (the concurrent-learning laws with the full actor law), else None."""
+    ctl = cfg.controller
+    if ctl.algorithm != "cl":
+        return "controller.algorithm", ctl.algorithm, "cl"
+    if ctl.actor != "full":
+        return "controller.actor", ctl.actor, "full"
+    return None
+
+
+def why_rerun_failed(cfg: ScenarioConfig, p: Proposal) -> list[str]:
+    """Why a re-run with the gains of ``p`` (which satisfy `eq:conditions1` for the first
+    run's constants) did not work: an explicit integrator's instability on the actor's
+    leakage mode, or a leakage that holds the actor too far below the critic to stabilize
+    the plant's linearization; and whether any gains could do better."""
+    b, lim = p.bias, p.limit
+    lines = []
+    rate = cfg.gains.eta_a1 + p.gains["gains.eta_a2"]
+    stabilizing = b is None or b["stabilizing"]
+    integ = integrators.INTEGRATORS[cfg.plant.integrator]
+    if stabilizing and not integ.adaptive and integ.explicit_in("Wa") and rate * cfg.dt > 2:
+        lines.append(f"The actor's leakage mode decays at eta_a1 + eta_a2 = {_g(rate)} /s, so {integ.name} at "
+                     f"dt = {_g(cfg.dt)} is unstable on it (rate * dt = {_g(rate * cfg.dt)} > 2); an implicit "
+                     "integrator (--set 'plant.integrator=\"radau\"' or \"bdf\") can take it, slowly.")
+    if not stabilizing:
+        lines.append(f"Their leakage eta_a2 holds the actor at alpha = eta_a1/(eta_a1 + eta_a2) = {_g(b['alpha'])} "
+                     f"of the critic; the plant's linearization (open-loop eigenvalue "
+                     f"{_g(b['open_loop_max_real_eig'])}) needs alpha >= {_g(b['alpha_min'])} under the reference "
+                     "policy, so no integrator makes that run converge.")
+        if lim is not None and b["alpha_min"] is not None and lim["alpha"] < b["alpha_min"]:
+            lines.append(f"No gains do better: for every eta_a1 and zeta_1, eq:conditions1 with these constants "
+                         f"allow at most alpha < {_g(lim['alpha'])} (c / (b_7 W) = {_g(lim['ratio_c_to_b7W'])}), "
+                         f"below {_g(b['alpha_min'])}: on this plant the sufficient conditions are not attainable "
+                         "by a stabilizing controller.")
+    return lines
+
+
+def _g(v) -> str:
+    return "n/a" if v is None else f"{v:.4g}"

@@ -174,7 +174,10 @@ def test_imex_step_is_the_linearly_implicit_euler_step_on_the_parameter_block():
     """theta_dot = -a (theta - theta*) with the rest explicit: the step is
     theta + dt * (-a (theta - theta*)) / (1 + dt a) (hand-computed), and it contracts for
     any dt * a, where explicit Euler needs dt * a < 2."""
-    from cladp_verify.simulation import imex_step
+    from cladp_verify.integrators import Imex, Stiff
+
+    def imex_step(y, k1, dt, block, J):
+        return Imex().step(None, 0.0, y, dt, k1, Stiff(block, J))
     a, theta_star, dt = 5000.0, 0.7, 1e-3
     y = np.array([3.0, 2.0, -1.0])                       # [other, theta, other]
     k1 = np.array([1.0, -a * (2.0 - theta_star), 4.0])

@@ -58,24 +58,17 @@ def linearize(path: str | Path, inputs: list[str], values: dict[str, float] | No
         raise
     with plant:
         plant.setup(values)
-        order = list(plant.info.states)
-        names = list(states) if states is not None else order
-        missing = [s for s in names if s not in order]
-        if missing:
+        names = list(states) if states is not None else list(plant.info.states)
+        perm = plant.state_order(names)
+        if perm is None:
+            missing = [s for s in names if s not in plant.info.states]
             raise FMUError(f"{', '.join(missing)} are not continuous states of the FMU "
-                           f"(states: {', '.join(order)})", file=str(path))
-        perm = np.array([order.index(s) for s in names])
+                           f"(states: {', '.join(plant.info.states)})", file=str(path))
         n, m = len(names), len(inputs)
         x0 = np.zeros(n) if x0 is None else np.asarray(x0, float)
         u0 = np.zeros(m) if u0 is None else np.asarray(u0, float)
         usel = plant.select(list(inputs), key="inputs")
-
-        def f(x, u):
-            full = np.empty(n)
-            full[perm] = x
-            plant.set_states(full)
-            plant.set(usel, u)
-            return plant.derivatives()[perm]
+        f = lambda x, u: plant.rates_at(perm, usel, x, u)
 
         def step(name, z):
             nominal = plant.info.variables[name].nominal or 1.0

@@ -188,6 +188,24 @@ class Plant:
                                "derivatives are not finite")
         return self._dx.copy()
 
+    def state_order(self, names: list[str]) -> np.ndarray | None:
+        """Positions of the named variables in the FMU's continuous-state vector, or None
+        when one of them is not a continuous state."""
+        order = list(self.info.states)
+        return np.array([order.index(v) for v in names]) if all(v in order for v in names) else None
+
+    def rates_at(self, order: np.ndarray, inputs: Selection, x, u) -> np.ndarray:
+        """State derivatives at state ``x`` (in the controller's order; ``order`` from
+        :meth:`state_order` must cover every FMU state) and input ``u``, in that order."""
+        if len(order) != self.n_states:
+            raise FMUError(f"the FMU has {self.n_states} continuous states and {len(order)} are mapped; "
+                           "its derivatives at a given state need all of them", file=str(self.path))
+        full = np.empty(self.n_states)
+        full[order] = x
+        self.set_states(full)
+        self.set(inputs, u)
+        return self.derivatives()[order]
+
     @_fmi_errors
     def completed_step(self) -> None:
         """Tell the FMU an integrator step is complete; a requested event is an error,

@@ -1,0 +1,78 @@
+"""One pipeline for every way of running a scenario: the CLI's ``run``, ``gate``,
+``verify`` and ``tune``, the sweeps' workers and the Python API all call :func:`run`.
+
+Data flows one way: scenario -> reference -> simulation -> verification -> optimal-control
+reference -> gates -> maps, all in :func:`run`, which writes nothing; :func:`save` then
+writes the results folder and its report.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import gates, reference, scenario, simulation
+from .results import OptimalControl, Results
+from .scenario import Scenario
+
+
+def run(scn: Scenario, *, verification: bool | None = None, progress=None, overrides: list[str] | None = None
+        ) -> Results:
+    """Run ``scn`` and judge it: the reference, the simulation, the verification engine
+    (when the scenario enables it, or ``verification``), the optimal-control reference
+    (when enabled and the run completed), every gate, and the value and policy maps.
+
+    ``progress(k, n_steps)`` is called every 1000 steps (it may raise to stop the run).
+    Nothing is written; see :func:`save`.
+    """
+    ref = reference.resolve(scn)
+    res = simulation.simulate(scn, progress=progress)
+    res.settings.overrides = list(overrides or [])
+    res.reference = ref
+    if verification or (verification is None and scn.config.verification.enabled):
+        from .verify import verify
+        res.verification = verify(scn, res, ref)
+    oc = scn.config.optimal_control
+    if oc.enabled and res.status == "completed":
+        from .optimal import reference_table
+        res.optimal_control = OptimalControl(**reference_table(
+            scn, res.final.critic_weights, res.final.actor_weights, ref.theta, oc.initial_states, oc.horizon,
+            oc.mesh, oc.refinements))
+    res.gates = gates.evaluate_all(scn.config.gates, res)
+    res.maps = _maps(scn, res)
+    return res
+
+
+def _maps(scn: Scenario, res: Results) -> dict | None:
+    """Value and policy maps for the report (None when the final weights are not finite)."""
+    f = res.final
+    if f.critic_weights is None or not (np.all(np.isfinite(f.critic_weights)) and np.all(np.isfinite(f.actor_weights))):
+        return None
+    from . import maps
+    x = res.series["x"]
+    return maps.compute(scn, f.critic_weights, f.actor_weights, res.reference, x[np.all(np.isfinite(x), axis=1)])
+
+
+def default_out(scn: Scenario) -> Path:
+    """``reports/<scenario name>``."""
+    return Path("reports") / scn.name
+
+
+def save(res: Results, out: str | Path, fmt: str = "npz") -> Path:
+    """Write the results folder ``out`` (``results.json``, series, maps) and its
+    ``report.html``; returns ``out``."""
+    from .report import write_report
+    res.save(out, fmt)
+    write_report(out)
+    return Path(out)
+
+
+def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Path | None = None,
+             fmt: str | None = None, verification: bool | None = None, progress=None) -> tuple[Results, Path]:
+    """Load the scenario at ``path`` (with ``--set`` overrides), :func:`run` it and
+    :func:`save` it into ``out`` (default ``reports/<name>``)."""
+    scn = scenario.load(path, overrides)
+    res = run(scn, verification=verification, progress=progress, overrides=overrides)
+    out_dir = Path(out) if out is not None else default_out(scn)
+    save(res, out_dir, fmt or scn.config.output.format)
+    return res, out_dir
