@@ -52,7 +52,7 @@ def bench_overhead():
                       start_values={"x1": -1.0, "x2": -1.0})
     ratio = t_closed / t_open
     report("1 closed loop / fmpy open loop (CS, 10 s, 1 ms)", ratio, "<= 3x", ratio <= 3, "x",
-           f"closed {t_closed:.2f} s, simulate_fmu {t_open:.2f} s, {res.settings['steps']} steps")
+           f"closed {t_closed:.2f} s, simulate_fmu {t_open:.2f} s, {res.settings.steps} steps")
     return res
 
 
@@ -62,7 +62,7 @@ def bench_naive():
         short = scenario.load(path, [f"duration={seconds}"])
         t_fast, fast = timed(simulation.simulate, short)
         t_slow, slow = timed(simulation.simulate, short, controller_class=NaiveController)
-        diff = max(float(np.max(np.abs(fast.final[k] - slow.final[k]))) for k in ("critic_weights", "actor_weights", "parameters"))
+        diff = max(float(np.max(np.abs(getattr(fast.final, k) - getattr(slow.final, k)))) for k in ("critic_weights", "actor_weights", "parameters"))
         full = scenario.load(path)
         t_full, _ = timed(simulation.simulate, full)
         naive_full = t_slow * full.config.duration / seconds
@@ -102,16 +102,16 @@ sys.path.insert(0, {str(ROOT)!r})
 from cladp_verify import scenario, simulation
 res = simulation.simulate(scenario.load({str(FLAGSHIP)!r}, ["duration={long_seconds}"]))
 print(json.dumps({{"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                   "Wc": res.final["critic_weights"].tolist(), "rows": len(res.series["t"]),
-                   "every": res.settings["record_every"]}}))
+                   "Wc": res.final.critic_weights.tolist(), "rows": len(res.series["t"]),
+                   "every": res.settings.record_every}}))
 """
     t0 = time.perf_counter()
     out = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
     wall = time.perf_counter() - t0
     report(f"4 peak RSS, {long_seconds:g} s at 1 kHz, default recording", out["rss_mb"], "< 300 MB", out["rss_mb"] < 300, "MB",
            f"{out['rows']} rows (every {out['every']} steps), {wall:.0f} s wall")
-    a = simulation.simulate(scenario.load(FLAGSHIP, ["duration=5", "output.record_every=1"])).final["critic_weights"]
-    b = simulation.simulate(scenario.load(FLAGSHIP, ["duration=5", "output.record_every=97"])).final["critic_weights"]
+    a = simulation.simulate(scenario.load(FLAGSHIP, ["duration=5", "output.record_every=1"])).final.critic_weights
+    b = simulation.simulate(scenario.load(FLAGSHIP, ["duration=5", "output.record_every=97"])).final.critic_weights
     d = float(np.max(np.abs(a - b)))
     report("4 final weights, record every 1 vs every 97 steps", d, "== 0", d == 0.0, "max diff")
 

@@ -5,7 +5,8 @@ import numpy as np
 
 
 def policy(Rinv: np.ndarray, g: np.ndarray, dsigma: np.ndarray, Wa: np.ndarray) -> np.ndarray:
-    """`eq:Vu`: ``u = -1/2 R^-1 g(x)' sigma'(x)' Wa``."""
+    """`eq:Vu`: ``u = -1/2 R^-1 g(x)' sigma'(x)' Wa``; with ``Wa = W*`` it is the policy
+    `eq:u*NN` of the ideal weights (without the reconstruction error's ``eps'``)."""
     return -0.5 * Rinv @ (g.T @ (dsigma.T @ Wa))
 
 

@@ -2,6 +2,15 @@
 the stability analysis on the compact set chi, vartheta_1..7 and the sufficient gain
 conditions `eq:conditions1` with the free constants chosen by a convex program.
 
+The stability analysis evaluated here: the identifier's Lyapunov function `eq:V0` with
+its bounds `eq:V0bound` and derivative `eq:V0dot1`, `eq:V0dot2`, `eq:V0dot3` (whence
+``k_theta y`` in the conditions); the Bellman errors written in the estimation errors,
+`eq:delta4` and `eq:deltai2`, whose terms the varthetas bound; the Lipschitz constants
+`eq:Lipschitz` and the regressor bound `eq:RegBound`; the infimum `eq:cbar`; the closed
+loop's Lyapunov function `eq:VL` with its class-K bounds `eq:VLBound`; the conditions
+`eq:conditions1` (with the state bound ``Z_bar`` in place of ``||x(t)||`` of
+`eq:conditions2`) and the derivative bound `eq:VLdot`.
+
 Suprema over chi are estimated by dense seeded sampling (the sample count is reported);
 a sampled supremum is an estimate, never a proof, and the report says so.
 """

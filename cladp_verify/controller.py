@@ -184,7 +184,8 @@ class Controller:
         return z_dot, e.u, e
 
     def parameter_jacobian(self) -> np.ndarray:
-        """``d theta_dot / d theta_hat`` of `eq:ThetaUpdate`: ``-k_theta Gamma_theta S`` with
+        """``d theta_dot / d theta_hat`` of `eq:ThetaUpdate` (read off its form
+        `eq:ThetaHatDotAlt` in ``theta~``): ``-k_theta Gamma_theta S`` with
         ``S = sum_j Y_j' Y_j`` (divided by M in the published variant). It is the stiff part
         of the controller far from the origin, where ``S`` is large; the ``"imex"``
         integrator takes it implicitly."""

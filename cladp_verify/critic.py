@@ -14,7 +14,9 @@ def regressor(dsigma: np.ndarray, f_hat: np.ndarray, g: np.ndarray, u: np.ndarra
 
 
 def bellman_error(omega: np.ndarray, Wc: np.ndarray, xQx: float, uRu: float) -> float:
-    """`eq:delta3`: ``delta = omega' Wc + x'Qx + u'Ru``."""
+    """`eq:delta3`: ``delta = omega' Wc + x'Qx + u'Ru``: the Bellman error `eq:delta1`
+    with ``grad V_hat = sigma' Wc`` and the identified drift in place of ``f``
+    (`eq:delta2`, here with the known part ``f0`` as well)."""
     return float(omega @ Wc + xQx + uRu)
 
 
@@ -61,7 +63,7 @@ def gamma_rate_published(Gamma, omega, rho, beta, Gamma_bar, gamma_norm) -> np.n
 
 def gamma_norm(Gamma: np.ndarray, Gamma_bar: float) -> float:
     """``||Gamma||`` (spectral norm) as far as the saturation test of `eq:criticupdate` needs
-    it: the Frobenius norm bounds it from above, so the eigenvalues are computed only when
+    it (the saturation keeps ``||Gamma|| <= Gamma_bar``, `eq:Gammabound`): the Frobenius norm bounds it from above, so the eigenvalues are computed only when
     that bound exceeds ``Gamma_bar``."""
     fro = float(np.sqrt(np.einsum("ij,ij->", Gamma, Gamma)))
     if fro <= Gamma_bar or not np.isfinite(fro):

@@ -36,6 +36,67 @@ _BINOPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
            ast.Pow: lambda a, b: a ** b}
 
 
+class _Walker:
+    """Rebuilds a whitelisted :mod:`ast` tree as a SymPy expression, one method per node kind."""
+
+    def __init__(self, text: str, names: dict[str, sp.Expr], file, key):
+        self.text, self.names, self.file, self.key = text, names, file, key
+
+    def bad(self, msg: str) -> InputError:
+        return InputError(f"{msg} in expression {self.text[:80]!r}", file=self.file, key=self.key)
+
+    def walk(self, node, depth: int = 0) -> sp.Expr:
+        if depth > MAX_DEPTH:
+            raise self.bad(f"nesting deeper than {MAX_DEPTH}")
+        visit = getattr(self, f"_{type(node).__name__}", None)
+        if visit is None:
+            raise self.bad(f"{type(node).__name__} is not allowed")
+        return visit(node, depth)
+
+    def _Expression(self, node, depth):
+        return self.walk(node.body, depth + 1)
+
+    def _Constant(self, node, depth):
+        if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
+            raise self.bad(f"only numbers are allowed as constants, not {node.value!r}")
+        return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
+
+    def _Name(self, node, depth):
+        if node.id in self.names:
+            return self.names[node.id]
+        if node.id in CONSTANTS:
+            return CONSTANTS[node.id]
+        near = difflib.get_close_matches(node.id, list(self.names) + list(CONSTANTS), n=1)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        raise self.bad(f"unknown symbol {node.id!r}{hint}; known: {', '.join(self.names)}")
+
+    def _BinOp(self, node, depth):
+        if type(node.op) not in _BINOPS:
+            raise self.bad(f"{type(node.op).__name__} is not allowed")
+        left, right = self.walk(node.left, depth + 1), self.walk(node.right, depth + 1)
+        if isinstance(node.op, ast.Pow) and right.is_Number and abs(float(right)) > MAX_EXPONENT:
+            raise self.bad(f"exponent {right} is larger than {MAX_EXPONENT} in magnitude")
+        return _BINOPS[type(node.op)](left, right)
+
+    def _UnaryOp(self, node, depth):
+        if not isinstance(node.op, (ast.USub, ast.UAdd)):
+            raise self.bad(f"{type(node.op).__name__} is not allowed")
+        v = self.walk(node.operand, depth + 1)
+        return -v if isinstance(node.op, ast.USub) else v
+
+    def _Call(self, node, depth):
+        if not isinstance(node.func, ast.Name):
+            raise self.bad("only calls of plain function names are allowed")
+        fn = FUNCTIONS.get(node.func.id)
+        if fn is None:
+            near = difflib.get_close_matches(node.func.id, FUNCTIONS, n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise self.bad(f"unknown function {node.func.id!r}{hint}")
+        if node.keywords or len(node.args) != 1:
+            raise self.bad(f"{node.func.id}() takes exactly one positional argument")
+        return fn(self.walk(node.args[0], depth + 1))
+
+
 def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
           key: str | None = None) -> sp.Expr:
     """Parse one expression over ``names`` (symbol name -> SymPy expression).
@@ -44,66 +105,25 @@ def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
     whitelist: unknown names or functions, attribute access, subscripts, lambdas,
     comprehensions, strings, keyword arguments, over-long or too deeply nested input.
     """
-    def bad(msg: str) -> InputError:
-        return InputError(f"{msg} in expression {text[:80]!r}", file=file, key=key)
-
     if isinstance(text, (int, float)) and not isinstance(text, bool):
         return sp.Float(text) if isinstance(text, float) else sp.Integer(text)
     if not isinstance(text, str):
         raise InputError(f"expected an expression (string or number), got {type(text).__name__}",
                          file=file, key=key)
+    w = _Walker(text, names, file, key)
     if len(text) > MAX_LENGTH:
-        raise bad(f"expression longer than {MAX_LENGTH} characters")
+        raise w.bad(f"expression longer than {MAX_LENGTH} characters")
     try:
         # '^' means power with the precedence of '**' (strings are rejected, so this is safe)
         tree = ast.parse(text.strip().replace("^", "**"), mode="eval")
     except SyntaxError as e:
-        raise bad(f"syntax error ({e.msg})") from None
+        raise w.bad(f"syntax error ({e.msg})") from None
     except (ValueError, RecursionError, MemoryError):
-        raise bad("unparseable input") from None
-
-    def walk(node, depth):
-        if depth > MAX_DEPTH:
-            raise bad(f"nesting deeper than {MAX_DEPTH}")
-        if isinstance(node, ast.Expression):
-            return walk(node.body, depth + 1)
-        if isinstance(node, ast.Constant):
-            if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
-                raise bad(f"only numbers are allowed as constants, not {node.value!r}")
-            return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
-        if isinstance(node, ast.Name):
-            if node.id in names:
-                return names[node.id]
-            if node.id in CONSTANTS:
-                return CONSTANTS[node.id]
-            near = difflib.get_close_matches(node.id, list(names) + list(CONSTANTS), n=1)
-            hint = f" (did you mean {near[0]!r}?)" if near else ""
-            raise bad(f"unknown symbol {node.id!r}{hint}; known: {', '.join(names)}")
-        if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
-            left, right = walk(node.left, depth + 1), walk(node.right, depth + 1)
-            if isinstance(node.op, ast.Pow) and right.is_Number and abs(float(right)) > MAX_EXPONENT:
-                raise bad(f"exponent {right} is larger than {MAX_EXPONENT} in magnitude")
-            return _BINOPS[type(node.op)](left, right)
-        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-            v = walk(node.operand, depth + 1)
-            return -v if isinstance(node.op, ast.USub) else v
-        if isinstance(node, ast.Call):
-            if not isinstance(node.func, ast.Name):
-                raise bad("only calls of plain function names are allowed")
-            fn = FUNCTIONS.get(node.func.id)
-            if fn is None:
-                near = difflib.get_close_matches(node.func.id, FUNCTIONS, n=1)
-                hint = f" (did you mean {near[0]!r}?)" if near else ""
-                raise bad(f"unknown function {node.func.id!r}{hint}")
-            if node.keywords or len(node.args) != 1:
-                raise bad(f"{node.func.id}() takes exactly one positional argument")
-            return fn(walk(node.args[0], depth + 1))
-        raise bad(f"{type(node).__name__} is not allowed")
-
+        raise w.bad("unparseable input") from None
     try:
-        return walk(tree, 0)
+        return w.walk(tree)
     except RecursionError:
-        raise bad("nesting too deep") from None
+        raise w.bad("nesting too deep") from None
 
 
 def parse_definitions(defs: dict[str, str], symbols: dict[str, sp.Symbol], file=None,

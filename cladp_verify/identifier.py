@@ -13,7 +13,8 @@ from scipy.signal import savgol_coeffs
 
 
 def observer_rate(x_hat_model_rate: np.ndarray, k_x: np.ndarray, x_tilde: np.ndarray) -> np.ndarray:
-    """`eq:observer`: ``x_hat_dot = f_hat + g u + k_x x_tilde``.
+    """`eq:observer`: ``x_hat_dot = f_hat + g u + k_x x_tilde``, so that the error obeys
+    `eq:xtildedot`, ``x_tilde_dot = Y theta~ - k_x x_tilde``.
 
     ``x_hat_model_rate`` is ``f0(x) + Y(x) theta_hat + g(x) u`` at the measured state.
     """

@@ -29,6 +29,7 @@ class Integrator:
     """One master step. Subclasses set the class data and implement :meth:`step`."""
 
     name: ClassVar[str]
+    summary: ClassVar[str]                           # one line, for the scenario reference
     order: ClassVar[int]
     explicit: ClassVar[bool]
     adaptive: ClassVar[bool] = False
@@ -50,6 +51,7 @@ class Euler(Integrator):
     """Explicit Euler, ``y + dt k1``: the published code's integrator."""
 
     name, order, explicit = "euler", 1, True
+    summary = "explicit Euler, as the published code"
 
     def step(self, fun, t, y, dt, k1, stiff=None):
         return y + dt * k1
@@ -62,6 +64,7 @@ class Imex(Integrator):
     needs ``dt * lambda_max < 2``."""
 
     name, order, explicit, needs_jacobian, implicit_block = "imex", 1, False, True, "theta"
+    summary = "explicit Euler with a linearly implicit step on the parameter estimates, for a stiff identifier"
 
     def step(self, fun, t, y, dt, k1, stiff=None):
         out = y + dt * k1
@@ -74,6 +77,7 @@ class RK4(Integrator):
     """The classical fourth-order Runge-Kutta method at the fixed master step."""
 
     name, order, explicit = "rk4", 4, True
+    summary = "classical Runge-Kutta 4 at the master step"
 
     def step(self, fun, t, y, dt, k1, stiff=None):
         k2 = fun(t + dt / 2, y + dt / 2 * k1)
@@ -103,6 +107,7 @@ class RK45(_SciPy):
     """Dormand-Prince 5(4), explicit, error-controlled."""
 
     name, order, explicit, method = "scipy", 5, True, "RK45"
+    summary = "scipy's adaptive RK45 over each master step"
 
 
 class Radau(_SciPy):
@@ -110,12 +115,14 @@ class Radau(_SciPy):
     ``k_theta``, as the sufficient conditions of `eq:conditions1` often demand)."""
 
     name, order, explicit, method = "radau", 5, False, "Radau"
+    summary = "scipy's implicit Radau IIA over each master step, for stiff gains"
 
 
 class BDF(_SciPy):
     """Variable-order (1 to 5) backward differentiation formulas, implicit."""
 
     name, order, explicit, method = "bdf", 1, False, "BDF"
+    summary = "scipy's implicit variable-order BDF over each master step, for stiff gains"
 
 
 INTEGRATORS: dict[str, type[Integrator]] = {c.name: c for c in (Euler, Imex, RK4, RK45, Radau, BDF)}

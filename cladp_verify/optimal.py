@@ -1,4 +1,4 @@
-"""A numerical optimal-control reference for plants without a closed-form optimum.
+"""A numerical optimal-control reference for plants without a closed-form optimum: ``V*(x0)`` of `eq:V*def`.
 
 ``J*(x0) = min_u sum_k h (x_k'Q x_k + u_k'R u_k)`` subject to the scenario's true model
 (``f0 + Y theta* + g u``, explicit-Euler mesh of step ``h``) over a long horizon ``T``: a

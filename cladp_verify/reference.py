@@ -48,7 +48,9 @@ def analytic_program(scn: Scenario, gradient: bool = False) -> Program:
 
 def value(scn: Scenario, ref: Reference, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The reference value ``V*`` and its gradient at the rows of ``X``: the analytic
-    expression where the scenario gives one, else the reference weights on the basis."""
+    expression where the scenario gives one (a solution of the HJB equation `eq:HJB`),
+    else the reference weights on the basis (for ``lqr``, the ARE solution: the HJB
+    equation of the linearization)."""
     X = np.atleast_2d(np.asarray(X, float))
     if ref.source == "analytic":
         vals = analytic_program(scn, gradient=True).vector(X)

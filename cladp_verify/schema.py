@@ -8,6 +8,7 @@ reference of the docs is generated from this module (:func:`reference_markdown`)
 """
 from __future__ import annotations
 
+import re
 import typing
 from typing import Literal
 
@@ -106,7 +107,7 @@ class PlantConfig(_Strict):
                                       "(the FMU steps itself)")
     integrator: Literal[integrators.NAMES] = Field(
         "euler", description="master integrator: " + "; ".join(
-            f"`{k}` ({c.__doc__.strip().splitlines()[0].rstrip('.')})" for k, c in integrators.INTEGRATORS.items()))
+            f"`{k}` ({c.summary})" for k, c in integrators.INTEGRATORS.items()))
     rtol: float = Field(1e-8, gt=0, description="relative tolerance of the scipy integrators")
     atol: float = Field(1e-10, gt=0, description="absolute tolerance of the scipy integrators")
     variables: dict[str, str] = Field(default_factory=dict, description="system name -> FMU variable "
@@ -419,7 +420,9 @@ TABLES: dict[str, type[BaseModel]] = {
 
 
 def _type_name(ann) -> str:
-    text = repr(ann).replace("typing.", "").replace("NoneType", "None")
+    if isinstance(ann, type):
+        return f"`{ann.__name__}`"
+    text = re.sub(r"\b(?:[A-Za-z_]\w*\.)+(\w+)", r"\1", repr(ann)).replace("NoneType", "None")
     if typing.get_origin(ann) is Literal:
         return " \\| ".join(f'`"{a}"`' for a in typing.get_args(ann))
     return f"`{text}`".replace("|", "\\|")
@@ -439,8 +442,8 @@ def reference_markdown() -> str:
                 continue
             if name in ("probing", "candidates") and f.description is None:
                 continue
-            default = "required" if f.is_required() else (
-                "" if f.default_factory is not None else f"`{f.default!r}`".replace("|", "\\|"))
+            value = f.default_factory() if f.default_factory is not None else f.default
+            default = "required" if f.is_required() else f"`{value!r}`".replace("|", "\\|")
             desc = (f.description or "").replace("|", "\\|")
             out.append(f"| `{name}` | {_type_name(f.annotation)} | {default} | {desc} |")
         out.append("")

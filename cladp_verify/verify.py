@@ -173,7 +173,8 @@ def _attainability(out: Verification, scn: Scenario, ref: Reference, c, extra, A
 
 def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: Reference, X, B, theta_star):
     """The region-of-attraction estimate of the learned value function under the learned
-    policy, and the policy and value errors against the reference."""
+    policy, and the policy and value errors against the reference; the reference policy is
+    `eq:u*def`, ``u* = -1/2 R^-1 g' grad V*``, from the reference's gradient."""
     model, Rinv, series = scn.model, np.linalg.inv(scn.R), res.series
     Wa, Wc = np.asarray(res.final.actor_weights, float), np.asarray(res.final.critic_weights, float)
     t_X = model.terms_at(X)

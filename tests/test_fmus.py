@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import FMUS, PLANTS
 from fmpy import simulate_fmu
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
+from shipped import FMUS, PLANTS
 
 from cladp_verify.cli import main
 from cladp_verify.errors import BuildError, FMUCallError, FMUError, InputError
@@ -122,7 +122,7 @@ def test_fmi3_array_elements_read_and_set(kind):
 
 
 def dc_motor_rates(x, u, **kw):
-    from conftest import dc_motor
+    from shipped import dc_motor
     return dc_motor(np.asarray(x, float), u, **kw)
 
 

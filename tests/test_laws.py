@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import SCENARIOS
+from shipped import SCENARIOS
 
 from cladp_verify import actor, critic, identifier, reference, scenario
 from cladp_verify.extrapolation import PointTerms, ball, box, grid

@@ -7,7 +7,7 @@ import shutil
 import xml.etree.ElementTree as ET
 
 import pytest
-from conftest import ROOT, SCENARIOS
+from shipped import ROOT, SCENARIOS
 
 from cladp_verify.cli import main
 from cladp_verify.report import plotly_js

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomli_w
-from conftest import FMUS, SCENARIOS
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from shipped import FMUS, SCENARIOS
 
 from cladp_verify import scenario
 from cladp_verify.cli import main

@@ -9,7 +9,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-from conftest import ROOT, SCENARIOS
+from shipped import ROOT, SCENARIOS
 
 from cladp_verify import scenario, simulation
 from cladp_verify.cli import main
@@ -131,7 +131,7 @@ def test_model_exchange_and_co_simulation_agree():
         scn = scenario.load(SCENARIOS / "paper_two_state.toml", [f'plant.kind="{kind}"'])
         finals[kind] = simulation.simulate(scn).final
     for key in ("critic_weights", "actor_weights"):
-        assert np.max(np.abs(finals["ME"][key] - finals["CS"][key])) < 1e-3
+        assert np.max(np.abs(getattr(finals["ME"], key) - getattr(finals["CS"], key))) < 1e-3
 
 
 def test_rk4_scipy_and_exact_derivatives_options_run(tmp_path):
@@ -141,7 +141,7 @@ def test_rk4_scipy_and_exact_derivatives_options_run(tmp_path):
         res = simulation.simulate(scn)
         assert res.status == "completed"
         if "duration=0.2" not in opts:
-            assert np.max(np.abs(res.final["critic_weights"] - W_STAR)) < 0.02
+            assert np.max(np.abs(res.final.critic_weights - W_STAR)) < 0.02
 
 
 def test_implicit_integrators_agree_with_rk4():
@@ -152,13 +152,13 @@ def test_implicit_integrators_agree_with_rk4():
         scn = scenario.load(SCENARIOS / "first_order_conditions.toml",
                             [f'plant.integrator="{method}"', "duration=2", "dt=0.005", "gains.eta_c2=1.0"])
         res = simulation.simulate(scn)
-        assert res.status == "completed" and res.settings["integrator"] == method
+        assert res.status == "completed" and res.settings.integrator == method
         finals[method] = res.final
     for key in ("critic_weights", "actor_weights", "parameters", "state"):
         # the two adaptive implicit methods agree closely; RK4's own step error at dt = 5 ms is ~1e-4
-        np.testing.assert_allclose(finals["radau"][key], finals["bdf"][key], rtol=2e-5, atol=1e-8)
-        np.testing.assert_allclose(finals["radau"][key], finals["rk4"][key], rtol=2e-3, atol=1e-6)
-    assert abs(finals["rk4"]["critic_weights"][0] - (np.sqrt(2) - 1)) < 1e-3
+        np.testing.assert_allclose(getattr(finals["radau"], key), getattr(finals["bdf"], key), rtol=2e-5, atol=1e-8)
+        np.testing.assert_allclose(getattr(finals["radau"], key), getattr(finals["rk4"], key), rtol=2e-3, atol=1e-6)
+    assert abs(finals["rk4"].critic_weights[0] - (np.sqrt(2) - 1)) < 1e-3
 
 
 def test_imex_integrator_converges_from_a_far_initial_state_where_euler_diverges():
@@ -168,12 +168,12 @@ def test_imex_integrator_converges_from_a_far_initial_state_where_euler_diverges
     runs = {m: simulation.simulate(scenario.load(SCENARIOS / "paper_two_state.toml",
                                                  [f'plant.integrator="{m}"', "plant.x0=[2.0, 2.0]"]))
             for m in ("euler", "imex")}
-    assert runs["euler"].status == "failed" and runs["euler"].failure["quantity"] == "theta"
+    assert runs["euler"].status == "failed" and runs["euler"].failure.quantity == "theta"
     f = runs["imex"].final
     assert runs["imex"].status == "completed"
-    assert np.max(np.abs(f["critic_weights"] - W_STAR)) < 0.02
-    assert np.max(np.abs(f["parameters"] - THETA_STAR)) < 0.02
-    assert np.linalg.norm(f["state"]) < 1e-3
+    assert np.max(np.abs(f.critic_weights - W_STAR)) < 0.02
+    assert np.max(np.abs(f.parameters - THETA_STAR)) < 0.02
+    assert np.linalg.norm(f.state) < 1e-3
 
 
 def test_run_with_set_prints_summary_and_writes_csv(tmp_path, capsys):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS
+from shipped import SCENARIOS
 
 from cladp_verify import scenario, sweep
 from cladp_verify.cli import main

@@ -5,10 +5,11 @@ import json
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS
+from shipped import SCENARIOS
 
 from cladp_verify import certificates, conditions, scenario
 from cladp_verify.cli import main
+from cladp_verify.reference import Reference
 
 
 @pytest.mark.parametrize("A", [np.array([[-1.0, 2.0], [0.0, -3.0]]),
@@ -36,7 +37,8 @@ def test_lipschitz_constants_of_a_plant_with_known_constants():
     series = {"t": np.array([0.0, 1.0]), "x": np.zeros((2, 2)), "Wc": np.zeros((2, 3)), "Wa": np.zeros((2, 3)),
               "x_hat": np.zeros((2, 2)), "theta": np.zeros((2, 2)), "gamma_min": np.ones(2),
               "history_lambda_min": np.ones(2), "excitation": np.ones(2)}
-    c, _ = conditions.constants(scn, series, np.array([1.9, 0.47, 0.81]), np.array([2.0, 0.5]), X, 0.0, "weights")
+    ref = Reference(np.array([1.9, 0.47, 0.81]), "weights")
+    c, _ = conditions.constants(scn, series, ref, np.array([2.0, 0.5]), X, 0.0)
     A = np.array([[0, 1], [-2, -0.5]])
     assert c.L_f <= np.linalg.norm(A, 2) + 1e-12 and c.L_f == pytest.approx(np.linalg.norm(A, 2), rel=1e-4)
     assert c.L_Y == pytest.approx(1.0, rel=1e-12)
