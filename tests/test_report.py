@@ -12,6 +12,8 @@ from shipped import ROOT, SCENARIOS
 from cladp_verify.cli import main
 from cladp_verify.report import plotly_js
 
+pytestmark = pytest.mark.slow          # every test here runs scenarios first
+
 ARTIFACTS = ROOT / "reports" / "test-artifacts"
 PLOTS = ("states", "weights", "parameters", "gamma", "rank", "bellman", "value", "policy", "plane")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -106,6 +108,7 @@ def _watched_page(browser):
     return page, problems
 
 
+@pytest.mark.browser
 @pytest.mark.parametrize("name", ["paper_two_state", "hostile", "failed"])
 def test_report_renders_in_chromium_without_errors(runs, name):
     _, root = runs
@@ -128,6 +131,7 @@ def test_report_renders_in_chromium_without_errors(runs, name):
         pw.stop()
 
 
+@pytest.mark.browser
 def test_index_renders_in_chromium(runs):
     _, root = runs
     pw, browser = _browser()
@@ -144,6 +148,7 @@ def test_index_renders_in_chromium(runs):
         pw.stop()
 
 
+@pytest.mark.browser
 def test_sweep_page_renders_in_chromium(tmp_path):
     """sweep.html of a small sweep over x0: every plot (the histograms and the outcome map
     by initial state) renders, with no errors and no network requests."""

@@ -287,6 +287,7 @@ int model_derivatives(double t, const double *x, const double *u, const double *
         assert (out / "report.html").exists() and "nan_after.fmu" in (out / "report.html").read_text()
 
 
+@pytest.mark.slow
 def test_native_crash_is_contained_with_isolate(make_fmu, tmp_path, capsys):
     fmu = make_fmu("two_state", "crasher", """
 int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
@@ -338,6 +339,7 @@ def test_writes_are_atomic(tmp_path, monkeypatch):
     assert target.stat().st_mode & 0o777 == 0o666 & ~umask      # an ordinary file, not mkstemp's 0600
 
 
+@pytest.mark.slow
 def test_same_scenario_gives_identical_results(tmp_path):
     outs = []
     for k in range(2):

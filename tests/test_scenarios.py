@@ -27,6 +27,7 @@ def gate_run(tmp_path_factory):
     return code, out, files
 
 
+@pytest.mark.slow
 def test_every_shipped_scenario_passes_its_gates(gate_run):
     code, out, files = gate_run
     assert len(files) == 9
@@ -39,6 +40,7 @@ def test_every_shipped_scenario_passes_its_gates(gate_run):
         assert (out / name / "timeseries.npz").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_two_state", "paper_two_state_published_code"])
 def test_two_state_scenarios_reach_the_known_optimum(gate_run, name):
     res = json.loads((gate_run[1] / name / "results.json").read_text())
@@ -52,6 +54,7 @@ def test_two_state_scenarios_reach_the_known_optimum(gate_run, name):
     np.testing.assert_allclose(ratio, 10 / 10.1, atol=2e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["mass_spring_damper_lqr", "dc_motor_lqr"])
 def test_linear_scenarios_reach_the_lqr_weights(gate_run, name):
     res = json.loads((gate_run[1] / name / "results.json").read_text())
@@ -60,6 +63,7 @@ def test_linear_scenarios_reach_the_lqr_weights(gate_run, name):
     assert np.linalg.norm(W - ref) / np.linalg.norm(ref) < 0.02
 
 
+@pytest.mark.slow
 def test_results_json_has_the_documented_keys(gate_run):
     res = json.loads((gate_run[1] / "paper_two_state" / "results.json").read_text())
     assert set(res["scenario"]) >= {"name", "path", "sha256"}
@@ -72,6 +76,7 @@ def test_results_json_has_the_documented_keys(gate_run):
     assert res["scenario"]["sha256"] == hashlib.sha256((SCENARIOS / "paper_two_state.toml").read_bytes()).hexdigest()
 
 
+@pytest.mark.slow
 def test_robot_history_stack_is_poorly_excited_and_recorded(gate_run):
     """Near the origin viscous and Coulomb friction look alike; the record must show it."""
     d = np.load(gate_run[1] / "two_link_robot" / "timeseries.npz")
@@ -80,6 +85,7 @@ def test_robot_history_stack_is_poorly_excited_and_recorded(gate_run):
     assert np.all(np.diff(lam[~np.isnan(lam)]) >= -1e-12)   # the replacement rule never lowers it
 
 
+@pytest.mark.slow
 def test_the_papers_claim_cl_converges_without_probing_pe_does_not(gate_run):
     out = gate_run[1]
     conv = {}
@@ -102,6 +108,7 @@ def test_probing_signal():
     assert d(1.0, 1)[0] == pytest.approx(np.sin(2.0) * np.exp(-0.25))
 
 
+@pytest.mark.slow
 def test_robot_reports_optimal_cost_value_and_realised_cost(gate_run):
     res = json.loads((gate_run[1] / "two_link_robot" / "results.json").read_text())
     rows = res["optimal_control"]["rows"]
@@ -114,6 +121,7 @@ def test_robot_reports_optimal_cost_value_and_realised_cost(gate_run):
     assert 'id="optimal-control"' in html
 
 
+@pytest.mark.slow
 def test_junit_has_one_case_per_gate(gate_run):
     code, out, files = gate_run
     root = ET.parse(out / "gates.xml").getroot()
@@ -125,6 +133,7 @@ def test_junit_has_one_case_per_gate(gate_run):
         assert s.get("failures") == "0"
 
 
+@pytest.mark.slow
 def test_model_exchange_and_co_simulation_agree():
     finals = {}
     for kind in ("ME", "CS"):
@@ -134,6 +143,7 @@ def test_model_exchange_and_co_simulation_agree():
         assert np.max(np.abs(getattr(finals["ME"], key) - getattr(finals["CS"], key))) < 1e-3
 
 
+@pytest.mark.slow
 def test_rk4_scipy_and_exact_derivatives_options_run(tmp_path):
     for opts in (['plant.integrator="rk4"'], ['plant.integrator="scipy"', "duration=0.2"],
                  ['controller.derivatives="exact"']):
@@ -144,6 +154,7 @@ def test_rk4_scipy_and_exact_derivatives_options_run(tmp_path):
             assert np.max(np.abs(res.final.critic_weights - W_STAR)) < 0.02
 
 
+@pytest.mark.slow
 def test_implicit_integrators_agree_with_rk4():
     """Radau and BDF over each master step (for stiff tuned gains) give the same run, RK4
     nearly so, on the scalar plant, and the critic reaches the ARE weight sqrt(2) - 1."""
@@ -161,6 +172,7 @@ def test_implicit_integrators_agree_with_rk4():
     assert abs(finals["rk4"].critic_weights[0] - (np.sqrt(2) - 1)) < 1e-3
 
 
+@pytest.mark.slow
 def test_imex_integrator_converges_from_a_far_initial_state_where_euler_diverges():
     """From x(0) = [2, 2] the history-stack term of eq:ThetaUpdate is stiff at 1 kHz
     (k_theta Gamma_theta lambda_max(S) dt >> 2): explicit Euler diverges, and the
@@ -203,6 +215,7 @@ def _cli(*args, cwd=ROOT):
                           cwd=cwd, env=env, timeout=300)
 
 
+@pytest.mark.slow
 def test_bad_input_is_one_line_exit_2_without_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     text = (SCENARIOS / "paper_two_state.toml").read_text().replace("eta_c2 = 0.5", "eta_c22 = 0.5")

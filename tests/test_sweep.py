@@ -67,6 +67,7 @@ int model_derivatives(double t, const double *x, const double *u, const double *
     return path
 
 
+@pytest.mark.slow
 def test_crashing_runs_fail_with_a_reason_and_the_others_complete(make_fmu, tmp_path):
     path = _crasher(make_fmu, tmp_path)
     out = tmp_path / "sweep"
@@ -87,6 +88,7 @@ def test_crashing_runs_fail_with_a_reason_and_the_others_complete(make_fmu, tmp_
     assert (out / "sweep.html").exists()
 
 
+@pytest.mark.slow
 def test_resume_runs_only_what_is_missing(tmp_path):
     out = tmp_path / "s"
     args = ["sweep", str(SCENARIOS / "paper_two_state_published_code.toml"), "--runs", "4", "--vary", "x0=uniform(-1.5,1.5)",

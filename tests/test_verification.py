@@ -52,6 +52,7 @@ def test_rank_summary_reports_infimum_and_first_positive_time():
     assert r["first_positive_time"] == pytest.approx(0.7) and r["infimum_after_warmup"] == pytest.approx(2.0)
 
 
+@pytest.mark.slow
 def test_flagship_verification(tmp_path):
     out = tmp_path / "v"
     assert main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out)]) == 0
@@ -73,6 +74,7 @@ def test_flagship_verification(tmp_path):
     assert "verification-conditions" in html and "not satisfied" in html
 
 
+@pytest.mark.slow
 def test_tune_round_trip_passes_on_a_plant_where_the_conditions_are_attainable(tmp_path, capsys):
     """first_order_conditions starts with eta_c2 below its bound; tune raises it, re-runs,
     and the re-run's own constants satisfy eq:conditions1 (checked again from its results)."""
@@ -96,6 +98,7 @@ def test_tune_round_trip_passes_on_a_plant_where_the_conditions_are_attainable(t
     assert abs(rerun["final"]["critic_weights"][0] - (np.sqrt(2) - 1)) < 0.02 * (np.sqrt(2) - 1)
 
 
+@pytest.mark.slow
 def test_tune_says_the_conditions_are_unattainable_on_the_flagship(tmp_path, capsys):
     """paper_two_state: any gains satisfying eq:conditions1 leak the actor below the
     fraction alpha = 3.5/9 that the linearization needs (closed form), and the re-run fails."""
