@@ -128,9 +128,10 @@ def print_summary(s: dict, out_dir) -> None:
     for name, value in rows:
         print(f"  {name:<12}{_fmt(value)}")
     if s["gates"]:
-        print(f"  {'gate':<22}{'value':>12}{'limit':>12}  result")
+        print(f"  {'gate':<22}{'value':>12}{'limit':>15}  result")
         for g in s["gates"]:
-            print(f"  {g['name']:<22}{_fmt(g['value']):>12}{_fmt(g['limit']):>12}  {'pass' if g['passed'] else 'FAIL'}")
+            limit = f"{g.get('relation', '')} {_fmt(g['limit'])}".strip()
+            print(f"  {g['name']:<22}{_fmt(g['value']):>12}{limit:>15}  {'pass' if g['passed'] else 'FAIL'}")
     print(f"  results   {Path(out_dir) / 'results.json'}")
     print(f"  report    {Path(out_dir) / 'report.html'}")
 

@@ -16,6 +16,7 @@ import jinja2
 import numpy as np
 
 from . import results as results_mod
+from .gates import REGISTRY
 
 MAX_POINTS = 1500          # display decimation per series; results are not changed
 _env = jinja2.Environment(loader=jinja2.PackageLoader("cladp_verify", "templates"),
@@ -163,7 +164,8 @@ def write_report(out_dir: str | Path) -> Path:
     res = results_mod.load(out_dir)
     summary = res.as_dict()
     html = _env.get_template("report.html.j2").render(
-        s=summary, figures=figures(summary, res.series, res.maps), versions=versions(), plotly_js=plotly_js())
+        s=summary, figures=figures(summary, res.series, res.maps), versions=versions(), plotly_js=plotly_js(),
+        gate_kinds={k: g.description for k, g in REGISTRY.items()})
     return results_mod.write_text(out_dir / "report.html", html)
 
 

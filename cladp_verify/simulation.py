@@ -158,6 +158,67 @@ class _Run:
             self.progress(k, self.n_steps)
 
 
+EVENT_TOL = 1e-10          # state events are located to this fraction of the master step
+MAX_EVENTS_PER_STEP = 100
+
+
+def _crossed(z0: np.ndarray, z1: np.ndarray) -> bool:
+    """Whether an event indicator changed sign (FMI: ``z > 0`` against ``z <= 0``)."""
+    return bool(np.any((z0 > 0) != (z1 > 0)))
+
+
+def me_step(plant: Plant, integrator: integrators.Integrator, fun, t: float, y: np.ndarray, dt: float,
+            k1: np.ndarray, stiff: Stiff | None = None) -> np.ndarray:
+    """One master step of the joint ODE ``y = [plant states, ...]`` in Model Exchange, from
+    ``t`` to ``t + dt``, with the FMU's events handled inside it: a time event is stepped
+    to exactly; a state event (an event indicator changing sign) is located by bisection to
+    ``EVENT_TOL * dt``; a step event comes from ``completedIntegratorStep``. At each event
+    the FMU runs its event iteration and may reset its states; the rest of ``y`` (the
+    controller's states) integrates across it. Without events this is one integrator
+    step and ``completedIntegratorStep``."""
+    nf, t_end, h_rest = plant.n_states, t + dt, dt
+    z0 = plant.event_indicators()
+    for _ in range(MAX_EVENTS_PER_STEP):
+        h, timed = h_rest, False
+        te = plant.next_event_time
+        if te is not None and t < te <= t_end + EVENT_TOL * dt:
+            h, timed = te - t, True
+        y1 = integrator.step(fun, t, y, h, k1, stiff)
+        plant.set_states(y1[:nf], t + h)
+        located = len(z0) and _crossed(z0, plant.event_indicators())
+        if located:
+            h, y1 = _locate(plant, integrator, fun, t, y, h, k1, stiff, z0)
+            plant.set_states(y1[:nf], t + h)
+        t, h_rest = (t_end, 0.0) if h == h_rest else (t + h, t_end - (t + h))
+        if plant.completed_step() or located or timed:
+            fun(t, y1)                                # inputs and states at the event
+            if plant.handle_event():
+                y1 = y1.copy()
+                y1[:nf] = plant.get_states()
+        if h_rest <= EVENT_TOL * dt:
+            return y1
+        y, k1 = y1, fun(t, y1)
+        z0 = plant.event_indicators()
+    raise FMUCallError(plant.info.file_name, "event handling", t,
+                       f"more than {MAX_EVENTS_PER_STEP} events in one master step of {dt:g} s (chattering?); "
+                       "reduce dt or check the model's event indicators")
+
+
+def _locate(plant, integrator, fun, t, y, h, k1, stiff, z0):
+    """The earliest sign change of an indicator within ``(0, h]``, by bisection on the step."""
+    nf, lo, hi = plant.n_states, 0.0, h
+    y_hi = None
+    while hi - lo > EVENT_TOL * max(h, 1e-300):
+        mid = 0.5 * (lo + hi)
+        ym = integrator.step(fun, t, y, mid, k1, stiff)
+        plant.set_states(ym[:nf], t + mid)
+        if _crossed(z0, plant.event_indicators()):
+            hi, y_hi = mid, ym
+        else:
+            lo = mid
+    return hi, (y_hi if y_hi is not None else integrator.step(fun, t, y, hi, k1, stiff))
+
+
 def _run_me(run: _Run, plant: Plant, xsel, usel) -> None:
     """Model Exchange: one ODE for the plant's continuous states and the controller's."""
     ctrl, nf, dt = run.ctrl, plant.n_states, run.dt
@@ -182,9 +243,7 @@ def _run_me(run: _Run, plant: Plant, xsel, usel) -> None:
             return
         stiff = run.stiff(nf)
         run.sampler.sample(x, u, dy[:nf][order] if exact else None)
-        y = run.integrator.step(fun, t, y, dt, dy, stiff)
-        plant.set_states(y[:nf], t + dt)
-        plant.completed_step()
+        y = me_step(plant, run.integrator, fun, t, y, dt, dy, stiff)
         run.tick(k)
 
 

@@ -1,5 +1,11 @@
 """Facts about an FMU, read once from its model description: what ``fmu inspect`` prints
-and what the plant adapters need (value references, array sizes, state order)."""
+and what the plant adapters need (value references, array sizes, state order, events).
+
+FMI 3.0 array dimensions are either fixed or set by a structural parameter; sizes are
+evaluated with the structural parameters' start values, or with the values a scenario
+gives them (``plant.structural``). Array-valued continuous states are expanded element by
+element: the state vector of an FMU with ``x[3]`` is ``x[1], x[2], x[3]``.
+"""
 from __future__ import annotations
 
 import difflib
@@ -12,7 +18,7 @@ from .build import read_model_description_checked
 
 _ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
 
-_FLOAT_TYPES = ("Real", "Float64")
+_FLOAT_TYPES = ("Real", "Float64", "Float32")
 
 
 @dataclass(frozen=True)
@@ -27,11 +33,19 @@ class VariableInfo:
     description: str | None = None
     nominal: float | None = None
     initial: str | None = None
+    type: str = "Float64"
+    dims: tuple = ()              # each an int, or the name of the structural parameter that sets it
 
     @property
     def accepts_start(self) -> bool:
-        """Whether a start value may be set before initialization."""
-        return self.causality in ("parameter", "input") or self.initial in ("exact", "approx")
+        """Whether a start value may be set before initialization (FMI: ``initial`` is
+        ``exact`` or ``approx``, or the variable is a parameter or an input)."""
+        return self.causality in ("parameter", "input", "structuralParameter") or self.initial in ("exact", "approx")
+
+    @property
+    def settable_before_init(self) -> bool:
+        """Whether :meth:`Plant.setup` may set it (a parameter, input or start value)."""
+        return self.accepts_start and self.variability != "constant"
 
 
 @dataclass(frozen=True)
@@ -43,11 +57,16 @@ class FMUInfo:
     model_identifier: dict[str, str]
     generation_tool: str | None
     guid: str
-    variables: dict[str, VariableInfo] = field(repr=False)
-    states: tuple[str, ...] = ()
+    variables: dict[str, VariableInfo] = field(repr=False)   # the float variables, by name
+    states: tuple[str, ...] = ()                               # continuous states, array elements expanded
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()
     parameters: tuple[str, ...] = ()
+    structural: dict[str, VariableInfo] = field(default_factory=dict, repr=False)
+    others: dict[str, VariableInfo] = field(default_factory=dict, repr=False)  # non-float variables
+    event_indicators: int = 0
+    has_sources: bool = False
+    binaries: tuple[str, ...] = ()
 
     @property
     def file_name(self) -> str:
@@ -59,8 +78,9 @@ class FMUInfo:
 
     def resolve(self, name: str, key: str | None = None) -> tuple[VariableInfo, int | None]:
         """The variable and 1-based element (None for scalars) that ``name`` denotes:
-        ``"x1"`` or, for FMI 3.0 arrays, ``"y[2]"``. Raises :class:`InputError` naming
-        ``key`` and listing the FMU's variables when there is no such variable."""
+        ``"x1"`` or, for FMI 3.0 arrays, ``"y[2]"`` (row-major for matrices). Raises
+        :class:`InputError` naming ``key`` and listing the FMU's variables when there is no
+        such variable."""
         base, element = name, None
         m = _ELEMENT.match(name)
         if m and m.group("base") in self.variables:
@@ -79,6 +99,14 @@ class FMUInfo:
             raise InputError(f"{name!r} is an array of {var.size}; name one element as {name}[k]", **where)
         return var, element
 
+    def start_like_parameters(self, state: str) -> list[str]:
+        """Parameters whose names look like the start value of ``state`` (``x1_start``,
+        ``x0``, ``x_init``, ...), for messages about states that take no start value."""
+        base = _ELEMENT.sub(r"\g<base>", state)
+        pats = [f"{base}_start", f"{base}0", f"{base}_0", f"{base}_init", f"{base}_initial", f"{base}start",
+                "x0", "x_start", "x_init"]
+        return [p for p in self.parameters if p in pats or p.endswith("_start") and p.startswith(base)]
+
     def as_dict(self) -> dict:
         """JSON-ready facts, as recorded in results and printed by ``fmu inspect``."""
         v = self.variables
@@ -88,23 +116,56 @@ class FMUInfo:
             "states": list(self.states), "inputs": list(self.inputs), "outputs": list(self.outputs),
             "parameters": [{"name": p, "start": v[p].start, "unit": v[p].unit, "size": v[p].size,
                             "description": v[p].description} for p in self.parameters],
+            "structural_parameters": [{"name": s.name, "start": s.start, "type": s.type,
+                                       "description": s.description} for s in self.structural.values()],
+            "event_indicators": self.event_indicators, "has_sources": self.has_sources,
+            "binaries": list(self.binaries),
+            "variables": [_variable_dict(x) for x in list(v.values()) + list(self.others.values())],
         }
 
 
-def _size(var, origin: Path) -> int:
-    size = 1
+def _variable_dict(x: VariableInfo) -> dict:
+    return {"name": x.name, "type": x.type, "causality": x.causality, "variability": x.variability,
+            "initial": x.initial, "start": x.start, "unit": x.unit, "size": x.size,
+            "dimensions": list(x.dims), "accepts_start": x.accepts_start}
+
+
+def _dims(var, by_vr: dict) -> tuple:
+    out = []
     for dim in getattr(var, "dimensions", None) or []:
-        if dim.start is None:
-            raise FMUError(f"array {var.name!r} has a dimension set by another variable, "
-                           "which cladp-verify does not support", file=str(origin))
-        size *= int(dim.start)
+        if dim.start is not None:
+            out.append(int(dim.start))
+        else:
+            ref = by_vr.get(dim.valueReference)
+            if ref is None:
+                raise FMUError(f"array {var.name!r} has a dimension set by value reference {dim.valueReference}, "
+                               "which is not a variable of the FMU", file=None)
+            out.append(ref.name)
+    return tuple(out)
+
+
+def _size(dims: tuple, structural: dict[str, int], origin: Path, name: str) -> int:
+    size = 1
+    for d in dims:
+        if isinstance(d, str):
+            if d not in structural:
+                raise FMUError(f"array {name!r} has a dimension set by {d!r}, which has no start value; set it "
+                               "in plant.structural", file=str(origin))
+            size *= int(structural[d])
+        else:
+            size *= d
     return size
 
 
-def read_info(folder: str | Path, origin: str | Path) -> FMUInfo:
-    """Read :class:`FMUInfo` from an unzipped FMU ``folder``; ``origin`` names it in errors."""
-    origin = Path(origin)
-    md = read_model_description_checked(Path(folder), origin)
+def _elements(name: str, size: int) -> list[str]:
+    return [name] if size == 1 else [f"{name}[{k}]" for k in range(1, size + 1)]
+
+
+def read_info(folder: str | Path, origin: str | Path, structural: dict[str, int] | None = None) -> FMUInfo:
+    """Read :class:`FMUInfo` from an unzipped FMU ``folder`` (or an archive); ``origin``
+    names it in errors; ``structural`` overrides structural parameters' start values."""
+    origin, folder = Path(origin), Path(folder)
+    md = read_model_description_checked(folder, origin)
     kinds, ident = [], {}
     if md.modelExchange is not None:
         kinds.append("ME"); ident["ME"] = md.modelExchange.modelIdentifier
@@ -112,19 +173,37 @@ def read_info(folder: str | Path, origin: str | Path) -> FMUInfo:
         kinds.append("CS"); ident["CS"] = md.coSimulation.modelIdentifier
     if not kinds:
         raise FMUError("the FMU offers neither Model Exchange nor Co-Simulation", file=str(origin))
-    variables = {}
+    by_vr = {var.valueReference: var for var in md.modelVariables}
+    struct = {var.name: var for var in md.modelVariables if var.causality == "structuralParameter"}
+    values = {name: int(float(var.start)) for name, var in struct.items() if var.start is not None}
+    values.update(structural or {})
+    variables, others = {}, {}
     for var in md.modelVariables:
-        if var.type not in _FLOAT_TYPES or var.causality == "independent":
+        if var.causality == "independent":
             continue
-        variables[var.name] = VariableInfo(var.name, var.valueReference, var.causality or "local",
-                                           var.variability or "continuous", _size(var, origin),
-                                           var.start, var.unit or None, var.description,
-                                           float(var.nominal) if getattr(var, 'nominal', None) else None,
-                                           var.initial)
-    states = tuple(d.variable.derivative.name for d in md.derivatives if d.variable.derivative is not None)
+        try:
+            dims = _dims(var, by_vr)
+        except FMUError as e:
+            raise FMUError(e.message, file=str(origin)) from None
+        info = VariableInfo(var.name, var.valueReference, var.causality or "local", var.variability or "continuous",
+                            _size(dims, values, origin, var.name), var.start, getattr(var, "unit", None) or None,
+                            var.description, float(var.nominal) if getattr(var, "nominal", None) else None,
+                            var.initial, var.type, dims)
+        (variables if var.type in _FLOAT_TYPES else others)[var.name] = info
+    states = []
+    for d in md.derivatives:
+        state = d.variable.derivative
+        if state is not None:
+            states += _elements(state.name, variables[state.name].size if state.name in variables else 1)
     by_causality = lambda c: tuple(n for n, v in variables.items() if v.causality == c)
+    binaries = folder / "binaries"
     return FMUInfo(path=origin, model_name=md.modelName, fmi_version=md.fmiVersion, kinds=tuple(kinds),
                    model_identifier=ident, generation_tool=md.generationTool,
                    guid=md.guid if md.fmiVersion.startswith("2") else md.instantiationToken,
-                   variables=variables, states=states, inputs=by_causality("input"),
-                   outputs=by_causality("output"), parameters=by_causality("parameter"))
+                   variables=variables, states=tuple(states), inputs=by_causality("input"),
+                   outputs=by_causality("output"), parameters=by_causality("parameter"),
+                   structural={n: others.get(n) or variables[n] for n in struct}, others=others,
+                   event_indicators=int(md.numberOfEventIndicators or 0),
+                   has_sources=(folder / "sources").is_dir() if folder.is_dir() else False,
+                   binaries=tuple(sorted(p.name for p in binaries.iterdir())) if folder.is_dir() and binaries.is_dir()
+                   else ())

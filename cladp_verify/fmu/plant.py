@@ -23,6 +23,7 @@ from . import build
 from .info import FMUInfo, read_info
 
 KINDS = ("ME", "CS")
+MAX_EVENT_ITERATIONS = 100
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,13 +70,15 @@ class Plant:
         (the FMU advances itself between communication points).
     """
 
-    def __init__(self, path: str | Path, kind: str = "ME", instance_name: str = "plant"):
+    def __init__(self, path: str | Path, kind: str = "ME", instance_name: str = "plant",
+                 structural: dict[str, int] | None = None):
         if kind not in KINDS:
             raise InputError(f"kind must be one of {KINDS}, not {kind!r}", key="plant.kind")
         self.path = Path(path)
         self.kind = kind
+        self.structural = dict(structural or {})
         folder, self.compiled = build.prepare(self.path)
-        self.info: FMUInfo = read_info(folder, self.path)
+        self.info: FMUInfo = read_info(folder, self.path, self.structural)
         if kind not in self.info.kinds:
             raise FMUError(f"the FMU offers {', '.join(self.info.kinds)} but not {kind}",
                            file=str(self.path))
@@ -87,6 +90,10 @@ class Plant:
         self._xp = self._x.ctypes.data_as(POINTER(c_double))
         self._dxp = self._dx.ctypes.data_as(POINTER(c_double))
         self._initialized = False
+        self.events = 0                       # events handled (time, state and step events)
+        self.next_event_time: float | None = None
+        self._z = np.zeros(self.info.event_indicators)
+        self._zp = self._z.ctypes.data_as(POINTER(c_double))
 
     # ---- variables -------------------------------------------------------
 
@@ -133,13 +140,21 @@ class Plant:
         """
         self.time = start_time
         self._fmi.instantiate()
+        if self.structural:
+            self._fmi.configure({self.info.structural[k].vr: int(v) for k, v in self.structural.items()})
         for name, value in (values or {}).items():
             self.set(self.select([name], key=name), [value])
         self._fmi.initialize(start_time)
         if self.kind == "ME":
-            self._fmi.event_iteration()
+            self._event_iteration()
             self._fmi.enter_continuous()
         self._initialized = True
+
+    def _event_iteration(self) -> bool:
+        """The FMI event iteration; records the next time event. Returns whether the
+        FMU changed its continuous states."""
+        changed, self.next_event_time = self._fmi.event_iteration()
+        return changed
 
     @_fmi_errors
     def reset(self) -> None:
@@ -207,16 +222,34 @@ class Plant:
         return self.derivatives()[order]
 
     @_fmi_errors
-    def completed_step(self) -> None:
-        """Tell the FMU an integrator step is complete; a requested event is an error,
-        since the toolkit's fixed-step master cannot locate it."""
+    def completed_step(self) -> bool:
+        """Tell the FMU an integrator step is complete; returns whether it asks for an
+        event (a step event, to be handled with :meth:`handle_event`)."""
         enter_event, terminate = self._fmi.completed_step()
-        if enter_event:
-            raise FMUCallError(self.info.file_name, self._fmi.names["completed"], self.time,
-                               "the FMU requests event handling, which cladp-verify does not support")
         if terminate:
             raise FMUCallError(self.info.file_name, self._fmi.names["completed"], self.time,
                                "the FMU requested termination")
+        return bool(enter_event)
+
+    @_fmi_errors
+    def event_indicators(self) -> np.ndarray:
+        """The event indicators at the current time, states and inputs (empty when the FMU
+        has none)."""
+        if not len(self._z):
+            return self._z
+        self._fmi.event_indicators(self._zp, len(self._z))
+        return self._z.copy()
+
+    @_fmi_errors
+    def handle_event(self) -> bool:
+        """Event mode at the current time: the event iteration, then continuous-time mode
+        again. Returns whether the FMU changed its continuous states (read them with
+        :meth:`get_states`)."""
+        self._fmi.enter_event()
+        changed = self._event_iteration()
+        self._fmi.enter_continuous()
+        self.events += 1
+        return changed
 
     # ---- Co-Simulation -----------------------------------------------------
 
@@ -305,15 +338,28 @@ class _Fmi2(_Adapter):
         self.fmu.exitInitializationMode()
 
     def event_iteration(self):
-        while True:
-            new_needed, terminate, *_ = self.fmu.newDiscreteStates()
+        changed, next_time = False, None
+        for _ in range(MAX_EVENT_ITERATIONS):
+            new_needed, terminate, _, values_changed, next_defined, t_next = self.fmu.newDiscreteStates()
             if terminate:
                 raise FMICallException("fmi2NewDiscreteStates", 3)
+            changed |= bool(values_changed)
+            next_time = float(t_next) if next_defined else None
             if not new_needed:
-                break
+                return changed, next_time
+        raise FMICallException("fmi2NewDiscreteStates", 3)
 
     def enter_continuous(self):
         self.fmu.enterContinuousTimeMode()
+
+    def enter_event(self):
+        self.fmu.enterEventMode()
+
+    def configure(self, values: dict[int, int]):
+        raise FMUError("FMI 2.0 has no structural parameters", file=str(self.info.path))
+
+    def event_indicators(self, ptr, n):
+        self.fmu.fmi2GetEventIndicators(self.fmu.component, ptr, n)
 
     def get_float(self, sel):
         buf = np.empty(sel.n_values)
@@ -357,15 +403,34 @@ class _Fmi3(_Adapter):
         self.fmu.exitInitializationMode()
 
     def event_iteration(self):
-        while True:
-            needs_update, terminate, *_ = self.fmu.updateDiscreteStates()
+        changed, next_time = False, None
+        for _ in range(MAX_EVENT_ITERATIONS):
+            needs_update, terminate, _, values_changed, next_defined, t_next = self.fmu.updateDiscreteStates()
             if terminate:
                 raise FMICallException("fmi3UpdateDiscreteStates", 3)
+            changed |= bool(values_changed)
+            next_time = float(t_next) if next_defined else None
             if not needs_update:
-                break
+                return changed, next_time
+        raise FMICallException("fmi3UpdateDiscreteStates", 3)
 
     def enter_continuous(self):
         self.fmu.enterContinuousTimeMode()
+
+    def enter_event(self):
+        self.fmu.enterEventMode()
+
+    def configure(self, values: dict[int, int]):
+        """Structural parameters, in Configuration Mode (before initialization)."""
+        from ctypes import c_uint64
+        self.fmu.enterConfigurationMode()
+        vrs = list(values)
+        self.fmu.fmi3SetUInt64(self.fmu.component, (c_uint * len(vrs))(*vrs), len(vrs),
+                               (c_uint64 * len(vrs))(*values.values()), len(vrs))
+        self.fmu.exitConfigurationMode()
+
+    def event_indicators(self, ptr, n):
+        self.fmu.fmi3GetEventIndicators(self.fmu.component, ptr, n)
 
     def get_float(self, sel):
         buf = np.empty(sel.n_values)
