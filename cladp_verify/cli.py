@@ -79,11 +79,21 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("results", nargs="+", help="results folders written by run or gate")
     rep.add_argument("--index", help="also write an index page here")
 
+    ini = sub.add_parser("init", help="write a starting scenario for an FMU (states, inputs, basis, points, LQR)")
+    ini.add_argument("fmu", help="the FMU (.fmu archive or unzipped folder)")
+    ini.add_argument("-o", "--output", help="scenario file to write (default: <model name>.toml here)")
+    ini.add_argument("--kind", choices=("ME", "CS"), help="plant.kind (default: ME where the FMU has it)")
+    ini.add_argument("--structural", action="append", default=[], metavar="NAME=VALUE",
+                     help="FMI 3.0 structural parameter for plant.structural (repeatable)")
+    ini.add_argument("--force", action="store_true", help="overwrite an existing scenario file")
+
     fmu = sub.add_parser("fmu", help="inspect or build FMUs")
     fsub = fmu.add_subparsers(dest="fmu_command", required=True, parser_class=_Parser)
     ins = fsub.add_parser("inspect", help="print an FMU's facts")
     ins.add_argument("path")
     ins.add_argument("--json", action="store_true", help="print JSON")
+    ins.add_argument("--structural", action="append", default=[], metavar="NAME=VALUE",
+                     help="evaluate array sizes with this structural parameter value (FMI 3.0; repeatable)")
     bld = fsub.add_parser("build", help="compile a source FMU into a .fmu with a binary")
     bld.add_argument("path")
     bld.add_argument("-o", "--output")
@@ -400,32 +410,36 @@ def _cmd_fmu(args) -> int:
         print(out)
         return EXIT_OK
     folder, _ = build.prepare(args.path)
-    facts = info.read_info(folder, args.path)
+    facts = info.read_info(folder, args.path, dict(_structural(item) for item in args.structural))
     d = facts.as_dict()
     if args.json:
         print(json.dumps(d, indent=2))
         return EXIT_OK
-    print(f"{d['model_name']}  ({Path(args.path).name})")
-    print(f"  FMI version      {d['fmi_version']}")
-    print(f"  kinds            {', '.join('Model Exchange' if k == 'ME' else 'Co-Simulation' for k in d['kinds'])}")
-    print(f"  generation tool  {d['generation_tool']}")
-    print(f"  GUID / token     {d['guid']}")
-    v = facts.variables
-
-    def describe(name):
-        var = v[name]
-        size = f"[{var.size}]" if var.size > 1 else ""
-        unit = f" {var.unit}" if var.unit else ""
-        return f"{name}{size}{unit}"
-    print(f"  states           {', '.join(describe(s) for s in d['states'])}")
-    print(f"  inputs           {', '.join(describe(s) for s in d['inputs'])}")
-    print(f"  outputs          {', '.join(describe(s) for s in d['outputs'])}")
-    print("  parameters")
-    for p in d["parameters"]:
-        unit = f" {p['unit']}" if p["unit"] else ""
-        size = f"[{p['size']}]" if p["size"] > 1 else ""
-        print(f"    {p['name'] + size:<14} = {p['start']}{unit}   {p['description'] or ''}")
+    print("\n".join(facts.describe()))
     return EXIT_OK
+
+
+def _cmd_init(args) -> int:
+    from . import scaffold
+    from .fmu.info import read_info
+    from .results import write_text
+    structural = dict(_structural(item) for item in args.structural)
+    from .fmu.build import prepare
+    folder, _ = prepare(args.fmu)
+    name = scaffold.identifier(read_info(folder, args.fmu).model_name, set()).lower()
+    out = Path(args.output or f"{name}.toml")
+    if out.exists() and not args.force:
+        raise InputError("the scenario file exists; use --force to overwrite it", file=str(out), key="--output")
+    write_text(out, scaffold.scenario_text(args.fmu, out, args.kind, structural))
+    print(f"wrote {out}; run it with: cladp-verify run {out}")
+    return EXIT_OK
+
+
+def _structural(item: str) -> tuple[str, int]:
+    name, _, value = item.partition("=")
+    if not value.strip().isdigit():
+        raise InputError(f"--structural expects NAME=INTEGER, got {item!r}", key="--structural")
+    return name.strip(), int(value)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -434,7 +448,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
     args = _parser().parse_args(argv)
     commands = {"run": _cmd_run, "gate": _cmd_gate, "report": _cmd_report, "sweep": _cmd_sweep,
-                "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu}
+                "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init}
     try:
         return commands[args.command](args)
     except InputError as e:

@@ -27,6 +27,10 @@ def run(scn: Scenario, *, verification: bool | None = None, progress=None, overr
     """
     ref = reference.resolve(scn)
     res = simulation.simulate(scn, progress=progress)
+    if ref.detail.get("equilibrium") is False:
+        res.warnings.append(f"{scn.path} [reference.source]: the plant's derivatives at the origin are "
+                            f"{np.round(ref.detail['derivative_at_origin'], 6).tolist()}, not zero: the origin is not an "
+                            "equilibrium, so the LQR reference (and regulation to the origin) describe another problem")
     res.settings.overrides = list(overrides or [])
     res.reference = ref
     if verification or (verification is None and scn.config.verification.enabled):

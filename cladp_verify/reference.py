@@ -73,19 +73,59 @@ def resolve(scn: Scenario) -> Reference:
         W, resid = lqr_mod.project(sig, V)
         return Reference(W, "analytic", theta, {"expression": r.value, "fit_residual": resid,
                                                  "representable": resid < lqr_mod.EXACT})
+    A, B, how, f0 = _linearization(scn)
+    res = lqr_mod.lqr(A, B, scn.Q, scn.R)
+    V = np.einsum("in,nk,ik->i", X, res.P, X)
+    W, resid = lqr_mod.project(sig, V)
+    return Reference(W, "lqr", theta, {
+        "linearization": how, "derivative_at_origin": f0.tolist(), "equilibrium": bool(np.allclose(f0, 0, atol=1e-9)),
+        "A": A.tolist(), "B": B.tolist(), "P": res.P.tolist(), "K": res.K.tolist(),
+        "closed_loop_poles": [complex(p).real if abs(complex(p).imag) < 1e-14 else str(complex(p)) for p in res.poles],
+        "are_residual": lqr_mod.are_residual(A, B, scn.Q, scn.R, res.P),
+        "fit_residual": resid, "representable": resid < lqr_mod.EXACT})
+
+
+FROM_FMU = "the FMU's Model Exchange derivatives (central differences)"
+FROM_MODEL = "the scenario's model with reference.theta (the FMU has no Model Exchange side)"
+
+
+def linearization(scn: Scenario) -> tuple[np.ndarray, np.ndarray, str]:
+    """``(A, B, how)`` at the origin: from the FMU's own derivatives where it has a Model
+    Exchange side, else from the scenario's true model ``f0 + Y theta* + g u`` (exact
+    symbolic Jacobian), which needs ``reference.theta``."""
+    return _linearization(scn)[:3]
+
+
+def _linearization(scn: Scenario):
+    """:func:`linearization` and the derivatives at the origin (zero at an equilibrium)."""
     from .errors import FMUError, InputError
+    from .fmu.info import read_info
+    cfg = scn.config
+    if "ME" not in read_info(scn.fmu_path, scn.fmu_path).kinds:
+        if cfg.reference.theta is None:
+            raise InputError("the FMU offers only Co-Simulation, so the LQR reference linearizes the scenario's "
+                             "model with the true parameters: give reference.theta", file=str(scn.path),
+                             key="reference.theta")
+        A, B = model_linearization(scn.model, np.asarray(cfg.reference.theta, float))
+        f0 = np.array(scn.model.f0.subs({s: 0 for s in scn.model.symbols}).evalf(), dtype=float).ravel()
+        return A, B, FROM_MODEL, f0
     from .fmu.linearize import linearize
     try:
-        lin = linearize(scn.fmu_path, scn.input_vars, scn.config.plant.parameters, states=scn.state_vars)
+        lin = linearize(scn.fmu_path, scn.input_vars, cfg.plant.parameters, states=scn.state_vars,
+                        structural=cfg.plant.structural)
     except FMUError as e:
         raise InputError(f"the LQR reference linearizes the FMU itself: {e.message}; map every state in "
                          "plant.variables to a continuous state of the FMU, or use another reference.source",
                          file=str(scn.path), key="reference.source") from None
-    res = lqr_mod.lqr(lin.A, lin.B, scn.Q, scn.R)
-    V = np.einsum("in,nk,ik->i", X, res.P, X)
-    W, resid = lqr_mod.project(sig, V)
-    return Reference(W, "lqr", theta, {
-        "A": lin.A.tolist(), "B": lin.B.tolist(), "P": res.P.tolist(), "K": res.K.tolist(),
-        "closed_loop_poles": [complex(p).real if abs(complex(p).imag) < 1e-14 else str(complex(p)) for p in res.poles],
-        "are_residual": lqr_mod.are_residual(lin.A, lin.B, scn.Q, scn.R, res.P),
-        "fit_residual": resid, "representable": resid < lqr_mod.EXACT})
+    return lin.A, lin.B, FROM_FMU, lin.f0
+
+
+def model_linearization(model, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``A = d(f0 + Y theta)/dx`` and ``B = g`` at the origin of the controller's model
+    (`eq:dynamics` with the parameters ``theta``), from the symbolic Jacobian."""
+    import sympy as sp
+    f = model.f0 + model.Y * sp.Matrix(theta.tolist())
+    origin = {s: 0 for s in model.symbols}
+    A = np.array(f.jacobian(model.symbols).subs(origin).evalf(), dtype=float)
+    B = np.array(model.g.subs(origin).evalf(), dtype=float)
+    return A, B

@@ -49,6 +49,7 @@ class Final:
     gamma_norm: float | None = None
     excitation: float | None = None
     history_stack: HistoryStackSummary = field(default_factory=HistoryStackSummary)
+    events: int = 0                   # FMU events handled (Model Exchange)
 
 
 @dataclass
@@ -82,6 +83,7 @@ class Settings:
     toolkit_version: str | None = None
     overrides: list[str] = field(default_factory=list)
     isolated: bool = False
+    x0_written: dict | None = None    # which x0 entries went in as start values, which as states
 
 
 @dataclass

@@ -270,29 +270,70 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
 
 
 def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars, input_vars) -> None:
-    """Every FMU variable the scenario names must exist (read from the model description
-    alone; nothing is extracted or compiled here)."""
+    """Every FMU variable the scenario names must exist and play the part the scenario
+    gives it, checked from the model description alone (nothing is extracted or compiled):
+    structural parameters, the kind, states, inputs, the initial state and parameters."""
     from .fmu.info import read_info
     info = read_info(fmu_path, fmu_path)
-    names = list(zip(cfg.system.states, state_vars)) + list(zip(cfg.system.inputs, input_vars))
-    for ctrl_name, var in names:
-        key = f"plant.variables.{ctrl_name}"
-        try:
-            v, _ = info.resolve(var, key)
-        except InputError as e:
-            raise InputError(e.message, key=key) from None
-        if cfg.plant.x0 is not None and ctrl_name in cfg.system.states and not v.accepts_start:
-            raise InputError(f"plant.x0 cannot be written to {var!r} (initial = {v.initial}); map {ctrl_name} to a "
-                             "variable with a start value, or leave plant.x0 out to start from the FMU's own "
-                             "start values", key="plant.x0")
+    if cfg.plant.structural:
+        _check_structural(cfg, info)
+        info = read_info(fmu_path, fmu_path, cfg.plant.structural)
+    if cfg.plant.kind not in info.kinds:
+        kinds = " and ".join("Model Exchange" if k == "ME" else "Co-Simulation" for k in info.kinds)
+        raise InputError(f"the FMU offers only {kinds}; set plant.kind = \"{info.kinds[0]}\"", key="plant.kind")
+    for ctrl_name, var in zip(cfg.system.states, state_vars):
+        v = _resolve(info, var, f"plant.variables.{ctrl_name}")
+        if var not in info.states and v.causality != "output":
+            raise InputError(f"{var!r} is neither a continuous state nor an output of the FMU (causality "
+                             f"{v.causality}); the controller measures its state there. Continuous states: "
+                             f"{', '.join(info.states) or 'none'}; outputs: {', '.join(info.outputs) or 'none'}",
+                             key=f"plant.variables.{ctrl_name}")
+        if cfg.plant.x0 is not None:
+            _check_initial(cfg, info, ctrl_name, var, v)
+    for ctrl_name, var in zip(cfg.system.inputs, input_vars):
+        v = _resolve(info, var, f"plant.variables.{ctrl_name}")
+        if v.causality != "input":
+            raise InputError(f"{var!r} has causality {v.causality!r}; a control input must be an input of the FMU "
+                             f"(inputs: {', '.join(info.inputs) or 'none'})", key=f"plant.variables.{ctrl_name}")
     for name in cfg.plant.parameters:
-        key = f"plant.parameters.{name}"
-        try:
-            var, _ = info.resolve(name, key)
-        except InputError as e:
-            raise InputError(e.message, key=key) from None
-        if var.causality not in ("parameter", "input") and var.variability != "continuous":
-            raise InputError(f"{name!r} is not a parameter of the FMU", key=key)
+        var = _resolve(info, name, f"plant.parameters.{name}")
+        if not var.settable_before_init or var.causality == "structuralParameter":
+            raise InputError(f"{name!r} cannot be set before initialization (causality {var.causality}, variability "
+                             f"{var.variability}, initial {var.initial}); plant.parameters takes parameters, inputs "
+                             "and variables with a start value", key=f"plant.parameters.{name}")
+
+
+def _resolve(info, name: str, key: str):
+    try:
+        return info.resolve(name, key)[0]
+    except InputError as e:
+        raise InputError(e.message, key=key) from None
+
+
+def _check_structural(cfg: ScenarioConfig, info) -> None:
+    for name in cfg.plant.structural:
+        if name not in info.structural:
+            have = ", ".join(info.structural) or "none (structural parameters are FMI 3.0)"
+            raise InputError(f"{name!r} is not a structural parameter of the FMU (it has: {have})",
+                             key=f"plant.structural.{name}")
+
+
+def _check_initial(cfg: ScenarioConfig, info, ctrl_name: str, var: str, v) -> None:
+    """``plant.x0`` goes in as start values where the FMU takes them, else (Model
+    Exchange) with SetContinuousStates after initialization; Co-Simulation cannot."""
+    if v.accepts_start or (cfg.plant.kind == "ME" and var in info.states):
+        return
+    if cfg.plant.kind == "CS":
+        like = info.start_like_parameters(var)
+        hint = (f"; the FMU's parameters {', '.join(like)} look like start values: set them in plant.parameters "
+                "instead" if like else "")
+        raise InputError(f"plant.x0 cannot start this Co-Simulation FMU at x0: {var!r} takes no start value "
+                         f"(initial = {v.initial or 'calculated'}) and a Co-Simulation FMU's states cannot be set"
+                         f"{hint}; or use plant.kind = \"ME\" where the FMU has it, or leave plant.x0 out",
+                         key="plant.x0")
+    raise InputError(f"plant.x0 cannot be written to {var!r} (initial = {v.initial or 'calculated'}, not a continuous "
+                     f"state); map {ctrl_name} to a continuous state or a variable with a start value, or leave "
+                     "plant.x0 out to start from the FMU's own start values", key="plant.x0")
 
 
 def _design(scn: Scenario) -> tuple[np.ndarray, dict]:

@@ -113,9 +113,12 @@ class PlantConfig(_Strict):
     variables: dict[str, str] = Field(default_factory=dict, description="system name -> FMU variable "
                                       "(`name` or `name[k]`), where they differ")
     parameters: dict[str, float] = Field(default_factory=dict, description="FMU parameters set before "
-                                         "initialization (the true plant)")
+                                         "initialization (the true plant); array elements as `name[k]`")
+    structural: dict[str, int] = Field(default_factory=dict, description="FMI 3.0 structural parameters (array "
+                                       "sizes such as `n`), set in Configuration Mode before anything else")
     x0: list[float] | None = Field(None, description="initial state, one per system state (default: the FMU's "
-                                   "start values)")
+                                   "start values): written as start values, or for states without one (initial = "
+                                   "calculated) with SetContinuousStates after initialization (Model Exchange)")
     divergence_limit: float = Field(1e6, gt=0, description="a run stops as diverged when ||x|| exceeds this")
 
 

@@ -163,8 +163,10 @@ MAX_EVENTS_PER_STEP = 100
 
 
 def _crossed(z0: np.ndarray, z1: np.ndarray) -> bool:
-    """Whether an event indicator changed sign (FMI: ``z > 0`` against ``z <= 0``)."""
-    return bool(np.any((z0 > 0) != (z1 > 0)))
+    """Whether an event indicator changed sign: left ``z > 0`` for ``z <= 0`` or ``z < 0``
+    for ``z >= 0``. An indicator at exactly 0 (as after an event that reset it) has not
+    crossed yet."""
+    return bool(np.any((z0 > 0) & (z1 <= 0) | (z0 < 0) & (z1 >= 0)))
 
 
 def me_step(plant: Plant, integrator: integrators.Integrator, fun, t: float, y: np.ndarray, dt: float,
@@ -284,12 +286,14 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
                Sampler(scn, ctrl.history, cfg.dt), n_steps, every, progress)
     failure = None
     wall = _time.perf_counter()
-    plant = Plant(scn.fmu_path, cfg.plant.kind)
+    plant = Plant(scn.fmu_path, cfg.plant.kind, structural=cfg.plant.structural)
     try:
-        start = dict(cfg.plant.parameters)
-        if cfg.plant.x0 is not None:
-            start.update(zip(scn.state_vars, cfg.plant.x0))
+        start, later = _initial_values(scn, plant)
         plant.setup(start)
+        if later:                                   # states without a start value (initial = calculated)
+            x = plant.get_states()
+            x[list(later)] = list(later.values())
+            plant.set_states(x)
         xsel, usel = plant.select(scn.state_vars, "plant.variables"), plant.select(scn.input_vars, "plant.variables")
         _LOOPS[cfg.plant.kind](run, plant, xsel, usel)
     except FMUCallError as err:
@@ -301,10 +305,37 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     finally:
         plant.close()
     wall = _time.perf_counter() - wall
+    settings = _settings(scn, run)
+    settings.x0_written = {"start_values": [v for v, ok in _x0_modes(scn, plant) if ok],
+                           "continuous_states": [v for v, ok in _x0_modes(scn, plant) if not ok]}
+    final = _final(series := run.rec.series(), ctrl.history)
+    final.events = plant.events
     return Results(scenario=ScenarioInfo(**scn.describe()), status="completed" if failure is None else "failed",
-                   series=(series := run.rec.series()), final=_final(series, ctrl.history),
-                   settings=_settings(scn, run), fmu={**plant.info.as_dict(), "kind_used": cfg.plant.kind},
+                   series=series, final=final,
+                   settings=settings, fmu={**plant.info.as_dict(), "kind_used": cfg.plant.kind},
                    failure=failure, wall_time=wall, warnings=list(scn.warnings))
+
+
+def _x0_modes(scn: Scenario, plant: Plant) -> list[tuple[str, bool]]:
+    """Each state variable ``plant.x0`` is written to, and whether it takes a start value
+    (else it is set with SetContinuousStates after initialization)."""
+    if scn.config.plant.x0 is None:
+        return []
+    return [(v, plant.info.resolve(v)[0].accepts_start) for v in scn.state_vars]
+
+
+def _initial_values(scn: Scenario, plant: Plant) -> tuple[dict, dict]:
+    """The start values set before initialization (parameters, and ``x0`` where the
+    variables take one), and ``{position in the state vector: value}`` for the states of
+    ``x0`` that are set after it."""
+    cfg = scn.config
+    start, later = dict(cfg.plant.parameters), {}
+    for (var, takes_start), value in zip(_x0_modes(scn, plant), cfg.plant.x0 or []):
+        if takes_start:
+            start[var] = value
+        else:
+            later[plant.info.states.index(var)] = value
+    return start, later
 
 
 def _final(series: dict, stack: HistoryStack) -> Final:
@@ -351,3 +382,43 @@ def _check(x, z, lay, names, limits, t):
         if label != "gain Gamma" and big > w_limit:
             raise Diverged(label.split()[-1], f"{label} reached {big:.3g}, beyond controller.divergence_limit = "
                                               f"{w_limit:.3g}, at t = {t:.6g}")
+
+
+def open_loop(path, kind: str, duration: float, dt: float, parameters: dict | None = None,
+              structural: dict | None = None, inputs: dict | None = None, integrator: str = "rk4",
+              record: list[str] | None = None) -> dict[str, np.ndarray]:
+    """The FMU alone, with constant ``inputs``: the same plant contract and, in Model
+    Exchange, the same event-aware master step (:func:`me_step`) as a closed-loop run.
+    Returns ``t``, the recorded variables (default: the continuous states in ME, the
+    outputs in CS) at every master step, and ``events``, the number of events handled."""
+    plant = Plant(path, kind, instance_name="open-loop", structural=structural)
+    integ = integrators.make(integrator)
+    n_steps = int(round(duration / dt))
+    with plant:
+        plant.setup(dict(parameters or {}))
+        names = record or (list(plant.info.states) if kind == "ME" else plant.info.expanded(plant.info.outputs))
+        sel = plant.select(names)
+        usel = plant.select(list(inputs or {}))
+        u = np.array(list((inputs or {}).values()), float)
+        if len(u):
+            plant.set(usel, u)
+        out = np.empty((n_steps + 1, len(names)))
+        nf = plant.n_states
+
+        def fun(tt, y):
+            plant.set_states(y, tt)
+            return plant.derivatives()
+        y = plant.get_states() if kind == "ME" else None
+        for k in range(n_steps + 1):
+            t = k * dt
+            if kind == "ME":
+                plant.set_states(y[:nf], t)
+            out[k] = plant.get(sel)
+            if k == n_steps:
+                break
+            if kind == "ME":
+                y = me_step(plant, integ, fun, t, y, dt, fun(t, y))
+            else:
+                plant.advance(dt, t)
+        return {"t": np.arange(n_steps + 1) * dt, **{n: out[:, j] for j, n in enumerate(names)},
+                "events": plant.events}

@@ -51,7 +51,7 @@ def _true_rates(scn: Scenario, X: np.ndarray, U: np.ndarray, theta_star: np.ndar
     from .errors import CladpError
     from .fmu.plant import Plant
     try:
-        plant = Plant(scn.fmu_path, "ME", instance_name="verification")
+        plant = Plant(scn.fmu_path, "ME", instance_name="verification", structural=scn.config.plant.structural)
     except CladpError:
         plant = None
     if plant is not None:
@@ -132,12 +132,11 @@ def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
     cert: dict = {}
     if ref.source == "lqr":
         A, B = np.asarray(ref.detail["A"]), np.asarray(ref.detail["B"])
+        cert["linearization"] = ref.detail.get("linearization")
     else:
         from .errors import CladpError
-        from .fmu.linearize import linearize
         try:
-            lin = linearize(scn.fmu_path, scn.input_vars, scn.config.plant.parameters, states=scn.state_vars)
-            A, B = lin.A, lin.B
+            A, B, cert["linearization"] = reference_mod.linearization(scn)
         except CladpError as e:
             cert["note"] = f"no linearization: {e}"
     if A is not None:
@@ -146,7 +145,7 @@ def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
         K = certificates.policy_gain(scn.model, Rinv, np.asarray(Wa, float))
         learned = certificates.decay_rate(A + B @ K)
         lqr_rate = certificates.decay_rate(A - B @ lqr(A, B, scn.Q, scn.R).K)
-        cert = {"A": A.tolist(), "B": B.tolist(),
+        cert = {"linearization": cert.get("linearization"), "A": A.tolist(), "B": B.tolist(),
                 "K_reference": certificates.policy_gain(scn.model, Rinv, ref.critic_weights).tolist(),
                 "K_learned": K.tolist(), "learned": learned, "lqr": lqr_rate,
                 "ratio_to_lqr": (learned["alpha"] / lqr_rate["alpha"]) if learned["alpha"] and lqr_rate["alpha"]

@@ -107,6 +107,48 @@ class FMUInfo:
                 "x0", "x_start", "x_init"]
         return [p for p in self.parameters if p in pats or p.endswith("_start") and p.startswith(base)]
 
+    def expanded(self, names) -> list[str]:
+        """``names`` with every array variable expanded into its elements ``name[k]``."""
+        return [e for n in names for e in _elements(n, self.variables[n].size)]
+
+    def element(self, name: str) -> VariableInfo:
+        """The variable of ``name`` or of the array element ``name[k]``."""
+        return self.resolve(name)[0]
+
+    def describe(self) -> list[str]:
+        """What ``fmu inspect`` prints: the facts a user needs to write a scenario for it."""
+        kinds = ", ".join("Model Exchange" if k == "ME" else "Co-Simulation" for k in self.kinds)
+        out = [f"{self.model_name}  ({self.path.name})", f"  FMI version      {self.fmi_version}",
+               f"  kinds            {kinds}", f"  generation tool  {self.generation_tool}",
+               f"  GUID / token     {self.guid}",
+               f"  binaries         {', '.join(self.binaries) or 'none'}; sources: {'yes' if self.has_sources else 'no'}",
+               f"  event indicators {self.event_indicators}"]
+        if self.structural:
+            out.append("  structural parameters (plant.structural, set in Configuration Mode)")
+            out += [f"    {s.name:<14} = {s.start}   {s.description or ''}".rstrip() for s in self.structural.values()]
+        out.append("  continuous states (plant.variables maps system.states to these or to outputs)")
+        for name in self.states:
+            v = self.element(name)
+            how = "takes a start value" if v.accepts_start else (
+                "no start value (initial = calculated): plant.x0 is written with SetContinuousStates in ME"
+                + (f"; start-like parameters: {', '.join(self.start_like_parameters(name))}"
+                   if self.start_like_parameters(name) else ""))
+            out.append(f"    {name:<14}{' ' + v.unit if v.unit else ''}   {how}")
+        for title, names in (("inputs", self.inputs), ("outputs", self.outputs)):
+            out.append(f"  {title:<16} " + (", ".join(f"{n}{_shape(self.variables[n])}"
+                                                      f"{' ' + self.variables[n].unit if self.variables[n].unit else ''}"
+                                                      for n in names) or "none"))
+        out.append("  parameters (plant.parameters)")
+        for n in self.parameters:
+            p = self.variables[n]
+            out.append(f"    {n + _shape(p):<14} = {p.start}{' ' + p.unit if p.unit else ''}   {p.description or ''}"
+                       .rstrip())
+        out.append("  all variables: name, type, causality, variability, initial, settable before initialization")
+        for x in list(self.variables.values()) + list(self.others.values()):
+            out.append(f"    {x.name + _shape(x):<22} {x.type:<8} {x.causality:<20} {x.variability:<11} "
+                       f"{x.initial or '-':<11} {'yes' if x.settable_before_init else 'no'}")
+        return out
+
     def as_dict(self) -> dict:
         """JSON-ready facts, as recorded in results and printed by ``fmu inspect``."""
         v = self.variables
@@ -122,6 +164,13 @@ class FMUInfo:
             "binaries": list(self.binaries),
             "variables": [_variable_dict(x) for x in list(v.values()) + list(self.others.values())],
         }
+
+
+def _shape(x: VariableInfo) -> str:
+    if not x.dims:
+        return ""
+    return "[" + ", ".join(str(d) for d in x.dims) + "]" + (f" ({x.size} elements)" if any(
+        isinstance(d, str) for d in x.dims) else "")
 
 
 def _variable_dict(x: VariableInfo) -> dict:

@@ -28,10 +28,12 @@ class Linearization:
     inputs: tuple[str, ...]
     x0: np.ndarray
     u0: np.ndarray
+    f0: np.ndarray          # the derivatives at (x0, u0): zero at an equilibrium
 
 
 def linearize(path: str | Path, inputs: list[str], values: dict[str, float] | None = None,
-              x0=None, u0=None, states: list[str] | None = None) -> Linearization:
+              x0=None, u0=None, states: list[str] | None = None,
+              structural: dict[str, int] | None = None) -> Linearization:
     """Linearize the FMU at ``path`` about ``(x0, u0)`` (default: the origin).
 
     Parameters
@@ -47,10 +49,12 @@ def linearize(path: str | Path, inputs: list[str], values: dict[str, float] | No
         Operating point, in the order of ``states`` and ``inputs``.
     states : list of str, optional
         The FMU state variables in the order wanted for the rows and columns of ``A``
-        (default: the FMU's own order).
+        (default: the FMU's own order); array elements as ``x[k]``.
+    structural : dict, optional
+        FMI 3.0 structural parameters, set in Configuration Mode.
     """
     try:
-        plant = Plant(path, "ME", instance_name="linearization")
+        plant = Plant(path, "ME", instance_name="linearization", structural=structural)
     except FMUError as e:
         if "but not ME" in e.message:
             raise FMUError("linearization needs Model Exchange derivatives; this FMU offers "
@@ -84,4 +88,5 @@ def linearize(path: str | Path, inputs: list[str], values: dict[str, float] | No
             h = step(inputs[j], u0[j])
             e = np.zeros(m); e[j] = h
             B[:, j] = (f(x0, u0 + e) - f(x0, u0 - e)) / (2 * h)
-    return Linearization(A, B, tuple(names), tuple(inputs), x0, u0)
+        f0 = f(x0, u0)
+    return Linearization(A, B, tuple(names), tuple(inputs), x0, u0, f0)

@@ -82,7 +82,7 @@ def render(model_dir: str | Path) -> dict[str, bytes]:
 
     lay = _Layout()
     states = [lay.add(1, s["start"], name=s["name"], causality="output", variability="continuous",
-                      initial="exact", unit=s.get("unit"), description=s.get("description", ""))
+                      initial=s.get("initial", "exact"), unit=s.get("unit"), description=s.get("description", ""))
               for s in m["states"]]
     x_off = states[0].offset
     derivs = [lay.add(1, None, name=f"der({s.name})", causality="local", variability="continuous",
@@ -103,6 +103,15 @@ def render(model_dir: str | Path) -> dict[str, bytes]:
         v = lay.add(len(p["start"]), list(p["start"]), name=p["name"], causality="parameter",
                     variability="fixed", initial="exact", description=p.get("description", ""))
         lay.p_index.append((v.name, v.offset - p_off))
+    x_start = []                    # a state with initial = "calculated" starts from the parameter <name>_start
+    for s in m["states"]:
+        if s.get("initial") == "calculated":
+            v = lay.add(1, s["start"], name=f"{s['name']}_start", causality="parameter", variability="fixed",
+                        initial="exact", unit=s.get("unit"), description=f"initial value of {s['name']}")
+            lay.p_index.append((v.name, v.offset - p_off))
+            x_start.append(v.offset)
+        else:
+            x_start.append(-1)
     np_ = len(lay.start_values) - p_off
     y_off = -1
     if "state_array_output" in m:
@@ -119,7 +128,11 @@ def render(model_dir: str | Path) -> dict[str, bytes]:
                nv=len(lay.start_values), x_off=x_off, dx_off=derivs[0].offset,
                u_off=u_vars[0].offset if u_vars else p_off, p_off=p_off, y_off=y_off,
                p_index=lay.p_index or [("none", 0)],
-               start_values=[repr(s) for s in lay.start_values])
+               start_values=[repr(s) for s in lay.start_values], x_start=x_start,
+               kinds=m.get("kinds", ["ME", "CS"]), nz=int(m.get("event_indicators", 0)),
+               time_events=int(bool(m.get("time_events", False))))
+    if (ctx["nz"] or ctx["time_events"]) and version != "2.0":
+        raise ValueError(f"{model_dir}: events are supported in FMI 2.0 models only")
     xml = _env.get_template("fmi2.xml.j2" if version == "2.0" else "fmi3.xml.j2").render(**ctx)
     files = {
         "modelDescription.xml": xml.encode(),
@@ -138,7 +151,7 @@ def render(model_dir: str | Path) -> dict[str, bytes]:
 def _set_starts(lay: _Layout) -> None:
     """Attach the printed start attribute to the variables that carry one."""
     for v in lay.variables:
-        has_start = v.causality in ("input", "parameter") or (v.causality == "output" and v.initial == "exact")
+        has_start = v.causality in ("input", "parameter") or (v.causality == "output" and v.initial in ("exact", "approx"))
         if not has_start:
             v.start = None
             continue

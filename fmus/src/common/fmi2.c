@@ -73,6 +73,7 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     REQUIRE(MODE_INITIALIZATION, "fmi2ExitInitializationMode");
+    layer_initial_states(&INST->base);
     if (layer_update(&INST->base)) return fail(c, "fmi2ExitInitializationMode", INST->base.message);
     INST->base.mode = INST->base.co_simulation ? MODE_STEP : MODE_EVENT;
     return fmi2OK;
@@ -158,6 +159,22 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
     info->valuesOfContinuousStatesChanged = fmi2False;
     info->nextEventTimeDefined = fmi2False;
     info->nextEventTime = 0.0;
+#if NZ > 0 || TIME_EVENTS
+    {
+        Instance *b = &INST->base;
+        info->valuesOfContinuousStatesChanged =
+            model_event(b->time, b->v + X_OFF, b->v + U_OFF, b->v + P_OFF) ? fmi2True : fmi2False;
+    }
+#endif
+#if TIME_EVENTS
+    {
+        double te = model_next_event_time(INST->base.time, INST->base.v + P_OFF);
+        if (isfinite(te)) {
+            info->nextEventTimeDefined = fmi2True;
+            info->nextEventTime = te;
+        }
+    }
+#endif
     return fmi2OK;
 }
 
@@ -198,9 +215,17 @@ fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t nx) {
 }
 
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t nz) {
-    (void)z;
     REQUIRE(ANY_MODE & ~MODE_ERROR, "fmi2GetEventIndicators");
-    return nz == 0 ? fmi2OK : fail(c, "fmi2GetEventIndicators", "the model has no event indicators");
+    if (nz != NZ) return fail(c, "fmi2GetEventIndicators", "wrong number of event indicators");
+#if NZ > 0
+    {
+        Instance *b = &INST->base;
+        model_event_indicators(b->time, b->v + X_OFF, b->v + U_OFF, b->v + P_OFF, z);
+    }
+#else
+    (void)z;
+#endif
+    return fmi2OK;
 }
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {

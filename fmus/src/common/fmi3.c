@@ -93,6 +93,7 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tolDefined, f
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance c) {
     REQUIRE(MODE_INITIALIZATION, "fmi3ExitInitializationMode");
+    layer_initial_states(&INST->base);
     if (layer_update(&INST->base)) return fail(c, "fmi3ExitInitializationMode", INST->base.message);
     INST->base.mode = INST->base.co_simulation ? MODE_STEP : MODE_EVENT;
     return fmi3OK;

@@ -81,12 +81,20 @@ static int layer_do_step(Instance *c, double t0, double h) {
     return layer_update(c);
 }
 
+/* States with initial = "calculated" start from their parameter. */
+static void layer_initial_states(Instance *c) {
+    int i;
+    for (i = 0; i < NX; i++)
+        if (X_START_OFF[i] >= 0) c->v[X_OFF + i] = c->v[X_START_OFF[i]];
+}
+
 /* Which value references may be set in which mode. */
 static int layer_settable(const Instance *c, unsigned int vr) {
     size_t off = VR_OFFSET[vr];
     if (off >= U_OFF && off < U_OFF + NU) return 1;                 /* inputs: always */
     if (off >= P_OFF && off < P_OFF + NP) return (c->mode & BEFORE_INIT_DONE) != 0;
-    if (off >= X_OFF && off < X_OFF + NX) return (c->mode & BEFORE_INIT_DONE) != 0;
+    if (off >= X_OFF && off < X_OFF + NX)
+        return (c->mode & BEFORE_INIT_DONE) != 0 && X_START_OFF[off - X_OFF] < 0;
     return 0;
 }
 

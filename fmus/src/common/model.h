@@ -20,4 +20,18 @@
  * evaluated (the layer then reports an error status naming the call). */
 int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx);
 
+#if NZ > 0
+/* z = the NZ event indicators; an event is where one changes sign. */
+void model_event_indicators(double t, const double *x, const double *u, const double *p, double *z);
+#endif
+#if NZ > 0 || TIME_EVENTS
+/* Called in Event Mode (state, time and initial events alike); may change x and returns
+ * 1 when it did. */
+int model_event(double t, double *x, const double *u, const double *p);
+#endif
+#if TIME_EVENTS
+/* The next time event after t, or INFINITY for none. */
+double model_next_event_time(double t, const double *p);
+#endif
+
 #endif

@@ -1,0 +1,90 @@
+"""``cladp-verify init FMU``: a starting scenario written from an FMU.
+
+The scenario maps the FMU's continuous states and inputs (names made into identifiers,
+``plant.variables`` mapping them back), takes a quadratic basis and a grid of extrapolation
+points, and, where the FMU has a Model Exchange side, its linearization at the origin:
+the controller's model is then ``xdot = Y(x) theta + B u`` with one unknown parameter per
+nonzero entry of ``A`` (``Y`` picks the state each entry multiplies), ``reference.theta``
+those entries and an LQR reference. For a linear FMU that scenario is complete and runs
+unedited; comments say what a user must replace for a nonlinear plant or a
+Co-Simulation-only FMU. The TOML is rendered from a jinja2 template.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import jinja2
+import numpy as np
+
+from .fmu import build
+from .fmu.info import FMUInfo, read_info
+
+TOL = 1e-12
+
+_TEMPLATE = jinja2.Environment(loader=jinja2.PackageLoader("cladp_verify", "templates"), autoescape=False,
+                               keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True)
+
+
+def identifier(name: str, taken: set[str]) -> str:
+    """``x[1]`` -> ``x_1``, ``damper.s_rel`` -> ``damper_s_rel``; unique among ``taken``."""
+    base = re.sub(r"\W+", "_", name).strip("_") or "v"
+    base = base if not base[0].isdigit() else f"v_{base}"
+    out, k = base, 2
+    while out in taken:
+        out, k = f"{base}_{k}", k + 1
+    taken.add(out)
+    return out
+
+
+def _eye(n: int) -> str:
+    return "[" + ", ".join("[" + ", ".join("1.0" if i == j else "0.0" for j in range(n)) + "]" for i in range(n)) + "]"
+
+
+def _num(v: float) -> str:
+    return repr(float(np.round(v, 12)))
+
+
+def scenario_text(fmu: str | Path, out: str | Path, kind: str | None = None,
+                  structural: dict[str, int] | None = None) -> str:
+    """The TOML of a starting scenario for ``fmu``, to be written at ``out`` (paths in it
+    are relative to ``out``'s folder)."""
+    fmu, out = Path(fmu), Path(out)
+    folder, _ = build.prepare(fmu)
+    info = read_info(folder, fmu, structural)
+    kind = kind or ("ME" if "ME" in info.kinds else "CS")
+    fmu_states = list(info.states) if info.states else info.expanded(info.outputs)
+    inputs = info.expanded(info.inputs)
+    taken: set[str] = set()
+    x = [identifier(s, taken) for s in fmu_states]
+    u = [identifier(s, taken) for s in inputs]
+    lin = _linearization(fmu, info, fmu_states, inputs, structural)
+    n = len(x)
+    ctx = dict(name=identifier(info.model_name, set()).lower(), info=info, kind=kind, structural=structural or {},
+               fmu=_relative(fmu, out), states=x, inputs=u, fmu_states=fmu_states, fmu_inputs=inputs,
+               mapping={a: b for a, b in zip(x + u, fmu_states + inputs) if a != b},
+               basis=[f"{x[i]}*{x[j]}" if i != j else f"{x[i]}^2" for i in range(n) for j in range(i, n)],
+               per_axis=5 if n <= 3 else 3, x0=[1.0] + [0.0] * (n - 1), lin=lin, num=_num, eye=_eye,
+               placeholder_Y="[" + ", ".join("[" + ", ".join(f'"{x[i]}"' if i == j else "0" for j in range(n)) + "]"
+                                             for i in range(n)) + "]")
+    if lin is not None:
+        A, B = lin
+        entries = [(i, j) for i in range(n) for j in range(n) if abs(A[i, j]) > TOL]
+        ctx.update(params=[f"a_{i + 1}_{j + 1}" for i, j in entries], theta=[A[i, j] for i, j in entries],
+                   Y=[[x[j] if i == r else 0 for (r, j) in entries] for i in range(n)],
+                   g=[[_num(B[i, k]) for k in range(len(u))] for i in range(n)])
+    return _TEMPLATE.get_template("scenario.toml.j2").render(**ctx)
+
+
+def _linearization(fmu: Path, info: FMUInfo, states, inputs, structural):
+    """``(A, B)`` from the FMU's derivatives at the origin, or None without Model Exchange."""
+    if "ME" not in info.kinds or not info.states:
+        return None
+    from .fmu.linearize import linearize
+    lin = linearize(fmu, inputs, states=states, structural=structural)
+    return lin.A, lin.B
+
+
+def _relative(fmu: Path, out: Path) -> str:
+    import os
+    return Path(os.path.relpath(fmu.resolve(), out.resolve().parent)).as_posix()

@@ -1,0 +1,123 @@
+"""FMUs the toolkit did not generate: FMUs for each plant feature written for the tests
+(``tests/fmus/``: events, calculated initial states, Co-Simulation only, FMI 3.0
+structural parameters with array states, binary only), and FMUs made by generators on the
+package registry (qfmu's state-space FMU, a pythonfmu Co-Simulation FMU, an OpenModelica
+export shipped in the gemseo-fmu wheel)."""
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+from shipped import FMUS, ROOT
+
+TESTS = ROOT / "tests" / "fmus"
+
+# the qfmu plant: x' = A x + B u, the mass-spring-damper (m = 1, c = 0.5, k = 2)
+QFMU_A = [[0.0, 1.0], [-2.0, -0.5]]
+QFMU_B = [[0.0], [1.0]]
+
+PYTHONFMU_SOURCE = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class Oscillator(Fmi2Slave):
+    """x1' = x2, x2' = -k x1 - c x2 + u, RK4 inside doStep (internal step 1 ms)."""
+
+    author = "cladp-verify tests"
+    description = "damped oscillator, a Python co-simulation FMU"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.k, self.c, self.x1, self.x2, self.u = 2.0, 0.5, 1.0, 0.0, 0.0
+        self.register_variable(Real("k", causality=Fmi2Causality.parameter, variability="fixed"))
+        self.register_variable(Real("c", causality=Fmi2Causality.parameter, variability="fixed"))
+        self.register_variable(Real("u", causality=Fmi2Causality.input))
+        self.register_variable(Real("x1", causality=Fmi2Causality.output))
+        self.register_variable(Real("x2", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        f = lambda a, b: (b, -self.k * a - self.c * b + self.u)
+        n = max(1, round(step_size / 1e-3))
+        h = step_size / n
+        for _ in range(n):
+            a1, b1 = f(self.x1, self.x2)
+            a2, b2 = f(self.x1 + h / 2 * a1, self.x2 + h / 2 * b1)
+            a3, b3 = f(self.x1 + h / 2 * a2, self.x2 + h / 2 * b2)
+            a4, b4 = f(self.x1 + h * a3, self.x2 + h * b3)
+            self.x1 += h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+            self.x2 += h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+        return True
+'''
+
+
+def own(name: str, out: Path) -> Path:
+    """Pack ``tests/fmus/<name>`` (a model folder over the shared layer, or a complete
+    hand-written FMU folder with its own modelDescription.xml) into ``out/<name>.fmu``."""
+    from cladp_verify.fmu import source
+    src = TESTS / name
+    if (src / "modelDescription.xml").exists():
+        return _zip(src, out / f"{name}.fmu")
+    work = out / "src"
+    if not (work / "common").exists():
+        shutil.copytree(FMUS / "src" / "common", work / "common")
+    shutil.copytree(src, work / name, dirs_exist_ok=True)
+    return source.pack(work / name, out / f"{name}.fmu")
+
+
+def _zip(folder: Path, target: Path) -> Path:
+    with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as z:
+        for f in sorted(folder.rglob("*")):
+            if f.is_file():
+                z.write(f, f.relative_to(folder).as_posix())
+    return target
+
+
+def binary_only(fmu: Path, target: Path) -> Path:
+    """``fmu`` compiled for this platform (``fmu build``) with its sources removed, laid
+    out as tools such as OpenModelica export binary FMUs."""
+    from cladp_verify.fmu import build
+    built = build.build_fmu(fmu, target.with_suffix(".built.fmu"))
+    return strip_sources(built, target)
+
+
+def strip_sources(fmu: Path, target: Path) -> Path:
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            if not item.filename.startswith("sources/"):
+                zout.writestr(item, zin.read(item.filename))
+    return target
+
+
+def qfmu_statespace(out: Path) -> Path:
+    """qfmu's state-space FMU (FMI 2.0 ME and CS; states x1, x2 with calculated start,
+    start parameters x1_start, x2_start; qfmu compiles it with gcc)."""
+    import json
+    target = out / "qfmu_msd.fmu"
+    subprocess.run([sys.executable, "-m", "qfmu", "ss", "--A", json.dumps(QFMU_A), "--B", json.dumps(QFMU_B),
+                    "--x0", "[1, 0]", "--output", str(target)], check=True, capture_output=True, cwd=out)
+    return target
+
+
+def pythonfmu_oscillator(out: Path) -> Path:
+    """A Co-Simulation-only FMI 2.0 FMU made by pythonfmu (a binary that runs Python)."""
+    script = out / "oscillator.py"
+    script.write_text(PYTHONFMU_SOURCE)
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d", str(out)],
+                   check=True, capture_output=True, cwd=out)
+    return out / "Oscillator.fmu"
+
+
+def openmodelica_mass_damper(out: Path) -> Path:
+    """``Mass_Damper.fmu``, exported by OpenModelica 1.19 (FMI 2.0, ME and CS, binary and
+    sources, dotted variable names, a state with a calculated start), from the gemseo-fmu
+    wheel on the package registry (installed without its dependencies; only the file is
+    used)."""
+    spec = importlib.util.find_spec("gemseo_fmu")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("gemseo-fmu is not installed: .ci/run installs it with pip install --no-deps")
+    src = Path(list(spec.submodule_search_locations)[0]) / "problems" / "fmu_files" / "linux" / "Mass_Damper.fmu"
+    return Path(shutil.copy(src, out / "Mass_Damper.fmu"))
