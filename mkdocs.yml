@@ -13,6 +13,7 @@ theme:
 nav:
   - Home: index.md
   - User guide: user-guide.md
+  - Plants from FMI tools: plants.md
   - Scenario reference: scenario-reference.md
   - Results format: results-format.md
   - Verification engine: verification.md

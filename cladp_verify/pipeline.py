@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from . import gates, reference, scenario, simulation
-from .results import OptimalControl, Results
+from .errors import FMUCallError
+from .results import Failure, OptimalControl, Results
 from .scenario import Scenario
 
 
@@ -25,7 +26,10 @@ def run(scn: Scenario, *, verification: bool | None = None, progress=None, overr
     ``progress(k, n_steps)`` is called every 1000 steps (it may raise to stop the run).
     Nothing is written; see :func:`save`.
     """
-    ref = reference.resolve(scn)
+    try:
+        ref = reference.resolve(scn)
+    except FMUCallError as e:                   # the FMU fails while it is linearized: a failed run
+        return _without_reference(scn, e, progress, overrides)
     res = simulation.simulate(scn, progress=progress)
     if ref.detail.get("equilibrium") is False:
         res.warnings.append(f"{scn.path} [reference.source]: the plant's derivatives at the origin are "
@@ -44,6 +48,19 @@ def run(scn: Scenario, *, verification: bool | None = None, progress=None, overr
             oc.mesh, oc.refinements))
     res.gates = gates.evaluate_all(scn.config.gates, res)
     res.maps = _maps(scn, res)
+    return res
+
+
+def _without_reference(scn: Scenario, err: FMUCallError, progress, overrides) -> Results:
+    """A run whose reference could not be computed because an FMI call failed: the
+    simulation's own outcome where it failed too, else that failure; judged as failed."""
+    res = simulation.simulate(scn, progress=progress)
+    res.settings.overrides = list(overrides or [])
+    if res.status == "completed":
+        res.status = "failed"
+        res.failure = Failure("fmu_error", f"the LQR reference could not linearize the FMU: {err}", err.time,
+                              call=err.call)
+    res.gates = gates.evaluate_all(scn.config.gates, res)
     return res
 
 

@@ -163,10 +163,9 @@ MAX_EVENTS_PER_STEP = 100
 
 
 def _crossed(z0: np.ndarray, z1: np.ndarray) -> bool:
-    """Whether an event indicator changed sign: left ``z > 0`` for ``z <= 0`` or ``z < 0``
-    for ``z >= 0``. An indicator at exactly 0 (as after an event that reset it) has not
-    crossed yet."""
-    return bool(np.any((z0 > 0) & (z1 <= 0) | (z0 < 0) & (z1 >= 0)))
+    """Whether an event indicator changed domain (FMI: an event is triggered when the
+    domain ``z > 0`` changes to ``z <= 0`` or back)."""
+    return bool(np.any((z0 > 0) != (z1 > 0)))
 
 
 def me_step(plant: Plant, integrator: integrators.Integrator, fun, t: float, y: np.ndarray, dt: float,

@@ -75,7 +75,7 @@ def linearize(path: str | Path, inputs: list[str], values: dict[str, float] | No
         f = lambda x, u: plant.rates_at(perm, usel, x, u)
 
         def step(name, z):
-            nominal = plant.info.variables[name].nominal or 1.0
+            nominal = plant.info.element(name).nominal or 1.0
             return REL_STEP * max(abs(z), abs(nominal), 1.0)
 
         A = np.empty((n, n))

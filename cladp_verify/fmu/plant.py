@@ -347,6 +347,7 @@ class _Fmi2(_Adapter):
             next_time = float(t_next) if next_defined else None
             if not new_needed:
                 return changed, next_time
+        self.last_message = f"the event iteration did not converge in {MAX_EVENT_ITERATIONS} iterations"
         raise FMICallException("fmi2NewDiscreteStates", 3)
 
     def enter_continuous(self):
@@ -412,6 +413,7 @@ class _Fmi3(_Adapter):
             next_time = float(t_next) if next_defined else None
             if not needs_update:
                 return changed, next_time
+        self.last_message = f"the event iteration did not converge in {MAX_EVENT_ITERATIONS} iterations"
         raise FMICallException("fmi3UpdateDiscreteStates", 3)
 
     def enter_continuous(self):

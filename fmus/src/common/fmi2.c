@@ -162,8 +162,9 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
 #if NZ > 0 || TIME_EVENTS
     {
         Instance *b = &INST->base;
-        info->valuesOfContinuousStatesChanged =
-            model_event(b->time, b->v + X_OFF, b->v + U_OFF, b->v + P_OFF) ? fmi2True : fmi2False;
+        int r = model_event(b->time, b->v + X_OFF, b->v + U_OFF, b->v + P_OFF);
+        info->valuesOfContinuousStatesChanged = (r & 1) ? fmi2True : fmi2False;
+        info->newDiscreteStatesNeeded = (r & 2) ? fmi2True : fmi2False;
     }
 #endif
 #if TIME_EVENTS

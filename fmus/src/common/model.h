@@ -25,8 +25,8 @@ int model_derivatives(double t, const double *x, const double *u, const double *
 void model_event_indicators(double t, const double *x, const double *u, const double *p, double *z);
 #endif
 #if NZ > 0 || TIME_EVENTS
-/* Called in Event Mode (state, time and initial events alike); may change x and returns
- * 1 when it did. */
+/* Called in Event Mode (state, time and initial events alike), once per event iteration;
+ * may change x. Returns 1 when it did, plus 2 when another iteration is needed. */
 int model_event(double t, double *x, const double *u, const double *p);
 #endif
 #if TIME_EVENTS

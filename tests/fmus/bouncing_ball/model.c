@@ -16,8 +16,8 @@ void model_event_indicators(double t, const double *x, const double *u, const do
 
 int model_event(double t, double *x, const double *u, const double *p) {
     (void)t; (void)u;
+    if (p[P_stuck] != 0) return 2;             /* a broken model: the event iteration never settles */
     if (x[X_h] <= 0 && x[X_v] < 0) {
-        x[X_h] = 0.0;
         x[X_v] = -p[P_e] * x[X_v];
         return 1;
     }

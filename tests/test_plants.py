@@ -1,0 +1,274 @@
+"""Plants from any FMI tool (issue: plants from any FMI tool): FMUs written for each feature
+(FMI 3.0 structural parameters and array states, calculated initial states, state and time
+events, Co-Simulation only, binary only) and FMUs made by generators on the package registry
+(qfmu, pythonfmu, an OpenModelica export), each run open loop against fmpy's own
+``simulate_fmu`` and closed loop to its LQR ground truth."""
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+from fmpy import simulate_fmu
+from foreign import binary_only, openmodelica_mass_damper, own, pythonfmu_oscillator, qfmu_statespace, strip_sources
+from shipped import FMUS, SCENARIOS
+
+from cladp_verify import pipeline, scenario
+from cladp_verify.cli import main
+from cladp_verify.errors import FMUCallError
+from cladp_verify.fmu import build
+from cladp_verify.reference import FROM_MODEL
+from cladp_verify.simulation import open_loop
+
+# the mass-spring-damper every test plant is (m = 1, c = 0.5, k = 2): its true parameters
+MSD_THETA = [2.0, 0.5]
+STATESPACE_N2 = {"A[1]": 0.0, "A[2]": 1.0, "A[3]": -2.0, "A[4]": -0.5, "B[1]": 0.0, "B[2]": 1.0}
+OM_PARAMETERS = {"mass.m": 1.0, "spring.c": 2.0, "damper.d": 0.5, "spring.s_rel0": 0.0}
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    out = tmp_path_factory.mktemp("foreign-fmus")
+    made = {name: own(name, out) for name in ("bouncing_ball", "events_msd", "calculated_msd", "cs_only_msd",
+                                              "statespace3")}
+    made["msd_binary"] = binary_only(FMUS / "mass_spring_damper.fmu", out / "msd_binary.fmu")
+    made["qfmu"] = qfmu_statespace(out)
+    made["pythonfmu"] = pythonfmu_oscillator(out)
+    made["openmodelica"] = openmodelica_mass_damper(out)
+    made["openmodelica_binary"] = strip_sources(made["openmodelica"], out / "Mass_Damper_binary.fmu")
+    return made
+
+
+def msd_scenario(tmp_path: Path, fmu: Path, name: str, plant: dict, g=1.0, **top) -> Path:
+    """The shipped mass-spring-damper scenario on another FMU: ``plant`` replaces the
+    ``[plant]`` keys it names (``None`` removes one), ``g`` is the input's gain."""
+    data = tomllib.loads((SCENARIOS / "mass_spring_damper_lqr.toml").read_text())
+    data["name"] = name
+    data["plant"]["fmu"] = str(fmu)
+    for key, value in plant.items():
+        if value is None:
+            data["plant"].pop(key, None)
+        else:
+            data["plant"][key] = value
+    data["system"]["g"] = [[0], [g]]
+    data.update(top)
+    path = tmp_path / f"{name}.toml"
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def _critic_error(res) -> float:
+    W = res.reference.critic_weights
+    return float(np.linalg.norm(res.final.critic_weights - W) / np.linalg.norm(W))
+
+
+# ---- fmu inspect ---------------------------------------------------------------------
+
+def test_inspect_shows_structural_parameters_and_the_sizes_they_set(fmus, capsys):
+    assert main(["fmu", "inspect", str(fmus["statespace3"])]) == 0
+    out = capsys.readouterr().out
+    assert "structural parameters (plant.structural" in out and "n              = 3" in out
+    assert "A[n, n] (9 elements)" in out and "x[3]" in out and "u[m] (1 elements)" in out
+    assert main(["fmu", "inspect", str(fmus["statespace3"]), "--structural", "n=2"]) == 0
+    out = capsys.readouterr().out
+    assert "A[n, n] (4 elements)" in out and "x[2]" in out and "x[3]" not in out
+
+
+def test_inspect_says_which_states_take_a_start_value_and_names_start_parameters(fmus, capsys):
+    assert main(["fmu", "inspect", str(fmus["qfmu"])]) == 0
+    out = capsys.readouterr().out
+    assert "x1               no start value (initial = calculated)" in out and "start-like parameters: x1_start" in out
+    assert main(["fmu", "inspect", str(fmus["openmodelica"]), "--json"]) == 0
+    facts = json.loads(capsys.readouterr().out)
+    by_name = {v["name"]: v for v in facts["variables"]}
+    assert by_name["damper.v_rel"]["accepts_start"] and not by_name["damper.s_rel"]["accepts_start"]
+    assert facts["generation_tool"].startswith("OpenModelica") and facts["has_sources"]
+
+
+def test_inspect_shows_event_indicators_and_kinds(fmus, capsys):
+    assert main(["fmu", "inspect", str(fmus["bouncing_ball"])]) == 0
+    out = capsys.readouterr().out
+    assert "event indicators 1" in out and "kinds            Model Exchange\n" in out
+    assert main(["fmu", "inspect", str(fmus["pythonfmu"])]) == 0
+    assert "kinds            Co-Simulation\n" in capsys.readouterr().out
+
+
+# ---- open loop against fmpy ---------------------------------------------------------------
+
+OPEN_LOOP = [("qfmu", "ME"), ("qfmu", "CS"), ("calculated_msd", "ME"), ("calculated_msd", "CS"),
+             ("cs_only_msd", "CS"), ("msd_binary", "ME"), ("msd_binary", "CS"), ("pythonfmu", "CS"),
+             ("openmodelica", "ME"), ("openmodelica_binary", "ME"), ("statespace3", "ME"), ("statespace3", "CS"),
+             ("events_msd", "ME"), ("bouncing_ball", "ME")]
+
+
+@pytest.mark.parametrize("name, kind", OPEN_LOOP)
+def test_open_loop_in_the_toolkit_matches_fmpy_simulate_fmu(fmus, name, kind):
+    """The toolkit's master (RK4 at 1 ms in ME, with its event handling; the FMU's own
+    doStep in CS) against fmpy's simulate_fmu (CVode at rtol 1e-10 in ME, with fmpy's event
+    handling; the same doStep in CS), on the same 1 ms output grid."""
+    folder, _ = build.prepare(fmus[name])
+    # OpenModelica's default spring (c = 1e4) is stiff for RK4 at 1 ms: the softer one of the closed loop
+    pars = OM_PARAMETERS if name.startswith("openmodelica") else {}
+    ours = open_loop(fmus[name], kind, 2.0, 1e-3, parameters=pars)
+    names = [k for k in ours if k not in ("t", "events")]
+    ref = simulate_fmu(str(folder), stop_time=2.0, output_interval=1e-3, relative_tolerance=1e-10,
+                       fmi_type="ModelExchange" if kind == "ME" else "CoSimulation", start_values=pars,
+                       step_size=1e-3 if kind == "CS" else None, output=[n.split("[")[0] for n in names])
+    for n in names:
+        base, _, idx = n.partition("[")
+        column = ref[base] if not idx else ref[base][:, int(idx[:-1]) - 1]
+        theirs = np.interp(ours["t"], ref["time"], column)      # fmpy repeats the rows at events
+        assert np.max(np.abs(theirs - ours[n])) < (1e-7 if kind == "ME" else 1e-10), (name, kind, n)
+    assert np.max(np.abs(ours[names[0]])) > 0.1                   # it moved
+
+
+def test_bouncing_ball_events_are_located_at_the_closed_form_times(fmus):
+    """h(0) = 1, v(0) = 0, g = 9.81, e = 0.7: bounces at t1 = sqrt(2/g) and then every
+    2 e^k v1 / g; after the first the ball rises to e^2 h(0). Each bounce is two events in
+    FMI's sense (an event at every change of the domain h > 0): the impact, located where
+    h reaches 0, and the lift-off just after it."""
+    r = open_loop(fmus["bouncing_ball"], "ME", 2.0, 1e-3)
+    g, e = 9.81, 0.7
+    t1, v1 = np.sqrt(2 / g), np.sqrt(2 * g)
+    bounces = t1 + np.concatenate([[0.0], np.cumsum(2 * v1 * e ** np.arange(1, 8) / g)])
+    assert r["events"] == 2 * int(np.sum(bounces < 2.0)) == 8
+    t, h = r["t"], r["h"]
+    first = (t > bounces[0]) & (t < bounces[1])
+    assert abs(h[first].max() - e ** 2) < 2e-6
+    assert np.all(h > -1e-9)                                     # never through the floor
+
+
+def test_events_the_toolkit_cannot_handle_are_a_clear_error(fmus, tmp_path):
+    """An event iteration that never settles stops the run with the FMU, the call, the time
+    and the reason, never silently wrong results; in a closed-loop run it is a failed run."""
+    with pytest.raises(FMUCallError, match="fmi2NewDiscreteStates failed at t = 0.*did not converge"):
+        open_loop(fmus["bouncing_ball"], "ME", 1.0, 1e-3, parameters={"stuck": 1.0})
+
+
+# ---- closed loop to the LQR ground truth --------------------------------------------------------
+
+CLOSED_LOOP = {
+    "qfmu_me": ("qfmu", dict(variables={"x1": "x1", "x2": "x2", "u": "u1"}, kind="ME")),
+    "qfmu_cs": ("qfmu", dict(variables={"x1": "x1", "x2": "x2", "u": "u1"}, kind="CS", x0=None,
+                             parameters={"x1_start": 1.0, "x2_start": 0.0})),
+    "pythonfmu_cs": ("pythonfmu", dict(variables={"x1": "x1", "x2": "x2", "u": "u"}, kind="CS", x0=None)),
+    "openmodelica_me": ("openmodelica", dict(variables={"x1": "damper.s_rel", "x2": "damper.v_rel", "u": "f"},
+                                             kind="ME", parameters=OM_PARAMETERS)),
+    "openmodelica_binary_me": ("openmodelica_binary", dict(variables={"x1": "damper.s_rel", "x2": "damper.v_rel",
+                                                                      "u": "f"}, kind="ME", parameters=OM_PARAMETERS)),
+    "statespace3_me": ("statespace3", dict(variables={"x1": "x[1]", "x2": "x[2]"}, kind="ME",
+                                           structural={"n": 2, "m": 1}, parameters=STATESPACE_N2)),
+    "statespace3_cs": ("statespace3", dict(variables={"x1": "x[1]", "x2": "x[2]"}, kind="CS", x0=None,
+                                           structural={"n": 2, "m": 1},
+                                           parameters={**STATESPACE_N2, "x0[1]": 1.0, "x0[2]": 0.0})),
+    "calculated_me": ("calculated_msd", dict(kind="ME")),
+    "cs_only": ("cs_only_msd", dict(kind="CS")),
+    "binary_only_me": ("msd_binary", dict(kind="ME")),
+    "events_me": ("events_msd", dict(kind="ME", integrator="rk4")),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", CLOSED_LOOP)
+def test_closed_loop_reaches_the_lqr_reference(fmus, case, tmp_path):
+    """The mass-spring-damper's scenario on each FMU: the critic ends within 2 % (relative
+    norm) of the ARE solution mapped onto the basis, and the parameters within 0.02."""
+    name, plant = CLOSED_LOOP[case]
+    g = -1.0 if name.startswith("openmodelica") else 1.0         # OpenModelica's flange force points the other way
+    path = msd_scenario(tmp_path, fmus[name], case, plant, g=g)
+    res = pipeline.run(scenario.load(path))
+    assert res.status == "completed", res.failure
+    assert _critic_error(res) < 0.02, (case, res.final.critic_weights, res.reference.critic_weights)
+    assert np.max(np.abs(res.final.parameters - MSD_THETA)) < 0.02
+    assert res.passed, [(g.name, g.value) for g in res.gates if not g.passed]
+    if plant["kind"] == "ME" and plant.get("x0", True) is not None:
+        cont = res.settings.x0_written["continuous_states"]
+        assert bool(cont) == (name in ("qfmu", "openmodelica", "openmodelica_binary", "statespace3", "calculated_msd"))
+    if name in ("pythonfmu", "cs_only_msd"):
+        assert res.reference.detail["linearization"] == FROM_MODEL
+    if name == "events_msd":
+        x1 = res.series["x"][:, 0]
+        crossings = int(np.sum(np.diff(np.sign(x1 - 0.5)) != 0))
+        assert res.final.events == 20 + crossings                 # a time event every second, and the crossings
+        assert crossings >= 1
+
+
+@pytest.mark.slow
+def test_init_on_a_linear_fmu_writes_a_scenario_that_passes_its_gates_unedited(fmus, tmp_path, capsys):
+    """`cladp-verify init` on qfmu's state-space FMU (states with calculated starts, inputs
+    named u1): a linearization-based model, quadratic basis, grid, LQR reference; `gate`
+    passes on it as written."""
+    out = tmp_path / "q.toml"
+    assert main(["init", str(fmus["qfmu"]), "-o", str(out)]) == 0
+    text = out.read_text()
+    assert 'source = "lqr"' in text and "x1*x2" in text and 'fmu = "' in text
+    assert main(["gate", str(out), "--out-root", str(tmp_path / "reports")]) == 0
+    res = json.loads((tmp_path / "reports" / "qfmu_msd" / "results.json").read_text())
+    assert res["passed"] and res["reference"]["linearization"].startswith("the FMU")
+    assert main(["init", str(fmus["qfmu"]), "-o", str(out)]) == 2            # no silent overwrite
+
+
+def test_init_on_a_co_simulation_only_fmu_says_what_to_fill_in(fmus, tmp_path):
+    out = tmp_path / "osc.toml"
+    assert main(["init", str(fmus["pythonfmu"]), "-o", str(out)]) == 0
+    text = out.read_text()
+    assert "FILL IN" in text and 'kind = "CS"' in text
+    assert scenario.load(out).config.plant.kind == "CS"               # it loads; the model is the user's to write
+
+
+# ---- validation before anything runs --------------------------------------------------------------
+
+BAD = [
+    ("input mapped to a parameter", dict(variables={"x1": "pos", "x2": "vel", "u": "k"}),
+     "plant.variables.u", "has causality 'parameter'; a control input must be an input"),
+    ("state mapped to a parameter", dict(variables={"x1": "m", "x2": "vel"}),
+     "plant.variables.x1", "neither a continuous state nor an output"),
+    ("parameter that is a derivative", dict(parameters={"der(pos)": 1.0}),
+     "plant.parameters.der(pos)", "cannot be set before initialization"),
+    ("structural parameter of an FMI 2.0 FMU", dict(structural={"n": 2}),
+     "plant.structural.n", "is not a structural parameter"),
+    ("a kind the FMU does not offer", dict(kind="ME"), "plant.kind", "the FMU offers only Co-Simulation"),
+]
+
+
+@pytest.mark.parametrize("what, plant, key, words", BAD, ids=[b[0] for b in BAD])
+def test_bad_plant_mappings_are_one_line_errors_before_anything_runs(fmus, tmp_path, capsys, what, plant, key, words):
+    fmu = fmus["cs_only_msd"] if what.startswith("a kind") else FMUS / "mass_spring_damper.fmu"
+    path = msd_scenario(tmp_path, fmu, "bad", plant)
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"[{key}]" in err and words in err, err
+    assert not out.exists()
+
+
+def test_x0_on_a_co_simulation_fmu_with_calculated_states_names_the_start_parameters(fmus, tmp_path, capsys):
+    path = msd_scenario(tmp_path, fmus["qfmu"], "q", dict(variables={"x1": "x1", "x2": "x2", "u": "u1"}, kind="CS"))
+    assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "[plant.x0]" in err and "x1_start" in err and "Co-Simulation" in err
+
+
+def test_structural_parameters_must_be_the_fmus(fmus, tmp_path, capsys):
+    path = msd_scenario(tmp_path, fmus["statespace3"], "s", dict(variables={"x1": "x[1]", "x2": "x[2]"},
+                                                                  structural={"k": 2}))
+    assert main(["run", str(path)]) == 2
+    assert "[plant.structural.k]" in capsys.readouterr().err
+
+
+def test_a_run_that_fails_at_t0_still_writes_results_and_report(make_fmu, tmp_path):
+    """The FMU's equations cannot be evaluated at all: initialization fails at t = 0, and
+    the run is a failed run with the FMI call and the time, not a traceback."""
+    fmu = make_fmu("mass_spring_damper", "broken_msd",
+                   "int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx)"
+                   " { (void)t; (void)x; (void)u; (void)p; (void)dx; return 1; }\n")
+    path = msd_scenario(tmp_path, fmu, "broken", {})
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 1
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "failed" and res["failure"]["reason"] == "fmu_error"
+    assert res["failure"]["time"] == 0 and "ExitInitializationMode" in res["failure"]["message"]
+    assert (out / "report.html").exists()
