@@ -179,7 +179,7 @@ def test_closed_loop_reaches_the_lqr_reference(fmus, case, tmp_path):
     name, plant = CLOSED_LOOP[case]
     g = -1.0 if name.startswith("openmodelica") else 1.0         # OpenModelica's flange force points the other way
     path = msd_scenario(tmp_path, fmus[name], case, plant, g=g)
-    res = pipeline.run(scenario.load(path))
+    res = pipeline.run(scenario.load(path), verification=case == "statespace3_me")
     assert res.status == "completed", res.failure
     assert _critic_error(res) < 0.02, (case, res.final.critic_weights, res.reference.critic_weights)
     assert np.max(np.abs(res.final.parameters - MSD_THETA)) < 0.02
@@ -189,6 +189,9 @@ def test_closed_loop_reaches_the_lqr_reference(fmus, case, tmp_path):
         assert bool(cont) == (name in ("qfmu", "openmodelica", "openmodelica_binary", "statespace3", "calculated_msd"))
     if name in ("pythonfmu", "cs_only_msd"):
         assert res.reference.detail["linearization"] == FROM_MODEL
+    if case == "statespace3_me":          # array states linearize, so the decay-rate certificate is there
+        cert = res.verification.decay_rate
+        assert cert["learned"]["certified"] and abs(cert["ratio_to_lqr"] - 1) < 0.05
     if name == "events_msd":
         x1 = res.series["x"][:, 0]
         crossings = int(np.sum(np.diff(np.sign(x1 - 0.5)) != 0))
