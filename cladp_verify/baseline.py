@@ -8,9 +8,11 @@ the two differ exactly in where the critic's data come from.
 
 Critic:  ``W1_dot = -a1 s2 / (s2's2 + 1)^2 (s2'W1 + x'Qx + u'Ru)``, ``s2 = sigma'(f_hat + g u)``,
 with ``u`` the actor's policy (the probing signal moves the state, it is not evaluated).
-Actor:   ``W2_dot = -a2 (F2 (W2 - W1) - 1/4 D1 W2 m' W1)``, ``m = s2/(s2's2 + 1)^2``,
-``D1 = sigma' g R^-1 g' sigma'``. The paper's tuning term ``F2 W2 - F1 s2_bar' W1`` is
-taken as ``F2 (W2 - W1)`` with ``F2 = f2 I``, the form later presentations of the method use.
+Actor (``controller.algorithm = "pe-actor-critic"``, the published law):
+``W2_dot = -a2 (F2 W2 - F1 s2_bar' W1 - 1/4 D1 W2 m' W1)`` with ``s2_bar = s2/(s2's2 + 1)``,
+``m = s2/(s2's2 + 1)^2``, ``D1 = sigma' g R^-1 g' sigma'``, ``F2 = f2 I`` and ``F1 = f1 1``
+(a vector of ones). The variant ``"pe-actor-critic-simplified"`` takes the tuning term as
+``F2 (W2 - W1)``, the form some later presentations use; it is not the published law.
 """
 from __future__ import annotations
 
@@ -45,10 +47,27 @@ class Probing:
         return out
 
 
+def actor_rate_published(W1, W2, s2, D1W2, a2, f1, f2) -> np.ndarray:
+    """Vamvoudakis and Lewis (2010), the actor law:
+    ``W2_dot = -a2 (F2 W2 - F1 s2_bar' W1 - 1/4 D1 W2 m' W1)`` with ``F2 = f2 I``,
+    ``F1 = f1 1``, ``s2_bar = s2/(s2's2 + 1)`` and ``m = s2/(s2's2 + 1)^2``; ``D1W2`` is
+    ``D1 W2``."""
+    den = s2 @ s2 + 1.0
+    return -a2 * (f2 * W2 - f1 * np.ones_like(W2) * ((s2 / den) @ W1) - 0.25 * D1W2 * ((s2 / den ** 2) @ W1))
+
+
+def actor_rate_simplified(W1, W2, s2, D1W2, a2, f2) -> np.ndarray:
+    """The simplified variant: ``W2_dot = -a2 (F2 (W2 - W1) - 1/4 D1 W2 m' W1)``."""
+    den = s2 @ s2 + 1.0
+    return -a2 * (f2 * (W2 - W1) - 0.25 * D1W2 * ((s2 / den ** 2) @ W1))
+
+
 class PEActorCritic(Controller):
     """Right-hand side of the PE actor-critic (same interface as :class:`Controller`)."""
 
+    f1: float = 1.0
     f2: float = 1.0
+    published: bool = True
 
     def rates(self, x, z, t: float = 0.0):
         e = self.evaluate(x, z, t)
@@ -61,8 +80,8 @@ class PEActorCritic(Controller):
         den = s2 @ s2 + 1.0
         delta = s2 @ s.Wc + x @ self.Q @ x + u_pol @ self.R @ u_pol
         W1_dot = -k.eta_c1 * s2 / den ** 2 * delta
-        msig = s2 / den ** 2
         D1Wa = actor.g_sigma_wa(e.sgu_policy)             # D1 W2 = -2 sigma' g u_policy
-        W2_dot = -k.eta_a1 * (self.f2 * (s.Wa - s.Wc) - 0.25 * D1Wa * (msig @ s.Wc))
+        W2_dot = (actor_rate_published(s.Wc, s.Wa, s2, D1Wa, k.eta_a1, self.f1, self.f2) if self.published
+                  else actor_rate_simplified(s.Wc, s.Wa, s2, D1Wa, k.eta_a1, self.f2))
         z_dot = np.concatenate([x_hat_dot, theta_dot, W1_dot, W2_dot, np.zeros(self.model.L ** 2)])
         return z_dot, e.u, e

@@ -234,34 +234,49 @@ def _print_verification(v: dict) -> None:
         print(f"  rank {name:<14} inf after {r['warmup']:g} s = {_fmt(r['infimum_after_warmup'])}, "
               f"first positive at t = {_fmt(r['first_positive_time'])} ({eq})")
     c = v["constants"]
-    print(f"  constants on chi ({v['chi']['kind']}, {v['chi']['samples']} samples): L_f = {_fmt(c['L_f'])}, "
-          f"L_Y = {_fmt(c['L_Y'])}, sup|sigma'| = {_fmt(c['sup_dsigma'])}, sup|G_sigma| = {_fmt(c['sup_G_sigma'])}, "
-          f"eps' = {_fmt(c['eps_prime'])}, W_bar = {_fmt(c['W_bar'])}, Gamma_lower = {_fmt(c['Gamma_lower'])}, "
-          f"y = {_fmt(c['y_lower'])}, c = {_fmt(c['c_lower'])}, Z_bar = {_fmt(c['Z_bar'])}")
+    chi = v["chi"]
+    print(f"  chi: {chi['kind']}" + (f" of radius {_fmt(chi.get('radius'))}" if chi.get("radius") else "")
+          + (f"; {chi['verdict']}" if chi.get("verdict") else "; holds the trajectory, the points and Z_bar"))
+    print(f"  {'constant':<12}{'value':>12}  {'kind':<10}{'sampled':>12}  how")
+    for name, k in c.get("kinds", {}).items():
+        print(f"  {name:<12}{_fmt(c[name]):>12}  {k['kind']:<10}{_fmt(k.get('sampled')):>12}  {k['how']}")
+    runs = c.get("run_infima") or {}
+    if runs:
+        print(f"  over the whole run (the theorem from t = 0): c = {_fmt(runs.get('c_lower'))}, "
+              f"y = {_fmt(runs.get('y_lower'))}, Gamma_lower = {_fmt(runs.get('Gamma_lower'))}; the conditions below "
+              "apply the theorem from t = warmup on, with the state at that time")
     gc = v["gain_conditions"]
-    print(f"  gain conditions (eq:conditions1): {'FEASIBLE' if gc['feasible'] else 'NOT satisfied'}"
+    verdict = gc.get("verdict") or {}
+    print(f"  gain conditions (eq:conditions1): {verdict.get('verdict', 'FEASIBLE' if gc['feasible'] else 'NOT satisfied')}"
           + (f", zeta_1 = {_fmt(gc['zeta_1'])}, zeta_2 = {_fmt(gc['zeta_2'])}" if gc.get("zeta_1") else ""))
+    if verdict.get("estimated"):
+        print(f"    estimated: {', '.join(verdict['estimated'])}; computed: {', '.join(verdict['computed'])}; "
+              f"proven: {', '.join(verdict['proven']) or 'none'}")
     for name, m in gc["margins"].items():
         print(f"    {name:<8} value {_fmt(m['value']):>10}  needs > {_fmt(m['bound']):>10}  margin {_fmt(m['margin'])}")
     for note in gc.get("notes", []):
         print(f"    note: {note}")
     if gc.get("radius") is not None:
-        print(f"  ultimate bound: iota = {_fmt(gc['iota'])}, radius ||Z|| <= {_fmt(gc['radius'])} "
-              f"(observed tail max {_fmt(v['observed_Z']['tail_max'])})")
+        print(f"  dV_L/dt < 0 for ||Z|| > sqrt(iota/kappa) = {_fmt(gc['radius'])} (iota = {_fmt(gc['iota'])}, kappa = "
+              f"{_fmt(gc['kappa'])}); ultimate bound ||Z|| <= {_fmt(gc.get('ultimate_bound'))} (class-K ratio "
+              f"{_fmt(gc.get('class_k_ratio'))}, estimated); observed tail max {_fmt(v['observed_Z']['tail_max'])}")
     att = v.get("attainability") or {}
-    if att.get("attainable_with_stabilizing_actor") is not None:
+    if att.get("alpha_upper_bound") is not None:
         print(f"  attainability: gains meeting eq:conditions1 leave the actor at most alpha < "
-              f"{_fmt(att['alpha_upper_bound'])} of the critic; the linearization needs alpha >= "
-              f"{_fmt(att['alpha_min_stabilizing'])}: "
-              + ("attainable with a stabilizing actor" if att["attainable_with_stabilizing_actor"]
-                 else "NOT attainable with a stabilizing actor"))
+              f"{_fmt(att['alpha_upper_bound'])} of the critic" + (f"; {att['verdict']}" if att.get("verdict") else ""))
     d = v["decay_rate"]
     if d.get("learned"):
         print(f"  decay rate (LMI, certified {d['learned']['certified']}): learned {_fmt(d['learned']['alpha'])}, "
               f"LQR {_fmt(d['lqr']['alpha'])}, ratio {_fmt(d['ratio_to_lqr'])}")
     roa = v["region_of_attraction"]
-    print(f"  region of attraction: V_hat <= {_fmt(roa['level'])} (radius {_fmt(roa['radius'])}), "
+    print(f"  region of attraction, estimated (samples): V_hat <= {_fmt(roa['level'])} (radius {_fmt(roa['radius'])}), "
           f"x(0) {'inside' if roa['x0_inside'] else 'OUTSIDE'} (V_hat(x0) = {_fmt(roa['V_hat_x0'])})")
+    cert = roa.get("certificate") or {}
+    if cert:
+        print(f"  region of attraction, certified ({cert.get('dynamics', '')}): "
+              + (f"V_hat <= {_fmt(cert['level'])} minus the ball ||x|| < {_fmt(cert['r_min'])}, x(0) "
+                 f"{'inside' if cert['x0_inside'] else 'OUTSIDE'}" if cert.get("certified")
+                 else f"not certified ({cert.get('note', 'the branch and bound did not close')})"))
     o = v["optimality"]
     print(f"  optimality: sup|u_hat - u*| = {_fmt(o['sup_policy_error'])} ({_fmt(o['sup_policy_error_relative'])} rel), "
           f"sup|V_hat - V*| = {_fmt(o['sup_value_error'])}, J(x0) = {_fmt(o['realised_cost'])} vs V*(x0) = "
@@ -346,10 +361,10 @@ def _print_proposal(p, k: int) -> None:
         print("  Q is scaled up so that q > vartheta_1: that changes the cost, so the optimal value changes too "
               "(an lqr reference is recomputed for the re-run; an analytic reference.value is not)")
     b = p.bias
-    if b is not None:
-        print(f"  actor bias from the leakage: alpha = {_fmt(b['alpha'])}; closed loop A + alpha B K* has max real "
-              f"eigenvalue {_fmt(b['closed_loop_max_real_eig'])} "
-              f"({'stable' if b['stabilizing'] else 'UNSTABLE'}; stable for alpha >= {_fmt(b['alpha_min'])})")
+    if b is not None and b.get("stabilizing") is not None:
+        print(f"  actor fraction from the leakage: alpha = {_fmt(b['alpha'])}; at the self-consistent equilibrium of the "
+              f"linearization the closed loop is {'stable' if b['stabilizing'] else 'UNSTABLE'}, slowest eigenvalue "
+              f"{_fmt(b['slowest_eigenvalue'])}")
 
 
 def _cmd_sweep(args) -> int:

@@ -17,7 +17,7 @@ a sampled supremum is an estimate, never a proof, and the report says so.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -77,11 +77,21 @@ class Constants:
     Z_bar: float
     samples: int
     notes: list
+    kinds: dict = field(default_factory=dict)    # name -> how it was obtained, with the sampled value
+    run_infima: dict = field(default_factory=dict)  # c, y, Gamma_lower over the whole run
+
+
+PROVEN = "proven"        # an upper (or lower) bound with an argument behind it: interval branch and bound
+COMPUTED = "computed"    # exact for the run: eigenvalues of recorded matrices, at the recorded instants
+ESTIMATED = "estimated"  # sampled: a supremum over samples of chi, or the largest ||Z(t)|| seen
 
 
 def constants(scn: Scenario, series: dict, ref: Reference, theta_star: np.ndarray, X: np.ndarray,
-              warmup: float) -> tuple[Constants, dict]:
-    """Estimate the constants on chi (rows of ``X``) and from the run's series."""
+              warmup: float, chi: dict | None = None) -> tuple[Constants, dict]:
+    """The constants on chi and from the run's series. With ``chi`` (its description:
+    a ball's ``radius`` or a box's ``lower``/``upper``) the suprema over chi are proven
+    upper bounds (:mod:`cladp_verify.bounds`), with the sampled values (rows of ``X``)
+    beside them; without it they are the sampled estimates."""
     model, notes = scn.model, []
     W_star = np.asarray(ref.critic_weights, float)
     t = model.terms_at(X)
@@ -113,9 +123,50 @@ def constants(scn: Scenario, series: dict, ref: Reference, theta_star: np.ndarra
                   eps_bar=float(np.max(np.abs(eps))), eps_prime=float(np.max(np.linalg.norm(eps_grad, axis=1))),
                   W_bar=float(np.linalg.norm(W_star)), Gamma_lower=Gamma_lower, nu=scn.gains.nu,
                   y_lower=y_lower, c_lower=c_lower, q_lower=float(np.linalg.eigvalsh(scn.Q)[0]),
-                  Z_bar=float(np.max(Z)), samples=len(X), notes=notes)
+                  Z_bar=float(np.max(Z[after])), samples=len(X), notes=notes)
+    c.run_infima = {"c_lower": float(np.nanmin(s["excitation"])), "y_lower": float(np.nanmin(s["history_lambda_min"])),
+                    "Gamma_lower": float(np.nanmin(s["gamma_min"])) if "gamma_min" in s else float("nan")}
+    _kinds(c, scn, ref, theta_star, chi)
     extra = {"Z": Z, "eps_grad": eps_grad, "G_sigma": G_sigma, "terms": t}
     return c, extra
+
+
+def _kinds(c: Constants, scn: Scenario, ref: Reference, theta_star: np.ndarray, chi: dict | None) -> None:
+    """Replace the sampled suprema with proven bounds where chi is given, and record for
+    every constant what it is."""
+    run = "the run's smallest value at the recorded instants from t = warmup on"
+    c.kinds = {"W_bar": {"kind": COMPUTED, "how": "||W*|| of the reference"},
+               "q_lower": {"kind": COMPUTED, "how": "lambda_min(Q)"}, "nu": {"kind": COMPUTED, "how": "the gain"},
+               "Gamma_lower": {"kind": COMPUTED, "how": f"lambda_min(Gamma): {run}"},
+               "y_lower": {"kind": COMPUTED, "how": f"lambda_min(sum_j Yj'Yj) (eq:RankCond): {run}"},
+               "c_lower": {"kind": COMPUTED, "how": f"eq:cbar: {run}"},
+               "Z_bar": {"kind": ESTIMATED, "how": "the largest ||Z(t)|| observed from t = warmup on, standing in "
+                                                   "for the paper's v_l^-1(v_l_bar(.))"}}
+    sampled = {k: getattr(c, k) for k in ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma", "eps_bar", "eps_prime")}
+    for k, v in sampled.items():
+        c.kinds[k] = {"kind": ESTIMATED, "how": f"largest value over {c.samples} samples of chi", "sampled": v}
+    if chi is None:
+        return
+    from . import bounds
+    region = (bounds.Chi.ball(scn.model.n, chi["radius"]) if chi["kind"] == "ball"
+              else bounds.Chi.box(chi["lower"], chi["upper"]))
+    v_star = None
+    if ref.source == "analytic":
+        from .expressions import parse
+        v_star = parse(scn.config.reference.value, {**scn.symbols, **scn.definitions}, str(scn.path),
+                       "reference.value")
+    cc = bounds.ChiConstants(scn.model, np.linalg.inv(scn.R), theta_star, v_star, ref.critic_weights)
+    for k in sampled:
+        b = getattr(cc, k)(region)
+        if b is None:
+            c.kinds[k]["how"] += "; not proven: the reference is not an analytic V*"
+            continue
+        if not np.isfinite(b.upper):
+            c.kinds[k]["how"] += "; not proven: no finite interval bound (F(0) != 0, or a singular expression)"
+            continue
+        setattr(c, k, max(b.upper, sampled[k]))
+        c.kinds[k] = {"kind": PROVEN, "how": f"interval branch and bound over {b.boxes} boxes covering chi",
+                      "sampled": sampled[k], "bound": b.as_dict()}
 
 
 @dataclass
@@ -174,7 +225,8 @@ def vartheta_map(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict):
     return v_at
 
 
-def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta) -> dict:
+def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta, k_x_min: float = np.inf,
+                    class_k_ratio: float | None = None) -> dict:
     """The four sufficient conditions of `eq:conditions1`, with zeta_1, zeta_2 chosen by a
     convex program (cvxpy; ``s = 1/(2 zeta_2)``) that maximizes the smallest relative
     margin; the solver's answer and the best point of a coarse global grid are then polished
@@ -228,9 +280,16 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta)
     out["iota_terms"] = {"iota_x": iota_x, "iota_c": iota_c, "iota_a": iota_a, "iota_theta": iota_theta}
     if feasible and iota_c > 0 and iota_a > 0 and iota_theta > 0:
         iota = v.v5 ** 2 / (2 * iota_c) + v.v6 ** 2 / (2 * iota_a) + v.v4
-        kappa = min(iota_x, iota_c / 2, iota_a / 2, iota_theta)
-        out["iota"] = iota
+        # V_L's derivative also has -x~'k_x x~ from eq:V0dot2, so kappa takes lambda_min(k_x) too
+        kappa = min(iota_x, iota_c / 2, iota_a / 2, iota_theta, k_x_min)
+        out["iota"], out["kappa"] = iota, kappa
         out["radius"] = float(np.sqrt(iota / kappa))
+        out["radius_note"] = "sqrt(iota/kappa): outside this radius dV_L/dt < 0 (eq:VLdot); not the ultimate bound"
+        if class_k_ratio is not None:
+            out["class_k_ratio"] = class_k_ratio
+            out["ultimate_bound"] = float(class_k_ratio * out["radius"])
+            out["ultimate_bound_note"] = ("the ultimate bound on ||Z||: sqrt(iota/kappa) times sqrt(v_bar/v_lower), the "
+                                          "ratio of the class-K bounds of V_L (eq:VLBound), quadratic on chi")
     return out
 
 
@@ -276,7 +335,7 @@ def synthesize(c: Constants, v_at, eta_a1: float, eta_a2: float, margin: float =
     to minimize the geometric mean of (eta_c2, eta_a2, k_theta). A condition whose bound is
     not positive holds for every positive gain; that gain keeps its value ``eta_a2``.
     The conditions are sufficient and conservative; they may demand gains no run can use,
-    which :func:`actor_bias` and the re-run show.
+    which :func:`self_consistent_equilibrium` and the re-run show.
     """
     W, Z, y, cb = c.W_bar, c.Z_bar, c.y_lower, c.c_lower
     if not (y > 0 and cb > 0):
@@ -317,9 +376,10 @@ def largest_actor_fraction(c: Constants, v_at) -> dict:
     zeta_2 k)``. Hence ``alpha < 1 / (1/2 + min X)`` when ``min X > 1/2`` (else 1), the
     minimum over ``0 < zeta_2 < 2c/k`` taken on a dense log grid.
 
-    It is the test of attainability: when this bound is below the fraction the plant needs
-    to be stabilized (:func:`actor_bias`), every gain set that satisfies the conditions
-    makes the leakage of `eq:actorupdate` shrink the policy too far.
+    It says what the conditions cost: the leakage ratio ``eta_a2 / eta_a1`` they force is at
+    least ``1/alpha - 1``, and :func:`self_consistent_equilibrium` says what the laws then
+    settle to in the linearization (stable for every ``alpha`` in (0, 2), but with a slowest
+    mode and weights that scale with ``alpha``).
     """
     k = (v_at(1.0).v7 - v_at(0.0).v7) * c.W_bar
     cb = c.c_lower
@@ -332,25 +392,72 @@ def largest_actor_fraction(c: Constants, v_at) -> dict:
     return {"alpha": alpha, "X_min": float(X[i]), "zeta_2": float(z2[i]), "ratio_c_to_b7W": float(cb / k)}
 
 
-def actor_bias(A: np.ndarray, B: np.ndarray, K_star: np.ndarray, eta_a1: float, eta_a2: float,
-               samples: int = 2001) -> dict:
-    """What the leakage ``-eta_a2 Wa`` of `eq:actorupdate` does to the learned policy.
+def self_consistent_equilibrium(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, alpha: float) -> dict:
+    """Where the paper's laws settle in the linearization when the leakage holds the actor
+    at ``Wa = alpha Wc``: the critic then converges to the value of the policy it evaluates,
+    ``u = -alpha R^-1 B' P x``, so ``P`` solves ``A_cl' P + P A_cl + Q + alpha^2 P B R^-1 B' P
+    = 0`` with ``A_cl = A - alpha B R^-1 B' P``, which is the ARE with ``R / (2 alpha -
+    alpha^2)``. By Lyapunov's theorem on that identity, ``A_cl`` is Hurwitz for every
+    ``alpha`` in (0, 2) when the ARE has its stabilizing solution (the ``G_sigma`` terms of
+    `eq:actorupdate` are left out)."""
+    from .lqr import lqr
+    if not 0 < alpha < 2:
+        return {"alpha": alpha, "stabilizing": None, "note": "alpha outside (0, 2)"}
+    # with s = 2 alpha - alpha^2, Pi = s P solves the ARE with (s Q, R): well scaled for small alpha
+    s = 2 * alpha - alpha ** 2
+    R = np.asarray(R, float)
+    Pi = lqr(A, B, s * np.asarray(Q, float), R).P
+    P = Pi / s
+    A_cl = A - B @ np.linalg.solve(R, B.T @ Pi) / (2 - alpha)
+    resid = A_cl.T @ Pi + Pi @ A_cl + s * Q + alpha ** 2 / s * Pi @ B @ np.linalg.solve(R, B.T) @ Pi
+    eig = np.linalg.eigvals(A_cl)
+    slowest = float(np.max(eig.real))
+    return {"alpha": alpha, "stabilizing": bool(slowest < 0), "slowest_eigenvalue": slowest,
+            "time_constant": (1 / -slowest) if slowest < 0 else None, "P_norm": float(np.linalg.norm(P, 2)),
+            "identity_residual": float(np.linalg.norm(resid) / max(np.linalg.norm(Pi) * np.linalg.norm(A), 1e-300)),
+            "note": "the self-consistent equilibrium of the linearization (G_sigma terms left out)"}
 
-    With the critic at ``W*`` the leakage alone holds the actor at ``alpha = eta_a1 /
-    (eta_a1 + eta_a2)`` times the critic, so the policy is about ``alpha K* x`` near the
-    origin. Returns ``alpha``, the smallest ``alpha_min`` such that ``A + a B K*`` is
-    Hurwitz for every ``a`` in ``[alpha_min, 1]`` (scanned on ``samples`` points), and
-    whether ``alpha`` reaches it.
-    """
-    alpha = eta_a1 / (eta_a1 + eta_a2)
-    grid = np.linspace(0.0, 1.0, samples)
-    stable = np.array([np.max(np.linalg.eigvals(A + a * B @ K_star).real) < 0 for a in grid])
-    if not stable[-1]:
-        alpha_min = None
+
+def class_k_ratio(scn: Scenario, c: Constants, ref: Reference, X: np.ndarray) -> tuple[float, dict]:
+    """``sqrt(v_bar / v_lower)`` for quadratic class-K bounds ``v ||Z||^2`` of `eq:VL`,
+    ``V_L = V* + 1/2 Wc~' Gamma^-1 Wc~ + 1/2 ||Wa~||^2 + V_0``: ``V*`` between ``a ||x||^2``
+    and ``b ||x||^2`` on chi (sampled, so an estimate), ``Gamma`` between ``Gamma_lower``
+    and ``Gamma_bar`` (`eq:Gammabound`), ``V_0`` of `eq:V0` with ``Gamma_theta``."""
+    V, _ = reference_mod.value(scn, ref, X)
+    nx2 = np.sum(X * X, axis=1)
+    keep = nx2 > 1e-12
+    ratio_v = V[keep] / nx2[keep]
+    lam_t = np.linalg.eigvalsh(scn.gains.Gamma_theta)
+    lower = [float(ratio_v.min()), 1 / (2 * scn.gains.Gamma_bar), 0.5, 1 / (2 * lam_t[-1])]
+    upper = [float(ratio_v.max()), 1 / (2 * c.Gamma_lower), 0.5, 1 / (2 * lam_t[0])]
+    a, b = min(lower), max(upper)
+    return (float(np.sqrt(b / a)) if a > 0 else float("inf"),
+            {"v_lower": a, "v_bar": b, "V_star_over_x2": [lower[0], upper[0]], "kind": ESTIMATED,
+             "how": "V*/||x||^2 over the samples of chi; Gamma's bounds from eq:Gammabound and the run"})
+
+
+# which constants each vartheta is made of: a vartheta is as good as the worst of them
+VARTHETA_USES = {"v1": ("L_f", "eps_prime", "Gamma_lower"), "v2": ("W_bar", "Gamma_lower"),
+                 "v3": ("L_Y", "W_bar", "sup_dsigma", "Gamma_lower"), "v4": ("samples",),
+                 "v5": ("samples", "eps_prime", "L_f", "Gamma_lower"), "v6": ("samples", "W_bar", "sup_G_sigma"),
+                 "v7": ("sup_G_sigma", "Gamma_lower")}
+CONDITIONS_USE = ("q_lower", "y_lower", "c_lower", "Z_bar", "W_bar")
+
+
+def verdict(gc: dict, c: Constants) -> dict:
+    """What the verdict of `eq:conditions1` is worth: ``proven`` only when every constant
+    it uses is proven (or exact); otherwise it names the computed and estimated ones."""
+    kinds = {k: v["kind"] for k, v in c.kinds.items()}
+    kinds["samples"] = ESTIMATED
+    used = set(CONDITIONS_USE) | {u for uses in VARTHETA_USES.values() for u in uses}
+    estimated = sorted(k for k in used if kinds.get(k) == ESTIMATED and k != "samples")
+    computed = sorted(k for k in used if kinds.get(k) == COMPUTED)
+    sampled_varthetas = sorted(k for k, uses in VARTHETA_USES.items() if "samples" in uses)
+    if gc["feasible"]:
+        words = ("satisfied, with estimated constants: an estimate, not a proof" if estimated or sampled_varthetas
+                 else "satisfied, with proven bounds on chi and the run's computed constants")
     else:
-        bad = np.flatnonzero(~stable)
-        alpha_min = float(grid[bad[-1] + 1]) if len(bad) else 0.0
-    at_alpha = float(np.max(np.linalg.eigvals(A + alpha * B @ K_star).real))
-    return {"alpha": alpha, "alpha_min": alpha_min, "closed_loop_max_real_eig": at_alpha,
-            "stabilizing": bool(at_alpha < 0),
-            "open_loop_max_real_eig": float(np.max(np.linalg.eigvals(A).real))}
+        words = "not satisfied (the conditions are sufficient, not necessary: this does not say the controller fails)"
+    return {"verdict": words, "kind": ESTIMATED if (estimated or sampled_varthetas) else COMPUTED,
+            "estimated": estimated + [f"vartheta_{k[1:]} (sampled terms)" for k in sampled_varthetas],
+            "computed": computed, "proven": sorted(k for k in used if kinds.get(k) == PROVEN)}

@@ -135,11 +135,13 @@ class Controller:
         u_policy = actor.policy(self.Rinv, t.g, t.dsigma, s.Wa)
         u = u_policy + self.probe(time, len(u_policy)) if self.probe is not None else u_policy
         f_hat = t.f0 + t.Y @ s.theta
+        # The critic evaluates the policy being learned: the trajectory Bellman error
+        # (eq:delta3) takes the policy u_policy, so it is zero at W*, theta* also while a
+        # probing signal moves the state (it would be p'Rp with the probed input).
         sgu_policy = t.dsigma @ (t.g @ u_policy)              # sigma' g u (policy part)
-        sgu = sgu_policy if self.probe is None else t.dsigma @ (t.g @ u)
-        omega = t.dsigma @ f_hat + sgu                        # critic.regressor, reusing sigma' g u
+        omega = t.dsigma @ f_hat + sgu_policy                 # critic.regressor, reusing sigma' g u
         rho = critic.normalization(omega, s.Gamma, k.nu)
-        delta = critic.bellman_error(omega, s.Wc, x @ self.Q @ x, u @ self.R @ u)
+        delta = critic.bellman_error(omega, s.Wc, x @ self.Q @ x, u_policy @ self.R @ u_policy)
         # extrapolation points: u_i, omega_i, rho_i, delta_i (`eq:deltai1`)
         N, L = P.c.shape
         u_i = actor.policy_at(self.Rinv, P.Bg, s.Wa, P.BgT_flat)

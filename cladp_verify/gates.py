@@ -110,8 +110,13 @@ def _region_of_attraction(gate, res):
     if why:
         return None, None, False, why
     roa = ver.region_of_attraction or {}
+    cert = roa.get("certificate") or {}
+    if cert.get("certified"):
+        return (roa.get("V_hat_x0"), cert["level"], bool(cert.get("x0_inside")),
+                "V_hat(x0) must lie below the level of the certified region of attraction (interval branch and "
+                "bound on the scenario's model)")
     return (roa.get("V_hat_x0"), roa.get("level"), bool(roa.get("x0_inside")),
-            "V_hat(x0) must lie below the level of the estimated region of attraction")
+            "V_hat(x0) must lie below the level of the estimated region of attraction (samples; not certified)")
 
 
 def _rank(key: str, eq: str):

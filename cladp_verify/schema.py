@@ -125,8 +125,10 @@ class PlantConfig(_Strict):
 class ControllerConfig(_Strict):
     """Which laws the controller runs."""
 
-    algorithm: Literal["cl", "pe-actor-critic"] = Field("cl", description="the paper's concurrent-learning "
-                                                        "controller, or the persistence-of-excitation baseline")
+    algorithm: Literal["cl", "pe-actor-critic", "pe-actor-critic-simplified"] = Field(
+        "cl", description="the paper's concurrent-learning controller; the persistence-of-excitation baseline of "
+        "Vamvoudakis and Lewis (2010) with its published actor law; or that baseline with the simplified tuning "
+        "term F2 (W2 - W1)")
     laws: Literal["paper", "published-code"] = Field("paper", description="the paper's identifier and gain laws, "
                                                      "or the published code's variants")
     actor: Literal["full", "reduced"] = Field("full", description="eq:actorupdate, or the reduced "
@@ -151,7 +153,8 @@ class GainsConfig(_Strict):
     k_theta: float = Field(gt=0, description="concurrent-learning gain of the parameter update")
     Gamma_theta: Matrixish = Field(description="parameter adaptation gain: scalar, diagonal or p x p")
     k_x: Matrixish = Field(description="observer gain: scalar, diagonal or n x n")
-    f2: float = Field(1.0, gt=0, description="PE baseline: actor tuning gain F2")
+    f1: float = Field(1.0, ge=0, description="PE baseline: actor tuning gain F1 = f1 (1, ..., 1) (published law)")
+    f2: float = Field(1.0, gt=0, description="PE baseline: actor tuning gain F2 = f2 I")
 
 
 class ProbingConfig(_Strict):

@@ -99,7 +99,7 @@ def build_controller(scn: Scenario, controller_class=None) -> tuple[Controller, 
     model, cfg = scn.model, scn.config
     if controller_class is None:
         from .baseline import PEActorCritic
-        controller_class = PEActorCritic if cfg.controller.algorithm == "pe-actor-critic" else Controller
+        controller_class = PEActorCritic if cfg.controller.algorithm.startswith("pe-actor-critic") else Controller
     points = PointTerms.build(model, scn.points, scn.Q, np.linalg.inv(scn.R))
     stack = HistoryStack(cfg.history.size, model.n, model.p)
     ctrl = controller_class(model, scn.Q, scn.R, scn.gains, points, stack, cfg.controller.laws, cfg.controller.actor)
@@ -107,8 +107,9 @@ def build_controller(scn: Scenario, controller_class=None) -> tuple[Controller, 
         from .baseline import Probing
         p = cfg.probing
         ctrl.probe = Probing(tuple(p.amplitudes), tuple(p.frequencies), tuple(p.phases or ()), p.decay, p.off_time)
-    if cfg.controller.algorithm == "pe-actor-critic":
-        ctrl.f2 = cfg.gains.f2
+    if cfg.controller.algorithm.startswith("pe-actor-critic"):
+        ctrl.f1, ctrl.f2 = cfg.gains.f1, cfg.gains.f2
+        ctrl.published = cfg.controller.algorithm == "pe-actor-critic"
     ini = cfg.initial
     s0 = ControllerState(np.asarray(ini.x_hat if ini.x_hat is not None else np.zeros(model.n), float),
                          np.asarray(ini.theta, float), np.asarray(ini.Wc, float),

@@ -14,8 +14,8 @@ Two facts of the analysis shape the proposals:
   other way, so the identifier keeps the speed the scenario gave it and a large ``k_theta``
   does not make the run stiff.
 - A large ``eta_a2`` satisfies its condition cheaply but, through the leakage of
-  `eq:actorupdate`, shrinks the policy; :func:`conditions.actor_bias` says whether the
-  shrunken policy still stabilizes the plant's linearization.
+  `eq:actorupdate`, shrinks the policy; :func:`conditions.self_consistent_equilibrium`
+  says where the laws then settle in the plant's linearization (stable, but slow).
 """
 from __future__ import annotations
 
@@ -89,10 +89,10 @@ def propose(scn: Scenario, res: Results, ref: Reference, margin: float = 1.1) ->
     v = res.verification
     if v is None or v.skipped:
         return Proposal(False, reason=v.skipped if v is not None else "the run was not verified")
-    X, _, _ = chi_samples(scn, res.series)
+    X, _, chi = chi_samples(scn, res.series)
     W_star = np.asarray(ref.critic_weights, float)
     theta = ref.theta if ref.theta is not None else np.asarray(res.final.parameters, float)
-    c, extra = conditions.constants(scn, res.series, ref, theta, X, scn.config.verification.warmup)
+    c, extra = conditions.constants(scn, res.series, ref, theta, X, scn.config.verification.warmup, chi)
     g = scn.gains
     v_at = conditions.vartheta_map(scn, c, W_star, extra)
 
@@ -106,8 +106,8 @@ def propose(scn: Scenario, res: Results, ref: Reference, margin: float = 1.1) ->
     cert = v.decay_rate or {}
     bias = None
     if "A" in cert:
-        bias = conditions.actor_bias(np.asarray(cert["A"]), np.asarray(cert["B"]), np.asarray(cert["K_reference"]),
-                                     g.eta_a1, syn["eta_a2"])
+        bias = conditions.self_consistent_equilibrium(np.asarray(cert["A"]), np.asarray(cert["B"]), scn.Q, scn.R,
+                                                      g.eta_a1 / (g.eta_a1 + syn["eta_a2"]))
     return Proposal(True, gains=gains, synthesis=syn, bias=bias, limit=conditions.largest_actor_fraction(c, v_at))
 
 
@@ -171,28 +171,27 @@ def refusal(cfg: ScenarioConfig) -> tuple[str, str, str] | None:
 
 def why_rerun_failed(cfg: ScenarioConfig, p: Proposal) -> list[str]:
     """Why a re-run with the gains of ``p`` (which satisfy `eq:conditions1` for the first
-    run's constants) did not work: an explicit integrator's instability on the actor's
-    leakage mode, or a leakage that holds the actor too far below the critic to stabilize
-    the plant's linearization; and whether any gains could do better."""
+    run's constants) did not work, as far as the computation says: an explicit
+    integrator's instability on the actor's leakage mode, and what the leakage does to the
+    controller at the self-consistent equilibrium of the linearization."""
     b, lim = p.bias, p.limit
     lines = []
     rate = cfg.gains.eta_a1 + p.gains["gains.eta_a2"]
-    stabilizing = b is None or b["stabilizing"]
     integ = integrators.INTEGRATORS[cfg.plant.integrator]
-    if stabilizing and not integ.adaptive and integ.explicit_in("Wa") and rate * cfg.dt > 2:
+    if not integ.adaptive and integ.explicit_in("Wa") and rate * cfg.dt > 2:
         lines.append(f"The actor's leakage mode decays at eta_a1 + eta_a2 = {_g(rate)} /s, so {integ.name} at "
                      f"dt = {_g(cfg.dt)} is unstable on it (rate * dt = {_g(rate * cfg.dt)} > 2); an implicit "
-                     "integrator (--set 'plant.integrator=\"radau\"' or \"bdf\") can take it, slowly.")
-    if not stabilizing:
-        lines.append(f"Their leakage eta_a2 holds the actor at alpha = eta_a1/(eta_a1 + eta_a2) = {_g(b['alpha'])} "
-                     f"of the critic; the plant's linearization (open-loop eigenvalue "
-                     f"{_g(b['open_loop_max_real_eig'])}) needs alpha >= {_g(b['alpha_min'])} under the reference "
-                     "policy, so no integrator makes that run converge.")
-        if lim is not None and b["alpha_min"] is not None and lim["alpha"] < b["alpha_min"]:
-            lines.append(f"No gains do better: for every eta_a1 and zeta_1, eq:conditions1 with these constants "
-                         f"allow at most alpha < {_g(lim['alpha'])} (c / (b_7 W) = {_g(lim['ratio_c_to_b7W'])}), "
-                         f"below {_g(b['alpha_min'])}: on this plant the sufficient conditions are not attainable "
-                         "by a stabilizing controller.")
+                     "integrator (--set 'plant.integrator=\"radau\"' or \"bdf\") can take it.")
+    if b is not None and b.get("stabilizing") is not None:
+        lines.append(f"Their leakage holds the actor at alpha = eta_a1/(eta_a1 + eta_a2) = {_g(b['alpha'])} of the "
+                     "critic; at the self-consistent equilibrium of the plant's linearization (G_sigma terms left out) "
+                     + (f"the closed loop is stable, but its slowest mode has time constant {_g(b['time_constant'])} s "
+                        f"and ||P|| = {_g(b['P_norm'])}: a controller that meets the conditions this way is practically "
+                        "inert" if b["stabilizing"] else "the closed loop is not stable"))
+    if lim is not None:
+        lines.append(f"For every eta_a1 and zeta_1, eq:conditions1 with these constants allow at most alpha < "
+                     f"{_g(lim['alpha'])} (eta_a2/eta_a1 > {_g(1 / lim['alpha'] - 1 if lim['alpha'] else None)}), with "
+                     f"c / (b_7 W) = {_g(lim.get('ratio_c_to_b7W'))}.")
     return lines
 
 

@@ -101,7 +101,9 @@ def verify(scn: Scenario, res: Results, ref: Reference) -> Verification:
     X, B, chi = chi_samples(scn, series)
     out.chi = {**chi, "samples": len(X)}
     theta_star = ref.theta if ref.theta is not None else np.asarray(res.final.parameters, float)
-    c, extra = conditions.constants(scn, series, ref, theta_star, X, v.warmup)
+    c, extra = conditions.constants(scn, series, ref, theta_star, X, v.warmup, chi)
+    extra["X"] = X
+    out.chi.update(_chi_check(chi, series, scn.points, c.Z_bar))
     _gain_conditions(out, scn, ref, c, extra)
     A, B_ = _linearization(out, scn, ref, res.final.actor_weights)
     _attainability(out, scn, ref, c, extra, A, B_)
@@ -109,16 +111,71 @@ def verify(scn: Scenario, res: Results, ref: Reference) -> Verification:
     return out
 
 
+def _chi_check(chi: dict, series: dict, points: np.ndarray, Z_bar: float) -> dict:
+    """Whether chi holds what the theorem needs it to: the trajectory, the extrapolation
+    points (their terms are bounded by suprema over chi) and the ball of radius Z_bar."""
+    x = series["x"][np.all(np.isfinite(series["x"]), axis=1)]
+    if chi["kind"] == "ball":
+        r = chi["radius"]
+        inside = lambda P: bool(np.all(np.linalg.norm(P, axis=1) <= r * (1 + 1e-12))) if len(P) else True
+        ball_ok = Z_bar <= r
+    else:
+        lo, hi = np.asarray(chi["lower"]), np.asarray(chi["upper"])
+        inside = lambda P: bool(np.all((P >= lo) & (P <= hi))) if len(P) else True
+        ball_ok = bool(np.all(-lo >= Z_bar) and np.all(hi >= Z_bar))
+    res = {"contains_trajectory": inside(x), "contains_points": inside(points), "contains_Z_bar_ball": ball_ok}
+    res["large_enough"] = all(res.values())
+    if not res["large_enough"]:
+        res["verdict"] = ("chi is too small for the theorem: it must contain "
+                          + ", ".join(w for w, ok in (("the trajectory", res["contains_trajectory"]),
+                                                      ("the extrapolation points", res["contains_points"]),
+                                                      ("the ball of radius Z_bar", res["contains_Z_bar_ball"]))
+                                      if not ok))
+    return res
+
+
+def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: float, V0: float) -> dict:
+    """The region of attraction as a certificate: ``dV_hat/dt < 0`` on ``{V_hat <= level}``
+    in chi, minus a small ball about the origin, proven by interval branch and bound on the
+    scenario's true model ``f0 + Y theta* + g u`` under the learned policy (`eq:Vu`)."""
+    import sympy as sp
+
+    from . import bounds
+    model = scn.model
+    if not np.isfinite(estimate) or estimate <= 0:
+        return {"certified": False, "level": 0.0, "note": "no sampled level to certify"}
+    W = lambda w: sp.Matrix([sp.Float(float(v)) for v in w])
+    grad = model.dsigma.T * W(Wc)
+    u = -sp.Rational(1, 2) * sp.Matrix(np.linalg.inv(scn.R).tolist()) * model.g.T * model.dsigma.T * W(Wa)
+    f = model.f0 + model.Y * W(theta_star)
+    V = (W(Wc).T * model.basis)[0]
+    Vdot = (grad.T * (f + model.g * u))[0]
+    region = (bounds.Chi.ball(model.n, chi["radius"]) if chi["kind"] == "ball"
+              else bounds.Chi.box(chi["lower"], chi["upper"]))
+    r_min = 0.01 * float(np.min(region.upper - region.lower)) / 2
+    cert = bounds.region_of_attraction(region, V, Vdot, model.symbols, estimate, r_min)
+    return {"certified": cert.certified, "level": cert.level, "r_min": r_min, "boxes": cert.boxes,
+            "x0_inside": bool(cert.certified and V0 < cert.level), "dynamics": "the scenario's model with the true "
+            "parameters", "how": "interval branch and bound: dV_hat/dt < 0 on the sublevel set minus the ball of "
+            "radius r_min, and V_hat > level on chi's boundary"}
+
+
 def _gain_conditions(out: Verification, scn: Scenario, ref: Reference, c, extra) -> None:
     """Constants, varthetas and `eq:conditions1` with the ultimate bound; observed ||Z||."""
     g = scn.gains
     th = conditions.varthetas(scn, c, ref.critic_weights, extra)
-    gc = conditions.gain_conditions(c, th, g.eta_a1, g.eta_a2, g.eta_c2, g.k_theta)
+    ratio, ratio_info = conditions.class_k_ratio(scn, c, ref, extra["X"])
+    gc = conditions.gain_conditions(c, th, g.eta_a1, g.eta_a2, g.eta_c2, g.k_theta,
+                                    float(np.linalg.eigvalsh(g.k_x)[0]), ratio)
+    gc["class_k"] = ratio_info
+    gc["verdict"] = conditions.verdict(gc, c)
     gc["notes"] += law_notes(scn)
     out.constants = dict(c.__dict__)
     if ref.theta is None:
         out.constants["notes"].append("no reference.theta: the final estimates stand in for theta*")
     out.varthetas = dict(th.__dict__)
+    out.varthetas["kinds"] = {k: ("estimated" if "samples" in uses else "from the constants: " + ", ".join(uses))
+                              for k, uses in conditions.VARTHETA_USES.items()}
     out.gain_conditions = gc
     Z = extra["Z"]
     out.observed_Z = {"initial": float(Z[0]), "max": float(np.max(Z)),
@@ -155,18 +212,25 @@ def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
 
 
 def _attainability(out: Verification, scn: Scenario, ref: Reference, c, extra, A, B) -> None:
-    """Can `eq:conditions1` hold at all with an actor that still stabilizes the plant?"""
-    g = scn.gains
+    """What the sufficient conditions `eq:conditions1` cost: the largest actor fraction any
+    gains meeting them allow, the leakage ratio that forces, and where the laws settle in
+    the linearization at that fraction (the self-consistent equilibrium)."""
     limit = conditions.largest_actor_fraction(c, conditions.vartheta_map(scn, c, ref.critic_weights, extra))
-    att = {"alpha_upper_bound": limit["alpha"], "ratio_c_to_b7W": limit.get("ratio_c_to_b7W"),
-           "alpha_min_stabilizing": None, "attainable_with_stabilizing_actor": None,
+    alpha = limit["alpha"]
+    att = {"alpha_upper_bound": alpha, "ratio_c_to_b7W": limit.get("ratio_c_to_b7W"),
+           "eta_a2_over_eta_a1_at_least": (1 / alpha - 1) if alpha > 0 else float("inf"),
            "note": "alpha = eta_a1/(eta_a1 + eta_a2) is the fraction of the critic the leakage of eq:actorupdate "
                    "leaves the actor; the bound holds for every eta_a1 and zeta_1 with this run's constants"}
     if A is not None:
-        K_ref = np.asarray(out.decay_rate["K_reference"])
-        need = conditions.actor_bias(A, B, K_ref, g.eta_a1, g.eta_a2)["alpha_min"]
-        att["alpha_min_stabilizing"] = need
-        att["attainable_with_stabilizing_actor"] = bool(need is not None and limit["alpha"] > need)
+        eq = conditions.self_consistent_equilibrium(A, B, scn.Q, scn.R, min(alpha, 1.0))
+        att["equilibrium_at_bound"] = eq
+        att["P_star_norm"] = float(np.linalg.norm(conditions.self_consistent_equilibrium(A, B, scn.Q, scn.R, 1.0)
+                                                  .get("P_norm", np.nan)))
+        if eq.get("stabilizing"):
+            att["verdict"] = (f"any gains meeting eq:conditions1 need eta_a2/eta_a1 >= {1 / alpha - 1:.3g}; the laws "
+                              f"then settle (linearization, G_sigma terms left out) to a stable closed loop whose "
+                              f"slowest mode has time constant {eq['time_constant']:.3g} s, with ||P|| = "
+                              f"{eq['P_norm']:.3g} against {att['P_star_norm']:.3g} at the optimum")
     out.attainability = att
 
 
@@ -185,7 +249,10 @@ def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: 
     x0 = series["x"][0]
     V0 = float((model.sigma_at(x0[None]) @ Wc)[0])
     boundary = float(np.min(model.sigma_at(B) @ Wc))
-    out.region_of_attraction = {**certificates.region_of_attraction(V, Vdot, X, V0, boundary), "dynamics": source}
+    roa = {**certificates.region_of_attraction(V, Vdot, X, V0, boundary), "dynamics": source, "kind": "estimated",
+           "how": "dV_hat/dt < 0 at the samples of the sublevel set"}
+    roa["certificate"] = _certified_region(scn, out.chi, Wc, Wa, theta_star, roa["level"], V0)
+    out.region_of_attraction = roa
 
     V_ref, dV = reference_mod.value(scn, ref, X)
     u_ref = -0.5 * np.einsum("mk,ink,in->im", Rinv, t_X.g, dV)

@@ -93,36 +93,126 @@ def test_tune_round_trip_passes_on_a_plant_where_the_conditions_are_attainable(t
     assert rerun["settings"]["overrides"] == [o.strip("'") for o in line.replace("--set ", "").split()]
     summary = json.loads((out / "tune" / "tune.json").read_text())
     assert summary["passed"] and summary["set"] == rerun["settings"]["overrides"]
-    assert summary["rounds"][0]["proposal"]["actor_bias"]["stabilizing"]
+    assert summary["rounds"][0]["proposal"]["actor_bias"]["stabilizing"]       # the self-consistent equilibrium
     # the tuned run still learns: the critic within 2 % of the ARE weight sqrt(2) - 1
     assert abs(rerun["final"]["critic_weights"][0] - (np.sqrt(2) - 1)) < 0.02 * (np.sqrt(2) - 1)
 
 
 @pytest.mark.slow
-def test_tune_says_the_conditions_are_unattainable_on_the_flagship(tmp_path, capsys):
-    """paper_two_state: any gains satisfying eq:conditions1 leak the actor below the
-    fraction alpha = 3.5/9 that the linearization needs (closed form), and the re-run fails."""
+def test_tune_says_what_the_conditions_cost_on_the_flagship(tmp_path, capsys):
+    """paper_two_state: the gains satisfying eq:conditions1 force eta_a2/eta_a1 above about
+    3.6e7; explicit Euler diverges on their leakage mode at once, and at the self-consistent
+    equilibrium the controller would be stable but practically inert. tune says both and no
+    more (it does not claim that no gains or integrator could work)."""
     code = main(["tune", str(SCENARIOS / "paper_two_state.toml"), "--set", "duration=3", "--out", str(tmp_path / "t")])
     text = capsys.readouterr().out
     assert code == 1
-    assert "re-run" in text and "FAILED" in text and "not attainable by a stabilizing controller" in text
+    assert "re-run" in text and "FAILED" in text and "euler at dt = 0.001 is unstable on it" in text
+    assert "practically inert" in text and "not attainable by a stabilizing controller" not in text
     rerun = json.loads((tmp_path / "t" / "tune" / "round-1" / "results.json").read_text())
     assert rerun["status"] == "failed" and rerun["failure"]["reason"] == "diverged"
     summary = json.loads((tmp_path / "t" / "tune" / "tune.json").read_text())
     p = summary["rounds"][0]["proposal"]
     assert not summary["passed"] and summary["set"] is None
-    assert p["actor_bias"]["alpha_min"] == pytest.approx(3.5 / 9, abs=1e-3)
-    assert p["actor_bias"]["alpha"] <= p["attainability"]["alpha"] < p["actor_bias"]["alpha_min"]
+    assert p["actor_bias"]["stabilizing"] and p["actor_bias"]["alpha"] <= p["attainability"]["alpha"] < 1e-6
+    assert 1 / p["attainability"]["alpha"] - 1 > 1e7
 
 
-def test_actor_fraction_that_stabilizes_the_two_state_linearization_matches_closed_form():
-    """A + a B K* = [[-1, 1], [-0.5, 4 - 9a]] with K* = [0, -3]: Hurwitz iff 9a - 3.5 > 0
-    and 3 - 9a < 0, so a > 3.5/9."""
-    A, B, K = np.array([[-1.0, 1.0], [-0.5, 4.0]]), np.array([[0.0], [3.0]]), np.array([[0.0, -3.0]])
-    b = conditions.actor_bias(A, B, K, eta_a1=10.0, eta_a2=0.1, samples=9001)
-    assert b["alpha"] == pytest.approx(10 / 10.1) and b["stabilizing"]
-    assert b["alpha_min"] == pytest.approx(3.5 / 9, abs=1.5 / 9000)
-    assert not conditions.actor_bias(A, B, K, eta_a1=1.0, eta_a2=1.6)["stabilizing"]   # a = 0.385 < 0.389
+@pytest.mark.parametrize("alpha", [2.8e-8, 1e-3, 0.1, 3.5 / 9, 1.0, 1.9])
+def test_self_consistent_equilibrium_against_the_closed_form(alpha):
+    """The two-state linearization A = [[-1, 1], [-0.5, 4]], B = [0, 3]', Q = I, R = 1. With
+    the actor at alpha times the critic, the critic's fixed point solves the ARE with
+    R/(2 alpha - alpha^2); then A_cl = A - alpha B R^-1 B'P satisfies A_cl'P + P A_cl =
+    -Q - alpha^2 P B R^-1 B'P (checked to 1e-7 relative), so A_cl is Hurwitz for every alpha in
+    (0, 2), including the fractions below 3.5/9 for which A + alpha B K* is not. At
+    alpha = 2.8e-8 the slowest eigenvalue is about -1.3e-7 and ||P|| about 1.6e7."""
+    A, B = np.array([[-1.0, 1.0], [-0.5, 4.0]]), np.array([[0.0], [3.0]])
+    Q, R = np.eye(2), np.eye(1)
+    eq = conditions.self_consistent_equilibrium(A, B, Q, R, alpha)
+    assert eq["stabilizing"] and eq["identity_residual"] < 1e-9
+    import control
+    s = 2 * alpha - alpha ** 2                    # P = Pi / s with Pi from the well-scaled ARE (s Q, R)
+    Pi = control.care(A, B, s * Q, R)[0]
+    assert eq["P_norm"] == pytest.approx(np.linalg.norm(Pi, 2) / s, rel=1e-8)
+    A_cl = A - alpha * B @ B.T @ Pi / s
+    lhs = (A_cl.T @ Pi + Pi @ A_cl) / s
+    rhs = -Q - alpha ** 2 * (Pi / s) @ B @ B.T @ (Pi / s)
+    assert np.allclose(lhs, rhs, rtol=1e-7, atol=1e-7 * np.linalg.norm(rhs))
+    assert np.max(np.linalg.eigvals(A_cl).real) < 0
+    if alpha == 2.8e-8:
+        assert eq["slowest_eigenvalue"] == pytest.approx(-1.3e-7, rel=0.1)
+        assert eq["P_norm"] == pytest.approx(1.6e7, rel=0.1)
+
+
+def test_interval_bounds_on_the_flagships_chi_against_closed_forms():
+    """On the ball of radius 2.5: L_Y = 8 (at x1 = 0, where 1 - c^2 = -8), sup ||sigma'|| =
+    5 (sigma' = [[2x1, 0], [x2, x1], [0, 2x2]] on an axis) and sup ||G_sigma|| = 225
+    (c^2 (x1^2 + 4 x2^2) with c = 3 at x1 = 0). Each proven bound is at or above the exact
+    value and within 2 % of it; the sampled values stay at or below it."""
+    from cladp_verify import reference
+    from cladp_verify.bounds import Chi, ChiConstants
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml")
+    ref = reference.resolve(scn)
+    cc = ChiConstants(scn.model, np.linalg.inv(scn.R), ref.theta)
+    chi = Chi.ball(2, 2.5)
+    for name, exact in (("L_Y", 8.0), ("sup_dsigma", 5.0), ("sup_G_sigma", 225.0)):
+        b = getattr(cc, name)(chi)
+        assert exact <= b.upper <= 1.02 * exact, (name, b)
+        assert b.lower <= exact * (1 + 1e-9), (name, b)
+
+
+def test_region_of_attraction_certificate_on_a_linear_plant_is_the_lqr_ellipsoid():
+    """Mass-spring-damper with the LQR weights as critic and actor: dV/dt = -x'(Q + K'RK)x
+    < 0 everywhere but the origin, so the certified region is the largest LQR ellipsoid
+    {x'Px <= level} inside the ball chi: level = lambda_min(P) r^2 (closed form). The
+    certificate reaches it (within the bisection's resolution) and never exceeds it."""
+    import sympy as sp
+
+    from cladp_verify import bounds, reference
+    scn = scenario.load(SCENARIOS / "mass_spring_damper_lqr.toml")
+    ref = reference.resolve(scn)
+    P = np.asarray(ref.detail["P"])
+    r = 1.5
+    exact = float(np.linalg.eigvalsh(P)[0]) * r * r
+    model, W = scn.model, sp.Matrix(ref.critic_weights.tolist())
+    u = -sp.Rational(1, 2) * model.g.T * model.dsigma.T * W
+    f = model.f0 + model.Y * sp.Matrix(ref.theta.tolist())
+    V = (W.T * model.basis)[0]
+    Vdot = ((model.dsigma.T * W).T * (f + model.g * u))[0]
+    chi = bounds.Chi.ball(2, r)
+    cert = bounds.region_of_attraction(chi, V, Vdot, model.symbols, 1.2 * exact, r_min=0.01, steps=14)
+    assert cert.certified and 0.99 * exact <= cert.level <= exact * (1 + 1e-9)
+    assert not bounds.certify_level(chi, bounds.IntervalProgram([V, Vdot], model.symbols), 1.01 * exact,
+                                    0.01).certified
+
+
+def test_published_pe_actor_law_against_a_hand_computation():
+    """Vamvoudakis and Lewis (2010): W2_dot = -a2 (F2 W2 - F1 s2_bar'W1 - 1/4 D1 W2 m'W1),
+    here with L = 2: s2 = [1, 2] (s2's2 + 1 = 6), W1 = [1, -1], W2 = [2, 1], D1 W2 = [3, 0],
+    F2 = 2 I, F1 = 0.5 (1, 1), a2 = 1: s2_bar'W1 = -1/6, m'W1 = -1/36, so
+    W2_dot = -([4, 2] + [1/12, 1/12] + [3/144, 0])."""
+    from cladp_verify.baseline import actor_rate_published, actor_rate_simplified
+    s2, W1, W2, D1W2 = np.array([1.0, 2.0]), np.array([1.0, -1.0]), np.array([2.0, 1.0]), np.array([3.0, 0.0])
+    got = actor_rate_published(W1, W2, s2, D1W2, a2=1.0, f1=0.5, f2=2.0)
+    assert np.allclose(got, -np.array([4 + 1 / 12 + 3 / 144, 2 + 1 / 12]), rtol=1e-14)
+    simplified = actor_rate_simplified(W1, W2, s2, D1W2, a2=1.0, f2=2.0)
+    assert np.allclose(simplified, -np.array([2 * 1 + 3 / 144, 2 * 2]), rtol=1e-14)
+
+
+def test_probing_leaves_the_trajectory_bellman_error_zero_at_the_optimum():
+    """The critic evaluates the policy it learns: with a probing signal on, the trajectory
+    Bellman error eq:delta3 at W*, theta* is still zero (with the probed input it would be
+    p'Rp)."""
+    from cladp_verify import simulation
+    sets = ['probing.amplitudes=[0.5]', 'probing.frequencies=[3.0]', 'initial.Wc=[0.5, 0, 1]',
+            'initial.Wa=[0.5, 0, 1]', 'initial.theta=[-1, 1, -0.5, -0.5]']
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", sets)
+    ctrl, z = simulation.build_controller(scn)
+    rng = np.random.default_rng(0)
+    for t in (0.3, 1.1, 2.7):
+        x = rng.uniform(-1.5, 1.5, 2)
+        e = ctrl.evaluate(x, z, t)
+        assert abs(e.delta) < 1e-12 and np.linalg.norm(e.u - e.u_policy) > 1e-3
 
 
 def test_largest_actor_fraction_bounds_every_feasible_gain_set():

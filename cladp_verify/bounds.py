@@ -1,0 +1,422 @@
+"""Proven bounds on the compact set chi: interval arithmetic with branch and bound.
+
+The scenario's SymPy trees are evaluated on boxes in ball arithmetic (python-flint's
+``arb``, rigorous: every result encloses the true range), and a bound over chi is the
+largest bound over boxes that cover chi, refined by splitting the box with the largest
+bound until the bound is within ``rel_tol`` of the largest value seen at box centres or the
+box budget is spent. The centres' values are a lower bound, so every figure comes with its
+gap: ``upper`` is proven (the supremum over chi is at most this), ``lower`` is attained.
+
+chi is a ball (the boxes are those of its bounding box that meet it) or a box.
+"""
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+BUDGET = 6000          # boxes split at most, per bound
+REL_TOL = 2e-3
+
+
+def _flint():
+    from flint import arb
+    return arb
+
+
+@dataclass(frozen=True)
+class Bound:
+    """A proven upper bound ``upper`` of a supremum over chi, the largest value ``lower``
+    found at box centres (a lower bound), and how the search ended."""
+
+    upper: float
+    lower: float
+    boxes: int
+    converged: bool
+
+    def as_dict(self) -> dict:
+        return {"upper": self.upper, "lower": self.lower, "boxes": self.boxes, "converged": self.converged,
+                "gap": (self.upper / self.lower if self.lower > 0 else math.inf)}
+
+
+# ---- interval evaluation of SymPy trees ----------------------------------------------------
+
+def _const(expr, arb):
+    if expr == sp.pi:
+        return arb.pi()
+    if expr == sp.E:
+        return arb.const_e()
+    if expr.is_Integer:
+        return arb(int(expr))
+    if expr.is_Rational:
+        return arb(int(expr.p)) / arb(int(expr.q))
+    return arb(float(expr))                      # a float the scenario wrote: the run uses this value too
+
+
+def _pow_int(v, n: int, arb):
+    """``v ** n`` for an integer ``n`` (the library's real power is undefined below 0)."""
+    if n == 0:
+        return arb(1)
+    if n < 0:
+        return 1 / _pow_int(v, -n, arb)
+    if n % 2 == 0:
+        a = abs(v)
+        lo = a.abs_lower()
+        a = arb(lo).union(arb(a.abs_upper())) if lo < a.abs_upper() else a
+        out = a
+        for _ in range(n - 1):
+            out = out * a
+        return out.nonnegative_part()
+    out = v
+    for _ in range(n - 1):
+        out = out * v
+    return out
+
+
+_FUNCS = {sp.sin: "sin", sp.cos: "cos", sp.tan: "tan", sp.asin: "asin", sp.acos: "acos", sp.atan: "atan",
+          sp.sinh: "sinh", sp.cosh: "cosh", sp.tanh: "tanh", sp.exp: "exp", sp.log: "log"}
+
+
+def _compile(expr, slot, arb) -> Callable:
+    if expr.is_Symbol:
+        i = slot[expr]
+        return lambda env: env[i]
+    if expr.is_Number or expr in (sp.pi, sp.E):
+        c = _const(expr, arb)
+        return lambda env: c
+    args = [_compile(a, slot, arb) for a in expr.args]
+    if expr.is_Add:
+        def add(env):
+            v = args[0](env)
+            for f in args[1:]:
+                v = v + f(env)
+            return v
+        return add
+    if expr.is_Mul:
+        def mul(env):
+            v = args[0](env)
+            for f in args[1:]:
+                v = v * f(env)
+            return v
+        return mul
+    if expr.is_Pow:
+        base, ex = args[0], expr.args[1]
+        if ex.is_Integer:
+            n = int(ex)
+            return lambda env: _pow_int(base(env), n, arb)
+        if ex == sp.Rational(1, 2):
+            return lambda env: base(env).nonnegative_part().sqrt()
+        p = args[1]
+        return lambda env: (p(env) * base(env).log()).exp()
+    if expr.func is sp.Abs:
+        a = args[0]
+        return lambda env: abs(a(env))
+    if expr.func is sp.sign:
+        a = args[0]
+        return lambda env: a(env).sgn()
+    name = _FUNCS.get(expr.func)
+    if name is None:
+        raise ValueError(f"no interval extension of {expr.func}")
+    a = args[0]
+    return lambda env: getattr(a(env), name)()
+
+
+class IntervalProgram:
+    """Many expressions of the same symbols evaluated on a box, common subexpressions
+    shared (as :class:`cladp_verify.expressions.Program` does for floats)."""
+
+    def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
+        arb = _flint()
+        subs, reduced = sp.cse(list(exprs), symbols=sp.numbered_symbols("_iv"))
+        slot = {s: i for i, s in enumerate(symbols)}
+        for s, _ in subs:
+            slot[s] = len(slot)
+        self.n_in, self.n_env = len(symbols), len(slot)
+        self._pre = [(slot[s], _compile(e, slot, arb)) for s, e in subs]
+        self._outs = [_compile(e, slot, arb) for e in reduced]
+
+    def __call__(self, box: list) -> list:
+        env = list(box) + [None] * (self.n_env - self.n_in)
+        for i, f in self._pre:
+            env[i] = f(env)
+        return [f(env) for f in self._outs]
+
+
+# ---- norms of interval matrices, rigorous upper bounds ---------------------------------------
+
+def abs_upper(values) -> np.ndarray:
+    """Upper bounds of ``|v|`` (inf where the enclosure is not finite)."""
+    out = np.array([float(v.abs_upper()) if v.is_finite() else math.inf for v in values], dtype=float)
+    return np.nextafter(out, math.inf)            # one ulp up: the conversion to float rounds to nearest
+
+
+def matrix_norm_upper(absM: np.ndarray) -> float:
+    """An upper bound of the spectral norm of every matrix ``M`` with ``|M_ij| <= A_ij``:
+    ``||M|| <= || |M| || <= ||A||`` (the spectral norm is monotone on nonnegative
+    matrices), with ``||A||`` from an SVD inflated by 1e-10 (its backward error is about
+    1e-16 relative), and never above the Frobenius norm of ``A``."""
+    A = np.atleast_2d(absM)
+    if not np.all(np.isfinite(A)):
+        return math.inf
+    fro = float(np.sqrt(np.sum(A * A)))
+    return float(np.nextafter(min(fro * (1 + 1e-12), float(np.linalg.norm(A, 2)) * (1 + 1e-10)), math.inf))
+
+
+# ---- the set chi and branch and bound ------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Chi:
+    """A ball of ``radius`` about the origin, or the box ``[lower, upper]``."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    radius: float | None = None
+
+    @classmethod
+    def ball(cls, n: int, radius: float) -> Chi:
+        return cls(-radius * np.ones(n), radius * np.ones(n), float(radius))
+
+    @classmethod
+    def box(cls, lower, upper) -> Chi:
+        return cls(np.asarray(lower, float), np.asarray(upper, float), None)
+
+    def meets(self, lo: np.ndarray, hi: np.ndarray) -> bool:
+        """Whether the box ``[lo, hi]`` meets chi."""
+        if self.radius is None:
+            return True
+        nearest = np.clip(0.0, lo, hi)
+        return float(np.linalg.norm(nearest)) <= self.radius
+
+    def contains(self, x: np.ndarray) -> bool:
+        if self.radius is None:
+            return bool(np.all(x >= self.lower) and np.all(x <= self.upper))
+        return float(np.linalg.norm(x)) <= self.radius
+
+
+def to_box(lo: np.ndarray, hi: np.ndarray) -> list:
+    """The box ``[lo, hi]`` as balls (midpoint, radius), outward-rounded."""
+    arb = _flint()
+    return [arb(float(m), float(np.nextafter(r, math.inf))) for m, r in zip((lo + hi) / 2, (hi - lo) / 2)]
+
+
+def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, rel_tol: float = REL_TOL) -> Bound:
+    """A proven upper bound of ``sup_{x in chi} q(x)`` for a quantity ``q >= 0``.
+
+    ``upper_on(lo, hi)`` bounds ``q`` from above on the box ``[lo, hi]`` (rigorously);
+    ``value_at(x)`` is ``q`` at a point. Boxes that miss chi are dropped; the box with the
+    largest bound is split along its widest side until the bound is within ``rel_tol`` of
+    the best value at a centre inside chi, or ``budget`` splits are done.
+    """
+    best = 0.0
+    heap: list = []
+
+    def push(lo, hi):
+        nonlocal best
+        if not chi.meets(lo, hi):
+            return
+        c = (lo + hi) / 2
+        if chi.contains(c):
+            best = max(best, float(value_at(c)))
+        u = float(upper_on(lo, hi))
+        heapq.heappush(heap, (-(u if math.isfinite(u) else math.inf), id(lo), lo, hi))
+
+    push(chi.lower.astype(float), chi.upper.astype(float))
+    splits = 0
+    while heap and splits < budget:
+        u = -heap[0][0]
+        if u <= best * (1 + rel_tol) + 1e-300:
+            break
+        _, _, lo, hi = heapq.heappop(heap)
+        k = int(np.argmax(hi - lo))
+        mid = (lo[k] + hi[k]) / 2
+        hi1, lo2 = hi.copy(), lo.copy()
+        hi1[k] = lo2[k] = mid
+        push(lo, hi1)
+        push(lo2, hi)
+        splits += 1
+    upper = -heap[0][0] if heap else 0.0
+    return Bound(upper=float(upper), lower=best, boxes=len(heap), converged=upper <= best * (1 + rel_tol) + 1e-300)
+
+
+def min_norm(lo: np.ndarray, hi: np.ndarray) -> float:
+    """The smallest ``||x||`` over the box (a lower bound, rounded down)."""
+    return float(np.nextafter(np.linalg.norm(np.clip(0.0, lo, hi)) * (1 - 1e-12), 0.0))
+
+
+# ---- the constants of the analysis on chi -----------------------------------------------------
+
+def _vec(M: sp.Matrix) -> list:
+    return list(M)
+
+
+class ChiConstants:
+    """Proven bounds of the suprema over chi that the stability analysis uses, for one
+    scenario: ``L_f``, ``L_Y`` (`eq:Lipschitz`), ``sup ||sigma'||``, ``sup ||G_sigma||``
+    and, against an analytic ``V*``, ``eps_bar`` and ``eps'`` (the reconstruction error of
+    `eq:V*NN` and its gradient)."""
+
+    def __init__(self, model, Rinv: np.ndarray, theta: np.ndarray, v_star: sp.Expr | None = None,
+                 W_star: np.ndarray | None = None):
+        self.model, self.syms = model, list(model.symbols)
+        n = model.n
+        self.Rinv = np.asarray(Rinv, float)
+        self.R_norm = float(np.nextafter(np.linalg.norm(Rinv, 2) * (1 + 1e-9), math.inf))
+        th = sp.Matrix([sp.Float(float(t)) for t in theta])
+        self.f = model.f0 + model.Y * th
+        origin = {s: 0 for s in self.syms}
+        self.f_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.f)
+        self.Y_zero = all(sp.simplify(e.subs(origin)) == 0 for e in model.Y)
+        self.Bg = model.dsigma * model.g                                   # L x m
+        self._dsigma = IntervalProgram(_vec(model.dsigma), self.syms)
+        self._Bg = IntervalProgram(_vec(self.Bg), self.syms)
+        self._Y = IntervalProgram(_vec(model.Y), self.syms)
+        self._dY = IntervalProgram([sp.diff(e, s) for e in model.Y for s in self.syms], self.syms)
+        self._f = IntervalProgram(_vec(self.f), self.syms)
+        self._df = IntervalProgram([sp.diff(e, s) for e in self.f for s in self.syms], self.syms)
+        from .expressions import Program
+        self._points = Program(_vec(model.dsigma) + _vec(self.Bg) + _vec(model.Y) + _vec(self.f), self.syms)
+        self._cuts = np.cumsum([len(model.dsigma), len(self.Bg), len(model.Y)])
+        self.eps = None
+        if v_star is not None and W_star is not None:
+            W = sp.Matrix([sp.Float(float(w)) for w in W_star])
+            e = v_star - (W.T * model.basis)[0]
+            grad = [sp.diff(e, s) for s in self.syms]
+            self._eps = IntervalProgram([e], self.syms)
+            self._deps = IntervalProgram(grad, self.syms)
+            self._eps_pts = Program([e] + grad, self.syms)
+            self.eps = True
+        self.n = n
+
+    def _at(self, x):
+        v = self._points.scalar(x)
+        m = self.model
+        ds, bg, Y, f = np.split(v, self._cuts)
+        return ds.reshape(m.L, m.n), bg.reshape(m.L, m.m), Y.reshape(m.n, m.p), f
+
+    def sup_dsigma(self, chi: Chi) -> Bound:
+        L, n = self.model.L, self.n
+        return sup(chi, lambda lo, hi: matrix_norm_upper(abs_upper(self._dsigma(to_box(lo, hi))).reshape(L, n)),
+                   lambda x: np.linalg.norm(self._at(x)[0], 2))
+
+    def sup_G_sigma(self, chi: Chi) -> Bound:
+        """``||G_sigma|| <= ||R^-1|| ||sigma' g||^2`` (equal for one input)."""
+        L, m = self.model.L, self.model.m
+        def value(x):
+            Bg = self._at(x)[1]
+            return np.linalg.norm(Bg @ self.Rinv @ Bg.T, 2)
+        return sup(chi, lambda lo, hi: self.R_norm * matrix_norm_upper(
+            abs_upper(self._Bg(to_box(lo, hi))).reshape(L, m)) ** 2, value)
+
+    def _lipschitz(self, chi: Chi, prog, dprog, rows: int, cols: int, zero: bool, at) -> Bound:
+        """``sup ||F(x)|| / ||x||`` for ``F(0) = 0``. On a box that contains the origin (a
+        convex set, so it holds the segment from 0 to each of its points) the mean-value
+        bound: ``F(x) = sum_k x_k int_0^1 dF/dx_k(s x) ds``, so ``||F(x)|| <= sqrt(sum_k
+        sup ||dF/dx_k||^2) ||x||``; elsewhere ``sup ||F|| / min ||x||``."""
+        if not zero:
+            return Bound(math.inf, math.inf, 0, False)
+        n = self.n
+
+        def upper(lo, hi):
+            box = to_box(lo, hi)
+            r = min_norm(lo, hi)
+            if r <= 0:
+                d = abs_upper(dprog(box)).reshape(rows, cols, n)
+                parts = [matrix_norm_upper(d[:, :, k]) for k in range(n)]
+                return float(np.nextafter(np.sqrt(np.sum(np.square(parts))), math.inf))
+            return matrix_norm_upper(abs_upper(prog(box)).reshape(rows, cols)) / r
+
+        def value(x):
+            nx = np.linalg.norm(x)
+            return np.linalg.norm(np.atleast_2d(at(x)), 2) / nx if nx > 1e-12 else 0.0
+        return sup(chi, upper, value)
+
+    def L_Y(self, chi: Chi) -> Bound:
+        m = self.model
+        return self._lipschitz(chi, self._Y, self._dY, m.n, m.p, self.Y_zero, lambda x: self._at(x)[2])
+
+    def L_f(self, chi: Chi) -> Bound:
+        return self._lipschitz(chi, self._f, self._df, self.n, 1, self.f_zero,
+                               lambda x: self._at(x)[3].reshape(-1, 1))
+
+    def eps_bar(self, chi: Chi) -> Bound | None:
+        if not self.eps:
+            return None
+        return sup(chi, lambda lo, hi: float(abs_upper(self._eps(to_box(lo, hi)))[0]),
+                   lambda x: abs(self._eps_pts.scalar(x)[0]))
+
+    def eps_prime(self, chi: Chi) -> Bound | None:
+        if not self.eps:
+            return None
+        return sup(chi, lambda lo, hi: float(np.nextafter(np.linalg.norm(abs_upper(self._deps(to_box(lo, hi)))),
+                                                          math.inf)),
+                   lambda x: np.linalg.norm(self._eps_pts.scalar(x)[1:]))
+
+
+# ---- the region of attraction as a certificate -------------------------------------------------
+
+@dataclass(frozen=True)
+class LevelCertificate:
+    """``dV/dt < 0`` proven on ``{V <= level}`` inside chi except the ball of radius
+    ``r_min`` about the origin, and ``V > level`` on chi's boundary (so that sublevel set
+    lies in chi); ``certified`` is False when the search could not discharge every box."""
+
+    level: float
+    r_min: float
+    certified: bool
+    boxes: int
+
+
+def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, budget: int = 40000,
+                  min_width: float | None = None) -> LevelCertificate:
+    """Prove the level set property of :class:`LevelCertificate` by branch and bound;
+    ``prog(box)`` returns the enclosures ``[V, dV/dt]`` on a box."""
+    lo0, hi0 = chi.lower.astype(float), chi.upper.astype(float)
+    min_width = min_width if min_width is not None else 1e-4 * float(np.max(hi0 - lo0))
+    stack, seen = [(lo0, hi0)], 0
+    while stack:
+        lo, hi = stack.pop()
+        seen += 1
+        if seen > budget:
+            return LevelCertificate(level, r_min, False, seen)
+        if not chi.meets(lo, hi):
+            continue
+        far = np.maximum(np.abs(lo), np.abs(hi))
+        if float(np.linalg.norm(far)) <= r_min:
+            continue                                          # inside the excluded ball
+        V, Vdot = prog(to_box(lo, hi))
+        if V.is_finite() and float(V.lower()) > level:
+            continue                                          # outside the sublevel set
+        inside = chi.radius is None or float(np.linalg.norm(far)) <= chi.radius
+        if inside and Vdot.is_finite() and float(Vdot.upper()) < 0:
+            continue                                          # V decreases here
+        k = int(np.argmax(hi - lo))
+        if hi[k] - lo[k] < min_width:
+            return LevelCertificate(level, r_min, False, seen)
+        mid = (lo[k] + hi[k]) / 2
+        hi1, lo2 = hi.copy(), lo.copy()
+        hi1[k] = lo2[k] = mid
+        stack += [(lo, hi1), (lo2, hi)]
+    return LevelCertificate(level, r_min, True, seen)
+
+
+def region_of_attraction(chi: Chi, V: sp.Expr, Vdot: sp.Expr, symbols, estimate: float, r_min: float,
+                         steps: int = 12) -> LevelCertificate:
+    """The largest level (by bisection below ``estimate``, the sampled level) that
+    :func:`certify_level` proves; level 0 with ``certified = False`` when none is."""
+    prog = IntervalProgram([V, Vdot], symbols)
+    first = certify_level(chi, prog, estimate, r_min)
+    if first.certified:
+        return first
+    lo, hi, best = 0.0, estimate, None
+    for _ in range(steps):
+        mid = (lo + hi) / 2
+        cert = certify_level(chi, prog, mid, r_min)
+        if cert.certified:
+            lo, best = mid, cert
+        else:
+            hi = mid
+    return best if best is not None else LevelCertificate(0.0, r_min, False, first.boxes)
