@@ -97,7 +97,8 @@ def verify(scn: Scenario, res: Results, ref: Reference) -> Verification:
         return out
     out.rank_conditions = {
         "history": conditions.rank_summary(t, series["history_lambda_min"], v.warmup),
-        "extrapolation": conditions.rank_summary(t, series["excitation"], v.warmup)}
+        "extrapolation": conditions.rank_summary(t, series["excitation"], v.warmup),
+        "kind": "computed: eigenvalues of the recorded matrices at the recorded instants"}
     X, B, chi = chi_samples(scn, series)
     out.chi = {**chi, "samples": len(X)}
     theta_star = ref.theta if ref.theta is not None else np.asarray(res.final.parameters, float)
@@ -206,7 +207,8 @@ def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
                 "K_reference": certificates.policy_gain(scn.model, Rinv, ref.critic_weights).tolist(),
                 "K_learned": K.tolist(), "learned": learned, "lqr": lqr_rate,
                 "ratio_to_lqr": (learned["alpha"] / lqr_rate["alpha"]) if learned["alpha"] and lqr_rate["alpha"]
-                else None}
+                else None,
+                "kind": "computed: an LMI on the linearization at the origin (local), checked with eigenvalues"}
     out.decay_rate = cert
     return A, B
 
@@ -219,6 +221,7 @@ def _attainability(out: Verification, scn: Scenario, ref: Reference, c, extra, A
     alpha = limit["alpha"]
     att = {"alpha_upper_bound": alpha, "ratio_c_to_b7W": limit.get("ratio_c_to_b7W"),
            "eta_a2_over_eta_a1_at_least": (1 / alpha - 1) if alpha > 0 else float("inf"),
+           "kind": "computed from the run's constants (as strong as they are); the equilibrium on the linearization",
            "note": "alpha = eta_a1/(eta_a1 + eta_a2) is the fraction of the critic the leakage of eq:actorupdate "
                    "leaves the actor; the bound holds for every eta_a1 and zeta_1 with this run's constants"}
     if A is not None:
@@ -267,4 +270,5 @@ def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: 
         "sup_value_error": float(np.max(dV_)),
         "sup_value_error_relative": float(np.max(dV_) / max(np.max(np.abs(V_ref)), 1e-300)),
         "realised_cost": float(np.trapezoid(run_cost, series["t"])), "reference_value_x0": V_ref_x0, "V_hat_x0": V0,
-        "reference": ref.source, "note": "realised cost integrates x'Qx + u'Ru over the run's duration"}
+        "reference": ref.source, "note": "realised cost integrates x'Qx + u'Ru over the run's duration",
+        "kind": "estimated: suprema over the samples of chi"}

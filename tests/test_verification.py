@@ -72,6 +72,16 @@ def test_flagship_verification(tmp_path):
     assert v["constants"]["eps_prime"] < 1e-10                       # V* lies in the basis
     html = (out / "report.html").read_text()
     assert "verification-conditions" in html and "not satisfied" in html
+    kinds = v["constants"]["kinds"]
+    assert {kinds[k]["kind"] for k in ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma")} == {"proven"}
+    assert kinds["Z_bar"]["kind"] == "estimated" and kinds["c_lower"]["kind"] == "computed"
+    assert all(kinds[k]["sampled"] <= v["constants"][k] for k in ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma"))
+    assert gc["verdict"]["kind"] == "estimated" and "Z_bar" in gc["verdict"]["estimated"]
+    assert not v["chi"]["contains_points"] and "chi is too small" in v["chi"]["verdict"]   # the grid's corners
+    cert = v["region_of_attraction"]["certificate"]
+    assert cert["certified"] and cert["x0_inside"] and cert["level"] <= v["region_of_attraction"]["level"] * 1.001
+    for words in ("proven", "estimated", "computed", "chi is too small", "certified"):
+        assert words in html, words
 
 
 @pytest.mark.slow
