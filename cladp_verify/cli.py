@@ -9,12 +9,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from . import __version__
 from .errors import CladpError, InputError
 
-EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 class _Parser(argparse.ArgumentParser):
@@ -24,44 +25,92 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_INPUT)
 
 
+EXAMPLES = {
+    None: """examples:
+  cladp-verify run scenarios/paper_two_state.toml --out reports/flagship
+  cladp-verify gate scenarios/*.toml --junit reports/gates.xml
+  cladp-verify verify scenarios/paper_two_state.toml
+  cladp-verify init plant.fmu -o plant.toml
+exit codes: 0 success, 1 a run or gate failed, 2 bad input, 130 interrupted""",
+    "run": """examples:
+  cladp-verify run scenarios/paper_two_state.toml
+  cladp-verify run scenarios/paper_two_state.toml --set gains.eta_c2=2.0 --set duration=20 --format csv
+  cladp-verify run scenarios/paper_two_state.toml --strict      # exit 1 when a gate fails""",
+    "gate": """examples:
+  cladp-verify gate scenarios/*.toml --junit reports/gates.xml --out-root reports""",
+    "sweep": """examples:
+  cladp-verify sweep scenarios/paper_two_state.toml --runs 200 --vary 'x0=uniform(-2,2)' --min-success 0.7""",
+    "verify": """examples:
+  cladp-verify verify scenarios/paper_two_state.toml""",
+    "tune": """examples:
+  cladp-verify tune scenarios/first_order_conditions.toml""",
+    "init": """examples:
+  cladp-verify init plant.fmu -o plant.toml && cladp-verify run plant.toml""",
+    "report": """examples:
+  cladp-verify report reports/paper_two_state --index reports/index.html""",
+}
+
+
+def _common() -> argparse.ArgumentParser:
+    """The flags every command takes, before or after its name."""
+    c = argparse.ArgumentParser(add_help=False)
+    c.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    c.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                   help="no progress bars and no warnings on stderr")
+    c.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                   help="progress bars even when stderr is not a terminal")
+    return c
+
+
 def _parser() -> argparse.ArgumentParser:
+    fmt = argparse.RawDescriptionHelpFormatter
     p = _Parser(prog="cladp-verify", description="Verify concurrent-learning approximate optimal "
-                "regulation controllers on FMU plants.")
+                "regulation controllers on FMU plants.", epilog=EXAMPLES[None], formatter_class=fmt,
+                parents=[_common()])
     p.add_argument("--version", action="version", version=f"cladp-verify {__version__}")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add = sub.add_parser
+
+    def add_parser(name, **kw):
+        return _add(name, parents=[_common()], epilog=EXAMPLES.get(name), formatter_class=fmt, **kw)
+    sub.add_parser = add_parser
 
     run = sub.add_parser("run", help="run one scenario, print a summary, write results")
-    run.add_argument("scenario")
+    run.add_argument("scenario", help="the scenario file (TOML)")
     run.add_argument("--out", help="results folder (default: reports/<scenario name>)")
+    run.add_argument("--strict", action="store_true", help="exit 1 when a gate fails (default: only a failed run)")
+    run.add_argument("--standalone", action="store_true", help="inline plotly.js in report.html (for sharing one file)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario key, e.g. gains.eta_c2=2.0 (repeatable)")
-    run.add_argument("--format", choices=("npz", "csv"), help="time-series format (default: scenario's)")
+    run.add_argument("--format", choices=("npz", "csv", "parquet"), help="time-series format (default: scenario's)")
     run.add_argument("--isolate", action="store_true",
                      help="run the plant (the whole run) in a child process, so a native crash of the FMU "
                           "is recorded as a failed run instead of ending cladp-verify")
 
     gate = sub.add_parser("gate", help="run scenarios and exit 0 when every gate passes, 1 otherwise")
-    gate.add_argument("scenarios", nargs="+")
-    gate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    gate.add_argument("scenarios", nargs="+", help="scenario files")
+    gate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="applied to every scenario")
+    gate.add_argument("--standalone", action="store_true", help="inline plotly.js in each report")
     gate.add_argument("--out-root", default="reports", help="folder for each scenario's results")
     gate.add_argument("--junit", help="write a JUnit XML file, one test case per gate")
 
     ver = sub.add_parser("verify", help="run a scenario with the verification engine and print its findings")
-    ver.add_argument("scenario")
-    ver.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ver.add_argument("scenario", help="the scenario file (TOML)")
+    ver.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     ver.add_argument("--out", help="results folder (default: reports/<scenario name>)")
 
     tune = sub.add_parser("tune", help="smallest gains meeting the paper's sufficient conditions, as a --set line")
-    tune.add_argument("scenario")
-    tune.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    tune.add_argument("scenario", help="the scenario file (TOML)")
+    tune.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     tune.add_argument("--out", help="results folder of the run the constants come from (re-runs go to OUT/tune/round-K)")
     tune.add_argument("--rounds", type=int, default=3, help="re-runs with proposed gains before giving up, at least 1 (default 3)")
     tune.add_argument("--margin", type=float, default=1.1,
                       help="each gain is this factor above its bound, since the constants move with the gains (default 1.1)")
 
     sw = sub.add_parser("sweep", help="run many variations of a scenario on Dask and report the distribution")
-    sw.add_argument("scenario")
+    sw.add_argument("scenario", help="the scenario file (TOML)")
+    sw.add_argument("--min-success", type=float, metavar="RATE",
+                    help="exit 1 when the fraction of runs passing every gate is below RATE (0..1)")
     sw.add_argument("--runs", type=int, help="number of runs (default: the scenario's [sweep] runs)")
     sw.add_argument("--vary", action="append", default=[], metavar="KEY=SPEC",
                     help="uniform(a,b), normal(mu,sigma), loguniform(a,b), grid(a,b,n) or [v1,v2,...]; "
@@ -78,6 +127,7 @@ def _parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="rebuild HTML reports (and an index) from saved results")
     rep.add_argument("results", nargs="+", help="results folders written by run or gate")
     rep.add_argument("--index", help="also write an index page here")
+    rep.add_argument("--standalone", action="store_true", help="inline plotly.js in each report")
 
     ini = sub.add_parser("init", help="write a starting scenario for an FMU (states, inputs, basis, points, LQR)")
     ini.add_argument("fmu", help="the FMU (.fmu archive or unzipped folder)")
@@ -90,24 +140,49 @@ def _parser() -> argparse.ArgumentParser:
     fmu = sub.add_parser("fmu", help="inspect or build FMUs")
     fsub = fmu.add_subparsers(dest="fmu_command", required=True, parser_class=_Parser)
     ins = fsub.add_parser("inspect", help="print an FMU's facts")
-    ins.add_argument("path")
+    ins.add_argument("path", help="the FMU (.fmu archive or unzipped folder)")
     ins.add_argument("--json", action="store_true", help="print JSON")
     ins.add_argument("--structural", action="append", default=[], metavar="NAME=VALUE",
                      help="evaluate array sizes with this structural parameter value (FMI 3.0; repeatable)")
     bld = fsub.add_parser("build", help="compile a source FMU into a .fmu with a binary")
-    bld.add_argument("path")
-    bld.add_argument("-o", "--output")
+    bld.add_argument("path", help="the source FMU")
+    bld.add_argument("-o", "--output", help="the FMU to write (default: <name>.binary.fmu beside it)")
     return p
 
 
+OPTIONS = {"quiet": False, "verbose": False}       # the common flags of the command being run
+
+
+def progress_bar(label: str):
+    """A ``progress(k, n)`` callback drawing a tqdm bar on stderr when it is a terminal
+    (or with ``--verbose``), silent otherwise or with ``--quiet``; and a closer."""
+    show = not OPTIONS["quiet"] and (OPTIONS["verbose"] or sys.stderr.isatty())
+    if not show:
+        return None, lambda: None
+    from tqdm import tqdm
+    bar = tqdm(total=None, desc=label, unit="step", file=sys.stderr, leave=False, mininterval=0.5)
+
+    def progress(k, n):
+        if bar.total is None:
+            bar.total = n
+        bar.update(k - bar.n)
+    return progress, bar.close
+
+
 def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None,
-                 verification: bool | None = None):
+                 verification: bool | None = None, standalone: bool = False, shared=None):
     """Load, run, verify, gate and save one scenario (:func:`pipeline.run_file`), printing
     the scenario's warnings; returns ``(Results, results folder)``."""
     from . import pipeline
-    res, out_dir = pipeline.run_file(path, overrides, out, fmt, verification=verification)
-    for w in res.warnings:
-        print(f"warning: {w}", file=sys.stderr)
+    progress, close = progress_bar(Path(path).stem)
+    try:
+        res, out_dir = pipeline.run_file(path, overrides, out, fmt, verification=verification, progress=progress,
+                                         standalone=standalone, shared=shared)
+    finally:
+        close()
+    if not OPTIONS["quiet"]:
+        for w in res.warnings:
+            print(f"warning: {w}", file=sys.stderr)
     return res, out_dir
 
 
@@ -121,11 +196,14 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def print_summary(s: dict, out_dir) -> None:
-    """The summary table of one run, from its ``results.json`` content."""
+def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
+    """The summary table of one run, from its ``results.json`` content; ``command_wall``
+    is the whole command's wall time (loading, reference, verification and writing too)."""
     f = s["final"]
     st = s["settings"]
-    print(f"scenario  {s['scenario']['name']}  ({s['status']}, {s['wall_time']:.1f} s wall, "
+    wall = (f"{command_wall:.1f} s wall, of which simulation {s['wall_time']:.1f} s" if command_wall is not None
+            else f"simulation {s['wall_time']:.1f} s wall")
+    print(f"scenario  {s['scenario']['name']}  ({s['status']}, {wall}, "
           f"{st.get('kind', '?')}, {st.get('laws', '?')} laws)")
     if s.get("failure"):
         print(f"FAILED    {s['failure']['message']}")
@@ -184,10 +262,16 @@ def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | No
 
 
 def _cmd_run(args) -> int:
-    run = run_isolated if args.isolate else run_scenario
-    res, out = run(args.scenario, args.set, args.out, args.format)
-    print_summary(res.as_dict(), out)
-    return EXIT_OK if res.status == "completed" else EXIT_FAILED
+    started = time.perf_counter()
+    if args.isolate:
+        res, out = run_isolated(args.scenario, args.set, args.out, args.format)
+    else:
+        res, out = run_scenario(args.scenario, args.set, args.out, args.format, standalone=args.standalone)
+    print_summary(res.as_dict(), out, time.perf_counter() - started)
+    if res.failure is not None and res.failure.reason == "interrupted":
+        return EXIT_INTERRUPTED
+    ok = res.passed if args.strict else res.status == "completed"
+    return EXIT_OK if ok else EXIT_FAILED
 
 
 def _cmd_gate(args) -> int:
@@ -196,14 +280,17 @@ def _cmd_gate(args) -> int:
     names = [load(p, args.set).name for p in args.scenarios]
     suites, ok = [], True
     for path, name in zip(args.scenarios, names):
-        res, out = run_scenario(path, args.set, str(Path(args.out_root) / name))
-        print_summary(res.as_dict(), out)
-        suites.append((name, res))
+        started = time.perf_counter()
+        res, out = run_scenario(path, args.set, str(Path(args.out_root) / name), standalone=args.standalone,
+                                shared=Path(args.out_root))
+        wall = time.perf_counter() - started
+        print_summary(res.as_dict(), out, wall)
+        suites.append((name, res, wall))
         ok &= res.passed
     if args.junit:
         write_junit(args.junit, suites)
-    _write_overview([Path(args.out_root) / name for name, _ in suites], Path(args.out_root))
-    print(f"gate: {sum(r.passed for _, r in suites)}/{len(suites)} scenarios passed; "
+    _write_overview([Path(args.out_root) / name for name, *_ in suites], Path(args.out_root))
+    print(f"gate: {sum(r.passed for _, r, _ in suites)}/{len(suites)} scenarios passed; "
           f"index {Path(args.out_root) / 'index.html'}")
     return EXIT_OK if ok else EXIT_FAILED
 
@@ -213,7 +300,8 @@ def _write_overview(run_dirs: list[Path], root: Path) -> None:
     $GITHUB_STEP_SUMMARY when that is set."""
     import os
 
-    from .report import markdown_summary, write_index
+    from .report import append_history, markdown_summary, write_index
+    append_history(root, run_dirs)
     write_index(run_dirs, root / "index.html")
     md = markdown_summary(run_dirs)
     from .results import write_text
@@ -369,10 +457,13 @@ def _print_proposal(p, k: int) -> None:
 
 def _cmd_sweep(args) -> int:
     from . import sweep
+    if args.min_success is not None and not 0 <= args.min_success <= 1:
+        raise InputError("--min-success is a fraction between 0 and 1", key="--min-success")
+    show = not (args.no_progress or args.quiet) and (args.verbose or sys.stderr.isatty())
     try:
         scn, out, summary = sweep.run(args.scenario, args.set, args.vary, args.runs, args.seed, args.out, args.resume,
                                       workers=args.workers, scheduler=args.scheduler, time_limit=args.time_limit,
-                                      progress=not args.no_progress)
+                                      progress=show)
     except sweep.Interrupted as e:
         print(f"interrupted: finished rows are kept in {e.rows}; continue with --resume", file=sys.stderr)
         return EXIT_FAILED
@@ -384,6 +475,10 @@ def _cmd_sweep(args) -> int:
         print(f"  {name:<24}{r['passed']:>5}/{r['runs']:<3}{r['rate']:>7.1%}   [{r['ci95'][0]:.1%}, {r['ci95'][1]:.1%}]")
     print(f"  rows      {out / 'runs.csv'}")
     print(f"  report    {out / 'sweep.html'}")
+    rate = summary["success"]["all gates"]["rate"]
+    if args.min_success is not None and not rate >= args.min_success:
+        print(f"sweep: {rate:.1%} of the runs passed every gate, below --min-success {args.min_success:.1%}")
+        return EXIT_FAILED
     return EXIT_OK
 
 
@@ -393,29 +488,38 @@ def _cmd_report(args) -> int:
     for d in dirs:
         if not (d / "results.json").is_file():
             raise InputError("no results.json in this folder", file=str(d))
-        print(write_report(d))
+        print(write_report(d, standalone=args.standalone))
     if args.index:
         print(write_index(dirs, Path(args.index)))
     return EXIT_OK
 
 
 def write_junit(path: str, suites) -> None:
-    """JUnit XML: one testsuite per scenario, one testcase per gate."""
-    import xml.etree.ElementTree as ET
-    root = ET.Element("testsuites", name="cladp-verify")
-    for name, res in suites:
-        cases = res.gates
-        suite = ET.SubElement(root, "testsuite", name=name, tests=str(len(cases)),
-                              failures=str(sum(not g.passed for g in cases)), time=f"{res.wall_time:.3f}")
-        for g in cases:
-            case = ET.SubElement(suite, "testcase", classname=name, name=g.name)
-            if not g.passed:
-                fail = ET.SubElement(case, "failure", message=f"value {_fmt(g.value)} limit {g.relation} "
-                                                              f"{_fmt(g.limit)}")
-                fail.text = g.detail
-    from .results import atomic_path
-    with atomic_path(path) as tmp:
-        ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
+    """JUnit XML (junit-xml): one test suite per scenario with its real wall time; a
+    ``run`` case that is an ``<error>`` when the run failed before the gates could be
+    judged, and one case per gate: a ``<failure>`` when it failed, ``<skipped>`` when it
+    could not be evaluated."""
+    from junit_xml import TestCase, TestSuite, to_xml_report_string
+
+    from .results import write_text
+    out = []
+    for name, res, wall in suites:
+        run = TestCase("run", classname=name, elapsed_sec=wall, status=res.status)
+        if res.status != "completed":
+            run.add_error_info(message=f"the run failed ({res.failure.reason})", output=res.failure.message)
+        cases = [run]
+        for g in res.gates:
+            if g.kind == "completed":
+                continue
+            case = TestCase(g.name, classname=name, elapsed_sec=0.0)
+            if not g.evaluated:
+                case.add_skipped_info(message=g.detail)
+            elif not g.passed:
+                case.add_failure_info(message=f"value {_fmt(g.value)}, limit {g.relation} {_fmt(g.limit)}",
+                                      output=g.detail)
+            cases.append(case)
+        out.append(TestSuite(name, cases, package="cladp-verify", timestamp=None))
+    write_text(path, to_xml_report_string(out, prettyprint=True, encoding="utf-8"))
 
 
 def _cmd_fmu(args) -> int:
@@ -462,10 +566,18 @@ def main(argv: list[str] | None = None) -> int:
     if hasattr(signal, "SIGPIPE") and argv is None:
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
     args = _parser().parse_args(argv)
+    for flag in ("debug", "quiet", "verbose"):
+        setattr(args, flag, getattr(args, flag, False))
+    OPTIONS.update(quiet=args.quiet, verbose=args.verbose)
     commands = {"run": _cmd_run, "gate": _cmd_gate, "report": _cmd_report, "sweep": _cmd_sweep,
                 "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init}
     try:
         return commands[args.command](args)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print("cladp-verify: interrupted (Ctrl-C); what finished is kept", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except InputError as e:
         if args.debug:
             raise

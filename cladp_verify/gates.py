@@ -200,9 +200,11 @@ def evaluate(gate: GateConfig, res: Results) -> GateResult:
     out = GateResult(name=gate.name or gate.kind, kind=gate.kind, limit=gate.tol, relation=spec.relation)
     if gate.kind != "completed" and res.status != "completed":
         out.detail = f"run failed: {res.failure.message or res.failure.reason}"
+        out.evaluated = False
         return out
     out.value, out.limit, passed, out.detail = spec.evaluate(gate, res)
     out.passed = bool(passed)
+    out.evaluated = not out.detail.startswith("verification ")
     if gate.kind == "convergence_time" and gate.expect != "converges":
         out.relation = "never"
     return out

@@ -79,21 +79,24 @@ def default_out(scn: Scenario) -> Path:
     return Path("reports") / scn.name
 
 
-def save(res: Results, out: str | Path, fmt: str = "npz") -> Path:
+def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = False,
+         shared: str | Path | None = None) -> Path:
     """Write the results folder ``out`` (``results.json``, series, maps) and its
-    ``report.html``; returns ``out``."""
+    ``report.html`` (self-contained with ``standalone``, else sharing ``plotly.min.js``
+    in the folder ``shared``, default ``out``); returns ``out``."""
     from .report import write_report
     res.save(out, fmt)
-    write_report(out)
+    write_report(out, standalone=standalone, shared=shared)
     return Path(out)
 
 
 def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Path | None = None,
-             fmt: str | None = None, verification: bool | None = None, progress=None) -> tuple[Results, Path]:
+             fmt: str | None = None, verification: bool | None = None, progress=None, standalone: bool = False,
+             shared: str | Path | None = None) -> tuple[Results, Path]:
     """Load the scenario at ``path`` (with ``--set`` overrides), :func:`run` it and
     :func:`save` it into ``out`` (default ``reports/<name>``)."""
     scn = scenario.load(path, overrides)
     res = run(scn, verification=verification, progress=progress, overrides=overrides)
     out_dir = Path(out) if out is not None else default_out(scn)
-    save(res, out_dir, fmt or scn.config.output.format)
+    save(res, out_dir, fmt or scn.config.output.format, standalone=standalone, shared=shared)
     return res, out_dir

@@ -10,7 +10,6 @@ same types.
 from __future__ import annotations
 
 import contextlib
-import csv
 import json
 import os
 import tempfile
@@ -98,6 +97,7 @@ class GateResult:
     limit: float | str | None = None
     relation: str = "<="
     detail: str = ""
+    evaluated: bool = True            # False when it could not be judged (the run failed, no verification)
 
 
 @dataclass
@@ -131,6 +131,40 @@ class OptimalControl:
 
 
 @dataclass
+class Names:
+    """What the recorded columns are: the system's names for states, inputs, parameters
+    and basis terms, the FMU variables they map to and the FMU's units (None where it
+    declares none)."""
+
+    states: list[str] = field(default_factory=list)
+    inputs: list[str] = field(default_factory=list)
+    parameters: list[str] = field(default_factory=list)
+    basis: list[str] = field(default_factory=list)
+    state_variables: list[str] = field(default_factory=list)
+    input_variables: list[str] = field(default_factory=list)
+    state_units: list = field(default_factory=list)
+    input_units: list = field(default_factory=list)
+
+    def elements(self, key: str, size: int) -> list[str]:
+        """The element names of series ``key`` (``x``, ``u``, ``theta``, ``Wc``, ...)."""
+        names = {"x": self.states, "x_hat": self.states, "u": self.inputs, "theta": self.parameters,
+                 "Wc": self.basis, "Wa": self.basis}.get(key) or []
+        return list(names) if len(names) == size else [str(k + 1) for k in range(size)]
+
+    def display(self, key: str, size: int) -> list[str]:
+        """Element names for legends: ``x1 (angle)`` where the FMU variable has another name."""
+        fmu = {"x": self.state_variables, "x_hat": self.state_variables, "u": self.input_variables}.get(key) or []
+        own = self.elements(key, size)
+        if len(fmu) != size:
+            return own
+        return [a if a == b else f"{a} ({b})" for a, b in zip(own, fmu)]
+
+    def units(self, key: str, size: int) -> list:
+        u = {"x": self.state_units, "x_hat": self.state_units, "u": self.input_units}.get(key) or []
+        return list(u) if len(u) == size else [None] * size
+
+
+@dataclass
 class ScenarioInfo:
     name: str
     path: str = ""
@@ -156,6 +190,7 @@ class Results:
     verification: Verification | None = None
     optimal_control: OptimalControl | None = None
     maps: dict[str, np.ndarray] | None = None
+    names: Names = field(default_factory=Names)
 
     @property
     def passed(self) -> bool:
@@ -169,7 +204,7 @@ class Results:
             "reference": self.reference.as_dict() if self.reference is not None else None,
             "gates": self.gates, "verification": self.verification, "optimal_control": self.optimal_control,
             "settings": self.settings, "fmu": self.fmu, "wall_time": self.wall_time, "warnings": self.warnings,
-            "series": sorted(self.series),
+            "series": sorted(self.series), "names": self.names,
         })
 
     @classmethod
@@ -182,22 +217,58 @@ class Results:
                    reference=Reference.from_dict(d["reference"]) if d.get("reference") else None,
                    gates=from_json(list[GateResult], d.get("gates") or []),
                    verification=from_json(Verification, d.get("verification")),
-                   optimal_control=from_json(OptimalControl, d.get("optimal_control")), maps=maps)
+                   optimal_control=from_json(OptimalControl, d.get("optimal_control")), maps=maps,
+                   names=from_json(Names, d.get("names") or {}))
+
+    # ---- the Python API ------------------------------------------------------------
+
+    @property
+    def timeseries(self) -> np.ndarray:
+        """The recorded series as a NumPy structured array with named fields (``time``,
+        ``x.x1``, ``u.u``, ``theta.k_over_m``, ``Wc.x1^2``, ...), as fmpy returns results."""
+        from .timeseries import structured
+        return structured(self.series, self.names)
+
+    def to_pandas(self):
+        """The recorded series as a pandas DataFrame with the same columns;
+        ``df.attrs["units"]`` has the FMU's units of the state and input columns."""
+        from .timeseries import to_pandas
+        return to_pandas(self.series, self.names)
+
+    def plot(self, keys=("x", "u", "Wc", "theta")):
+        """A matplotlib figure with one axis per series key, legends and axis labels with
+        the scenario's names and the FMU's units."""
+        from .plots import plot_results
+        return plot_results(self, keys)
+
+    def report(self, path: str | Path) -> Path:
+        """Write this run's HTML report to ``path`` (one self-contained file)."""
+        from .report import render_report
+        return write_text(path, render_report(self, standalone=True))
+
+    def _repr_html_(self) -> str:
+        from .report import summary_html
+        return summary_html(self)
 
     def save(self, out: str | Path, fmt: str = "npz") -> Path:
-        """Write ``results.json``, the time series in ``fmt`` (``npz`` or ``csv``) and
-        ``maps.npz`` into folder ``out``; files of the other series format, or maps of an
-        earlier run, are removed so that the folder describes this run only."""
+        """Write ``results.json``, the time series in ``fmt`` (``npz``, ``csv`` or
+        ``parquet``) and ``maps.npz`` into folder ``out``; files of the other series
+        formats, or maps of an earlier run, are removed so that the folder describes this
+        run only."""
+        from . import timeseries as ts
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        if fmt == "csv":
-            with atomic_path(out / "timeseries.csv") as tmp:
-                _write_csv(tmp, self.series)
-            (out / "timeseries.npz").unlink(missing_ok=True)
-        else:
-            with atomic_path(out / "timeseries.npz") as tmp, tmp.open("wb") as f:
-                np.savez_compressed(f, **self.series)
-            (out / "timeseries.csv").unlink(missing_ok=True)
+        files = {"npz": "timeseries.npz", "csv": "timeseries.csv", "parquet": "timeseries.parquet"}
+        with atomic_path(out / files[fmt]) as tmp:
+            if fmt == "csv":
+                ts.write_csv(tmp, self.series, self.names)
+            elif fmt == "parquet":
+                ts.write_parquet(tmp, self.series, self.names)
+            else:
+                with tmp.open("wb") as f:
+                    np.savez_compressed(f, **self.series)
+        for other in set(files.values()) - {files[fmt]}:
+            (out / other).unlink(missing_ok=True)
         (out / "maps.npz").unlink(missing_ok=True)
         if self.maps:
             with atomic_path(out / "maps.npz") as tmp, tmp.open("wb") as f:
@@ -234,40 +305,22 @@ def write_text(path: str | Path, text: str) -> Path:
 json_safe = to_json
 
 
-def _write_csv(path: Path, series: dict[str, np.ndarray]) -> None:
-    cols, names = [], []
-    for key in SERIES:
-        if key not in series:
-            continue
-        a = np.asarray(series[key])
-        a2 = a.reshape(len(a), -1)
-        cols.append(a2)
-        names += [key] if a.ndim == 1 else [f"{key}[{i + 1}]" for i in range(a2.shape[1])]
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(names)
-        w.writerows(np.hstack(cols).tolist() if cols else [])
-
-
-def _read_csv(path: Path) -> dict[str, np.ndarray]:
-    """The series of a ``timeseries.csv`` (columns ``key`` or ``key[i]``), as arrays."""
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        return {}
-    header, data = rows[0], np.asarray(rows[1:], dtype=float).reshape(len(rows) - 1, len(rows[0]))
-    out: dict[str, list[int]] = {}
-    for j, name in enumerate(header):
-        out.setdefault(name.split("[", 1)[0], []).append(j)
-    return {key: (data[:, cols[0]] if "[" not in header[cols[0]] else data[:, cols]) for key, cols in out.items()}
-
-
 def load(out: str | Path) -> Results:
     """Read a results folder (``results.json``, the series in whichever format was
     written, and ``maps.npz`` when present) back into :class:`Results`."""
+    from . import timeseries as ts
     out = Path(out)
     summary = json.loads((out / "results.json").read_text())
-    npz, csv_file, maps_file = out / "timeseries.npz", out / "timeseries.csv", out / "maps.npz"
-    series = dict(np.load(npz)) if npz.exists() else _read_csv(csv_file) if csv_file.exists() else {}
+    names = from_json(Names, summary.get("names") or {})
+    npz, csv_file, pq_file, maps_file = (out / f for f in ("timeseries.npz", "timeseries.csv", "timeseries.parquet",
+                                                           "maps.npz"))
+    if npz.exists():
+        series = dict(np.load(npz))
+    elif csv_file.exists():
+        series = ts.read_csv(csv_file, names)
+    elif pq_file.exists():
+        series = ts.read_parquet(pq_file)
+    else:
+        series = {}
     maps = dict(np.load(maps_file)) if maps_file.exists() else None
     return Results.from_dict(summary, series, maps)

@@ -257,6 +257,12 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
     fmu_path = (path.parent / cfg.plant.fmu).resolve() if not Path(cfg.plant.fmu).is_absolute() else Path(cfg.plant.fmu)
     if not fmu_path.exists():
         raise InputError(f"FMU not found: {fmu_path}", key="plant.fmu")
+    if cfg.plant.parameter_files:
+        from . import ssv
+        merged: dict = {}
+        for i, f in enumerate(cfg.plant.parameter_files):
+            merged.update(ssv.read(path.parent / f if not Path(f).is_absolute() else Path(f), f"plant.parameter_files.{i}"))
+        cfg.plant.parameters = {**merged, **cfg.plant.parameters}
     state_vars = [cfg.plant.variables.get(x, x) for x in cfg.system.states]
     input_vars = [cfg.plant.variables.get(u, u) for u in cfg.system.inputs]
     _check_fmu_names(cfg, fmu_path, state_vars, input_vars)

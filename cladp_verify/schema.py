@@ -114,6 +114,8 @@ class PlantConfig(_Strict):
                                       "(`name` or `name[k]`), where they differ")
     parameters: dict[str, float] = Field(default_factory=dict, description="FMU parameters set before "
                                          "initialization (the true plant); array elements as `name[k]`")
+    parameter_files: list[str] = Field(default_factory=list, description="SSV parameter files (SSP 1.0 "
+                                       "ssv:ParameterSet), relative to the scenario; plant.parameters override them")
     structural: dict[str, int] = Field(default_factory=dict, description="FMI 3.0 structural parameters (array "
                                        "sizes such as `n`), set in Configuration Mode before anything else")
     x0: list[float] | None = Field(None, description="initial state, one per system state (default: the FMU's "

@@ -22,7 +22,7 @@ from .extrapolation import PointTerms
 from .fmu.plant import Plant
 from .identifier import HistoryStack, SavitzkyGolay
 from .integrators import Stiff
-from .results import Failure, Final, HistoryStackSummary, Results, ScenarioInfo, Settings
+from .results import Failure, Final, HistoryStackSummary, Names, Results, ScenarioInfo, Settings
 from .scenario import Scenario
 
 MAX_RECORDS = 5000
@@ -302,6 +302,9 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
         failure = Failure("diverged", str(err), run.t, _last(run.rec, "x"), quantity=err.quantity)
     except (FloatingPointError, OverflowError, np.linalg.LinAlgError, ValueError) as err:
         failure = Failure("numerical", f"{type(err).__name__}: {err}", run.t, _last(run.rec, "x"))
+    except KeyboardInterrupt:
+        failure = Failure("interrupted", f"interrupted (Ctrl-C) at t = {run.t:.6g}; the results so far are kept",
+                          run.t, _last(run.rec, "x"))
     finally:
         plant.close()
     wall = _time.perf_counter() - wall
@@ -313,7 +316,17 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     return Results(scenario=ScenarioInfo(**scn.describe()), status="completed" if failure is None else "failed",
                    series=series, final=final,
                    settings=settings, fmu={**plant.info.as_dict(), "kind_used": cfg.plant.kind},
-                   failure=failure, wall_time=wall, warnings=list(scn.warnings))
+                   failure=failure, wall_time=wall, warnings=list(scn.warnings), names=names(scn, plant.info))
+
+
+def names(scn: Scenario, info) -> Names:
+    """The names and FMU units of the run's columns."""
+    unit = lambda v: info.element(v).unit if v in info.variables or "[" in v else None
+    s = scn.config.system
+    return Names(states=list(s.states), inputs=list(s.inputs), parameters=list(s.parameters),
+                 basis=[str(b) for b in s.basis], state_variables=list(scn.state_vars),
+                 input_variables=list(scn.input_vars), state_units=[unit(v) for v in scn.state_vars],
+                 input_units=[unit(v) for v in scn.input_vars])
 
 
 def _x0_modes(scn: Scenario, plant: Plant) -> list[tuple[str, bool]]:

@@ -182,7 +182,11 @@ def _append(path: Path, row: dict) -> None:
 def execute(scenario_path: str, jobs: list[dict], out: Path, workers: int | None = None,
             scheduler: str | None = None, time_limit: float | None = None, progress: bool = True) -> list[dict]:
     """Run ``jobs`` on Dask, appending each finished row to ``out/runs.csv``."""
-    import dask
+    try:
+        import dask
+    except ImportError:
+        raise InputError("sweeps run on Dask, which is not installed: pip install 'cladp-verify[sweep]'",
+                         key="sweep") from None
     from dask.distributed import Client, LocalCluster, as_completed
     from distributed.scheduler import KilledWorker
     from tqdm import tqdm
@@ -340,5 +344,5 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     summary = summarize(rows, str(scenario_path), spec)
     summary["wall_time"] = time.perf_counter() - t0
     write_text(out / "sweep.json", json.dumps(summary, indent=2, default=float))
-    write_sweep_report(out, summary, rows)
+    write_sweep_report(out, summary, rows, list(scn.config.system.states))
     return scn, out, summary

@@ -38,16 +38,20 @@ def runs(tmp_path_factory):
     return code, root
 
 
-def test_report_files_are_written_and_self_contained(runs):
+def test_report_files_are_written_and_work_offline(runs, tmp_path):
+    """Reports load plotly.js from one shared file beside them (the gate's root, or the run's
+    folder), never from the network; --standalone inlines it for a report to share alone."""
     _, root = runs
-    for name in ("paper_two_state", "hostile", "failed"):
+    for name, src in (("paper_two_state", "../plotly.min.js"), ("hostile", "../plotly.min.js"),
+                      ("failed", "plotly.min.js")):
         html = (root / name / "report.html").read_text()
         assert html.startswith("<!DOCTYPE html>")
-        assert plotly_js() in html                 # plotly.js inlined, not fetched
-        html = html.replace(plotly_js(), "")
+        assert f'<script src="{src}"></script>' in html and (root / name / src).read_text() == plotly_js()
         for remote in ('src="http', "src='http", 'href="http', "<link", "@import", "url(http"):
             assert remote not in html, remote
-        assert len(html.encode()) < 8 * 1024 * 1024
+        assert len(html.encode()) < 2 * 1024 * 1024
+    assert main(["report", str(root / "failed"), "--standalone"]) == 0
+    assert plotly_js() in (root / "failed" / "report.html").read_text()
     html = (root / "hostile" / "report.html").read_text()
     assert "<script>alert(1)</script>" not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html
 
@@ -64,7 +68,7 @@ def test_index_junit_and_markdown_summary(runs, tmp_path, monkeypatch):
     for suite in tree.findall("testsuite"):
         res = json.loads((root / suite.get("name") / "results.json").read_text())
         cases = suite.findall("testcase")
-        assert len(cases) == len(res["gates"])
+        assert len(cases) == 1 + len([g for g in res["gates"] if g["kind"] != "completed"])   # the run, each gate
         assert int(suite.get("failures")) == sum(c.find("failure") is not None for c in cases)
     md = (root / "summary.md").read_text()
     assert md.startswith("| scenario | verdict | gates |") and "paper_two_state" in md
@@ -125,6 +129,42 @@ def test_report_renders_in_chromium_without_errors(runs, name):
         assert page.locator("#gates tr").count() >= 2
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+        assert problems == []
+    finally:
+        browser.close()
+        pw.stop()
+
+
+@pytest.mark.browser
+def test_report_accessibility_and_print_layout(runs):
+    """The checks axe-core makes that apply here: a main landmark, the page language, a
+    viewport meta, no empty header cell, a text alternative for every plot and image; and
+    printed on A4 (print media, 794 px wide) no plot runs past the right edge."""
+    _, root = runs
+    pw, browser = _browser()
+    try:
+        page, problems = _watched_page(browser)
+        page.goto((root / "paper_two_state" / "report.html").as_uri())
+        page.wait_for_selector("#plot-weights .main-svg", timeout=20000)
+        assert page.locator("main").count() == 1 and page.evaluate("document.documentElement.lang") == "en"
+        assert page.locator("meta[name=viewport]").count() == 1
+        empty_th = page.evaluate("[...document.querySelectorAll('th')].filter(t => !t.textContent.trim()).length")
+        assert empty_th == 0
+        unlabelled = page.evaluate("[...document.querySelectorAll('.plot')].filter(p => p.getAttribute('role') "
+                                   "!== 'img' || !(p.getAttribute('aria-label') || '').trim()).length")
+        assert unlabelled == 0 and page.evaluate("[...document.images].filter(i => !i.alt).length") == 0
+        page.set_viewport_size({"width": 794, "height": 1123})
+        page.emulate_media(media="print")
+        page.evaluate("window.dispatchEvent(new Event('beforeprint'))")
+        page.wait_for_timeout(1500)
+        overflow = page.evaluate("[...document.querySelectorAll('.plot .main-svg')].map(s => "
+                                 "s.getBoundingClientRect().right).filter(r => r > document.documentElement.clientWidth "
+                                 "+ 1).length")
+        assert overflow == 0
+        pdf = ARTIFACTS / "paper_two_state.pdf"
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        page.pdf(path=str(pdf), format="A4")
+        assert pdf.stat().st_size > 10000
         assert problems == []
     finally:
         browser.close()

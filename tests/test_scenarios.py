@@ -129,7 +129,7 @@ def test_junit_has_one_case_per_gate(gate_run):
     assert len(suites) == len(files)
     for s in suites:
         res = json.loads((out / s.get("name") / "results.json").read_text())
-        assert len(s.findall("testcase")) == len(res["gates"])
+        assert len(s.findall("testcase")) == 1 + len([g for g in res["gates"] if g["kind"] != "completed"])
         assert s.get("failures") == "0"
 
 
@@ -196,7 +196,7 @@ def test_run_with_set_prints_summary_and_writes_csv(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "critic Wc" in text and "critic_weights" in text and "results.json" in text
     header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
-    assert header[:3] == ["t", "x[1]", "x[2]"] and "Wc[3]" in header
+    assert header[:3] == ["time", "x.x1", "x.x2"] and "Wc.x2^2" in header
     res = json.loads((out / "results.json").read_text())
     assert res["final"]["time"] == pytest.approx(2.0)
 

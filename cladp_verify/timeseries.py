@@ -1,0 +1,108 @@
+"""The recorded time series as named columns, with units: one naming convention for the
+CSV and Parquet files, the structured array, pandas and the plots.
+
+A column is ``time``, a scalar series by its key (``gamma_norm``), or one element of a
+vector series as ``key.name`` with the scenario's names: ``x.x1``, ``u.u``,
+``theta.k_over_m``, ``Wc.x1^2``. States and inputs carry the FMU's units.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .results import SERIES, Names
+
+UNITS = {"time": "s"}
+
+
+def columns(series: dict[str, np.ndarray], names: Names) -> list[tuple[str, np.ndarray, str | None]]:
+    """``(column name, values, unit)`` in the order of :data:`results.SERIES`."""
+    out = [("time", np.asarray(series["t"], float), "s")] if "t" in series else []
+    for key in SERIES:
+        if key == "t" or key not in series:
+            continue
+        a = np.asarray(series[key], float)
+        if a.ndim == 1:
+            out.append((key, a, None))
+            continue
+        a = a.reshape(len(a), -1)
+        for j, (el, unit) in enumerate(zip(names.elements(key, a.shape[1]), names.units(key, a.shape[1]))):
+            out.append((f"{key}.{el}", a[:, j], unit))
+    return out
+
+
+def structured(series: dict[str, np.ndarray], names: Names) -> np.ndarray:
+    """A NumPy structured array with one named field per column (as fmpy returns results)."""
+    cols = columns(series, names)
+    arr = np.empty(len(cols[0][1]) if cols else 0, dtype=[(c, float) for c, _, _ in cols])
+    for c, v, _ in cols:
+        arr[c] = v
+    return arr
+
+
+def to_pandas(series: dict[str, np.ndarray], names: Names):
+    """A pandas DataFrame of the columns; ``df.attrs["units"]`` maps columns to units."""
+    try:
+        import pandas as pd
+    except ImportError:
+        raise ImportError("Results.to_pandas needs pandas: pip install 'cladp-verify[frames]'") from None
+    cols = columns(series, names)
+    df = pd.DataFrame({c: v for c, v, _ in cols})
+    df.attrs["units"] = {c: u for c, _, u in cols if u}
+    return df
+
+
+def write_csv(path: Path, series: dict[str, np.ndarray], names: Names) -> None:
+    """CSV with a ``time`` column first and the named columns (fmpy's ``read_csv`` and
+    plotting read it)."""
+    cols = columns(series, names)
+    header = ",".join(f'"{c}"' if "," in c else c for c, _, _ in cols)
+    data = np.column_stack([v for _, v, _ in cols]) if cols else np.zeros((0, 0))
+    with path.open("w", newline="") as f:
+        f.write(header + "\n")
+        np.savetxt(f, data, delimiter=",", fmt="%.17g")
+
+
+def read_csv(path: Path, names: Names) -> dict[str, np.ndarray]:
+    """The series of a CSV written by :func:`write_csv` (or the older ``key[i]`` layout)."""
+    import csv
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return {}
+    header, data = rows[0], np.asarray(rows[1:], dtype=float).reshape(len(rows) - 1, len(rows[0]))
+    groups: dict[str, list[int]] = {}
+    for j, name in enumerate(header):
+        key = "t" if name == "time" else name.split(".", 1)[0].split("[", 1)[0]
+        groups.setdefault(key, []).append(j)
+    vector = {h.split(".", 1)[0].split("[", 1)[0] for h in header if "." in h or "[" in h}
+    return {k: (data[:, js] if k in vector else data[:, js[0]]) for k, js in groups.items()}
+
+
+def write_parquet(path: Path, series: dict[str, np.ndarray], names: Names) -> None:
+    """Parquet (pyarrow), the units in the schema's field metadata."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise ImportError("Parquet output needs pyarrow: pip install 'cladp-verify[parquet]'") from None
+    cols = columns(series, names)
+    fields = [pa.field(c, pa.float64(), metadata={"unit": u} if u else None) for c, _, u in cols]
+    pq.write_table(pa.table([pa.array(v) for _, v, _ in cols], schema=pa.schema(fields)), path)
+
+
+def read_parquet(path: Path) -> dict[str, np.ndarray]:
+    import pyarrow.parquet as pq
+    table = pq.read_table(path)
+    header = table.column_names
+    groups: dict[str, list[str]] = {}
+    for name in header:
+        groups.setdefault("t" if name == "time" else name.split(".", 1)[0], []).append(name)
+    return {k: (np.column_stack([table[c].to_numpy() for c in cs]) if any("." in c for c in cs)
+                else table[cs[0]].to_numpy()) for k, cs in groups.items()}
+
+
+def label(name: str, unit: str | None) -> str:
+    """``pos [m]``, or the name alone."""
+    return f"{name} [{unit}]" if unit else name

@@ -1,0 +1,216 @@
+"""The Python API, named results with units, outputs, progress and the CLI's CI semantics
+(issue: a Python API for notebooks, named results with units, progress, and CI semantics)."""
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+from shipped import FMUS, ROOT, SCENARIOS
+
+import cladp_verify as cv
+from cladp_verify import results
+from cladp_verify.cli import main
+
+DC = SCENARIOS / "dc_motor_lqr.toml"
+
+
+@pytest.fixture(scope="module")
+def dc_run():
+    return cv.run(cv.load(DC, ["duration=2"]))
+
+
+def test_run_returns_judged_results_and_writes_nothing(dc_run, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = cv.run(str(DC), ["duration=0.5"])
+    assert isinstance(res, cv.Results) and res.gates and res.reference is not None
+    assert not any(tmp_path.iterdir())                          # nothing written unless asked
+    assert dc_run.passed == all(g.passed for g in dc_run.gates) and dc_run.status == "completed"
+
+
+def test_named_columns_with_the_fmus_units(dc_run):
+    """The DC motor FMU declares angle rad, speed rad/s, current A, u V."""
+    df = dc_run.to_pandas()
+    assert list(df.columns[:5]) == ["time", "x.x1", "x.x2", "x.x3", "u.u"]
+    assert df.attrs["units"]["x.x1"] == "rad" and df.attrs["units"]["x.x2"] == "rad/s"
+    assert df.attrs["units"]["x.x3"] == "A" and df.attrs["units"]["u.u"] == "V"
+    assert "theta.b_over_J" in df.columns and "Wc.x1^2" in df.columns
+    ts = dc_run.timeseries
+    assert ts.dtype.names[:2] == ("time", "x.x1")
+    assert np.array_equal(ts["x.x2"], dc_run.series["x"][:, 1]) and np.array_equal(df["Wc.x1^2"], ts["Wc.x1^2"])
+    assert dc_run.names.display("x", 3) == ["x1 (angle)", "x2 (speed)", "x3 (current)"]
+
+
+def test_plot_has_names_and_units(dc_run):
+    fig = dc_run.plot(("x", "u"))
+    assert fig.axes[0].get_ylabel() == "states [A, rad, rad/s]" and fig.axes[1].get_ylabel() == "control inputs [V]"
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["x1 (angle) [rad]", "x2 (speed) [rad/s]", "x3 (current) [A]"]
+
+
+def test_repr_html_shows_the_verdict_and_gates(dc_run):
+    html = dc_run._repr_html_()
+    assert "dc_motor_lqr" in html and ("PASS" in html or "FAIL" in html)
+    assert all(g.name in html for g in dc_run.gates) and "&lt;=" in html
+
+
+def test_save_report_and_load_back(dc_run, tmp_path):
+    dc_run.save(tmp_path / "r")
+    back = results.load(tmp_path / "r")
+    assert back.names == dc_run.names and back.as_dict() == dc_run.as_dict()
+    page = dc_run.report(tmp_path / "one.html")
+    html = page.read_text()
+    assert html.startswith("<!DOCTYPE html>") and "Plotly.newPlot" in html and "src=\"plotly.min.js\"" not in html
+    assert "x1 (angle) [rad]" in html and "<math" in html                   # legends with units; MathML
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_csv_and_parquet_read_back_and_report_with_plots(dc_run, tmp_path, fmt):
+    out = tmp_path / fmt
+    from cladp_verify import pipeline
+    pipeline.save(dc_run, out, fmt)
+    assert (out / f"timeseries.{fmt}").exists() and not (out / "timeseries.npz").exists()
+    back = results.load(out)
+    for key in ("t", "x", "Wc", "theta", "gamma_norm"):
+        assert np.allclose(back.series[key], dc_run.series[key], rtol=1e-15, atol=0), key
+    html = (out / "report.html").read_text()
+    assert "plot-states" in html and '"x1 (angle) [rad]"' in html         # the plots are there
+
+
+def test_csv_is_what_fmpys_tools_read(dc_run, tmp_path):
+    from fmpy.util import read_csv
+    dc_run.save(tmp_path / "c", "csv")
+    r = read_csv(str(tmp_path / "c" / "timeseries.csv"))
+    assert r.dtype.names[0] == "time" and np.allclose(r["x.x1"], dc_run.series["x"][:, 0])
+
+
+def test_ssv_parameter_files_set_the_true_plant(tmp_path):
+    """The DC motor's p[1..5] from an SSV file; plant.parameters wins over it."""
+    ssv = tmp_path / "motor.ssv"
+    values = {"p[1]": 0.02, "p[2]": 0.1, "p[3]": 0.01, "p[4]": 1.0, "p[5]": 0.5}
+    ssv.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<ssv:ParameterSet version="1.0" name="motor" '
+                   'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"><ssv:Parameters>'
+                   + "".join(f'<ssv:Parameter name="{k}"><ssv:Real value="{v}"/></ssv:Parameter>' for k, v in
+                             values.items()) + "</ssv:Parameters></ssv:ParameterSet>")
+    text = DC.read_text().replace('fmu = "../fmus/dc_motor.fmu"', f'fmu = "{FMUS / "dc_motor.fmu"}"')
+    text = text.replace('parameters = { "p[1]" = 0.01, "p[2]" = 0.1, "p[3]" = 0.01, "p[4]" = 1.0, "p[5]" = 0.5 }',
+                        f'parameter_files = ["{ssv.name}"]\nparameters = {{ "p[5]" = 0.25 }}')
+    path = tmp_path / "dc.toml"
+    path.write_text(text)
+    scn = cv.load(path)
+    assert scn.config.plant.parameters == {**values, "p[5]": 0.25}
+    ref = cv.run(scn, ["duration=0.01"]).reference
+    assert np.isclose(ref.detail["A"][1][1], -0.1 / 0.02) and np.isclose(ref.detail["B"][2][0], 1 / 0.25)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace(ssv.name, "missing.ssv"))
+    from cladp_verify.errors import InputError
+    with pytest.raises(InputError, match="not found"):
+        cv.load(bad)
+
+
+# ---- CLI semantics ------------------------------------------------------------------------------
+
+def test_run_strict_exits_1_when_a_gate_fails(tmp_path, capsys):
+    args = ["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "duration=0.5", "--out", str(tmp_path / "r")]
+    assert main(args) == 0                                        # the run completed
+    assert main(args + ["--strict"]) == 1                         # but a gate failed
+    out = capsys.readouterr().out
+    assert "<= 0.001" in out and "FAIL" in out and "s wall, of which simulation" in out
+
+
+def test_global_flags_after_the_command_and_help_with_examples(tmp_path, capsys):
+    code = main(["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "duration=0.2", "--out",
+                 str(tmp_path / "q"), "-q"])
+    assert code == 0 and capsys.readouterr().err == ""
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    assert "examples:" in capsys.readouterr().out
+
+
+def test_debug_after_the_subcommand_shows_the_traceback(tmp_path):
+    from cladp_verify.errors import InputError
+    with pytest.raises(InputError):
+        main(["run", str(tmp_path / "missing.toml"), "--debug"])
+
+
+def test_ctrl_c_ends_with_one_line_and_keeps_the_results_so_far(tmp_path, capsys, monkeypatch):
+    from cladp_verify import cli
+
+    def interrupting(label):
+        def progress(k, n):
+            if k >= 2000:
+                raise KeyboardInterrupt
+        return progress, lambda: None
+    monkeypatch.setattr(cli, "progress_bar", interrupting)
+    out = tmp_path / "r"
+    code = main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out)])
+    assert code == 130
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "failed" and res["failure"]["reason"] == "interrupted"
+    assert 1.9 < res["final"]["time"] < 2.1 and (out / "report.html").exists()
+    assert "Traceback" not in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_sweep_min_success_exits_1_below_the_rate(tmp_path):
+    args = ["sweep", str(SCENARIOS / "paper_two_state.toml"), "--runs", "2", "--set", "duration=0.3",
+            "--out", str(tmp_path / "s"), "--workers", "1", "--no-progress"]
+    assert main(args) == 0                                        # a sweep reports; it does not judge
+    assert main(args + ["--min-success", "0.5"]) == 1             # no run passes every gate in 0.3 s
+    assert main(args + ["--min-success", "1.5"]) == 2
+
+
+def test_junit_has_errors_for_failed_runs_skips_and_real_times(tmp_path):
+    """A diverged run is one <error> (the run) and its gates <skipped>, not eight failures;
+    a completed run's failed gate is a <failure>; suites carry the scenario's wall time."""
+    junit = tmp_path / "j.xml"
+    bad = ["--set", "initial.Wa=[1, 1, -5]", "--set", "initial.Wc=[1, 1, -5]", "--set", "plant.divergence_limit=50"]
+    code = main(["gate", str(SCENARIOS / "paper_two_state.toml"), *bad, "--out-root", str(tmp_path / "g"),
+                 "--junit", str(junit)])
+    assert code == 1
+    suite = ET.parse(junit).getroot().find("testsuite")
+    run = suite.find("testcase[@name='run']")
+    assert run.find("error") is not None and float(suite.get("time")) > 0
+    gates = [c for c in suite.findall("testcase") if c.get("name") != "run"]
+    assert gates and all(c.find("skipped") is not None for c in gates)
+    assert int(suite.get("errors")) == 1 and int(suite.get("failures")) == 0
+
+
+def test_reports_share_one_plotly_per_output_folder(tmp_path):
+    root = tmp_path / "g"
+    main(["gate", str(SCENARIOS / "paper_two_state.toml"), str(SCENARIOS / "mass_spring_damper_lqr.toml"),
+          "--set", "duration=0.5", "--out-root", str(root), "-q"])
+    assert (root / "plotly.min.js").exists()
+    for name in ("paper_two_state", "mass_spring_damper_lqr"):
+        html = (root / name / "report.html").read_text()
+        assert '<script src="../plotly.min.js">' in html and len(html.encode()) < 1_500_000
+    index = (root / "index.html").read_text()
+    assert index.count('class="spark"') >= 2 and "runs passed" in index
+    history = [json.loads(line) for line in (root / "history.jsonl").read_text().splitlines()]
+    assert {h["name"] for h in history} == {"paper_two_state", "mass_spring_damper_lqr"}
+
+
+def test_failure_banner_says_the_time_once_and_none_is_na(tmp_path):
+    out = tmp_path / "f"
+    main(["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "initial.Wa=[1, 1, -5]", "--set",
+          "initial.Wc=[1, 1, -5]", "--set", "plant.divergence_limit=50", "--out", str(out)])
+    html = (out / "report.html").read_text()
+    banner = html.split('<p class="warn">Run failed', 1)[1].split("</p>", 1)[0]
+    assert banner.count("at t =") == 1 and ">None<" not in html
+
+
+@pytest.mark.slow
+def test_example_notebook_runs_top_to_bottom_with_names_and_units():
+    """examples/quickstart.ipynb, executed in a Jupyter kernel: a plot image, and the axes
+    and legends with the FMU's names and units from the API alone."""
+    import nbformat
+    from nbclient import NotebookClient
+    nb = nbformat.read(ROOT / "examples" / "quickstart.ipynb", as_version=4)
+    NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "examples")}}
+                   ).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    assert any("image/png" in o.get("data", {}) for o in outputs)
+    text = "".join(o.get("text", "") for o in outputs)
+    assert "x1 (angle) [rad]" in text and "control inputs [V]" in text and "'x.x2': 'rad/s'" in text
+    assert any("text/html" in o.get("data", {}) and "gate" in o["data"]["text/html"] for o in outputs)
