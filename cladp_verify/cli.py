@@ -287,6 +287,11 @@ def _cmd_gate(args) -> int:
         print_summary(res.as_dict(), out, wall)
         suites.append((name, res, wall))
         ok &= res.passed
+        if res.failure is not None and res.failure.reason == "interrupted":
+            _write_overview([Path(args.out_root) / n for n, *_ in suites], Path(args.out_root))
+            print(f"gate: interrupted; the {len(suites)} scenario(s) run so far are kept in {args.out_root}",
+                  file=sys.stderr)
+            return EXIT_INTERRUPTED
     if args.junit:
         write_junit(args.junit, suites)
     _write_overview([Path(args.out_root) / name for name, *_ in suites], Path(args.out_root))

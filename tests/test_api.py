@@ -214,3 +214,19 @@ def test_example_notebook_runs_top_to_bottom_with_names_and_units():
     text = "".join(o.get("text", "") for o in outputs)
     assert "x1 (angle) [rad]" in text and "control inputs [V]" in text and "'x.x2': 'rad/s'" in text
     assert any("text/html" in o.get("data", {}) and "gate" in o["data"]["text/html"] for o in outputs)
+
+
+def test_progress_bars_only_on_a_terminal_or_with_verbose(capsys, monkeypatch):
+    from cladp_verify import cli
+    monkeypatch.setitem(cli.OPTIONS, "quiet", False)
+    monkeypatch.setitem(cli.OPTIONS, "verbose", False)
+    progress, close = cli.progress_bar("x")            # pytest's stderr is not a terminal
+    assert progress is None
+    monkeypatch.setitem(cli.OPTIONS, "verbose", True)
+    progress, close = cli.progress_bar("x")
+    progress(1000, 4000)
+    progress(3000, 4000)
+    close()
+    assert "x" in capsys.readouterr().err
+    monkeypatch.setitem(cli.OPTIONS, "quiet", True)
+    assert cli.progress_bar("x")[0] is None

@@ -199,6 +199,7 @@ def test_sweep_page_renders_in_chromium(tmp_path):
     pw, browser = _browser()
     try:
         page, problems = _watched_page(browser)
+        assert "initial x1" in (out / "sweep.html").read_text()        # the scenario's state names
         page.goto((out / "sweep.html").as_uri())
         page.wait_for_load_state("load")
         for plot in ("critic_error", "parameter_error", "convergence_time", "outcome_by_x0"):

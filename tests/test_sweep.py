@@ -110,7 +110,7 @@ def test_resume_runs_only_what_is_missing(tmp_path):
     first = {int(r["run"]): r for r in rows}
     assert by_run[1]["overrides"] == first[1]["overrides"] and by_run[1]["critic_error"] == first[1]["critic_error"]
     html = (out / "sweep.html").read_text()
-    assert "Outcome by initial state" in html and html.count('"x0[0]"') == 1     # the x0 map, with its axes
+    assert "Outcome by initial state" in html and html.count('"initial x1"') == 1     # the x0 map, axes by state name
     bad = args[:]
     bad[bad.index("4")] = "5"
     assert main(bad + ["--resume"]) == 2
