@@ -79,6 +79,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", help="the scenario file (TOML)")
     run.add_argument("--out", help="results folder (default: reports/<scenario name>)")
     run.add_argument("--strict", action="store_true", help="exit 1 when a gate fails (default: only a failed run)")
+    run.add_argument("--time-limit", type=float, metavar="S",
+                     help="stop the run after S seconds of wall time (runs it supervised, as --isolate)")
     run.add_argument("--standalone", action="store_true", help="inline plotly.js in report.html (for sharing one file)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario key, e.g. gains.eta_c2=2.0 (repeatable)")
@@ -91,6 +93,10 @@ def _parser() -> argparse.ArgumentParser:
     gate.add_argument("scenarios", nargs="+", help="scenario files")
     gate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="applied to every scenario")
     gate.add_argument("--standalone", action="store_true", help="inline plotly.js in each report")
+    gate.add_argument("--time-limit", type=float, metavar="S", help="per scenario, seconds of wall time")
+    gate.add_argument("--no-isolate", action="store_true",
+                      help="run the scenarios in this process (by default each runs supervised in a child "
+                           "process, so an FMU that crashes, exits or hangs fails only its scenario)")
     gate.add_argument("--out-root", default="reports", help="folder for each scenario's results")
     gate.add_argument("--junit", help="write a JUnit XML file, one test case per gate")
 
@@ -224,19 +230,24 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
     print(f"  report    {Path(out_dir) / 'report.html'}")
 
 
-def _child(path, overrides, out, fmt, queue):
+def _child(path, overrides, out, fmt, queue, shared=None, options=None):
+    OPTIONS.update(options or {})
     try:
-        run_scenario(path, overrides, out, fmt)
+        run_scenario(path, overrides, out, fmt, shared=shared)
         queue.put(None)
     except CladpError as e:
         queue.put(e)
 
 
-def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | None):
-    """:func:`run_scenario` in a child process. A child that dies (a native crash in the
-    FMU) leaves a truthful failed ``results.json`` written by the parent. Returns
-    ``(Results, results folder)``."""
+def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | None,
+                 time_limit: float | None = None, shared=None):
+    """:func:`run_scenario` in a supervised child process. A child that dies (a native
+    crash in the FMU), ends the process early (an FMU that calls ``exit``) or exceeds
+    ``time_limit`` seconds (it is killed) is a failed run with reason ``crash`` or
+    ``timeout``, whose truthful ``results.json`` the parent writes. The child is always
+    reaped. Returns ``(Results, results folder)``."""
     import multiprocessing as mp
+    import queue as queue_mod
 
     from . import pipeline, results
     from .scenario import load
@@ -244,27 +255,42 @@ def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | No
     out = Path(out) if out else pipeline.default_out(scn)
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    proc = ctx.Process(target=_child, args=(path, overrides, str(out), fmt, queue))
+    proc = ctx.Process(target=_child, args=(path, overrides, str(out), fmt, queue, shared, dict(OPTIONS)),
+                       daemon=True)
     proc.start()
-    proc.join()
-    if proc.exitcode == 0:
-        err = queue.get()
-        if err is not None:
-            raise err
-        return results.load(out), out
-    how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
+    message = None
+    try:
+        proc.join(time_limit)
+        if proc.is_alive():
+            reason, why = "timeout", f"the run exceeded the time limit of {time_limit:g} s and was stopped"
+        else:
+            try:
+                message = queue.get(timeout=5)
+            except queue_mod.Empty:
+                message = "none"
+            if message is None:
+                return results.load(out), out
+            if isinstance(message, CladpError):
+                raise message
+            how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
+            reason, why = "crash", f"the plant process ended ({how}) before the run finished; the FMU crashed or exited"
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join()
     res = results.Results(scenario=results.ScenarioInfo(**scn.describe()), status="failed", series={},
                           final=results.Final(), settings=results.Settings(isolated=True, overrides=list(overrides)),
-                          fmu={"path": str(scn.fmu_path)},
-                          failure=results.Failure("crash", f"the plant process died ({how}); the FMU crashed"),
+                          fmu={"path": str(scn.fmu_path)}, failure=results.Failure(reason, why),
                           warnings=list(scn.warnings))
-    return res, pipeline.save(res, out, fmt or scn.config.output.format)
+    return res, pipeline.save(res, out, fmt or scn.config.output.format, shared=shared)
 
 
 def _cmd_run(args) -> int:
     started = time.perf_counter()
-    if args.isolate:
-        res, out = run_isolated(args.scenario, args.set, args.out, args.format)
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise InputError("--time-limit must be a positive number of seconds", key="--time-limit")
+    if args.isolate or args.time_limit is not None:
+        res, out = run_isolated(args.scenario, args.set, args.out, args.format, args.time_limit)
     else:
         res, out = run_scenario(args.scenario, args.set, args.out, args.format, standalone=args.standalone)
     print_summary(res.as_dict(), out, time.perf_counter() - started)
@@ -275,14 +301,23 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_gate(args) -> int:
-    from .scenario import load
     # validate every scenario first: bad input is exit 2 before anything runs
-    names = [load(p, args.set).name for p in args.scenarios]
+    from .pipeline import folder_name
+    from .scenario import load
+    names = [folder_name(load(p, args.set).name) for p in args.scenarios]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"two scenarios would write to the same folder {twice[0]!r} (their names); give them "
+                         "distinct names", key="gate")
     suites, ok = [], True
     for path, name in zip(args.scenarios, names):
         started = time.perf_counter()
-        res, out = run_scenario(path, args.set, str(Path(args.out_root) / name), standalone=args.standalone,
-                                shared=Path(args.out_root))
+        if args.no_isolate:
+            res, out = run_scenario(path, args.set, str(Path(args.out_root) / name), standalone=args.standalone,
+                                    shared=Path(args.out_root))
+        else:
+            res, out = run_isolated(path, args.set, str(Path(args.out_root) / name), None, args.time_limit,
+                                    shared=Path(args.out_root))
         wall = time.perf_counter() - started
         print_summary(res.as_dict(), out, wall)
         suites.append((name, res, wall))
@@ -464,6 +499,10 @@ def _cmd_sweep(args) -> int:
     from . import sweep
     if args.min_success is not None and not 0 <= args.min_success <= 1:
         raise InputError("--min-success is a fraction between 0 and 1", key="--min-success")
+    for key, value, ok in (("--workers", args.workers, lambda v: v >= 1), ("--runs", args.runs, lambda v: v >= 1),
+                           ("--time-limit", args.time_limit, lambda v: v > 0)):
+        if value is not None and not ok(value):
+            raise InputError(f"{key} must be positive, got {value:g}", key=key)
     show = not (args.no_progress or args.quiet) and (args.verbose or sys.stderr.isatty())
     try:
         scn, out, summary = sweep.run(args.scenario, args.set, args.vary, args.runs, args.seed, args.out, args.resume,

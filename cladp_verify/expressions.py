@@ -23,6 +23,7 @@ from .errors import InputError
 MAX_LENGTH = 2000
 MAX_DEPTH = 40
 MAX_EXPONENT = 64
+MAX_MAGNITUDE = 300        # constants folded while parsing stay below 1e300
 
 FUNCTIONS: dict[str, Callable] = {
     "sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "asin": sp.asin, "acos": sp.acos,
@@ -59,6 +60,9 @@ class _Walker:
     def _Constant(self, node, depth):
         if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
             raise self.bad(f"only numbers are allowed as constants, not {node.value!r}")
+        if isinstance(node.value, float) and not math.isfinite(node.value) or (
+                isinstance(node.value, int) and node.value.bit_length() > 1000):
+            raise self.bad(f"the constant {str(node.value)[:20]} is not a finite double")
         return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
 
     def _Name(self, node, depth):
@@ -76,7 +80,16 @@ class _Walker:
         left, right = self.walk(node.left, depth + 1), self.walk(node.right, depth + 1)
         if isinstance(node.op, ast.Pow) and right.is_Number and abs(float(right)) > MAX_EXPONENT:
             raise self.bad(f"exponent {right} is larger than {MAX_EXPONENT} in magnitude")
-        return _BINOPS[type(node.op)](left, right)
+        if left.is_Number and right.is_Number:        # constant folding, bounded before it is done
+            a, b = abs(float(left)) if left != 0 else 0.0, float(right)
+            size = (math.log10(a) * b if isinstance(node.op, ast.Pow) and a > 0
+                    else math.log10(max(a, 1e-300)) + math.log10(max(abs(b), 1e-300)))
+            if size > MAX_MAGNITUDE:
+                raise self.bad(f"a constant larger than 1e{MAX_MAGNITUDE}")
+        out = _BINOPS[type(node.op)](left, right)
+        if out.is_Number and not out.is_finite or out.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
+            raise self.bad("a constant that is not finite (a division by zero?)")
+        return out
 
     def _UnaryOp(self, node, depth):
         if not isinstance(node.op, (ast.USub, ast.UAdd)):

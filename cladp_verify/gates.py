@@ -164,7 +164,7 @@ REGISTRY: dict[str, GateKind] = {
 class GateConfig(BaseModel):
     """One ``[[gates]]`` entry: a pass/fail check on the run."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     kind: Literal[tuple(REGISTRY)] = Field(description="what is checked: " + "; ".join(
         f"`{k}`: {g.description}" for k, g in REGISTRY.items()))
     name: str | None = Field(None, description="name in reports and JUnit (default: the kind)")

@@ -29,7 +29,12 @@ def run(scn: Scenario, *, verification: bool | None = None, progress=None, overr
     try:
         ref = reference.resolve(scn)
     except FMUCallError as e:                   # the FMU fails while it is linearized: a failed run
-        return _without_reference(scn, e, progress, overrides)
+        return _without_reference(scn, Failure("fmu_error", f"the LQR reference could not linearize the FMU: {e}",
+                                               e.time, call=e.call), progress, overrides)
+    except (ArithmeticError, np.linalg.LinAlgError, ValueError, TypeError) as e:
+        return _without_reference(scn, Failure("numerical", "the reference could not be computed (the basis or the "
+                                               f"reference value is not finite on the fit box?): {type(e).__name__}: "
+                                               f"{e}", 0.0), progress, overrides)
     res = simulation.simulate(scn, progress=progress)
     if ref.detail.get("equilibrium") is False:
         res.warnings.append(f"{scn.path} [reference.source]: the plant's derivatives at the origin are "
@@ -51,15 +56,13 @@ def run(scn: Scenario, *, verification: bool | None = None, progress=None, overr
     return res
 
 
-def _without_reference(scn: Scenario, err: FMUCallError, progress, overrides) -> Results:
-    """A run whose reference could not be computed because an FMI call failed: the
-    simulation's own outcome where it failed too, else that failure; judged as failed."""
+def _without_reference(scn: Scenario, failure: Failure, progress, overrides) -> Results:
+    """A run whose reference could not be computed: the simulation's own outcome where it
+    failed too, else ``failure``; judged as failed."""
     res = simulation.simulate(scn, progress=progress)
     res.settings.overrides = list(overrides or [])
     if res.status == "completed":
-        res.status = "failed"
-        res.failure = Failure("fmu_error", f"the LQR reference could not linearize the FMU: {err}", err.time,
-                              call=err.call)
+        res.status, res.failure = "failed", failure
     res.gates = gates.evaluate_all(scn.config.gates, res)
     return res
 
@@ -74,9 +77,17 @@ def _maps(scn: Scenario, res: Results) -> dict | None:
     return maps.compute(scn, f.critic_weights, f.actor_weights, res.reference, x[np.all(np.isfinite(x), axis=1)])
 
 
+def folder_name(name: str) -> str:
+    """A scenario's name made safe as one folder name: letters, digits, ``. _ -`` only,
+    no leading dot, at most 100 characters; the scenario's text never chooses a path."""
+    import re
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._-")[:100]
+    return safe or "scenario"
+
+
 def default_out(scn: Scenario) -> Path:
-    """``reports/<scenario name>``."""
-    return Path("reports") / scn.name
+    """``reports/<scenario name>``, the name made safe (:func:`folder_name`)."""
+    return Path("reports") / folder_name(scn.name)
 
 
 def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = False,
@@ -85,9 +96,12 @@ def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = Fal
     ``report.html`` (self-contained with ``standalone``, else sharing ``plotly.min.js``
     in the folder ``shared``, default ``out``); returns ``out``."""
     from .report import write_report
-    res.save(out, fmt)
-    write_report(out, standalone=standalone, shared=shared)
-    return Path(out)
+    from .results import fresh_folder
+    out = Path(out)
+    with fresh_folder(out) as tmp:            # tmp sits beside out: relative links to a shared plotly.js hold
+        res.save(tmp, fmt)
+        write_report(tmp, standalone=standalone, shared=shared if shared is not None else tmp)
+    return out
 
 
 def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Path | None = None,
@@ -95,8 +109,10 @@ def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Pa
              shared: str | Path | None = None) -> tuple[Results, Path]:
     """Load the scenario at ``path`` (with ``--set`` overrides), :func:`run` it and
     :func:`save` it into ``out`` (default ``reports/<name>``)."""
+    from .results import check_writable
     scn = scenario.load(path, overrides)
-    res = run(scn, verification=verification, progress=progress, overrides=overrides)
     out_dir = Path(out) if out is not None else default_out(scn)
+    check_writable(out_dir)
+    res = run(scn, verification=verification, progress=progress, overrides=overrides)
     save(res, out_dir, fmt or scn.config.output.format, standalone=standalone, shared=shared)
     return res, out_dir

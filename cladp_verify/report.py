@@ -307,15 +307,21 @@ def write_index(run_dirs: list[Path], out: str | Path) -> Path:
         rows=rows, versions=versions(), spark_w=SPARK_W, spark_h=SPARK_H))
 
 
+def _md(text) -> str:
+    """Text safe in a Markdown table cell: one line, no HTML, pipes escaped."""
+    import html
+    return html.escape(" ".join(str(text).split())).replace("|", "\\|")
+
+
 def markdown_summary(run_dirs: list[Path]) -> str:
-    """A short Markdown table of verdicts and gates (for CI step summaries)."""
+    """A short Markdown table of verdicts and gates (for CI step summaries); every text from
+    a scenario is made one line and escaped for Markdown and HTML."""
     lines = ["| scenario | verdict | gates |", "|---|---|---|"]
     for d in run_dirs:
         res = results_mod.load(d)
-        gates = "; ".join(f"{g.name} {'pass' if g.passed else 'FAIL'} ({_env.filters['num'](g.value)})"
+        gates = "; ".join(f"{_md(g.name)} {'pass' if g.passed else 'FAIL'} ({_env.filters['num'](g.value)})"
                           for g in res.gates)
-        name = res.scenario.name.replace("|", "\\|")
-        lines.append(f"| {name} | {'PASS' if res.passed else 'FAIL'} | {gates.replace('|', '/')} |")
+        lines.append(f"| {_md(res.scenario.name)} | {'PASS' if res.passed else 'FAIL'} | {gates} |")
     return "\n".join(lines) + "\n"
 
 

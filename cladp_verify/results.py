@@ -12,7 +12,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,6 +84,7 @@ class Settings:
     toolkit_version: str | None = None
     overrides: list[str] = field(default_factory=list)
     isolated: bool = False
+    run_id: str | None = None         # ties results.json, the series, the maps and the report to one run
     x0_written: dict | None = None    # which x0 entries went in as start values, which as states
 
 
@@ -258,6 +261,7 @@ class Results:
         from . import timeseries as ts
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
+        self.settings.run_id = self.settings.run_id or uuid.uuid4().hex
         files = {"npz": "timeseries.npz", "csv": "timeseries.csv", "parquet": "timeseries.parquet"}
         with atomic_path(out / files[fmt]) as tmp:
             if fmt == "csv":
@@ -309,8 +313,14 @@ def load(out: str | Path) -> Results:
     """Read a results folder (``results.json``, the series in whichever format was
     written, and ``maps.npz`` when present) back into :class:`Results`."""
     from . import timeseries as ts
+    from .errors import InputError
     out = Path(out)
-    summary = json.loads((out / "results.json").read_text())
+    try:
+        summary = json.loads((out / "results.json").read_text())
+        if not isinstance(summary, dict) or "scenario" not in summary or "status" not in summary:
+            raise ValueError("not the results of a run")
+    except (OSError, ValueError) as e:
+        raise InputError(f"results.json cannot be read ({e})", file=str(out / "results.json")) from None
     names = from_json(Names, summary.get("names") or {})
     npz, csv_file, pq_file, maps_file = (out / f for f in ("timeseries.npz", "timeseries.csv", "timeseries.parquet",
                                                            "maps.npz"))
@@ -324,3 +334,37 @@ def load(out: str | Path) -> Results:
         series = {}
     maps = dict(np.load(maps_file)) if maps_file.exists() else None
     return Results.from_dict(summary, series, maps)
+
+
+@contextlib.contextmanager
+def fresh_folder(out: str | Path):
+    """Yield a new, empty folder beside ``out``; on success it replaces ``out`` whole, so a
+    results folder holds one run's files or the earlier run's, never a mix. A kill leaves at
+    most a hidden ``.<name>.partial-*`` folder beside it, which says what it is."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        yield tmp
+        old = None
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+            os.replace(out, old)
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def check_writable(out: str | Path) -> None:
+    """Raise :class:`InputError` before a run when ``out`` cannot become a results folder."""
+    from .errors import InputError
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError("the output folder is an existing file", file=str(out), key="--out")
+    parent = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"the output folder cannot be written ({parent} is not writable)", file=str(out),
+                         key="--out")

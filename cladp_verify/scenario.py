@@ -257,6 +257,9 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
     fmu_path = (path.parent / cfg.plant.fmu).resolve() if not Path(cfg.plant.fmu).is_absolute() else Path(cfg.plant.fmu)
     if not fmu_path.exists():
         raise InputError(f"FMU not found: {fmu_path}", key="plant.fmu")
+    if not (fmu_path.is_file() or fmu_path.is_dir()):
+        raise InputError(f"{fmu_path} is neither a regular file nor a folder (an FMU is a .fmu archive or an "
+                         "unzipped folder)", key="plant.fmu")
     if cfg.plant.parameter_files:
         from . import ssv
         merged: dict = {}

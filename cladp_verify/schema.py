@@ -23,8 +23,14 @@ Expr = str | float | int
 Matrixish = float | list[float] | list[list[float]]
 
 
+MAX_STEPS = 100_000_000        # duration / dt
+MAX_POINTS = 100_000           # extrapolation points and candidates
+MAX_HISTORY = 10_000           # history.size
+MAX_MESH_STEPS = 2_000_000     # optimal_control: horizon / mesh * 2^refinements
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=False)
+    model_config = ConfigDict(extra="forbid", strict=False, allow_inf_nan=False)
 
 
 def _vector(value, n: int, key: str, what: str) -> np.ndarray:
@@ -96,6 +102,10 @@ class SystemConfig(_Strict):
                 raise InputError(f"expected {k}x{k}, got {a.shape[0]}x{a.shape[1] if a.ndim > 1 else 0}",
                                  key=f"system.{key}")
             check_spd(a, f"system.{key}")
+            lam = np.linalg.eigvalsh(a)
+            if lam[0] < 1e-12 * lam[-1] or lam[0] < 1e-100:
+                raise InputError(f"is too badly conditioned (eigenvalues from {lam[0]:.3g} to {lam[-1]:.3g}): its "
+                                 "inverse is not finite in double precision", key=f"system.{key}")
         return self
 
 
@@ -188,7 +198,7 @@ class InitialConfig(_Strict):
 class HistoryConfig(_Strict):
     """The history stack of eq:RankCond and its derivative estimate."""
 
-    size: int = Field(30, gt=0, description="number of stored samples M")
+    size: int = Field(30, gt=0, le=MAX_HISTORY, description="number of stored samples M")
     savgol_window: int = Field(9, gt=2, description="Savitzky-Golay window (odd)")
     savgol_order: int = Field(5, gt=0, description="Savitzky-Golay polynomial order")
 
@@ -224,10 +234,18 @@ class CandidatesConfig(_Strict):
         return int(self.count)
 
     def check(self, n: int, key: str) -> None:
-        """Required keys of the kind, and one coordinate per state."""
+        """Required keys of the kind, one coordinate per state, and at most MAX_POINTS points."""
         for k in self._NEEDS[self.kind]:
             if getattr(self, k) is None:
                 raise InputError(f"{key}.kind = {self.kind!r} needs {k}", key=f"{key}.{k}")
+        if self.kind == "grid" and isinstance(self.per_axis, list) and len(self.per_axis) != n:
+            raise InputError(f"expected {n} values (one per state), got {len(self.per_axis)}", key=f"{key}.per_axis")
+        if self.kind in ("grid", "box", "ball", "list"):
+            size = self.size() if self.kind != "grid" else int(np.prod(np.broadcast_to(
+                np.asarray(self.per_axis, float), (n,))))
+            if size > MAX_POINTS:
+                raise InputError(f"{size} points is more than the limit of {MAX_POINTS}",
+                                 key=f"{key}.{'per_axis' if self.kind == 'grid' else 'count'}")
         for k in ("lower", "upper", "center"):
             if getattr(self, k, None) is not None:
                 _vector(getattr(self, k), n, f"{key}.{k}", "one per state")
@@ -396,6 +414,21 @@ class ScenarioConfig(_Strict):
         for j, x in enumerate(self.optimal_control.initial_states):
             _vector(x, n, f"optimal_control.initial_states.{j}", "one per state")
         self.extrapolation.check(n, "extrapolation")
+        return self
+
+    @model_validator(mode="after")
+    def _limits(self):
+        if self.dt > self.duration:
+            raise InputError(f"dt = {self.dt:g} is longer than duration = {self.duration:g}: the run would have no "
+                             "step", key="dt")
+        steps = self.duration / self.dt
+        if steps > MAX_STEPS:
+            raise InputError(f"duration / dt = {steps:.3g} steps is more than the limit of {MAX_STEPS:.0e}",
+                             key="duration")
+        oc = self.optimal_control
+        if oc.enabled and oc.horizon / oc.mesh * 2 ** oc.refinements > MAX_MESH_STEPS:
+            raise InputError(f"horizon / mesh * 2^refinements = {oc.horizon / oc.mesh * 2 ** oc.refinements:.3g} "
+                             f"steps is more than the limit of {MAX_MESH_STEPS:.0e}", key="optimal_control.mesh")
         return self
 
     @model_validator(mode="after")

@@ -300,8 +300,11 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
         failure = Failure("fmu_error", str(err), err.time, _last(run.rec, "x"), call=err.call)
     except Diverged as err:
         failure = Failure("diverged", str(err), run.t, _last(run.rec, "x"), quantity=err.quantity)
-    except (FloatingPointError, OverflowError, np.linalg.LinAlgError, ValueError) as err:
-        failure = Failure("numerical", f"{type(err).__name__}: {err}", run.t, _last(run.rec, "x"))
+    except (ArithmeticError, np.linalg.LinAlgError, ValueError, TypeError) as err:
+        # e.g. x2*sin(x1)/x1 at x1 = 0, or x1^(4/3) at x1 < 0 (complex): named with the point and the time
+        failure = Failure("numerical", f"the model's expressions or the update laws could not be evaluated at "
+                          f"t = {run.t:.6g} near x = {_last(run.rec, 'x')}: {type(err).__name__}: {err}", run.t,
+                          _last(run.rec, "x"))
     except KeyboardInterrupt:
         failure = Failure("interrupted", f"interrupted (Ctrl-C) at t = {run.t:.6g}; the results so far are kept",
                           run.t, _last(run.rec, "x"))

@@ -326,7 +326,8 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     from .report import write_sweep_report
     from .results import write_text
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
-    out = Path(out or Path("reports") / f"sweep_{scn.name}")
+    from .pipeline import folder_name
+    out = Path(out or Path("reports") / f"sweep_{folder_name(scn.name)}")
     spec = {"scenario": str(scenario_path), "sha256": hashlib.sha256(Path(scenario_path).read_bytes()).hexdigest(),
             "runs": runs, "seed": seed, "vary": specs, "set": list(sets)}
     done = _previous(out, spec, resume)

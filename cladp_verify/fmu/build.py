@@ -22,6 +22,8 @@ from fmpy.model_description import read_model_description
 from ..errors import BuildError, FMUError
 
 HEADERS = Path(fmpy.__file__).parent / "c-code"
+MAX_ENTRIES = 20_000          # members of an FMU archive
+MAX_UNPACKED = 2 ** 30        # bytes an FMU archive may unpack to
 _SUFFIX = {"linux": ".so", "darwin": ".dylib", "windows": ".dll"}[fmpy.system]
 
 
@@ -48,7 +50,15 @@ def safe_extract(archive: Path, target: Path) -> None:
     try:
         with zipfile.ZipFile(archive) as z:
             root = target.resolve()
-            for member in z.infolist():
+            members = z.infolist()
+            if len(members) > MAX_ENTRIES:
+                raise FMUError(f"the archive has {len(members)} entries, more than the limit of {MAX_ENTRIES}",
+                               file=str(archive))
+            total = sum(m.file_size for m in members)
+            if total > MAX_UNPACKED:
+                raise FMUError(f"the archive unpacks to {total / 2**30:.2f} GiB, more than the limit of "
+                               f"{MAX_UNPACKED / 2**30:.0f} GiB", file=str(archive))
+            for member in members:
                 dest = (target / member.filename).resolve()
                 if not dest.is_relative_to(root):
                     raise FMUError(f"archive member {member.filename!r} would be written outside "
@@ -134,6 +144,8 @@ def prepare(path: str | Path) -> tuple[Path, bool]:
     path = Path(path)
     if not path.exists():
         raise FMUError("FMU file not found", file=str(path))
+    if not (path.is_file() or path.is_dir()):
+        raise FMUError("not a regular file or folder", file=str(path))
     key = content_hash(path)
     target = cache_root() / "fmus" / key
     if (target / ".complete").is_file():
@@ -206,7 +218,10 @@ def build_fmu(path: str | Path, out: str | Path | None = None) -> Path:
     path = Path(path)
     folder, _ = prepare(path)
     out = Path(out) if out else path.with_name(path.stem + ".binary.fmu" if path.suffix == ".fmu" else path.name + ".fmu")
-    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
-        for f in sorted(p for p in folder.rglob("*") if p.is_file() and p.name != ".complete"):
-            z.write(f, f.relative_to(folder).as_posix())
+    try:
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+            for f in sorted(p for p in folder.rglob("*") if p.is_file() and p.name != ".complete"):
+                z.write(f, f.relative_to(folder).as_posix())
+    except OSError as e:
+        raise FMUError(f"cannot write the FMU ({e.strerror})", file=str(out)) from None
     return out
