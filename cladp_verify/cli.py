@@ -164,7 +164,18 @@ def progress_bar(label: str):
     (or with ``--verbose``), silent otherwise or with ``--quiet``; and a closer."""
     show = not OPTIONS["quiet"] and (OPTIONS["verbose"] or sys.stderr.isatty())
     if not show:
-        return None, lambda: None
+        if OPTIONS["quiet"]:
+            return None, lambda: None
+        started, said = time.perf_counter(), []
+
+        def estimate(k, n):             # no bar off a terminal: one line when the run will take long
+            elapsed = time.perf_counter() - started
+            if not said and k >= 2000 and elapsed > 2:
+                total = elapsed * n / k
+                if total > 60:
+                    print(f"{label}: this run will take about {total:.0f} s ({n} steps)", file=sys.stderr)
+                said.append(True)
+        return estimate, lambda: None
     from tqdm import tqdm
     bar = tqdm(total=None, desc=label, unit="step", file=sys.stderr, leave=False, mininterval=0.5)
 
@@ -289,8 +300,10 @@ def _cmd_run(args) -> int:
     started = time.perf_counter()
     if args.time_limit is not None and not args.time_limit > 0:
         raise InputError("--time-limit must be a positive number of seconds", key="--time-limit")
-    if args.isolate or args.time_limit is not None:
-        res, out = run_isolated(args.scenario, args.set, args.out, args.format, args.time_limit)
+    from .scenario import load
+    limit = args.time_limit if args.time_limit is not None else load(args.scenario, args.set).config.time_limit
+    if args.isolate or limit is not None:
+        res, out = run_isolated(args.scenario, args.set, args.out, args.format, limit)
     else:
         res, out = run_scenario(args.scenario, args.set, args.out, args.format, standalone=args.standalone)
     print_summary(res.as_dict(), out, time.perf_counter() - started)
@@ -316,7 +329,8 @@ def _cmd_gate(args) -> int:
             res, out = run_scenario(path, args.set, str(Path(args.out_root) / name), standalone=args.standalone,
                                     shared=Path(args.out_root))
         else:
-            res, out = run_isolated(path, args.set, str(Path(args.out_root) / name), None, args.time_limit,
+            limit = args.time_limit if args.time_limit is not None else load(path, args.set).config.time_limit
+            res, out = run_isolated(path, args.set, str(Path(args.out_root) / name), None, limit,
                                     shared=Path(args.out_root))
         wall = time.perf_counter() - started
         print_summary(res.as_dict(), out, wall)

@@ -352,6 +352,8 @@ class ScenarioConfig(_Strict):
     description: str = Field("", description="one line for reports")
     duration: float = Field(gt=0, description="simulated time, s")
     dt: float = Field(gt=0, description="master step, s")
+    time_limit: float | None = Field(None, gt=0, description="wall-clock seconds after which a run is stopped "
+                                     "(supervised, as with --time-limit)")
     system: SystemConfig
     plant: PlantConfig
     controller: ControllerConfig = Field(default_factory=ControllerConfig)

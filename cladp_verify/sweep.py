@@ -74,6 +74,7 @@ def plan(scn, variations: list[Variation], runs: int, seed: int) -> list[dict]:
     """The overrides of every run, seeded: run i always gets the same draws."""
     cfg = scn.config
     out = []
+    info = None                                   # the FMU's parameters, read once for every run
     for i in range(runs):
         rng = np.random.default_rng([seed, i])
         sets, values = [], {}
@@ -86,7 +87,7 @@ def plan(scn, variations: list[Variation], runs: int, seed: int) -> list[dict]:
                 # scale the true plant: the FMU parameters named like the unknown parameters
                 names = [p for p in cfg.system.parameters]
                 scales = v.draw(rng, i, size=len(names))
-                info = _fmu_parameters(scn)
+                info = info if info is not None else _fmu_parameters(scn)
                 for name, s in zip(names, scales):
                     if name not in info:
                         raise InputError(f"plant.theta_scale scales FMU parameters named like system.parameters; "
@@ -148,19 +149,26 @@ def run_one(scenario_path: str, overrides: list[str], time_limit: float | None) 
 
 
 def read_rows(path: Path) -> list[dict]:
-    """The rows of a ``runs.csv`` written by :func:`execute`."""
+    """The rows of a ``runs.csv`` written by :func:`execute`; a row cut short by a kill is
+    left out (its run is run again on ``--resume``) and said so on stderr."""
+    import sys
     if not path.exists():
         return []
-    with path.open() as f:
+    with path.open(newline="") as f:
         rows = []
-        for r in csv.DictReader(f):
-            r["run"] = int(r["run"])
-            r["gates"] = json.loads(r["gates"] or "{}")
-            r["overrides"] = json.loads(r["overrides"] or "[]")
-            r["values"] = json.loads(r.get("values") or "{}")
-            r["passed"] = r["passed"] == "True"
-            for k in ("critic_error", "parameter_error", "final_state_norm", "convergence_time", "wall_time"):
-                r[k] = float(r[k]) if r.get(k) not in (None, "", "None") else None
+        for line, r in enumerate(csv.DictReader(f), start=2):
+            try:
+                r["run"] = int(r["run"])
+                r["gates"] = json.loads(r["gates"] or "{}")
+                r["overrides"] = json.loads(r["overrides"] or "[]")
+                r["values"] = json.loads(r.get("values") or "{}")
+                r["passed"] = r["passed"] == "True"
+                for k in ("critic_error", "parameter_error", "final_state_norm", "convergence_time", "wall_time"):
+                    r[k] = float(r[k]) if r.get(k) not in (None, "", "None") else None
+            except (TypeError, ValueError, KeyError):
+                print(f"{path}:{line}: a damaged row (cut short by a kill?) is left out and its run done again",
+                      file=sys.stderr)
+                continue
             rows.append(r)
         return rows
 
@@ -294,11 +302,31 @@ def _jobs(scenario_path: str, sets: list[str], vary: list[str], runs: int | None
     if runs < 1:
         raise InputError("--runs must be at least 1", key="--runs")
     jobs = plan(scn, variations, runs, seed)
-    for job in jobs[:1] + jobs[-1:]:          # every key must exist: validate before anything runs
+    for job in _extremes(jobs):               # every key and every value's range, before anything runs
         scenario.load(scenario_path, sets + job["overrides"])
     for job in jobs:
         job["overrides"] = list(sets) + job["overrides"]
     return scn, specs, jobs, runs, seed
+
+
+def _extremes(jobs: list[dict]) -> list[dict]:
+    """The jobs holding each override key's smallest and largest value (and the first and
+    last job): validating these checks every drawn value against the schema's bounds."""
+    pick = {0, len(jobs) - 1}
+    by_key: dict[str, list[tuple[float, int]]] = {}
+    for k, job in enumerate(jobs):
+        for item in job["overrides"]:
+            key, _, value = item.partition("=")
+            try:
+                nums = json.loads(value)
+            except ValueError:
+                continue
+            for v in (nums if isinstance(nums, list) else [nums]):
+                if isinstance(v, (int, float)):
+                    by_key.setdefault(key, []).append((float(v), k))
+    for values in by_key.values():
+        pick |= {min(values)[1], max(values)[1]}
+    return [jobs[k] for k in sorted(pick) if 0 <= k < len(jobs)]
 
 
 def _previous(out: Path, spec: dict, resume: bool) -> list[dict]:
@@ -311,8 +339,8 @@ def _previous(out: Path, spec: dict, resume: bool) -> list[dict]:
     if not old.exists():
         raise InputError("nothing to resume: no sweep.json", file=str(out), key="--resume")
     if json.loads(old.read_text())["spec"] != spec:
-        raise InputError("--resume needs the same scenario, runs, seed, variations and --set as the "
-                         "interrupted sweep", file=str(old), key="--resume")
+        raise InputError("--resume needs the same scenario and FMU (content), toolkit version, runs, seed, "
+                         "variations and --set as the interrupted sweep", file=str(old), key="--resume")
     return read_rows(out / "runs.csv")
 
 
@@ -328,7 +356,10 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
     from .pipeline import folder_name
     out = Path(out or Path("reports") / f"sweep_{folder_name(scn.name)}")
+    from . import __version__
+    from .fmu.build import content_hash
     spec = {"scenario": str(scenario_path), "sha256": hashlib.sha256(Path(scenario_path).read_bytes()).hexdigest(),
+            "fmu_sha256": content_hash(scn.fmu_path), "toolkit_version": __version__,
             "runs": runs, "seed": seed, "vary": specs, "set": list(sets)}
     done = _previous(out, spec, resume)
     out.mkdir(parents=True, exist_ok=True)

@@ -220,8 +220,9 @@ def test_progress_bars_only_on_a_terminal_or_with_verbose(capsys, monkeypatch):
     from cladp_verify import cli
     monkeypatch.setitem(cli.OPTIONS, "quiet", False)
     monkeypatch.setitem(cli.OPTIONS, "verbose", False)
-    progress, close = cli.progress_bar("x")            # pytest's stderr is not a terminal
-    assert progress is None
+    progress, close = cli.progress_bar("x")            # pytest's stderr is not a terminal: no bar
+    progress(1000, 4000)
+    assert capsys.readouterr().err == ""
     monkeypatch.setitem(cli.OPTIONS, "verbose", True)
     progress, close = cli.progress_bar("x")
     progress(1000, 4000)

@@ -273,3 +273,79 @@ def test_killed_runs_leave_complete_folders_or_marked_partial_ones(tmp_path):
             run_id = res["settings"]["run_id"]
             assert run_id and (out / "report.html").exists() and (out / "timeseries.npz").exists()
             assert run_id in (out / "report.html").read_text()
+
+
+# ---- the FMU cache ------------------------------------------------------------------------------
+
+def test_symlinks_in_an_fmu_folder_are_refused(tmp_path, capsys):
+    import shutil
+    folder = tmp_path / "two_state_folder"
+    with zipfile.ZipFile(FMUS / "two_state.fmu") as z:
+        z.extractall(folder)
+    (folder / "resources").mkdir(exist_ok=True)
+    (folder / "resources" / "secret").symlink_to("/etc/passwd")
+    assert main(["fmu", "inspect", str(folder)]) == 2
+    assert "symbolic link" in capsys.readouterr().err
+    shutil.rmtree(folder)
+
+
+def test_source_files_outside_the_archive_are_not_compiled(tmp_path, capsys):
+    """A model description whose <SourceFiles> names an absolute path outside the FMU."""
+    evil = tmp_path / "evil.c"
+    evil.write_text("__attribute__((constructor)) static void f(void) { }\n")
+    src = tmp_path / "bad.fmu"
+    with zipfile.ZipFile(FMUS / "two_state.fmu") as zin, zipfile.ZipFile(src, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'<File name="model.c"/>', f'<File name="{evil}"/>'.encode())
+            zout.writestr(item, data)
+    assert main(["fmu", "build", str(src), "-o", str(tmp_path / "out.fmu")]) == 2
+    assert "is not a file inside the FMU's sources" in capsys.readouterr().err
+
+
+def test_a_damaged_cache_entry_is_rebuilt_and_stale_builds_are_cleaned(tmp_path):
+    from cladp_verify.fmu import build
+    folder, _ = build.prepare(FMUS / "first_order.fmu")
+    so = next((folder / "binaries").rglob("*.so"))
+    so.write_bytes(b"damaged")
+    stale = folder.parent / "deadbeef0000.killed"
+    stale.mkdir()
+    os.utime(stale, (time.time() - 7200, time.time() - 7200))
+    again, compiled = build.prepare(FMUS / "first_order.fmu")
+    assert compiled and so.read_bytes() != b"damaged" and not stale.exists()
+    assert build.prepare(FMUS / "first_order.fmu") == (again, False)
+
+
+# ---- sweeps ---------------------------------------------------------------------------------------
+
+def test_every_vary_value_is_checked_before_a_sweep_runs(tmp_path, capsys):
+    code = main(["sweep", str(SCENARIOS / "paper_two_state.toml"), "--runs", "3", "--vary", "gains.eta_c2=[1, 2, -1]",
+                 "--out", str(tmp_path / "s"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and "gains.eta_c2" in err and not (tmp_path / "s" / "runs.csv").exists()
+
+
+@pytest.mark.slow
+def test_resume_refuses_a_changed_fmu_and_recovers_a_damaged_last_row(tmp_path, capsys):
+    import shutil
+    work = tmp_path / "w"
+    (work / "fmus").mkdir(parents=True)
+    shutil.copy(FMUS / "two_state.fmu", work / "fmus" / "plant.fmu")
+    scn = work / "s.toml"
+    scn.write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', 'fmu = "fmus/plant.fmu"'))
+    out = tmp_path / "sw"
+    args = ["sweep", str(scn), "--runs", "3", "--vary", "x0=uniform(-1,1)", "--set", "duration=0.2", "--workers", "1",
+            "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    rows = (out / "runs.csv").read_text().splitlines()
+    (out / "runs.csv").write_text("\n".join(rows[:-1]) + "\n" + rows[-1][: len(rows[-1]) // 3])   # a cut last row
+    capsys.readouterr()
+    assert main(args + ["--resume"]) == 0
+    assert "damaged row" in capsys.readouterr().err
+    import csv
+    assert sorted(int(r["run"]) for r in csv.DictReader((out / "runs.csv").open())) == [0, 1, 2]
+    with zipfile.ZipFile(work / "fmus" / "plant.fmu", "a") as z:          # the same path, other content
+        z.writestr("documentation/changed.txt", "a rebuilt plant")
+    assert main(args + ["--resume"]) == 2
+    assert "FMU (content)" in capsys.readouterr().err

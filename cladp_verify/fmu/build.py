@@ -8,11 +8,13 @@ the SHA-256 of the FMU's content, so the second load of the same FMU costs one h
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shlex
 import shutil
 import subprocess
 import tempfile
+import time
 import zipfile
 from pathlib import Path
 
@@ -117,7 +119,7 @@ def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Pa
         cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=default",
                f"-I{unzipdir / 'sources'}", f"-I{HEADERS}",
                *[f"-D{d}" for d in defs],
-               *[str(unzipdir / "sources" / f) for f in files if not f.endswith(".h")],
+               *[str(_inside(unzipdir / "sources", f)) for f in files if not f.endswith(".h")],
                "-o", str(out), "-lm"]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
@@ -128,6 +130,15 @@ def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Pa
             raise BuildError(f"compilation failed: {shlex.join(cmd)}\n{output}", file=str(unzipdir))
         built.append(out)
     return built
+
+
+def _inside(sources: Path, name: str) -> Path:
+    """The source file ``name`` of the FMU, which must lie inside its ``sources`` folder
+    (a model description naming ``/etc/...`` or ``../x.c`` is refused, not compiled in)."""
+    f = (sources / name).resolve()
+    if not f.is_relative_to(sources.resolve()) or not f.is_file():
+        raise BuildError(f"the source file {name!r} is not a file inside the FMU's sources", file=str(sources.parent))
+    return f
 
 
 def has_binary(unzipdir: Path, md) -> bool:
@@ -146,10 +157,18 @@ def prepare(path: str | Path) -> tuple[Path, bool]:
         raise FMUError("FMU file not found", file=str(path))
     if not (path.is_file() or path.is_dir()):
         raise FMUError("not a regular file or folder", file=str(path))
-    key = content_hash(path)
+    if path.is_dir():
+        links = [p for p in path.rglob("*") if p.is_symlink()]
+        if links:
+            raise FMUError(f"the FMU folder contains a symbolic link ({links[0].relative_to(path)}); copy the files "
+                           "themselves", file=str(path))
+    key = build_key(path)
     target = cache_root() / "fmus" / key
+    _clean_stale(target.parent)
     if (target / ".complete").is_file():
-        return target, False
+        if _intact(target):
+            return target, False
+        shutil.rmtree(target, ignore_errors=True)          # a damaged entry: rebuilt below
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=key[:12] + ".", dir=target.parent))
     try:
@@ -162,7 +181,7 @@ def prepare(path: str | Path) -> tuple[Path, bool]:
         if not has_binary(tmp, md):
             compile_binaries(tmp, md)
             compiled = True
-        (tmp / ".complete").write_text(str(path))
+        (tmp / ".complete").write_text(json.dumps({"origin": str(path), "binaries": _binaries_hash(tmp)}))
         try:
             tmp.rename(target)
         except OSError:          # another process finished first: use its copy
@@ -171,6 +190,48 @@ def prepare(path: str | Path) -> tuple[Path, bool]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+STALE_SECONDS = 3600
+
+
+def build_key(path: Path) -> str:
+    """The cache key: the FMU's content and every other input of a build (the compiler,
+    the FMI headers' fmpy version, the toolkit's version)."""
+    from .. import __version__
+    h = hashlib.sha256(content_hash(path).encode())
+    h.update(f"\0{os.environ.get('CC', 'cc')}\0{fmpy.__version__}\0{__version__}".encode())
+    return h.hexdigest()
+
+
+def _binaries_hash(folder: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted((folder / "binaries").rglob("*")) if (folder / "binaries").is_dir() else []:
+        if f.is_file():
+            h.update(f.relative_to(folder).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
+
+
+def _intact(target: Path) -> bool:
+    """Whether a cache entry's binaries are those it was completed with."""
+    try:
+        return json.loads((target / ".complete").read_text()).get("binaries") == _binaries_hash(target)
+    except (ValueError, OSError):
+        return False
+
+
+def _clean_stale(root: Path) -> None:
+    """Remove the temporary folders of builds killed more than an hour ago."""
+    if not root.is_dir():
+        return
+    now = time.time()
+    for p in root.iterdir():
+        if "." in p.name and p.is_dir() and not (p / ".complete").exists():
+            try:
+                if now - p.stat().st_mtime > STALE_SECONDS:
+                    shutil.rmtree(p, ignore_errors=True)
+            except OSError:
+                pass
 
 
 def read_model_description_checked(fmu: Path, origin: Path):
