@@ -66,7 +66,15 @@ class PointTerms:
     @classmethod
     def build(cls, model: ControlAffineModel, X: np.ndarray, Q: np.ndarray, Rinv: np.ndarray) -> PointTerms:
         X = np.asarray(X, float).reshape(-1, model.n)
-        t = model.terms_at(X) if len(X) else None
+        with np.errstate(all="ignore"):
+            t = model.terms_at(X) if len(X) else None
+        if t is not None:
+            flat = np.hstack([a.reshape(len(X), -1) for a in t])
+            bad = ~np.isfinite(flat)
+            if bad.any():
+                i, k = np.argwhere(bad)[0]
+                raise ArithmeticError(f"{model.labels()[k]} is not finite at the extrapolation point x = "
+                                      f"{np.round(X[i], 6).tolist()}")
         if t is None:
             L, p, m = model.L, model.p, model.m
             z = np.zeros

@@ -61,9 +61,32 @@ class ControlAffineModel:
         self._shapes = ((n,), (n, p), (n, m), (L, n))
 
     def terms(self, x) -> Terms:
-        """``f0, Y, g, sigma'`` at one state ``x``."""
-        v = self._terms.scalar(x)
+        """``f0, Y, g, sigma'`` at one state ``x``; an expression that cannot be evaluated
+        there (a division by zero, a complex power) raises :class:`ArithmeticError` naming it."""
+        try:
+            v = self._terms.scalar(x)
+        except (ArithmeticError, TypeError, ValueError) as e:
+            raise ArithmeticError(self.culprit(x, e)) from None
         return Terms(*(v[sl].reshape(s) for sl, s in zip(self._slices, self._shapes)))
+
+    def labels(self) -> list[str]:
+        """What each flat output of the terms is: ``f0[i]``, ``Y[i][j]``, ``g[i][j]``,
+        ``d basis[l] / d x_k``."""
+        n, p, m, L = self.n, self.p, self.m, self.L
+        names = [str(s) for s in self.symbols]
+        return ([f"f0[{i}]" for i in range(n)] + [f"Y[{i}][{j}]" for i in range(n) for j in range(p)]
+                + [f"g[{i}][{j}]" for i in range(n) for j in range(m)]
+                + [f"d({self.basis[l]})/d{names[k]}" for l in range(L) for k in range(n)])
+
+    def culprit(self, x, err: Exception) -> str:
+        """The first expression of the terms that is not a finite real at ``x``, for messages."""
+        flat = list(self.f0) + list(self.Y) + list(self.g) + list(self.dsigma)
+        point = dict(zip(self.symbols, [float(v) for v in x]))
+        for label, e in zip(self.labels(), flat):
+            value = complex(e.evalf(subs=point)) if e.free_symbols else complex(e)
+            if not (np.isfinite(value.real) and value.imag == 0):
+                return f"{label} = {e} is {value if value.imag else value.real} at x = {np.round(x, 6).tolist()}"
+        return f"the model's terms cannot be evaluated at x = {np.round(x, 6).tolist()} ({type(err).__name__}: {err})"
 
     def terms_at(self, X) -> Terms:
         """``f0, Y, g, sigma'`` at the rows of ``X`` (N, n), each with a leading axis N."""

@@ -279,7 +279,10 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     cfg = scn.config
     n_steps = int(round(cfg.duration / cfg.dt))
     every = cfg.output.record_every or max(1, -(-n_steps // MAX_RECORDS))
-    ctrl, z = build_controller(scn, controller_class)
+    try:
+        ctrl, z = build_controller(scn, controller_class)
+    except ArithmeticError as err:          # a model term that is not finite at an extrapolation point
+        return _not_started(scn, Failure("numerical", f"at t = 0, before the first step: {err}", 0.0))
     model = scn.model
     run = _Run(scn, ctrl, z, integrators.make(cfg.plant.integrator, cfg.plant.rtol, cfg.plant.atol),
                Recorder(n_steps // every + 2, model.n, model.m, model.p, model.L),
@@ -302,9 +305,10 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
         failure = Failure("diverged", str(err), run.t, _last(run.rec, "x"), quantity=err.quantity)
     except (ArithmeticError, np.linalg.LinAlgError, ValueError, TypeError) as err:
         # e.g. x2*sin(x1)/x1 at x1 = 0, or x1^(4/3) at x1 < 0 (complex): named with the point and the time
-        failure = Failure("numerical", f"the model's expressions or the update laws could not be evaluated at "
-                          f"t = {run.t:.6g} near x = {_last(run.rec, 'x')}: {type(err).__name__}: {err}", run.t,
-                          _last(run.rec, "x"))
+        failure = Failure("numerical", f"at t = {run.t:.6g}: {err}" if isinstance(err, ArithmeticError) and
+                          "at x =" in str(err) else f"the model's expressions or the update laws could not be "
+                          f"evaluated at t = {run.t:.6g} near x = {_last(run.rec, 'x')}: {type(err).__name__}: {err}",
+                          run.t, _last(run.rec, "x"))
     except KeyboardInterrupt:
         failure = Failure("interrupted", f"interrupted (Ctrl-C) at t = {run.t:.6g}; the results so far are kept",
                           run.t, _last(run.rec, "x"))
@@ -320,6 +324,13 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
                    series=series, final=final,
                    settings=settings, fmu={**plant.info.as_dict(), "kind_used": cfg.plant.kind},
                    failure=failure, wall_time=wall, warnings=list(scn.warnings), names=names(scn, plant.info))
+
+
+def _not_started(scn: Scenario, failure: Failure) -> Results:
+    """The results of a run that failed before its first step."""
+    return Results(scenario=ScenarioInfo(**scn.describe()), status="failed", series={}, final=Final(),
+                   settings=Settings(dt=scn.config.dt, duration=scn.config.duration, toolkit_version=__version__),
+                   fmu={"path": str(scn.fmu_path)}, failure=failure, warnings=list(scn.warnings))
 
 
 def names(scn: Scenario, info) -> Names:

@@ -65,6 +65,8 @@ def own(name: str, out: Path) -> Path:
     if not (work / "common").exists():
         shutil.copytree(FMUS / "src" / "common", work / "common")
     shutil.copytree(src, work / name, dirs_exist_ok=True)
+    if not (work / name / "model.c").exists():        # the shipped mass-spring-damper's equations
+        shutil.copy(FMUS / "src" / "mass_spring_damper" / "model.c", work / name / "model.c")
     return source.pack(work / name, out / f"{name}.fmu")
 
 

@@ -196,8 +196,9 @@ def test_expressions_that_fail_at_run_time_are_a_failed_run_naming_time_and_poin
     code = main(["run", str(path), "--set", f"plant.x0={x0}", "--set", "duration=0.5", "--out", str(out), "-q"])
     assert code == 1
     res = json.loads((out / "results.json").read_text())
-    assert res["status"] == "failed" and res["failure"]["reason"] in ("numerical", "diverged")
-    assert "t = " in res["failure"]["message"]
+    assert res["status"] == "failed" and res["failure"]["reason"] == "numerical"
+    message = res["failure"]["message"]
+    assert "t = " in message and "x = [" in message and expr.split("^")[0].split("*")[-1][:3] in message, message
 
 
 def _exiting_fmu(make_fmu, name: str, body: str):

@@ -348,6 +348,7 @@ def test_same_scenario_gives_identical_results(tmp_path):
                      'extrapolation.kind="box"', "--set", "extrapolation.count=30", "--out", str(out)]) == 0
         res = json.loads((out / "results.json").read_text())
         res.pop("wall_time")
+        assert len(res["settings"].pop("run_id")) == 32        # an identifier of the run, not a result
         outs.append(res)
         np.load(out / "timeseries.npz")
     assert outs[0] == outs[1]
