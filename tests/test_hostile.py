@@ -185,6 +185,7 @@ def test_rerun_with_another_series_format_leaves_no_stale_series(tmp_path):
     assert (out / "timeseries.npz").exists()
     main(args + ["--format", "csv"])
     assert (out / "timeseries.csv").exists() and not (out / "timeseries.npz").exists()
+    assert out.stat().st_mode & 0o755 == 0o755                 # an ordinary folder, readable by others
     assert not list(tmp_path.glob(".r.*"))                   # no temporary folders left
 
 
