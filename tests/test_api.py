@@ -134,6 +134,7 @@ def test_debug_after_the_subcommand_shows_the_traceback(tmp_path):
         main(["run", str(tmp_path / "missing.toml"), "--debug"])
 
 
+@pytest.mark.slow
 def test_ctrl_c_ends_with_one_line_and_keeps_the_results_so_far(tmp_path, capsys, monkeypatch):
     from cladp_verify import cli
 
@@ -161,6 +162,7 @@ def test_sweep_min_success_exits_1_below_the_rate(tmp_path):
     assert main(args + ["--min-success", "1.5"]) == 2
 
 
+@pytest.mark.slow
 def test_junit_has_errors_for_failed_runs_skips_and_real_times(tmp_path):
     """A diverged run is one <error> (the run) and its gates <skipped>, not eight failures;
     a completed run's failed gate is a <failure>; suites carry the scenario's wall time."""
@@ -177,6 +179,7 @@ def test_junit_has_errors_for_failed_runs_skips_and_real_times(tmp_path):
     assert int(suite.get("errors")) == 1 and int(suite.get("failures")) == 0
 
 
+@pytest.mark.slow
 def test_reports_share_one_plotly_per_output_folder(tmp_path):
     root = tmp_path / "g"
     main(["gate", str(SCENARIOS / "paper_two_state.toml"), str(SCENARIOS / "mass_spring_damper_lqr.toml"),

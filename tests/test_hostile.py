@@ -131,6 +131,7 @@ def test_run_time_limit_must_be_positive(tmp_path, capsys):
 
 @pytest.mark.parametrize("name", ["/abs/path", "../../escape", "javascript:alert(document.domain)//",
                                   "a\nb|<script>x</script>"])
+@pytest.mark.slow
 def test_scenario_names_never_choose_a_path(name, tmp_path, monkeypatch):
     """The name becomes one sanitized folder under --out-root; links and summaries escape it."""
     monkeypatch.chdir(tmp_path)
@@ -206,6 +207,7 @@ def _exiting_fmu(make_fmu, name: str, body: str):
     return make_fmu("two_state", name, body)
 
 
+@pytest.mark.slow
 def test_an_fmu_that_exits_the_process_is_a_failed_run_and_gate_goes_on(make_fmu, tmp_path):
     """exit(0) at t = 0.2 inside the FMU: the gate records a crash for that scenario, runs
     the next one, writes JUnit and the index, and exits 1; it never reads as a pass."""
