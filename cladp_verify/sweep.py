@@ -2,8 +2,10 @@
 
 A sweep is a seeded list of runs, each a set of ``--set`` overrides drawn from the
 variation specs (distributions, lists, grids). Runs execute in Dask workers (a local
-cluster of single-threaded processes by default, or ``--scheduler ADDRESS``), each of which
-loads the scenario and the FMU itself: nothing but strings crosses the wire. A worker that
+cluster of single-threaded processes by default, or ``--scheduler ADDRESS``). What a run
+needs travels with it (:class:`Bundle`: the scenario's text, the FMU's bytes keyed by
+content hash, the SSV files), scattered once to every worker and written once into its
+cache, so workers on other machines need nothing but the installed toolkit. A worker that
 dies (a native crash in the FMU) fails only its run: the scheduler is told not to retry
 tasks whose worker died (``allowed-failures = 0``), so a deterministic crash is not
 repeated. Rows are appended to ``runs.csv`` as runs finish, so an interrupted sweep keeps
@@ -116,11 +118,73 @@ class RunTimeout(Exception):
     pass
 
 
-def run_one(scenario_path: str, overrides: list[str], time_limit: float | None) -> dict:
+@dataclass(frozen=True)
+class Bundle:
+    """What a worker needs for the runs of a sweep, shipped to it so that workers on other
+    machines need nothing but the installed toolkit: the scenario's text, the FMU's bytes
+    (keyed by content hash) and the SSV parameter files."""
+
+    name: str
+    scenario: bytes
+    fmu_sha256: str
+    fmu_name: str
+    fmu: bytes
+    parameter_files: tuple = ()          # (key, file name, bytes)
+
+    @classmethod
+    def of(cls, scn) -> Bundle:
+        import io
+        import zipfile
+
+        from .fmu.build import content_hash
+        path = scn.fmu_path
+        if path.is_dir():                 # an unzipped FMU travels as an archive
+            buf = io.BytesIO()
+            with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+                for f in sorted(p for p in path.rglob("*") if p.is_file()):
+                    z.write(f, f.relative_to(path).as_posix())
+            data, name = buf.getvalue(), path.name + ".fmu"
+        else:
+            data, name = path.read_bytes(), path.name
+        files = tuple((i, Path(f).name, (scn.path.parent / f).read_bytes())
+                      for i, f in enumerate(scn.config.plant.parameter_files))
+        return cls(scn.path.name, scn.path.read_bytes(), content_hash(path), name, data, files)
+
+    def materialize(self) -> tuple[Path, list[str]]:
+        """The scenario and its files on this worker (written once, in the worker's cache,
+        under the FMU's content hash), and the overrides that point the scenario at them."""
+        import hashlib
+        import json as json_mod
+
+        from .fmu.build import cache_root
+        key = hashlib.sha256(self.scenario + self.fmu_sha256.encode()).hexdigest()[:24]
+        folder = cache_root() / "bundles" / key
+        scenario = folder / self.name
+        if not scenario.exists():
+            folder.mkdir(parents=True, exist_ok=True)
+            fmu = folder / self.fmu_name
+            if not fmu.exists():
+                fmu.write_bytes(self.fmu)
+            for _, name, data in self.parameter_files:
+                (folder / name).write_bytes(data)
+            tmp = folder / f".{self.name}.{time.time_ns()}"
+            tmp.write_bytes(self.scenario)
+            tmp.replace(scenario)
+        sets = [f"plant.fmu={json_mod.dumps(str(folder / self.fmu_name))}"]
+        if self.parameter_files:
+            sets.append("plant.parameter_files=" + json_mod.dumps([str(folder / n) for _, n, _ in self.parameter_files]))
+        return scenario, sets
+
+
+def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> dict:
     """One run of a sweep, in a worker: the same :func:`pipeline.run` as a plain ``run``
-    (reference, verification, optimal-control reference, gates), as a row of plain values."""
+    (reference, verification, optimal-control reference, gates), as a row of plain values.
+    ``scenario_path`` is a path, or a :class:`Bundle` that brings the files along."""
     from . import pipeline, scenario
     t0 = time.perf_counter()
+    if isinstance(scenario_path, Bundle):
+        scenario_path, sets = scenario_path.materialize()
+        overrides = list(overrides) + sets
 
     def progress(k, n):
         if time_limit is not None and time.perf_counter() - t0 > time_limit:
@@ -187,9 +251,11 @@ def _append(path: Path, row: dict) -> None:
         f.flush()
 
 
-def execute(scenario_path: str, jobs: list[dict], out: Path, workers: int | None = None,
+def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = None,
             scheduler: str | None = None, time_limit: float | None = None, progress: bool = True) -> list[dict]:
-    """Run ``jobs`` on Dask, appending each finished row to ``out/runs.csv``."""
+    """Run ``jobs`` on Dask, appending each finished row to ``out/runs.csv``.
+    ``scenario_path`` is a path or a :class:`Bundle`; a bundle is scattered to every worker
+    once, so the FMU's bytes cross the wire once per worker, not once per run."""
     try:
         import dask
     except ImportError:
@@ -212,6 +278,8 @@ def execute(scenario_path: str, jobs: list[dict], out: Path, workers: int | None
                                dashboard_address=None, silence_logs=40)
         client = Client(cluster)
     try:
+        if isinstance(scenario_path, Bundle):
+            scenario_path = client.scatter(scenario_path, broadcast=True)
         futures = {client.submit(run_one, scenario_path, job["overrides"], time_limit, pure=False,
                                  key=f"cladp-run-{job['run']}-{time.time_ns()}"): job for job in jobs}
         failures = 0
@@ -367,7 +435,7 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     finished = {r["run"] for r in done}
     t0 = time.perf_counter()
     try:
-        rows = done + execute(str(scenario_path), [j for j in jobs if j["run"] not in finished], out,
+        rows = done + execute(Bundle.of(scn), [j for j in jobs if j["run"] not in finished], out,
                               workers=workers, scheduler=scheduler,
                               time_limit=time_limit or scn.config.sweep.time_limit, progress=progress)
     except KeyboardInterrupt:

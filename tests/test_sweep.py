@@ -114,3 +114,56 @@ def test_resume_runs_only_what_is_missing(tmp_path):
     bad = args[:]
     bad[bad.index("4")] = "5"
     assert main(bad + ["--resume"]) == 2
+
+
+@pytest.mark.slow
+def test_a_sweep_on_a_separately_started_cluster_needs_no_shared_files(tmp_path):
+    """A `dask scheduler` and a `dask worker` started as separate processes, the worker in
+    a working directory that holds none of the scenario's files and with a cache of its
+    own: the scenario (given by a relative path) and the FMU's bytes are shipped to it, and
+    every run completes."""
+    import os
+    import shutil
+    import socket
+    import subprocess
+    import sys
+    import time as _time
+    project, elsewhere = tmp_path / "project", tmp_path / "elsewhere"
+    (project / "fmus").mkdir(parents=True)
+    elsewhere.mkdir()
+    shutil.copy(SCENARIOS.parent / "fmus" / "two_state.fmu", project / "fmus" / "plant.fmu")
+    text = (SCENARIOS / "paper_two_state.toml").read_text().replace('fmu = "../fmus/two_state.fmu"',
+                                                                     'fmu = "fmus/plant.fmu"')
+    (project / "s.toml").write_text(text)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    bindir = Path(sys.executable).parent
+    env = {**os.environ, "CLADP_VERIFY_CACHE": str(tmp_path / "worker-cache")}
+    sched = subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                              "--no-dashboard"], cwd=elsewhere, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        _time.sleep(3)
+        worker = subprocess.Popen([str(bindir / "dask"), "worker", f"tcp://127.0.0.1:{port}", "--nthreads", "1",
+                                   "--nworkers", "1", "--no-dashboard"], cwd=elsewhere, env=env,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        _time.sleep(4)
+        old = os.getcwd()
+        os.chdir(project)
+        try:
+            code = main(["sweep", "s.toml", "--runs", "3", "--vary", "x0=uniform(-1,1)", "--set", "duration=0.3",
+                         "--set", "plant.integrator=\"imex\"",
+                         "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "sw"), "--no-progress"])
+        finally:
+            os.chdir(old)
+        assert code == 0
+        rows = list(csv.DictReader((tmp_path / "sw" / "runs.csv").open()))
+        assert len(rows) == 3 and all(r["status"] == "completed" for r in rows), [r["detail"] for r in rows]
+        shipped = list((tmp_path / "worker-cache" / "bundles").rglob("plant.fmu"))
+        assert len(shipped) == 1                          # the worker ran the FMU bytes it was sent
+    finally:
+        for p in (worker, sched):
+            if p is not None:
+                p.terminate()
+                p.wait(timeout=30)
