@@ -248,6 +248,9 @@ def _child(path, overrides, out, fmt, queue, shared=None, options=None):
         queue.put(None)
     except CladpError as e:
         queue.put(e)
+    except Exception as e:  # noqa: BLE001 - a fault of the toolkit, not of the FMU: said as such
+        import traceback
+        queue.put(f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
 
 
 def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | None,
@@ -283,8 +286,13 @@ def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | No
                 return results.load(out), out
             if isinstance(message, CladpError):
                 raise message
-            how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
-            reason, why = "crash", f"the plant process ended ({how}) before the run finished; the FMU crashed or exited"
+            if isinstance(message, str) and message != "none":    # a fault of the toolkit: a failed run, said so
+                print(message, file=sys.stderr)
+                reason, why = "error", f"internal error in cladp-verify (please report it): {message.splitlines()[0]}"
+            else:
+                how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
+                reason, why = "crash", (f"the plant process ended ({how}) before the run finished; the FMU crashed "
+                                        "or exited")
     finally:
         if proc.is_alive():
             proc.kill()
