@@ -256,11 +256,8 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
     """Run ``jobs`` on Dask, appending each finished row to ``out/runs.csv``.
     ``scenario_path`` is a path or a :class:`Bundle`; a bundle is scattered to every worker
     once, so the FMU's bytes cross the wire once per worker, not once per run."""
-    try:
-        import dask
-    except ImportError:
-        raise InputError("sweeps run on Dask, which is not installed: pip install 'cladp-verify[sweep]'",
-                         key="sweep") from None
+    _require_dask()
+    import dask
     from dask.distributed import Client, LocalCluster, as_completed
     from distributed.scheduler import KilledWorker
     from tqdm import tqdm
@@ -305,6 +302,12 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
         if cluster is not None:
             cluster.close()
     return rows
+
+
+def _require_dask() -> None:
+    import importlib.util
+    if importlib.util.find_spec("distributed") is None:
+        raise InputError("sweeps run on Dask, which is not installed: pip install 'cladp-verify[sweep]'", key="sweep")
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -421,6 +424,7 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
 
     from .report import write_sweep_report
     from .results import write_text
+    _require_dask()                               # before anything is planned or written
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
     from .pipeline import folder_name
     out = Path(out or Path("reports") / f"sweep_{folder_name(scn.name)}")
