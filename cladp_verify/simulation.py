@@ -316,8 +316,9 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
         plant.close()
     wall = _time.perf_counter() - wall
     settings = _settings(scn, run)
-    settings.x0_written = {"start_values": [v for v, ok in _x0_modes(scn, plant) if ok],
-                           "continuous_states": [v for v, ok in _x0_modes(scn, plant) if not ok]}
+    modes = _x0_modes(scn, plant)
+    settings.x0_written = {"start_values": [v for v, ok in modes if ok],
+                           "continuous_states": [v for v, ok in modes if not ok]}
     final = _final(series := run.rec.series(), ctrl.history)
     final.events = plant.events
     return Results(scenario=ScenarioInfo(**scn.describe()), status="completed" if failure is None else "failed",
