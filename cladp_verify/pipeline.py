@@ -99,8 +99,8 @@ def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = Fal
     from .results import fresh_folder
     out = Path(out)
     with fresh_folder(out) as tmp:            # tmp sits beside out: relative links to a shared plotly.js hold
-        res.save(tmp, fmt)
-        write_report(tmp, standalone=standalone, shared=shared if shared is not None else tmp)
+        res.save(tmp, fmt)                    # gives res its run id, so the report matches the folder
+        write_report(tmp, standalone=standalone, shared=shared if shared is not None else tmp, res=res)
     return out
 
 

@@ -210,12 +210,14 @@ def write_plotly(folder: Path) -> Path:
     return target
 
 
-def write_report(out_dir: str | Path, standalone: bool = False, shared: str | Path | None = None) -> Path:
+def write_report(out_dir: str | Path, standalone: bool = False, shared: str | Path | None = None,
+                 res=None) -> Path:
     """Write ``report.html`` for the results folder ``out_dir``: self-contained with
     ``standalone``, else loading ``plotly.min.js`` from ``shared`` (a folder, default
-    ``out_dir``), where it is written once."""
+    ``out_dir``), where it is written once. ``res`` is the Results just saved there
+    (default: read from the folder)."""
     out_dir = Path(out_dir)
-    res = results_mod.load(out_dir)
+    res = res if res is not None else results_mod.load(out_dir)
     src = PLOTLY_FILE
     if not standalone:
         folder = Path(shared) if shared is not None else out_dir
