@@ -86,6 +86,8 @@ class Settings:
     isolated: bool = False
     run_id: str | None = None         # ties results.json, the series, the maps and the report to one run
     x0_written: dict | None = None    # which x0 entries went in as start values, which as states
+    kernel: str | None = None         # "c" (compiled) or "numpy", the one the run used
+    fast_loop: bool | None = None     # whether the master loop ran its allocation-free path (raw FMI calls)
 
 
 @dataclass

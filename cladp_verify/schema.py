@@ -149,6 +149,10 @@ class ControllerConfig(_Strict):
                                                             "for the history stack: filtered, or the FMU's (ME only)")
     divergence_limit: float = Field(1e6, gt=0, description="a run stops as diverged when a weight or parameter "
                                     "estimate exceeds this in magnitude")
+    kernel: Literal["c", "numpy"] = Field("c", description="the controller's right-hand side, history stack and "
+                                          "sampler compiled from the scenario's expressions (C, cached; used when a "
+                                          "C compiler is found and the algorithm is cl, else numpy with a warning), "
+                                          "or the NumPy reference")
 
 
 class GainsConfig(_Strict):

@@ -19,9 +19,10 @@ from . import __version__, critic, integrators
 from .controller import Controller, ControllerState, Diagnostics
 from .errors import FMUCallError
 from .extrapolation import PointTerms
-from .fmu.plant import Plant
+from .fmu.plant import Plant, RawCalls
 from .identifier import HistoryStack, SavitzkyGolay
 from .integrators import Stiff
+from .kernel import CompiledController
 from .results import Failure, Final, HistoryStackSummary, Names, Results, ScenarioInfo, Settings
 from .scenario import Scenario
 
@@ -29,22 +30,34 @@ MAX_RECORDS = 5000
 
 
 class Recorder:
-    """Preallocated time series, one row every ``every`` steps."""
+    """Preallocated time series, one row every ``every`` steps. The rows are one flat
+    array (``flat``, columns in the order of :data:`COLUMNS`) so that the compiled kernel
+    writes a whole row in place; ``data`` holds a view per quantity."""
 
     def __init__(self, n_rows: int, n: int, m: int, p: int, L: int):
         self.k = 0
         shapes = {"t": (), "x": (n,), "u": (m,), "x_hat": (n,), "theta": (p,), "Wc": (L,), "Wa": (L,),
                   "bellman_error": (), "bellman_error_points_rms": (), "history_lambda_min": (),
                   "Gamma": (L, L), "excitation_matrix": (L, L)}
-        self.data = {key: np.full((n_rows,) + s, np.nan) for key, s in shapes.items()}
+        widths = [int(np.prod(s)) for s in shapes.values()]
+        self.width = sum(widths)
+        self.flat = np.full((n_rows, self.width), np.nan)
+        self.data, a = {}, 0
+        for (key, shape), w in zip(shapes.items(), widths):
+            self.data[key] = self.flat[:, a] if shape == () else self.flat[:, a:a + w].reshape((n_rows,) + shape)
+            a += w
 
     def record(self, t: float, x, u, s: ControllerState, diag: Diagnostics) -> None:
-        if self.k >= len(self.data["t"]):
+        if self.k >= len(self.flat):
             return
         row = {"t": t, "x": x, "u": u, "x_hat": s.x_hat, "theta": s.theta, "Wc": s.Wc, "Wa": s.Wa, **diag._asdict()}
         for key, arr in self.data.items():
             arr[self.k] = row[key]
         self.k += 1
+
+    def next_row(self) -> int | None:
+        """The address of the next free row, for the kernel to write (None when full)."""
+        return self.flat.ctypes.data + self.k * self.width * 8 if self.k < len(self.flat) else None
 
     def series(self) -> dict[str, np.ndarray]:
         """The recorded rows; ``||Gamma||``, its smallest eigenvalue and the excitation
@@ -70,7 +83,12 @@ class Sampler:
         self.u_buf = np.zeros((h.savgol_window, m))
         self.x_buf = np.zeros((h.savgol_window, n))
 
+    kernel = None     # a CompiledController, which keeps the window and the stack in C
+
     def sample(self, x: np.ndarray, u: np.ndarray, xdot: np.ndarray | None = None) -> None:
+        if self.kernel is not None and (xdot is not None or not self.exact):
+            self.kernel.sample(x, u, xdot)
+            return
         if self.exact:
             self._offer(x, u, xdot)
             return
@@ -94,15 +112,21 @@ class Diverged(Exception):
         self.quantity = quantity
 
 
-def build_controller(scn: Scenario, controller_class=None) -> tuple[Controller, np.ndarray]:
-    """The controller of ``scn`` (the paper's, or the PE baseline) and its packed initial state."""
+def build_controller(scn: Scenario, controller_class=None, notes: list | None = None) -> tuple[Controller, np.ndarray]:
+    """The controller of ``scn`` (the paper's, compiled or NumPy, or the PE baseline) and its
+    packed initial state. Why a requested compiled kernel was not used goes into ``notes``."""
     model, cfg = scn.model, scn.config
-    if controller_class is None:
-        from .baseline import PEActorCritic
-        controller_class = PEActorCritic if cfg.controller.algorithm.startswith("pe-actor-critic") else Controller
     points = PointTerms.build(model, scn.points, scn.Q, np.linalg.inv(scn.R))
     stack = HistoryStack(cfg.history.size, model.n, model.p)
-    ctrl = controller_class(model, scn.Q, scn.R, scn.gains, points, stack, cfg.controller.laws, cfg.controller.actor)
+    args = (model, scn.Q, scn.R, scn.gains, points, stack, cfg.controller.laws, cfg.controller.actor)
+    ctrl = None
+    if controller_class is None and cfg.controller.algorithm == "cl" and cfg.controller.kernel == "c":
+        ctrl = _compiled(scn, args, notes if notes is not None else [])
+    if ctrl is None:
+        if controller_class is None:
+            from .baseline import PEActorCritic
+            controller_class = PEActorCritic if cfg.controller.algorithm.startswith("pe-actor-critic") else Controller
+        ctrl = controller_class(*args)
     if cfg.probing is not None:
         from .baseline import Probing
         p = cfg.probing
@@ -115,6 +139,26 @@ def build_controller(scn: Scenario, controller_class=None) -> tuple[Controller, 
                          np.asarray(ini.theta, float), np.asarray(ini.Wc, float),
                          np.asarray(ini.Wa, float), scn.Gamma0.copy())
     return ctrl, s0.pack()
+
+
+def _compiled(scn: Scenario, args, notes: list):
+    """The :class:`~cladp_verify.kernel.CompiledController`, or None (with the reason in
+    ``notes``) when there is no C compiler or the kernel cannot be built."""
+    from . import kernel
+    from .errors import BuildError
+    cfg = scn.config
+    if not kernel.available():
+        notes.append('controller.kernel = "c" but no C compiler was found (set CC); the NumPy controller ran')
+        return None
+    h = cfg.history
+    coeffs = None if cfg.controller.derivatives == "exact" else \
+        SavitzkyGolay(h.savgol_window, h.savgol_order, cfg.dt, scn.model.n).coeffs
+    try:
+        return kernel.CompiledController(*args, limits=(cfg.plant.divergence_limit, cfg.controller.divergence_limit),
+                                         sg_coeffs=coeffs)
+    except BuildError as e:
+        notes.append(f"the compiled controller kernel could not be built; the NumPy controller ran ({e})")
+        return None
 
 
 @dataclass
@@ -132,6 +176,7 @@ class _Run:
     every: int
     progress: object = None
     t: float = 0.0
+    fast: bool = False
 
     @property
     def dt(self) -> float:
@@ -268,7 +313,136 @@ def _run_cs(run: _Run, plant: Plant, xsel, usel) -> None:
         run.tick(k)
 
 
+# ---- the compiled path: kernel and raw FMI calls, nothing allocated per step ----------
+
+def _compiled_loop(run: _Run, plant: Plant) -> bool:
+    """Whether the loop can run allocation-free: a compiled controller, a fixed-step
+    explicit update (``euler`` or ``imex``) and, in Model Exchange, no event indicators
+    (time and step events are still handled, through :func:`me_step`)."""
+    return (isinstance(run.ctrl, CompiledController) and run.integrator.name in ("euler", "imex")
+            and (plant.kind == "CS" or plant.info.event_indicators == 0))
+
+
+class _Kernel:
+    """The kernel calls of one run with their arguments fixed: the compiled controller's
+    context, and the buffers of the measured state, input and controller state."""
+
+    def __init__(self, run: _Run, x: np.ndarray, u: np.ndarray, z: np.ndarray, zd: np.ndarray):
+        ctrl = run.ctrl
+        self.run, self.ctrl, self.lib = run, ctrl, ctrl.lib
+        self.x, self.u, self.z, self.zd = x, u, z, zd
+        self.cp, self.xp, self.up = ctrl.ctx_ptr, x.ctypes.data, u.ctypes.data
+        self.zp, self.zdp = z.ctypes.data, zd.ctypes.data
+        self.theta_at = ctrl.layout.theta.start if run.integrator.name == "imex" else -1
+        self.m = ctrl.model.m
+
+    def rates(self, k: int, t: float) -> int | None:
+        """The controller's rates into ``zd`` and ``u`` (and the recorder's row on a
+        recording step); returns that row's address or None. A failed fast check is
+        diagnosed by :func:`_check` (raising), a non-finite output by the NumPy reference."""
+        run, ctrl = self.run, self.ctrl
+        probe = ctrl.probe(t, self.m) if ctrl.probe is not None else None
+        row = run.rec.next_row() if k % run.every == 0 or k == run.n_steps else None
+        status = self.lib.cv_rates(self.cp, t, self.xp, self.zp, None if probe is None else probe.ctypes.data,
+                                   self.zdp, self.up, row)
+        if status:
+            run.check(self.x, self.z)
+            if not (np.isfinite(self.zd).all() and np.isfinite(self.u).all()):
+                zd, u, e = ctrl.reference_rates(self.x, self.z.copy(), t)
+                self.zd[:], self.u[:] = zd, u
+                if row is not None:
+                    run.rec.record(t, self.x.copy(), self.u.copy(), ctrl.layout.unpack(self.z.copy()),
+                                   ctrl.diagnostics(e))
+                    run.rec.k -= 1               # committed below, as a kernel-written row
+        return row
+
+    def sample(self, xdot_address=None) -> None:
+        if self.lib.cv_sample(self.cp, self.xp, self.up, xdot_address) < 0:
+            self.ctrl.raise_at_sample(self.x, xdot_address is None)
+
+
+def _run_me_compiled(run: _Run, plant: Plant, xsel, usel) -> None:
+    """:func:`_run_me` with the compiled kernel and raw FMI calls into fixed buffers."""
+    ctrl, nf, dt = run.ctrl, plant.n_states, run.dt
+    y = np.concatenate([plant.get_states(), run.z0])
+    dy = np.zeros_like(y)
+    x, u = np.zeros(len(xsel)), np.zeros(ctrl.model.m)
+    io = RawCalls(plant, xsel, usel, x, u, y, dy)
+    K = _Kernel(run, x, u, y[nf:], dy[nf:])
+    order = plant.state_order(run.scn.state_vars)
+    exact = run.sampler.exact and order is not None
+    xdot = np.zeros(len(order)) if exact else None
+    theta_at = nf + K.theta_at if K.theta_at >= 0 else -1
+    lib, cp, yp, dyp, size = K.lib, K.cp, y.ctypes.data, dy.ctypes.data, len(y)
+
+    def fun(tt, yy):                                  # for steps with a time event (me_step)
+        plant.set_states(yy[:nf], tt)
+        zd, uu, _ = ctrl.rates(plant.get(xsel), yy[nf:], tt)
+        plant.set(usel, uu)
+        return np.concatenate([plant.derivatives(), zd])
+
+    for k in range(run.n_steps + 1):
+        run.t = t = k * dt
+        io.read_x()
+        row = K.rates(k, t)
+        io.write_u()
+        io.derivatives()
+        if k == run.n_steps or plant.next_event_time is not None:
+            if not np.isfinite(dy[:nf]).all():
+                raise FMUCallError(plant.info.file_name, plant._fmi.names["derivatives"], t,
+                                   "derivatives are not finite")
+            if row is not None:
+                run.rec.k += 1
+            if k == run.n_steps:
+                return
+            stiff = run.stiff(nf)
+            K.sample(np.take(dy[:nf], order, out=xdot).ctypes.data if exact else None)
+            y[:] = me_step(plant, run.integrator, fun, t, y, dt, dy.copy(), stiff)
+            run.tick(k)
+            continue
+        if theta_at >= 0:
+            lib.cv_imex_prepare(cp, dt)               # J from the stack this step's rates saw
+        if lib.cv_advance(cp, yp, dyp, size, dt, theta_at, nf):
+            raise FMUCallError(plant.info.file_name, plant._fmi.names["derivatives"], t, "derivatives are not finite")
+        if row is not None:
+            run.rec.k += 1
+        K.sample(np.take(dy[:nf], order, out=xdot).ctypes.data if exact else None)
+        io.set_states(t + dt)
+        if io.completed_step():
+            fun(t + dt, y)                            # inputs and states at the event
+            if plant.handle_event():
+                y[:nf] = plant.get_states()
+        run.tick(k)
+
+
+def _run_cs_compiled(run: _Run, plant: Plant, xsel, usel) -> None:
+    """:func:`_run_cs` with the compiled kernel and raw FMI calls into fixed buffers."""
+    dt = run.dt
+    z = np.array(run.z0, dtype=float)
+    zd = np.zeros_like(z)
+    x, u = np.zeros(len(xsel)), np.zeros(run.ctrl.model.m)
+    io = RawCalls(plant, xsel, usel, x, u)
+    K = _Kernel(run, x, u, z, zd)
+    lib, cp, size = K.lib, K.cp, len(z)
+    for k in range(run.n_steps + 1):
+        run.t = t = k * dt
+        io.read_x()
+        row = K.rates(k, t)                           # the divergence check comes first, as in _run_cs
+        if row is not None:
+            run.rec.k += 1
+        if k == run.n_steps:
+            return
+        if K.theta_at >= 0:
+            lib.cv_imex_prepare(cp, dt)
+        K.sample()
+        io.write_u()
+        lib.cv_advance(cp, K.zp, K.zdp, size, dt, K.theta_at, 0)
+        io.do_step(t, dt)
+        run.tick(k)
+
+
 _LOOPS = {"ME": _run_me, "CS": _run_cs}
+_COMPILED_LOOPS = {"ME": _run_me_compiled, "CS": _run_cs_compiled}
 
 
 def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
@@ -279,14 +453,18 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     cfg = scn.config
     n_steps = int(round(cfg.duration / cfg.dt))
     every = cfg.output.record_every or max(1, -(-n_steps // MAX_RECORDS))
+    notes: list[str] = []
     try:
-        ctrl, z = build_controller(scn, controller_class)
+        ctrl, z = build_controller(scn, controller_class, notes)
     except ArithmeticError as err:          # a model term that is not finite at an extrapolation point
         return _not_started(scn, Failure("numerical", f"at t = 0, before the first step: {err}", 0.0))
     model = scn.model
     run = _Run(scn, ctrl, z, integrators.make(cfg.plant.integrator, cfg.plant.rtol, cfg.plant.atol),
                Recorder(n_steps // every + 2, model.n, model.m, model.p, model.L),
                Sampler(scn, ctrl.history, cfg.dt), n_steps, every, progress)
+    compiled = isinstance(ctrl, CompiledController)
+    if compiled:
+        run.sampler.kernel = ctrl
     failure = None
     wall = _time.perf_counter()
     plant = Plant(scn.fmu_path, cfg.plant.kind, structural=cfg.plant.structural)
@@ -298,7 +476,8 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
             x[list(later)] = list(later.values())
             plant.set_states(x)
         xsel, usel = plant.select(scn.state_vars, "plant.variables"), plant.select(scn.input_vars, "plant.variables")
-        _LOOPS[cfg.plant.kind](run, plant, xsel, usel)
+        run.fast = _compiled_loop(run, plant)
+        (_COMPILED_LOOPS if run.fast else _LOOPS)[cfg.plant.kind](run, plant, xsel, usel)
     except FMUCallError as err:
         failure = Failure("fmu_error", str(err), err.time, _last(run.rec, "x"), call=err.call)
     except Diverged as err:
@@ -319,12 +498,15 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     modes = _x0_modes(scn, plant)
     settings.x0_written = {"start_values": [v for v, ok in modes if ok],
                            "continuous_states": [v for v, ok in modes if not ok]}
+    settings.kernel, settings.fast_loop = ("c" if compiled else "numpy"), run.fast
+    if compiled:
+        ctrl.sync()
     final = _final(series := run.rec.series(), ctrl.history)
     final.events = plant.events
     return Results(scenario=ScenarioInfo(**scn.describe()), status="completed" if failure is None else "failed",
                    series=series, final=final,
                    settings=settings, fmu={**plant.info.as_dict(), "kind_used": cfg.plant.kind},
-                   failure=failure, wall_time=wall, warnings=list(scn.warnings), names=names(scn, plant.info))
+                   failure=failure, wall_time=wall, warnings=list(scn.warnings) + notes, names=names(scn, plant.info))
 
 
 def _not_started(scn: Scenario, failure: Failure) -> Results:

@@ -286,3 +286,40 @@ def build_fmu(path: str | Path, out: str | Path | None = None) -> Path:
     except OSError as e:
         raise FMUError(f"cannot write the FMU ({e.strerror})", file=str(out)) from None
     return out
+
+
+KERNEL_FLAGS = ("-shared", "-fPIC", "-O2")
+
+
+def compile_library(make_source, key: str, name: str) -> Path:
+    """A shared library built from generated C source, cached under ``kernels/`` by
+    ``key`` (with the compiler and flags folded in): compiled once per machine, then
+    loaded from the cache. ``make_source`` is called only on a cache miss. Several
+    processes may compile the same key at once: each writes its own temporary file and
+    renames it into place, which is atomic, so a reader never sees a partial library."""
+    cc = os.environ.get("CC", "cc")
+    h = hashlib.sha256(f"{key}\0{cc}\0{' '.join(KERNEL_FLAGS)}".encode()).hexdigest()
+    folder = cache_root() / "kernels"
+    lib = folder / f"{name}-{h[:32]}{_SUFFIX}"
+    if lib.is_file():
+        return lib
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=h[:12] + ".", dir=folder))
+    try:
+        src = tmp / f"{name}.c"
+        src.write_text(make_source())
+        out = tmp / lib.name
+        cmd = [cc, *KERNEL_FLAGS, str(src), "-o", str(out), "-lm"]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        except FileNotFoundError:
+            raise BuildError(f"C compiler {cc!r} not found (set CC, or controller.kernel = \"numpy\")") from None
+        if proc.returncode != 0:
+            raise BuildError(f"compilation of the controller kernel failed: {shlex.join(cmd)}\n"
+                             f"{(proc.stderr or proc.stdout).strip()}")
+        shutil.copy2(src, tmp / "keep.c")
+        os.replace(tmp / "keep.c", folder / f"{name}-{h[:32]}.c")     # kept beside it, for reading
+        os.replace(out, lib)
+        return lib
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

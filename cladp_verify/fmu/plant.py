@@ -11,7 +11,7 @@ naming the FMU, the call and the simulation time.
 """
 from __future__ import annotations
 
-from ctypes import POINTER, byref, c_double, c_uint
+from ctypes import POINTER, addressof, byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -456,3 +456,134 @@ class _Fmi3(_Adapter):
 
     def derivatives(self, ptr, n):
         self.fmu.fmi3GetContinuousStateDerivatives(self.fmu.component, ptr, n)
+
+
+class RawCalls:
+    """The FMI functions of the master's hot loop, called without per-call overhead.
+
+    :class:`Plant` stays the contract for set-up, events, tear-down and errors; this object
+    only binds the handful of calls a step makes (set time and states, read the measured
+    state, write the input, read the derivatives, complete the step, do a communication
+    step) to buffers fixed for the run, with their ctypes arguments built once. Each call's
+    status is still checked: anything above Warning becomes the same
+    :class:`~cladp_verify.errors.FMUCallError` the :class:`Plant` methods raise.
+
+    Parameters
+    ----------
+    plant : Plant
+        Set up (instantiated and initialized).
+    xsel, usel : Selection
+        The measured state and the inputs.
+    x, u : ndarray
+        Buffers the measured state is read into and the input is written from.
+    y, dy : ndarray or None
+        Model Exchange: the joint state and its rate, whose first ``n_states`` entries are
+        the FMU's continuous states and derivatives.
+    """
+
+    def __init__(self, plant: Plant, xsel: Selection, usel: Selection, x: np.ndarray, u: np.ndarray,
+                 y: np.ndarray | None = None, dy: np.ndarray | None = None):
+        self.plant, fmu = plant, plant._fmi.fmu
+        v3 = plant.info.fmi_version.startswith("3")
+        pre = "fmi3" if v3 else "fmi2"
+        comp = fmu.component
+        self._names = {}
+
+        def raw(name, *argtypes):
+            f = fmu.dll[pre + name]                   # a new function object: fmpy's keeps its own argtypes
+            f.argtypes, f.restype = [c_void_p, *argtypes], c_int
+            self._names[id(f)] = pre + name
+            return f
+        self.x, self.u, self.y, self.dy = x, u, y, dy
+        nx = plant.n_states
+        self._xsel, self._usel = xsel, usel
+        self._xdirect = xsel.n_values == len(xsel) and np.array_equal(xsel.take, np.arange(len(xsel)))
+        self._xtmp = x if self._xdirect else np.empty(xsel.n_values)
+        self._udirect = usel.n_values == len(usel) and np.array_equal(usel.take, np.arange(len(usel)))
+        get = raw("GetFloat64" if v3 else "GetReal", c_void_p, c_size_t, c_void_p, *((c_size_t,) if v3 else ()))
+        put = raw("SetFloat64" if v3 else "SetReal", c_void_p, c_size_t, c_void_p, *((c_size_t,) if v3 else ()))
+        xa, xn, xv, xnv = addressof(xsel.vr_array), len(xsel.vrs), self._xtmp.ctypes.data, xsel.n_values
+        ua, un, uv, unv = addressof(usel.vr_array), len(usel.vrs), u.ctypes.data, usel.n_values
+        self._get_x = (lambda: get(comp, xa, xn, xv, xnv)) if v3 else (lambda: get(comp, xa, xn, xv))
+        self._put_u = (lambda: put(comp, ua, un, uv, unv)) if v3 else (lambda: put(comp, ua, un, uv))
+        self._fget, self._fput = get, put
+        if plant.kind == "ME":
+            set_time = raw("SetTime", c_double)
+            set_states = raw("SetContinuousStates", c_void_p, c_size_t)
+            ders = raw("GetContinuousStateDerivatives" if v3 else "GetDerivatives", c_void_p, c_size_t)
+            flag = c_bool if v3 else c_int
+            completed = raw("CompletedIntegratorStep", flag, c_void_p, c_void_p)
+            self._enter, self._term = flag(), flag()
+            ep, tp = addressof(self._enter), addressof(self._term)
+            yp, dyp = y.ctypes.data, dy.ctypes.data
+            self._set_time = lambda t: set_time(comp, t)
+            self._set_states = lambda: set_states(comp, yp, nx)
+            self._ders = lambda: ders(comp, dyp, nx)
+            self._completed = lambda: completed(comp, 1, ep, tp)
+            self._fns = (set_time, set_states, ders, completed)
+        else:
+            if v3:
+                do_step = raw("DoStep", c_double, c_double, c_bool, c_void_p, c_void_p, c_void_p, c_void_p)
+                self._flags = (c_bool(), c_bool(), c_bool(), c_double())
+                a = [addressof(f) for f in self._flags]
+                self._do_step = lambda t, h: do_step(comp, t, h, True, a[0], a[1], a[2], a[3])
+            else:
+                do_step = raw("DoStep", c_double, c_double, c_int)
+                self._do_step = lambda t, h: do_step(comp, t, h, 1)
+            self._fns = (do_step,)
+
+    def _fail(self, call: str, status: int, message: str | None = None):
+        p = self.plant
+        raise FMUCallError(p.info.file_name, call, p.time, message or p._fmi.last_message or f"status {status}")
+
+    def read_x(self) -> np.ndarray:
+        """The measured state into ``x``."""
+        s = self._get_x()
+        if s > 1:
+            self._fail(self._names[id(self._fget)], s)
+        if not self._xdirect:
+            np.take(self._xtmp, self._xsel.take, out=self.x)
+        return self.x
+
+    def write_u(self) -> None:
+        """The input from ``u``."""
+        if not self._udirect:                       # array elements: Plant.set patches the arrays
+            self.plant.set(self._usel, self.u)
+            return
+        s = self._put_u()
+        if s > 1:
+            self._fail(self._names[id(self._fput)], s)
+
+    def set_states(self, t: float) -> None:
+        """Time ``t`` and the continuous states ``y[:n_states]``."""
+        self.plant.time = t
+        s = self._set_time(t)
+        if s > 1:
+            self._fail(self._names[id(self._fns[0])], s)
+        s = self._set_states()
+        if s > 1:
+            self._fail(self._names[id(self._fns[1])], s)
+
+    def derivatives(self) -> None:
+        """The state derivatives into ``dy[:n_states]`` (their finiteness is checked by the
+        caller's update, :func:`cladp_verify.simulation` raising as :meth:`Plant.derivatives`)."""
+        s = self._ders()
+        if s > 1:
+            self._fail(self._names[id(self._fns[2])], s)
+
+    def completed_step(self) -> bool:
+        """``CompletedIntegratorStep``; True when the FMU asks for an event."""
+        s = self._completed()
+        if s > 1:
+            self._fail(self._names[id(self._fns[3])], s)
+        if self._term.value:
+            self._fail(self._names[id(self._fns[3])], s, "the FMU requested termination")
+        return bool(self._enter.value)
+
+    def do_step(self, t: float, h: float) -> None:
+        """One communication step of the FMU from ``t``."""
+        s = self._do_step(t, h)
+        if s > 1:
+            self._fail(self._names[id(self._fns[0])], s)
+        self.plant.time = t + h
+
