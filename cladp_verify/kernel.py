@@ -26,6 +26,7 @@ from sympy.printing.c import C99CodePrinter
 
 from .controller import Controller, Diagnostics, Evaluation
 from .errors import BuildError
+from .identifier import HistoryStack
 from .model import ControlAffineModel
 
 KINDS = ("c", "numpy")
@@ -101,6 +102,8 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
         lib.cv_imex_prepare.restype = None
         lib.cv_advance.argtypes = [c_void_p, c_void_p, c_void_p, c_int64, c_double, c_int64, c_int64]
         lib.cv_advance.restype = c_int
+        lib.cv_offer.argtypes = [c_void_p, c_void_p, c_void_p]
+        lib.cv_offer.restype = c_int
         lib.cv_terms_at.argtypes = [c_void_p, c_void_p]
         lib.cv_terms_at.restype = None
         sizes = np.zeros(5, np.int64)
@@ -160,6 +163,7 @@ class CompiledController(Controller):
                       **{name: _ptr(a, _PI if a.dtype == np.int64 else _P) for name, a in keep.items()})
         self.ctx = ctx
         self.ctx_ptr = ctypes.addressof(ctx)
+        self.history = KernelStack(H, self.lib, self.ctx_ptr, keep["Hint"], keep["Hlam"])
         self.row_width = 1 + 2 * n + m + p + 2 * L + 3 + 2 * L * L
         self._row = np.zeros(self.row_width)
         self._zd, self._u = np.zeros(self.layout.size), np.zeros(m)      # scratch outputs of row_at
@@ -183,8 +187,7 @@ class CompiledController(Controller):
     def reference_rates(self, x, z, time):
         """The NumPy controller at the same inputs, for a step where the kernel met a value
         that is not finite: it raises (or returns) exactly what a run without the kernel
-        would. The history stack is synchronized first."""
-        self.sync()
+        would."""
         return Controller.rates(self, x, z, time)
 
     def diagnostics(self, e) -> Diagnostics:
@@ -206,10 +209,6 @@ class CompiledController(Controller):
         return Diagnostics(float(r[o]), float(r[o + 1]), float(r[o + 2]), r[o + 3:o + 3 + L * L].reshape(L, L).copy(),
                            r[o + 3 + L * L:].reshape(L, L).copy())
 
-    def parameter_jacobian(self) -> np.ndarray:
-        self.sync()
-        return super().parameter_jacobian()
-
     # ---- the history stack -------------------------------------------------------
 
     def sample(self, x, u, xdot=None) -> int:
@@ -228,12 +227,27 @@ class CompiledController(Controller):
         self.model.terms(at)                       # raises ArithmeticError naming the term
         raise ArithmeticError(f"the model's terms are not finite at x = {np.round(at, 6).tolist()}")
 
-    def sync(self) -> None:
-        """Copy the kernel's counters of the history stack into :attr:`history`."""
-        H = self.history
-        H.count, H.replacements, H.lambda_min = int(self._Hint[0]), int(self._Hint[1]), float(self._Hlam[0])
-
     @property
     def eigen_solves(self) -> int:
         """Candidate eigenvalue problems the history stack's offers solved (after pruning)."""
         return int(self._Hint[3])
+
+
+class KernelStack:
+    """The history stack of `eq:RankCond` kept by the kernel: the interface of
+    :class:`~cladp_verify.identifier.HistoryStack` (``Y``, ``d``, ``S``, ``b``, ``count``,
+    ``replacements``, ``lambda_min``, :meth:`offer`) over the arrays the kernel writes."""
+
+    def __init__(self, stack: HistoryStack, lib, ctx_ptr: int, ints: np.ndarray, lam: np.ndarray):
+        self.size, self.n, self.p = stack.size, stack.n, stack.p
+        self.Y, self.d, self._YtY, self.S, self.b = stack.Y, stack.d, stack._YtY, stack.S, stack.b
+        self._lib, self._ctx, self._ints, self._lam = lib, ctx_ptr, ints, lam
+
+    count = property(lambda self: int(self._ints[0]))
+    replacements = property(lambda self: int(self._ints[1]))
+    lambda_min = property(lambda self: float(self._lam[0]))
+
+    def offer(self, Yc: np.ndarray, dc: np.ndarray) -> bool:
+        """As :meth:`HistoryStack.offer`, in the kernel."""
+        Yc, dc = np.ascontiguousarray(Yc, float), np.ascontiguousarray(dc, float)
+        return bool(self._lib.cv_offer(self._ctx, Yc.ctypes.data, dc.ctypes.data))

@@ -499,8 +499,6 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     settings.x0_written = {"start_values": [v for v, ok in modes if ok],
                            "continuous_states": [v for v, ok in modes if not ok]}
     settings.kernel, settings.fast_loop = ("c" if compiled else "numpy"), run.fast
-    if compiled:
-        ctrl.sync()
     final = _final(series := run.rec.series(), ctrl.history)
     final.events = plant.events
     return Results(scenario=ScenarioInfo(**scn.describe()), status="completed" if failure is None else "failed",

@@ -334,7 +334,7 @@ static void cv_recompute(cv_ctx *c)
  * bounds lambda_min of that candidate from above (Rayleigh), so a candidate whose bound
  * is below the threshold (less a rounding margin) can neither win nor be accepted.
  * Returns 1 when stored. */
-static int cv_offer(cv_ctx *c, const double *Yc, const double *dc)
+int cv_offer(cv_ctx *c, const double *Yc, const double *dc)
 {
     double C[p * p];
     for (int a = 0; a < p; a++)
