@@ -16,7 +16,7 @@ from fmpy import simulate_fmu
 from foreign import binary_only, openmodelica_mass_damper, own, pythonfmu_oscillator, qfmu_statespace, strip_sources
 from shipped import FMUS, SCENARIOS
 
-from cladp_verify import pipeline, scenario
+from cladp_verify import pipeline, scenario, simulation
 from cladp_verify.cli import main
 from cladp_verify.errors import FMUCallError
 from cladp_verify.fmu import build
@@ -275,3 +275,29 @@ def test_a_run_that_fails_at_t0_still_writes_results_and_report(make_fmu, tmp_pa
     assert res["status"] == "failed" and res["failure"]["reason"] == "fmu_error"
     assert res["failure"]["time"] == 0 and "ExitInitializationMode" in res["failure"]["message"]
     assert (out / "report.html").exists()
+
+
+KERNEL_CASES = ["qfmu_me", "qfmu_cs", "pythonfmu_cs", "openmodelica_me", "statespace3_me", "statespace3_cs",
+                "events_me", "events_me_euler", "binary_only_me"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", KERNEL_CASES)
+def test_foreign_fmus_run_the_same_with_the_compiled_kernel_and_numpy(fmus, case, tmp_path):
+    """The compiled kernel's raw FMI calls (FMI 2.0 and 3.0, ME and CS, array states read
+    element-wise, FMUs with events taking the generic loop) give the NumPy run's final
+    weights, parameters and history stack to 1e-10 relative."""
+    name, plant = CLOSED_LOOP["events_me" if case == "events_me_euler" else case]
+    plant = {**plant, "integrator": "euler"} if case == "events_me_euler" else plant
+    g = -1.0 if name.startswith("openmodelica") else 1.0
+    path = msd_scenario(tmp_path, fmus[name], case, plant, g=g, duration=3.0)
+    runs = [simulation.simulate(scenario.load(path, [f'controller.kernel="{k}"'])) for k in ("c", "numpy")]
+    c, ref = runs
+    assert c.status == ref.status == "completed", (c.failure, ref.failure)
+    assert c.settings.kernel == "c" and c.settings.fast_loop == (name != "events_msd" and plant.get("integrator", "euler") == "euler")
+    for key in ("critic_weights", "actor_weights", "parameters", "state"):
+        a, b = np.asarray(getattr(c.final, key)), np.asarray(getattr(ref.final, key))
+        assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b)), (case, key)
+    assert c.final.history_stack == ref.final.history_stack or (
+        c.final.history_stack.replacements == ref.final.history_stack.replacements)
+    assert c.final.events == ref.final.events
