@@ -21,6 +21,7 @@ import sympy as sp
 
 BUDGET = 6000          # boxes split at most, per bound
 REL_TOL = 2e-3
+_MEMO: dict = {}       # bounds that depend on the model and chi only (ChiConstants._memo)
 
 
 def _flint():
@@ -154,16 +155,30 @@ def abs_upper(values) -> np.ndarray:
     return np.nextafter(out, math.inf)            # one ulp up: the conversion to float rounds to nearest
 
 
+def spectral_norm(A: np.ndarray) -> float:
+    """``||A||_2`` of a small matrix: the Euclidean norm for a row or a column, the closed
+    form ``sqrt(lambda_max)`` of the 2 x 2 Gram matrix for two rows or columns (both with a
+    relative error of a few ulps, no cancellation: every term is nonnegative), else an SVD."""
+    r, c = A.shape
+    if r == 1 or c == 1:
+        return math.sqrt(float(np.sum(A * A)))
+    if r == 2 or c == 2:
+        u, v = (A[0], A[1]) if r == 2 else (A[:, 0], A[:, 1])
+        a, d, b = float(u @ u), float(v @ v), float(u @ v)
+        return math.sqrt((a + d) / 2 + math.sqrt(((a - d) / 2) ** 2 + b * b))
+    return float(np.linalg.norm(A, 2))
+
+
 def matrix_norm_upper(absM: np.ndarray) -> float:
     """An upper bound of the spectral norm of every matrix ``M`` with ``|M_ij| <= A_ij``:
     ``||M|| <= || |M| || <= ||A||`` (the spectral norm is monotone on nonnegative
-    matrices), with ``||A||`` from an SVD inflated by 1e-10 (its backward error is about
-    1e-16 relative), and never above the Frobenius norm of ``A``."""
+    matrices), with ``||A||`` from :func:`spectral_norm` inflated by 1e-10 (its error is
+    about 1e-16 relative), and never above the Frobenius norm of ``A``."""
     A = np.atleast_2d(absM)
     if not np.all(np.isfinite(A)):
         return math.inf
     fro = float(np.sqrt(np.sum(A * A)))
-    return float(np.nextafter(min(fro * (1 + 1e-12), float(np.linalg.norm(A, 2)) * (1 + 1e-10)), math.inf))
+    return float(np.nextafter(min(fro * (1 + 1e-12), spectral_norm(A) * (1 + 1e-10)), math.inf))
 
 
 # ---- the set chi and branch and bound ------------------------------------------------------------
@@ -293,23 +308,24 @@ class ChiConstants:
 
     def _at(self, x):
         v = self._points.scalar(x)
-        m = self.model
-        ds, bg, Y, f = np.split(v, self._cuts)
-        return ds.reshape(m.L, m.n), bg.reshape(m.L, m.m), Y.reshape(m.n, m.p), f
+        m, (a, b, c) = self.model, self._cuts
+        return v[:a].reshape(m.L, m.n), v[a:b].reshape(m.L, m.m), v[b:c].reshape(m.n, m.p), v[c:]
 
     def sup_dsigma(self, chi: Chi) -> Bound:
         L, n = self.model.L, self.n
-        return sup(chi, lambda lo, hi: matrix_norm_upper(abs_upper(self._dsigma(to_box(lo, hi))).reshape(L, n)),
-                   lambda x: np.linalg.norm(self._at(x)[0], 2))
+        return self._memo("sup_dsigma", (self.model.dsigma,), chi, lambda: sup(
+            chi, lambda lo, hi: matrix_norm_upper(abs_upper(self._dsigma(to_box(lo, hi))).reshape(L, n)),
+            lambda x: spectral_norm(self._at(x)[0])))
 
     def sup_G_sigma(self, chi: Chi) -> Bound:
         """``||G_sigma|| <= ||R^-1|| ||sigma' g||^2`` (equal for one input)."""
         L, m = self.model.L, self.model.m
         def value(x):
             Bg = self._at(x)[1]
-            return np.linalg.norm(Bg @ self.Rinv @ Bg.T, 2)
-        return sup(chi, lambda lo, hi: self.R_norm * matrix_norm_upper(
-            abs_upper(self._Bg(to_box(lo, hi))).reshape(L, m)) ** 2, value)
+            return spectral_norm(Bg @ self.Rinv @ Bg.T)
+        return self._memo("sup_G_sigma", (self.Bg, self.Rinv.tobytes()), chi, lambda: sup(
+            chi, lambda lo, hi: self.R_norm * matrix_norm_upper(abs_upper(self._Bg(to_box(lo, hi))).reshape(L, m)) ** 2,
+            value))
 
     def _lipschitz(self, chi: Chi, prog, dprog, rows: int, cols: int, zero: bool, at) -> Bound:
         """``sup ||F(x)|| / ||x||`` for ``F(0) = 0``. On a box that contains the origin (a
@@ -330,13 +346,26 @@ class ChiConstants:
             return matrix_norm_upper(abs_upper(prog(box)).reshape(rows, cols)) / r
 
         def value(x):
-            nx = np.linalg.norm(x)
-            return np.linalg.norm(np.atleast_2d(at(x)), 2) / nx if nx > 1e-12 else 0.0
+            nx = math.sqrt(float(x @ x))
+            return spectral_norm(np.atleast_2d(at(x))) / nx if nx > 1e-12 else 0.0
         return sup(chi, upper, value)
 
     def L_Y(self, chi: Chi) -> Bound:
         m = self.model
-        return self._lipschitz(chi, self._Y, self._dY, m.n, m.p, self.Y_zero, lambda x: self._at(x)[2])
+        return self._memo("L_Y", (m.Y,), chi, lambda: self._lipschitz(chi, self._Y, self._dY, m.n, m.p, self.Y_zero,
+                                                                       lambda x: self._at(x)[2]))
+
+    def _memo(self, name: str, parts: tuple, chi: Chi, compute: Callable[[], Bound]) -> Bound:
+        """A bound that depends only on the expressions in ``parts`` and on chi is computed
+        once per process: the runs of a sweep share it (the key is the expressions' exact
+        SymPy form, the symbols and chi, so a different model or chi computes anew)."""
+        key = (name, sp.srepr([list(self.syms), *[p if isinstance(p, bytes) else list(p) for p in parts]]),
+               chi.lower.tobytes(), chi.upper.tobytes(), chi.radius)
+        if key not in _MEMO:
+            if len(_MEMO) > 256:
+                _MEMO.clear()
+            _MEMO[key] = compute()
+        return _MEMO[key]
 
     def L_f(self, chi: Chi) -> Bound:
         return self._lipschitz(chi, self._f, self._df, self.n, 1, self.f_zero,
@@ -405,13 +434,31 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
 
 def region_of_attraction(chi: Chi, V: sp.Expr, Vdot: sp.Expr, symbols, estimate: float, r_min: float,
                          steps: int = 12) -> LevelCertificate:
-    """The largest level (by bisection below ``estimate``, the sampled level) that
-    :func:`certify_level` proves; level 0 with ``certified = False`` when none is."""
+    """The largest level below ``estimate`` (the sampled level) that :func:`certify_level`
+    proves, to ``2^-steps`` of the estimate; level 0 with ``certified = False`` when none
+    is. The proven level is usually just below the sampled one, so the levels
+    ``estimate (1 - 2^-k)`` are tried from ``k = steps`` down first, and the bisection
+    runs between the last two of them."""
     prog = IntervalProgram([V, Vdot], symbols)
     first = certify_level(chi, prog, estimate, r_min)
     if first.certified:
         return first
-    lo, hi, best = 0.0, estimate, None
+    hi = estimate
+    for k in range(steps, 0, -1):                  # galloping down from the estimate
+        level = estimate * (1 - 2.0 ** -k)
+        cert = certify_level(chi, prog, level, r_min)
+        if cert.certified:
+            lo, best = level, cert
+            for _ in range(max(0, steps - k - 1)):
+                mid = (lo + hi) / 2
+                c = certify_level(chi, prog, mid, r_min)
+                if c.certified:
+                    lo, best = mid, c
+                else:
+                    hi = mid
+            return best
+        hi = level
+    lo, hi, best = 0.0, hi, None
     for _ in range(steps):
         mid = (lo + hi) / 2
         cert = certify_level(chi, prog, mid, r_min)

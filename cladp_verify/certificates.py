@@ -38,10 +38,18 @@ def decay_lmi_feasible(A: np.ndarray, alpha: float, margin: float = 1e-7):
 
 
 def decay_rate(A: np.ndarray, tol: float = 1e-4) -> dict:
-    """Largest ``alpha`` for which the decay LMI is feasible, by bisection; for a Hurwitz
-    ``A`` it approaches ``-max Re eig(A)`` from below. Returns ``alpha``, the certificate
+    """Largest ``alpha`` for which the decay LMI is feasible, within ``tol`` relative. The
+    LMI is feasible exactly for ``alpha < -max Re eig(A)`` (``A + alpha I`` Hurwitz has a
+    Lyapunov matrix), so the LMI is first solved at ``(1 - tol/2)`` times that bound; only
+    when the solver or the eigenvalue check refuses it (a defective or ill-conditioned A)
+    is the largest feasible alpha found by bisection. Returns ``alpha``, the certificate
     ``P`` and the eigenvalue bound for comparison."""
     eig_bound = float(-np.max(np.linalg.eigvals(A).real))
+    if eig_bound > 0:
+        alpha = eig_bound * (1 - tol / 2)
+        P = decay_lmi_feasible(A, alpha)
+        if P is not None:
+            return {"alpha": alpha, "certified": True, "P": P.tolist(), "eigenvalue_bound": eig_bound}
     if eig_bound <= 0 or decay_lmi_feasible(A, 0.0) is None:
         return {"alpha": None, "certified": False, "eigenvalue_bound": eig_bound}
     lo, hi, P = 0.0, eig_bound, decay_lmi_feasible(A, 0.0)
