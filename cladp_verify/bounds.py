@@ -224,7 +224,8 @@ def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, 
     ``upper_on(lo, hi)`` bounds ``q`` from above on the box ``[lo, hi]`` (rigorously);
     ``value_at(x)`` is ``q`` at a point. Boxes that miss chi are dropped; the box with the
     largest bound is split along its widest side until the bound is within ``rel_tol`` of
-    the best value at a centre inside chi, or ``budget`` splits are done.
+    the best value at a centre inside chi (a centre outside a ball chi is pulled onto its
+    sphere, where suprema often lie), or ``budget`` splits are done.
     """
     best = 0.0
     heap: list = []
@@ -234,6 +235,8 @@ def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, 
         if not chi.meets(lo, hi):
             return
         c = (lo + hi) / 2
+        if not chi.contains(c) and chi.radius is not None:      # the centre pulled onto the ball
+            c = c * (chi.radius * (1 - 1e-12) / float(np.linalg.norm(c)))
         if chi.contains(c):
             best = max(best, float(value_at(c)))
         u = float(upper_on(lo, hi))
@@ -290,8 +293,7 @@ class ChiConstants:
         self._Bg = IntervalProgram(_vec(self.Bg), self.syms)
         self._Y = IntervalProgram(_vec(model.Y), self.syms)
         self._dY = IntervalProgram([sp.diff(e, s) for e in model.Y for s in self.syms], self.syms)
-        self._f = IntervalProgram(_vec(self.f), self.syms)
-        self._df = IntervalProgram([sp.diff(e, s) for e in self.f for s in self.syms], self.syms)
+        self.theta = np.asarray(theta, float)
         from .expressions import Program
         self._points = Program(_vec(model.dsigma) + _vec(self.Bg) + _vec(model.Y) + _vec(self.f), self.syms)
         self._cuts = np.cumsum([len(model.dsigma), len(self.Bg), len(model.Y)])
@@ -328,22 +330,30 @@ class ChiConstants:
             value))
 
     def _lipschitz(self, chi: Chi, prog, dprog, rows: int, cols: int, zero: bool, at) -> Bound:
-        """``sup ||F(x)|| / ||x||`` for ``F(0) = 0``. On a box that contains the origin (a
-        convex set, so it holds the segment from 0 to each of its points) the mean-value
-        bound: ``F(x) = sum_k x_k int_0^1 dF/dx_k(s x) ds``, so ``||F(x)|| <= sqrt(sum_k
-        sup ||dF/dx_k||^2) ||x||``; elsewhere ``sup ||F|| / min ||x||``."""
+        """``sup ||F(x)|| / ||x||`` for ``F(0) = 0``. The mean-value bound holds on any box
+        ``H`` that contains the origin (a convex set, so it holds the segment from 0 to
+        each of its points): ``F(x) = sum_k x_k A_k`` with ``A_k = int_0^1 dF/dx_k(s x) ds``,
+        whose entries lie in the enclosures of ``dF/dx_k`` on H, and ``||sum_k x_k A_k|| <=
+        min(||[A_1 ... A_n]||, ||[A_1; ...; A_n]||) ||x||``. A box that contains the origin
+        takes it on itself; any other box takes the smaller of it on the hull of the box and
+        the origin and of ``sup ||F|| / min ||x||`` on the box (the first is what is tight
+        near the origin, where the second grows without bound)."""
         if not zero:
             return Bound(math.inf, math.inf, 0, False)
         n = self.n
 
+        def mean_value(lo, hi):
+            # sum_k x_k A_k = [A_1 ... A_n] (x (x) I) = (x' (x) I) [A_1; ...; A_n] with |A_k| <= d_k
+            d = abs_upper(dprog(to_box(lo, hi))).reshape(rows, cols, n)
+            blocks = [d[:, :, k] for k in range(n)]
+            return min(matrix_norm_upper(np.hstack(blocks)), matrix_norm_upper(np.vstack(blocks)))
+
         def upper(lo, hi):
-            box = to_box(lo, hi)
             r = min_norm(lo, hi)
             if r <= 0:
-                d = abs_upper(dprog(box)).reshape(rows, cols, n)
-                parts = [matrix_norm_upper(d[:, :, k]) for k in range(n)]
-                return float(np.nextafter(np.sqrt(np.sum(np.square(parts))), math.inf))
-            return matrix_norm_upper(abs_upper(prog(box)).reshape(rows, cols)) / r
+                return mean_value(lo, hi)
+            hull = mean_value(np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+            return min(hull, matrix_norm_upper(abs_upper(prog(to_box(lo, hi))).reshape(rows, cols)) / r)
 
         def value(x):
             nx = math.sqrt(float(x @ x))
@@ -368,8 +378,33 @@ class ChiConstants:
         return _MEMO[key]
 
     def L_f(self, chi: Chi) -> Bound:
-        return self._lipschitz(chi, self._f, self._df, self.n, 1, self.f_zero,
-                               lambda x: self._at(x)[3].reshape(-1, 1))
+        """``L_f`` for the true parameters theta*. When the known part f0 is zero, ``f = Y
+        theta`` is homogeneous in theta, so ``L_f(theta) <= ||theta|| (L_f(d) + L_Y ||theta /
+        ||theta|| - d||)`` for the direction d (theta / ||theta|| rounded to 12 digits):
+        runs whose theta differ only in scale (a sweep over plant.theta_scale) share one
+        branch and bound. Otherwise a branch and bound of its own."""
+        if not self.f_zero:
+            return Bound(math.inf, math.inf, 0, False)
+        m, th = self.model, self.theta
+        norm = float(np.linalg.norm(th))
+        if all(e == 0 for e in m.f0) and norm > 0:
+            d = np.round(th / norm, 12)
+            off = float(np.linalg.norm(th / norm - d))
+            along = self._memo("L_f_direction", (m.Y, d.tobytes()), chi,
+                               lambda: self._lipschitz_of(m.Y * sp.Matrix([sp.Float(float(v)) for v in d]), chi))
+            ly = self.L_Y(chi).upper if off > 0 else 0.0
+            scale = lambda v, sign: float(np.nextafter(norm * v * (1 + sign * 1e-15), sign * math.inf))
+            return Bound(upper=scale(along.upper + ly * off, 1) if math.isfinite(along.upper) else math.inf,
+                         lower=max(0.0, scale(along.lower - ly * off, -1)), boxes=along.boxes, converged=along.converged)
+        return self._lipschitz_of(self.f, chi)
+
+    def _lipschitz_of(self, F: sp.Matrix, chi: Chi) -> Bound:
+        """The branch and bound of :meth:`_lipschitz` for the column ``F(x)``, ``F(0) = 0``."""
+        from .expressions import Program
+        prog = IntervalProgram(_vec(F), self.syms)
+        dprog = IntervalProgram([sp.diff(e, s) for e in F for s in self.syms], self.syms)
+        at = Program(_vec(F), self.syms)
+        return self._lipschitz(chi, prog, dprog, self.n, 1, True, lambda x: at.scalar(x).reshape(-1, 1))
 
     def eps_bar(self, chi: Chi) -> Bound | None:
         if not self.eps:

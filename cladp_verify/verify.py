@@ -60,8 +60,7 @@ def _true_rates(scn: Scenario, X: np.ndarray, U: np.ndarray, theta_star: np.ndar
             order = plant.state_order(scn.state_vars)
             if order is not None and len(order) == plant.n_states:
                 usel = plant.select(scn.input_vars)
-                return (np.array([plant.rates_at(order, usel, xi, ui) for xi, ui in zip(X, U)]),
-                        "FMU (Model Exchange derivatives)")
+                return plant.rates_many(order, usel, X, U), "FMU (Model Exchange derivatives)"
     t = scn.model.terms_at(X)
     return (t.f0 + np.einsum("inp,p->in", t.Y, theta_star) + np.einsum("inm,im->in", t.g, U),
             "the scenario's model with the true parameters")

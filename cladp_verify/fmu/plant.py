@@ -221,6 +221,26 @@ class Plant:
         self.set(inputs, u)
         return self.derivatives()[order]
 
+    def rates_many(self, order: np.ndarray, inputs: Selection, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """:meth:`rates_at` at every row of ``X`` and ``U``, through :class:`RawCalls` (one
+        FMI call each for the states, the input and the derivatives)."""
+        if len(order) != self.n_states:
+            return np.array([self.rates_at(order, inputs, x, u) for x, u in zip(X, U)])
+        y, dy, u = np.zeros(self.n_states), np.zeros(self.n_states), np.zeros(len(inputs))
+        io = RawCalls(self, self.select([]), inputs, np.zeros(0), u, y, dy)
+        out = np.empty((len(X), self.n_states))
+        for i, (x, ui) in enumerate(zip(X, U)):
+            y[order] = x
+            u[:] = ui
+            io.set_states(self.time)
+            io.write_u()
+            io.derivatives()
+            out[i] = dy[order]
+        if not np.all(np.isfinite(out)):
+            raise FMUCallError(self.info.file_name, self._fmi.names["derivatives"], self.time,
+                               "derivatives are not finite")
+        return out
+
     @_fmi_errors
     def completed_step(self) -> bool:
         """Tell the FMU an integrator step is complete; returns whether it asks for an
