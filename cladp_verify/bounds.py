@@ -150,23 +150,28 @@ class IntervalProgram:
 # ---- norms of interval matrices, rigorous upper bounds ---------------------------------------
 
 def abs_upper(values) -> np.ndarray:
-    """Upper bounds of ``|v|`` (inf where the enclosure is not finite)."""
-    out = np.array([float(v.abs_upper()) if v.is_finite() else math.inf for v in values], dtype=float)
-    return np.nextafter(out, math.inf)            # one ulp up: the conversion to float rounds to nearest
+    """Upper bounds of ``|v|`` (inf where the enclosure is not finite), one ulp up: the
+    conversion to float rounds to nearest."""
+    return np.array([math.nextafter(float(v.abs_upper()), math.inf) if v.is_finite() else math.inf for v in values],
+                    dtype=float)
 
 
 def spectral_norm(A: np.ndarray) -> float:
     """``||A||_2`` of a small matrix: the Euclidean norm for a row or a column, the closed
     form ``sqrt(lambda_max)`` of the 2 x 2 Gram matrix for two rows or columns (both with a
-    relative error of a few ulps, no cancellation: every term is nonnegative), else an SVD."""
+    relative error of a few ulps, no cancellation: every term is nonnegative), else an SVD.
+    Small matrices are done in plain floats (a branch and bound asks for tens of
+    thousands of them, where NumPy's per-call cost would dominate)."""
+    A = np.atleast_2d(A)
     r, c = A.shape
-    if r == 1 or c == 1:
-        return math.sqrt(float(np.sum(A * A)))
-    if r == 2 or c == 2:
-        u, v = (A[0], A[1]) if r == 2 else (A[:, 0], A[:, 1])
-        a, d, b = float(u @ u), float(v @ v), float(u @ v)
-        return math.sqrt((a + d) / 2 + math.sqrt(((a - d) / 2) ** 2 + b * b))
-    return float(np.linalg.norm(A, 2))
+    if r > 2 and c > 2:
+        return float(np.linalg.norm(A, 2))
+    rows = A.tolist() if r <= c else A.T.tolist()          # two rows, or one
+    if len(rows) == 1:
+        return math.sqrt(math.fsum(v * v for v in rows[0]))
+    u, v = rows
+    a, d, b = math.fsum(x * x for x in u), math.fsum(y * y for y in v), math.fsum(x * y for x, y in zip(u, v))
+    return math.sqrt((a + d) / 2 + math.sqrt(((a - d) / 2) ** 2 + b * b))
 
 
 def matrix_norm_upper(absM: np.ndarray) -> float:
@@ -175,10 +180,11 @@ def matrix_norm_upper(absM: np.ndarray) -> float:
     matrices), with ``||A||`` from :func:`spectral_norm` inflated by 1e-10 (its error is
     about 1e-16 relative), and never above the Frobenius norm of ``A``."""
     A = np.atleast_2d(absM)
-    if not np.all(np.isfinite(A)):
+    flat = A.ravel().tolist()
+    if not all(math.isfinite(v) for v in flat):
         return math.inf
-    fro = float(np.sqrt(np.sum(A * A)))
-    return float(np.nextafter(min(fro * (1 + 1e-12), spectral_norm(A) * (1 + 1e-10)), math.inf))
+    fro = math.sqrt(math.fsum(v * v for v in flat))
+    return math.nextafter(min(fro * (1 + 1e-12), spectral_norm(A) * (1 + 1e-10)), math.inf)
 
 
 # ---- the set chi and branch and bound ------------------------------------------------------------
@@ -213,9 +219,10 @@ class Chi:
 
 
 def to_box(lo: np.ndarray, hi: np.ndarray) -> list:
-    """The box ``[lo, hi]`` as balls (midpoint, radius), outward-rounded."""
+    """The box ``[lo, hi]`` as arb balls, each the union of its two (exact, binary)
+    endpoints, so that it encloses the interval however narrow it is."""
     arb = _flint()
-    return [arb(float(m), float(np.nextafter(r, math.inf))) for m, r in zip((lo + hi) / 2, (hi - lo) / 2)]
+    return [arb(a).union(arb(b)) for a, b in zip(lo.tolist(), hi.tolist())]
 
 
 def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, rel_tol: float = REL_TOL) -> Bound:
