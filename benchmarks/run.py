@@ -1,19 +1,25 @@
-"""cladp-verify benchmarks: every figure is a ratio or rate measured in this one run, on
-this machine, printed with its target and whether it is met, and written to
+"""cladp-verify benchmarks: every figure is a ratio, rate or count measured in this one run,
+on this machine, printed with its target and whether it is met, and written to
 benchmarks/results.json.
 
-    python benchmarks/run.py                 # all five (the 1 000 s memory run takes ~10 min)
+    python benchmarks/run.py                 # all of them (about 10 min on 2 cores)
+    python benchmarks/run.py --only kernel allocations    # some, merged into results.json
     python benchmarks/run.py --long 100      # a shorter memory run
+
+Timings are the median of repeated runs in this process after a warm-up run, so that one
+scheduler hiccup does not decide a row.
 """
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,76 +29,212 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).parent))
 
-from cladp_verify import scenario, simulation  # noqa: E402
+from cladp_verify import kernel, scenario, simulation  # noqa: E402
 from cladp_verify.fmu import build  # noqa: E402
 
 FLAGSHIP = ROOT / "scenarios" / "paper_two_state.toml"
 ROBOT = ROOT / "scenarios" / "two_link_robot.toml"
+README_SWEEP_SECONDS = 669.0          # the README's 200-run imex sweep on 2 workers, before the kernel
 rows = []
 
 
 def report(name, value, target, met, unit="", note=""):
     rows.append({"benchmark": name, "value": value, "unit": unit, "target": target, "met": bool(met), "note": note})
-    print(f"{name:<48} {value:>10.3g} {unit:<10} target {target:<14} {'MET' if met else 'NOT MET'}  {note}")
+    print(f"{name:<58} {value:>10.3g} {unit:<5} target {target:<16} {'MET' if met else 'NOT MET'}  {note}", flush=True)
 
 
-def timed(fn, *a, **k):
+def median_time(fn, repeat: int = 3) -> float:
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def open_loop_fmpy(scn, kind: str):
+    """fmpy's own open loop of the scenario's FMU with its steps: simulate_fmu with the
+    Euler solver at dt in Model Exchange, doStep at dt in Co-Simulation, output every dt."""
+    from fmpy import simulate_fmu
+    folder, _ = build.prepare(scn.fmu_path)
+    cfg = scn.config
+    x0 = dict(zip(scn.state_vars, cfg.plant.x0 or []))
+    kw = dict(fmi_type="ModelExchange", solver="Euler", step_size=cfg.dt) if kind == "ME" else \
+        dict(fmi_type="CoSimulation")
+    return lambda: simulate_fmu(str(folder), stop_time=cfg.duration, output_interval=cfg.dt,
+                                start_values={**dict(cfg.plant.parameters), **x0}, **kw)
+
+
+def bench_closed_loop():
+    """Rows 1-2: the closed loop against fmpy's open loop of the same FMU and steps."""
+    for path, label, target in ((FLAGSHIP, "flagship", 2.0), (ROBOT, "two-link robot", 5.0)):
+        for kind in (("ME", "CS") if path == FLAGSHIP else ("ME",)):
+            scn = scenario.load(path, [f'plant.kind="{kind}"'])
+            simulation.simulate(scenario.load(path, [f'plant.kind="{kind}"', "duration=0.2"]))   # warm caches
+            res = simulation.simulate(scn)
+            closed = median_time(lambda scn=scn: simulation.simulate(scn), 3 if path == FLAGSHIP else 1)
+            fmpy_loop = open_loop_fmpy(scn, kind)
+            fmpy_loop()
+            opened = median_time(fmpy_loop, 3 if path == FLAGSHIP else 1)
+            ratio = closed / opened
+            report(f"{'1' if path == FLAGSHIP else '2'} {label} closed loop / fmpy open loop ({kind}, "
+                   f"{scn.config.duration:g} s, {scn.config.dt * 1e3:g} ms)", ratio, f"<= {target:g}x",
+                   ratio <= target and res.status == "completed" and res.settings.kernel == "c", "x",
+                   f"closed {closed:.3f} s ({res.settings.kernel} kernel, fast loop {res.settings.fast_loop}), "
+                   f"simulate_fmu {opened:.3f} s, {res.settings.steps} steps, "
+                   f"{res.final.history_stack.replacements} stack replacements")
+
+
+def bench_naive():
+    """Row 2: against the straightforward per-point Python port of the published code."""
+    from naive import NaiveController
+    for path, label, seconds in ((FLAGSHIP, "flagship", 1.0), (ROBOT, "two-link robot", 1.0)):
+        short = scenario.load(path, [f"duration={seconds}", 'controller.kernel="numpy"'])
+        t_slow, slow = _timed(simulation.simulate, short, controller_class=NaiveController)
+        full = scenario.load(path)
+        t_full, fast = _timed(simulation.simulate, full)
+        ref = simulation.simulate(scenario.load(path, [f"duration={seconds}", 'controller.kernel="numpy"']))
+        short_c = simulation.simulate(scenario.load(path, [f"duration={seconds}"]))
+        diff = max(float(np.max(np.abs(getattr(short_c.final, k) - getattr(slow.final, k))))
+                   for k in ("critic_weights", "actor_weights", "parameters"))
+        diff_ref = max(float(np.max(np.abs(getattr(ref.final, k) - getattr(slow.final, k))))
+                       for k in ("critic_weights", "actor_weights", "parameters"))
+        naive_full = t_slow * full.config.duration / seconds
+        ratio = naive_full / t_full
+        report(f"2 speed-up over per-point loops ({label})", ratio, ">= 20x", ratio >= 20 and diff <= 1e-9, "x",
+               f"toolkit {t_full:.2f} s for {full.config.duration:g} s ({fast.settings.kernel} kernel); loops "
+               f"{t_slow:.2f} s per {seconds:g} s (x{full.config.duration / seconds:g} = {naive_full:.0f} s, "
+               f"extrapolated); weights after {seconds:g} s: kernel vs loops {diff:.1e}, numpy vs loops {diff_ref:.1e}")
+
+
+def _timed(fn, *a, **k):
     t0 = time.perf_counter()
     out = fn(*a, **k)
     return time.perf_counter() - t0, out
 
 
-def bench_overhead():
-    from fmpy import simulate_fmu
-    scn = scenario.load(FLAGSHIP, ['plant.kind="CS"'])
-    simulation.simulate(scenario.load(FLAGSHIP, ['plant.kind="CS"', "duration=0.1"]))   # warm caches
-    t_closed, res = timed(simulation.simulate, scn)
-    folder, _ = build.prepare(scn.fmu_path)
-    t_open, _ = timed(simulate_fmu, str(folder), fmi_type="CoSimulation", stop_time=10.0, output_interval=1e-3,
-                      start_values={"x1": -1.0, "x2": -1.0})
-    ratio = t_closed / t_open
-    report("1 closed loop / fmpy open loop (CS, 10 s, 1 ms)", ratio, "<= 3x", ratio <= 3, "x",
-           f"closed {t_closed:.2f} s, simulate_fmu {t_open:.2f} s, {res.settings.steps} steps")
-    return res
-
-
-def bench_naive():
-    from naive import NaiveController
-    for path, label, seconds in ((FLAGSHIP, "flagship", 1.0), (ROBOT, "two-link robot", 1.0)):
-        short = scenario.load(path, [f"duration={seconds}"])
-        t_fast, fast = timed(simulation.simulate, short)
-        t_slow, slow = timed(simulation.simulate, short, controller_class=NaiveController)
-        diff = max(float(np.max(np.abs(getattr(fast.final, k) - getattr(slow.final, k)))) for k in ("critic_weights", "actor_weights", "parameters"))
-        full = scenario.load(path)
-        t_full, _ = timed(simulation.simulate, full)
-        naive_full = t_slow * full.config.duration / seconds
-        ratio = naive_full / t_full
-        report(f"2 speed-up over per-point loops ({label})", ratio, ">= 20x", ratio >= 20 and diff <= 1e-9, "x",
-               f"toolkit {t_full:.1f} s for {full.config.duration:g} s; loops {t_slow:.2f} s per {seconds:g} s "
-               f"(x{full.config.duration / seconds:g} = {naive_full:.0f} s, extrapolated); max weight difference {diff:.1e}")
-
-
-def bench_scaling():
+def bench_points():
+    """Row 3: the kernel's right-hand side with N extrapolation points (the robot, L = 10)."""
     from cladp_verify.extrapolation import box
     base = scenario.load(ROBOT)
     x = np.array([0.3, -0.2, 0.1, 0.05])
-    per_step = {}
-    for N in (100, 1000, 10000):
-        base.points = box([-0.5] * 4, [0.5] * 4, N, seed=0)
+    per_step, numpy_rate = {}, None
+    for N in (1000, 10000, 100000):
+        base.__dict__["_points_and_design"] = (box([-0.5] * 4, [0.5] * 4, N, seed=0), None)   # cached property
         ctrl, z = simulation.build_controller(base)
-        ctrl.rates(x, z)
-        reps = max(20, 20000 // N)
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            ctrl.rates(x, z)
-        per_step[N] = (time.perf_counter() - t0) / reps
-        rate = N / per_step[N]
-        print(f"   N = {N:>5}: {per_step[N] * 1e3:8.3f} ms per evaluation, {rate / 1e6:6.2f} M point evaluations/s")
+        assert isinstance(ctrl, kernel.CompiledController)
+        zd, u = np.zeros(ctrl.layout.size), np.zeros(ctrl.model.m)
+        args = (ctrl.ctx_ptr, 0.0, x.ctypes.data, z.ctypes.data, None, zd.ctypes.data, u.ctypes.data, None)
+        ctrl.lib.cv_rates(*args)
+        reps = max(20, 2_000_000 // N)
+        f, a = ctrl.lib.cv_rates, args
+        per_step[N] = median_time(lambda f=f, a=a, reps=reps: [f(*a) for _ in range(reps)], 5) / reps
+        print(f"   N = {N:>6}: {per_step[N] * 1e6:9.1f} us per evaluation, {N / per_step[N] / 1e6:6.1f} M points/s")
+        if N == 10000:
+            ref, _ = simulation.build_controller(scenario.load(ROBOT, ['controller.kernel="numpy"']))
+            ref_ctrl = simulation.Controller(ref.model, base.Q, base.R, base.gains, ctrl.points, ref.history)
+            ref_ctrl.rates(x, z)
+            numpy_rate = N / (median_time(lambda c=ref_ctrl, z=z: [c.rates(x, z) for _ in range(20)], 3) / 20)
     rate = 10000 / per_step[10000]
+    report("3 point evaluations per second at N = 10 000, L = 10", rate / 1e6, ">= 15 M/s", rate >= 15e6, "M/s",
+           f"compiled kernel, {per_step[10000] * 1e3:.3f} ms per right-hand side; the NumPy path "
+           f"{numpy_rate / 1e6:.1f} M/s")
     growth = per_step[10000] / per_step[1000]
-    report("3 point evaluations per second at N = 10 000", rate / 1e6, ">= 5 M/s", rate >= 5e6, "M/s",
-           f"L = 10; time per step {per_step[10000] * 1e3:.2f} ms")
-    report("3 cost growth N = 1 000 -> 10 000", growth, "<= 10x (linear)", growth <= 10.5, "x")
+    growth2 = per_step[100000] / per_step[10000]
+    report("3 cost growth N = 1 000 -> 10 000 (and -> 100 000)", growth, "<= 10.5x (linear)",
+           growth <= 10.5 and growth2 <= 10.5, "x", f"10 000 -> 100 000: {growth2:.2f}x")
+
+
+COMPILE = """
+import sys, time, json
+sys.path.insert(0, {root!r})
+from cladp_verify import scenario, kernel
+models = {{name: scenario.load(path).model for name, path in {paths!r}.items()}}
+out = {{}}
+for name, model in models.items():
+    t0 = time.perf_counter()
+    kernel.load(model)
+    out[name] = time.perf_counter() - t0
+print(json.dumps(out))
+"""
+
+
+def bench_compile():
+    """Row 4: the kernel's compile (code generation, gcc, load) into an empty cache, and its
+    load from the cache, each in a fresh process (so nothing is kept in memory)."""
+    paths = {"flagship": str(FLAGSHIP), "two-link robot": str(ROBOT)}
+    code = COMPILE.format(root=str(ROOT), paths=paths)
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "CLADP_VERIFY_CACHE": cache}
+        for name in paths:                                    # the FMUs, so that only kernels are cold
+            build.prepare(scenario.load(paths[name]).fmu_path)
+        cold = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                         check=True).stdout)
+        cached = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                           check=True).stdout)
+    worst_cold, worst_cached = max(cold.values()), max(cached.values())
+    report("4 kernel compile, cold (generate, gcc -O2, load)", worst_cold, "<= 1 s", worst_cold <= 1.0, "s",
+           ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in cold.items()))
+    report("4 kernel load, cached", worst_cached * 1e3, "<= 50 ms", worst_cached <= 0.05, "ms",
+           ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in cached.items()))
+
+
+class ArrayCounter:
+    """Counts NumPy's array-buffer allocations (a NEP 49 data-memory handler compiled from
+    benchmarks/alloc_counter.c and installed with PyDataMem_SetHandler)."""
+
+    def __init__(self):
+        src = (Path(__file__).parent / "alloc_counter.c").read_text()
+        self.lib = ctypes.CDLL(str(build.compile_library(lambda: src, "alloc-counter-" + str(hash(src)), "alloc")))
+        api = ctypes.pythonapi
+        api.PyCapsule_New.restype, api.PyCapsule_New.argtypes = ctypes.py_object, [ctypes.c_void_p, ctypes.c_char_p,
+                                                                                   ctypes.c_void_p]
+        api.PyCapsule_GetPointer.restype = ctypes.c_void_p
+        api.PyCapsule_GetPointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+        from numpy._core import _multiarray_umath as mu
+        table = api.PyCapsule_GetPointer(mu._ARRAY_API, None)
+        set_handler = ctypes.c_void_p.from_address(table + 304 * ctypes.sizeof(ctypes.c_void_p)).value  # PyDataMem_SetHandler
+        self._set = ctypes.PYFUNCTYPE(ctypes.py_object, ctypes.py_object)(set_handler)
+        self._handler = api.PyCapsule_New(ctypes.addressof(ctypes.c_char.in_dll(self.lib, "cv_counting_handler")),
+                                          b"mem_handler", None)
+        self.count = ctypes.c_int64.in_dll(self.lib, "cv_allocations")
+
+    def __call__(self, fn) -> int:
+        old = self._set(self._handler)
+        try:
+            before = self.count.value
+            fn()
+            return self.count.value - before
+        finally:
+            self._set(old)
+
+
+def bench_allocations():
+    """Row 5: array allocations per step inside the master loop, from the difference between
+    a 1 s and a 3 s run of the loop alone (its set-up allocates the same in both; the
+    recorder's rows are preallocated, and the end of the run is outside the loop)."""
+    counter = ArrayCounter()
+    for kind in ("ME", "CS"):
+        per = {}
+        for kern in ("c", "numpy"):
+            counts = {}
+            for d in (1, 3):
+                scn = scenario.load(FLAGSHIP, [f'plant.kind="{kind}"', f'controller.kernel="{kern}"',
+                                               "output.record_every=1", f"duration={d}"])
+                loops = simulation._COMPILED_LOOPS if kern == "c" else simulation._LOOPS
+                inner = loops[kind]
+
+                def counted(*a, inner=inner, d=d, counts=counts):
+                    counts[d] = counter(lambda: inner(*a))
+                loops[kind] = counted
+                try:
+                    res = simulation.simulate(scn)
+                finally:
+                    loops[kind] = inner
+                assert res.settings.fast_loop == (kern == "c")
+            per[kern] = (counts[3] - counts[1]) / 2000
+        report(f"5 array allocations per step, compiled loop ({kind})", per["c"], "== 0", per["c"] == 0, "",
+               f"the NumPy loop: {per['numpy']:.0f} per step (flagship, recording every step)")
 
 
 def bench_memory(long_seconds: float):
@@ -102,53 +244,58 @@ sys.path.insert(0, {str(ROOT)!r})
 from cladp_verify import scenario, simulation
 res = simulation.simulate(scenario.load({str(FLAGSHIP)!r}, ["duration={long_seconds}"]))
 print(json.dumps({{"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                   "Wc": res.final.critic_weights.tolist(), "rows": len(res.series["t"]),
-                   "every": res.settings.record_every}}))
+                   "rows": len(res.series["t"]), "every": res.settings.record_every, "wall": res.wall_time}}))
 """
-    t0 = time.perf_counter()
     out = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
-    wall = time.perf_counter() - t0
-    report(f"4 peak RSS, {long_seconds:g} s at 1 kHz, default recording", out["rss_mb"], "< 300 MB", out["rss_mb"] < 300, "MB",
-           f"{out['rows']} rows (every {out['every']} steps), {wall:.0f} s wall")
+    report(f"6 peak RSS, {long_seconds:g} s at 1 kHz, default recording", out["rss_mb"], "< 300 MB",
+           out["rss_mb"] < 300, "MB", f"{out['rows']} rows (every {out['every']} steps), simulation {out['wall']:.1f} s")
     a = simulation.simulate(scenario.load(FLAGSHIP, ["duration=5", "output.record_every=1"])).final.critic_weights
     b = simulation.simulate(scenario.load(FLAGSHIP, ["duration=5", "output.record_every=97"])).final.critic_weights
     d = float(np.max(np.abs(a - b)))
-    report("4 final weights, record every 1 vs every 97 steps", d, "== 0", d == 0.0, "max diff")
+    report("6 final weights, record every 1 vs every 97 steps", d, "== 0", d == 0.0, "max diff")
 
 
 def bench_startup():
     exe = [sys.executable, "-m", "cladp_verify", "--help"]
+
     def median(cmd):
-        ts = []
-        for _ in range(5):
-            t0 = time.perf_counter()
-            subprocess.run(cmd, capture_output=True, check=True, cwd=ROOT)
-            ts.append(time.perf_counter() - t0)
-        return statistics.median(ts)
+        return median_time(lambda: subprocess.run(cmd, capture_output=True, check=True, cwd=ROOT), 5)
     t_help, t_np = median(exe), median([sys.executable, "-c", "import numpy"])
-    report("5 `cladp-verify --help` / `python -c 'import numpy'`", t_help / t_np, "<= 3x", t_help / t_np <= 3, "x",
+    report("7 `cladp-verify --help` / `python -c 'import numpy'`", t_help / t_np, "<= 3x", t_help / t_np <= 3, "x",
            f"{t_help * 1e3:.0f} ms vs {t_np * 1e3:.0f} ms")
 
 
-def bench_sweep(runs: int = 20):
-    """Sweep speed-up on 2 local Dask workers over 1, same runs (the flagship as shipped, 10 s each)."""
-    import tempfile
+SWEEP = ["--vary", "x0=uniform(-2,2)", "--vary", "plant.theta_scale=normal(1,0.1)", "--vary", "gains.eta_c2=[0.5,1,5]",
+         "--set", 'plant.integrator="imex"']
 
+
+def bench_sweep():
+    """Row 8: the README's flagship sweep (200 runs, imex, 2 local workers, every run with
+    the full verification engine), and 2 workers over 1 on 20 of those runs."""
     from cladp_verify.cli import main as cli
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        cli(["sweep", str(FLAGSHIP), "--runs", "200", *SWEEP, "--workers", "2", "--out", d, "--no-progress", "-q"])
+        wall = time.perf_counter() - t0
+        summary = json.loads((Path(d) / "sweep.json").read_text())
+    speedup = README_SWEEP_SECONDS / wall
+    report("8 flagship 200-run imex sweep, 2 workers: 669 s / this", speedup, ">= 8x", speedup >= 8, "x",
+           f"{wall:.1f} s (cluster start-up included); {summary['runs'] - summary['failed']}/{summary['runs']} "
+           f"completed, failures {summary['failure_reasons']}")
     times = {}
     for workers in (1, 2):
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
-            cli(["sweep", str(FLAGSHIP), "--runs", str(runs), "--vary", "x0=uniform(-1.5,1.5)",
-                 "--workers", str(workers), "--out", d, "--no-progress"])
+            cli(["sweep", str(FLAGSHIP), "--runs", "20", *SWEEP, "--workers", str(workers), "--out", d,
+                 "--no-progress", "-q"])
             times[workers] = time.perf_counter() - t0
-    speedup = times[1] / times[2]
-    report("6 sweep speed-up, 2 workers over 1", speedup, ">= 1.6x", speedup >= 1.6, "x",
-           f"{runs} runs: {times[1]:.1f} s on 1 worker, {times[2]:.1f} s on 2 (cluster start-up included)")
+    s = times[1] / times[2]
+    report("8 sweep speed-up, 2 workers over 1 (20 of those runs)", s, ">= 1.6x", s >= 1.6, "x",
+           f"{times[1]:.1f} s on 1 worker, {times[2]:.1f} s on 2 (start-up included)")
 
 
-BENCHES = {"overhead": bench_overhead, "naive": bench_naive, "scaling": bench_scaling, "memory": None,
-           "startup": bench_startup, "sweep": bench_sweep}
+BENCHES = {"closed_loop": bench_closed_loop, "naive": bench_naive, "points": bench_points, "compile": bench_compile,
+           "allocations": bench_allocations, "memory": None, "startup": bench_startup, "sweep": bench_sweep}
 
 
 def main():
@@ -156,7 +303,9 @@ def main():
     ap.add_argument("--long", type=float, default=1000.0, help="simulated seconds of the memory run")
     ap.add_argument("--only", nargs="+", choices=sorted(BENCHES), help="run only these (merged into results.json)")
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"numpy {np.__version__}, kernel compiler {os.environ.get('CC', 'cc')}")
+    t0 = time.perf_counter()
     for name in args.only or BENCHES:
         if name == "memory":
             bench_memory(args.long)
@@ -168,8 +317,10 @@ def main():
     merged = [r for r in previous if r["benchmark"] not in mine] + rows
     merged.sort(key=lambda r: r["benchmark"])
     out.write_text(json.dumps({"machine": {"arch": platform.machine(), "cores": os.cpu_count(),
-                                           "python": platform.python_version()}, "results": merged}, indent=2))
-    print(f"wrote {out}")
+                                           "python": platform.python_version(), "numpy": np.__version__},
+                               "measured": time.strftime("%Y-%m-%d"), "wall_seconds": round(time.perf_counter() - t0),
+                               "results": merged}, indent=2))
+    print(f"wrote {out} ({time.perf_counter() - t0:.0f} s)")
 
 
 if __name__ == "__main__":

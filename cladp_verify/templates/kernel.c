@@ -212,6 +212,15 @@ int cv_rates(const cv_ctx *c, double t, const double *x, const double *z, const 
     memset(ext, 0, sizeof ext); memset(act, 0, sizeof act);
     if (exc) memset(exc, 0, sizeof(double) * L * L);
     const int64_t N = c->N;
+    /* omega_i' Gamma omega_i at every point: with Gamma symmetric (it stays so when Gamma0
+     * is, both gain laws adding symmetric terms), over the upper triangle of G2 = Gamma
+     * with the off-diagonal entries doubled: L(L+1)/2 products instead of L^2. */
+    int sym = 1;
+    double G2[L * L];
+    for (int a = 0; a < L && sym; a++)
+        for (int b = a + 1; b < L; b++) if (G[a * L + b] != G[b * L + a]) { sym = 0; break; }
+    for (int a = 0; a < L; a++)
+        for (int b = 0; b < L; b++) G2[a * L + b] = b > a ? 2.0 * G[a * L + b] : G[a * L + b];
     for (int64_t i = 0; i < N; i++) {
         const double *ci = c->Pc + i * L, *Ai = c->PA + i * L * p, *Bi = c->PBg + i * L * m;
         double BW[m], ui[m], om[L], sg[L];
@@ -225,10 +234,13 @@ int cv_rates(const cv_ctx *c, double t, const double *x, const double *z, const 
             sg[l] = s; om[l] = ci[l] + a + s; owc += om[l] * Wc[l];
         }
         double ogo = 0.0;
-        for (int l = 0; l < L; l++) { double s = 0.0; for (int j = 0; j < L; j++) s += G[l * L + j] * om[j]; ogo += om[l] * s; }
+        if (sym)                                     /* Gamma symmetric: its upper triangle, doubled */
+            for (int l = 0; l < L; l++) { double s = 0.0; for (int j = l; j < L; j++) s += G2[l * L + j] * om[j]; ogo += om[l] * s; }
+        else
+            for (int l = 0; l < L; l++) { double s = 0.0; for (int j = 0; j < L; j++) s += G[l * L + j] * om[j]; ogo += om[l] * s; }
         double rho_i = 1.0 + c->nu * ogo, uRu_i = 0.0;
         for (int a = 0; a < m; a++) for (int b = 0; b < m; b++) uRu_i += ui[a] * c->R[a * m + b] * ui[b];
-        double delta_i = owc + c->PxQx[i] + uRu_i, w = delta_i / rho_i, coef = owc / rho_i;
+        double delta_i = owc + c->PxQx[i] + uRu_i, inv = 1.0 / rho_i, w = delta_i * inv, coef = owc * inv;
         for (int l = 0; l < L; l++) { ext[l] += w * om[l]; act[l] += coef * (-2.0 * sg[l]); }
         sq += delta_i * delta_i;
         if (exc)
