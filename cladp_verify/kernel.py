@@ -102,6 +102,9 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
         lib.cv_imex_prepare.restype = None
         lib.cv_advance.argtypes = [c_void_p, c_void_p, c_void_p, c_int64, c_double, c_int64, c_int64]
         lib.cv_advance.restype = c_int
+        lib.cv_step_cs.argtypes = [c_void_p, c_double, c_void_p, c_void_p, c_void_p, c_void_p, c_void_p, c_void_p,
+                                   c_double, c_int64, c_int64]
+        lib.cv_step_cs.restype = c_int
         lib.cv_offer.argtypes = [c_void_p, c_void_p, c_void_p]
         lib.cv_offer.restype = c_int
         lib.cv_terms_at.argtypes = [c_void_p, c_void_p]

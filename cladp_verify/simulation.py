@@ -346,15 +346,21 @@ class _Kernel:
         status = self.lib.cv_rates(self.cp, t, self.xp, self.zp, None if probe is None else probe.ctypes.data,
                                    self.zdp, self.up, row)
         if status:
-            run.check(self.x, self.z)
-            if not (np.isfinite(self.zd).all() and np.isfinite(self.u).all()):
-                zd, u, e = ctrl.reference_rates(self.x, self.z.copy(), t)
-                self.zd[:], self.u[:] = zd, u
-                if row is not None:
-                    run.rec.record(t, self.x.copy(), self.u.copy(), ctrl.layout.unpack(self.z.copy()),
-                                   ctrl.diagnostics(e))
-                    run.rec.k -= 1               # committed below, as a kernel-written row
+            self.recover(t, row)
         return row
+
+    def recover(self, t: float, row) -> None:
+        """After a nonzero status: :func:`_check` diagnoses a failed divergence check (it
+        raises); a value that is not finite goes to the NumPy controller, whose rates (or
+        whose error) replace the kernel's, and whose diagnostics fill the recorder's row."""
+        run, ctrl = self.run, self.ctrl
+        run.check(self.x, self.z)
+        if not (np.isfinite(self.zd).all() and np.isfinite(self.u).all()):
+            zd, u, e = ctrl.reference_rates(self.x, self.z.copy(), t)
+            self.zd[:], self.u[:] = zd, u
+            if row is not None:
+                run.rec.record(t, self.x.copy(), self.u.copy(), ctrl.layout.unpack(self.z.copy()), ctrl.diagnostics(e))
+                run.rec.k -= 1                   # committed by the loop, as a kernel-written row
 
     def sample(self, xdot_address=None) -> None:
         if self.lib.cv_sample(self.cp, self.xp, self.up, xdot_address) < 0:
@@ -416,29 +422,44 @@ def _run_me_compiled(run: _Run, plant: Plant, xsel, usel) -> None:
 
 
 def _run_cs_compiled(run: _Run, plant: Plant, xsel, usel) -> None:
-    """:func:`_run_cs` with the compiled kernel and raw FMI calls into fixed buffers."""
-    dt = run.dt
+    """:func:`_run_cs` with the compiled kernel and raw FMI calls into fixed buffers: per
+    step, one kernel call (``cv_step_cs``: rates, sampler, update) between reading the
+    state and stepping the FMU. A nonzero status is handled as in :meth:`_Kernel.rates`,
+    and the rest of that step is then done call by call."""
+    dt, ctrl, rec = run.dt, run.ctrl, run.rec
     z = np.array(run.z0, dtype=float)
     zd = np.zeros_like(z)
-    x, u = np.zeros(len(xsel)), np.zeros(run.ctrl.model.m)
+    x, u = np.zeros(len(xsel)), np.zeros(ctrl.model.m)
     io = RawCalls(plant, xsel, usel, x, u)
     K = _Kernel(run, x, u, z, zd)
-    lib, cp, size = K.lib, K.cp, len(z)
-    for k in range(run.n_steps + 1):
+    lib, cp, size, theta_at = K.lib, K.cp, len(z), K.theta_at
+    step, xp, zp, zdp, up = lib.cv_step_cs, K.xp, K.zp, K.zdp, K.up
+    read_x, write_u, do_step, every, n_steps = io.read_x, io.write_u, io.do_step, run.every, run.n_steps
+    probe = ctrl.probe
+    for k in range(n_steps + 1):
         run.t = t = k * dt
-        io.read_x()
-        row = K.rates(k, t)                           # the divergence check comes first, as in _run_cs
+        read_x()
+        row = rec.next_row() if k % every == 0 or k == n_steps else None
+        pr = probe(t, K.m) if probe is not None else None
+        status = step(cp, t, xp, zp, None if pr is None else pr.ctypes.data, zdp, up, row, dt, theta_at,
+                      k == n_steps)
+        if status in (1, 2):                          # the divergence check comes first, as in _run_cs
+            K.recover(t, row)
         if row is not None:
-            run.rec.k += 1
-        if k == run.n_steps:
+            rec.k += 1
+        if status == 3:                               # after the row, as the sampler raises in _run_cs
+            ctrl.raise_at_sample(x, True)
+        if k == n_steps:
             return
-        if K.theta_at >= 0:
-            lib.cv_imex_prepare(cp, dt)
-        K.sample()
-        io.write_u()
-        lib.cv_advance(cp, K.zp, K.zdp, size, dt, K.theta_at, 0)
-        io.do_step(t, dt)
-        run.tick(k)
+        if status:
+            if theta_at >= 0:
+                lib.cv_imex_prepare(cp, dt)
+            K.sample()
+            lib.cv_advance(cp, zp, zdp, size, dt, theta_at, 0)
+        write_u()
+        do_step(t, dt)
+        if k % 1000 == 0:
+            run.tick(k)
 
 
 _LOOPS = {"ME": _run_me, "CS": _run_cs}

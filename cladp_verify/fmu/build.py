@@ -288,7 +288,7 @@ def build_fmu(path: str | Path, out: str | Path | None = None) -> Path:
     return out
 
 
-KERNEL_FLAGS = ("-shared", "-fPIC", "-O3", "-ffp-contract=off")   # vectorized, IEEE operations as written
+KERNEL_FLAGS = ("-shared", "-fPIC", "-O2", "-ffp-contract=off")   # IEEE operations as written, on every target
 
 
 def compile_library(make_source, key: str, name: str) -> Path:

@@ -473,6 +473,21 @@ int cv_advance(const cv_ctx *c, double *y, const double *dy, int64_t size, doubl
     return 0;
 }
 
+/* One Co-Simulation master step of the controller (simulation._run_cs_compiled): the
+ * rates at (t, x, z), then, unless `last` or the rates returned a nonzero status, the
+ * sampler's step, the imex matrix and the update of z. Returns the status of cv_rates,
+ * or 3 when the model terms at the sampled state are not finite. */
+int cv_step_cs(cv_ctx *c, double t, const double *x, double *z, const double *probe, double *zdot, double *u,
+               double *row, double dt, int64_t theta_at, int64_t last)
+{
+    int status = cv_rates(c, t, x, z, probe, zdot, u, row);
+    if (status || last) return status;
+    if (theta_at >= 0) cv_imex_prepare(c, dt);
+    if (cv_sample(c, x, u, NULL) < 0) return 3;
+    cv_advance(c, z, zdot, n + p + 2 * L + L * L, dt, theta_at, 0);
+    return 0;
+}
+
 /* The model terms alone (for tests and the point-rate benchmark). */
 void cv_terms_at(const double *x, double *T) { cv_terms(x, T); }
 int cv_sizes(int64_t *out) { out[0] = n; out[1] = p; out[2] = m; out[3] = L; out[4] = NT; return 0; }
