@@ -205,71 +205,99 @@ class Chi:
     def box(cls, lower, upper) -> Chi:
         return cls(np.asarray(lower, float), np.asarray(upper, float), None)
 
-    def meets(self, lo: np.ndarray, hi: np.ndarray) -> bool:
+    def meets(self, lo, hi) -> bool:
         """Whether the box ``[lo, hi]`` meets chi."""
         if self.radius is None:
             return True
-        nearest = np.clip(0.0, lo, hi)
-        return float(np.linalg.norm(nearest)) <= self.radius
+        return math.hypot(*(min(max(0.0, a), b) for a, b in zip(lo, hi))) <= self.radius
 
-    def contains(self, x: np.ndarray) -> bool:
+    def contains(self, x) -> bool:
         if self.radius is None:
-            return bool(np.all(x >= self.lower) and np.all(x <= self.upper))
-        return float(np.linalg.norm(x)) <= self.radius
+            return all(a <= v <= b for v, a, b in zip(x, self.lower.tolist(), self.upper.tolist()))
+        return math.hypot(*x) <= self.radius
 
 
-def to_box(lo: np.ndarray, hi: np.ndarray) -> list:
+def to_box(lo, hi) -> list:
     """The box ``[lo, hi]`` as arb balls, each the union of its two (exact, binary)
     endpoints, so that it encloses the interval however narrow it is."""
     arb = _flint()
-    return [arb(a).union(arb(b)) for a, b in zip(lo.tolist(), hi.tolist())]
+    return [arb(float(a)).union(arb(float(b))) for a, b in zip(lo, hi)]
 
 
 def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, rel_tol: float = REL_TOL) -> Bound:
     """A proven upper bound of ``sup_{x in chi} q(x)`` for a quantity ``q >= 0``.
 
     ``upper_on(lo, hi)`` bounds ``q`` from above on the box ``[lo, hi]`` (rigorously);
-    ``value_at(x)`` is ``q`` at a point. Boxes that miss chi are dropped; the box with the
-    largest bound is split along its widest side until the bound is within ``rel_tol`` of
-    the best value at a centre inside chi (a centre outside a ball chi is pulled onto its
+    ``value_at(x)`` is ``q`` at a point (boxes and points are tuples of floats). Boxes that
+    miss chi are dropped; the box with the largest bound (the first made, among equal
+    bounds) is split along its widest side until the bound is within ``rel_tol`` of the
+    best value at a centre inside chi (a centre outside a ball chi is pulled onto its
     sphere, where suprema often lie), or ``budget`` splits are done.
     """
     best = 0.0
     heap: list = []
+    made = 0
+    R = chi.radius
 
     def push(lo, hi):
-        nonlocal best
+        nonlocal best, made
         if not chi.meets(lo, hi):
             return
-        c = (lo + hi) / 2
-        if not chi.contains(c) and chi.radius is not None:      # the centre pulled onto the ball
-            c = c * (chi.radius * (1 - 1e-12) / float(np.linalg.norm(c)))
+        c = tuple((a + b) / 2 for a, b in zip(lo, hi))
+        if R is not None:
+            r = math.hypot(*c)
+            if r > R:                                         # the centre pulled onto the ball
+                c = tuple(v * (R * (1 - 1e-12) / r) for v in c)
         if chi.contains(c):
             best = max(best, float(value_at(c)))
         u = float(upper_on(lo, hi))
-        heapq.heappush(heap, (-(u if math.isfinite(u) else math.inf), id(lo), lo, hi))
+        made += 1
+        heapq.heappush(heap, (-(u if math.isfinite(u) else math.inf), made, lo, hi))
 
-    push(chi.lower.astype(float), chi.upper.astype(float))
+    push(tuple(chi.lower.tolist()), tuple(chi.upper.tolist()))
     splits = 0
     while heap and splits < budget:
         u = -heap[0][0]
         if u <= best * (1 + rel_tol) + 1e-300:
             break
         _, _, lo, hi = heapq.heappop(heap)
-        k = int(np.argmax(hi - lo))
+        widths = [b - a for a, b in zip(lo, hi)]
+        k = widths.index(max(widths))
         mid = (lo[k] + hi[k]) / 2
-        hi1, lo2 = hi.copy(), lo.copy()
-        hi1[k] = lo2[k] = mid
-        push(lo, hi1)
-        push(lo2, hi)
+        push(lo, hi[:k] + (mid,) + hi[k + 1:])
+        push(lo[:k] + (mid,) + lo[k + 1:], hi)
         splits += 1
     upper = -heap[0][0] if heap else 0.0
     return Bound(upper=float(upper), lower=best, boxes=len(heap), converged=upper <= best * (1 + rel_tol) + 1e-300)
 
 
-def min_norm(lo: np.ndarray, hi: np.ndarray) -> float:
+def min_norm(lo, hi) -> float:
     """The smallest ``||x||`` over the box (a lower bound, rounded down)."""
-    return float(np.nextafter(np.linalg.norm(np.clip(0.0, lo, hi)) * (1 - 1e-12), 0.0))
+    return math.nextafter(math.hypot(*(min(max(0.0, a), b) for a, b in zip(lo, hi))) * (1 - 1e-12), 0.0)
+
+
+def norm_upper_flat(flat: list, rows: int, cols: int) -> float:
+    """:func:`matrix_norm_upper` of the ``rows x cols`` matrix given row-major as a list of
+    nonnegative floats, in plain floats for one or two rows or columns."""
+    if rows > 2 and cols > 2:
+        return matrix_norm_upper(np.array(flat).reshape(rows, cols))
+    if not all(math.isfinite(v) for v in flat):
+        return math.inf
+    fro = math.sqrt(math.fsum(v * v for v in flat))
+    if rows == 1 or cols == 1:
+        return math.nextafter(fro * (1 + 1e-12), math.inf)
+    if rows == 2:
+        u, v = flat[:cols], flat[cols:]
+    else:
+        u, v = flat[0::2], flat[1::2]
+    a, d, b = math.fsum(x * x for x in u), math.fsum(y * y for y in v), math.fsum(x * y for x, y in zip(u, v))
+    spec = math.sqrt((a + d) / 2 + math.sqrt(((a - d) / 2) ** 2 + b * b))
+    return math.nextafter(min(fro * (1 + 1e-12), spec * (1 + 1e-10)), math.inf)
+
+
+def abs_upper_list(values) -> list:
+    """:func:`abs_upper` as a list of floats."""
+    return [math.nextafter(float(v.abs_upper()), math.inf) if v.is_finite() else math.inf for v in values]
 
 
 # ---- the constants of the analysis on chi -----------------------------------------------------
@@ -351,19 +379,21 @@ class ChiConstants:
 
         def mean_value(lo, hi):
             # sum_k x_k A_k = [A_1 ... A_n] (x (x) I) = (x' (x) I) [A_1; ...; A_n] with |A_k| <= d_k
-            d = abs_upper(dprog(to_box(lo, hi))).reshape(rows, cols, n)
-            blocks = [d[:, :, k] for k in range(n)]
+            d = abs_upper_list(dprog(to_box(lo, hi)))              # (rows, cols, n) row-major
+            if cols == 1:                                          # [A_1 ... A_n] is d as rows x n
+                return min(norm_upper_flat(d, rows, n), norm_upper_flat(d, rows * n, 1))
+            blocks = [np.array(d).reshape(rows, cols, n)[:, :, k] for k in range(n)]
             return min(matrix_norm_upper(np.hstack(blocks)), matrix_norm_upper(np.vstack(blocks)))
 
         def upper(lo, hi):
             r = min_norm(lo, hi)
             if r <= 0:
                 return mean_value(lo, hi)
-            hull = mean_value(np.minimum(lo, 0.0), np.maximum(hi, 0.0))
-            return min(hull, matrix_norm_upper(abs_upper(prog(to_box(lo, hi))).reshape(rows, cols)) / r)
+            hull = mean_value(tuple(min(a, 0.0) for a in lo), tuple(max(b, 0.0) for b in hi))
+            return min(hull, norm_upper_flat(abs_upper_list(prog(to_box(lo, hi))), rows, cols) / r)
 
         def value(x):
-            nx = math.sqrt(float(x @ x))
+            nx = math.hypot(*x)
             return spectral_norm(np.atleast_2d(at(x))) / nx if nx > 1e-12 else 0.0
         return sup(chi, upper, value)
 
@@ -445,8 +475,8 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
                   min_width: float | None = None) -> LevelCertificate:
     """Prove the level set property of :class:`LevelCertificate` by branch and bound;
     ``prog(box)`` returns the enclosures ``[V, dV/dt]`` on a box."""
-    lo0, hi0 = chi.lower.astype(float), chi.upper.astype(float)
-    min_width = min_width if min_width is not None else 1e-4 * float(np.max(hi0 - lo0))
+    lo0, hi0 = tuple(chi.lower.tolist()), tuple(chi.upper.tolist())
+    min_width = min_width if min_width is not None else 1e-4 * max(b - a for a, b in zip(lo0, hi0))
     stack, seen = [(lo0, hi0)], 0
     while stack:
         lo, hi = stack.pop()
@@ -455,22 +485,21 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
             return LevelCertificate(level, r_min, False, seen)
         if not chi.meets(lo, hi):
             continue
-        far = np.maximum(np.abs(lo), np.abs(hi))
-        if float(np.linalg.norm(far)) <= r_min:
+        far = math.hypot(*(max(abs(a), abs(b)) for a, b in zip(lo, hi)))
+        if far <= r_min:
             continue                                          # inside the excluded ball
         V, Vdot = prog(to_box(lo, hi))
         if V.is_finite() and float(V.lower()) > level:
             continue                                          # outside the sublevel set
-        inside = chi.radius is None or float(np.linalg.norm(far)) <= chi.radius
+        inside = chi.radius is None or far <= chi.radius
         if inside and Vdot.is_finite() and float(Vdot.upper()) < 0:
             continue                                          # V decreases here
-        k = int(np.argmax(hi - lo))
-        if hi[k] - lo[k] < min_width:
+        widths = [b - a for a, b in zip(lo, hi)]
+        k = widths.index(max(widths))
+        if widths[k] < min_width:
             return LevelCertificate(level, r_min, False, seen)
         mid = (lo[k] + hi[k]) / 2
-        hi1, lo2 = hi.copy(), lo.copy()
-        hi1[k] = lo2[k] = mid
-        stack += [(lo, hi1), (lo2, hi)]
+        stack += [(lo, hi[:k] + (mid,) + hi[k + 1:]), (lo[:k] + (mid,) + lo[k + 1:], hi)]
     return LevelCertificate(level, r_min, True, seen)
 
 
