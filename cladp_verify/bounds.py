@@ -300,6 +300,41 @@ def abs_upper_list(values) -> list:
     return [math.nextafter(float(v.abs_upper()), math.inf) if v.is_finite() else math.inf for v in values]
 
 
+def factor_states(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]) -> list | None:
+    """Exact factors ``e = sum_k x_k h_k(x)`` of each expression, as the flat list
+    ``[h_k of e_0 for k..., h_k of e_1 ...]`` (row-major, the state index last), or None when
+    a term has no state as a factor (``sin(x1)``, a constant). Each term of the sum is
+    assigned to the first state that divides it (after expanding that term if it must)."""
+    out = []
+    for e in exprs:
+        h = [sp.Integer(0)] * len(symbols)
+        for term in sp.Add.make_args(e):
+            for t in (sp.Add.make_args(sp.expand(term)) if not _divides_any(term, symbols) else (term,)):
+                k = _divides_any(t, symbols)
+                if t != 0 and k is None:
+                    return None
+                if t != 0:
+                    h[k] += t / symbols[k]
+        out += h
+    return out
+
+
+def _divides_any(term: sp.Expr, symbols) -> int | None:
+    """The index of the first state that is a factor (``s`` or ``s**k``, k >= 1) of ``term``."""
+    factors = sp.Mul.make_args(term)
+    for k, s in enumerate(symbols):
+        for f in factors:
+            if f == s or (f.is_Pow and f.base == s and f.exp.is_Integer and f.exp >= 1):
+                return k
+    return None
+
+
+def _factored(exprs, symbols):
+    """The interval program of :func:`factor_states`, or None."""
+    h = factor_states(exprs, symbols)
+    return IntervalProgram(h, symbols) if h is not None else None
+
+
 # ---- the constants of the analysis on chi -----------------------------------------------------
 
 def _vec(M: sp.Matrix) -> list:
@@ -364,7 +399,7 @@ class ChiConstants:
             chi, lambda lo, hi: self.R_norm * matrix_norm_upper(abs_upper(self._Bg(to_box(lo, hi))).reshape(L, m)) ** 2,
             value))
 
-    def _lipschitz(self, chi: Chi, prog, dprog, rows: int, cols: int, zero: bool, at) -> Bound:
+    def _lipschitz(self, chi: Chi, prog, dprog, rows: int, cols: int, zero: bool, at, fprog=None) -> Bound:
         """``sup ||F(x)|| / ||x||`` for ``F(0) = 0``. The mean-value bound holds on any box
         ``H`` that contains the origin (a convex set, so it holds the segment from 0 to
         each of its points): ``F(x) = sum_k x_k A_k`` with ``A_k = int_0^1 dF/dx_k(s x) ds``,
@@ -372,14 +407,18 @@ class ChiConstants:
         min(||[A_1 ... A_n]||, ||[A_1; ...; A_n]||) ||x||``. A box that contains the origin
         takes it on itself; any other box takes the smaller of it on the hull of the box and
         the origin and of ``sup ||F|| / min ||x||`` on the box (the first is what is tight
-        near the origin, where the second grows without bound)."""
+        near the origin, where the second grows without bound). With ``fprog``, the
+        enclosures of exact factors ``F(x) = sum_k x_k A_k(x)`` (:func:`factor_states`), the
+        same norm of the ``A_k`` on the box itself is a third bound; its overestimate shrinks
+        with the square of the box's width where ``A_k`` is extremal, so the search converges
+        along a ridge of suprema where the others only creep."""
         if not zero:
             return Bound(math.inf, math.inf, 0, False)
         n = self.n
 
-        def mean_value(lo, hi):
+        def mean_value(lo, hi, program=dprog):
             # sum_k x_k A_k = [A_1 ... A_n] (x (x) I) = (x' (x) I) [A_1; ...; A_n] with |A_k| <= d_k
-            d = abs_upper_list(dprog(to_box(lo, hi)))              # (rows, cols, n) row-major
+            d = abs_upper_list(program(to_box(lo, hi)))            # (rows, cols, n) row-major
             if cols == 1:                                          # [A_1 ... A_n] is d as rows x n
                 return min(norm_upper_flat(d, rows, n), norm_upper_flat(d, rows * n, 1))
             blocks = [np.array(d).reshape(rows, cols, n)[:, :, k] for k in range(n)]
@@ -387,10 +426,11 @@ class ChiConstants:
 
         def upper(lo, hi):
             r = min_norm(lo, hi)
+            factored = mean_value(lo, hi, fprog) if fprog is not None else math.inf
             if r <= 0:
-                return mean_value(lo, hi)
+                return min(factored, mean_value(lo, hi))
             hull = mean_value(tuple(min(a, 0.0) for a in lo), tuple(max(b, 0.0) for b in hi))
-            return min(hull, norm_upper_flat(abs_upper_list(prog(to_box(lo, hi))), rows, cols) / r)
+            return min(factored, hull, norm_upper_flat(abs_upper_list(prog(to_box(lo, hi))), rows, cols) / r)
 
         def value(x):
             nx = math.hypot(*x)
@@ -399,8 +439,8 @@ class ChiConstants:
 
     def L_Y(self, chi: Chi) -> Bound:
         m = self.model
-        return self._memo("L_Y", (m.Y,), chi, lambda: self._lipschitz(chi, self._Y, self._dY, m.n, m.p, self.Y_zero,
-                                                                       lambda x: self._at(x)[2]))
+        return self._memo("L_Y", (m.Y,), chi, lambda: self._lipschitz(
+            chi, self._Y, self._dY, m.n, m.p, self.Y_zero, lambda x: self._at(x)[2], _factored(list(m.Y), self.syms)))
 
     def _memo(self, name: str, parts: tuple, chi: Chi, compute: Callable[[], Bound]) -> Bound:
         """A bound that depends only on the expressions in ``parts`` and on chi is computed
@@ -441,7 +481,8 @@ class ChiConstants:
         prog = IntervalProgram(_vec(F), self.syms)
         dprog = IntervalProgram([sp.diff(e, s) for e in F for s in self.syms], self.syms)
         at = Program(_vec(F), self.syms)
-        return self._lipschitz(chi, prog, dprog, self.n, 1, True, lambda x: at.scalar(x).reshape(-1, 1))
+        return self._lipschitz(chi, prog, dprog, self.n, 1, True, lambda x: at.scalar(x).reshape(-1, 1),
+                               _factored(_vec(F), self.syms))
 
     def eps_bar(self, chi: Chi) -> Bound | None:
         if not self.eps:
