@@ -156,7 +156,7 @@ def _compiled(scn: Scenario, args, notes: list):
     try:
         return kernel.CompiledController(*args, limits=(cfg.plant.divergence_limit, cfg.controller.divergence_limit),
                                          sg_coeffs=coeffs)
-    except BuildError as e:
+    except (BuildError, OSError) as e:          # OSError: the kernel's C file or the cache cannot be read or written
         notes.append(f"the compiled controller kernel could not be built; the NumPy controller ran ({e})")
         return None
 

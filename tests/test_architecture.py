@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -177,3 +178,18 @@ def test_version_is_written_once():
     assert re.fullmatch(r"\d+\.\d+\.\d+", cladp_verify.__version__)
     import importlib.metadata
     assert importlib.metadata.version("cladp-verify") == cladp_verify.__version__
+
+
+def test_every_file_the_package_reads_at_run_time_is_in_its_package_data():
+    """CI installs the package editable, where every file is found; a wheel holds only what
+    `[tool.setuptools.package-data]` names. Every template (the report's, the FMUs', the
+    kernel's C file) must match one of its patterns."""
+    import fnmatch
+    import tomllib
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    for package, folder in (("cladp_verify", ROOT / "cladp_verify" / "templates"),
+                            ("cladp_verify.fmu", ROOT / "cladp_verify" / "fmu" / "templates")):
+        base = ROOT / Path(*package.split("."))
+        for f in folder.iterdir():
+            rel = f.relative_to(base).as_posix()
+            assert any(fnmatch.fnmatch(rel, pat) for pat in data[package]), f"{rel} is not in package-data of {package}"
