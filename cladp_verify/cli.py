@@ -220,8 +220,9 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
     st = s["settings"]
     wall = (f"{command_wall:.1f} s wall, of which simulation {s['wall_time']:.1f} s" if command_wall is not None
             else f"simulation {s['wall_time']:.1f} s wall")
+    kernel = f", {st['kernel']} kernel" if st.get("kernel") else ""
     print(f"scenario  {s['scenario']['name']}  ({s['status']}, {wall}, "
-          f"{st.get('kind', '?')}, {st.get('laws', '?')} laws)")
+          f"{st.get('kind', '?')}, {st.get('laws', '?')} laws{kernel})")
     if s.get("failure"):
         print(f"FAILED    {s['failure']['message']}")
     ref = s.get("reference") or {}

@@ -200,7 +200,7 @@ class CompiledController(Controller):
         self.row_at(t, x, z)
         return self.unpack_row()
 
-    def row_at(self, t, x, z, probe=None) -> int:
+    def row_at(self, t, x, z) -> int:
         """Evaluate at ``(t, x, z)`` with the recorder's row written into ``self._row``."""
         x, z = np.ascontiguousarray(x, float), np.ascontiguousarray(z, float)
         return self.lib.cv_rates(self.ctx_ptr, t, x.ctypes.data, z.ctypes.data, None, self._zd.ctypes.data,
