@@ -48,6 +48,8 @@ exit codes: 0 success, 1 a run or gate failed, 2 bad input, 130 interrupted""",
   cladp-verify init plant.fmu -o plant.toml && cladp-verify run plant.toml""",
     "report": """examples:
   cladp-verify report reports/paper_two_state --index reports/index.html""",
+    "export": """examples:
+  cladp-verify export reports/paper_two_state -o policy.fmu && cladp-verify fmu inspect policy.fmu""",
 }
 
 
@@ -134,6 +136,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("results", nargs="+", help="results folders written by run or gate")
     rep.add_argument("--index", help="also write an index page here")
     rep.add_argument("--standalone", action="store_true", help="inline plotly.js in each report")
+
+    exp = sub.add_parser("export", help="the learned policy of a run as an FMU (FMI 2.0, ME and CS, with a binary)")
+    exp.add_argument("results", help="a results folder written by run or gate")
+    exp.add_argument("-o", "--output", required=True, help="the .fmu file to write")
 
     ini = sub.add_parser("init", help="write a starting scenario for an FMU (states, inputs, basis, points, LQR)")
     ini.add_argument("fmu", help="the FMU (.fmu archive or unzipped folder)")
@@ -549,6 +555,15 @@ def _cmd_sweep(args) -> int:
     return EXIT_OK
 
 
+def _cmd_export(args) -> int:
+    from .export import policy_fmu
+    out = Path(args.output)
+    if out.suffix != ".fmu":
+        raise InputError("the output must be a .fmu file", file=str(out), key="--output")
+    print(policy_fmu(args.results, out))
+    return EXIT_OK
+
+
 def _cmd_report(args) -> int:
     from .report import write_index, write_report
     dirs = [Path(d) for d in args.results]
@@ -637,7 +652,8 @@ def main(argv: list[str] | None = None) -> int:
         setattr(args, flag, getattr(args, flag, False))
     OPTIONS.update(quiet=args.quiet, verbose=args.verbose)
     commands = {"run": _cmd_run, "gate": _cmd_gate, "report": _cmd_report, "sweep": _cmd_sweep,
-                "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init}
+                "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init,
+                "export": _cmd_export}
     try:
         return commands[args.command](args)
     except KeyboardInterrupt:

@@ -57,6 +57,12 @@ def _flat(model: ControlAffineModel) -> list:
 
 def source(model: ControlAffineModel) -> str:
     """The kernel's C source for ``model``: the generated ``cv_terms`` and the fixed laws."""
+    return terms_source(model) + "\n" + resources.files("cladp_verify").joinpath("templates/kernel.c").read_text()
+
+
+def terms_source(model: ControlAffineModel) -> str:
+    """The generated part: the sizes and ``cv_terms`` (f0, Y, g, sigma' from the SymPy
+    trees, common subexpressions shared), also used by the exported policy FMU."""
     ins = [sp.Symbol(f"cv_x{i}", real=True) for i in range(model.n)]
     exprs = [sp.sympify(e).xreplace(dict(zip(model.symbols, ins))) for e in _flat(model)]
     subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("cv_t"))
@@ -74,7 +80,7 @@ def source(model: ControlAffineModel) -> str:
         f"#define CV_NT {n + n * p + n * m + L * n}",
         "static void cv_terms(const double *x, double *T)", "{",
         *body, "}", ""])
-    return head + "\n" + resources.files("cladp_verify").joinpath("templates/kernel.c").read_text()
+    return head
 
 
 def model_key(model: ControlAffineModel) -> str:

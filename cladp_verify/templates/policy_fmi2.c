@@ -1,0 +1,192 @@
+/* cladp-verify: the learned policy as an FMI 2.0 FMU (Model Exchange and Co-Simulation).
+ *
+ * u = -1/2 R^-1 g(x)' sigma'(x)' Wa (eq:Vu): inputs the controller's states (under the
+ * plant's variable names), outputs the control inputs, parameters Wa and R. The generated
+ * part above this file gives CV_N, CV_M, CV_L, the terms cv_terms() and the value
+ * references: 1..n the inputs, n+1..n+m the outputs, then Wa (L), then R (m x m,
+ * row-major). The FMU has no states: its outputs depend on its inputs directly. */
+#include <stdlib.h>
+#include <string.h>
+#include "fmi2Functions.h"
+
+enum { n = CV_N, m = CV_M, L = CV_L, NT = CV_NT, VR_X = 1, VR_U = 1 + CV_N, VR_WA = 1 + CV_N + CV_M,
+       VR_R = 1 + CV_N + CV_M + CV_L, N_VR = 1 + CV_N + CV_M + CV_L + CV_M * CV_M };
+static const double CV_START[N_VR] = { CV_START_VALUES };
+
+typedef struct {
+    double v[N_VR];              /* v[vr]; v[0] is time */
+    double Rinv[m * m];
+    int rinv_ok, initialized, cs;
+    fmi2CallbackFunctions cb;
+    char name[128];
+} Policy;
+
+static fmi2Status fail(Policy *c, const char *fn, const char *why)
+{
+    if (c && c->cb.logger) c->cb.logger(c->cb.componentEnvironment, c->name, fmi2Error, "logStatusError", "%s: %s", fn, why);
+    return fmi2Error;
+}
+
+/* R^-1 by Gauss-Jordan with partial pivoting; 0 when R is singular. */
+static int invert(const double *R, double *out)
+{
+    double A[m * m];
+    memcpy(A, R, sizeof A);
+    for (int i = 0; i < m * m; i++) out[i] = 0.0;
+    for (int i = 0; i < m; i++) out[i * m + i] = 1.0;
+    for (int col = 0; col < m; col++) {
+        int piv = col;
+        for (int r = col + 1; r < m; r++) if (fabs(A[r * m + col]) > fabs(A[piv * m + col])) piv = r;
+        if (A[piv * m + col] == 0.0) return 0;
+        for (int j = 0; j < m; j++) {
+            double t = A[col * m + j]; A[col * m + j] = A[piv * m + j]; A[piv * m + j] = t;
+            t = out[col * m + j]; out[col * m + j] = out[piv * m + j]; out[piv * m + j] = t;
+        }
+        double d = 1.0 / A[col * m + col];
+        for (int j = 0; j < m; j++) { A[col * m + j] *= d; out[col * m + j] *= d; }
+        for (int r = 0; r < m; r++) {
+            if (r == col) continue;
+            double f = A[r * m + col];
+            for (int j = 0; j < m; j++) { A[r * m + j] -= f * A[col * m + j]; out[r * m + j] -= f * out[col * m + j]; }
+        }
+    }
+    return 1;
+}
+
+/* eq:Vu at the inputs, into the outputs. */
+static int policy(Policy *c)
+{
+    double T[NT], sW[n], gsW[m];
+    const double *x = c->v + VR_X, *Wa = c->v + VR_WA;
+    if (!c->rinv_ok) return 0;
+    cv_terms(x, T);
+    const double *g = T + n + n * CV_P, *ds = T + n + n * CV_P + n * m;
+    for (int k = 0; k < n; k++) { double s = 0.0; for (int l = 0; l < L; l++) s += ds[l * n + k] * Wa[l]; sW[k] = s; }
+    for (int j = 0; j < m; j++) { double s = 0.0; for (int k = 0; k < n; k++) s += g[k * m + j] * sW[k]; gsW[j] = s; }
+    for (int i = 0; i < m; i++) {
+        double s = 0.0;
+        for (int j = 0; j < m; j++) s += c->Rinv[i * m + j] * gsW[j];
+        c->v[VR_U + i] = -0.5 * s;
+        if (!isfinite(c->v[VR_U + i])) return 0;
+    }
+    return 1;
+}
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t k, const fmi2String cat[])
+{ (void)on; (void)k; (void)cat; return c ? fmi2OK : fmi2Error; }
+
+fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String res,
+                              const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging)
+{
+    (void)res; (void)visible; (void)logging;
+    if (!cb || !guid || strcmp(guid, CV_GUID) != 0) return NULL;
+    Policy *c = (Policy *)calloc(1, sizeof(Policy));
+    if (!c) return NULL;
+    c->cb = *cb;
+    c->cs = type == fmi2CoSimulation;
+    strncpy(c->name, name ? name : "policy", sizeof(c->name) - 1);
+    memcpy(c->v, CV_START, sizeof c->v);
+    return c;
+}
+
+void fmi2FreeInstance(fmi2Component c) { free(c); }
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0, fmi2Boolean sd, fmi2Real t1)
+{ (void)td; (void)tol; (void)sd; (void)t1; if (!c) return fmi2Error; ((Policy *)c)->v[0] = t0; return fmi2OK; }
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) { return c ? fmi2OK : fmi2Error; }
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    Policy *p = (Policy *)c;
+    if (!p) return fmi2Error;
+    p->rinv_ok = invert(p->v + VR_R, p->Rinv);
+    if (!p->rinv_ok) return fail(p, "fmi2ExitInitializationMode", "R is singular");
+    p->initialized = 1;
+    return policy(p) ? fmi2OK : fail(p, "fmi2ExitInitializationMode", "the policy is not finite at the inputs");
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) { return c ? fmi2OK : fmi2Error; }
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    Policy *p = (Policy *)c;
+    if (!p) return fmi2Error;
+    memcpy(p->v, CV_START, sizeof p->v);
+    p->rinv_ok = p->initialized = 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t k, fmi2Real value[])
+{
+    Policy *p = (Policy *)c;
+    if (!p) return fmi2Error;
+    if (p->initialized && !policy(p)) return fail(p, "fmi2GetReal", "the policy is not finite at the inputs");
+    for (size_t i = 0; i < k; i++) {
+        if (vr[i] >= N_VR) return fail(p, "fmi2GetReal", "unknown value reference");
+        value[i] = p->v[vr[i]];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Real value[])
+{
+    Policy *p = (Policy *)c;
+    if (!p) return fmi2Error;
+    for (size_t i = 0; i < k; i++) {
+        if (vr[i] == 0 || vr[i] >= N_VR || (vr[i] >= VR_U && vr[i] < VR_WA))
+            return fail(p, "fmi2SetReal", "not an input or parameter");
+        if (p->initialized && vr[i] >= VR_WA) return fail(p, "fmi2SetReal", "parameters are fixed after initialization");
+        p->v[vr[i]] = value[i];
+    }
+    return fmi2OK;
+}
+
+#define NONE(fn, ...) fmi2Status fn(__VA_ARGS__)
+static fmi2Status no_values(fmi2Component c, size_t k) { return (c && k == 0) ? fmi2OK : fmi2Error; }
+NONE(fmi2GetInteger, fmi2Component c, const fmi2ValueReference vr[], size_t k, fmi2Integer v[]) { (void)vr; (void)v; return no_values(c, k); }
+NONE(fmi2GetBoolean, fmi2Component c, const fmi2ValueReference vr[], size_t k, fmi2Boolean v[]) { (void)vr; (void)v; return no_values(c, k); }
+NONE(fmi2GetString, fmi2Component c, const fmi2ValueReference vr[], size_t k, fmi2String v[]) { (void)vr; (void)v; return no_values(c, k); }
+NONE(fmi2SetInteger, fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Integer v[]) { (void)vr; (void)v; return no_values(c, k); }
+NONE(fmi2SetBoolean, fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Boolean v[]) { (void)vr; (void)v; return no_values(c, k); }
+NONE(fmi2SetString, fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2String v[]) { (void)vr; (void)v; return no_values(c, k); }
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; return fail((Policy *)c, "fmi2GetFMUstate", "not supported"); }
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { (void)s; return fail((Policy *)c, "fmi2SetFMUstate", "not supported"); }
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; return fail((Policy *)c, "fmi2FreeFMUstate", "not supported"); }
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *k) { (void)c; (void)s; (void)k; return fmi2Error; }
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t k) { (void)c; (void)s; (void)b; (void)k; return fmi2Error; }
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t k, fmi2FMUstate *s) { (void)c; (void)b; (void)k; (void)s; return fmi2Error; }
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference a[], size_t na, const fmi2ValueReference b[],
+                                        size_t nb, const fmi2Real dv[], fmi2Real out[])
+{ (void)a; (void)na; (void)b; (void)nb; (void)dv; (void)out; return fail((Policy *)c, "fmi2GetDirectionalDerivative", "not supported"); }
+
+/* Model Exchange: no states, no events. */
+fmi2Status fmi2EnterEventMode(fmi2Component c) { return c ? fmi2OK : fmi2Error; }
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *e)
+{
+    if (!c || !e) return fmi2Error;
+    memset(e, 0, sizeof *e);
+    return fmi2OK;
+}
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { return c ? fmi2OK : fmi2Error; }
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean no, fmi2Boolean *event, fmi2Boolean *term)
+{ (void)no; if (!c) return fmi2Error; *event = fmi2False; *term = fmi2False; return fmi2OK; }
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real t) { if (!c) return fmi2Error; ((Policy *)c)->v[0] = t; return fmi2OK; }
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t k) { (void)x; return no_values(c, k); }
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t k) { (void)dx; return no_values(c, k); }
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t k) { (void)z; return no_values(c, k); }
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t k) { (void)x; return no_values(c, k); }
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x[], size_t k) { (void)x; return no_values(c, k); }
+
+/* Co-Simulation: the outputs follow the inputs at every communication point. */
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Integer o[], const fmi2Real v[])
+{ (void)vr; (void)k; (void)o; (void)v; return fail((Policy *)c, "fmi2SetRealInputDerivatives", "not supported"); }
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Integer o[], fmi2Real v[])
+{ (void)vr; (void)k; (void)o; (void)v; return fail((Policy *)c, "fmi2GetRealOutputDerivatives", "not supported"); }
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no)
+{ (void)no; if (!c) return fmi2Error; ((Policy *)c)->v[0] = t + h; return fmi2OK; }
+fmi2Status fmi2CancelStep(fmi2Component c) { return c ? fmi2OK : fmi2Error; }
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetStatus", "not supported"); }
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetRealStatus", "not supported"); }
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetIntegerStatus", "not supported"); }
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetBooleanStatus", "not supported"); }
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetStringStatus", "not supported"); }
