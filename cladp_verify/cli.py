@@ -49,7 +49,8 @@ exit codes: 0 success, 1 a run or gate failed, 2 bad input, 130 interrupted""",
     "report": """examples:
   cladp-verify report reports/paper_two_state --index reports/index.html""",
     "export": """examples:
-  cladp-verify export reports/paper_two_state -o policy.fmu && cladp-verify fmu inspect policy.fmu""",
+  cladp-verify export reports/paper_two_state -o policy.fmu && cladp-verify fmu inspect policy.fmu
+  cladp-verify export reports/paper_two_state -o policy.fmu --ssp closed_loop.ssp""",
 }
 
 
@@ -140,6 +141,7 @@ def _parser() -> argparse.ArgumentParser:
     exp = sub.add_parser("export", help="the learned policy of a run as an FMU (FMI 2.0, ME and CS, with a binary)")
     exp.add_argument("results", help="a results folder written by run or gate")
     exp.add_argument("-o", "--output", required=True, help="the .fmu file to write")
+    exp.add_argument("--ssp", help="also write the closed loop (plant FMU + policy FMU, wired) as this .ssp file")
 
     ini = sub.add_parser("init", help="write a starting scenario for an FMU (states, inputs, basis, points, LQR)")
     ini.add_argument("fmu", help="the FMU (.fmu archive or unzipped folder)")
@@ -560,7 +562,12 @@ def _cmd_export(args) -> int:
     out = Path(args.output)
     if out.suffix != ".fmu":
         raise InputError("the output must be a .fmu file", file=str(out), key="--output")
+    if args.ssp and not args.ssp.endswith(".ssp"):
+        raise InputError("the SSP file must end in .ssp", file=args.ssp, key="--ssp")
     print(policy_fmu(args.results, out))
+    if args.ssp:
+        from .export import closed_loop_ssp
+        print(closed_loop_ssp(args.results, args.ssp))
     return EXIT_OK
 
 

@@ -130,3 +130,76 @@ def _description(scn, Wa, R, verdict: str) -> str:
   </ModelStructure>
 </fmiModelDescription>
 '''
+
+
+def closed_loop_ssp(results_dir: str | Path, out: str | Path) -> Path:
+    """The closed loop of the run in ``results_dir`` as an SSP file (``out``, ``.ssp``):
+    the plant FMU (with a binary for this platform) and the :func:`policy_fmu` as two
+    Co-Simulation components, the plant's state variables wired to the policy's inputs and
+    the policy's outputs to the plant's inputs, the run's ``plant.x0`` and
+    ``plant.parameters`` in ``resources/run.ssv`` (bound at the system level, names
+    ``plant.<variable>``), and the run's duration and step in ``DefaultExperiment`` and an
+    annotation. An SSP-capable master runs the frozen policy on the plant as it is."""
+    from .fmu import build
+    res = results.load(results_dir)
+    scn = scenario.load(Path(res.scenario.path), list(res.settings.overrides or []))
+    cfg = scn.config
+    out = Path(out)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        policy = policy_fmu(results_dir, tmp / "policy.fmu")
+        plant = build.build_fmu(scn.fmu_path, tmp / "plant.fmu")
+        values = {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0 or []))}
+        ssv = "\n".join(['<?xml version="1.0" encoding="UTF-8"?>',
+                         '<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
+                         'version="1.0" name="run">', "  <ssv:Parameters>",
+                         *[f'    <ssv:Parameter name={quoteattr("plant." + k)}><ssv:Real value="{float(v)!r}"/>'
+                           "</ssv:Parameter>" for k, v in values.items()],
+                         "  </ssv:Parameters>", "</ssv:ParameterSet>", ""])
+        conn = lambda name, kind: f'          <ssd:Connector name={quoteattr(name)} kind="{kind}"><ssc:Real/></ssd:Connector>'
+        wires = ([(("plant", v), ("policy", v)) for v in scn.state_vars]
+                 + [(("policy", v), ("plant", v)) for v in scn.input_vars])
+        ssd = "\n".join([
+            '<?xml version="1.0" encoding="UTF-8"?>',
+            '<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',
+            '  xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" version="1.0"',
+            f'  name={quoteattr(scn.name + "_closed_loop")} generationTool="cladp-verify {__version__}">',
+            f'  <ssd:System name="closed_loop" description={quoteattr("the plant and the learned policy of " + scn.name)}>',
+            "    <ssd:ParameterBindings>",
+            '      <ssd:ParameterBinding source="resources/run.ssv"/>',
+            "    </ssd:ParameterBindings>",
+            "    <ssd:Elements>",
+            '      <ssd:Component name="plant" source="resources/plant.fmu" type="application/x-fmu-sharedlibrary">',
+            "        <ssd:Connectors>",
+            *[conn(v, "output") for v in scn.state_vars], *[conn(v, "input") for v in scn.input_vars],
+            "        </ssd:Connectors>",
+            "      </ssd:Component>",
+            '      <ssd:Component name="policy" source="resources/policy.fmu" type="application/x-fmu-sharedlibrary">',
+            "        <ssd:Connectors>",
+            *[conn(v, "input") for v in scn.state_vars], *[conn(v, "output") for v in scn.input_vars],
+            "        </ssd:Connectors>",
+            "      </ssd:Component>",
+            "    </ssd:Elements>",
+            "    <ssd:Connections>",
+            *[f'      <ssd:Connection startElement="{a}" startConnector={quoteattr(ac)} endElement="{b}" '
+              f"endConnector={quoteattr(bc)}/>" for (a, ac), (b, bc) in wires],
+            "    </ssd:Connections>",
+            "  </ssd:System>",
+            f'  <ssd:DefaultExperiment startTime="0" stopTime="{float(cfg.duration)!r}">',
+            "    <ssd:Annotations>",
+            f'      <ssc:Annotation type="org.cladp-verify.step"><step size="{float(cfg.dt)!r}"/></ssc:Annotation>',
+            "    </ssd:Annotations>",
+            "  </ssd:DefaultExperiment>",
+            "</ssd:SystemStructureDescription>", ""])
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            part = out.with_name(out.name + ".part")
+            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+                z.writestr("SystemStructure.ssd", ssd)
+                z.writestr("resources/run.ssv", ssv)
+                z.write(plant, "resources/plant.fmu")
+                z.write(policy, "resources/policy.fmu")
+            shutil.move(part, out)
+        except OSError as e:
+            raise InputError(f"cannot write the SSP ({e.strerror})", file=str(out)) from None
+    return out

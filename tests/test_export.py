@@ -125,3 +125,41 @@ def test_export_refuses_a_changed_scenario_and_a_bad_output(run_and_policy, tmp_
     assert main(["export", str(copy), "-o", str(tmp_path / "q.fmu")]) == 2
     assert "scenario changed" in capsys.readouterr().err
     assert not (tmp_path / "q.fmu").exists()
+
+
+def test_the_closed_loop_ssp_runs_in_fmpys_ssp_master(run_and_policy, tmp_path):
+    """`export --ssp`: fmpy reads the SSD (with schema validation) and simulates it. Its
+    master is a Jacobi one (all components step, then the connections are applied, every
+    connector starting at 0), so the plant gets the policy of the state one step back; the
+    oracle is that same schedule on the toolkit's Plant with actor.policy, to 1e-9."""
+    import zipfile
+
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import read_ssd, read_ssv
+    out, _ = run_and_policy
+    ssp = tmp_path / "loop.ssp"
+    assert main(["export", str(out), "-o", str(tmp_path / "p.fmu"), "--ssp", str(ssp)]) == 0
+    assert read_ssd(str(ssp)).name == "paper_two_state_closed_loop"
+    zipfile.ZipFile(ssp).extractall(tmp_path / "x")
+    params = read_ssv(str(tmp_path / "x" / "resources" / "run.ssv"))
+    dt, steps = 1e-3, 3000
+    r = simulate_ssp(str(ssp), stop_time=steps * dt - dt / 2, step_size=dt, parameter_set=params)
+    theirs = np.column_stack([r["plant.x1"], r["plant.x2"]])
+
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=3"])
+    Wa, Rinv = results.load(out).final.actor_weights, np.linalg.inv(scn.R)
+    ours = np.empty((steps, 2))
+    with Plant(FMUS / "two_state.fmu", "CS") as p:
+        p.setup({"x1": -1.0, "x2": -1.0})
+        xs, us = p.select(["x1", "x2"]), p.select(["u"])
+        u, x_conn = np.zeros(1), np.zeros(2)
+        for k in range(steps):
+            p.set(us, u)
+            p.advance(dt, k * dt)
+            x_new = p.get(xs)
+            t = scn.model.terms(x_conn)
+            u, x_conn = actor.policy(Rinv, t.g, t.dsigma, Wa), x_new
+            ours[k] = x_new
+    assert theirs.shape == ours.shape
+    assert np.max(np.abs(theirs - ours)) <= 1e-9
+    assert np.linalg.norm(theirs[-1]) < 0.2 * np.linalg.norm([-1.0, -1.0])
