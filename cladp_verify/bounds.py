@@ -156,35 +156,50 @@ def abs_upper(values) -> np.ndarray:
                     dtype=float)
 
 
-def spectral_norm(A: np.ndarray) -> float:
-    """``||A||_2`` of a small matrix: the Euclidean norm for a row or a column, the closed
-    form ``sqrt(lambda_max)`` of the 2 x 2 Gram matrix for two rows or columns (both with a
-    relative error of a few ulps, no cancellation: every term is nonnegative), else an SVD.
-    Small matrices are done in plain floats (a branch and bound asks for tens of
-    thousands of them, where NumPy's per-call cost would dominate)."""
-    A = np.atleast_2d(A)
-    r, c = A.shape
-    if r > 2 and c > 2:
-        return float(np.linalg.norm(A, 2))
-    rows = A.tolist() if r <= c else A.T.tolist()          # two rows, or one
-    if len(rows) == 1:
-        return math.sqrt(math.fsum(v * v for v in rows[0]))
-    u, v = rows
+def _spectral_small(flat: list, rows: int, cols: int) -> float | None:
+    """``||A||_2`` of the ``rows x cols`` matrix given row-major, in plain floats, for one
+    or two rows or columns: the Euclidean norm for a row or a column, the closed form
+    ``sqrt(lambda_max)`` of the 2 x 2 Gram matrix for two (a relative error of a few ulps,
+    no cancellation: every term is nonnegative); None for larger matrices. A branch and
+    bound asks for tens of thousands of these, where NumPy's per-call cost would dominate."""
+    if rows == 1 or cols == 1:
+        return math.sqrt(math.fsum(v * v for v in flat))
+    if rows == 2:
+        u, v = flat[:cols], flat[cols:]
+    elif cols == 2:
+        u, v = flat[0::2], flat[1::2]
+    else:
+        return None
     a, d, b = math.fsum(x * x for x in u), math.fsum(y * y for y in v), math.fsum(x * y for x, y in zip(u, v))
     return math.sqrt((a + d) / 2 + math.sqrt(((a - d) / 2) ** 2 + b * b))
 
 
-def matrix_norm_upper(absM: np.ndarray) -> float:
-    """An upper bound of the spectral norm of every matrix ``M`` with ``|M_ij| <= A_ij``:
+def spectral_norm(A: np.ndarray) -> float:
+    """``||A||_2`` of a small matrix (:func:`_spectral_small`, else an SVD)."""
+    A = np.atleast_2d(A)
+    small = _spectral_small(A.ravel().tolist(), *A.shape)
+    return small if small is not None else float(np.linalg.norm(A, 2))
+
+
+def norm_upper_flat(flat: list, rows: int, cols: int) -> float:
+    """An upper bound of the spectral norm of every matrix ``M`` with ``|M_ij| <= A_ij``,
+    ``A`` the ``rows x cols`` matrix given row-major as a list of nonnegative floats:
     ``||M|| <= || |M| || <= ||A||`` (the spectral norm is monotone on nonnegative
-    matrices), with ``||A||`` from :func:`spectral_norm` inflated by 1e-10 (its error is
-    about 1e-16 relative), and never above the Frobenius norm of ``A``."""
-    A = np.atleast_2d(absM)
-    flat = A.ravel().tolist()
+    matrices), with ``||A||`` inflated by 1e-10 (its error is about 1e-16 relative), and
+    never above the Frobenius norm of ``A``."""
     if not all(math.isfinite(v) for v in flat):
         return math.inf
     fro = math.sqrt(math.fsum(v * v for v in flat))
-    return math.nextafter(min(fro * (1 + 1e-12), spectral_norm(A) * (1 + 1e-10)), math.inf)
+    spec = _spectral_small(flat, rows, cols)
+    if spec is None:
+        spec = float(np.linalg.norm(np.array(flat).reshape(rows, cols), 2))
+    return math.nextafter(min(fro * (1 + 1e-12), spec * (1 + 1e-10)), math.inf)
+
+
+def matrix_norm_upper(absM: np.ndarray) -> float:
+    """:func:`norm_upper_flat` of a (small) array of nonnegative entries."""
+    A = np.atleast_2d(absM)
+    return norm_upper_flat(A.ravel().tolist(), *A.shape)
 
 
 # ---- the set chi and branch and bound ------------------------------------------------------------
@@ -274,25 +289,6 @@ def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, 
 def min_norm(lo, hi) -> float:
     """The smallest ``||x||`` over the box (a lower bound, rounded down)."""
     return math.nextafter(math.hypot(*(min(max(0.0, a), b) for a, b in zip(lo, hi))) * (1 - 1e-12), 0.0)
-
-
-def norm_upper_flat(flat: list, rows: int, cols: int) -> float:
-    """:func:`matrix_norm_upper` of the ``rows x cols`` matrix given row-major as a list of
-    nonnegative floats, in plain floats for one or two rows or columns."""
-    if rows > 2 and cols > 2:
-        return matrix_norm_upper(np.array(flat).reshape(rows, cols))
-    if not all(math.isfinite(v) for v in flat):
-        return math.inf
-    fro = math.sqrt(math.fsum(v * v for v in flat))
-    if rows == 1 or cols == 1:
-        return math.nextafter(fro * (1 + 1e-12), math.inf)
-    if rows == 2:
-        u, v = flat[:cols], flat[cols:]
-    else:
-        u, v = flat[0::2], flat[1::2]
-    a, d, b = math.fsum(x * x for x in u), math.fsum(y * y for y in v), math.fsum(x * y for x, y in zip(u, v))
-    spec = math.sqrt((a + d) / 2 + math.sqrt(((a - d) / 2) ** 2 + b * b))
-    return math.nextafter(min(fro * (1 + 1e-12), spec * (1 + 1e-10)), math.inf)
 
 
 def abs_upper_list(values) -> list:
@@ -552,30 +548,29 @@ def region_of_attraction(chi: Chi, V: sp.Expr, Vdot: sp.Expr, symbols, estimate:
     ``estimate (1 - 2^-k)`` are tried from ``k = steps`` down first, and the bisection
     runs between the last two of them."""
     prog = IntervalProgram([V, Vdot], symbols)
-    first = certify_level(chi, prog, estimate, r_min)
+    certify = lambda level: certify_level(chi, prog, level, r_min)
+    first = certify(estimate)
     if first.certified:
         return first
     hi = estimate
     for k in range(steps, 0, -1):                  # galloping down from the estimate
         level = estimate * (1 - 2.0 ** -k)
-        cert = certify_level(chi, prog, level, r_min)
+        cert = certify(level)
         if cert.certified:
-            lo, best = level, cert
-            for _ in range(max(0, steps - k - 1)):
-                mid = (lo + hi) / 2
-                c = certify_level(chi, prog, mid, r_min)
-                if c.certified:
-                    lo, best = mid, c
-                else:
-                    hi = mid
-            return best
+            return _bisect(certify, level, hi, cert, max(0, steps - k - 1))
         hi = level
-    lo, hi, best = 0.0, hi, None
+    best = _bisect(certify, 0.0, hi, None, steps)
+    return best if best is not None else LevelCertificate(0.0, r_min, False, first.boxes)
+
+
+def _bisect(certify: Callable, lo: float, hi: float, best, steps: int):
+    """``steps`` bisections of ``[lo, hi]`` (``lo`` certified as ``best``, ``hi`` not);
+    the certificate of the largest level proven."""
     for _ in range(steps):
         mid = (lo + hi) / 2
-        cert = certify_level(chi, prog, mid, r_min)
+        cert = certify(mid)
         if cert.certified:
             lo, best = mid, cert
         else:
             hi = mid
-    return best if best is not None else LevelCertificate(0.0, r_min, False, first.boxes)
+    return best
