@@ -15,7 +15,6 @@ import shutil
 import tempfile
 import uuid
 import zipfile
-from importlib import resources
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -74,7 +73,7 @@ def _files(scn, Wa: np.ndarray, verdict: str) -> dict[str, bytes]:
         kernel.terms_source(model),
         f'#define CV_GUID "{_guid(scn, Wa)}"',
         f"#define CV_START_VALUES {', '.join(repr(v) for v in starts)}",
-        resources.files("cladp_verify").joinpath("templates/policy_fmi2.c").read_text()])
+        kernel.template("inverse.c"), kernel.template("policy_fmi2.c")])
     return {"modelDescription.xml": _description(scn, Wa, R, verdict).encode(),
             f"sources/{IDENTIFIER}.c": c_source.encode()}
 

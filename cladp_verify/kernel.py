@@ -57,7 +57,12 @@ def _flat(model: ControlAffineModel) -> list:
 
 def source(model: ControlAffineModel) -> str:
     """The kernel's C source for ``model``: the generated ``cv_terms`` and the fixed laws."""
-    return terms_source(model) + "\n" + resources.files("cladp_verify").joinpath("templates/kernel.c").read_text()
+    return "\n".join([terms_source(model), template("inverse.c"), template("kernel.c")])
+
+
+def template(name: str) -> str:
+    """A fixed C file of ``cladp_verify/templates``."""
+    return resources.files("cladp_verify").joinpath("templates", name).read_text()
 
 
 def terms_source(model: ControlAffineModel) -> str:
@@ -85,7 +90,7 @@ def terms_source(model: ControlAffineModel) -> str:
 
 def model_key(model: ControlAffineModel) -> str:
     """A hash of what the kernel depends on: the model's expressions and the fixed C file."""
-    h = hashlib.sha256(resources.files("cladp_verify").joinpath("templates/kernel.c").read_bytes())
+    h = hashlib.sha256((template("inverse.c") + template("kernel.c")).encode())
     h.update(sp.srepr([list(model.symbols), _flat(model)]).encode())
     return h.hexdigest()
 

@@ -27,30 +27,12 @@ static fmi2Status fail(Policy *c, const char *fn, const char *why)
     return fmi2Error;
 }
 
-/* R^-1 by Gauss-Jordan with partial pivoting; 0 when R is singular. */
+/* R^-1 (cv_inverse of inverse.c, on a copy); 0 when R is singular. */
 static int invert(const double *R, double *out)
 {
     double A[m * m];
     memcpy(A, R, sizeof A);
-    for (int i = 0; i < m * m; i++) out[i] = 0.0;
-    for (int i = 0; i < m; i++) out[i * m + i] = 1.0;
-    for (int col = 0; col < m; col++) {
-        int piv = col;
-        for (int r = col + 1; r < m; r++) if (fabs(A[r * m + col]) > fabs(A[piv * m + col])) piv = r;
-        if (A[piv * m + col] == 0.0) return 0;
-        for (int j = 0; j < m; j++) {
-            double t = A[col * m + j]; A[col * m + j] = A[piv * m + j]; A[piv * m + j] = t;
-            t = out[col * m + j]; out[col * m + j] = out[piv * m + j]; out[piv * m + j] = t;
-        }
-        double d = 1.0 / A[col * m + col];
-        for (int j = 0; j < m; j++) { A[col * m + j] *= d; out[col * m + j] *= d; }
-        for (int r = 0; r < m; r++) {
-            if (r == col) continue;
-            double f = A[r * m + col];
-            for (int j = 0; j < m; j++) { A[r * m + j] -= f * A[col * m + j]; out[r * m + j] -= f * out[col * m + j]; }
-        }
-    }
-    return 1;
+    return cv_inverse(m, A, out);
 }
 
 /* eq:Vu at the inputs, into the outputs. */
