@@ -31,7 +31,11 @@ def policy_fmu(results_dir: str | Path, out: str | Path) -> Path:
 
     The scenario is loaded from the path the run recorded, with the run's overrides; it must
     still have the hash the run recorded (an :class:`InputError` otherwise)."""
-    from .fmu import build
+    return _policy(*_run(results_dir), out)
+
+
+def _run(results_dir) -> tuple:
+    """The run's results, its scenario (checked against the recorded hash) and final Wa."""
     res = results.load(results_dir)
     path = Path(res.scenario.path)
     if not path.is_file():
@@ -43,25 +47,39 @@ def policy_fmu(results_dir: str | Path, out: str | Path) -> Path:
     Wa = np.asarray(res.final.actor_weights if res.final.actor_weights is not None else [], float)
     if Wa.shape != (scn.model.L,) or not np.all(np.isfinite(Wa)):
         raise InputError("the run has no finite final actor weights to export", file=str(Path(results_dir) / "results.json"))
+    return res, scn, Wa
+
+
+def _policy(res, scn, Wa: np.ndarray, out) -> Path:
+    from .fmu import build
     verdict = "passed" if res.passed else ("failed gates" if res.status == "completed" else f"run {res.status}")
-    files = _files(scn, Wa, verdict)
-    out = Path(out)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "fmu"
-        for name, data in files.items():
+        for name, data in _files(scn, Wa, verdict).items():
             (folder / name).parent.mkdir(parents=True, exist_ok=True)
             (folder / name).write_bytes(data)
-        md = build.read_model_description_checked(folder, out)
+        md = build.read_model_description_checked(folder, Path(out))
         build.compile_binaries(folder, md)
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            part = out.with_name(out.name + ".part")
-            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
-                for f in sorted(p for p in folder.rglob("*") if p.is_file()):
-                    z.write(f, f.relative_to(folder).as_posix())
-            shutil.move(part, out)
-        except OSError as e:
-            raise InputError(f"cannot write the FMU ({e.strerror})", file=str(out)) from None
+        return _write_zip(out, [(f.relative_to(folder).as_posix(), f)
+                                for f in sorted(p for p in folder.rglob("*") if p.is_file())], "FMU")
+
+
+def _write_zip(out, members: list, what: str) -> Path:
+    """The archive ``out`` of ``(name, bytes or file)`` members, written beside it and moved
+    into place, so a failed write leaves no partial file."""
+    out = Path(out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        part = out.with_name(out.name + ".part")
+        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+            for name, data in members:
+                if isinstance(data, (bytes, str)):
+                    z.writestr(name, data)
+                else:
+                    z.write(data, name)
+        shutil.move(part, out)
+    except OSError as e:
+        raise InputError(f"cannot write the {what} ({e.strerror})", file=str(out)) from None
     return out
 
 
@@ -140,13 +158,11 @@ def closed_loop_ssp(results_dir: str | Path, out: str | Path) -> Path:
     ``plant.<variable>``), and the run's duration and step in ``DefaultExperiment`` and an
     annotation. An SSP-capable master runs the frozen policy on the plant as it is."""
     from .fmu import build
-    res = results.load(results_dir)
-    scn = scenario.load(Path(res.scenario.path), list(res.settings.overrides or []))
+    res, scn, Wa = _run(results_dir)
     cfg = scn.config
-    out = Path(out)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        policy = policy_fmu(results_dir, tmp / "policy.fmu")
+        policy = _policy(res, scn, Wa, tmp / "policy.fmu")
         plant = build.build_fmu(scn.fmu_path, tmp / "plant.fmu")
         values = {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0 or []))}
         ssv = "\n".join(['<?xml version="1.0" encoding="UTF-8"?>',
@@ -190,15 +206,5 @@ def closed_loop_ssp(results_dir: str | Path, out: str | Path) -> Path:
             "    </ssd:Annotations>",
             "  </ssd:DefaultExperiment>",
             "</ssd:SystemStructureDescription>", ""])
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            part = out.with_name(out.name + ".part")
-            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
-                z.writestr("SystemStructure.ssd", ssd)
-                z.writestr("resources/run.ssv", ssv)
-                z.write(plant, "resources/plant.fmu")
-                z.write(policy, "resources/policy.fmu")
-            shutil.move(part, out)
-        except OSError as e:
-            raise InputError(f"cannot write the SSP ({e.strerror})", file=str(out)) from None
-    return out
+        return _write_zip(out, [("SystemStructure.ssd", ssd), ("resources/run.ssv", ssv),
+                                ("resources/plant.fmu", plant), ("resources/policy.fmu", policy)], "SSP")
