@@ -395,8 +395,7 @@ def _run_me_compiled(run: _Run, plant: Plant, xsel, usel) -> None:
         io.derivatives()
         if k == run.n_steps or plant.next_event_time is not None:
             if not np.isfinite(dy[:nf]).all():
-                raise FMUCallError(plant.info.file_name, plant._fmi.names["derivatives"], t,
-                                   "derivatives are not finite")
+                raise plant.non_finite_derivatives(t)
             if row is not None:
                 run.rec.k += 1
             if k == run.n_steps:
@@ -409,7 +408,7 @@ def _run_me_compiled(run: _Run, plant: Plant, xsel, usel) -> None:
         if theta_at >= 0:
             lib.cv_imex_prepare(cp, dt)               # J from the stack this step's rates saw
         if lib.cv_advance(cp, yp, dyp, size, dt, theta_at, nf):
-            raise FMUCallError(plant.info.file_name, plant._fmi.names["derivatives"], t, "derivatives are not finite")
+            raise plant.non_finite_derivatives(t)
         if row is not None:
             run.rec.k += 1
         K.sample(np.take(dy[:nf], order, out=xdot).ctypes.data if exact else None)

@@ -199,9 +199,13 @@ class Plant:
         """State derivatives at the current time, states and inputs."""
         self._fmi.derivatives(self._dxp, self.n_states)
         if not np.all(np.isfinite(self._dx)):
-            raise FMUCallError(self.info.file_name, self._fmi.names["derivatives"], self.time,
-                               "derivatives are not finite")
+            raise self.non_finite_derivatives()
         return self._dx.copy()
+
+    def non_finite_derivatives(self, time: float | None = None) -> FMUCallError:
+        """The error of derivatives that are not finite (at ``time``, default the plant's)."""
+        return FMUCallError(self.info.file_name, self._fmi.names["derivatives"], self.time if time is None else time,
+                            "derivatives are not finite")
 
     def state_order(self, names: list[str]) -> np.ndarray | None:
         """Positions of the named variables in the FMU's continuous-state vector, or None
@@ -237,8 +241,7 @@ class Plant:
             io.derivatives()
             out[i] = dy[order]
         if not np.all(np.isfinite(out)):
-            raise FMUCallError(self.info.file_name, self._fmi.names["derivatives"], self.time,
-                               "derivatives are not finite")
+            raise self.non_finite_derivatives()
         return out
 
     @_fmi_errors
