@@ -158,18 +158,18 @@ class CompiledController(Controller):
         self.lib = load(model)
         n, p, m, L = model.n, model.p, model.m, model.L
         c = lambda a: np.ascontiguousarray(a, dtype=float)
+        W = len(sg_coeffs) if sg_coeffs is not None else 0            # 0: exact derivatives, no window
         self._keep = keep = {
             "k_x": c(k.k_x), "Gamma_theta": c(k.Gamma_theta), "Q": c(self.Q), "R": c(self.R), "Rinv": c(self.Rinv),
             "Pc": c(P.c), "PA": c(P.A), "PBg": c(P.Bg), "PxQx": c(P.xQx),
             "Hvec": np.zeros((p, p)), "Hval": np.zeros(p), "Hint": np.zeros(4, np.int64), "Hlam": np.zeros(1),
-            "sg_coeffs": c(sg_coeffs if sg_coeffs is not None else np.zeros(1)),
-            "x_buf": np.zeros((max(len(sg_coeffs) if sg_coeffs is not None else 1, 1), n)),
-            "u_buf": np.zeros((max(len(sg_coeffs) if sg_coeffs is not None else 1, 1), m)),
+            "sg_coeffs": c(sg_coeffs if W else np.zeros(1)),
+            "x_buf": np.zeros((max(W, 1), n)), "u_buf": np.zeros((max(W, 1), m)),
             "sg_count": np.zeros(1, np.int64), "imex": np.eye(p), "imex_version": np.full(1, -1, np.int64)}
         H.S, H.b = np.zeros((p, p)), np.zeros(p)            # written in place by the kernel
         for name in ("Y", "d", "_YtY"):
             setattr(H, name, c(getattr(H, name)))
-        ctx = Context(N=len(P), M=H.size, W=len(sg_coeffs) if sg_coeffs is not None else 0,
+        ctx = Context(N=len(P), M=H.size, W=W,
                       paper=int(self.laws == "paper"), full_actor=int(self.actor_law == "full"),
                       eta_c1=k.eta_c1, eta_c2=k.eta_c2, eta_a1=k.eta_a1, eta_a2=k.eta_a2, beta=k.beta, nu=k.nu,
                       Gamma_bar=k.Gamma_bar, k_theta=k.k_theta, x_limit=limits[0], w_limit=limits[1],
