@@ -50,7 +50,8 @@ exit codes: 0 success, 1 a run or gate failed, 2 bad input, 130 interrupted""",
   cladp-verify report reports/paper_two_state --index reports/index.html""",
     "export": """examples:
   cladp-verify export reports/paper_two_state -o policy.fmu && cladp-verify fmu inspect policy.fmu
-  cladp-verify export reports/paper_two_state -o policy.fmu --ssp closed_loop.ssp""",
+  cladp-verify export reports/paper_two_state -o policy.fmu --ssp closed_loop.ssp
+  cladp-verify export scenarios/paper_two_state.toml --learning -o controller.fmu --ssp learning_loop.ssp""",
 }
 
 
@@ -138,10 +139,16 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--index", help="also write an index page here")
     rep.add_argument("--standalone", action="store_true", help="inline plotly.js in each report")
 
-    exp = sub.add_parser("export", help="the learned policy of a run as an FMU (FMI 2.0, ME and CS, with a binary)")
-    exp.add_argument("results", help="a results folder written by run or gate")
+    exp = sub.add_parser("export", help="a run's learned policy (FMI 2.0, ME and CS) or a scenario's learning "
+                         "controller (--learning, FMI 2.0 CS) as an FMU with a binary")
+    exp.add_argument("source", help="a results folder written by run or gate (the policy), or with --learning a "
+                     "scenario file (or a results folder: its scenario)")
     exp.add_argument("-o", "--output", required=True, help="the .fmu file to write")
-    exp.add_argument("--ssp", help="also write the closed loop (plant FMU + policy FMU, wired) as this .ssp file")
+    exp.add_argument("--learning", action="store_true",
+                     help="export the learning controller (observer, identifier, critic, actor), not a frozen policy")
+    exp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="with --learning from a scenario file: override a scenario key")
+    exp.add_argument("--ssp", help="also write the closed loop (plant FMU + the exported FMU, wired) as this .ssp file")
 
     ini = sub.add_parser("init", help="write a starting scenario for an FMU (states, inputs, basis, points, LQR)")
     ini.add_argument("fmu", help="the FMU (.fmu archive or unzipped folder)")
@@ -558,16 +565,34 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from .export import policy_fmu
-    out = Path(args.output)
+    from . import export
+    out, source = Path(args.output), Path(args.source)
     if out.suffix != ".fmu":
         raise InputError("the output must be a .fmu file", file=str(out), key="--output")
     if args.ssp and not args.ssp.endswith(".ssp"):
         raise InputError("the SSP file must end in .ssp", file=args.ssp, key="--ssp")
-    print(policy_fmu(args.results, out))
+    if not args.learning:
+        if source.is_file():
+            raise InputError("the policy comes from a run: give its results folder, or add --learning to export the "
+                             "scenario's learning controller", file=str(source))
+        if args.set:
+            raise InputError("--set applies to --learning from a scenario file; a run's policy keeps its scenario",
+                             file=str(source), key="--set")
+        print(export.policy_fmu(source, out))
+        if args.ssp:
+            print(export.policy_ssp(source, args.ssp))
+        return EXIT_OK
+    if source.is_dir():
+        if args.set:
+            raise InputError("--set applies to a scenario file; a run's scenario keeps its overrides", file=str(source),
+                             key="--set")
+        scn = export.scenario_of(source)[1]
+    else:
+        from .scenario import load
+        scn = load(source, args.set)
+    print(export.learning_fmu(scn, out))
     if args.ssp:
-        from .export import closed_loop_ssp
-        print(closed_loop_ssp(args.results, args.ssp))
+        print(export.learning_ssp(scn, args.ssp))
     return EXIT_OK
 
 

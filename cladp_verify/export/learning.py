@@ -1,0 +1,179 @@
+"""The learning controller of a scenario as an FMI 2.0 Co-Simulation FMU
+(``cladp-verify export SCENARIO -o controller.fmu --learning``).
+
+The FMU holds the whole controller of `eq:observer`, `eq:ThetaUpdate` (with the history
+stack of `eq:RankCond` and its Savitzky-Golay sampler), `eq:criticupdate`, `eq:actorupdate`
+and `eq:Vu`: ``x_hat``, ``theta_hat``, ``Wc``, ``Wa`` and ``Gamma`` are its state, and it
+learns online inside any FMI master. Its C is the controller kernel's
+(``templates/kernel.c`` over the generated ``cv_terms``) under a fixed FMI layer
+(``templates/controller_fmi2.c``), stepped as the toolkit's Co-Simulation loop steps the
+kernel, so a master that sets ``x``, reads ``u``, steps the plant and the controller
+reproduces ``cladp-verify run`` with ``plant.kind = "CS"`` (tests/test_export.py).
+
+What the scenario fixes is compiled in: the model, the cost ``Q``, ``R``, the terms at the
+extrapolation points, the history stack's size, the Savitzky-Golay filter for the
+scenario's ``dt`` (the FMU's fixed communication step), the probe, the divergence limits
+and the integrator. The gains, ``k_x``, ``Gamma_theta`` and the initial ``x_hat``,
+``theta``, ``Wc``, ``Wa`` and ``Gamma`` are parameters, with the scenario's values as start
+values.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from .. import __version__, kernel
+from ..controller import Controller
+from ..errors import InputError
+from ..identifier import SavitzkyGolay
+from .archive import build_fmu, c_array, c_double, guid, scalar
+
+IDENTIFIER = "controller"
+INTEGRATORS = {"euler": 0, "imex": 1, "rk4": 2}
+SCALAR_GAINS = ("eta_c1", "eta_c2", "eta_a1", "eta_a2", "beta", "nu", "Gamma_bar", "k_theta")
+
+
+def learning_fmu(scn, out) -> Path:
+    """The learning controller of scenario ``scn`` as the FMI 2.0 CS FMU ``out``."""
+    _check(scn)
+    return build_fmu(_files(scn), out)
+
+
+def _check(scn) -> None:
+    cfg, file = scn.config, str(scn.path)
+    if cfg.controller.algorithm != "cl":
+        raise InputError("only the concurrent-learning controller (controller.algorithm = \"cl\") is exported "
+                         "as a learning FMU", file=file, key="controller.algorithm")
+    if cfg.controller.derivatives == "exact":
+        raise InputError("the learning FMU runs in Co-Simulation, where the plant's derivatives are not available: "
+                         'it samples x_dot with the Savitzky-Golay filter; use controller.derivatives = "savitzky-golay"',
+                         file=file, key="controller.derivatives")
+    if cfg.plant.integrator not in INTEGRATORS:
+        raise InputError(f"the learning FMU steps with euler, imex or rk4 at its communication step, not "
+                         f"{cfg.plant.integrator!r}", file=file, key="plant.integrator")
+
+
+def variables(scn) -> list[tuple]:
+    """The FMU's Real variables in value-reference order (from 1), as ``(name, kind,
+    start, description)``; kind is ``input``, ``output``, ``state`` (an output that does
+    not depend on the inputs) or ``parameter``."""
+    cfg, model = scn.config, scn.model
+    n, p, L = model.n, model.p, model.L
+    basis = [str(b) for b in cfg.system.basis]
+    names = cfg.system.parameters
+    k = scn.gains
+    z0 = _z0(scn)
+    rows = [(v, "input", 0.0, f"measured state {s}") for v, s in zip(scn.state_vars, cfg.system.states)]
+    rows += [(v, "output", None, f"control input {s} (the policy of eq:Vu, plus the probe)")
+             for v, s in zip(scn.input_vars, cfg.system.inputs)]
+    blocks = [("x_hat", [f"_{s}" for s in cfg.system.states], [f"observer state of {s}" for s in cfg.system.states]),
+              ("theta", [f"_{i + 1}" for i in range(p)], [f"drift parameter estimate of {s}" for s in names]),
+              ("Wc", [f"_{i + 1}" for i in range(L)], [f"critic weight of {b}" for b in basis]),
+              ("Wa", [f"_{i + 1}" for i in range(L)], [f"actor weight of {b}" for b in basis]),
+              ("Gamma", [f"_{a + 1}_{b + 1}" for a in range(L) for b in range(L)], ["critic gain"] * (L * L))]
+    rows += [(name + s, "state", None, d) for name, suf, desc in blocks for s, d in zip(suf, desc)]
+    rows += [("delta", "output", None, "instantaneous Bellman error (eq:delta3)"),
+             ("lambda_min", "state", None, "lambda_min of the history stack's sum Y'Y (eq:RankCond)")]
+    rows += [(g, "parameter", float(getattr(k, g)), "gain") for g in SCALAR_GAINS]
+    rows += [(f"k_x_{a + 1}_{b + 1}", "parameter", float(k.k_x[a, b]), "observer gain (eq:observer)")
+             for a in range(n) for b in range(n)]
+    rows += [(f"Gamma_theta_{a + 1}_{b + 1}", "parameter", float(k.Gamma_theta[a, b]),
+              "identifier gain (eq:ThetaUpdate)") for a in range(p) for b in range(p)]
+    i = 0
+    for name, suf, desc in blocks:
+        for s, d in zip(suf, desc):
+            rows.append((name + "0" + s, "parameter", float(z0[i]), "initial " + d))
+            i += 1
+    assert i == n + p + 2 * L + L * L
+    return rows
+
+
+def _z0(scn) -> np.ndarray:
+    from ..simulation import build_controller
+    return build_controller(scn, controller_class=Controller)[1]
+
+
+def _files(scn) -> dict[str, bytes]:
+    from ..simulation import build_controller
+    cfg, model = scn.config, scn.model
+    ctrl, z0 = build_controller(scn, controller_class=Controller)
+    P, h = ctrl.points, cfg.history
+    sg = SavitzkyGolay(h.savgol_window, h.savgol_order, cfg.dt, model.n).coeffs
+    probe = cfg.probing
+    amps = list(probe.amplitudes) if probe else []
+    phases = list(probe.phases or [0.0] * len(amps)) if probe else []
+    rows = variables(scn)
+    starts = [s for _, kind, s, _ in rows if kind == "parameter"]
+    gid = guid("learning", scn.sha256, scn.config.model_dump_json())
+    head = [kernel.terms_source(model),
+            f'#define CV_GUID "{gid}"',
+            f"#define CV_POINTS {len(P.xQx)}", f"#define CV_HISTORY {h.size}", f"#define CV_WINDOW {len(sg)}",
+            f"#define CV_PAPER {int(cfg.controller.laws == 'paper')}",
+            f"#define CV_FULL_ACTOR {int(cfg.controller.actor == 'full')}",
+            f"#define CV_INTEGRATOR {INTEGRATORS[cfg.plant.integrator]}",
+            f"#define CV_DT {c_double(cfg.dt)}",
+            f"#define CV_X_LIMIT {c_double(cfg.plant.divergence_limit)}",
+            f"#define CV_W_LIMIT {c_double(cfg.controller.divergence_limit)}",
+            f"#define CV_PROBES {len(amps)}",
+            f"#define CV_PROBE_DECAY {c_double(probe.decay) if probe and probe.decay is not None else '0.0'}",
+            f"#define CV_PROBE_OFF {c_double(probe.off_time) if probe and probe.off_time is not None else '-1.0'}",
+            c_array("cv_Q", ctrl.Q.ravel()), c_array("cv_R", ctrl.R.ravel()), c_array("cv_Rinv", ctrl.Rinv.ravel()),
+            c_array("cv_Pc", P.c.ravel()), c_array("cv_PA", P.A.ravel()), c_array("cv_PBg", P.Bg.ravel()),
+            c_array("cv_PxQx", P.xQx.ravel()), c_array("cv_sg", sg),
+            c_array("cv_probe_a", amps), c_array("cv_probe_w", list(probe.frequencies) if probe else []),
+            c_array("cv_probe_p", phases),
+            c_array("cv_start", starts)]
+    source = "\n".join([*head, kernel.template("inverse.c"), kernel.template("kernel.c"),
+                        kernel.template("controller_fmi2.c")])
+    return {"modelDescription.xml": _description(scn, rows, gid).encode(),
+            f"sources/{IDENTIFIER}.c": source.encode()}
+
+
+def _description(scn, rows, gid: str) -> str:
+    cfg = scn.config
+    attrs = {"input": 'causality="input" variability="continuous"',
+             "output": 'causality="output" variability="continuous" initial="calculated"',
+             "state": 'causality="output" variability="discrete" initial="calculated"',
+             "parameter": 'causality="parameter" variability="fixed" initial="exact"'}
+    lines = [scalar(name, vr, attrs[kind], "<Real/>" if start is None else f'<Real start="{start!r}"/>', desc)
+             for vr, (name, kind, start, desc) in enumerate(rows, start=1)]
+    lines += [scalar("history_count", 1, attrs["state"], "<Integer/>", "samples in the history stack"),
+              scalar("history_replacements", 2, attrs["state"], "<Integer/>", "samples the history stack replaced")]
+    index = {name: i for i, (name, *_) in enumerate(rows, start=1)}
+    inputs = " ".join(str(index[v]) for v in scn.state_vars)
+    outs = [(i, kind) for i, (_, kind, _, _) in enumerate(rows, start=1) if kind in ("output", "state")]
+    outs += [(len(rows) + 1, "state"), (len(rows) + 2, "state")]
+    outputs = "\n".join(f'      <Unknown index="{i}" dependencies="{inputs if kind == "output" else ""}"/>'
+                        for i, kind in outs)
+    initial = "\n".join(f'      <Unknown index="{i}"/>' for i, _ in outs)
+    desc = (f"The learning controller (concurrent-learning actor-critic, Kamalapurkar, Walters and Dixon) of "
+            f"scenario {scn.name} (sha256 {scn.sha256}): {cfg.controller.laws} laws, {cfg.controller.actor} actor, "
+            f"{cfg.plant.integrator} at the fixed communication step {cfg.dt!r}")
+    return f'''<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName={quoteattr("learning controller of " + scn.name)} guid="{gid}"
+  description={quoteattr(desc)} generationTool="cladp-verify {__version__}" variableNamingConvention="flat"
+  numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="{IDENTIFIER}" canHandleVariableCommunicationStepSize="false"
+    canGetAndSetFMUstate="true" canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true"/>
+  <DefaultExperiment startTime="0" stopTime="{float(cfg.duration)!r}" stepSize="{float(cfg.dt)!r}"/>
+  <VendorAnnotations>
+    <Tool name="cladp-verify">
+      <Controller scenario={quoteattr(scn.name)} scenarioSha256="{scn.sha256}" laws={quoteattr(cfg.controller.laws)}
+        integrator={quoteattr(cfg.plant.integrator)} stepSize="{float(cfg.dt)!r}"/>
+    </Tool>
+  </VendorAnnotations>
+  <ModelVariables>
+{chr(10).join(lines)}
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs>
+{outputs}
+    </Outputs>
+    <InitialUnknowns>
+{initial}
+    </InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+'''
