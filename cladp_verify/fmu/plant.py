@@ -327,6 +327,50 @@ class _Adapter:
         self._instantiated = False
 
 
+class _LogTargets:
+    """Which adapter an FMI 2.0 log message is for, by the ``componentEnvironment`` its
+    instance was given (a key into weak references)."""
+
+    def __init__(self):
+        import itertools
+        import weakref
+        self._next, self._targets = itertools.count(1), weakref.WeakValueDictionary()
+
+    def add(self, adapter) -> int:
+        key = next(self._next)
+        self._targets[key] = adapter
+        return key
+
+    def get(self, key):
+        return self._targets.get(key) if key else None
+
+
+_LOG_TARGETS = _LogTargets()
+_LOGGER = []
+
+
+def _fmi2_logger():
+    """The one FMI 2.0 logger of this process, made once and never freed. fmpy's native
+    proxy (``fmpy.logging.addLoggerProxy``, which formats the variadic arguments) keeps a
+    single global pointer to the last logger it was given, for every FMU of the process:
+    a logger per plant would leave that pointer dangling once its plant is gone, and the
+    next message of any FMU, the toolkit's or a user's own fmpy one, would crash the
+    process. This logger hands each message to the plant its instance belongs to, and
+    any other to fmpy's own printer."""
+    if not _LOGGER:
+        from fmpy.fmi1 import printLogMessage
+        from fmpy.fmi2 import fmi2CallbackLoggerTYPE
+
+        def log(env, name, status, category, message):
+            target = _LOG_TARGETS.get(env)
+            if target is not None:
+                target._log(message)
+            else:
+                printLogMessage(env, name, status, category, message)
+        _LOGGER.append(fmi2CallbackLoggerTYPE(log))
+    return _LOGGER[0]
+
+
 class _Fmi2(_Adapter):
     from fmpy.fmi2 import FMU2Model, FMU2Slave
     classes = {"ME": FMU2Model, "CS": FMU2Slave}
@@ -338,15 +382,15 @@ class _Fmi2(_Adapter):
             fmi2CallbackAllocateMemoryTYPE,
             fmi2CallbackFreeMemoryTYPE,
             fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
         )
         from fmpy.logging import addLoggerProxy
         if self._instantiated:
             self.close(False)
         cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, cat, msg: self._log(msg))
+        cb.logger = _fmi2_logger()
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        cb.componentEnvironment = _LOG_TARGETS.add(self)
         addLoggerProxy(byref(cb))
         self._callbacks = cb            # keep alive
         try:
