@@ -133,7 +133,7 @@ class Context(ctypes.Structure):
 
     _fields_ = [("N", c_int64), ("M", c_int64), ("W", c_int64), ("paper", c_int64), ("full_actor", c_int64),
                 *[(name, c_double) for name in ("eta_c1", "eta_c2", "eta_a1", "eta_a2", "beta", "nu", "Gamma_bar",
-                                                "k_theta", "x_limit", "w_limit")],
+                                                "k_theta", "x_limit", "w_limit", "sample_from")],
                 *[(name, _P) for name in ("k_x", "Gamma_theta", "Q", "R", "Rinv", "Pc", "PA", "PBg", "PxQx",
                                           "HY", "Hd", "HYtY", "HS", "Hb", "Hvec", "Hval")],
                 ("Hint", _PI), ("Hlam", _P), ("sg_coeffs", _P), ("x_buf", _P), ("u_buf", _P),
@@ -148,11 +148,12 @@ class CompiledController(Controller):
     """:class:`Controller` with its right-hand side, history stack and sampler in the
     compiled kernel. Arguments as :class:`Controller`, plus the divergence limits (checked
     in the kernel) and the Savitzky-Golay coefficients of the sampler (None: exact
-    derivatives)."""
+    derivatives) and the time from which the sampler's step in ``cv_step_cs`` offers
+    samples (``history.start``)."""
 
     kernel = "c"
 
-    def __init__(self, *args, limits=(np.inf, np.inf), sg_coeffs=None, **kwargs):
+    def __init__(self, *args, limits=(np.inf, np.inf), sg_coeffs=None, sample_from=0.0, **kwargs):
         super().__init__(*args, **kwargs)
         model, k, P, H = self.model, self.gains, self.points, self.history
         self.lib = load(model)
@@ -173,6 +174,7 @@ class CompiledController(Controller):
                       paper=int(self.laws == "paper"), full_actor=int(self.actor_law == "full"),
                       eta_c1=k.eta_c1, eta_c2=k.eta_c2, eta_a1=k.eta_a1, eta_a2=k.eta_a2, beta=k.beta, nu=k.nu,
                       Gamma_bar=k.Gamma_bar, k_theta=k.k_theta, x_limit=limits[0], w_limit=limits[1],
+                      sample_from=sample_from,
                       HY=_ptr(H.Y), Hd=_ptr(H.d), HYtY=_ptr(H._YtY), HS=_ptr(H.S), Hb=_ptr(H.b),
                       **{name: _ptr(a, _PI if a.dtype == np.int64 else _P) for name, a in keep.items()})
         self.ctx = ctx

@@ -205,6 +205,10 @@ class HistoryConfig(_Strict):
     size: int = Field(30, gt=0, le=MAX_HISTORY, description="number of stored samples M")
     savgol_window: int = Field(9, gt=2, description="Savitzky-Golay window (odd)")
     savgol_order: int = Field(5, gt=0, description="Savitzky-Golay polynomial order")
+    start: float = Field(0.0, ge=0, description="the stack takes samples from this time on (s); the "
+                         "Savitzky-Golay window fills from then, so that measurements before it (a settling "
+                         "sensor, the zero input an FMI master gives before its first exchange) never reach "
+                         "eq:RankCond")
 
     @model_validator(mode="after")
     def _window(self):

@@ -78,6 +78,7 @@ class Sampler:
         h = scn.config.history
         self.model, self.stack = scn.model, stack
         self.exact = scn.config.controller.derivatives == "exact"
+        self.start = h.start
         n, m = scn.model.n, scn.model.m
         self.sg = None if self.exact else SavitzkyGolay(h.savgol_window, h.savgol_order, dt, n)
         self.u_buf = np.zeros((h.savgol_window, m))
@@ -85,7 +86,10 @@ class Sampler:
 
     kernel = None     # a CompiledController, which keeps the window and the stack in C
 
-    def sample(self, x: np.ndarray, u: np.ndarray, xdot: np.ndarray | None = None) -> None:
+    def sample(self, x: np.ndarray, u: np.ndarray, xdot: np.ndarray | None = None, t: float = np.inf) -> None:
+        """Offer the measurement at time ``t`` (nothing before ``history.start``)."""
+        if t < self.start:
+            return
         if self.kernel is not None and (xdot is not None or not self.exact):
             self.kernel.sample(x, u, xdot)
             return
@@ -155,7 +159,7 @@ def _compiled(scn: Scenario, args, notes: list):
         SavitzkyGolay(h.savgol_window, h.savgol_order, cfg.dt, scn.model.n).coeffs
     try:
         return kernel.CompiledController(*args, limits=(cfg.plant.divergence_limit, cfg.controller.divergence_limit),
-                                         sg_coeffs=coeffs)
+                                         sg_coeffs=coeffs, sample_from=h.start)
     except (BuildError, OSError) as e:          # OSError: the kernel's C file or the cache cannot be read or written
         notes.append(f"the compiled controller kernel could not be built; the NumPy controller ran ({e})")
         return None
@@ -289,7 +293,7 @@ def _run_me(run: _Run, plant: Plant, xsel, usel) -> None:
         if k == run.n_steps:
             return
         stiff = run.stiff(nf)
-        run.sampler.sample(x, u, dy[:nf][order] if exact else None)
+        run.sampler.sample(x, u, dy[:nf][order] if exact else None, t)
         y = me_step(plant, run.integrator, fun, t, y, dt, dy, stiff)
         run.tick(k)
 
@@ -306,7 +310,7 @@ def _run_cs(run: _Run, plant: Plant, xsel, usel) -> None:
         if k == run.n_steps:
             return
         stiff = run.stiff(0)
-        run.sampler.sample(x, u, None)
+        run.sampler.sample(x, u, None, t)
         plant.set(usel, u)
         z = run.integrator.step(lambda tt, zz, x=x: ctrl.rates(x, zz, tt)[0], t, z, dt, zd, stiff)
         plant.advance(dt, t)
@@ -362,7 +366,9 @@ class _Kernel:
                 run.rec.record(t, self.x.copy(), self.u.copy(), ctrl.layout.unpack(self.z.copy()), ctrl.diagnostics(e))
                 run.rec.k -= 1                   # committed by the loop, as a kernel-written row
 
-    def sample(self, xdot_address=None) -> None:
+    def sample(self, t: float, xdot_address=None) -> None:
+        if t < self.run.sampler.start:
+            return
         if self.lib.cv_sample(self.cp, self.xp, self.up, xdot_address) < 0:
             self.ctrl.raise_at_sample(self.x, xdot_address is None)
 
@@ -401,7 +407,7 @@ def _run_me_compiled(run: _Run, plant: Plant, xsel, usel) -> None:
             if k == run.n_steps:
                 return
             stiff = run.stiff(nf)
-            K.sample(np.take(dy[:nf], order, out=xdot).ctypes.data if exact else None)
+            K.sample(t, np.take(dy[:nf], order, out=xdot).ctypes.data if exact else None)
             y[:] = me_step(plant, run.integrator, fun, t, y, dt, dy.copy(), stiff)
             run.tick(k)
             continue
@@ -411,7 +417,7 @@ def _run_me_compiled(run: _Run, plant: Plant, xsel, usel) -> None:
             raise plant.non_finite_derivatives(t)
         if row is not None:
             run.rec.k += 1
-        K.sample(np.take(dy[:nf], order, out=xdot).ctypes.data if exact else None)
+        K.sample(t, np.take(dy[:nf], order, out=xdot).ctypes.data if exact else None)
         io.set_states(t + dt)
         if io.completed_step():
             fun(t + dt, y)                            # inputs and states at the event
@@ -453,7 +459,7 @@ def _run_cs_compiled(run: _Run, plant: Plant, xsel, usel) -> None:
         if status:
             if theta_at >= 0:
                 lib.cv_imex_prepare(cp, dt)
-            K.sample()
+            K.sample(t)
             lib.cv_advance(cp, zp, zdp, size, dt, theta_at, 0)
         write_u()
         do_step(t, dt)

@@ -28,6 +28,7 @@ typedef struct {
     int64_t full_actor;        /* 1: eq:actorupdate; 0: the reduced actor */
     double eta_c1, eta_c2, eta_a1, eta_a2, beta, nu, Gamma_bar, k_theta;
     double x_limit, w_limit;   /* divergence limits of the state and the weights */
+    double sample_from;        /* history.start: cv_step_cs samples from this time on */
     const double *k_x;         /* n x n */
     const double *Gamma_theta; /* p x p */
     const double *Q, *R, *Rinv;
@@ -449,7 +450,7 @@ int cv_advance(const cv_ctx *c, double *y, const double *dy, int64_t size, doubl
 
 /* One Co-Simulation master step of the controller (simulation._run_cs_compiled): the
  * rates at (t, x, z), then, unless `last` or the rates returned a nonzero status, the
- * sampler's step, the imex matrix and the update of z. Returns the status of cv_rates,
+ * imex matrix, the sampler's step (from t = sample_from on) and the update of z. Returns the status of cv_rates,
  * or 3 when the model terms at the sampled state are not finite. */
 int cv_step_cs(cv_ctx *c, double t, const double *x, double *z, const double *probe, double *zdot, double *u,
                double *row, double dt, int64_t theta_at, int64_t last)
@@ -457,7 +458,7 @@ int cv_step_cs(cv_ctx *c, double t, const double *x, double *z, const double *pr
     int status = cv_rates(c, t, x, z, probe, zdot, u, row);
     if (status || last) return status;
     if (theta_at >= 0) cv_imex_prepare(c, dt);
-    if (cv_sample(c, x, u, NULL) < 0) return 3;
+    if (t >= c->sample_from && cv_sample(c, x, u, NULL) < 0) return 3;
     cv_advance(c, z, zdot, n + p + 2 * L + L * L, dt, theta_at, 0);
     return 0;
 }
