@@ -593,6 +593,10 @@ def _cmd_export(args) -> int:
     print(export.learning_fmu(scn, out))
     if args.ssp:
         print(export.learning_ssp(scn, args.ssp))
+        if scn.config.history.start < scn.config.dt:
+            print(f"note: a Jacobi master such as fmpy's simulate_ssp gives the controller x = 0 before its first "
+                  f"exchange; --set history.start={scn.config.dt!r} keeps that measurement out of the history stack",
+                  file=sys.stderr)
     return EXIT_OK
 
 

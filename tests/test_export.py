@@ -163,3 +163,211 @@ def test_the_closed_loop_ssp_runs_in_fmpys_ssp_master(run_and_policy, tmp_path):
     assert theirs.shape == ours.shape
     assert np.max(np.abs(theirs - ours)) <= 1e-9
     assert np.linalg.norm(theirs[-1]) < 0.2 * np.linalg.norm([-1.0, -1.0])
+
+
+# ---- the learning controller (export --learning) ------------------------------------
+
+def _learning_loop(scn, fmu, tmp_path, steps=None, save_at=None):
+    """A plain loop over fmpy's FMU2Slave, no toolkit code in it: at each communication
+    point the plant's state goes to the controller, whose u goes to the plant, then both
+    step. Returns the controller's final Wc, Wa, theta, the plant's final state, the
+    history stack's count and replacements, and the controller and its value references."""
+    cfg = scn.config
+    plant_dir, _ = build.prepare(scn.fmu_path)
+    cdir = extract(str(fmu), str(tmp_path / "controller"))
+    pmd, cmd = read_model_description(str(plant_dir)), read_model_description(cdir)
+    vr = lambda md, names: [next(v.valueReference for v in md.modelVariables if v.name == n) for n in names]
+    plant = _slave(plant_dir, pmd, "plant", {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0))})
+    ctrl = _slave(cdir, cmd, "controller")
+    xv, uv, cx, cu = vr(pmd, scn.state_vars), vr(pmd, scn.input_vars), vr(cmd, scn.state_vars), vr(cmd, scn.input_vars)
+    L, p = scn.model.L, scn.model.p
+    names = {"Wc": [f"Wc_{i + 1}" for i in range(L)], "Wa": [f"Wa_{i + 1}" for i in range(L)],
+             "theta": [f"theta_{i + 1}" for i in range(p)]}
+    dt = cfg.dt
+    steps = steps if steps is not None else int(round(cfg.duration / dt))
+    for k in range(steps + 1):
+        x = plant.getReal(xv)
+        ctrl.setReal(cx, x)
+        u = ctrl.getReal(cu)
+        if k == steps:
+            break
+        plant.setReal(uv, u)
+        plant.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+        ctrl.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+    out = {key: np.array(ctrl.getReal(vr(cmd, v))) for key, v in names.items()}
+    out["x"] = np.array(x)
+    out["history"] = ctrl.getInteger([1, 2])
+    plant.terminate()
+    plant.freeInstance()
+    return out, ctrl, cmd
+
+
+def _relative(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+@pytest.mark.parametrize("name,overrides", [
+    ("paper_two_state", []),                                  # the flagship, nonlinear, 10 s
+    ("mass_spring_damper_lqr", []),                           # linear, 20 s
+    ("paper_two_state", ["duration=2", 'plant.integrator="imex"']),
+    ("paper_two_state", ["duration=2", 'plant.integrator="rk4"']),
+    ("paper_two_state_published_code", ["duration=2", 'controller.actor="reduced"']),
+    ("paper_two_state", ["duration=2", "history.start=0.5"]),
+    ("paper_two_state", ["duration=3", "probing.amplitudes=[0.3, 0.2]", "probing.frequencies=[1.0, 2.3]",
+                         "probing.phases=[0.1, 0.5]", "probing.decay=2.0", "probing.off_time=2.5"]),
+])
+def test_the_learning_fmu_in_a_plain_fmpy_loop_reproduces_the_toolkits_learning_run(name, overrides, tmp_path):
+    """The Done-when of export --learning: final Wc, Wa and theta within 1e-8 relative of
+    the toolkit's own run at the same step. The FMU is Co-Simulation, so the toolkit's run
+    is the scenario with plant.kind = "CS" (the plant FMU stepping itself, as in the fmpy
+    loop); the state and the history stack must agree as well."""
+    from cladp_verify import simulation
+    over = [*overrides, 'plant.kind="CS"']
+    scn = scenario.load(SCENARIOS / f"{name}.toml", over)
+    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
+    read_model_description(str(fmu), validate=True)
+    ours = simulation.simulate(scn)
+    assert ours.status == "completed"
+    theirs, _, _ = _learning_loop(scn, fmu, tmp_path)
+    f = ours.final
+    assert _relative(theirs["Wc"], f.critic_weights) <= 1e-8
+    assert _relative(theirs["Wa"], f.actor_weights) <= 1e-8
+    assert _relative(theirs["theta"], f.parameters) <= 1e-8
+    assert _relative(theirs["x"], f.state) <= 1e-8
+    assert theirs["history"] == [f.history_stack.count, f.history_stack.replacements]
+    assert f.history_stack.replacements > 0                   # the stack did work
+
+
+def test_the_learning_fmu_learns_the_analytic_optimum_and_passes_fmpys_checks(tmp_path):
+    """Independent of the toolkit's run: on paper_two_state (V* = x1^2/2 + x2^2, so
+    W* = [0.5, 0, 1]) the learning FMU, driven by fmpy, ends within 1 % of W*; the true
+    drift parameters are [-1, 1, -0.5, -0.5]. fmpy's validate_fmu finds no problem, the
+    FMU state can be saved and restored, and a wrong step is refused."""
+    from fmpy.validation import validate_fmu
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", ['plant.kind="CS"'])
+    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
+    assert validate_fmu(str(fmu)) == []
+    theirs, ctrl, cmd = _learning_loop(scn, fmu, tmp_path / "a")
+    W = np.array([0.5, 0.0, 1.0])
+    assert np.linalg.norm(theirs["Wc"] - W) <= 0.01 * np.linalg.norm(W)
+    assert np.max(np.abs(theirs["theta"] - [-1, 1, -0.5, -0.5])) <= 0.01
+    vr = {v.name: v.valueReference for v in cmd.modelVariables}
+    state = ctrl.getFMUstate()                                # saved at t = 10 s
+    before = ctrl.getReal([vr["Wc_1"], vr["Wa_1"], vr["theta_1"]])
+    ctrl.setReal([vr["x1"], vr["x2"]], [0.3, -0.2])
+    ctrl.getReal([vr["u"]])
+    ctrl.doStep(currentCommunicationPoint=10.0, communicationStepSize=scn.config.dt)
+    moved = ctrl.getReal([vr["Wc_1"], vr["Wa_1"], vr["theta_1"]])
+    assert moved != before
+    ctrl.setFMUstate(state)
+    assert ctrl.getReal([vr["Wc_1"], vr["Wa_1"], vr["theta_1"]]) == before
+    from fmpy.fmi1 import FMICallException
+    with pytest.raises(FMICallException):
+        ctrl.doStep(currentCommunicationPoint=10.0, communicationStepSize=2 * scn.config.dt)
+    ctrl.freeInstance()
+
+
+def test_the_learning_loop_ssp_runs_in_fmpys_ssp_master_and_learns(tmp_path, capsys):
+    """`export SCENARIO --learning --ssp`: fmpy reads the SSD (with schema validation) and
+    simulates plant and learning controller with its Jacobi master (the controller sees
+    the state one step late, and x = 0 at its first step, before any exchange: with
+    history.start = dt that measurement stays out of the history stack). The controller's
+    weights are declared as connectors, so the master records them: the critic ends
+    within 2 % of W* = [0.5, 0, 1], and `fmu inspect` reads the controller FMU."""
+    import zipfile
+
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import read_ssd, read_ssv
+    ssp, fmu = tmp_path / "learning.ssp", tmp_path / "controller.fmu"
+    assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "-o", str(fmu), "--ssp", str(ssp)]) == 0
+    assert "history.start=0.001" in capsys.readouterr().err       # the note on Jacobi masters
+    assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "-o", str(fmu), "--ssp", str(ssp),
+                 "--set", "history.start=0.001"]) == 0
+    assert main(["fmu", "inspect", str(fmu)]) == 0
+    text = capsys.readouterr().out
+    assert "Co-Simulation" in text and "Wc_1" in text and "eta_c1" in text
+    assert read_ssd(str(ssp)).name == "paper_two_state_closed_loop"
+    zipfile.ZipFile(ssp).extractall(tmp_path / "x")
+    params = read_ssv(str(tmp_path / "x" / "resources" / "run.ssv"))
+    dt = 1e-3
+    r = simulate_ssp(str(ssp), stop_time=10.0 - dt / 2, step_size=dt, parameter_set=params)
+    Wc = np.array([r[f"controller.Wc_{i}"][-1] for i in (1, 2, 3)])
+    W = np.array([0.5, 0.0, 1.0])
+    assert np.linalg.norm(Wc - W) <= 0.02 * np.linalg.norm(W)
+    assert np.linalg.norm([r["plant.x1"][-1], r["plant.x2"][-1]]) < 0.01
+
+
+def test_the_learning_fmu_reports_divergence_where_the_toolkits_run_diverges(tmp_path):
+    """The published code's laws with the paper's k_theta diverge (theta passes the
+    divergence limit at t = 1.945 s in the toolkit's run); the FMU refuses the step at the
+    same communication point, with the reason in the log."""
+    from fmpy.fmi1 import FMICallException
+
+    from cladp_verify import simulation
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml",
+                        ["duration=3", 'controller.laws="published-code"', 'plant.kind="CS"'])
+    ours = simulation.simulate(scn)
+    assert ours.status == "failed" and ours.failure.reason == "diverged"
+    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
+    k_fail = int(round(ours.failure.time / scn.config.dt))
+    _learning_loop(scn, fmu, tmp_path / "a", steps=k_fail - 1)      # runs up to the step before
+    with pytest.raises(FMICallException):
+        _learning_loop(scn, fmu, tmp_path / "b", steps=k_fail)
+
+
+@pytest.mark.parametrize("overrides,key", [
+    (['controller.algorithm="pe-actor-critic"'], "controller.algorithm"),
+    (['plant.integrator="radau"'], "plant.integrator"),
+    (['controller.derivatives="exact"'], "controller.derivatives"),
+])
+def test_export_learning_refuses_what_the_fmu_cannot_run(overrides, key, tmp_path, capsys):
+    args = ["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "-o", str(tmp_path / "c.fmu")]
+    for o in overrides:
+        args += ["--set", o]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert key in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "c.fmu").exists()
+
+
+def test_export_without_learning_wants_a_run(tmp_path, capsys):
+    assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "-o", str(tmp_path / "p.fmu")]) == 2
+    assert "--learning" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind,kernel", [("ME", "c"), ("ME", "numpy"), ("CS", "c"), ("CS", "numpy")])
+def test_history_start_keeps_earlier_measurements_out_of_the_stack(kind, kernel):
+    """history.start = 0.5 s, a run of 0.514 s at 1 ms: the window of 9 fills from step
+    500, so steps 500..513 push 14 samples and offer 14 - 8 = 6, all stored while the stack
+    fills (hand count). Without it the 30-sample stack is full."""
+    from cladp_verify import simulation
+    base = ["duration=0.514", f'plant.kind="{kind}"', f'controller.kernel="{kernel}"']
+    late = simulation.simulate(scenario.load(SCENARIOS / "paper_two_state.toml", [*base, "history.start=0.5"]))
+    full = simulation.simulate(scenario.load(SCENARIOS / "paper_two_state.toml", base))
+    assert late.status == full.status == "completed"
+    assert late.settings.kernel == kernel
+    assert late.final.history_stack.count == 6
+    assert full.final.history_stack.count == 30
+
+
+def test_a_closed_toolkit_plant_leaves_fmpys_logging_working(tmp_path):
+    """fmpy's native log proxy keeps one global pointer to the last logger it was given.
+    The toolkit's Plant once gave it a logger of its own, freed with the plant, so the next
+    message of any FMU in the process (here an fmpy FMU2Slave of the learning controller
+    refusing a step) crashed Python. Now the message is printed by fmpy, and the toolkit's
+    plants still get their own messages."""
+    import gc
+
+    from fmpy.fmi1 import FMICallException
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", ['plant.kind="CS"'])
+    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
+    with Plant(FMUS / "two_state.fmu", "CS") as p:
+        p.setup({"x1": -1.0, "x2": -1.0})
+    del p
+    gc.collect()
+    folder = extract(str(fmu), str(tmp_path / "c"))
+    ctrl = _slave(folder, read_model_description(folder), "controller")
+    with pytest.raises(FMICallException):
+        ctrl.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
+    ctrl.freeInstance()

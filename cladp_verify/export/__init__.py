@@ -37,4 +37,7 @@ def learning_ssp(scn, out: str | Path) -> Path:
     import tempfile
     with tempfile.TemporaryDirectory() as tmp:
         controller = learning_fmu(scn, Path(tmp) / "controller.fmu")
-        return closed_loop_ssp(scn, controller, "learning controller", out, component="controller")
+        L, p = scn.model.L, scn.model.p
+        observed = [f"{w}_{i + 1}" for w in ("Wc", "Wa") for i in range(L)] + [f"theta_{i + 1}" for i in range(p)]
+        return closed_loop_ssp(scn, controller, "learning controller", out, component="controller",
+                               observed=tuple(observed))

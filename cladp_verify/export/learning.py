@@ -13,7 +13,7 @@ reproduces ``cladp-verify run`` with ``plant.kind = "CS"`` (tests/test_export.py
 What the scenario fixes is compiled in: the model, the cost ``Q``, ``R``, the terms at the
 extrapolation points, the history stack's size, the Savitzky-Golay filter for the
 scenario's ``dt`` (the FMU's fixed communication step), the probe, the divergence limits
-and the integrator. The gains, ``k_x``, ``Gamma_theta`` and the initial ``x_hat``,
+and the integrator. The gains, ``history.start``, ``k_x``, ``Gamma_theta`` and the initial ``x_hat``,
 ``theta``, ``Wc``, ``Wa`` and ``Gamma`` are parameters, with the scenario's values as start
 values.
 """
@@ -77,6 +77,8 @@ def variables(scn) -> list[tuple]:
     rows += [("delta", "output", None, "instantaneous Bellman error (eq:delta3)"),
              ("lambda_min", "state", None, "lambda_min of the history stack's sum Y'Y (eq:RankCond)")]
     rows += [(g, "parameter", float(getattr(k, g)), "gain") for g in SCALAR_GAINS]
+    rows += [("history_start", "parameter", float(cfg.history.start),
+              "the history stack takes samples from this time on (s), as history.start")]
     rows += [(f"k_x_{a + 1}_{b + 1}", "parameter", float(k.k_x[a, b]), "observer gain (eq:observer)")
              for a in range(n) for b in range(n)]
     rows += [(f"Gamma_theta_{a + 1}_{b + 1}", "parameter", float(k.Gamma_theta[a, b]),

@@ -13,14 +13,16 @@ from .. import __version__
 from .archive import write_zip
 
 
-def closed_loop_ssp(scn, controller: Path, what: str, out: str | Path, component: str = "policy") -> Path:
+def closed_loop_ssp(scn, controller: Path, what: str, out: str | Path, component: str = "policy",
+                    observed: tuple = ()) -> Path:
     """The SSP file ``out`` of the plant of ``scn`` (its FMU, with a binary for this
     platform) and the exported ``controller`` FMU (component ``component``; ``what`` says
     which controller it is): the plant's state variables wired to the controller's inputs
     and the controller's outputs to the plant's inputs, ``plant.x0`` and
     ``plant.parameters`` in ``resources/run.ssv`` (bound at the system level, names
     ``plant.<variable>``), the duration in ``DefaultExperiment`` and the step in an
-    annotation."""
+    annotation. ``observed`` names more outputs of the controller to declare as connectors
+    (not connected), so that a master records them (the learning controller's weights)."""
     from ..fmu import build
     cfg = scn.config
     with tempfile.TemporaryDirectory() as tmp:
@@ -55,6 +57,7 @@ def closed_loop_ssp(scn, controller: Path, what: str, out: str | Path, component
             f'      <ssd:Component name="{component}" source="resources/{component}.fmu" type="application/x-fmu-sharedlibrary">',
             "        <ssd:Connectors>",
             *[conn(v, "input") for v in scn.state_vars], *[conn(v, "output") for v in scn.input_vars],
+            *[conn(v, "output") for v in observed],
             "        </ssd:Connectors>",
             "      </ssd:Component>",
             "    </ssd:Elements>",

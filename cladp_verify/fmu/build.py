@@ -116,7 +116,7 @@ def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Pa
             raise BuildError("the FMU has neither a binary for this platform nor C sources",
                              file=str(unzipdir))
         out = out_dir / (identifier + _SUFFIX)
-        cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=default",
+        cmd = [cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=default",
                f"-I{unzipdir / 'sources'}", f"-I{HEADERS}",
                *[f"-D{d}" for d in defs],
                *[str(_inside(unzipdir / "sources", f)) for f in files if not f.endswith(".h")],

@@ -16,19 +16,20 @@
  *
  * Value references (Real): 0 time; then x (n inputs), u (m outputs), z (outputs:
  * x_hat n, theta p, Wc L, Wa L, Gamma L x L), delta and lambda_min (outputs), and the
- * parameters: the eight scalar gains, k_x (n x n), Gamma_theta (p x p) and the initial
- * z. Integer outputs: 1 history_count, 2 history_replacements.
+ * parameters: the eight scalar gains, history_start, k_x (n x n), Gamma_theta (p x p)
+ * and the initial z. Integer outputs: 1 history_count, 2 history_replacements.
  */
 #include <stdio.h>
 #include <stdlib.h>
 #include "fmi2Functions.h"
 
 #define NZ (n + p + 2 * L + L * L)
-#define NPAR (8 + n * n + p * p + NZ)
+#define NS 9                 /* scalar parameters: the eight gains and history_start */
+#define NPAR (NS + n * n + p * p + NZ)
 #define DIM(k) ((k) > 0 ? (k) : 1)
 enum { VR_X = 1, VR_U = VR_X + CV_N, VR_Z = VR_U + CV_M, VR_DELTA = VR_Z + CV_N + CV_P + 2 * CV_L + CV_L * CV_L,
        VR_LAMBDA = VR_DELTA + 1, VR_PAR = VR_LAMBDA + 1,
-       N_VR = VR_PAR + 8 + CV_N * CV_N + CV_P * CV_P + CV_N + CV_P + 2 * CV_L + CV_L * CV_L,
+       N_VR = VR_PAR + 9 + CV_N * CV_N + CV_P * CV_P + CV_N + CV_P + 2 * CV_L + CV_L * CV_L,
        ROW = 1 + 2 * CV_N + CV_M + CV_P + 2 * CV_L + 3 + 2 * CV_L * CV_L,
        HM = DIM(CV_HISTORY), WN = DIM(CV_WINDOW) };
 
@@ -38,7 +39,7 @@ typedef struct {
     int64_t steps;             /* completed communication steps: t = t0 + steps dt */
     double t0;
     double x[n], u[m], z[NZ], zdot[NZ];
-    double par[NPAR];          /* gains, k_x, Gamma_theta, z0 */
+    double par[NPAR];          /* gains, history_start, k_x, Gamma_theta, z0 */
     double HY[HM * n * p], Hd[HM * n], HYtY[HM * p * p], HS[p * p], Hb[p], Hvec[p * p], Hval[p];
     int64_t Hint[4];
     double Hlam[1];
@@ -99,7 +100,8 @@ static void bind(Instance *c)
     k->eta_c1 = g[0]; k->eta_c2 = g[1]; k->eta_a1 = g[2]; k->eta_a2 = g[3];
     k->beta = g[4]; k->nu = g[5]; k->Gamma_bar = g[6]; k->k_theta = g[7];
     k->x_limit = CV_X_LIMIT; k->w_limit = CV_W_LIMIT;
-    k->k_x = s->par + 8; k->Gamma_theta = s->par + 8 + n * n;
+    k->sample_from = g[8];
+    k->k_x = s->par + NS; k->Gamma_theta = s->par + NS + n * n;
     k->Q = cv_Q; k->R = cv_R; k->Rinv = cv_Rinv;
     k->Pc = cv_Pc; k->PA = cv_PA; k->PBg = cv_PBg; k->PxQx = cv_PxQx;
     k->HY = s->HY; k->Hd = s->Hd; k->HYtY = s->HYtY; k->HS = s->HS; k->Hb = s->Hb; k->Hvec = s->Hvec; k->Hval = s->Hval;
@@ -111,7 +113,7 @@ static void bind(Instance *c)
 static void start(Instance *c)
 {
     State *s = &c->s;
-    memcpy(s->z, s->par + 8 + n * n + p * p, sizeof s->z);
+    memcpy(s->z, s->par + NS + n * n + p * p, sizeof s->z);
     memset(s->HY, 0, sizeof s->HY); memset(s->Hd, 0, sizeof s->Hd); memset(s->HYtY, 0, sizeof s->HYtY);
     memset(s->HS, 0, sizeof s->HS); memset(s->Hb, 0, sizeof s->Hb);
     memset(s->Hvec, 0, sizeof s->Hvec); memset(s->Hval, 0, sizeof s->Hval);
@@ -129,7 +131,7 @@ static const char *rates(Instance *c, int row)
 {
     State *s = &c->s;
     if (s->fresh && (!row || s->rows_fresh)) return NULL;
-    if (!s->initialized) memcpy(s->z, s->par + 8 + n * n + p * p, sizeof s->z);
+    if (!s->initialized) memcpy(s->z, s->par + NS + n * n + p * p, sizeof s->z);
     bind(c);
     double t = now(c);
     int status = cv_rates(&c->ctx, t, s->x, s->z, probe_at(c, t), s->zdot, s->u, row ? s->row : NULL);
@@ -216,7 +218,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t k,
         value[j] = r == 0 ? now(i)
                  : r < VR_U ? s->x[r - VR_X]
                  : r < VR_Z ? s->u[r - VR_U]
-                 : r < VR_DELTA ? (s->initialized ? s->z[r - VR_Z] : s->par[8 + n * n + p * p + (r - VR_Z)])
+                 : r < VR_DELTA ? (s->initialized ? s->z[r - VR_Z] : s->par[NS + n * n + p * p + (r - VR_Z)])
                  : r == VR_DELTA ? s->row[1 + 2 * n + m + p + 2 * L]
                  : r == VR_LAMBDA ? s->Hlam[0]
                  : s->par[r - VR_PAR];
@@ -324,7 +326,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no)
     if (bad) return fail(i, "fmi2DoStep", bad);
     const double tk = now(i);
     if (CV_INTEGRATOR == 1) cv_imex_prepare(&i->ctx, CV_DT);        /* J from the stack the rates saw */
-    if (cv_sample(&i->ctx, s->x, s->u, NULL) < 0) return fail(i, "fmi2DoStep", "the model's terms are not finite at the sampled state");
+    if (tk >= i->ctx.sample_from && cv_sample(&i->ctx, s->x, s->u, NULL) < 0)
+        return fail(i, "fmi2DoStep", "the model's terms are not finite at the sampled state");
     if (CV_INTEGRATOR == 2) {
         bad = rk4(i, tk, CV_DT);
         if (bad) return fail(i, "fmi2DoStep", bad);
