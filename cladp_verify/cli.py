@@ -236,6 +236,8 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
     wall = (f"{command_wall:.1f} s wall, of which simulation {s['wall_time']:.1f} s" if command_wall is not None
             else f"simulation {s['wall_time']:.1f} s wall")
     kernel = f", {st['kernel']} kernel" if st.get("kernel") else ""
+    if st.get("learning") is False:
+        kernel += ", frozen policy (nothing learns)"
     print(f"scenario  {s['scenario']['name']}  ({s['status']}, {wall}, "
           f"{st.get('kind', '?')}, {st.get('laws', '?')} laws{kernel})")
     if s.get("failure"):
@@ -581,6 +583,10 @@ def _cmd_export(args) -> int:
         print(export.policy_fmu(source, out))
         if args.ssp:
             print(export.policy_ssp(source, args.ssp))
+        res, _, Wa = export.run(source)
+        sets = [*res.settings.overrides, "controller.learning=false", f"initial.Wa=[{', '.join(repr(float(w)) for w in Wa)}]"]
+        print("the same frozen policy in a toolkit run: cladp-verify run " + res.scenario.path + " "
+              + " ".join(f"--set '{o}'" for o in sets), file=sys.stderr)
         return EXIT_OK
     if source.is_dir():
         if args.set:

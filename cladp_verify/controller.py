@@ -163,6 +163,8 @@ class Controller:
             return x_hat_dot, identifier.parameter_rate(t.Y, x_tilde, s.theta, H.S, H.b, k.Gamma_theta, k.k_theta)
         return x_hat_dot, identifier.parameter_rate_published(s.theta, H.S, H.b, H.count, k.Gamma_theta, k.k_theta)
 
+    learning = True          # False: a frozen policy (controller.learning), every rate zero
+
     def rates(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, Evaluation]:
         """``(z_dot, u, e)``: the controller's ODE at measured state ``x``; ``e`` holds the
         evaluated quantities for :meth:`diagnostics`."""
@@ -183,6 +185,8 @@ class Controller:
         else:
             Wa_dot = actor.actor_rate_reduced(s.Wa, s.Wc, k.eta_a1)
         z_dot = np.concatenate([x_hat_dot, theta_dot, Wc_dot, Wa_dot, Gamma_dot.ravel()])
+        if not self.learning:                      # a frozen policy: nothing adapts
+            z_dot[:] = 0.0
         return z_dot, e.u, e
 
     def parameter_jacobian(self) -> np.ndarray:

@@ -132,6 +132,7 @@ class Context(ctypes.Structure):
     """``cv_ctx`` of ``templates/kernel.c``, field by field."""
 
     _fields_ = [("N", c_int64), ("M", c_int64), ("W", c_int64), ("paper", c_int64), ("full_actor", c_int64),
+                ("learning", c_int64),
                 *[(name, c_double) for name in ("eta_c1", "eta_c2", "eta_a1", "eta_a2", "beta", "nu", "Gamma_bar",
                                                 "k_theta", "x_limit", "w_limit", "sample_from")],
                 *[(name, _P) for name in ("k_x", "Gamma_theta", "Q", "R", "Rinv", "Pc", "PA", "PBg", "PxQx",
@@ -171,7 +172,7 @@ class CompiledController(Controller):
         for name in ("Y", "d", "_YtY"):
             setattr(H, name, c(getattr(H, name)))
         ctx = Context(N=len(P), M=H.size, W=W,
-                      paper=int(self.laws == "paper"), full_actor=int(self.actor_law == "full"),
+                      paper=int(self.laws == "paper"), full_actor=int(self.actor_law == "full"), learning=1,
                       eta_c1=k.eta_c1, eta_c2=k.eta_c2, eta_a1=k.eta_a1, eta_a2=k.eta_a2, beta=k.beta, nu=k.nu,
                       Gamma_bar=k.Gamma_bar, k_theta=k.k_theta, x_limit=limits[0], w_limit=limits[1],
                       sample_from=sample_from,
@@ -184,6 +185,14 @@ class CompiledController(Controller):
         self._row = np.zeros(self.row_width)
         self._zd, self._u = np.zeros(self.layout.size), np.zeros(m)      # scratch outputs of row_at
         self._Hint, self._Hlam = keep["Hint"], keep["Hlam"]
+
+    @property
+    def learning(self) -> bool:
+        return bool(self.ctx.learning)
+
+    @learning.setter
+    def learning(self, on: bool) -> None:
+        self.ctx.learning = int(bool(on))
 
     # ---- the right-hand side -----------------------------------------------------
 

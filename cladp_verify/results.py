@@ -88,6 +88,7 @@ class Settings:
     x0_written: dict | None = None    # which x0 entries went in as start values, which as states
     kernel: str | None = None         # "c" (compiled) or "numpy", the one the run used
     fast_loop: bool | None = None     # whether the master loop ran its allocation-free path (raw FMI calls)
+    learning: bool | None = None      # False: a frozen policy (controller.learning = false)
 
 
 @dataclass

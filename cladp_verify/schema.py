@@ -149,6 +149,9 @@ class ControllerConfig(_Strict):
                                                             "for the history stack: filtered, or the FMU's (ME only)")
     divergence_limit: float = Field(1e6, gt=0, description="a run stops as diverged when a weight or parameter "
                                     "estimate exceeds this in magnitude")
+    learning: bool = Field(True, description="false: a frozen policy, u = the policy of eq:Vu with initial.Wa (plus "
+                           "the probe), nothing adapting; how a learned policy (cladp-verify export) is checked on "
+                           "the plant, and verified, on its own")
     kernel: Literal["c", "numpy"] = Field("c", description="the controller's right-hand side, history stack and "
                                           "sampler compiled from the scenario's expressions (C, cached; used when a "
                                           "C compiler is found and the algorithm is cl, else numpy with a warning), "
@@ -443,6 +446,9 @@ class ScenarioConfig(_Strict):
 
     @model_validator(mode="after")
     def _cross(self):
+        if not self.controller.learning and self.controller.algorithm != "cl":
+            raise InputError("a frozen policy (controller.learning = false) is the cl controller's policy of eq:Vu; "
+                             'use controller.algorithm = "cl"', key="controller.learning")
         if self.controller.derivatives == "exact" and self.plant.kind != "ME":
             raise InputError('exact derivatives come from the FMU\'s Model Exchange derivatives; use plant.kind = "ME"',
                              key="controller.derivatives")

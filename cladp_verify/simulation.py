@@ -131,6 +131,7 @@ def build_controller(scn: Scenario, controller_class=None, notes: list | None = 
             from .baseline import PEActorCritic
             controller_class = PEActorCritic if cfg.controller.algorithm.startswith("pe-actor-critic") else Controller
         ctrl = controller_class(*args)
+    ctrl.learning = cfg.controller.learning
     if cfg.probing is not None:
         from .baseline import Probing
         p = cfg.probing
@@ -586,6 +587,7 @@ def _settings(scn: Scenario, run: _Run) -> Settings:
     return Settings(dt=cfg.dt, duration=cfg.duration, steps=run.n_steps, record_every=run.every, kind=cfg.plant.kind,
                     integrator=name if cfg.plant.kind == "ME" else f"fmu internal + controller {name}",
                     laws=cfg.controller.laws, actor=cfg.controller.actor, derivatives=cfg.controller.derivatives,
+                    learning=cfg.controller.learning,
                     extrapolation_points=len(scn.points), point_design=scn.design, toolkit_version=__version__)
 
 

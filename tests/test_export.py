@@ -64,9 +64,11 @@ def test_fmpy_simulate_fmu_computes_the_policy_of_eq_Vu(run_and_policy, kind):
 
 def test_the_policy_fmu_drives_the_plant_fmu_in_a_plain_fmpy_loop_as_the_toolkit_does(run_and_policy, tmp_path):
     """Both FMUs in Co-Simulation, stepped by a loop over fmpy's FMU2Slave (no cladp-verify
-    code in the loop), against the same frozen policy computed by the toolkit (its model's
-    expression trees and actor.policy) driving the plant through the toolkit's Plant: the
-    trajectories agree to 1e-9 over 3 s at 1 ms."""
+    code in the loop), against two oracles: a toolkit run with the same frozen policy
+    (controller.learning = false, initial.Wa = the run's final Wa, plant.kind = "CS",
+    every step recorded), and the same policy computed from the model's expression trees
+    with actor.policy, driving the plant through the toolkit's Plant. The trajectories
+    agree to 1e-9 over 3 s at 1 ms."""
     out, fmu = run_and_policy
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=3"])
     Wa = results.load(out).final.actor_weights
@@ -93,6 +95,14 @@ def test_the_policy_fmu_drives_the_plant_fmu_in_a_plain_fmpy_loop_as_the_toolkit
     for f in (plant, policy):
         f.terminate()
         f.freeInstance()
+
+    frozen = pipeline.run_file(SCENARIOS / "paper_two_state.toml",
+                               ["duration=3", 'plant.kind="CS"', "controller.learning=false", "output.record_every=1",
+                                f"initial.Wa=[{', '.join(repr(float(w)) for w in Wa)}]"], out=tmp_path / "frozen")[0]
+    assert frozen.status == "completed" and frozen.settings.learning is False
+    assert np.array_equal(frozen.final.actor_weights, Wa)                 # nothing adapted
+    assert frozen.series["x"].shape == theirs.shape
+    assert np.max(np.abs(theirs - frozen.series["x"])) <= 1e-9
 
     ours = np.empty_like(theirs)
     with Plant(FMUS / "two_state.fmu", "CS") as p:
@@ -371,3 +381,27 @@ def test_a_closed_toolkit_plant_leaves_fmpys_logging_working(tmp_path):
     with pytest.raises(FMICallException):
         ctrl.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
     ctrl.freeInstance()
+
+
+@pytest.mark.parametrize("kind", ["ME", "CS"])
+def test_a_frozen_policy_run_adapts_nothing_with_either_kernel(kind):
+    """controller.learning = false: Wc, Wa, theta stay at their initial values exactly,
+    with the compiled kernel and with the NumPy controller, whose trajectories agree."""
+    from cladp_verify import simulation
+    runs = {}
+    for k in ("c", "numpy"):
+        scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=2", f'plant.kind="{kind}"',
+                                                                 "controller.learning=false", f'controller.kernel="{k}"',
+                                                                 "initial.Wa=[0.4, 0.1, 0.9]"])
+        runs[k] = r = simulation.simulate(scn)
+        assert r.status == "completed" and r.settings.kernel == k and r.settings.learning is False
+        assert list(r.final.actor_weights) == [0.4, 0.1, 0.9]
+        assert list(r.final.critic_weights) == list(scn.config.initial.Wc)
+        assert list(r.final.parameters) == list(scn.config.initial.theta)
+    assert np.max(np.abs(runs["c"].series["x"] - runs["numpy"].series["x"])) <= 1e-12
+
+
+def test_a_frozen_policy_needs_the_cl_controller(tmp_path, capsys):
+    assert main(["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "controller.learning=false", "--set",
+                 'controller.algorithm="pe-actor-critic"', "--out", str(tmp_path / "r")]) == 2
+    assert "controller.learning" in capsys.readouterr().err

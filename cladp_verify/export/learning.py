@@ -114,6 +114,7 @@ def _files(scn) -> dict[str, bytes]:
             f"#define CV_POINTS {len(P.xQx)}", f"#define CV_HISTORY {h.size}", f"#define CV_WINDOW {len(sg)}",
             f"#define CV_PAPER {int(cfg.controller.laws == 'paper')}",
             f"#define CV_FULL_ACTOR {int(cfg.controller.actor == 'full')}",
+            f"#define CV_LEARNING {int(cfg.controller.learning)}",
             f"#define CV_INTEGRATOR {INTEGRATORS[cfg.plant.integrator]}",
             f"#define CV_DT {c_double(cfg.dt)}",
             f"#define CV_X_LIMIT {c_double(cfg.plant.divergence_limit)}",

@@ -97,6 +97,7 @@ static void bind(Instance *c)
     cv_ctx *k = &c->ctx;
     const double *g = s->par;
     k->N = CV_POINTS; k->M = CV_HISTORY; k->W = CV_WINDOW; k->paper = CV_PAPER; k->full_actor = CV_FULL_ACTOR;
+    k->learning = CV_LEARNING;
     k->eta_c1 = g[0]; k->eta_c2 = g[1]; k->eta_a1 = g[2]; k->eta_a2 = g[3];
     k->beta = g[4]; k->nu = g[5]; k->Gamma_bar = g[6]; k->k_theta = g[7];
     k->x_limit = CV_X_LIMIT; k->w_limit = CV_W_LIMIT;

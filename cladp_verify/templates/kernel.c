@@ -26,6 +26,7 @@ typedef struct {
     int64_t W;                 /* Savitzky-Golay window */
     int64_t paper;             /* 1: the paper's laws; 0: the published code's */
     int64_t full_actor;        /* 1: eq:actorupdate; 0: the reduced actor */
+    int64_t learning;          /* 0: a frozen policy, every rate zero (controller.learning) */
     double eta_c1, eta_c2, eta_a1, eta_a2, beta, nu, Gamma_bar, k_theta;
     double x_limit, w_limit;   /* divergence limits of the state and the weights */
     double sample_from;        /* history.start: cv_step_cs samples from this time on */
@@ -286,6 +287,7 @@ int cv_rates(const cv_ctx *c, double t, const double *x, const double *z, const 
         for (int k = 0; k < L * L; k++) *o++ = G[k];
         if (N) for (int k = 0; k < L * L; k++) exc[k] /= (double)N;
     }
+    if (!c->learning) memset(zdot, 0, sizeof(double) * (n + p + 2 * L + L * L));
     if (status == 0 && !(cv_finite(n + p + 2 * L + L * L, zdot) && cv_finite(m, u))) status = 2;
     return status;
 }
