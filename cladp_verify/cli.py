@@ -51,6 +51,7 @@ exit codes: 0 success, 1 a run or gate failed, 2 bad input, 130 interrupted""",
     "export": """examples:
   cladp-verify export reports/paper_two_state -o policy.fmu && cladp-verify fmu inspect policy.fmu
   cladp-verify export reports/paper_two_state -o policy.fmu --ssp closed_loop.ssp
+  cladp-verify export reports/paper_two_state -o policy3.fmu --fmi 3
   cladp-verify export scenarios/paper_two_state.toml --learning -o controller.fmu --ssp learning_loop.ssp""",
 }
 
@@ -139,11 +140,13 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--index", help="also write an index page here")
     rep.add_argument("--standalone", action="store_true", help="inline plotly.js in each report")
 
-    exp = sub.add_parser("export", help="a run's learned policy (FMI 2.0, ME and CS) or a scenario's learning "
+    exp = sub.add_parser("export", help="a run's learned policy (FMI 2.0 or 3.0, ME and CS) or a scenario's learning "
                          "controller (--learning, FMI 2.0 CS) as an FMU with a binary")
     exp.add_argument("source", help="a results folder written by run or gate (the policy), or with --learning a "
                      "scenario file (or a results folder: its scenario)")
     exp.add_argument("-o", "--output", required=True, help="the .fmu file to write")
+    exp.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                     help="FMI version of the policy FMU (default 2; the learning controller is FMI 2.0 CS)")
     exp.add_argument("--learning", action="store_true",
                      help="export the learning controller (observer, identifier, critic, actor), not a frozen policy")
     exp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -580,7 +583,7 @@ def _cmd_export(args) -> int:
         if args.set:
             raise InputError("--set applies to --learning from a scenario file; a run's policy keeps its scenario",
                              file=str(source), key="--set")
-        print(export.policy_fmu(source, out))
+        print(export.policy_fmu(source, out, fmi=args.fmi))
         if args.ssp:
             print(export.policy_ssp(source, args.ssp))
         res, _, Wa = export.run(source)
@@ -588,6 +591,9 @@ def _cmd_export(args) -> int:
         print("the same frozen policy in a toolkit run: cladp-verify run " + res.scenario.path + " "
               + " ".join(f"--set '{o}'" for o in sets), file=sys.stderr)
         return EXIT_OK
+    if args.fmi != 2:
+        raise InputError("the learning controller is exported as an FMI 2.0 Co-Simulation FMU (--fmi 3 is for a "
+                         "run's policy)", file=str(source), key="--fmi")
     if source.is_dir():
         if args.set:
             raise InputError("--set applies to a scenario file; a run's scenario keeps its overrides", file=str(source),

@@ -25,7 +25,43 @@ def run_and_policy(tmp_path_factory):
     return out, export.policy_fmu(out, tmp / "policy.fmu")
 
 
+@pytest.fixture(scope="module")
+def policy3(run_and_policy, tmp_path_factory):
+    out, _ = run_and_policy
+    return export.policy_fmu(out, tmp_path_factory.mktemp("export3") / "policy3.fmu", fmi=3)
+
+
+class _Slave3:
+    """fmpy's FMU3Slave behind the few FMU2Slave calls the loops below make."""
+
+    def __init__(self, folder, md, name):
+        from fmpy.fmi3 import FMU3Slave
+        self.fmu = FMU3Slave(guid=md.guid, unzipDirectory=str(folder), modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=name)
+        self.fmu.instantiate()
+        self.fmu.enterInitializationMode(startTime=0.0)
+        self.fmu.exitInitializationMode()
+
+    def getReal(self, vr):
+        return self.fmu.getFloat64(vr)
+
+    def setReal(self, vr, values):
+        self.fmu.setFloat64(vr, list(values))
+
+    def doStep(self, currentCommunicationPoint, communicationStepSize):
+        self.fmu.doStep(currentCommunicationPoint, communicationStepSize)
+
+    def terminate(self):
+        self.fmu.terminate()
+
+    def freeInstance(self):
+        self.fmu.freeInstance()
+
+
 def _slave(folder, md, name, start=None):
+    if md.fmiVersion == "3.0":
+        assert not start
+        return _Slave3(folder, md, name)
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(folder), modelIdentifier=md.coSimulation.modelIdentifier,
                     instanceName=name)
     fmu.instantiate()
@@ -37,11 +73,16 @@ def _slave(folder, md, name, start=None):
     return fmu
 
 
-def test_the_policy_fmu_validates_and_carries_the_run(run_and_policy):
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_the_policy_fmu_validates_and_carries_the_run(run_and_policy, policy3, fmi):
+    from fmpy.validation import validate_fmu
     out, fmu = run_and_policy
+    fmu = fmu if fmi == 2 else policy3
+    assert validate_fmu(str(fmu)) == []
     md = read_model_description(str(fmu), validate=True)             # fmpy's schema validation
     res = json.loads((out / "results.json").read_text())
     assert res["scenario"]["sha256"] in md.description and "verdict" in md.description
+    assert md.fmiVersion == f"{fmi}.0"
     assert [v.name for v in md.modelVariables if v.causality == "input"] == ["x1", "x2"]
     assert [v.name for v in md.modelVariables if v.causality == "output"] == ["u"]
     Wa = [float(v.start) for v in md.modelVariables if v.name.startswith("Wa_")]
@@ -50,8 +91,10 @@ def test_the_policy_fmu_validates_and_carries_the_run(run_and_policy):
 
 
 @pytest.mark.parametrize("kind", ["CoSimulation", "ModelExchange"])
-def test_fmpy_simulate_fmu_computes_the_policy_of_eq_Vu(run_and_policy, kind):
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_fmpy_simulate_fmu_computes_the_policy_of_eq_Vu(run_and_policy, policy3, kind, fmi):
     out, fmu = run_and_policy
+    fmu = fmu if fmi == 2 else policy3
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=3"])
     Wa = results.load(out).final.actor_weights
     for x in ([0.5, -0.3], [-1.2, 0.8], [0.0, 0.0]):
@@ -62,14 +105,18 @@ def test_fmpy_simulate_fmu_computes_the_policy_of_eq_Vu(run_and_policy, kind):
         assert abs(r["u"][-1] - u[0]) <= 1e-12 * max(1.0, abs(u[0]))
 
 
-def test_the_policy_fmu_drives_the_plant_fmu_in_a_plain_fmpy_loop_as_the_toolkit_does(run_and_policy, tmp_path):
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_the_policy_fmu_drives_the_plant_fmu_in_a_plain_fmpy_loop_as_the_toolkit_does(run_and_policy, policy3, fmi,
+                                                                                        tmp_path):
     """Both FMUs in Co-Simulation, stepped by a loop over fmpy's FMU2Slave (no cladp-verify
     code in the loop), against two oracles: a toolkit run with the same frozen policy
     (controller.learning = false, initial.Wa = the run's final Wa, plant.kind = "CS",
     every step recorded), and the same policy computed from the model's expression trees
     with actor.policy, driving the plant through the toolkit's Plant. The trajectories
-    agree to 1e-9 over 3 s at 1 ms."""
+    agree to 1e-9 over 3 s at 1 ms, for the FMI 2.0 and the FMI 3.0 policy (the plant FMU
+    is FMI 2.0 in both)."""
     out, fmu = run_and_policy
+    fmu = fmu if fmi == 2 else policy3
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=3"])
     Wa = results.load(out).final.actor_weights
     Rinv = np.linalg.inv(scn.R)
@@ -344,6 +391,18 @@ def test_export_learning_refuses_what_the_fmu_cannot_run(overrides, key, tmp_pat
 def test_export_without_learning_wants_a_run(tmp_path, capsys):
     assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "-o", str(tmp_path / "p.fmu")]) == 2
     assert "--learning" in capsys.readouterr().err
+    assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "--fmi", "3",
+                 "-o", str(tmp_path / "c.fmu")]) == 2
+    assert "--fmi" in capsys.readouterr().err
+
+
+def test_fmu_inspect_reads_the_fmi3_policy(run_and_policy, tmp_path, capsys):
+    out, _ = run_and_policy
+    assert main(["export", str(out), "-o", str(tmp_path / "p3.fmu"), "--fmi", "3"]) == 0
+    assert "controller.learning=false" in capsys.readouterr().err        # the frozen run's command
+    assert main(["fmu", "inspect", str(tmp_path / "p3.fmu")]) == 0
+    text = capsys.readouterr().out
+    assert "3.0" in text and "Model Exchange, Co-Simulation" in text and "Wa_1" in text
 
 
 @pytest.mark.parametrize("kind,kernel", [("ME", "c"), ("ME", "numpy"), ("CS", "c"), ("CS", "numpy")])

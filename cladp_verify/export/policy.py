@@ -1,7 +1,7 @@
 """Export a run's learned policy as an FMU, so that it can go back into the FMI tool the
 plant came from.
 
-:func:`policy_fmu` writes an FMI 2.0 FMU, Model Exchange and Co-Simulation, with its C
+:func:`policy_fmu` writes an FMI 2.0 or 3.0 FMU, Model Exchange and Co-Simulation, with its C
 sources and a binary for this platform. It computes ``u = -1/2 R^-1 g(x)' sigma'(x)' Wa``
 (`eq:Vu`). Its inputs are the controller's states under the plant's variable names, its
 outputs the control inputs, and its parameters the run's final ``Wa`` and ``R``. ``g`` and
@@ -17,17 +17,18 @@ import numpy as np
 
 from .. import __version__, kernel, results, scenario
 from ..errors import InputError
-from .archive import build_fmu, guid
+from .archive import build_fmu, guid, scalar
 
 IDENTIFIER = "policy"
 
 
-def policy_fmu(results_dir: str | Path, out: str | Path) -> Path:
-    """The learned policy of the run in ``results_dir`` as ``out`` (an FMI 2.0 ``.fmu``).
+def policy_fmu(results_dir: str | Path, out: str | Path, fmi: int = 2) -> Path:
+    """The learned policy of the run in ``results_dir`` as ``out`` (an FMI 2.0 or, with
+    ``fmi=3``, FMI 3.0 ``.fmu``).
 
     The scenario is loaded from the path the run recorded, with the run's overrides; it must
     still have the hash the run recorded (an :class:`InputError` otherwise)."""
-    return write_policy(*run(results_dir), out)
+    return write_policy(*run(results_dir), out, fmi)
 
 
 def scenario_of(results_dir) -> tuple:
@@ -53,64 +54,104 @@ def run(results_dir) -> tuple:
     return res, scn, Wa
 
 
-def write_policy(res, scn, Wa: np.ndarray, out) -> Path:
-    """The policy FMU ``out`` of the run ``res`` of ``scn`` with its final ``Wa``."""
+def write_policy(res, scn, Wa: np.ndarray, out, fmi: int = 2) -> Path:
+    """The policy FMU ``out`` (FMI ``fmi``: 2 or 3) of the run ``res`` of ``scn`` with its final ``Wa``."""
     verdict = "passed" if res.passed else ("failed gates" if res.status == "completed" else f"run {res.status}")
-    return build_fmu(_files(scn, Wa, verdict), out)
+    return build_fmu(_files(scn, Wa, verdict, fmi), out)
 
 
-def _files(scn, Wa: np.ndarray, verdict: str) -> dict[str, bytes]:
+def _files(scn, Wa: np.ndarray, verdict: str, fmi: int) -> dict[str, bytes]:
     model, n, m = scn.model, scn.model.n, scn.model.m
     R = np.asarray(scn.R, float)
     starts = [0.0] * (1 + n + m) + list(map(float, Wa)) + list(map(float, R.ravel()))
+    token = _guid(scn, Wa, fmi)
     c_source = "\n".join([
         kernel.terms_source(model),
-        f'#define CV_GUID "{_guid(scn, Wa)}"',
+        f'#define CV_GUID "{token}"',
         f"#define CV_START_VALUES {', '.join(repr(v) for v in starts)}",
-        kernel.template("inverse.c"), kernel.template("policy_fmi2.c")])
-    return {"modelDescription.xml": _description(scn, Wa, R, verdict).encode(),
-            f"sources/{IDENTIFIER}.c": c_source.encode()}
+        kernel.template("inverse.c"), kernel.template("policy.c"), kernel.template(f"policy_fmi{fmi}.c")])
+    files = {"modelDescription.xml": _description(scn, Wa, R, verdict, token, fmi).encode(),
+             f"sources/{IDENTIFIER}.c": c_source.encode()}
+    if fmi == 3:
+        files["sources/buildDescription.xml"] = (
+            '<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
+            f'  <BuildConfiguration modelIdentifier="{IDENTIFIER}">\n    <SourceFileSet language="C99">\n'
+            f'      <SourceFile name="{IDENTIFIER}.c"/>\n    </SourceFileSet>\n  </BuildConfiguration>\n'
+            "</fmiBuildDescription>\n").encode()
+    return files
 
 
-def _guid(scn, Wa) -> str:
-    return guid(scn.sha256, Wa.tobytes().hex())
+def _guid(scn, Wa, fmi: int = 2) -> str:
+    return guid(scn.sha256, Wa.tobytes().hex(), *(["fmi3"] if fmi == 3 else []))
 
 
-def _description(scn, Wa, R, verdict: str) -> str:
+def _variables(scn, Wa, R) -> list[tuple]:
+    """``(name, vr, kind, start, description)`` in value-reference order (from 1)."""
     n, m, L = scn.model.n, scn.model.m, scn.model.L
-    var = lambda name, vr, attrs, real: (f'    <ScalarVariable name={quoteattr(name)} valueReference="{vr}" {attrs}>'
-                                         f"{real}</ScalarVariable>")
-    rows = [var(v, 1 + i, 'causality="input" variability="continuous"', '<Real start="0"/>')
-            for i, v in enumerate(scn.state_vars)]
-    rows += [var(v, 1 + n + j, 'causality="output" variability="continuous" initial="calculated"', "<Real/>")
-             for j, v in enumerate(scn.input_vars)]
     basis = [str(b) for b in scn.config.system.basis]
-    rows += [var(f"Wa_{k + 1}", 1 + n + m + k, 'causality="parameter" variability="fixed" initial="exact"',
-                 f'<Real start="{float(Wa[k])!r}"/>').replace(">", f" description={quoteattr('actor weight of ' + basis[k])}>", 1)
-             for k in range(L)]
-    rows += [var(f"R_{a + 1}_{b + 1}", 1 + n + m + L + a * m + b,
-                 'causality="parameter" variability="fixed" initial="exact"', f'<Real start="{float(R[a, b])!r}"/>')
+    rows = [(v, 1 + i, "input", 0.0, None) for i, v in enumerate(scn.state_vars)]
+    rows += [(v, 1 + n + j, "output", None, None) for j, v in enumerate(scn.input_vars)]
+    rows += [(f"Wa_{k + 1}", 1 + n + m + k, "parameter", float(Wa[k]), "actor weight of " + basis[k]) for k in range(L)]
+    rows += [(f"R_{a + 1}_{b + 1}", 1 + n + m + L + a * m + b, "parameter", float(R[a, b]), None)
              for a in range(m) for b in range(m)]
+    return rows
+
+
+def _description(scn, Wa, R, verdict: str, token: str, fmi: int) -> str:
+    n, m, L = scn.model.n, scn.model.m, scn.model.L
+    rows = _variables(scn, Wa, R)
+    desc = (f"The learned policy u = -1/2 R^-1 g(x)' sigma'(x)' Wa of scenario {scn.name} "
+            f"(sha256 {scn.sha256}), exported from a run whose verdict is: {verdict}")
+    tool = (f'  <VendorAnnotations>\n    <Tool name="cladp-verify">\n      <Run scenario={quoteattr(scn.name)} '
+            f'scenarioSha256="{scn.sha256}" verdict={quoteattr(verdict)}/>\n    </Tool>\n  </VendorAnnotations>')
+    if fmi == 3:
+        attrs = {"input": 'causality="input" variability="continuous"',
+                 "output": 'causality="output" variability="continuous"',
+                 "parameter": 'causality="parameter" variability="fixed"'}
+        lines = ['    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>']
+        lines += [scalar(name, vr, attrs[kind] + ("" if start is None else f' start="{start!r}"'), "Float64", d, fmi=3)
+                  for name, vr, kind, start, d in rows]
+        inputs = " ".join(str(1 + i) for i in range(n))
+        structure = "\n".join(
+            [f'    <Output valueReference="{1 + n + j}" dependencies="{inputs}"/>' for j in range(m)]
+            + [f'    <InitialUnknown valueReference="{1 + n + j}"/>' for j in range(m)])
+        return f'''<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName={quoteattr("policy of " + scn.name)} instantiationToken="{token}"
+  description={quoteattr(desc)} generationTool="cladp-verify {__version__}" variableNamingConvention="flat">
+  <ModelExchange modelIdentifier="{IDENTIFIER}" canGetAndSetFMUState="false"/>
+  <CoSimulation modelIdentifier="{IDENTIFIER}" canHandleVariableCommunicationStepSize="true"
+    canGetAndSetFMUState="false"/>
+  <ModelVariables>
+{chr(10).join(lines)}
+  </ModelVariables>
+  <ModelStructure>
+{structure}
+  </ModelStructure>
+  <Annotations>
+    <Annotation type="org.cladp-verify"><Run scenario={quoteattr(scn.name)} scenarioSha256="{scn.sha256}"
+      verdict={quoteattr(verdict)}/></Annotation>
+  </Annotations>
+</fmiModelDescription>
+'''
+    attrs = {"input": 'causality="input" variability="continuous"',
+             "output": 'causality="output" variability="continuous" initial="calculated"',
+             "parameter": 'causality="parameter" variability="fixed" initial="exact"'}
+    lines = [scalar(name, vr, attrs[kind], "<Real/>" if start is None else f'<Real start="{start!r}"/>', d)
+             for name, vr, kind, start, d in rows]
     inputs = " ".join(str(1 + i) for i in range(n))
     every = " ".join(str(1 + i) for i in list(range(n)) + list(range(n + m, n + m + L + m * m)))
     outputs = "\n".join(f'      <Unknown index="{1 + n + j}" dependencies="{inputs}"/>' for j in range(m))
     initial = "\n".join(f'      <Unknown index="{1 + n + j}" dependencies="{every}"/>' for j in range(m))
-    desc = (f"The learned policy u = -1/2 R^-1 g(x)' sigma'(x)' Wa of scenario {scn.name} "
-            f"(sha256 {scn.sha256}), exported from a run whose verdict is: {verdict}")
     return f'''<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName={quoteattr("policy of " + scn.name)} guid="{_guid(scn, Wa)}"
+<fmiModelDescription fmiVersion="2.0" modelName={quoteattr("policy of " + scn.name)} guid="{token}"
   description={quoteattr(desc)} generationTool="cladp-verify {__version__}" variableNamingConvention="flat"
   numberOfEventIndicators="0">
   <ModelExchange modelIdentifier="{IDENTIFIER}" canNotUseMemoryManagementFunctions="true"/>
   <CoSimulation modelIdentifier="{IDENTIFIER}" canHandleVariableCommunicationStepSize="true"
     canNotUseMemoryManagementFunctions="true"/>
-  <VendorAnnotations>
-    <Tool name="cladp-verify">
-      <Run scenario={quoteattr(scn.name)} scenarioSha256="{scn.sha256}" verdict={quoteattr(verdict)}/>
-    </Tool>
-  </VendorAnnotations>
+{tool}
   <ModelVariables>
-{chr(10).join(rows)}
+{chr(10).join(lines)}
   </ModelVariables>
   <ModelStructure>
     <Outputs>

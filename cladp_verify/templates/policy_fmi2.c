@@ -1,17 +1,12 @@
 /* cladp-verify: the learned policy as an FMI 2.0 FMU (Model Exchange and Co-Simulation).
  *
- * u = -1/2 R^-1 g(x)' sigma'(x)' Wa (eq:Vu): inputs the controller's states (under the
- * plant's variable names), outputs the control inputs, parameters Wa and R. The generated
- * part above this file gives CV_N, CV_M, CV_L, the terms cv_terms() and the value
- * references: 1..n the inputs, n+1..n+m the outputs, then Wa (L), then R (m x m,
- * row-major). The FMU has no states: its outputs depend on its inputs directly. */
+ * u = -1/2 R^-1 g(x)' sigma'(x)' Wa (eq:Vu, policy.c, placed above this file with the
+ * generated cv_terms): inputs the controller's states (under the plant's variable names),
+ * outputs the control inputs, parameters Wa and R, value references as in policy.c. The
+ * FMU has no states: its outputs depend on its inputs directly. */
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"
-
-enum { n = CV_N, m = CV_M, L = CV_L, NT = CV_NT, VR_X = 1, VR_U = 1 + CV_N, VR_WA = 1 + CV_N + CV_M,
-       VR_R = 1 + CV_N + CV_M + CV_L, N_VR = 1 + CV_N + CV_M + CV_L + CV_M * CV_M };
-static const double CV_START[N_VR] = { CV_START_VALUES };
 
 typedef struct {
     double v[N_VR];              /* v[vr]; v[0] is time */
@@ -27,31 +22,10 @@ static fmi2Status fail(Policy *c, const char *fn, const char *why)
     return fmi2Error;
 }
 
-/* R^-1 (cv_inverse of inverse.c, on a copy); 0 when R is singular. */
-static int invert(const double *R, double *out)
-{
-    double A[m * m];
-    memcpy(A, R, sizeof A);
-    return cv_inverse(m, A, out);
-}
-
-/* eq:Vu at the inputs, into the outputs. */
+/* eq:Vu at the inputs, into the outputs (policy.c). */
 static int policy(Policy *c)
 {
-    double T[NT], sW[n], gsW[m];
-    const double *x = c->v + VR_X, *Wa = c->v + VR_WA;
-    if (!c->rinv_ok) return 0;
-    cv_terms(x, T);
-    const double *g = T + n + n * CV_P, *ds = T + n + n * CV_P + n * m;
-    for (int k = 0; k < n; k++) { double s = 0.0; for (int l = 0; l < L; l++) s += ds[l * n + k] * Wa[l]; sW[k] = s; }
-    for (int j = 0; j < m; j++) { double s = 0.0; for (int k = 0; k < n; k++) s += g[k * m + j] * sW[k]; gsW[j] = s; }
-    for (int i = 0; i < m; i++) {
-        double s = 0.0;
-        for (int j = 0; j < m; j++) s += c->Rinv[i * m + j] * gsW[j];
-        c->v[VR_U + i] = -0.5 * s;
-        if (!isfinite(c->v[VR_U + i])) return 0;
-    }
-    return 1;
+    return c->rinv_ok && cv_policy(c->v + VR_X, c->v + VR_WA, c->Rinv, c->v + VR_U);
 }
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -82,7 +56,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
     Policy *p = (Policy *)c;
     if (!p) return fmi2Error;
-    p->rinv_ok = invert(p->v + VR_R, p->Rinv);
+    p->rinv_ok = cv_invert_R(p->v + VR_R, p->Rinv);
     if (!p->rinv_ok) return fail(p, "fmi2ExitInitializationMode", "R is singular");
     p->initialized = 1;
     return policy(p) ? fmi2OK : fail(p, "fmi2ExitInitializationMode", "the policy is not finite at the inputs");
