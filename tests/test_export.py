@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
-from fmpy.fmi2 import FMU2Slave
+from masters import learning_loop, slave
 from shipped import FMUS, SCENARIOS
 
 from cladp_verify import actor, export, pipeline, results, scenario
@@ -29,48 +29,6 @@ def run_and_policy(tmp_path_factory):
 def policy3(run_and_policy, tmp_path_factory):
     out, _ = run_and_policy
     return export.policy_fmu(out, tmp_path_factory.mktemp("export3") / "policy3.fmu", fmi=3)
-
-
-class _Slave3:
-    """fmpy's FMU3Slave behind the few FMU2Slave calls the loops below make."""
-
-    def __init__(self, folder, md, name):
-        from fmpy.fmi3 import FMU3Slave
-        self.fmu = FMU3Slave(guid=md.guid, unzipDirectory=str(folder), modelIdentifier=md.coSimulation.modelIdentifier,
-                             instanceName=name)
-        self.fmu.instantiate()
-        self.fmu.enterInitializationMode(startTime=0.0)
-        self.fmu.exitInitializationMode()
-
-    def getReal(self, vr):
-        return self.fmu.getFloat64(vr)
-
-    def setReal(self, vr, values):
-        self.fmu.setFloat64(vr, list(values))
-
-    def doStep(self, currentCommunicationPoint, communicationStepSize):
-        self.fmu.doStep(currentCommunicationPoint, communicationStepSize)
-
-    def terminate(self):
-        self.fmu.terminate()
-
-    def freeInstance(self):
-        self.fmu.freeInstance()
-
-
-def _slave(folder, md, name, start=None):
-    if md.fmiVersion == "3.0":
-        assert not start
-        return _Slave3(folder, md, name)
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(folder), modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName=name)
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    for var, value in (start or {}).items():
-        fmu.setReal([next(v.valueReference for v in md.modelVariables if v.name == var)], [value])
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    return fmu
 
 
 @pytest.mark.parametrize("fmi", [2, 3])
@@ -124,8 +82,8 @@ def test_the_policy_fmu_drives_the_plant_fmu_in_a_plain_fmpy_loop_as_the_toolkit
     policy_dir = extract(str(fmu), str(tmp_path / "policy"))
     pmd, qmd = read_model_description(str(plant_dir)), read_model_description(policy_dir)
     vr = lambda md, names: [next(v.valueReference for v in md.modelVariables if v.name == n) for n in names]
-    plant = _slave(plant_dir, pmd, "plant", {"x1": -1.0, "x2": -1.0})      # x(0) of the scenario
-    policy = _slave(policy_dir, qmd, "policy")
+    plant = slave(plant_dir, pmd, "plant", {"x1": -1.0, "x2": -1.0})      # x(0) of the scenario
+    policy = slave(policy_dir, qmd, "policy")
     x_vr, u_vr = vr(pmd, ["x1", "x2"]), vr(pmd, ["u"])
     in_vr, out_vr = vr(qmd, ["x1", "x2"]), vr(qmd, ["u"])
     dt, steps = 1e-3, 3000
@@ -224,41 +182,6 @@ def test_the_closed_loop_ssp_runs_in_fmpys_ssp_master(run_and_policy, tmp_path):
 
 # ---- the learning controller (export --learning) ------------------------------------
 
-def _learning_loop(scn, fmu, tmp_path, steps=None, save_at=None):
-    """A plain loop over fmpy's FMU2Slave, no toolkit code in it: at each communication
-    point the plant's state goes to the controller, whose u goes to the plant, then both
-    step. Returns the controller's final Wc, Wa, theta, the plant's final state, the
-    history stack's count and replacements, and the controller and its value references."""
-    cfg = scn.config
-    plant_dir, _ = build.prepare(scn.fmu_path)
-    cdir = extract(str(fmu), str(tmp_path / "controller"))
-    pmd, cmd = read_model_description(str(plant_dir)), read_model_description(cdir)
-    vr = lambda md, names: [next(v.valueReference for v in md.modelVariables if v.name == n) for n in names]
-    plant = _slave(plant_dir, pmd, "plant", {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0))})
-    ctrl = _slave(cdir, cmd, "controller")
-    xv, uv, cx, cu = vr(pmd, scn.state_vars), vr(pmd, scn.input_vars), vr(cmd, scn.state_vars), vr(cmd, scn.input_vars)
-    L, p = scn.model.L, scn.model.p
-    names = {"Wc": [f"Wc_{i + 1}" for i in range(L)], "Wa": [f"Wa_{i + 1}" for i in range(L)],
-             "theta": [f"theta_{i + 1}" for i in range(p)]}
-    dt = cfg.dt
-    steps = steps if steps is not None else int(round(cfg.duration / dt))
-    for k in range(steps + 1):
-        x = plant.getReal(xv)
-        ctrl.setReal(cx, x)
-        u = ctrl.getReal(cu)
-        if k == steps:
-            break
-        plant.setReal(uv, u)
-        plant.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
-        ctrl.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
-    out = {key: np.array(ctrl.getReal(vr(cmd, v))) for key, v in names.items()}
-    out["x"] = np.array(x)
-    out["history"] = ctrl.getInteger([1, 2])
-    plant.terminate()
-    plant.freeInstance()
-    return out, ctrl, cmd
-
-
 def _relative(a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
@@ -286,7 +209,7 @@ def test_the_learning_fmu_in_a_plain_fmpy_loop_reproduces_the_toolkits_learning_
     read_model_description(str(fmu), validate=True)
     ours = simulation.simulate(scn)
     assert ours.status == "completed"
-    theirs, _, _ = _learning_loop(scn, fmu, tmp_path)
+    theirs, _, _ = learning_loop(scn, fmu, tmp_path)
     f = ours.final
     assert _relative(theirs["Wc"], f.critic_weights) <= 1e-8
     assert _relative(theirs["Wa"], f.actor_weights) <= 1e-8
@@ -305,7 +228,7 @@ def test_the_learning_fmu_learns_the_analytic_optimum_and_passes_fmpys_checks(tm
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", ['plant.kind="CS"'])
     fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
     assert validate_fmu(str(fmu)) == []
-    theirs, ctrl, cmd = _learning_loop(scn, fmu, tmp_path / "a")
+    theirs, ctrl, cmd = learning_loop(scn, fmu, tmp_path / "a")
     W = np.array([0.5, 0.0, 1.0])
     assert np.linalg.norm(theirs["Wc"] - W) <= 0.01 * np.linalg.norm(W)
     assert np.max(np.abs(theirs["theta"] - [-1, 1, -0.5, -0.5])) <= 0.01
@@ -368,9 +291,9 @@ def test_the_learning_fmu_reports_divergence_where_the_toolkits_run_diverges(tmp
     assert ours.status == "failed" and ours.failure.reason == "diverged"
     fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
     k_fail = int(round(ours.failure.time / scn.config.dt))
-    _learning_loop(scn, fmu, tmp_path / "a", steps=k_fail - 1)      # runs up to the step before
+    learning_loop(scn, fmu, tmp_path / "a", steps=k_fail - 1)      # runs up to the step before
     with pytest.raises(FMICallException):
-        _learning_loop(scn, fmu, tmp_path / "b", steps=k_fail)
+        learning_loop(scn, fmu, tmp_path / "b", steps=k_fail)
 
 
 @pytest.mark.parametrize("overrides,key", [
@@ -436,7 +359,7 @@ def test_a_closed_toolkit_plant_leaves_fmpys_logging_working(tmp_path):
     del p
     gc.collect()
     folder = extract(str(fmu), str(tmp_path / "c"))
-    ctrl = _slave(folder, read_model_description(folder), "controller")
+    ctrl = slave(folder, read_model_description(folder), "controller")
     with pytest.raises(FMICallException):
         ctrl.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
     ctrl.freeInstance()

@@ -301,3 +301,25 @@ def test_foreign_fmus_run_the_same_with_the_compiled_kernel_and_numpy(fmus, case
     assert c.final.history_stack == ref.final.history_stack or (
         c.final.history_stack.replacements == ref.final.history_stack.replacements)
     assert c.final.events == ref.final.events
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["qfmu_cs", "pythonfmu_cs", "cs_only"])
+def test_the_learning_fmu_drives_foreign_plants_in_a_plain_fmpy_loop_as_the_toolkit_does(fmus, case, tmp_path):
+    """`export --learning` of the mass-spring-damper scenario on plants from other
+    generators (qfmu's state-space FMU, a pythonfmu FMU, a CS-only FMU), each driven by
+    a plain loop over fmpy's FMU classes: the final Wc, Wa, theta and state equal the
+    toolkit's own run to 1e-8 relative (the same C, the same schedule)."""
+    from masters import learning_loop
+
+    from cladp_verify import export
+    name, plant = CLOSED_LOOP[case]
+    scn = scenario.load(msd_scenario(tmp_path, fmus[name], case, plant, duration=3.0))
+    ours = simulation.simulate(scn)
+    assert ours.status == "completed", ours.failure
+    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
+    theirs, _, _ = learning_loop(scn, fmu, tmp_path)
+    f = ours.final
+    for key, value in (("Wc", f.critic_weights), ("Wa", f.actor_weights), ("theta", f.parameters), ("x", f.state)):
+        assert np.max(np.abs(theirs[key] - value)) <= 1e-8 * np.max(np.abs(value)), (case, key)
+    assert theirs["history"] == [f.history_stack.count, f.history_stack.replacements]

@@ -1,0 +1,86 @@
+"""Plain masters over fmpy's FMU classes, with no cladp-verify code in their loops: what
+the exported FMUs are tested in."""
+from __future__ import annotations
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from cladp_verify.fmu import build
+
+
+class Slave3:
+    """fmpy's FMU3Slave behind the few FMU2Slave calls the loops below make."""
+
+    def __init__(self, folder, md, name):
+        from fmpy.fmi3 import FMU3Slave
+        self.fmu = FMU3Slave(guid=md.guid, unzipDirectory=str(folder), modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=name)
+        self.fmu.instantiate()
+        self.fmu.enterInitializationMode(startTime=0.0)
+        self.fmu.exitInitializationMode()
+
+    def getReal(self, vr):
+        return self.fmu.getFloat64(vr)
+
+    def setReal(self, vr, values):
+        self.fmu.setFloat64(vr, list(values))
+
+    def doStep(self, currentCommunicationPoint, communicationStepSize):
+        self.fmu.doStep(currentCommunicationPoint, communicationStepSize)
+
+    def terminate(self):
+        self.fmu.terminate()
+
+    def freeInstance(self):
+        self.fmu.freeInstance()
+
+
+def slave(folder, md, name, start=None):
+    if md.fmiVersion == "3.0":
+        assert not start
+        return Slave3(folder, md, name)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(folder), modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName=name)
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    for var, value in (start or {}).items():
+        fmu.setReal([next(v.valueReference for v in md.modelVariables if v.name == var)], [value])
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    return fmu
+
+
+def learning_loop(scn, fmu, tmp_path, steps=None, save_at=None):
+    """A plain loop over fmpy's FMU2Slave, no toolkit code in it: at each communication
+    point the plant's state goes to the controller, whose u goes to the plant, then both
+    step. Returns the controller's final Wc, Wa, theta, the plant's final state, the
+    history stack's count and replacements, and the controller and its value references."""
+    cfg = scn.config
+    plant_dir, _ = build.prepare(scn.fmu_path)
+    cdir = extract(str(fmu), str(tmp_path / "controller"))
+    pmd, cmd = read_model_description(str(plant_dir)), read_model_description(cdir)
+    vr = lambda md, names: [next(v.valueReference for v in md.modelVariables if v.name == n) for n in names]
+    plant = slave(plant_dir, pmd, "plant", {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0 or []))})
+    ctrl = slave(cdir, cmd, "controller")
+    xv, uv, cx, cu = vr(pmd, scn.state_vars), vr(pmd, scn.input_vars), vr(cmd, scn.state_vars), vr(cmd, scn.input_vars)
+    L, p = scn.model.L, scn.model.p
+    names = {"Wc": [f"Wc_{i + 1}" for i in range(L)], "Wa": [f"Wa_{i + 1}" for i in range(L)],
+             "theta": [f"theta_{i + 1}" for i in range(p)]}
+    dt = cfg.dt
+    steps = steps if steps is not None else int(round(cfg.duration / dt))
+    for k in range(steps + 1):
+        x = plant.getReal(xv)
+        ctrl.setReal(cx, x)
+        u = ctrl.getReal(cu)
+        if k == steps:
+            break
+        plant.setReal(uv, u)
+        plant.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+        ctrl.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+    out = {key: np.array(ctrl.getReal(vr(cmd, v))) for key, v in names.items()}
+    out["x"] = np.array(x)
+    out["history"] = ctrl.getInteger([1, 2])
+    plant.terminate()
+    plant.freeInstance()
+    return out, ctrl, cmd
