@@ -194,6 +194,7 @@ def _relative(a, b) -> float:
     ("paper_two_state", ["duration=2", 'plant.integrator="rk4"']),
     ("paper_two_state_published_code", ["duration=2", 'controller.actor="reduced"']),
     ("paper_two_state", ["duration=2", "history.start=0.5"]),
+    ("two_link_robot", ["duration=20"]),                      # 4 states, 10 basis terms, 8 355 replacements
     ("paper_two_state", ["duration=3", "probing.amplitudes=[0.3, 0.2]", "probing.frequencies=[1.0, 2.3]",
                          "probing.phases=[0.1, 0.5]", "probing.decay=2.0", "probing.off_time=2.5"]),
 ])
