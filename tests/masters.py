@@ -51,17 +51,90 @@ def slave(folder, md, name, start=None):
     return fmu
 
 
-def learning_loop(scn, fmu, tmp_path, steps=None, save_at=None):
-    """A plain loop over fmpy's FMU2Slave, no toolkit code in it: at each communication
-    point the plant's state goes to the controller, whose u goes to the plant, then both
-    step. Returns the controller's final Wc, Wa, theta, the plant's final state, the
-    history stack's count and replacements, and the controller and its value references."""
+class EulerPlant:
+    """A Model Exchange plant FMU (FMI 2.0 or 3.0) stepped by explicit Euler at the master
+    step, through fmpy's FMU2Model or FMU3Model: the schedule of a simple ME master
+    (derivatives at the step's start, states and time set after it, then
+    CompletedIntegratorStep)."""
+
+    def __init__(self, folder, md, start: dict):
+        from ctypes import POINTER, c_double
+        self.v3 = md.fmiVersion.startswith("3")
+        if self.v3:
+            from fmpy.fmi3 import FMU3Model as Model
+        else:
+            from fmpy.fmi2 import FMU2Model as Model
+        self.fmu = Model(guid=md.guid, unzipDirectory=str(folder), modelIdentifier=md.modelExchange.modelIdentifier,
+                         instanceName="plant")
+        self.fmu.instantiate()
+        if not self.v3:
+            self.fmu.setupExperiment(startTime=0.0)
+        names = {v.name: v.valueReference for v in md.modelVariables}
+        arrays: dict[str, dict[int, float]] = {}
+        for name, value in start.items():
+            if name in names:
+                self.setReal([names[name]], [value])
+            else:                                    # an element "p[3]" of an FMI 3.0 array, set whole
+                base, index = name[:-1].split("[")
+                arrays.setdefault(base, {})[int(index)] = value
+        for base, elements in arrays.items():
+            self.setReal([names[base]], [elements[i] for i in sorted(elements)])
+        if self.v3:
+            self.fmu.enterInitializationMode(startTime=0.0)
+            self.fmu.exitInitializationMode()
+            while self.fmu.updateDiscreteStates()[0]:
+                pass
+        else:
+            self.fmu.enterInitializationMode()
+            self.fmu.exitInitializationMode()
+            while self.fmu.newDiscreteStates()[0]:
+                pass
+        self.fmu.enterContinuousTimeMode()
+        self.nx = md.numberOfContinuousStates
+        self.x, self.dx = np.zeros(self.nx), np.zeros(self.nx)
+        self._p = lambda a: a.ctypes.data_as(POINTER(c_double))
+        self.fmu.getContinuousStates(self._p(self.x), self.nx)
+
+    def getReal(self, vr):
+        return self.fmu.getFloat64(vr) if self.v3 else self.fmu.getReal(vr)
+
+    def setReal(self, vr, values):
+        if self.v3:
+            self.fmu.setFloat64(vr, list(values))
+        else:
+            self.fmu.setReal(vr, values)
+
+    def doStep(self, currentCommunicationPoint, communicationStepSize):
+        if self.v3:
+            self.fmu.getContinuousStateDerivatives(self._p(self.dx), self.nx)
+        else:
+            self.fmu.getDerivatives(self._p(self.dx), self.nx)
+        self.x = self.x + communicationStepSize * self.dx
+        self.fmu.setTime(currentCommunicationPoint + communicationStepSize)
+        self.fmu.setContinuousStates(self._p(self.x), self.nx)
+        self.fmu.completedIntegratorStep()
+
+    def terminate(self):
+        self.fmu.terminate()
+
+    def freeInstance(self):
+        self.fmu.freeInstance()
+
+
+def learning_loop(scn, fmu, tmp_path, steps=None, plant_kind="CS"):
+    """A plain loop over fmpy's FMU classes, no toolkit code in it: at each communication
+    point the plant's state goes to the controller, whose u goes to the plant, then the
+    plant steps (itself in CS; by the loop's explicit Euler in ME, :class:`EulerPlant`) and
+    the controller steps. Returns the controller's final Wc, Wa, theta, the plant's final
+    state, the history stack's count and replacements, and the controller and its model
+    description."""
     cfg = scn.config
     plant_dir, _ = build.prepare(scn.fmu_path)
     cdir = extract(str(fmu), str(tmp_path / "controller"))
     pmd, cmd = read_model_description(str(plant_dir)), read_model_description(cdir)
     vr = lambda md, names: [next(v.valueReference for v in md.modelVariables if v.name == n) for n in names]
-    plant = slave(plant_dir, pmd, "plant", {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0 or []))})
+    start = {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0 or []))}
+    plant = slave(plant_dir, pmd, "plant", start) if plant_kind == "CS" else EulerPlant(plant_dir, pmd, start)
     ctrl = slave(cdir, cmd, "controller")
     xv, uv, cx, cu = vr(pmd, scn.state_vars), vr(pmd, scn.input_vars), vr(cmd, scn.state_vars), vr(cmd, scn.input_vars)
     L, p = scn.model.L, scn.model.p

@@ -187,30 +187,36 @@ def _relative(a, b) -> float:
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
 
 
-@pytest.mark.parametrize("name,overrides", [
-    ("paper_two_state", []),                                  # the flagship, nonlinear, 10 s
-    ("mass_spring_damper_lqr", []),                           # linear, 20 s
-    ("paper_two_state", ["duration=2", 'plant.integrator="imex"']),
-    ("paper_two_state", ["duration=2", 'plant.integrator="rk4"']),
-    ("paper_two_state_published_code", ["duration=2", 'controller.actor="reduced"']),
-    ("paper_two_state", ["duration=2", "history.start=0.5"]),
-    ("two_link_robot", ["duration=20"]),                      # 4 states, 10 basis terms, 8 355 replacements
+LEARNING_CASES = [
+    ("paper_two_state", [], "ME"),                            # the flagship run as shipped: ME, Euler, 10 s
+    ("dc_motor_lqr", [], "ME"),                               # linear, an FMI 3.0 plant, as shipped
+    ("mass_spring_damper_lqr", [], "CS"),                     # linear, CS as shipped, 20 s
+    ("paper_two_state", [], "CS"),
+    ("paper_two_state", ["duration=2", 'plant.integrator="imex"'], "ME"),
+    ("paper_two_state", ["duration=2", 'plant.integrator="imex"'], "CS"),
+    ("paper_two_state", ["duration=2", 'plant.integrator="rk4"'], "CS"),
+    ("paper_two_state_published_code", ["duration=2", 'controller.actor="reduced"'], "ME"),
+    ("paper_two_state", ["duration=2", "history.start=0.5"], "CS"),
+    ("two_link_robot", ["duration=20"], "ME"),                # 4 states, 10 basis terms, 8 398 replacements
     ("paper_two_state", ["duration=3", "probing.amplitudes=[0.3, 0.2]", "probing.frequencies=[1.0, 2.3]",
-                         "probing.phases=[0.1, 0.5]", "probing.decay=2.0", "probing.off_time=2.5"]),
-])
-def test_the_learning_fmu_in_a_plain_fmpy_loop_reproduces_the_toolkits_learning_run(name, overrides, tmp_path):
+                         "probing.phases=[0.1, 0.5]", "probing.decay=2.0", "probing.off_time=2.5"], "CS"),
+]
+
+
+@pytest.mark.parametrize("name,overrides,kind", LEARNING_CASES)
+def test_the_learning_fmu_in_a_plain_fmpy_loop_reproduces_the_toolkits_learning_run(name, overrides, kind, tmp_path):
     """The Done-when of export --learning: final Wc, Wa and theta within 1e-8 relative of
-    the toolkit's own run at the same step. The FMU is Co-Simulation, so the toolkit's run
-    is the scenario with plant.kind = "CS" (the plant FMU stepping itself, as in the fmpy
-    loop); the state and the history stack must agree as well."""
+    the toolkit's own run at the same step, with the state and the history stack. The loop
+    is fmpy's FMU classes only: in CS the plant FMU steps itself (the toolkit's run with
+    plant.kind = "CS"); in ME the loop steps the plant FMU by explicit Euler at dt, which
+    is the toolkit's Model Exchange run with euler or imex, the shipped runs as they are."""
     from cladp_verify import simulation
-    over = [*overrides, 'plant.kind="CS"']
-    scn = scenario.load(SCENARIOS / f"{name}.toml", over)
+    scn = scenario.load(SCENARIOS / f"{name}.toml", [*overrides, f'plant.kind="{kind}"'])
     fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
     read_model_description(str(fmu), validate=True)
     ours = simulation.simulate(scn)
     assert ours.status == "completed"
-    theirs, _, _ = learning_loop(scn, fmu, tmp_path)
+    theirs, _, _ = learning_loop(scn, fmu, tmp_path, plant_kind=kind)
     f = ours.final
     assert _relative(theirs["Wc"], f.critic_weights) <= 1e-8
     assert _relative(theirs["Wa"], f.actor_weights) <= 1e-8

@@ -6,9 +6,11 @@ stack of `eq:RankCond` and its Savitzky-Golay sampler), `eq:criticupdate`, `eq:a
 and `eq:Vu`: ``x_hat``, ``theta_hat``, ``Wc``, ``Wa`` and ``Gamma`` are its state, and it
 learns online inside any FMI master. Its C is the controller kernel's
 (``templates/kernel.c`` over the generated ``cv_terms``) under a fixed FMI layer
-(``templates/controller_fmi2.c``), stepped as the toolkit's Co-Simulation loop steps the
-kernel, so a master that sets ``x``, reads ``u``, steps the plant and the controller
-reproduces ``cladp-verify run`` with ``plant.kind = "CS"`` (tests/test_export.py).
+(``templates/controller_fmi2.c``), stepped as the toolkit's loops step the kernel, so a
+master that sets ``x``, reads ``u``, steps the plant and the controller reproduces
+``cladp-verify run``: with the plant in CS the run with ``plant.kind = "CS"``, with the
+plant in ME stepped by explicit Euler the ME run with ``euler`` or ``imex``
+(tests/test_export.py).
 
 What the scenario fixes is compiled in: the model, the cost ``Q``, ``R``, the terms at the
 extrapolation points, the history stack's size, the Savitzky-Golay filter for the
