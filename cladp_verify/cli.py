@@ -146,7 +146,7 @@ def _parser() -> argparse.ArgumentParser:
                      "scenario file (or a results folder: its scenario)")
     exp.add_argument("-o", "--output", required=True, help="the .fmu file to write")
     exp.add_argument("--fmi", type=int, choices=(2, 3), default=2,
-                     help="FMI version of the policy FMU (default 2; the learning controller is FMI 2.0 CS)")
+                     help="FMI version of the FMU (default 2); the SSP file's controller is always FMI 2.0")
     exp.add_argument("--learning", action="store_true",
                      help="export the learning controller (observer, identifier, critic, actor), not a frozen policy")
     exp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -591,9 +591,6 @@ def _cmd_export(args) -> int:
         print("the same frozen policy in a toolkit run: cladp-verify run " + res.scenario.path + " "
               + " ".join(f"--set '{o}'" for o in sets), file=sys.stderr)
         return EXIT_OK
-    if args.fmi != 2:
-        raise InputError("the learning controller is exported as an FMI 2.0 Co-Simulation FMU (--fmi 3 is for a "
-                         "run's policy)", file=str(source), key="--fmi")
     if source.is_dir():
         if args.set:
             raise InputError("--set applies to a scenario file; a run's scenario keeps its overrides", file=str(source),
@@ -602,7 +599,7 @@ def _cmd_export(args) -> int:
     else:
         from .scenario import load
         scn = load(source, args.set)
-    print(export.learning_fmu(scn, out))
+    print(export.learning_fmu(scn, out, fmi=args.fmi))
     if args.ssp:
         print(export.learning_ssp(scn, args.ssp))
         if scn.config.history.start < scn.config.dt:

@@ -23,6 +23,15 @@ class Slave3:
     def getReal(self, vr):
         return self.fmu.getFloat64(vr)
 
+    def getInteger(self, vr):
+        return self.fmu.getInt32(vr)
+
+    def getFMUstate(self):
+        return self.fmu.getFMUState()
+
+    def setFMUstate(self, state):
+        self.fmu.setFMUState(state)
+
     def setReal(self, vr, values):
         self.fmu.setFloat64(vr, list(values))
 
@@ -153,7 +162,7 @@ def learning_loop(scn, fmu, tmp_path, steps=None, plant_kind="CS"):
         ctrl.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
     out = {key: np.array(ctrl.getReal(vr(cmd, v))) for key, v in names.items()}
     out["x"] = np.array(x)
-    out["history"] = ctrl.getInteger([1, 2])
+    out["history"] = list(ctrl.getInteger(vr(cmd, ["history_count", "history_replacements"])))
     plant.terminate()
     plant.freeInstance()
     return out, ctrl, cmd

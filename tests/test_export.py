@@ -188,32 +188,38 @@ def _relative(a, b) -> float:
 
 
 LEARNING_CASES = [
-    ("paper_two_state", [], "ME"),                            # the flagship run as shipped: ME, Euler, 10 s
-    ("dc_motor_lqr", [], "ME"),                               # linear, an FMI 3.0 plant, as shipped
-    ("mass_spring_damper_lqr", [], "CS"),                     # linear, CS as shipped, 20 s
-    ("paper_two_state", [], "CS"),
-    ("paper_two_state", ["duration=2", 'plant.integrator="imex"'], "ME"),
-    ("paper_two_state", ["duration=2", 'plant.integrator="imex"'], "CS"),
-    ("paper_two_state", ["duration=2", 'plant.integrator="rk4"'], "CS"),
-    ("paper_two_state_published_code", ["duration=2", 'controller.actor="reduced"'], "ME"),
-    ("paper_two_state", ["duration=2", "history.start=0.5"], "CS"),
-    ("two_link_robot", ["duration=20"], "ME"),                # 4 states, 10 basis terms, 8 398 replacements
+    ("paper_two_state", [], "ME", 2),                         # the flagship run as shipped: ME, Euler, 10 s
+    ("dc_motor_lqr", [], "ME", 2),                            # linear, an FMI 3.0 plant, as shipped
+    ("mass_spring_damper_lqr", [], "CS", 2),                  # linear, CS as shipped, 20 s
+    ("paper_two_state", [], "CS", 2),
+    ("paper_two_state", ["duration=2", 'plant.integrator="imex"'], "ME", 2),
+    ("paper_two_state", ["duration=2", 'plant.integrator="imex"'], "CS", 2),
+    ("paper_two_state", ["duration=2", 'plant.integrator="rk4"'], "CS", 2),
+    ("paper_two_state_published_code", ["duration=2", 'controller.actor="reduced"'], "ME", 2),
+    ("paper_two_state", ["duration=2", "history.start=0.5"], "CS", 2),
+    ("two_link_robot", ["duration=20"], "ME", 2),             # 4 states, 10 basis terms, 8 398 replacements
     ("paper_two_state", ["duration=3", "probing.amplitudes=[0.3, 0.2]", "probing.frequencies=[1.0, 2.3]",
-                         "probing.phases=[0.1, 0.5]", "probing.decay=2.0", "probing.off_time=2.5"], "CS"),
+                         "probing.phases=[0.1, 0.5]", "probing.decay=2.0", "probing.off_time=2.5"], "CS", 2),
+    ("paper_two_state", [], "ME", 3),                         # the same controller as an FMI 3.0 FMU
+    ("mass_spring_damper_lqr", [], "CS", 3),
+    ("paper_two_state", ["duration=2", 'plant.integrator="rk4"'], "CS", 3),
 ]
 
 
-@pytest.mark.parametrize("name,overrides,kind", LEARNING_CASES)
-def test_the_learning_fmu_in_a_plain_fmpy_loop_reproduces_the_toolkits_learning_run(name, overrides, kind, tmp_path):
+@pytest.mark.parametrize("name,overrides,kind,fmi", LEARNING_CASES)
+def test_the_learning_fmu_in_a_plain_fmpy_loop_reproduces_the_toolkits_learning_run(name, overrides, kind, fmi,
+                                                                                     tmp_path):
     """The Done-when of export --learning: final Wc, Wa and theta within 1e-8 relative of
     the toolkit's own run at the same step, with the state and the history stack. The loop
     is fmpy's FMU classes only: in CS the plant FMU steps itself (the toolkit's run with
     plant.kind = "CS"); in ME the loop steps the plant FMU by explicit Euler at dt, which
     is the toolkit's Model Exchange run with euler or imex, the shipped runs as they are."""
+    from fmpy.validation import validate_fmu
+
     from cladp_verify import simulation
     scn = scenario.load(SCENARIOS / f"{name}.toml", [*overrides, f'plant.kind="{kind}"'])
-    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
-    read_model_description(str(fmu), validate=True)
+    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu", fmi=fmi)
+    assert validate_fmu(str(fmu)) == []
     ours = simulation.simulate(scn)
     assert ours.status == "completed"
     theirs, _, _ = learning_loop(scn, fmu, tmp_path, plant_kind=kind)
@@ -226,14 +232,15 @@ def test_the_learning_fmu_in_a_plain_fmpy_loop_reproduces_the_toolkits_learning_
     assert f.history_stack.replacements > 0                   # the stack did work
 
 
-def test_the_learning_fmu_learns_the_analytic_optimum_and_passes_fmpys_checks(tmp_path):
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_the_learning_fmu_learns_the_analytic_optimum_and_passes_fmpys_checks(tmp_path, fmi):
     """Independent of the toolkit's run: on paper_two_state (V* = x1^2/2 + x2^2, so
     W* = [0.5, 0, 1]) the learning FMU, driven by fmpy, ends within 1 % of W*; the true
     drift parameters are [-1, 1, -0.5, -0.5]. fmpy's validate_fmu finds no problem, the
     FMU state can be saved and restored, and a wrong step is refused."""
     from fmpy.validation import validate_fmu
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", ['plant.kind="CS"'])
-    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
+    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu", fmi=fmi)
     assert validate_fmu(str(fmu)) == []
     theirs, ctrl, cmd = learning_loop(scn, fmu, tmp_path / "a")
     W = np.array([0.5, 0.0, 1.0])
@@ -321,9 +328,10 @@ def test_export_learning_refuses_what_the_fmu_cannot_run(overrides, key, tmp_pat
 def test_export_without_learning_wants_a_run(tmp_path, capsys):
     assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "-o", str(tmp_path / "p.fmu")]) == 2
     assert "--learning" in capsys.readouterr().err
-    assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "--fmi", "3",
-                 "-o", str(tmp_path / "c.fmu")]) == 2
-    assert "--fmi" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:                       # argparse's own refusal, exit 2
+        main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "--fmi", "4",
+              "-o", str(tmp_path / "c.fmu")])
+    assert e.value.code == 2 and "--fmi" in capsys.readouterr().err
 
 
 def test_fmu_inspect_reads_the_fmi3_policy(run_and_policy, tmp_path, capsys):

@@ -49,6 +49,14 @@ def build_fmu(files: dict[str, bytes], out) -> Path:
                                for f in sorted(p for p in folder.rglob("*") if p.is_file())], "FMU")
 
 
+def build_description(identifier: str) -> bytes:
+    """``sources/buildDescription.xml`` of an FMI 3.0 FMU whose one C file is ``identifier.c``."""
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
+            f'  <BuildConfiguration modelIdentifier="{identifier}">\n    <SourceFileSet language="C99">\n'
+            f'      <SourceFile name="{identifier}.c"/>\n    </SourceFileSet>\n  </BuildConfiguration>\n'
+            "</fmiBuildDescription>\n").encode()
+
+
 def guid(*parts: str) -> str:
     """A GUID that changes with what the FMU was made from (and the toolkit's version)."""
     h = hashlib.sha256("\0".join([*parts, __version__]).encode()).hexdigest()

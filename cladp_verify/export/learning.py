@@ -30,17 +30,18 @@ from .. import __version__, kernel
 from ..controller import Controller
 from ..errors import InputError
 from ..identifier import SavitzkyGolay
-from .archive import build_fmu, c_array, c_double, guid, scalar
+from .archive import build_description, build_fmu, c_array, c_double, guid, scalar
 
 IDENTIFIER = "controller"
 INTEGRATORS = {"euler": 0, "imex": 1, "rk4": 2}
 SCALAR_GAINS = ("eta_c1", "eta_c2", "eta_a1", "eta_a2", "beta", "nu", "Gamma_bar", "k_theta")
 
 
-def learning_fmu(scn, out) -> Path:
-    """The learning controller of scenario ``scn`` as the FMI 2.0 CS FMU ``out``."""
+def learning_fmu(scn, out, fmi: int = 2) -> Path:
+    """The learning controller of scenario ``scn`` as the FMI 2.0 (or, with ``fmi=3``,
+    FMI 3.0) Co-Simulation FMU ``out``."""
     _check(scn)
-    return build_fmu(_files(scn), out)
+    return build_fmu(_files(scn, fmi), out)
 
 
 def _check(scn) -> None:
@@ -99,7 +100,7 @@ def _z0(scn) -> np.ndarray:
     return build_controller(scn, controller_class=Controller)[1]
 
 
-def _files(scn) -> dict[str, bytes]:
+def _files(scn, fmi: int) -> dict[str, bytes]:
     from ..simulation import build_controller
     cfg, model = scn.config, scn.model
     ctrl, z0 = build_controller(scn, controller_class=Controller)
@@ -110,7 +111,7 @@ def _files(scn) -> dict[str, bytes]:
     phases = list(probe.phases or [0.0] * len(amps)) if probe else []
     rows = variables(scn)
     starts = [s for _, kind, s, _ in rows if kind == "parameter"]
-    gid = guid("learning", scn.sha256, scn.config.model_dump_json())
+    gid = guid("learning", scn.sha256, scn.config.model_dump_json(), *(["fmi3"] if fmi == 3 else []))
     head = [kernel.terms_source(model),
             f'#define CV_GUID "{gid}"',
             f"#define CV_POINTS {len(P.xQx)}", f"#define CV_HISTORY {h.size}", f"#define CV_WINDOW {len(sg)}",
@@ -131,9 +132,13 @@ def _files(scn) -> dict[str, bytes]:
             c_array("cv_probe_p", phases),
             c_array("cv_start", starts)]
     source = "\n".join([*head, kernel.template("inverse.c"), kernel.template("kernel.c"),
-                        kernel.template("controller_fmi2.c")])
-    return {"modelDescription.xml": _description(scn, rows, gid).encode(),
-            f"sources/{IDENTIFIER}.c": source.encode()}
+                        kernel.template("controller.c"), kernel.template(f"controller_fmi{fmi}.c"),
+                        *([kernel.template("fmi3_unsupported.c")] if fmi == 3 else [])])
+    files = {"modelDescription.xml": (_description3 if fmi == 3 else _description)(scn, rows, gid).encode(),
+             f"sources/{IDENTIFIER}.c": source.encode()}
+    if fmi == 3:
+        files["sources/buildDescription.xml"] = build_description(IDENTIFIER)
+    return files
 
 
 def _description(scn, rows, gid: str) -> str:
@@ -180,5 +185,54 @@ def _description(scn, rows, gid: str) -> str:
 {initial}
     </InitialUnknowns>
   </ModelStructure>
+</fmiModelDescription>
+'''
+
+
+def _description3(scn, rows, token: str) -> str:
+    """The FMI 3.0 model description: Float64 variables in value-reference order after the
+    independent ``time`` (0), the two Int32 outputs after them (FMI 3.0 value references
+    are unique across types)."""
+    cfg = scn.config
+    attrs = {"input": 'causality="input" variability="continuous"',
+             "output": 'causality="output" variability="continuous"',
+             "state": 'causality="output" variability="discrete"',
+             "parameter": 'causality="parameter" variability="fixed"'}
+    n_vr = len(rows) + 1
+    lines = ['    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>']
+    lines += [scalar(name, vr, attrs[kind] + ("" if start is None else f' start="{start!r}"'), "Float64", desc, fmi=3)
+              for vr, (name, kind, start, desc) in enumerate(rows, start=1)]
+    lines += [scalar("history_count", n_vr, attrs["state"], "Int32", "samples in the history stack", fmi=3),
+              scalar("history_replacements", n_vr + 1, attrs["state"], "Int32", "samples the history stack replaced",
+                     fmi=3)]
+    index = {name: vr for vr, (name, *_) in enumerate(rows, start=1)}
+    inputs = " ".join(str(index[v]) for v in scn.state_vars)
+    outs = [(vr, kind) for vr, (_, kind, _, _) in enumerate(rows, start=1) if kind in ("output", "state")]
+    outs += [(n_vr, "state"), (n_vr + 1, "state")]
+    structure = "\n".join(
+        [f'    <Output valueReference="{vr}"' + (f' dependencies="{inputs}"' if kind == "output" else ' dependencies=""')
+         + "/>" for vr, kind in outs]
+        + [f'    <InitialUnknown valueReference="{vr}"/>' for vr, _ in outs])
+    desc = (f"The learning controller (concurrent-learning actor-critic, Kamalapurkar, Walters and Dixon) of "
+            f"scenario {scn.name} (sha256 {scn.sha256}): {cfg.controller.laws} laws, {cfg.controller.actor} actor, "
+            f"{cfg.plant.integrator} at the fixed communication step {cfg.dt!r}")
+    return f'''<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName={quoteattr("learning controller of " + scn.name)}
+  instantiationToken="{token}" description={quoteattr(desc)} generationTool="cladp-verify {__version__}"
+  variableNamingConvention="flat">
+  <CoSimulation modelIdentifier="{IDENTIFIER}" canHandleVariableCommunicationStepSize="false"
+    fixedInternalStepSize="{float(cfg.dt)!r}" canGetAndSetFMUState="true" canSerializeFMUState="true"/>
+  <DefaultExperiment startTime="0" stopTime="{float(cfg.duration)!r}" stepSize="{float(cfg.dt)!r}"/>
+  <ModelVariables>
+{chr(10).join(lines)}
+  </ModelVariables>
+  <ModelStructure>
+{structure}
+  </ModelStructure>
+  <Annotations>
+    <Annotation type="org.cladp-verify"><Controller scenario={quoteattr(scn.name)} scenarioSha256="{scn.sha256}"
+      laws={quoteattr(cfg.controller.laws)} integrator={quoteattr(cfg.plant.integrator)}
+      stepSize="{float(cfg.dt)!r}"/></Annotation>
+  </Annotations>
 </fmiModelDescription>
 '''

@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import __version__, kernel, results, scenario
 from ..errors import InputError
-from .archive import build_fmu, guid, scalar
+from .archive import build_description, build_fmu, guid, scalar
 
 IDENTIFIER = "policy"
 
@@ -69,15 +69,12 @@ def _files(scn, Wa: np.ndarray, verdict: str, fmi: int) -> dict[str, bytes]:
         kernel.terms_source(model),
         f'#define CV_GUID "{token}"',
         f"#define CV_START_VALUES {', '.join(repr(v) for v in starts)}",
-        kernel.template("inverse.c"), kernel.template("policy.c"), kernel.template(f"policy_fmi{fmi}.c")])
+        kernel.template("inverse.c"), kernel.template("policy.c"), kernel.template(f"policy_fmi{fmi}.c"),
+        *([kernel.template("fmi3_unsupported.c")] if fmi == 3 else [])])
     files = {"modelDescription.xml": _description(scn, Wa, R, verdict, token, fmi).encode(),
              f"sources/{IDENTIFIER}.c": c_source.encode()}
     if fmi == 3:
-        files["sources/buildDescription.xml"] = (
-            '<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
-            f'  <BuildConfiguration modelIdentifier="{IDENTIFIER}">\n    <SourceFileSet language="C99">\n'
-            f'      <SourceFile name="{IDENTIFIER}.c"/>\n    </SourceFileSet>\n  </BuildConfiguration>\n'
-            "</fmiBuildDescription>\n").encode()
+        files["sources/buildDescription.xml"] = build_description(IDENTIFIER)
     return files
 
 
