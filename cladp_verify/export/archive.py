@@ -1,6 +1,7 @@
 """What the exported FMUs and SSP files share: the archive written beside its target and
 moved into place, the FMU built from its model description and C sources (with a binary
-for this platform), the GUID and the model-description rows."""
+for this platform), the GUID, the model description from its variables
+(``templates/export_fmi{2,3}.xml.j2``) and the constants written as C."""
 from __future__ import annotations
 
 import hashlib
@@ -8,8 +9,8 @@ import shutil
 import tempfile
 import uuid
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 from .. import __version__
 from ..errors import InputError
@@ -63,16 +64,6 @@ def guid(*parts: str) -> str:
     return "{" + str(uuid.UUID(h[:32])) + "}"
 
 
-def scalar(name: str, vr: int, attrs: str, inner: str, description: str | None = None, fmi: int = 2) -> str:
-    """One variable of a model description: an FMI 2.0 ``ScalarVariable`` whose ``inner``
-    is the type element (``<Real start="1"/>``), or, with ``fmi=3``, the FMI 3.0 element
-    ``inner`` names (``Float64``) with ``attrs`` and ``start``."""
-    desc = f" description={quoteattr(description)}" if description else ""
-    if fmi == 3:
-        return f"    <{inner} name={quoteattr(name)} valueReference=\"{vr}\" {attrs}{desc}/>"
-    return f'    <ScalarVariable name={quoteattr(name)} valueReference="{vr}" {attrs}{desc}>{inner}</ScalarVariable>'
-
-
 def c_array(name: str, values, kind: str = "double") -> str:
     """``static const double name[] = {...};`` with every value exact (``repr``), at least
     one entry (C has no empty arrays)."""
@@ -89,3 +80,41 @@ def c_double(v: float) -> str:
     if v in (float("inf"), float("-inf")):
         return "INFINITY" if v > 0 else "(-INFINITY)"
     return repr(v)
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One variable of an exported FMU's model description. Real variables take value
+    references 1, 2, ... in the order given (0 is time), as the C layers number them;
+    Integer ones follow them in FMI 3.0 (value references are unique across types) and
+    start again at 1 in FMI 2.0."""
+
+    name: str
+    causality: str                  # "input", "output" or "parameter"
+    variability: str                # "continuous", "discrete" or "fixed"
+    start: float | None = None
+    description: str | None = None
+    feedthrough: bool | None = None  # an output: depends on the inputs (True), on none (False), unsaid (None)
+    integer: bool = False
+
+
+def model_description(fmi: int, variables: list[Variable], *, identifier: str, model_name: str, token: str,
+                      description: str, tag: str, annotation: dict, me: bool, step: float | None = None,
+                      stop: float | None = None, fmu_state: bool = False) -> str:
+    """The ``modelDescription.xml`` of an exported FMU (``templates/export_fmi{2,3}.xml.j2``):
+    Co-Simulation, with Model Exchange when ``me``; with ``step`` a fixed communication
+    step (and ``DefaultExperiment``); the toolkit's record (``tag`` with the attributes
+    ``annotation``) in the vendor annotation."""
+    import jinja2
+    reals = [v for v in variables if not v.integer]
+    ints = [v for v in variables if v.integer]
+    rows = [dict(vars(v), index=i + 1, vr2=i + 1, vr3=i + 1) for i, v in enumerate(reals)]
+    rows += [dict(vars(v), index=len(reals) + j + 1, vr2=j + 1, vr3=len(reals) + j + 1) for j, v in enumerate(ints)]
+    inputs = [r for r in rows if r["causality"] == "input"]
+    d = dict(variables=rows, identifier=identifier, model_name=model_name, token=token, description=description,
+             tool=f"cladp-verify {__version__}", tag=tag, annotation=annotation, me=me, step=step, stop=stop,
+             fmu_state=fmu_state, input_indices=" ".join(str(r["index"]) for r in inputs),
+             input_vrs=" ".join(str(r["vr3"]) for r in inputs))
+    env = jinja2.Environment(loader=jinja2.PackageLoader("cladp_verify", "templates"), keep_trailing_newline=True,
+                             undefined=jinja2.StrictUndefined)
+    return env.get_template(f"export_fmi{fmi}.xml.j2").render(d=d)

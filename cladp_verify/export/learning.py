@@ -22,15 +22,14 @@ values.
 from __future__ import annotations
 
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .. import __version__, kernel
+from .. import kernel
 from ..controller import Controller
 from ..errors import InputError
 from ..identifier import SavitzkyGolay
-from .archive import build_description, build_fmu, c_array, c_double, guid, scalar
+from .archive import Variable, build_description, build_fmu, c_array, c_double, guid, model_description
 
 IDENTIFIER = "controller"
 INTEGRATORS = {"euler": 0, "imex": 1, "rk4": 2}
@@ -58,40 +57,39 @@ def _check(scn) -> None:
                          f"{cfg.plant.integrator!r}", file=file, key="plant.integrator")
 
 
-def variables(scn) -> list[tuple]:
-    """The FMU's Real variables in value-reference order (from 1), as ``(name, kind,
-    start, description)``; kind is ``input``, ``output``, ``state`` (an output that does
-    not depend on the inputs) or ``parameter``."""
+def variables(scn) -> list[Variable]:
+    """The FMU's variables in value-reference order (Real from 1, as ``controller.c``
+    numbers them, then the two Integer outputs)."""
     cfg, model = scn.config, scn.model
     n, p, L = model.n, model.p, model.L
     basis = [str(b) for b in cfg.system.basis]
-    names = cfg.system.parameters
     k = scn.gains
     z0 = _z0(scn)
-    rows = [(v, "input", 0.0, f"measured state {s}") for v, s in zip(scn.state_vars, cfg.system.states)]
-    rows += [(v, "output", None, f"control input {s} (the policy of eq:Vu, plus the probe)")
-             for v, s in zip(scn.input_vars, cfg.system.inputs)]
+    rows = [Variable(v, "input", "continuous", 0.0, f"measured state {s}") for v, s in zip(scn.state_vars, cfg.system.states)]
+    rows += [Variable(v, "output", "continuous", None, f"control input {s} (the policy of eq:Vu, plus the probe)",
+                      feedthrough=True) for v, s in zip(scn.input_vars, cfg.system.inputs)]
     blocks = [("x_hat", [f"_{s}" for s in cfg.system.states], [f"observer state of {s}" for s in cfg.system.states]),
-              ("theta", [f"_{i + 1}" for i in range(p)], [f"drift parameter estimate of {s}" for s in names]),
+              ("theta", [f"_{i + 1}" for i in range(p)], [f"drift parameter estimate of {s}" for s in cfg.system.parameters]),
               ("Wc", [f"_{i + 1}" for i in range(L)], [f"critic weight of {b}" for b in basis]),
               ("Wa", [f"_{i + 1}" for i in range(L)], [f"actor weight of {b}" for b in basis]),
               ("Gamma", [f"_{a + 1}_{b + 1}" for a in range(L) for b in range(L)], ["critic gain"] * (L * L))]
-    rows += [(name + s, "state", None, d) for name, suf, desc in blocks for s, d in zip(suf, desc)]
-    rows += [("delta", "output", None, "instantaneous Bellman error (eq:delta3)"),
-             ("lambda_min", "state", None, "lambda_min of the history stack's sum Y'Y (eq:RankCond)")]
-    rows += [(g, "parameter", float(getattr(k, g)), "gain") for g in SCALAR_GAINS]
-    rows += [("history_start", "parameter", float(cfg.history.start),
-              "the history stack takes samples from this time on (s), as history.start")]
-    rows += [(f"k_x_{a + 1}_{b + 1}", "parameter", float(k.k_x[a, b]), "observer gain (eq:observer)")
-             for a in range(n) for b in range(n)]
-    rows += [(f"Gamma_theta_{a + 1}_{b + 1}", "parameter", float(k.Gamma_theta[a, b]),
-              "identifier gain (eq:ThetaUpdate)") for a in range(p) for b in range(p)]
-    i = 0
-    for name, suf, desc in blocks:
-        for s, d in zip(suf, desc):
-            rows.append((name + "0" + s, "parameter", float(z0[i]), "initial " + d))
-            i += 1
-    assert i == n + p + 2 * L + L * L
+    state = lambda name, desc: Variable(name, "output", "discrete", None, desc, feedthrough=False)
+    rows += [state(name + s, d) for name, suf, desc in blocks for s, d in zip(suf, desc)]
+    rows += [Variable("delta", "output", "continuous", None, "instantaneous Bellman error (eq:delta3)", feedthrough=True),
+             state("lambda_min", "lambda_min of the history stack's sum Y'Y (eq:RankCond)")]
+    param = lambda name, value, desc: Variable(name, "parameter", "fixed", float(value), desc)
+    rows += [param(g, getattr(k, g), "gain") for g in SCALAR_GAINS]
+    rows += [param("history_start", cfg.history.start, "the history stack takes samples from this time on (s), as "
+                   "history.start")]
+    rows += [param(f"k_x_{a + 1}_{b + 1}", k.k_x[a, b], "observer gain (eq:observer)") for a in range(n) for b in range(n)]
+    rows += [param(f"Gamma_theta_{a + 1}_{b + 1}", k.Gamma_theta[a, b], "identifier gain (eq:ThetaUpdate)")
+             for a in range(p) for b in range(p)]
+    initial = [(name + "0" + s, "initial " + d) for name, suf, desc in blocks for s, d in zip(suf, desc)]
+    assert len(initial) == len(z0) == n + p + 2 * L + L * L
+    rows += [param(name, value, desc) for (name, desc), value in zip(initial, z0)]
+    rows += [Variable("history_count", "output", "discrete", None, "samples in the history stack", False, True),
+             Variable("history_replacements", "output", "discrete", None, "samples the history stack replaced", False,
+                      True)]
     return rows
 
 
@@ -110,7 +108,7 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     amps = list(probe.amplitudes) if probe else []
     phases = list(probe.phases or [0.0] * len(amps)) if probe else []
     rows = variables(scn)
-    starts = [s for _, kind, s, _ in rows if kind == "parameter"]
+    starts = [v.start for v in rows if v.causality == "parameter"]
     gid = guid("learning", scn.sha256, scn.config.model_dump_json(), *(["fmi3"] if fmi == 3 else []))
     head = [kernel.terms_source(model),
             f'#define CV_GUID "{gid}"',
@@ -134,105 +132,21 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     source = "\n".join([*head, kernel.template("inverse.c"), kernel.template("kernel.c"),
                         kernel.template("controller.c"), kernel.template(f"controller_fmi{fmi}.c"),
                         *([kernel.template("fmi3_unsupported.c")] if fmi == 3 else [])])
-    files = {"modelDescription.xml": (_description3 if fmi == 3 else _description)(scn, rows, gid).encode(),
+    files = {"modelDescription.xml": _description(scn, rows, gid, fmi).encode(),
              f"sources/{IDENTIFIER}.c": source.encode()}
     if fmi == 3:
         files["sources/buildDescription.xml"] = build_description(IDENTIFIER)
     return files
 
 
-def _description(scn, rows, gid: str) -> str:
+def _description(scn, rows, token: str, fmi: int) -> str:
     cfg = scn.config
-    attrs = {"input": 'causality="input" variability="continuous"',
-             "output": 'causality="output" variability="continuous" initial="calculated"',
-             "state": 'causality="output" variability="discrete" initial="calculated"',
-             "parameter": 'causality="parameter" variability="fixed" initial="exact"'}
-    lines = [scalar(name, vr, attrs[kind], "<Real/>" if start is None else f'<Real start="{start!r}"/>', desc)
-             for vr, (name, kind, start, desc) in enumerate(rows, start=1)]
-    lines += [scalar("history_count", 1, attrs["state"], "<Integer/>", "samples in the history stack"),
-              scalar("history_replacements", 2, attrs["state"], "<Integer/>", "samples the history stack replaced")]
-    index = {name: i for i, (name, *_) in enumerate(rows, start=1)}
-    inputs = " ".join(str(index[v]) for v in scn.state_vars)
-    outs = [(i, kind) for i, (_, kind, _, _) in enumerate(rows, start=1) if kind in ("output", "state")]
-    outs += [(len(rows) + 1, "state"), (len(rows) + 2, "state")]
-    outputs = "\n".join(f'      <Unknown index="{i}" dependencies="{inputs if kind == "output" else ""}"/>'
-                        for i, kind in outs)
-    initial = "\n".join(f'      <Unknown index="{i}"/>' for i, _ in outs)
     desc = (f"The learning controller (concurrent-learning actor-critic, Kamalapurkar, Walters and Dixon) of "
             f"scenario {scn.name} (sha256 {scn.sha256}): {cfg.controller.laws} laws, {cfg.controller.actor} actor, "
             f"{cfg.plant.integrator} at the fixed communication step {cfg.dt!r}")
-    return f'''<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName={quoteattr("learning controller of " + scn.name)} guid="{gid}"
-  description={quoteattr(desc)} generationTool="cladp-verify {__version__}" variableNamingConvention="flat"
-  numberOfEventIndicators="0">
-  <CoSimulation modelIdentifier="{IDENTIFIER}" canHandleVariableCommunicationStepSize="false"
-    canGetAndSetFMUstate="true" canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true"/>
-  <DefaultExperiment startTime="0" stopTime="{float(cfg.duration)!r}" stepSize="{float(cfg.dt)!r}"/>
-  <VendorAnnotations>
-    <Tool name="cladp-verify">
-      <Controller scenario={quoteattr(scn.name)} scenarioSha256="{scn.sha256}" laws={quoteattr(cfg.controller.laws)}
-        integrator={quoteattr(cfg.plant.integrator)} stepSize="{float(cfg.dt)!r}"/>
-    </Tool>
-  </VendorAnnotations>
-  <ModelVariables>
-{chr(10).join(lines)}
-  </ModelVariables>
-  <ModelStructure>
-    <Outputs>
-{outputs}
-    </Outputs>
-    <InitialUnknowns>
-{initial}
-    </InitialUnknowns>
-  </ModelStructure>
-</fmiModelDescription>
-'''
-
-
-def _description3(scn, rows, token: str) -> str:
-    """The FMI 3.0 model description: Float64 variables in value-reference order after the
-    independent ``time`` (0), the two Int32 outputs after them (FMI 3.0 value references
-    are unique across types)."""
-    cfg = scn.config
-    attrs = {"input": 'causality="input" variability="continuous"',
-             "output": 'causality="output" variability="continuous"',
-             "state": 'causality="output" variability="discrete"',
-             "parameter": 'causality="parameter" variability="fixed"'}
-    n_vr = len(rows) + 1
-    lines = ['    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>']
-    lines += [scalar(name, vr, attrs[kind] + ("" if start is None else f' start="{start!r}"'), "Float64", desc, fmi=3)
-              for vr, (name, kind, start, desc) in enumerate(rows, start=1)]
-    lines += [scalar("history_count", n_vr, attrs["state"], "Int32", "samples in the history stack", fmi=3),
-              scalar("history_replacements", n_vr + 1, attrs["state"], "Int32", "samples the history stack replaced",
-                     fmi=3)]
-    index = {name: vr for vr, (name, *_) in enumerate(rows, start=1)}
-    inputs = " ".join(str(index[v]) for v in scn.state_vars)
-    outs = [(vr, kind) for vr, (_, kind, _, _) in enumerate(rows, start=1) if kind in ("output", "state")]
-    outs += [(n_vr, "state"), (n_vr + 1, "state")]
-    structure = "\n".join(
-        [f'    <Output valueReference="{vr}"' + (f' dependencies="{inputs}"' if kind == "output" else ' dependencies=""')
-         + "/>" for vr, kind in outs]
-        + [f'    <InitialUnknown valueReference="{vr}"/>' for vr, _ in outs])
-    desc = (f"The learning controller (concurrent-learning actor-critic, Kamalapurkar, Walters and Dixon) of "
-            f"scenario {scn.name} (sha256 {scn.sha256}): {cfg.controller.laws} laws, {cfg.controller.actor} actor, "
-            f"{cfg.plant.integrator} at the fixed communication step {cfg.dt!r}")
-    return f'''<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="3.0" modelName={quoteattr("learning controller of " + scn.name)}
-  instantiationToken="{token}" description={quoteattr(desc)} generationTool="cladp-verify {__version__}"
-  variableNamingConvention="flat">
-  <CoSimulation modelIdentifier="{IDENTIFIER}" canHandleVariableCommunicationStepSize="false"
-    fixedInternalStepSize="{float(cfg.dt)!r}" canGetAndSetFMUState="true" canSerializeFMUState="true"/>
-  <DefaultExperiment startTime="0" stopTime="{float(cfg.duration)!r}" stepSize="{float(cfg.dt)!r}"/>
-  <ModelVariables>
-{chr(10).join(lines)}
-  </ModelVariables>
-  <ModelStructure>
-{structure}
-  </ModelStructure>
-  <Annotations>
-    <Annotation type="org.cladp-verify"><Controller scenario={quoteattr(scn.name)} scenarioSha256="{scn.sha256}"
-      laws={quoteattr(cfg.controller.laws)} integrator={quoteattr(cfg.plant.integrator)}
-      stepSize="{float(cfg.dt)!r}"/></Annotation>
-  </Annotations>
-</fmiModelDescription>
-'''
+    return model_description(fmi, rows, identifier=IDENTIFIER, model_name="learning controller of " + scn.name,
+                             token=token, description=desc, tag="Controller", me=False, step=float(cfg.dt),
+                             stop=float(cfg.duration), fmu_state=True,
+                             annotation={"scenario": scn.name, "scenarioSha256": scn.sha256,
+                                         "laws": cfg.controller.laws, "integrator": cfg.plant.integrator,
+                                         "stepSize": repr(float(cfg.dt))})

@@ -11,13 +11,12 @@ The model description names the scenario, its SHA-256 and the run's verdict.
 from __future__ import annotations
 
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .. import __version__, kernel, results, scenario
+from .. import kernel, results, scenario
 from ..errors import InputError
-from .archive import build_description, build_fmu, guid, scalar
+from .archive import Variable, build_description, build_fmu, guid, model_description
 
 IDENTIFIER = "policy"
 
@@ -82,81 +81,20 @@ def _guid(scn, Wa, fmi: int = 2) -> str:
     return guid(scn.sha256, Wa.tobytes().hex(), *(["fmi3"] if fmi == 3 else []))
 
 
-def _variables(scn, Wa, R) -> list[tuple]:
-    """``(name, vr, kind, start, description)`` in value-reference order (from 1)."""
-    n, m, L = scn.model.n, scn.model.m, scn.model.L
+def _variables(scn, Wa, R) -> list[Variable]:
+    """In value-reference order (from 1, as ``policy.c`` numbers them)."""
+    m, L = scn.model.m, scn.model.L
     basis = [str(b) for b in scn.config.system.basis]
-    rows = [(v, 1 + i, "input", 0.0, None) for i, v in enumerate(scn.state_vars)]
-    rows += [(v, 1 + n + j, "output", None, None) for j, v in enumerate(scn.input_vars)]
-    rows += [(f"Wa_{k + 1}", 1 + n + m + k, "parameter", float(Wa[k]), "actor weight of " + basis[k]) for k in range(L)]
-    rows += [(f"R_{a + 1}_{b + 1}", 1 + n + m + L + a * m + b, "parameter", float(R[a, b]), None)
-             for a in range(m) for b in range(m)]
+    rows = [Variable(v, "input", "continuous", start=0.0) for v in scn.state_vars]
+    rows += [Variable(v, "output", "continuous", feedthrough=True) for v in scn.input_vars]
+    rows += [Variable(f"Wa_{k + 1}", "parameter", "fixed", float(Wa[k]), "actor weight of " + basis[k]) for k in range(L)]
+    rows += [Variable(f"R_{a + 1}_{b + 1}", "parameter", "fixed", float(R[a, b])) for a in range(m) for b in range(m)]
     return rows
 
 
 def _description(scn, Wa, R, verdict: str, token: str, fmi: int) -> str:
-    n, m, L = scn.model.n, scn.model.m, scn.model.L
-    rows = _variables(scn, Wa, R)
     desc = (f"The learned policy u = -1/2 R^-1 g(x)' sigma'(x)' Wa of scenario {scn.name} "
             f"(sha256 {scn.sha256}), exported from a run whose verdict is: {verdict}")
-    tool = (f'  <VendorAnnotations>\n    <Tool name="cladp-verify">\n      <Run scenario={quoteattr(scn.name)} '
-            f'scenarioSha256="{scn.sha256}" verdict={quoteattr(verdict)}/>\n    </Tool>\n  </VendorAnnotations>')
-    if fmi == 3:
-        attrs = {"input": 'causality="input" variability="continuous"',
-                 "output": 'causality="output" variability="continuous"',
-                 "parameter": 'causality="parameter" variability="fixed"'}
-        lines = ['    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>']
-        lines += [scalar(name, vr, attrs[kind] + ("" if start is None else f' start="{start!r}"'), "Float64", d, fmi=3)
-                  for name, vr, kind, start, d in rows]
-        inputs = " ".join(str(1 + i) for i in range(n))
-        structure = "\n".join(
-            [f'    <Output valueReference="{1 + n + j}" dependencies="{inputs}"/>' for j in range(m)]
-            + [f'    <InitialUnknown valueReference="{1 + n + j}"/>' for j in range(m)])
-        return f'''<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="3.0" modelName={quoteattr("policy of " + scn.name)} instantiationToken="{token}"
-  description={quoteattr(desc)} generationTool="cladp-verify {__version__}" variableNamingConvention="flat">
-  <ModelExchange modelIdentifier="{IDENTIFIER}" canGetAndSetFMUState="false"/>
-  <CoSimulation modelIdentifier="{IDENTIFIER}" canHandleVariableCommunicationStepSize="true"
-    canGetAndSetFMUState="false"/>
-  <ModelVariables>
-{chr(10).join(lines)}
-  </ModelVariables>
-  <ModelStructure>
-{structure}
-  </ModelStructure>
-  <Annotations>
-    <Annotation type="org.cladp-verify"><Run scenario={quoteattr(scn.name)} scenarioSha256="{scn.sha256}"
-      verdict={quoteattr(verdict)}/></Annotation>
-  </Annotations>
-</fmiModelDescription>
-'''
-    attrs = {"input": 'causality="input" variability="continuous"',
-             "output": 'causality="output" variability="continuous" initial="calculated"',
-             "parameter": 'causality="parameter" variability="fixed" initial="exact"'}
-    lines = [scalar(name, vr, attrs[kind], "<Real/>" if start is None else f'<Real start="{start!r}"/>', d)
-             for name, vr, kind, start, d in rows]
-    inputs = " ".join(str(1 + i) for i in range(n))
-    every = " ".join(str(1 + i) for i in list(range(n)) + list(range(n + m, n + m + L + m * m)))
-    outputs = "\n".join(f'      <Unknown index="{1 + n + j}" dependencies="{inputs}"/>' for j in range(m))
-    initial = "\n".join(f'      <Unknown index="{1 + n + j}" dependencies="{every}"/>' for j in range(m))
-    return f'''<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName={quoteattr("policy of " + scn.name)} guid="{token}"
-  description={quoteattr(desc)} generationTool="cladp-verify {__version__}" variableNamingConvention="flat"
-  numberOfEventIndicators="0">
-  <ModelExchange modelIdentifier="{IDENTIFIER}" canNotUseMemoryManagementFunctions="true"/>
-  <CoSimulation modelIdentifier="{IDENTIFIER}" canHandleVariableCommunicationStepSize="true"
-    canNotUseMemoryManagementFunctions="true"/>
-{tool}
-  <ModelVariables>
-{chr(10).join(lines)}
-  </ModelVariables>
-  <ModelStructure>
-    <Outputs>
-{outputs}
-    </Outputs>
-    <InitialUnknowns>
-{initial}
-    </InitialUnknowns>
-  </ModelStructure>
-</fmiModelDescription>
-'''
+    return model_description(fmi, _variables(scn, Wa, R), identifier=IDENTIFIER, model_name="policy of " + scn.name,
+                             token=token, description=desc, tag="Run", me=True,
+                             annotation={"scenario": scn.name, "scenarioSha256": scn.sha256, "verdict": verdict})
