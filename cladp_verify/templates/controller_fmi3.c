@@ -63,16 +63,6 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String name, fmi3String token, fmi
     return NULL;
 }
 
-fmi3Instance fmi3InstantiateScheduledExecution(fmi3String name, fmi3String token, fmi3String res, fmi3Boolean visible,
-                                               fmi3Boolean logging, fmi3InstanceEnvironment env, fmi3LogMessageCallback log,
-                                               fmi3ClockUpdateCallback clock, fmi3LockPreemptionCallback lock,
-                                               fmi3UnlockPreemptionCallback unlock)
-{
-    (void)name; (void)token; (void)res; (void)visible; (void)logging; (void)clock; (void)lock; (void)unlock;
-    if (log) log(env, fmi3Error, "logStatusError", "Scheduled Execution is not supported");
-    return NULL;
-}
-
 void fmi3FreeInstance(fmi3Instance c) { free(c); }
 
 fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tolDefined, fmi3Float64 tol, fmi3Float64 start,

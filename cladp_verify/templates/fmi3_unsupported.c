@@ -2,6 +2,17 @@
  * policy_fmi3.c and controller_fmi3.c and placed after them (it uses their fail()). A
  * layer that offers Int32 variables or the FMU state defines CV_HAS_INT32 or
  * CV_HAS_FMU_STATE. */
+
+fmi3Instance fmi3InstantiateScheduledExecution(fmi3String name, fmi3String token, fmi3String res, fmi3Boolean visible,
+                                               fmi3Boolean logging, fmi3InstanceEnvironment env, fmi3LogMessageCallback log,
+                                               fmi3ClockUpdateCallback clock, fmi3LockPreemptionCallback lock,
+                                               fmi3UnlockPreemptionCallback unlock)
+{
+    (void)name; (void)token; (void)res; (void)visible; (void)logging; (void)clock; (void)lock; (void)unlock;
+    if (log) log(env, fmi3Error, "logStatusError", "Scheduled Execution is not supported");
+    return NULL;
+}
+
 #define NO_SUCH_VARIABLES(T, Name) \
     fmi3Status fmi3Get##Name(fmi3Instance c, const fmi3ValueReference vr[], size_t k, T values[], size_t nv) { \
         (void)vr; (void)values; (void)nv; return k ? fail(c, "fmi3Get" #Name, "the FMU has no such variables") : fmi3OK; } \
