@@ -292,7 +292,8 @@ def test_the_learning_loop_ssp_runs_in_fmpys_ssp_master_and_learns(tmp_path, cap
     assert np.linalg.norm([r["plant.x1"][-1], r["plant.x2"][-1]]) < 0.01
 
 
-def test_the_learning_fmu_reports_divergence_where_the_toolkits_run_diverges(tmp_path):
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_the_learning_fmu_reports_divergence_where_the_toolkits_run_diverges(tmp_path, fmi):
     """The published code's laws with the paper's k_theta diverge (theta passes the
     divergence limit at t = 1.945 s in the toolkit's run); the FMU refuses the step at the
     same communication point, with the reason in the log."""
@@ -303,7 +304,7 @@ def test_the_learning_fmu_reports_divergence_where_the_toolkits_run_diverges(tmp
                         ["duration=3", 'controller.laws="published-code"', 'plant.kind="CS"'])
     ours = simulation.simulate(scn)
     assert ours.status == "failed" and ours.failure.reason == "diverged"
-    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu")
+    fmu = export.learning_fmu(scn, tmp_path / "controller.fmu", fmi=fmi)
     k_fail = int(round(ours.failure.time / scn.config.dt))
     learning_loop(scn, fmu, tmp_path / "a", steps=k_fail - 1)      # runs up to the step before
     with pytest.raises(FMICallException):

@@ -97,7 +97,7 @@ fmi3Status fmi3Reset(fmi3Instance c)
 
 fmi3Status fmi3GetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t k, fmi3Float64 values[], size_t nv)
 {
-    REQUIRE(INSTANTIATED | INITIALIZATION | STEP | TERMINATED, "fmi3GetFloat64");
+    REQUIRE(INSTANTIATED | INITIALIZATION | STEP | TERMINATED | FAILED, "fmi3GetFloat64");   /* FAILED: for diagnosis */
     if (nv != k) return fail(c, "fmi3GetFloat64", "nValues does not match the variables (all are scalars)");
     for (size_t j = 0; j < k; j++) {
         const char *why = cl_get(&I->c, vr[j], &values[j]);
@@ -120,7 +120,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t 
 
 fmi3Status fmi3GetInt32(fmi3Instance c, const fmi3ValueReference vr[], size_t k, fmi3Int32 values[], size_t nv)
 {
-    REQUIRE(INSTANTIATED | INITIALIZATION | STEP | TERMINATED, "fmi3GetInt32");
+    REQUIRE(INSTANTIATED | INITIALIZATION | STEP | TERMINATED | FAILED, "fmi3GetInt32");
     if (nv != k) return fail(c, "fmi3GetInt32", "nValues does not match the variables (all are scalars)");
     for (size_t j = 0; j < k; j++) {
         if (vr[j] != N_VR && vr[j] != N_VR + 1) return fail(c, "fmi3GetInt32", "unknown value reference");
