@@ -10,11 +10,13 @@ The Python API::
     res.plot()                        # matplotlib, names and units on the axes
     res.save("reports/flagship")      # results.json, series, maps, report.html
     res.report("flagship.html")       # one self-contained HTML report
+    cv.export_policy("reports/flagship", "policy.fmu")              # the learned policy as an FMU
+    cv.export_controller(scn, "controller.fmu", ssp="loop.ssp")     # the learning controller
 """
 
 __version__ = "0.1.0"
 
-__all__ = ["load", "run", "Results", "__version__"]
+__all__ = ["load", "run", "export_policy", "export_controller", "Results", "__version__"]
 
 
 def load(path, overrides=None):
@@ -32,6 +34,30 @@ def run(scenario, overrides=None, verification=None, progress=None):
     if not hasattr(scenario, "config"):
         scenario = load(scenario, overrides)
     return pipeline.run(scenario, verification=verification, progress=progress, overrides=overrides)
+
+
+def export_policy(results_dir, out, fmi=2, ssp=None):
+    """The learned policy of the run saved in ``results_dir`` as the FMU ``out`` (FMI 2.0,
+    or 3.0 with ``fmi=3``; Model Exchange and Co-Simulation), and with ``ssp`` the closed
+    loop with the plant as that SSP file. Returns the FMU's path."""
+    from . import export
+    path = export.policy_fmu(results_dir, out, fmi=fmi)
+    if ssp is not None:
+        export.policy_ssp(results_dir, ssp)
+    return path
+
+
+def export_controller(scenario, out, fmi=2, ssp=None, overrides=None):
+    """The learning controller of a scenario (a :class:`Scenario` or a path, with
+    ``overrides``) as the Co-Simulation FMU ``out`` (FMI 2.0, or 3.0 with ``fmi=3``), and
+    with ``ssp`` the closed loop with the plant as that SSP file. Returns the FMU's path."""
+    from . import export
+    if not hasattr(scenario, "config"):
+        scenario = load(scenario, overrides)
+    path = export.learning_fmu(scenario, out, fmi=fmi)
+    if ssp is not None:
+        export.learning_ssp(scenario, ssp)
+    return path
 
 
 def __getattr__(name):

@@ -234,3 +234,17 @@ def test_progress_bars_only_on_a_terminal_or_with_verbose(capsys, monkeypatch):
     assert "x" in capsys.readouterr().err
     monkeypatch.setitem(cli.OPTIONS, "quiet", True)
     assert cli.progress_bar("x")[0] is None
+
+
+def test_the_api_exports_the_policy_and_the_learning_controller(tmp_path):
+    """cv.export_policy and cv.export_controller write what `cladp-verify export` writes:
+    FMUs that fmpy validates, and SSP files that fmpy reads."""
+    from fmpy.ssp.ssd import read_ssd
+    from fmpy.validation import validate_fmu
+    scn = cv.load(SCENARIOS / "paper_two_state.toml", ["duration=1"])
+    cv.run(scn).save(tmp_path / "run")
+    p = cv.export_policy(tmp_path / "run", tmp_path / "p.fmu", fmi=3, ssp=tmp_path / "p.ssp")
+    c = cv.export_controller(SCENARIOS / "paper_two_state.toml", tmp_path / "c.fmu", ssp=tmp_path / "c.ssp",
+                             overrides=["history.start=0.001"])
+    assert validate_fmu(str(p)) == [] and validate_fmu(str(c)) == []
+    assert read_ssd(str(tmp_path / "p.ssp")).name == read_ssd(str(tmp_path / "c.ssp")).name == "paper_two_state_closed_loop"
