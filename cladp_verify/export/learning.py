@@ -57,14 +57,14 @@ def _check(scn) -> None:
                          f"{cfg.plant.integrator!r}", file=file, key="plant.integrator")
 
 
-def variables(scn) -> list[Variable]:
+def variables(scn, z0: np.ndarray) -> list[Variable]:
     """The FMU's variables in value-reference order (Real from 1, as ``controller.c``
-    numbers them, then the two Integer outputs)."""
+    numbers them, then the two Integer outputs); ``z0`` the controller's packed initial
+    state (the start values of its initial-state parameters)."""
     cfg, model = scn.config, scn.model
     n, p, L = model.n, model.p, model.L
     basis = [str(b) for b in cfg.system.basis]
     k = scn.gains
-    z0 = _z0(scn)
     rows = [Variable(v, "input", "continuous", 0.0, f"measured state {s}") for v, s in zip(scn.state_vars, cfg.system.states)]
     rows += [Variable(v, "output", "continuous", None, f"control input {s} (the policy of eq:Vu, plus the probe)",
                       feedthrough=True) for v, s in zip(scn.input_vars, cfg.system.inputs)]
@@ -93,11 +93,6 @@ def variables(scn) -> list[Variable]:
     return rows
 
 
-def _z0(scn) -> np.ndarray:
-    from ..simulation import build_controller
-    return build_controller(scn, controller_class=Controller)[1]
-
-
 def _files(scn, fmi: int) -> dict[str, bytes]:
     from ..simulation import build_controller
     cfg, model = scn.config, scn.model
@@ -107,7 +102,7 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     probe = cfg.probing
     amps = list(probe.amplitudes) if probe else []
     phases = list(probe.phases or [0.0] * len(amps)) if probe else []
-    rows = variables(scn)
+    rows = variables(scn, z0)
     starts = [v.start for v in rows if v.causality == "parameter"]
     gid = guid("learning", scn.sha256, scn.config.model_dump_json(), *(["fmi3"] if fmi == 3 else []))
     head = [kernel.terms_source(model),
