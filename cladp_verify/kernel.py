@@ -107,7 +107,7 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
         lib = ctypes.CDLL(str(path))
         lib.cv_rates.argtypes = [c_void_p, c_double, c_void_p, c_void_p, c_void_p, c_void_p, c_void_p, c_void_p]
         lib.cv_rates.restype = c_int
-        lib.cv_sample.argtypes = [c_void_p, c_void_p, c_void_p, c_void_p]
+        lib.cv_sample.argtypes = [c_void_p, c_double, c_void_p, c_void_p, c_void_p]
         lib.cv_sample.restype = c_int
         lib.cv_imex_prepare.argtypes = [c_void_p, c_double]
         lib.cv_imex_prepare.restype = None
@@ -149,8 +149,7 @@ class CompiledController(Controller):
     """:class:`Controller` with its right-hand side, history stack and sampler in the
     compiled kernel. Arguments as :class:`Controller`, plus the divergence limits (checked
     in the kernel) and the Savitzky-Golay coefficients of the sampler (None: exact
-    derivatives) and the time from which the sampler's step in ``cv_step_cs`` offers
-    samples (``history.start``)."""
+    derivatives) and the time from which the sampler takes samples (``history.start``)."""
 
     kernel = "c"
 
@@ -236,12 +235,13 @@ class CompiledController(Controller):
 
     # ---- the history stack -------------------------------------------------------
 
-    def sample(self, x, u, xdot=None) -> int:
-        """The sampler's step in the kernel (see ``cv_sample``); a model term that is not
-        finite at the offered state raises as :meth:`ControlAffineModel.terms` does."""
+    def sample(self, x, u, xdot=None, t: float = np.inf) -> int:
+        """The sampler's step at time ``t`` in the kernel (see ``cv_sample``; nothing before
+        ``history.start``); a model term that is not finite at the offered state raises as
+        :meth:`ControlAffineModel.terms` does."""
         x = np.ascontiguousarray(x, float)
         u = np.ascontiguousarray(u, float)
-        status = self.lib.cv_sample(self.ctx_ptr, x.ctypes.data, u.ctypes.data,
+        status = self.lib.cv_sample(self.ctx_ptr, t, x.ctypes.data, u.ctypes.data,
                                     None if xdot is None else np.ascontiguousarray(xdot, float).ctypes.data)
         if status < 0:
             self.raise_at_sample(x, xdot is None)

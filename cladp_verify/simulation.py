@@ -87,11 +87,12 @@ class Sampler:
     kernel = None     # a CompiledController, which keeps the window and the stack in C
 
     def sample(self, x: np.ndarray, u: np.ndarray, xdot: np.ndarray | None = None, t: float = np.inf) -> None:
-        """Offer the measurement at time ``t`` (nothing before ``history.start``)."""
-        if t < self.start:
-            return
+        """Offer the measurement at time ``t`` (nothing before ``history.start``; the
+        compiled kernel applies that rule itself)."""
         if self.kernel is not None and (xdot is not None or not self.exact):
-            self.kernel.sample(x, u, xdot)
+            self.kernel.sample(x, u, xdot, t)
+            return
+        if t < self.start:
             return
         if self.exact:
             self._offer(x, u, xdot)
@@ -368,9 +369,7 @@ class _Kernel:
                 run.rec.k -= 1                   # committed by the loop, as a kernel-written row
 
     def sample(self, t: float, xdot_address=None) -> None:
-        if t < self.run.sampler.start:
-            return
-        if self.lib.cv_sample(self.cp, self.xp, self.up, xdot_address) < 0:
+        if self.lib.cv_sample(self.cp, t, self.xp, self.up, xdot_address) < 0:
             self.ctrl.raise_at_sample(self.x, xdot_address is None)
 
 

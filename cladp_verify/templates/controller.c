@@ -177,7 +177,7 @@ static const char *cl_step(Learner *c, double t, double h, char *why, size_t siz
     if (bad) return bad;
     const double tk = cl_now(c);
     if (CV_INTEGRATOR == 1) cv_imex_prepare(&c->ctx, CV_DT);        /* J from the stack the rates saw */
-    if (tk >= c->ctx.sample_from && cv_sample(&c->ctx, s->x, s->u, NULL) < 0)
+    if (cv_sample(&c->ctx, tk, s->x, s->u, NULL) < 0)
         return "the model's terms are not finite at the sampled state";
     if (CV_INTEGRATOR == 2) {
         bad = cl_rk4(c, tk, CV_DT);

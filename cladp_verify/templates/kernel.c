@@ -29,7 +29,7 @@ typedef struct {
     int64_t learning;          /* 0: a frozen policy, every rate zero (controller.learning) */
     double eta_c1, eta_c2, eta_a1, eta_a2, beta, nu, Gamma_bar, k_theta;
     double x_limit, w_limit;   /* divergence limits of the state and the weights */
-    double sample_from;        /* history.start: cv_step_cs samples from this time on */
+    double sample_from;        /* history.start: cv_sample takes samples from this time on */
     const double *k_x;         /* n x n */
     const double *Gamma_theta; /* p x p */
     const double *Q, *R, *Rinv;
@@ -374,14 +374,16 @@ int cv_offer(cv_ctx *c, const double *Yc, const double *dc)
     return 1;
 }
 
-/* simulation.Sampler.sample: with `xdot` NULL, push (x, u) into the Savitzky-Golay window
- * and offer the sample at its centre once the window is full; else offer (x, u, xdot).
+/* simulation.Sampler.sample at time t: nothing before sample_from (history.start); then,
+ * with `xdot` NULL, push (x, u) into the Savitzky-Golay window and offer the sample at its
+ * centre once the window is full; else offer (x, u, xdot).
  * Returns 1 stored, 0 not stored or not yet offered, -1 when the model terms at the
  * offered state are not finite (Python then names the culprit). */
-int cv_sample(cv_ctx *c, const double *x, const double *u, const double *xdot)
+int cv_sample(cv_ctx *c, double t, const double *x, const double *u, const double *xdot)
 {
     const double *xs = x, *us = u;
     double d[n];
+    if (t < c->sample_from) return 0;
     if (!xdot) {
         const int64_t W = c->W;
         memmove(c->x_buf, c->x_buf + n, sizeof(double) * (W - 1) * n);
@@ -460,7 +462,7 @@ int cv_step_cs(cv_ctx *c, double t, const double *x, double *z, const double *pr
     int status = cv_rates(c, t, x, z, probe, zdot, u, row);
     if (status || last) return status;
     if (theta_at >= 0) cv_imex_prepare(c, dt);
-    if (t >= c->sample_from && cv_sample(c, x, u, NULL) < 0) return 3;
+    if (cv_sample(c, t, x, u, NULL) < 0) return 3;
     cv_advance(c, z, zdot, n + p + 2 * L + L * L, dt, theta_at, 0);
     return 0;
 }
