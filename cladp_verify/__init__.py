@@ -41,9 +41,10 @@ def export_policy(results_dir, out, fmi=2, ssp=None):
     or 3.0 with ``fmi=3``; Model Exchange and Co-Simulation), and with ``ssp`` the closed
     loop with the plant as that SSP file. Returns the FMU's path."""
     from . import export
-    path = export.policy_fmu(results_dir, out, fmi=fmi)
+    loaded = export.run(results_dir)
+    path = export.write_policy(*loaded, out, fmi=fmi)
     if ssp is not None:
-        export.policy_ssp(results_dir, ssp)
+        export.policy_ssp(loaded, ssp, policy=path if fmi == 2 else None)
     return path
 
 
@@ -56,7 +57,7 @@ def export_controller(scenario, out, fmi=2, ssp=None, overrides=None):
         scenario = load(scenario, overrides)
     path = export.learning_fmu(scenario, out, fmi=fmi)
     if ssp is not None:
-        export.learning_ssp(scenario, ssp)
+        export.learning_ssp(scenario, ssp, controller=path if fmi == 2 else None)
     return path
 
 

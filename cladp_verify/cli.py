@@ -583,10 +583,12 @@ def _cmd_export(args) -> int:
         if args.set:
             raise InputError("--set applies to --learning from a scenario file; a run's policy keeps its scenario",
                              file=str(source), key="--set")
-        print(export.policy_fmu(source, out, fmi=args.fmi))
+        loaded = export.run(source)                  # the run and its scenario, loaded and checked once
+        res, _, Wa = loaded
+        fmu = export.write_policy(*loaded, out, fmi=args.fmi)
+        print(fmu)
         if args.ssp:
-            print(export.policy_ssp(source, args.ssp))
-        res, _, Wa = export.run(source)
+            print(export.policy_ssp(loaded, args.ssp, policy=fmu if args.fmi == 2 else None))
         sets = [*res.settings.overrides, "controller.learning=false", f"initial.Wa=[{', '.join(repr(float(w)) for w in Wa)}]"]
         print("the same frozen policy in a toolkit run: cladp-verify run " + res.scenario.path + " "
               + " ".join(f"--set '{o}'" for o in sets), file=sys.stderr)
@@ -599,9 +601,10 @@ def _cmd_export(args) -> int:
     else:
         from .scenario import load
         scn = load(source, args.set)
-    print(export.learning_fmu(scn, out, fmi=args.fmi))
+    fmu = export.learning_fmu(scn, out, fmi=args.fmi)
+    print(fmu)
     if args.ssp:
-        print(export.learning_ssp(scn, args.ssp))
+        print(export.learning_ssp(scn, args.ssp, controller=fmu if args.fmi == 2 else None))
         if scn.config.history.start < scn.config.dt:
             print(f"note: a Jacobi master such as fmpy's simulate_ssp gives the controller x = 0 before its first "
                   f"exchange; --set history.start={scn.config.dt!r} keeps that measurement out of the history stack",

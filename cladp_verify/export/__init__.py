@@ -23,20 +23,23 @@ __all__ = ["learning_fmu", "policy_fmu", "policy_ssp", "learning_ssp", "closed_l
            "write_policy"]
 
 
-def policy_ssp(results_dir: str | Path, out: str | Path) -> Path:
-    """The closed loop of the run in ``results_dir``, the plant and its frozen policy, as an SSP."""
+def policy_ssp(loaded: tuple, out: str | Path, policy: Path | None = None) -> Path:
+    """The closed loop of a run (``loaded``: :func:`run`'s ``(results, scenario, Wa)``),
+    the plant and its frozen policy, as an SSP; ``policy`` the run's FMI 2.0 policy FMU if
+    it is already written (else it is made here)."""
     import tempfile
-    res, scn, Wa = run(results_dir)
+    res, scn, Wa = loaded
     with tempfile.TemporaryDirectory() as tmp:
-        policy = write_policy(res, scn, Wa, Path(tmp) / "policy.fmu")
+        policy = policy or write_policy(res, scn, Wa, Path(tmp) / "policy.fmu")
         return closed_loop_ssp(scn, policy, "learned policy", out)
 
 
-def learning_ssp(scn, out: str | Path) -> Path:
-    """The closed loop of scenario ``scn``, the plant and its learning controller, as an SSP."""
+def learning_ssp(scn, out: str | Path, controller: Path | None = None) -> Path:
+    """The closed loop of scenario ``scn``, the plant and its learning controller, as an
+    SSP; ``controller`` its FMI 2.0 learning FMU if it is already written."""
     import tempfile
     with tempfile.TemporaryDirectory() as tmp:
-        controller = learning_fmu(scn, Path(tmp) / "controller.fmu")
+        controller = controller or learning_fmu(scn, Path(tmp) / "controller.fmu")
         L, p = scn.model.L, scn.model.p
         observed = [f"{w}_{i + 1}" for w in ("Wc", "Wa") for i in range(L)] + [f"theta_{i + 1}" for i in range(p)]
         return closed_loop_ssp(scn, controller, "learning controller", out, component="controller",

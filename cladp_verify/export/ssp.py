@@ -27,7 +27,6 @@ def closed_loop_ssp(scn, controller: Path, what: str, out: str | Path, component
     cfg = scn.config
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        policy = Path(controller)
         plant = build.build_fmu(scn.fmu_path, tmp / "plant.fmu")
         values = {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0 or []))}
         ssv = "\n".join(['<?xml version="1.0" encoding="UTF-8"?>',
@@ -73,4 +72,4 @@ def closed_loop_ssp(scn, controller: Path, what: str, out: str | Path, component
             "  </ssd:DefaultExperiment>",
             "</ssd:SystemStructureDescription>", ""])
         return write_zip(out, [("SystemStructure.ssd", ssd), ("resources/run.ssv", ssv),
-                                ("resources/plant.fmu", plant), (f"resources/{component}.fmu", policy)], "SSP")
+                                ("resources/plant.fmu", plant), (f"resources/{component}.fmu", Path(controller))], "SSP")
