@@ -126,7 +126,7 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
             c_array("cv_start", starts)]
     source = "\n".join([*head, kernel.template("inverse.c"), kernel.template("kernel.c"),
                         kernel.template("controller.c"), kernel.template(f"controller_fmi{fmi}.c"),
-                        *([kernel.template("fmi3_unsupported.c")] if fmi == 3 else [])])
+                        kernel.template(f"fmi{fmi}_unsupported.c")])
     files = {"modelDescription.xml": _description(scn, rows, gid, fmi).encode(),
              f"sources/{IDENTIFIER}.c": source.encode()}
     if fmi == 3:

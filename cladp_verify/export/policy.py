@@ -69,7 +69,7 @@ def _files(scn, Wa: np.ndarray, verdict: str, fmi: int) -> dict[str, bytes]:
         f'#define CV_GUID "{token}"',
         f"#define CV_START_VALUES {', '.join(repr(v) for v in starts)}",
         kernel.template("inverse.c"), kernel.template("policy.c"), kernel.template(f"policy_fmi{fmi}.c"),
-        *([kernel.template("fmi3_unsupported.c")] if fmi == 3 else [])])
+        kernel.template(f"fmi{fmi}_unsupported.c")])
     files = {"modelDescription.xml": _description(scn, Wa, R, verdict, token, fmi).encode(),
              f"sources/{IDENTIFIER}.c": c_source.encode()}
     if fmi == 3:

@@ -1,6 +1,10 @@
 /* cladp-verify: the learning controller (controller.c) as an FMI 2.0 Co-Simulation FMU.
- * Real value references as in controller.c; Integer 1 history_count, 2 history_replacements. */
+ * Real value references as in controller.c; Integer 1 history_count, 2 history_replacements.
+ * The functions it does not offer are fmi2_unsupported.c, placed after it. */
 #include "fmi2Functions.h"
+#define CV_HAS_INTEGER
+#define CV_HAS_FMU_STATE
+#define CV_HAS_REAL_STATUS
 
 typedef struct {
     Learner c;
@@ -8,8 +12,9 @@ typedef struct {
     char name[128];
 } Instance;
 
-static fmi2Status fail(Instance *i, const char *fn, const char *why)
+static fmi2Status fail(fmi2Component c, const char *fn, const char *why)
 {
+    Instance *i = (Instance *)c;
     if (i) {
         i->c.s.failed = 1;
         if (i->cb.logger) i->cb.logger(i->cb.componentEnvironment, i->name, fmi2Error, "logStatusError", "%s: %s", fn, why);
@@ -91,14 +96,6 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
     return fmi2OK;
 }
 
-#define NONE(fn, ...) fmi2Status fn(__VA_ARGS__)
-static fmi2Status no_values(fmi2Component c, size_t k) { return (c && k == 0) ? fmi2OK : fmi2Error; }
-NONE(fmi2GetBoolean, fmi2Component c, const fmi2ValueReference vr[], size_t k, fmi2Boolean v[]) { (void)vr; (void)v; return no_values(c, k); }
-NONE(fmi2GetString, fmi2Component c, const fmi2ValueReference vr[], size_t k, fmi2String v[]) { (void)vr; (void)v; return no_values(c, k); }
-NONE(fmi2SetInteger, fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Integer v[]) { (void)vr; (void)v; return no_values(c, k); }
-NONE(fmi2SetBoolean, fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Boolean v[]) { (void)vr; (void)v; return no_values(c, k); }
-NONE(fmi2SetString, fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2String v[]) { (void)vr; (void)v; return no_values(c, k); }
-
 /* The FMU state is the State struct: a master can save, restore and serialize it. */
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *out)
 {
@@ -124,29 +121,20 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t *
 { (void)st; if (!c || !k) return fmi2Error; *k = sizeof(State); return fmi2OK; }
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte b[], size_t k)
 {
-    if (!c || !st || k != sizeof(State)) return fail((Instance *)c, "fmi2SerializeFMUstate", "wrong size");
+    if (!c || !st || k != sizeof(State)) return fail(c, "fmi2SerializeFMUstate", "wrong size");
     memcpy(b, st, sizeof(State));
     return fmi2OK;
 }
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t k, fmi2FMUstate *st)
 {
-    if (!c || !st || k != sizeof(State)) return fail((Instance *)c, "fmi2DeSerializeFMUstate", "wrong size");
+    if (!c || !st || k != sizeof(State)) return fail(c, "fmi2DeSerializeFMUstate", "wrong size");
     State *copy = (State *)malloc(sizeof(State));
-    if (!copy) return fail((Instance *)c, "fmi2DeSerializeFMUstate", "out of memory");
+    if (!copy) return fail(c, "fmi2DeSerializeFMUstate", "out of memory");
     memcpy(copy, b, sizeof(State));
     *st = copy;
     return fmi2OK;
 }
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference a[], size_t na, const fmi2ValueReference b[],
-                                        size_t nb, const fmi2Real dv[], fmi2Real out[])
-{ (void)a; (void)na; (void)b; (void)nb; (void)dv; (void)out; return fail((Instance *)c, "fmi2GetDirectionalDerivative", "not supported"); }
-
 /* Co-Simulation. */
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Integer o[], const fmi2Real v[])
-{ (void)vr; (void)k; (void)o; (void)v; return fail((Instance *)c, "fmi2SetRealInputDerivatives", "not supported"); }
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Integer o[], fmi2Real v[])
-{ (void)vr; (void)k; (void)o; (void)v; return fail((Instance *)c, "fmi2GetRealOutputDerivatives", "not supported"); }
-
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no)
 {
     (void)no;
@@ -156,14 +144,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no)
     const char *why = cl_step(&i->c, t, h, buf, sizeof buf);
     return why ? fail(i, "fmi2DoStep", why) : fmi2OK;
 }
-fmi2Status fmi2CancelStep(fmi2Component c) { return c ? fmi2OK : fmi2Error; }
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) { (void)s; (void)v; return fail((Instance *)c, "fmi2GetStatus", "not supported"); }
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v)
 {
-    if (!c || !v || k != fmi2LastSuccessfulTime) return fail((Instance *)c, "fmi2GetRealStatus", "not supported");
+    if (!c || !v || k != fmi2LastSuccessfulTime) return fail(c, "fmi2GetRealStatus", "not supported");
     *v = cl_now(&((Instance *)c)->c);
     return fmi2OK;
 }
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) { (void)s; (void)v; return fail((Instance *)c, "fmi2GetIntegerStatus", "not supported"); }
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) { (void)s; (void)v; return fail((Instance *)c, "fmi2GetBooleanStatus", "not supported"); }
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) { (void)s; (void)v; return fail((Instance *)c, "fmi2GetStringStatus", "not supported"); }

@@ -3,7 +3,8 @@
  * u = -1/2 R^-1 g(x)' sigma'(x)' Wa (eq:Vu, policy.c, placed above this file with the
  * generated cv_terms): inputs the controller's states (under the plant's variable names),
  * outputs the control inputs, parameters Wa and R, value references as in policy.c. The
- * FMU has no states: its outputs depend on its inputs directly. */
+ * FMU has no states: its outputs depend on its inputs directly. The functions it does not
+ * offer are fmi2_unsupported.c, placed after it. */
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"
@@ -16,11 +17,13 @@ typedef struct {
     char name[128];
 } Policy;
 
-static fmi2Status fail(Policy *c, const char *fn, const char *why)
+static fmi2Status fail(fmi2Component c, const char *fn, const char *why)
 {
-    if (c && c->cb.logger) c->cb.logger(c->cb.componentEnvironment, c->name, fmi2Error, "logStatusError", "%s: %s", fn, why);
+    Policy *p = (Policy *)c;
+    if (p && p->cb.logger) p->cb.logger(p->cb.componentEnvironment, p->name, fmi2Error, "logStatusError", "%s: %s", fn, why);
     return fmi2Error;
 }
+static fmi2Status no_values(fmi2Component c, size_t k);       /* fmi2_unsupported.c */
 
 /* eq:Vu at the inputs, into the outputs (policy.c). */
 static int policy(Policy *c)
@@ -97,24 +100,6 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t k,
     return fmi2OK;
 }
 
-#define NONE(fn, ...) fmi2Status fn(__VA_ARGS__)
-static fmi2Status no_values(fmi2Component c, size_t k) { return (c && k == 0) ? fmi2OK : fmi2Error; }
-NONE(fmi2GetInteger, fmi2Component c, const fmi2ValueReference vr[], size_t k, fmi2Integer v[]) { (void)vr; (void)v; return no_values(c, k); }
-NONE(fmi2GetBoolean, fmi2Component c, const fmi2ValueReference vr[], size_t k, fmi2Boolean v[]) { (void)vr; (void)v; return no_values(c, k); }
-NONE(fmi2GetString, fmi2Component c, const fmi2ValueReference vr[], size_t k, fmi2String v[]) { (void)vr; (void)v; return no_values(c, k); }
-NONE(fmi2SetInteger, fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Integer v[]) { (void)vr; (void)v; return no_values(c, k); }
-NONE(fmi2SetBoolean, fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Boolean v[]) { (void)vr; (void)v; return no_values(c, k); }
-NONE(fmi2SetString, fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2String v[]) { (void)vr; (void)v; return no_values(c, k); }
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; return fail((Policy *)c, "fmi2GetFMUstate", "not supported"); }
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { (void)s; return fail((Policy *)c, "fmi2SetFMUstate", "not supported"); }
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; return fail((Policy *)c, "fmi2FreeFMUstate", "not supported"); }
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *k) { (void)c; (void)s; (void)k; return fmi2Error; }
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t k) { (void)c; (void)s; (void)b; (void)k; return fmi2Error; }
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t k, fmi2FMUstate *s) { (void)c; (void)b; (void)k; (void)s; return fmi2Error; }
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference a[], size_t na, const fmi2ValueReference b[],
-                                        size_t nb, const fmi2Real dv[], fmi2Real out[])
-{ (void)a; (void)na; (void)b; (void)nb; (void)dv; (void)out; return fail((Policy *)c, "fmi2GetDirectionalDerivative", "not supported"); }
-
 /* Model Exchange: no states, no events. */
 fmi2Status fmi2EnterEventMode(fmi2Component c) { return c ? fmi2OK : fmi2Error; }
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *e)
@@ -134,15 +119,5 @@ fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t k) { (v
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x[], size_t k) { (void)x; return no_values(c, k); }
 
 /* Co-Simulation: the outputs follow the inputs at every communication point. */
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Integer o[], const fmi2Real v[])
-{ (void)vr; (void)k; (void)o; (void)v; return fail((Policy *)c, "fmi2SetRealInputDerivatives", "not supported"); }
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t k, const fmi2Integer o[], fmi2Real v[])
-{ (void)vr; (void)k; (void)o; (void)v; return fail((Policy *)c, "fmi2GetRealOutputDerivatives", "not supported"); }
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no)
 { (void)no; if (!c) return fmi2Error; ((Policy *)c)->v[0] = t + h; return fmi2OK; }
-fmi2Status fmi2CancelStep(fmi2Component c) { return c ? fmi2OK : fmi2Error; }
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetStatus", "not supported"); }
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetRealStatus", "not supported"); }
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetIntegerStatus", "not supported"); }
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetBooleanStatus", "not supported"); }
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) { (void)s; (void)v; return fail((Policy *)c, "fmi2GetStringStatus", "not supported"); }
