@@ -32,6 +32,12 @@ class Slave3:
     def setFMUstate(self, state):
         self.fmu.setFMUState(state)
 
+    def serializeFMUstate(self, state):
+        return self.fmu.serializeFMUState(state)
+
+    def deSerializeFMUstate(self, data):
+        return self.fmu.deserializeFMUState(data)
+
     def setReal(self, vr, values):
         self.fmu.setFloat64(vr, list(values))
 

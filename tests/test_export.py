@@ -256,6 +256,10 @@ def test_the_learning_fmu_learns_the_analytic_optimum_and_passes_fmpys_checks(tm
     assert moved != before
     ctrl.setFMUstate(state)
     assert ctrl.getReal([vr["Wc_1"], vr["Wa_1"], vr["theta_1"]]) == before
+    saved = ctrl.serializeFMUstate(state)                     # and through bytes, into a new state
+    ctrl.doStep(currentCommunicationPoint=10.0, communicationStepSize=scn.config.dt)
+    ctrl.setFMUstate(ctrl.deSerializeFMUstate(saved))
+    assert ctrl.getReal([vr["Wc_1"], vr["Wa_1"], vr["theta_1"]]) == before
     from fmpy.fmi1 import FMICallException
     with pytest.raises(FMICallException):
         ctrl.doStep(currentCommunicationPoint=10.0, communicationStepSize=2 * scn.config.dt)

@@ -189,6 +189,22 @@ static const char *cl_step(Learner *c, double t, double h, char *why, size_t siz
     return NULL;
 }
 
+/* The FMU state is one copy of State. cl_copy copies `from` (the controller's state, or a
+ * serialized one) into `into`, or into a new one when `into` is NULL (NULL: out of
+ * memory); cl_restore makes a saved state the controller's. */
+static State *cl_copy(const void *from, void *into)
+{
+    State *copy = into ? (State *)into : (State *)malloc(sizeof(State));
+    if (copy) memcpy(copy, from, sizeof(State));
+    return copy;
+}
+
+static void cl_restore(Learner *c, const void *saved)
+{
+    memcpy(&c->s, saved, sizeof(State));
+    cl_bind(c);
+}
+
 /* The Float value of `vr` into *out: NULL, or why not. */
 static const char *cl_get(Learner *c, unsigned vr, double *out)
 {

@@ -99,20 +99,13 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 /* The FMU state is the State struct: a master can save, restore and serialize it. */
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *out)
 {
-    Instance *i = (Instance *)c;
-    if (!i || !out) return fmi2Error;
-    State *copy = *out ? (State *)*out : (State *)malloc(sizeof(State));
-    if (!copy) return fail(i, "fmi2GetFMUstate", "out of memory");
-    memcpy(copy, &i->c.s, sizeof(State));
-    *out = copy;
-    return fmi2OK;
+    if (!c || !out) return fmi2Error;
+    return (*out = cl_copy(&((Instance *)c)->c.s, *out)) ? fmi2OK : fail(c, "fmi2GetFMUstate", "out of memory");
 }
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st)
 {
-    Instance *i = (Instance *)c;
-    if (!i || !st) return fmi2Error;
-    memcpy(&i->c.s, st, sizeof(State));
-    cl_bind(&i->c);
+    if (!c || !st) return fmi2Error;
+    cl_restore(&((Instance *)c)->c, st);
     return fmi2OK;
 }
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *st)
@@ -128,12 +121,9 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte b[],
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t k, fmi2FMUstate *st)
 {
     if (!c || !st || k != sizeof(State)) return fail(c, "fmi2DeSerializeFMUstate", "wrong size");
-    State *copy = (State *)malloc(sizeof(State));
-    if (!copy) return fail(c, "fmi2DeSerializeFMUstate", "out of memory");
-    memcpy(copy, b, sizeof(State));
-    *st = copy;
-    return fmi2OK;
+    return (*st = cl_copy(b, *st)) ? fmi2OK : fail(c, "fmi2DeSerializeFMUstate", "out of memory");
 }
+
 /* Co-Simulation. */
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no)
 {

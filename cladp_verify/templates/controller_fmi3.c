@@ -136,17 +136,12 @@ fmi3Status fmi3SetInt32(fmi3Instance c, const fmi3ValueReference vr[], size_t k,
 fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *out)
 {
     if (!c || !out) return fmi3Error;
-    State *copy = *out ? (State *)*out : (State *)malloc(sizeof(State));
-    if (!copy) return fail(c, "fmi3GetFMUState", "out of memory");
-    memcpy(copy, &I->c.s, sizeof(State));
-    *out = copy;
-    return fmi3OK;
+    return (*out = cl_copy(&I->c.s, *out)) ? fmi3OK : fail(c, "fmi3GetFMUState", "out of memory");
 }
 fmi3Status fmi3SetFMUState(fmi3Instance c, fmi3FMUState st)
 {
     if (!c || !st) return fmi3Error;
-    memcpy(&I->c.s, st, sizeof(State));
-    cl_bind(&I->c);
+    cl_restore(&I->c, st);
     if (I->mode == FAILED) I->mode = STEP;
     return fmi3OK;
 }
@@ -161,11 +156,7 @@ fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState st, fmi3Byte b[], 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], size_t k, fmi3FMUState *st)
 {
     if (!c || !st || k != sizeof(State)) return fail(c, "fmi3DeserializeFMUState", "wrong size");
-    State *copy = (State *)malloc(sizeof(State));
-    if (!copy) return fail(c, "fmi3DeserializeFMUState", "out of memory");
-    memcpy(copy, b, sizeof(State));
-    *st = copy;
-    return fmi3OK;
+    return (*st = cl_copy(b, *st)) ? fmi3OK : fail(c, "fmi3DeserializeFMUState", "out of memory");
 }
 
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance c, fmi3Boolean *update, fmi3Boolean *terminate, fmi3Boolean *nominals,
