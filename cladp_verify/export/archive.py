@@ -64,12 +64,12 @@ def guid(*parts: str) -> str:
     return "{" + str(uuid.UUID(h[:32])) + "}"
 
 
-def c_array(name: str, values, kind: str = "double") -> str:
+def c_array(name: str, values) -> str:
     """``static const double name[] = {...};`` with every value exact (``repr``), at least
     one entry (C has no empty arrays)."""
     vals = [float(v) for v in values]
     text = ", ".join(c_double(v) for v in vals) if vals else "0.0"
-    return f"static const {kind} {name}[{max(len(vals), 1)}] = {{{text}}};"
+    return f"static const double {name}[{max(len(vals), 1)}] = {{{text}}};"
 
 
 def c_double(v: float) -> str:
