@@ -606,9 +606,9 @@ def _cmd_export(args) -> int:
     if args.ssp:
         print(export.learning_ssp(scn, args.ssp, controller=fmu if args.fmi == 2 else None))
         if scn.config.history.start < scn.config.dt:
+            how = f"--set history.start={scn.config.dt!r}" + (f" (exporting from {scn.path})" if source.is_dir() else "")
             print(f"note: a Jacobi master such as fmpy's simulate_ssp gives the controller x = 0 before its first "
-                  f"exchange; --set history.start={scn.config.dt!r} keeps that measurement out of the history stack",
-                  file=sys.stderr)
+                  f"exchange; {how} keeps that measurement out of the history stack", file=sys.stderr)
     return EXIT_OK
 
 
