@@ -15,6 +15,7 @@ import heapq
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 import sympy as sp
@@ -224,7 +225,8 @@ class Chi:
         """Whether the box ``[lo, hi]`` meets chi."""
         if self.radius is None:
             return True
-        return math.hypot(*(min(max(0.0, a), b) for a, b in zip(lo, hi))) <= self.radius
+        near2 = sum((Fraction(min(max(0.0, a), b)) ** 2 for a, b in zip(lo, hi)), Fraction(0))
+        return near2 <= Fraction(self.radius) ** 2        # exactly: a float hypot could round a touching box out
 
     def contains(self, x) -> bool:
         if self.radius is None:
@@ -508,12 +510,44 @@ class LevelCertificate:
     boxes: int
 
 
+def _far_squared(lo: tuple, hi: tuple) -> Fraction:
+    """The squared distance from the origin of the box's farthest corner, exactly (the
+    endpoints are binary fractions; a float ``hypot`` could round below it)."""
+    return sum((Fraction(max(abs(a), abs(b))) ** 2 for a, b in zip(lo, hi)), Fraction(0))
+
+
+def _boundary_faces(chi: Chi, lo: tuple, hi: tuple) -> list[tuple[int, float]]:
+    """The faces of the box ``[lo, hi]`` that lie on a box chi's boundary, as ``(axis,
+    value)``: the box ``[lo, hi]`` with ``x[axis] = value`` is part of chi's boundary."""
+    if chi.radius is not None:
+        return []
+    faces = []
+    for k, (a, b, cl, cu) in enumerate(zip(lo, hi, chi.lower.tolist(), chi.upper.tolist())):
+        faces += [(k, a)] if a == cl else []
+        faces += [(k, b)] if b == cu else []
+    return faces
+
+
+def _face(lo: tuple, hi: tuple, axis: int, value: float) -> tuple[tuple, tuple]:
+    return lo[:axis] + (value,) + lo[axis + 1:], hi[:axis] + (value,) + hi[axis + 1:]
+
+
 def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, budget: int = 40000,
                   min_width: float | None = None) -> LevelCertificate:
     """Prove the level set property of :class:`LevelCertificate` by branch and bound;
-    ``prog(box)`` returns the enclosures ``[V, dV/dt]`` on a box."""
+    ``prog(box)`` returns the enclosures ``[V, dV/dt]`` on a box.
+
+    A box is discharged when ``V > level`` on it, when it lies in the excluded ball, or
+    when it lies in chi with ``dV/dt < 0`` on it and, where it touches the boundary of a
+    box chi, ``V > level`` on each such face (for a ball chi a box that leaves the ball
+    must have ``V > level`` on the whole box). Every comparison is made on arb balls
+    (true only when it holds for every point of the enclosure). A box that is not
+    discharged is split along its widest axis, or, when only a face fails, along the
+    widest axis of that face."""
     lo0, hi0 = tuple(chi.lower.tolist()), tuple(chi.upper.tolist())
     min_width = min_width if min_width is not None else 1e-4 * max(b - a for a, b in zip(lo0, hi0))
+    r_min2 = Fraction(r_min) ** 2
+    radius2 = None if chi.radius is None else Fraction(chi.radius) ** 2
     stack, seen = [(lo0, hi0)], 0
     while stack:
         lo, hi = stack.pop()
@@ -522,17 +556,22 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
             return LevelCertificate(level, r_min, False, seen)
         if not chi.meets(lo, hi):
             continue
-        far = math.hypot(*(max(abs(a), abs(b)) for a, b in zip(lo, hi)))
-        if far <= r_min:
+        far2 = _far_squared(lo, hi)
+        if far2 <= r_min2:
             continue                                          # inside the excluded ball
         V, Vdot = prog(to_box(lo, hi))
-        if V.is_finite() and float(V.lower()) > level:
+        if V > level:
             continue                                          # outside the sublevel set
-        inside = chi.radius is None or far <= chi.radius
-        if inside and Vdot.is_finite() and float(Vdot.upper()) < 0:
-            continue                                          # V decreases here
+        inside = radius2 is None or far2 <= radius2
+        decreasing = inside and Vdot < 0
+        failed = [(k, v) for k, v in _boundary_faces(chi, lo, hi) if not prog(to_box(*_face(lo, hi, k, v)))[0] > level]
+        if decreasing and not failed:
+            continue                                          # V decreases here, and is above level on chi's faces
         widths = [b - a for a, b in zip(lo, hi)]
-        k = widths.index(max(widths))
+        axes = range(len(lo)) if not decreasing else sorted({j for k, _ in failed for j in range(len(lo)) if j != k})
+        if not axes:
+            return LevelCertificate(level, r_min, False, seen)   # a corner of chi (or a 1-D chi's end) with V <= level
+        k = max(axes, key=lambda j: (widths[j], -j))
         if widths[k] < min_width:
             return LevelCertificate(level, r_min, False, seen)
         mid = (lo[k] + hi[k]) / 2

@@ -196,6 +196,60 @@ def test_region_of_attraction_certificate_on_a_linear_plant_is_the_lqr_ellipsoid
                                     0.01).certified
 
 
+def _boundary_min_of_quadratic(W, lower, upper):
+    """The minimum of ``W1 x1^2 + W2 x1 x2 + W3 x2^2`` on the boundary of the box
+    ``[lower, upper]``, by hand: on each face the quadratic in the free coordinate is
+    minimized at its vertex when that lies on the face, else at an end."""
+    a, b, c = W
+    best = np.inf
+    for fixed, (lo, hi) in ((0, (lower[1], upper[1])), (1, (lower[0], upper[0]))):
+        for v in ((lower[0], upper[0]) if fixed == 0 else (lower[1], upper[1])):
+            # q(s) = A s^2 + B s + C in the free coordinate s
+            A, B, C = (c, b * v, a * v * v) if fixed == 0 else (a, b * v, c * v * v)
+            cands = [lo, hi] + ([-B / (2 * A)] if A > 0 and lo <= -B / (2 * A) <= hi else [])
+            best = min(best, min(A * s * s + B * s + C for s in cands))
+    return best
+
+
+@pytest.mark.parametrize("lower, upper", [((-2.0, -2.0), (2.0, 2.0)), ((-1.0, -3.0), (3.0, 0.5)),
+                                          ((-0.3, -2.0), (0.3, 2.0)), ((-2.0, -0.05), (2.0, 0.05))])
+def test_certified_level_on_a_box_chi_stays_below_v_hat_on_its_boundary(tmp_path, lower, upper):
+    """Flagship with a box chi (square, off-centre, narrow in x1, narrow in x2): the
+    certified region-of-attraction level is at or below the minimum of V_hat = Wc' sigma on
+    chi's boundary, computed by hand from the final critic weights (the sublevel set must
+    lie in chi, where dV_hat/dt was checked)."""
+    out = tmp_path / "box"
+    sets = ["verification.chi=box", f"verification.lower={list(lower)}", f"verification.upper={list(upper)}"]
+    main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out), "-q",
+          *[a for s in sets for a in ("--set", s)]])
+    res = json.loads((out / "results.json").read_text())
+    cert = res["verification"]["region_of_attraction"]["certificate"]
+    floor = _boundary_min_of_quadratic(res["final"]["critic_weights"], lower, upper)
+    assert cert["level"] <= floor, (cert, floor)
+    if cert["certified"]:
+        assert cert["level"] > 0
+
+
+@pytest.mark.parametrize("chi_box, floor", [(((-1.0, -1.0), (2.0, 2.0)), 1.0),
+                                            (((-0.1, -1.0, -1.0), (0.1, 1.0, 1.0)), 0.01),
+                                            (((-3.0, -0.2, -1.0), (1.0, 0.5, 2.0)), 0.04)])
+def test_certify_level_refuses_a_level_whose_sublevel_set_leaves_a_box_chi(chi_box, floor):
+    """``V = |x|^2`` with ``dV/dt = -|x|^2``: dV/dt < 0 everywhere but the origin, so the
+    only obstacle is chi's boundary, where min V = (distance to the nearest face)^2 (by
+    hand). Levels just below it are certified; levels above it are refused (the sublevel
+    set leaves chi), in two and three dimensions and on narrow boxes."""
+    import sympy as sp
+
+    from cladp_verify import bounds
+    xs = sp.symbols(f"x1:{len(chi_box[0]) + 1}", real=True)
+    V = sum(x * x for x in xs)
+    prog = bounds.IntervalProgram([V, -V], xs)
+    chi = bounds.Chi.box(*chi_box)
+    assert bounds.certify_level(chi, prog, 0.9 * floor, r_min=1e-3).certified
+    assert not bounds.certify_level(chi, prog, 1.1 * floor, r_min=1e-3).certified
+    assert not bounds.certify_level(chi, prog, 5 * floor, r_min=1e-3).certified
+
+
 def test_published_pe_actor_law_against_a_hand_computation():
     """Vamvoudakis and Lewis (2010): W2_dot = -a2 (F2 W2 - F1 s2_bar'W1 - 1/4 D1 W2 m'W1),
     here with L = 2: s2 = [1, 2] (s2's2 + 1 = 6), W1 = [1, -1], W2 = [2, 1], D1 W2 = [3, 0],
