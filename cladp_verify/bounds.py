@@ -533,7 +533,7 @@ def _face(lo: tuple, hi: tuple, axis: int, value: float) -> tuple[tuple, tuple]:
 
 
 def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, budget: int = 40000,
-                  min_width: float | None = None) -> LevelCertificate:
+                  min_width: float | None = None, record: list | None = None) -> LevelCertificate:
     """Prove the level set property of :class:`LevelCertificate` by branch and bound;
     ``prog(box)`` returns the enclosures ``[V, dV/dt]`` on a box.
 
@@ -543,7 +543,9 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
     must have ``V > level`` on the whole box). Every comparison is made on arb balls
     (true only when it holds for every point of the enclosure). A box that is not
     discharged is split along its widest axis, or, when only a face fails, along the
-    widest axis of that face."""
+    widest axis of that face. With ``record``, the cover is appended to it as the
+    certificate file's tokens (:mod:`cladp_verify.certificate_format`), in visiting order."""
+    note = record.append if record is not None else (lambda token: None)
     lo0, hi0 = tuple(chi.lower.tolist()), tuple(chi.upper.tolist())
     min_width = min_width if min_width is not None else 1e-4 * max(b - a for a, b in zip(lo0, hi0))
     r_min2 = Fraction(r_min) ** 2
@@ -555,17 +557,21 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
         if seen > budget:
             return LevelCertificate(level, r_min, False, seen)
         if not chi.meets(lo, hi):
+            note("off")
             continue
         far2 = _far_squared(lo, hi)
         if far2 <= r_min2:
+            note("core")
             continue                                          # inside the excluded ball
         V, Vdot = prog(to_box(lo, hi))
         if V > level:
+            note("above")
             continue                                          # outside the sublevel set
         inside = radius2 is None or far2 <= radius2
         decreasing = inside and Vdot < 0
         failed = [(k, v) for k, v in _boundary_faces(chi, lo, hi) if not prog(to_box(*_face(lo, hi, k, v)))[0] > level]
         if decreasing and not failed:
+            note("decreasing")
             continue                                          # V decreases here, and is above level on chi's faces
         widths = [b - a for a, b in zip(lo, hi)]
         axes = range(len(lo)) if not decreasing else sorted({j for k, _ in failed for j in range(len(lo)) if j != k})
@@ -575,6 +581,7 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
         if widths[k] < min_width:
             return LevelCertificate(level, r_min, False, seen)
         mid = (lo[k] + hi[k]) / 2
+        note(("s", k, mid))
         stack += [(lo, hi[:k] + (mid,) + hi[k + 1:]), (lo[:k] + (mid,) + lo[k + 1:], hi)]
     return LevelCertificate(level, r_min, True, seen)
 

@@ -1,0 +1,104 @@
+"""The region-of-attraction certificate as a file that a separate checker can re-check.
+
+The prover (:func:`cladp_verify.bounds.certify_level`) discharges the boxes of a cover of
+chi; this module writes what it proved, in exact terms, so that :mod:`cladp_verify.check`
+(which shares no code with the prover, only this format) can verify it:
+
+- ``V`` (the learned value function ``V_hat = Wc' sigma``) and ``F`` (the closed-loop
+  vector field ``f0 + Y theta + g u`` under the policy `eq:Vu`) as expression trees whose
+  constants are exact rationals (every float of the run taken at its exact binary value);
+- chi, the level and the radius ``r_min`` of the excluded ball, as exact rationals;
+- the cover: the prover's branch and bound as a token stream in the order it visited
+  the boxes, each token a split ``["s", axis, mid]`` or a leaf with the reason it was
+  discharged (``"off"``: misses a ball chi; ``"core"``: inside the excluded ball;
+  ``"above"``: ``V > level`` on it; ``"decreasing"``: in chi, ``dV/dt < 0`` on it and,
+  where it touches a box chi's boundary, ``V > level`` on each such face).
+
+Expression trees are JSON lists: ``["x", i]`` the i-th state, ``["q", "p/q"]`` a rational,
+``["pi"]``, ``["e"]``, ``["+", a, b, ...]``, ``["*", a, b, ...]``, ``["^", a, n]`` an
+integer power, ``["pow", a, b]`` a real power, and ``[name, a]`` for the functions sin,
+cos, tan, asin, acos, atan, sinh, cosh, tanh, exp, log, sqrt, abs.
+"""
+from __future__ import annotations
+
+from fractions import Fraction
+from typing import Any
+
+import sympy as sp
+
+FORMAT = "cladp-verify region-of-attraction certificate 1"
+FUNCTIONS = {sp.sin: "sin", sp.cos: "cos", sp.tan: "tan", sp.asin: "asin", sp.acos: "acos", sp.atan: "atan",
+             sp.sinh: "sinh", sp.cosh: "cosh", sp.tanh: "tanh", sp.exp: "exp", sp.log: "log", sp.Abs: "abs"}
+
+
+def rational(value: float | int | Fraction) -> str:
+    """``value`` exactly, as ``"p/q"`` (a float at its exact binary value)."""
+    q = Fraction(value)
+    return f"{q.numerator}/{q.denominator}"
+
+
+def exact(value: float) -> sp.Rational:
+    """A float of the run as the exact SymPy rational it denotes (no decimal rounding)."""
+    q = Fraction(float(value))
+    return sp.Rational(q.numerator, q.denominator)
+
+
+def tree(expr: sp.Expr, symbols: list[sp.Symbol]) -> list[Any]:
+    """``expr`` as an expression tree of this format; a Float becomes its exact rational."""
+    expr = sp.sympify(expr)
+    if expr.is_Symbol:
+        return ["x", symbols.index(expr)]
+    if expr == sp.pi:
+        return ["pi"]
+    if expr == sp.E:
+        return ["e"]
+    if expr.is_Rational:
+        return ["q", f"{int(expr.p)}/{int(expr.q)}"]
+    if expr.is_Float:
+        return ["q", rational(Fraction(sp.Rational(expr)))]
+    if expr.is_Add:
+        return ["+", *(tree(a, symbols) for a in expr.args)]
+    if expr.is_Mul:
+        return ["*", *(tree(a, symbols) for a in expr.args)]
+    if expr.is_Pow:
+        base, ex = expr.args
+        if ex.is_Integer:
+            return ["^", tree(base, symbols), int(ex)]
+        if ex == sp.Rational(1, 2):
+            return ["sqrt", tree(base, symbols)]
+        return ["pow", tree(base, symbols), tree(ex, symbols)]
+    name = FUNCTIONS.get(expr.func)
+    if name is None or len(expr.args) != 1:
+        raise ValueError(f"no certificate form for {expr.func}")
+    return [name, tree(expr.args[0], symbols)]
+
+
+def document(chi, V: sp.Expr, F: list[sp.Expr], symbols: list[sp.Symbol], level: float, r_min: float,
+             cover: list, x0: list[float] | None = None) -> dict[str, Any]:
+    """The certificate file's content for a certified ``level`` on ``chi`` (a
+    :class:`cladp_verify.bounds.Chi`), with the cover the prover recorded."""
+    region = ({"kind": "ball", "radius": rational(chi.radius)} if chi.radius is not None else
+              {"kind": "box", "lower": [rational(v) for v in chi.lower.tolist()],
+               "upper": [rational(v) for v in chi.upper.tolist()]})
+    return {
+        "format": FORMAT,
+        "claim": "on chi, dV/dt = grad V . F < 0 wherever V <= level outside the ball of radius r_min about "
+                 "the origin, and V > level on chi's boundary",
+        "variables": [str(s) for s in symbols],
+        "chi": region, "level": rational(level), "r_min": rational(r_min),
+        "V": tree(V, symbols), "F": [tree(f, symbols) for f in F],
+        "x0": None if x0 is None else [rational(v) for v in x0],
+        "cover": [[tok[0], tok[1], rational(tok[2])] if isinstance(tok, tuple) else tok for tok in cover],
+    }
+
+
+def closed_loop(model, Rinv, Wc, Wa, theta) -> tuple[sp.Expr, list[sp.Expr]]:
+    """``V_hat = Wc' sigma`` and the closed-loop field ``F = f0 + Y theta + g u`` under the
+    policy ``u = -1/2 R^-1 g' sigma'' Wa`` (`eq:Vu`), with every float of the run as its
+    exact rational, so that the certificate states exactly which V and F it is about."""
+    W = lambda w: sp.Matrix([exact(v) for v in w])
+    Rq = sp.Matrix([[exact(v) for v in row] for row in Rinv.tolist()])
+    u = -sp.Rational(1, 2) * Rq * model.g.T * model.dsigma.T * W(Wa)
+    F = model.f0 + model.Y * W(theta) + model.g * u
+    V = (W(Wc).T * model.basis)[0]
+    return V, list(F)

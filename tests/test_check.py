@@ -1,0 +1,86 @@
+"""The independent certificate checker (``cladp-verify check``) against the prover: it
+accepts what the prover certified, rebuilt from the file alone, and refuses certificates
+whose claim is false or whose cover is broken."""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import sympy as sp
+from shipped import SCENARIOS
+
+from cladp_verify import bounds, certificate_format, check, scenario
+
+
+def _certified(chi, V, F, xs, level, r_min):
+    Vdot = sum(sp.diff(V, x) * f for x, f in zip(xs, F))
+    cover: list = []
+    cert = bounds.certify_level(chi, bounds.IntervalProgram([V, Vdot], xs), level, r_min, record=cover)
+    assert cert.certified
+    return certificate_format.document(chi, V, F, list(xs), level, r_min, cover)
+
+
+@pytest.mark.parametrize("chi", [bounds.Chi.box((-1.0, -1.0), (2.0, 2.0)), bounds.Chi.ball(2, 1.5),
+                                 bounds.Chi.box((-0.1, -1.0, -1.0), (0.1, 1.0, 1.0))])
+def test_checker_accepts_the_provers_certificate_and_refuses_a_false_level(chi):
+    """V = |x|^2 along F = -x + (x2, -x1, ...) rotation: dV/dt = -2|x|^2. The largest true
+    level is the squared distance to chi's boundary (1, 2.25, 0.01 by hand); the prover's
+    certificate at 0.9 of it is accepted, the same file at 1.5 times it refused."""
+    n = len(chi.lower)
+    xs = sp.symbols(f"x1:{n + 1}", real=True)
+    V = sum(x * x for x in xs)
+    F = [-xs[i] + (xs[(i + 1) % n] if n == 2 else 0) * (1 if i == 0 else -1) for i in range(n)]
+    floor = float(min(np.min(np.abs(chi.lower)), np.min(np.abs(chi.upper)))) ** 2
+    doc = _certified(chi, V, F, xs, 0.9 * floor, 1e-3)
+    verdict = check.check(doc)
+    assert verdict.accepted, verdict
+    tampered = copy.deepcopy(doc)
+    tampered["level"] = certificate_format.rational(1.5 * floor)
+    assert not check.check(tampered).accepted
+
+
+def _flagship_document():
+    from cladp_verify import reference
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml")
+    ref = reference.resolve(scn)
+    model = scn.model
+    W = ref.critic_weights
+    V, F = certificate_format.closed_loop(model, np.linalg.inv(scn.R), W, W, ref.theta)
+    chi = bounds.Chi.ball(2, 2.0)
+    Vdot = (sp.Matrix([V]).jacobian(model.symbols) * sp.Matrix(F))[0]
+    prog = bounds.IntervalProgram([V, Vdot], model.symbols)
+    cover: list = []
+    level = 1.9                      # V* = 0.5 x1^2 + x2^2 on the ball of radius 2: min on the sphere is 2
+    assert bounds.certify_level(chi, prog, level, 0.02, record=cover).certified
+    return certificate_format.document(chi, V, F, list(model.symbols), level, 0.02, cover, x0=[1.0, 1.0])
+
+
+def test_checker_on_the_flagship_and_tampered_copies():
+    """The flagship's optimal policy (W* = [0.5, 0, 1]) on the ball of radius 2: the
+    prover's certificate at level 1.9 is accepted; raising the level beyond V* on the
+    sphere (2.5 > 2), flipping F, dropping a token of the cover, or moving a split
+    outside its box are each refused."""
+    doc = _flagship_document()
+    verdict = check.check(doc)
+    assert verdict.accepted and "x0 lies in" in verdict.reason, verdict
+    assert verdict.leaves == sum(1 for t in doc["cover"] if isinstance(t, str))
+    cases = {"level": lambda d: d.__setitem__("level", "5/2"),
+             "F": lambda d: d.__setitem__("F", [["*", ["q", "-1/1"], f] for f in d["F"]]),
+             "dropped": lambda d: d["cover"].pop(len(d["cover"]) // 2),
+             "split": lambda d: d["cover"].__setitem__(0, ["s", 0, "7/1"])}
+    for name, edit in cases.items():
+        bad = copy.deepcopy(doc)
+        edit(bad)
+        assert not check.check(bad).accepted, name
+
+
+def test_checker_imports_nothing_of_the_prover():
+    """The checker shares only the file format with the prover: its module imports no
+    part of cladp_verify, nor SymPy or NumPy."""
+    import ast
+    from pathlib import Path
+    tree = ast.parse(Path(check.__file__).read_text())
+    names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    names |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert not any(m.startswith(("cladp_verify", "sympy", "numpy", ".")) or m == "" for m in names), names
