@@ -84,10 +84,11 @@ def c_double(v: float) -> str:
 
 @dataclass(frozen=True)
 class Variable:
-    """One variable of an exported FMU's model description. Real variables take value
-    references 1, 2, ... in the order given (0 is time), as the C layers number them;
-    Integer ones follow them in FMI 3.0 (value references are unique across types) and
-    start again at 1 in FMI 2.0."""
+    """One variable of an exported FMU: a row of its model description and, through
+    ``block``, of the value references its C is compiled with (:func:`c_value_references`),
+    so that a value reference is written in one place. Float (Real) variables take value
+    references 1, 2, ... in the order given (0 is time); Integer ones follow them in FMI
+    3.0 (value references are unique across types) and start again at 1 in FMI 2.0."""
 
     name: str
     causality: str                  # "input", "output" or "parameter"
@@ -96,25 +97,71 @@ class Variable:
     description: str | None = None
     feedthrough: bool | None = None  # an output: depends on the inputs (True), on none (False), unsaid (None)
     integer: bool = False
+    block: str = ""                 # the C block it belongs to: VR_<BLOCK> is the first one's value reference
+
+
+def numbered(fmi: int, variables: list[Variable]) -> list[dict]:
+    """The rows of ``variables``, Float ones first, each with its ``vr`` in FMI ``fmi`` and
+    its 1-based ``index`` among the model description's ScalarVariables (FMI 2.0)."""
+    reals = [v for v in variables if not v.integer]
+    ints = [v for v in variables if v.integer]
+    first_int = len(reals) + 1 if fmi == 3 else 1
+    rows = [dict(vars(v), index=i + 1, vr=i + 1) for i, v in enumerate(reals)]
+    return rows + [dict(vars(v), index=len(reals) + j + 1, vr=first_int + j) for j, v in enumerate(ints)]
+
+
+def c_value_references(fmi: int, variables: list[Variable]) -> str:
+    """The value references of ``variables`` as the C ``#define`` lines of ``templates/model.h``:
+    ``VR_<BLOCK>`` the first value reference of each block (whose rows must be
+    consecutive), ``N_FLOAT`` (time and the Float variables), ``N_INT`` and ``VR_INT0``."""
+    rows = numbered(fmi, variables)
+    firsts: dict[str, int] = {}
+    for k, r in enumerate(rows):
+        if r["block"] and r["block"] not in firsts:
+            firsts[r["block"]] = r["vr"]
+        elif r["block"] and rows[k - 1]["block"] != r["block"]:
+            raise AssertionError(f"the rows of block {r['block']!r} are not consecutive")
+    n_int = sum(r["integer"] for r in rows)
+    return "\n".join(["/* value references, generated from the model description's rows (export.archive) */",
+                      *[f"#define VR_{b.upper()} {vr}" for b, vr in firsts.items()],
+                      f"#define N_FLOAT {len(rows) - n_int + 1}", f"#define N_INT {n_int}",
+                      f"#define VR_INT0 {len(rows) - n_int + 1 if fmi == 3 else 1}", ""])
+
+
+def fmu_files(fmi: int, variables: list[Variable], model_source: list[str], *, identifier: str, token: str,
+              me: bool, **description) -> dict[str, bytes]:
+    """The files of an exported FMU: its model description (:func:`model_description`) and
+    its one C file, the generated value references and flags, ``templates/model.h``, the
+    FMU's own ``model_source`` (ending with ``controller.c`` or ``policy.c``) and the FMI
+    ``fmi`` layer (``templates/layer.c`` with ``fmi2.c`` or ``fmi3.c``), from the same rows
+    and flags. Both exported FMUs can save, restore and serialize their FMU state (the
+    layer's)."""
+    from ..kernel import template
+    flags = [f'#define CV_GUID "{token}"', f"#define MODEL_ME {int(me)}"]
+    source = "\n".join([*flags, c_value_references(fmi, variables), template("model.h"), *model_source,
+                        template("layer.c"), template(f"fmi{fmi}.c")])
+    files = {"modelDescription.xml": model_description(fmi, variables, identifier=identifier, token=token, me=me,
+                                                       **description).encode(),
+             f"sources/{identifier}.c": source.encode()}
+    if fmi == 3:
+        files["sources/buildDescription.xml"] = build_description(identifier)
+    return files
 
 
 def model_description(fmi: int, variables: list[Variable], *, identifier: str, model_name: str, token: str,
                       description: str, tag: str, annotation: dict, me: bool, step: float | None = None,
-                      stop: float | None = None, fmu_state: bool = False) -> str:
+                      stop: float | None = None) -> str:
     """The ``modelDescription.xml`` of an exported FMU (``templates/export_fmi{2,3}.xml.j2``):
     Co-Simulation, with Model Exchange when ``me``; with ``step`` a fixed communication
     step (and ``DefaultExperiment``); the toolkit's record (``tag`` with the attributes
     ``annotation``) in the vendor annotation."""
     import jinja2
-    reals = [v for v in variables if not v.integer]
-    ints = [v for v in variables if v.integer]
-    rows = [dict(vars(v), index=i + 1, vr2=i + 1, vr3=i + 1) for i, v in enumerate(reals)]
-    rows += [dict(vars(v), index=len(reals) + j + 1, vr2=j + 1, vr3=len(reals) + j + 1) for j, v in enumerate(ints)]
+    rows = numbered(fmi, variables)
     inputs = [r for r in rows if r["causality"] == "input"]
     d = dict(variables=rows, identifier=identifier, model_name=model_name, token=token, description=description,
              tool=f"cladp-verify {__version__}", tag=tag, annotation=annotation, me=me, step=step, stop=stop,
-             fmu_state=fmu_state, input_indices=" ".join(str(r["index"]) for r in inputs),
-             input_vrs=" ".join(str(r["vr3"]) for r in inputs))
+             input_indices=" ".join(str(r["index"]) for r in inputs),
+             input_vrs=" ".join(str(r["vr"]) for r in inputs))
     env = jinja2.Environment(loader=jinja2.PackageLoader("cladp_verify", "templates"), keep_trailing_newline=True,
                              undefined=jinja2.StrictUndefined)
     return env.get_template(f"export_fmi{fmi}.xml.j2").render(d=d)

@@ -5,8 +5,8 @@ The FMU holds the whole controller of `eq:observer`, `eq:ThetaUpdate` (with the 
 stack of `eq:RankCond` and its Savitzky-Golay sampler), `eq:criticupdate`, `eq:actorupdate`
 and `eq:Vu`: ``x_hat``, ``theta_hat``, ``Wc``, ``Wa`` and ``Gamma`` are its state, and it
 learns online inside any FMI master. Its C is the controller kernel's
-(``templates/kernel.c`` over the generated ``cv_terms``) under a fixed FMI layer
-(``templates/controller_fmi2.c``), stepped as the toolkit's loops step the kernel, so a
+(``templates/kernel.c`` over the generated ``cv_terms``, with ``templates/controller.c``)
+under the exported FMUs' FMI layer (``templates/layer.c`` with ``fmi2.c`` or ``fmi3.c``), stepped as the toolkit's loops step the kernel, so a
 master that sets ``x``, reads ``u``, steps the plant and the controller reproduces
 ``cladp-verify run``: with the plant in CS the run with ``plant.kind = "CS"``, with the
 plant in ME stepped by explicit Euler the ME run with ``euler`` or ``imex``
@@ -29,7 +29,7 @@ from .. import kernel
 from ..controller import Controller
 from ..errors import InputError
 from ..identifier import SavitzkyGolay
-from .archive import Variable, build_description, build_fmu, c_array, c_double, guid, model_description
+from .archive import Variable, build_fmu, c_array, c_double, fmu_files, guid
 
 IDENTIFIER = "controller"
 INTEGRATORS = {"euler": 0, "imex": 1, "rk4": 2}
@@ -58,26 +58,28 @@ def _check(scn) -> None:
 
 
 def variables(scn, z0: np.ndarray) -> list[Variable]:
-    """The FMU's variables in value-reference order (Real from 1, as ``controller.c``
-    numbers them, then the two Integer outputs); ``z0`` the controller's packed initial
+    """The FMU's variables in value-reference order (Real from 1, then the two Integer
+    outputs), in the blocks ``controller.c`` reads their value references by; ``z0`` the controller's packed initial
     state (the start values of its initial-state parameters)."""
     cfg, model = scn.config, scn.model
     n, p, L = model.n, model.p, model.L
     basis = [str(b) for b in cfg.system.basis]
     k = scn.gains
-    rows = [Variable(v, "input", "continuous", 0.0, f"measured state {s}") for v, s in zip(scn.state_vars, cfg.system.states)]
+    rows = [Variable(v, "input", "continuous", 0.0, f"measured state {s}", block="x")
+            for v, s in zip(scn.state_vars, cfg.system.states)]
     rows += [Variable(v, "output", "continuous", None, f"control input {s} (the policy of eq:Vu, plus the probe)",
-                      feedthrough=True) for v, s in zip(scn.input_vars, cfg.system.inputs)]
+                      feedthrough=True, block="u") for v, s in zip(scn.input_vars, cfg.system.inputs)]
     blocks = [("x_hat", [f"_{s}" for s in cfg.system.states], [f"observer state of {s}" for s in cfg.system.states]),
               ("theta", [f"_{i + 1}" for i in range(p)], [f"drift parameter estimate of {s}" for s in cfg.system.parameters]),
               ("Wc", [f"_{i + 1}" for i in range(L)], [f"critic weight of {b}" for b in basis]),
               ("Wa", [f"_{i + 1}" for i in range(L)], [f"actor weight of {b}" for b in basis]),
               ("Gamma", [f"_{a + 1}_{b + 1}" for a in range(L) for b in range(L)], ["critic gain"] * (L * L))]
-    state = lambda name, desc: Variable(name, "output", "discrete", None, desc, feedthrough=False)
-    rows += [state(name + s, d) for name, suf, desc in blocks for s, d in zip(suf, desc)]
-    rows += [Variable("delta", "output", "continuous", None, "instantaneous Bellman error (eq:delta3)", feedthrough=True),
-             state("lambda_min", "lambda_min of the history stack's sum Y'Y (eq:RankCond)")]
-    param = lambda name, value, desc: Variable(name, "parameter", "fixed", float(value), desc)
+    state = lambda name, desc, block: Variable(name, "output", "discrete", None, desc, feedthrough=False, block=block)
+    rows += [state(name + s, d, "z") for name, suf, desc in blocks for s, d in zip(suf, desc)]
+    rows += [Variable("delta", "output", "continuous", None, "instantaneous Bellman error (eq:delta3)", feedthrough=True,
+                      block="delta"),
+             state("lambda_min", "lambda_min of the history stack's sum Y'Y (eq:RankCond)", "lambda")]
+    param = lambda name, value, desc: Variable(name, "parameter", "fixed", float(value), desc, block="par")
     rows += [param(g, getattr(k, g), "gain") for g in SCALAR_GAINS]
     rows += [param("history_start", cfg.history.start, "the history stack takes samples from this time on (s), as "
                    "history.start")]
@@ -87,9 +89,9 @@ def variables(scn, z0: np.ndarray) -> list[Variable]:
     initial = [(name + "0" + s, "initial " + d) for name, suf, desc in blocks for s, d in zip(suf, desc)]
     assert len(initial) == len(z0) == n + p + 2 * L + L * L
     rows += [param(name, value, desc) for (name, desc), value in zip(initial, z0)]
-    rows += [Variable("history_count", "output", "discrete", None, "samples in the history stack", False, True),
+    rows += [Variable("history_count", "output", "discrete", None, "samples in the history stack", False, True, "hint"),
              Variable("history_replacements", "output", "discrete", None, "samples the history stack replaced", False,
-                      True)]
+                      True, "hint")]
     return rows
 
 
@@ -106,7 +108,6 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     starts = [v.start for v in rows if v.causality == "parameter"]
     gid = guid("learning", scn.sha256, scn.config.model_dump_json(), *(["fmi3"] if fmi == 3 else []))
     head = [kernel.terms_source(model),
-            f'#define CV_GUID "{gid}"',
             f"#define CV_POINTS {len(P.xQx)}", f"#define CV_HISTORY {h.size}", f"#define CV_WINDOW {len(sg)}",
             f"#define CV_PAPER {int(cfg.controller.laws == 'paper')}",
             f"#define CV_FULL_ACTOR {int(cfg.controller.actor == 'full')}",
@@ -124,24 +125,12 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
             c_array("cv_probe_a", amps), c_array("cv_probe_w", list(probe.frequencies) if probe else []),
             c_array("cv_probe_p", phases),
             c_array("cv_start", starts)]
-    source = "\n".join([*head, kernel.template("inverse.c"), kernel.template("kernel.c"),
-                        kernel.template("controller.c"), kernel.template(f"controller_fmi{fmi}.c"),
-                        kernel.template(f"fmi{fmi}_unsupported.c")])
-    files = {"modelDescription.xml": _description(scn, rows, gid, fmi).encode(),
-             f"sources/{IDENTIFIER}.c": source.encode()}
-    if fmi == 3:
-        files["sources/buildDescription.xml"] = build_description(IDENTIFIER)
-    return files
-
-
-def _description(scn, rows, token: str, fmi: int) -> str:
-    cfg = scn.config
+    source = [*head, kernel.template("inverse.c"), kernel.template("kernel.c"), kernel.template("controller.c")]
     desc = (f"The learning controller (concurrent-learning actor-critic, Kamalapurkar, Walters and Dixon) of "
             f"scenario {scn.name} (sha256 {scn.sha256}): {cfg.controller.laws} laws, {cfg.controller.actor} actor, "
             f"{cfg.plant.integrator} at the fixed communication step {cfg.dt!r}")
-    return model_description(fmi, rows, identifier=IDENTIFIER, model_name="learning controller of " + scn.name,
-                             token=token, description=desc, tag="Controller", me=False, step=float(cfg.dt),
-                             stop=float(cfg.duration), fmu_state=True,
-                             annotation={"scenario": scn.name, "scenarioSha256": scn.sha256,
-                                         "laws": cfg.controller.laws, "integrator": cfg.plant.integrator,
-                                         "stepSize": repr(float(cfg.dt))})
+    return fmu_files(fmi, rows, source, identifier=IDENTIFIER, token=gid, me=False,
+                     model_name="learning controller of " + scn.name, description=desc, tag="Controller",
+                     step=float(cfg.dt), stop=float(cfg.duration),
+                     annotation={"scenario": scn.name, "scenarioSha256": scn.sha256, "laws": cfg.controller.laws,
+                                 "integrator": cfg.plant.integrator, "stepSize": repr(float(cfg.dt))})

@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import kernel, results, scenario
 from ..errors import InputError
-from .archive import Variable, build_description, build_fmu, guid, model_description
+from .archive import Variable, build_fmu, fmu_files, guid
 
 IDENTIFIER = "policy"
 
@@ -60,21 +60,16 @@ def write_policy(res, scn, Wa: np.ndarray, out, fmi: int = 2) -> Path:
 
 
 def _files(scn, Wa: np.ndarray, verdict: str, fmi: int) -> dict[str, bytes]:
-    model, n, m = scn.model, scn.model.n, scn.model.m
     R = np.asarray(scn.R, float)
-    starts = [0.0] * (1 + n + m) + list(map(float, Wa)) + list(map(float, R.ravel()))
-    token = _guid(scn, Wa, fmi)
-    c_source = "\n".join([
-        kernel.terms_source(model),
-        f'#define CV_GUID "{token}"',
-        f"#define CV_START_VALUES {', '.join(repr(v) for v in starts)}",
-        kernel.template("inverse.c"), kernel.template("policy.c"), kernel.template(f"policy_fmi{fmi}.c"),
-        kernel.template(f"fmi{fmi}_unsupported.c")])
-    files = {"modelDescription.xml": _description(scn, Wa, R, verdict, token, fmi).encode(),
-             f"sources/{IDENTIFIER}.c": c_source.encode()}
-    if fmi == 3:
-        files["sources/buildDescription.xml"] = build_description(IDENTIFIER)
-    return files
+    rows = _variables(scn, Wa, R)
+    starts = [0.0] + [v.start or 0.0 for v in rows]              # v[vr], 0 the time
+    source = [kernel.terms_source(scn.model), f"#define CV_START_VALUES {', '.join(repr(v) for v in starts)}",
+              kernel.template("inverse.c"), kernel.template("policy.c")]
+    desc = (f"The learned policy u = -1/2 R^-1 g(x)' sigma'(x)' Wa of scenario {scn.name} "
+            f"(sha256 {scn.sha256}), exported from a run whose verdict is: {verdict}")
+    return fmu_files(fmi, rows, source, identifier=IDENTIFIER, token=_guid(scn, Wa, fmi), me=True,
+                     model_name="policy of " + scn.name, description=desc, tag="Run",
+                     annotation={"scenario": scn.name, "scenarioSha256": scn.sha256, "verdict": verdict})
 
 
 def _guid(scn, Wa, fmi: int = 2) -> str:
@@ -82,19 +77,14 @@ def _guid(scn, Wa, fmi: int = 2) -> str:
 
 
 def _variables(scn, Wa, R) -> list[Variable]:
-    """In value-reference order (from 1, as ``policy.c`` numbers them)."""
+    """In value-reference order (from 1), in the blocks ``policy.c`` reads their value
+    references by."""
     m, L = scn.model.m, scn.model.L
     basis = [str(b) for b in scn.config.system.basis]
-    rows = [Variable(v, "input", "continuous", start=0.0) for v in scn.state_vars]
-    rows += [Variable(v, "output", "continuous", feedthrough=True) for v in scn.input_vars]
-    rows += [Variable(f"Wa_{k + 1}", "parameter", "fixed", float(Wa[k]), "actor weight of " + basis[k]) for k in range(L)]
-    rows += [Variable(f"R_{a + 1}_{b + 1}", "parameter", "fixed", float(R[a, b])) for a in range(m) for b in range(m)]
+    rows = [Variable(v, "input", "continuous", start=0.0, block="x") for v in scn.state_vars]
+    rows += [Variable(v, "output", "continuous", feedthrough=True, block="u") for v in scn.input_vars]
+    rows += [Variable(f"Wa_{k + 1}", "parameter", "fixed", float(Wa[k]), "actor weight of " + basis[k], block="wa")
+             for k in range(L)]
+    rows += [Variable(f"R_{a + 1}_{b + 1}", "parameter", "fixed", float(R[a, b]), block="r")
+             for a in range(m) for b in range(m)]
     return rows
-
-
-def _description(scn, Wa, R, verdict: str, token: str, fmi: int) -> str:
-    desc = (f"The learned policy u = -1/2 R^-1 g(x)' sigma'(x)' Wa of scenario {scn.name} "
-            f"(sha256 {scn.sha256}), exported from a run whose verdict is: {verdict}")
-    return model_description(fmi, _variables(scn, Wa, R), identifier=IDENTIFIER, model_name="policy of " + scn.name,
-                             token=token, description=desc, tag="Run", me=True,
-                             annotation={"scenario": scn.name, "scenarioSha256": scn.sha256, "verdict": verdict})

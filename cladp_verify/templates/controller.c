@@ -1,5 +1,5 @@
-/* cladp-verify: the learning controller of an exported FMU, its state and its step, shared
- * by the FMI 2.0 and FMI 3.0 layers (controller_fmi2.c, controller_fmi3.c).
+/* cladp-verify: the learning controller of an exported FMU, its state and its step: the
+ * callbacks of model.h, under the FMI 2.0 or FMI 3.0 layer (layer.c with fmi2.c or fmi3.c).
  *
  * The concurrent-learning actor-critic of Kamalapurkar, Walters and Dixon (observer
  * eq:observer, identifier eq:ThetaUpdate with its history stack eq:RankCond, critic
@@ -10,15 +10,17 @@
  * Savitzky-Golay derivative) and advances z with the scenario's integrator, x held over
  * the step. Everything else is kernel.c, the same file the toolkit compiles.
  *
- * Above this file the export writes: the generated cv_terms (CV_N, CV_P, CV_M, CV_L), the
- * run's constants (CV_* sizes and flags, the point terms cv_Pc, cv_PA, cv_PBg, cv_PxQx,
- * the cost cv_Q, cv_R, cv_Rinv, the Savitzky-Golay coefficients cv_sg, the probe) and the
- * parameters' start values cv_start, and inverse.c and kernel.c.
+ * Above this file the export writes: the value references (generated from the model
+ * description's rows, export.learning.variables), model.h, the generated cv_terms (CV_N,
+ * CV_P, CV_M, CV_L), the run's constants (CV_* sizes and flags, the point terms cv_Pc,
+ * cv_PA, cv_PBg, cv_PxQx, the cost cv_Q, cv_R, cv_Rinv, the Savitzky-Golay coefficients
+ * cv_sg, the probe) and the parameters' start values cv_start, and inverse.c and kernel.c.
  *
- * Float value references: 0 time; then x (n inputs), u (m outputs), z (outputs: x_hat n,
- * theta p, Wc L, Wa L, Gamma L x L), delta and lambda_min (outputs), and the parameters:
- * the eight scalar gains, history_start, k_x (n x n), Gamma_theta (p x p) and the initial
- * z. The integer outputs history_count and history_replacements are the stack's Hint[0..1].
+ * Float value references: 0 time; then the blocks VR_X (x, n inputs), VR_U (u, m
+ * outputs), VR_Z (outputs: x_hat n, theta p, Wc L, Wa L, Gamma L x L), VR_DELTA and
+ * VR_LAMBDA (delta and lambda_min, outputs), VR_PAR (the parameters: the eight scalar
+ * gains, history_start, k_x (n x n), Gamma_theta (p x p) and the initial z). The two
+ * Integer outputs history_count and history_replacements are the stack's Hint[0..1].
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -27,11 +29,12 @@
 #define NS 9                 /* scalar parameters: the eight gains and history_start */
 #define NPAR (NS + n * n + p * p + NZ)
 #define DIM(k) ((k) > 0 ? (k) : 1)
-enum { VR_X = 1, VR_U = VR_X + CV_N, VR_Z = VR_U + CV_M, VR_DELTA = VR_Z + CV_N + CV_P + 2 * CV_L + CV_L * CV_L,
-       VR_LAMBDA = VR_DELTA + 1, VR_PAR = VR_LAMBDA + 1,
-       N_VR = VR_PAR + 9 + CV_N * CV_N + CV_P * CV_P + CV_N + CV_P + 2 * CV_L + CV_L * CV_L,
-       ROW = 1 + 2 * CV_N + CV_M + CV_P + 2 * CV_L + 3 + 2 * CV_L * CV_L,
+enum { ROW = 1 + 2 * CV_N + CV_M + CV_P + 2 * CV_L + 3 + 2 * CV_L * CV_L,
        HM = DIM(CV_HISTORY), WN = DIM(CV_WINDOW) };
+/* The generated value references have the blocks in this order and size (a compile error if not). */
+typedef char cl_value_references_check[(VR_X == 1 && VR_U == VR_X + n && VR_Z == VR_U + m && VR_DELTA == VR_Z + NZ
+                                        && VR_LAMBDA == VR_DELTA + 1 && VR_PAR == VR_LAMBDA + 1
+                                        && N_FLOAT == VR_PAR + NPAR && N_INT == 2) ? 1 : -1];
 
 /* What the controller holds between steps: fixed-size arrays only, so that saving the
  * FMU state is one copy of this struct. */
@@ -51,18 +54,19 @@ typedef struct {
     double probe[m];
     int fresh;                 /* zdot, u are the rates at (t, x, z) */
     int rows_fresh;            /* row is the recorder's row at (t, x, z) */
-    int initialized, failed;
+    int initialized;
 } State;
 
-typedef struct {
+struct Model {
     State s;
     cv_ctx ctx;
-} Learner;
+};
+#define MODEL_STATE_SIZE sizeof(State)
 
-static double cl_now(const Learner *c) { return c->s.t0 + (double)c->s.steps * CV_DT; }
+static double model_time(const Model *c) { return c->s.t0 + (double)c->s.steps * CV_DT; }
 
 /* baseline.Probing: sum_k a_k sin(w_k t + phi_k + 0.7 j) on input j, decaying, off after off_time. */
-static const double *cl_probe(Learner *c, double t)
+static const double *cl_probe(Model *c, double t)
 {
 #if CV_PROBES > 0
     for (int j = 0; j < m; j++) {
@@ -80,7 +84,7 @@ static const double *cl_probe(Learner *c, double t)
 }
 
 /* The parameters and the state's arrays into the kernel's context (kernel.Context). */
-static void cl_bind(Learner *c)
+static void cl_bind(Model *c)
 {
     State *s = &c->s;
     cv_ctx *k = &c->ctx;
@@ -100,7 +104,7 @@ static void cl_bind(Learner *c)
 }
 
 /* The state at t0: z = z0, an empty history stack and window (as simulation.build_controller). */
-static void cl_start(Learner *c)
+static void cl_start(Model *c)
 {
     State *s = &c->s;
     memcpy(s->z, s->par + NS + n * n + p * p, sizeof s->z);
@@ -118,22 +122,32 @@ static void cl_start(Learner *c)
 }
 
 /* A new instance: the parameters at their start values, the state at t0 = 0. */
-static void cl_reset(Learner *c)
+static void model_reset(Model *c)
 {
     memcpy(c->s.par, cv_start, sizeof c->s.par);
-    c->s.initialized = c->s.failed = 0;
+    c->s.initialized = 0;
     c->s.t0 = 0.0;
     cl_start(c);
 }
 
+static void model_start(Model *c, double t0) { c->s.t0 = t0; }
+
+/* The state at t0 with the parameters as set; they are fixed from here on. */
+static const char *model_initialize(Model *c)
+{
+    cl_start(c);
+    c->s.initialized = 1;
+    return NULL;
+}
+
 /* The rates at (t, x, z) (and, with `row`, the recorder's row): NULL, or why not. */
-static const char *cl_rates(Learner *c, int row)
+static const char *cl_rates(Model *c, int row)
 {
     State *s = &c->s;
     if (s->fresh && (!row || s->rows_fresh)) return NULL;
     if (!s->initialized) memcpy(s->z, s->par + NS + n * n + p * p, sizeof s->z);
     cl_bind(c);
-    double t = cl_now(c);
+    double t = model_time(c);
     int status = cv_rates(&c->ctx, t, s->x, s->z, cl_probe(c, t), s->zdot, s->u, row ? s->row : NULL);
     if (status == 1) return "diverged: the state or a controller weight left its divergence limit (or is not finite)";
     if (status == 2) return "a rate of the controller or the control is not finite";
@@ -143,7 +157,7 @@ static const char *cl_rates(Learner *c, int row)
 }
 
 /* integrators.RK4 over z with x held, k1 = the rates the master already read. */
-static const char *cl_rk4(Learner *c, double t, double h)
+static const char *cl_rk4(Model *c, double t, double h)
 {
     State *s = &c->s;
     double k1[NZ], k2[NZ], k3[NZ], k4[NZ], y[NZ], u[m];
@@ -161,21 +175,20 @@ static const char *cl_rk4(Learner *c, double t, double h)
 /* One communication step from t over h: the sample offered to the history stack, then z
  * advanced with x held (simulation._run_cs_compiled, kernel.c's cv_step_cs after its
  * rates). NULL, or why not (written into `why`). */
-static const char *cl_step(Learner *c, double t, double h, char *why, size_t size)
+static const char *model_step(Model *c, double t, double h, char *why, size_t size)
 {
     State *s = &c->s;
-    if (!s->initialized || s->failed) return s->failed ? "the controller failed before" : "not initialized";
     if (fabs(h - CV_DT) > 1e-9 * CV_DT) {
         snprintf(why, size, "the communication step must be the scenario's dt = %.17g (got %.17g)", CV_DT, h);
         return why;
     }
-    if (fabs(t - cl_now(c)) > 1e-9 * CV_DT + 1e-12 * fabs(t)) {
-        snprintf(why, size, "the communication point %.17g is not the controller's time %.17g", t, cl_now(c));
+    if (fabs(t - model_time(c)) > 1e-9 * CV_DT + 1e-12 * fabs(t)) {
+        snprintf(why, size, "the communication point %.17g is not the controller's time %.17g", t, model_time(c));
         return why;
     }
     const char *bad = cl_rates(c, 0);
     if (bad) return bad;
-    const double tk = cl_now(c);
+    const double tk = model_time(c);
     if (CV_INTEGRATOR == 1) cv_imex_prepare(&c->ctx, CV_DT);        /* J from the stack the rates saw */
     if (cv_sample(&c->ctx, tk, s->x, s->u, NULL) < 0)
         return "the model's terms are not finite at the sampled state";
@@ -189,32 +202,25 @@ static const char *cl_step(Learner *c, double t, double h, char *why, size_t siz
     return NULL;
 }
 
-/* The FMU state is one copy of State. cl_copy copies `from` (the controller's state, or a
- * serialized one) into `into`, or into a new one when `into` is NULL (NULL: out of
- * memory); cl_restore makes a saved state the controller's. */
-static State *cl_copy(const void *from, void *into)
-{
-    State *copy = into ? (State *)into : (State *)malloc(sizeof(State));
-    if (copy) memcpy(copy, from, sizeof(State));
-    return copy;
-}
+/* The FMU state is one copy of State (fixed-size arrays only); restored, the kernel's
+ * context points into it again. */
+static void model_save(const Model *c, void *state) { memcpy(state, &c->s, sizeof(State)); }
 
-static void cl_restore(Learner *c, const void *saved)
+static void model_restore(Model *c, const void *state)
 {
-    memcpy(&c->s, saved, sizeof(State));
+    memcpy(&c->s, state, sizeof(State));
     cl_bind(c);
 }
 
 /* The Float value of `vr` into *out: NULL, or why not. */
-static const char *cl_get(Learner *c, unsigned vr, double *out)
+static const char *model_get_float(Model *c, unsigned vr, double *out)
 {
     State *s = &c->s;
-    if (vr >= N_VR) return "unknown value reference";
     if ((vr >= VR_U && vr < VR_Z) || vr == VR_DELTA) {            /* these depend on the inputs */
         const char *why = cl_rates(c, vr == VR_DELTA);
         if (why) return why;
     }
-    *out = vr == 0 ? cl_now(c)
+    *out = vr == 0 ? model_time(c)
          : vr < VR_U ? s->x[vr - VR_X]
          : vr < VR_Z ? s->u[vr - VR_U]
          : vr < VR_DELTA ? (s->initialized ? s->z[vr - VR_Z] : s->par[NS + n * n + p * p + (vr - VR_Z)])
@@ -225,12 +231,19 @@ static const char *cl_get(Learner *c, unsigned vr, double *out)
 }
 
 /* Set the Float `vr` (an input, or a parameter before initialization): NULL, or why not. */
-static const char *cl_set(Learner *c, unsigned vr, double value)
+static const char *model_set_float(Model *c, unsigned vr, double value)
 {
     if (vr >= VR_X && vr < VR_U) { c->s.x[vr - VR_X] = value; c->s.fresh = 0; return NULL; }
-    if (vr < VR_PAR || vr >= N_VR) return "not an input or a parameter";
+    if (vr < VR_PAR) return "not an input or a parameter";
     if (c->s.initialized) return "parameters are fixed after initialization";
     c->s.par[vr - VR_PAR] = value;
     c->s.fresh = 0;
+    return NULL;
+}
+
+/* The Integer outputs: the history stack's count and replacements. */
+static const char *model_get_int(Model *c, unsigned k, int *out)
+{
+    *out = (int)c->s.Hint[k];
     return NULL;
 }
