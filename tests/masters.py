@@ -172,3 +172,59 @@ def learning_loop(scn, fmu, tmp_path, steps=None, plant_kind="CS"):
     plant.terminate()
     plant.freeInstance()
     return out, ctrl, cmd
+
+
+def out_of_order(folder: str) -> None:
+    """A master that breaks the FMI order on the exported FMU extracted in ``folder`` (FMI
+    2.0 or 3.0, Co-Simulation), over fmpy's FMU classes only, and prints what happened: a
+    call out of order must be refused (an error status, fmpy's FMICallException) with the
+    FMU's message in fmpy's log, the instance usable again after a reset; the FMU state
+    restores what was set after it was saved; a second free and a call on a freed instance
+    must return instead of crashing the host. Run in a subprocess (a crash ends only that)."""
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+    md = read_model_description(folder)
+    v3 = md.fmiVersion == "3.0"
+    fmu = (FMU3Slave if v3 else FMU2Slave)(guid=md.guid, unzipDirectory=folder, instanceName="misused",
+                                          modelIdentifier=md.coSimulation.modelIdentifier)
+    step = float(md.defaultExperiment.stepSize) if md.defaultExperiment else 1e-3
+    x = [next(v.valueReference for v in md.modelVariables if v.causality == "input")]
+    get, set_ = (fmu.getFloat64, fmu.setFloat64) if v3 else (fmu.getReal, fmu.setReal)
+
+    def refused(what, call):
+        try:
+            call()
+        except FMICallException:
+            print("refused:", what, flush=True)
+            return
+        print("ACCEPTED:", what, flush=True)
+
+    def initialize():
+        if not v3:
+            fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+
+    fmu.instantiate()
+    refused("doStep before initialization", lambda: fmu.doStep(0.0, step))
+    fmu.reset()
+    refused("exitInitializationMode before enterInitializationMode", fmu.exitInitializationMode)
+    fmu.reset()
+    initialize()
+    fmu.doStep(0.0, step)
+    print("stepped", flush=True)
+    refused("enterInitializationMode after initialization", fmu.enterInitializationMode)
+    fmu.reset()
+    initialize()
+    state = fmu.getFMUState() if v3 else fmu.getFMUstate()
+    set_(x, [0.7])
+    (fmu.setFMUState if v3 else fmu.setFMUstate)(state)
+    print("restored", get(x)[0], flush=True)
+    fmu.terminate()
+    refused("doStep after terminate", lambda: fmu.doStep(0.0, step))
+    free = fmu.fmi3FreeInstance if v3 else fmu.fmi2FreeInstance
+    free(fmu.component)
+    free(fmu.component)
+    print("freed twice", flush=True)
+    refused("doStep on a freed instance", lambda: fmu.doStep(0.0, step))

@@ -407,3 +407,42 @@ def test_a_frozen_policy_needs_the_cl_controller(tmp_path, capsys):
     assert main(["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "controller.learning=false", "--set",
                  'controller.algorithm="pe-actor-critic"', "--out", str(tmp_path / "r")]) == 2
     assert "controller.learning" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("which", ["learning", "policy"])
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_the_exported_fmus_refuse_calls_out_of_order_and_survive_a_second_free(run_and_policy, policy3, which, fmi,
+                                                                                 tmp_path):
+    """The one state machine of the exported FMUs' FMI layers (templates/fmi2.c, fmi3.c):
+    a master that steps before initializing, leaves initialization mode it never entered,
+    initializes twice or steps after terminating gets an error status and the FMU's
+    message naming the call and the state in its log; after a reset the instance works;
+    the FMU state restores an input set after it was saved (the policy FMU's too); freeing
+    an instance twice and then calling it neither crashes the host (the master runs in a
+    subprocess, so a crash fails this test instead of ending the run) nor is accepted."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    if which == "learning":
+        scn = scenario.load(SCENARIOS / "paper_two_state.toml", ['plant.kind="CS"'])
+        fmu = export.learning_fmu(scn, tmp_path / "controller.fmu", fmi=fmi)
+    else:
+        fmu = run_and_policy[1] if fmi == 2 else policy3
+    folder = extract(str(fmu), str(tmp_path / "fmu"))
+    r = subprocess.run([sys.executable, "-c", f"import masters; masters.out_of_order({str(folder)!r})"],
+                       cwd=Path(__file__).parent, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    fn = f"fmi{fmi}"
+    assert r.stdout.splitlines() == [
+        f"[ERROR] {fn}DoStep: not allowed in the current state (instantiated)",
+        "refused: doStep before initialization",
+        f"[ERROR] {fn}ExitInitializationMode: not allowed in the current state (instantiated)",
+        "refused: exitInitializationMode before enterInitializationMode",
+        "stepped",
+        f"[ERROR] {fn}EnterInitializationMode: not allowed in the current state (step mode)",
+        "refused: enterInitializationMode after initialization",
+        "restored 0.0",
+        f"[ERROR] {fn}DoStep: not allowed in the current state (terminated)",
+        "refused: doStep after terminate",
+        "freed twice",
+        "refused: doStep on a freed instance"]
