@@ -446,3 +446,40 @@ def test_the_exported_fmus_refuse_calls_out_of_order_and_survive_a_second_free(r
         "refused: doStep after terminate",
         "freed twice",
         "refused: doStep on a freed instance"]
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_the_exported_fmus_value_references_come_from_their_model_description_rows(fmi):
+    """The C of both exported FMUs reads its value references from #defines generated from
+    the rows that render its model description (export.archive.c_value_references), so a
+    value reference is written in one place. Oracle: a hand count for paper_two_state
+    (n = 2, p = 4, m = 1, L = 3, so z has 2 + 4 + 3 + 3 + 9 = 21 entries and the learning
+    FMU 9 + 4 + 16 + 21 = 50 parameters), and the value references in the rendered model
+    description. The rows of a block must be consecutive."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    from cladp_verify.export import archive, learning, policy
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", ['plant.kind="CS"'])
+    ints = 1 if fmi == 2 else 77                                 # FMI 3.0: unique across types
+    cases = [(learning.variables(scn, np.zeros(21)),
+              dict(VR_X=1, VR_U=3, VR_Z=4, VR_DELTA=25, VR_LAMBDA=26, VR_PAR=27, VR_HINT=ints, N_FLOAT=77, N_INT=2,
+                   VR_INT0=ints)),
+             (policy._variables(scn, np.zeros(3), np.eye(1)),
+              dict(VR_X=1, VR_U=3, VR_WA=4, VR_R=7, N_FLOAT=8, N_INT=0, VR_INT0=1 if fmi == 2 else 8))]
+    for rows, expected in cases:
+        defines = {k: int(v) for k, v in re.findall(r"#define (\w+) (\d+)", archive.c_value_references(fmi, rows))}
+        assert defines == expected
+        xml = archive.model_description(fmi, rows, identifier="x", model_name="x", token="{0}", description="",
+                                        tag="Run", annotation={}, me=False)
+        vr = {e.get("name"): int(e.get("valueReference")) for e in ET.fromstring(xml).iter()
+              if e.get("valueReference") is not None and e.get("name")}
+        firsts = {}
+        for r in rows:
+            firsts.setdefault(r.block, r.name)
+        assert {f"VR_{b.upper()}": vr[name] for b, name in firsts.items()} == {
+            k: v for k, v in expected.items() if k.startswith("VR_") and k != "VR_INT0"}
+    apart = [archive.Variable("a", "input", "continuous", block="x"), archive.Variable("b", "output", "continuous", block="u"),
+             archive.Variable("c", "input", "continuous", block="x")]
+    with pytest.raises(ValueError, match="not consecutive"):
+        archive.c_value_references(fmi, apart)

@@ -120,7 +120,7 @@ def c_value_references(fmi: int, variables: list[Variable]) -> str:
         if r["block"] and r["block"] not in firsts:
             firsts[r["block"]] = r["vr"]
         elif r["block"] and rows[k - 1]["block"] != r["block"]:
-            raise AssertionError(f"the rows of block {r['block']!r} are not consecutive")
+            raise ValueError(f"the rows of block {r['block']!r} are not consecutive")
     n_int = sum(r["integer"] for r in rows)
     return "\n".join(["/* value references, generated from the model description's rows (export.archive) */",
                       *[f"#define VR_{b.upper()} {vr}" for b, vr in firsts.items()],

@@ -1,5 +1,5 @@
 /* cladp-verify: a small matrix inverse, shared by the controller kernel (kernel.c) and
- * the exported policy FMU (policy_fmi2.c); placed after the generated terms. */
+ * the exported policy FMU (policy.c); placed after the generated terms. */
 #include <math.h>
 #include <string.h>
 
