@@ -8,8 +8,11 @@ from.
   learns online inside any master.
 - :func:`closed_loop_ssp` (:mod:`.ssp`): the plant FMU and either of them wired as an SSP.
 
-Each FMU carries its C sources (the controller kernel's generated ``cv_terms`` under a fixed
-FMI layer in ``templates/``) and a binary for this platform (:mod:`.archive`).
+Each FMU carries its C sources and a binary for this platform (:mod:`.archive`): the
+controller kernel's generated ``cv_terms`` and the FMU's callbacks (``templates/policy.c`` or
+``templates/controller.c``, the contract of ``templates/model.h``) under the exported FMUs'
+one FMI layer per version (``templates/layer.c`` with ``fmi2.c`` or ``fmi3.c``), its value
+references generated from the rows of its model description.
 """
 from __future__ import annotations
 
