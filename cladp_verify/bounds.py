@@ -205,6 +205,21 @@ def matrix_norm_upper(absM: np.ndarray) -> float:
 
 # ---- the set chi and branch and bound ------------------------------------------------------------
 
+_FSUM_SLACK = 1e-14     # far above the relative error of a sum of rounded squares of a few floats
+
+
+def within(point, radius: float) -> bool:
+    """``|point| <= radius``, exactly: decided in floats when the sum of squares is clear
+    of ``radius^2`` by far more than its rounding, else in exact rationals (the floats are
+    binary fractions), so that no box is misjudged at the boundary."""
+    s, r2 = math.fsum(v * v for v in point), radius * radius
+    if s * (1 + _FSUM_SLACK) < r2 * (1 - _FSUM_SLACK):
+        return True
+    if s * (1 - _FSUM_SLACK) > r2 * (1 + _FSUM_SLACK):
+        return False
+    return sum((Fraction(v) ** 2 for v in point), Fraction(0)) <= Fraction(radius) ** 2
+
+
 @dataclass(frozen=True)
 class Chi:
     """A ball of ``radius`` about the origin, or the box ``[lower, upper]``."""
@@ -225,8 +240,7 @@ class Chi:
         """Whether the box ``[lo, hi]`` meets chi."""
         if self.radius is None:
             return True
-        near2 = sum((Fraction(min(max(0.0, a), b)) ** 2 for a, b in zip(lo, hi)), Fraction(0))
-        return near2 <= Fraction(self.radius) ** 2        # exactly: a float hypot could round a touching box out
+        return within([min(max(0.0, a), b) for a, b in zip(lo, hi)], self.radius)
 
     def contains(self, x) -> bool:
         if self.radius is None:
@@ -510,10 +524,6 @@ class LevelCertificate:
     boxes: int
 
 
-def _far_squared(lo: tuple, hi: tuple) -> Fraction:
-    """The squared distance from the origin of the box's farthest corner, exactly (the
-    endpoints are binary fractions; a float ``hypot`` could round below it)."""
-    return sum((Fraction(max(abs(a), abs(b))) ** 2 for a, b in zip(lo, hi)), Fraction(0))
 
 
 def _boundary_faces(chi: Chi, lo: tuple, hi: tuple) -> list[tuple[int, float]]:
@@ -548,8 +558,6 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
     note = record.append if record is not None else (lambda token: None)
     lo0, hi0 = tuple(chi.lower.tolist()), tuple(chi.upper.tolist())
     min_width = min_width if min_width is not None else 1e-4 * max(b - a for a, b in zip(lo0, hi0))
-    r_min2 = Fraction(r_min) ** 2
-    radius2 = None if chi.radius is None else Fraction(chi.radius) ** 2
     stack, seen = [(lo0, hi0)], 0
     while stack:
         lo, hi = stack.pop()
@@ -559,15 +567,15 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
         if not chi.meets(lo, hi):
             note("off")
             continue
-        far2 = _far_squared(lo, hi)
-        if far2 <= r_min2:
+        far = [max(abs(a), abs(b)) for a, b in zip(lo, hi)]        # the farthest corner
+        if within(far, r_min):
             note("core")
             continue                                          # inside the excluded ball
         V, Vdot = prog(to_box(lo, hi))
         if V > level:
             note("above")
             continue                                          # outside the sublevel set
-        inside = radius2 is None or far2 <= radius2
+        inside = chi.radius is None or within(far, chi.radius)
         decreasing = inside and Vdot < 0
         failed = [(k, v) for k, v in _boundary_faces(chi, lo, hi) if not prog(to_box(*_face(lo, hi, k, v)))[0] > level]
         if decreasing and not failed:
