@@ -526,6 +526,47 @@ class LevelCertificate:
 
 
 
+class LevelProgram:
+    """``[V, dV/dt]`` on a box for :func:`certify_level`: each the intersection of the
+    natural interval extension and the mean-value (centred) form ``q(c) + grad q(box) .
+    (box - c)`` about the box's centre ``c``, whose overestimate shrinks with the square
+    of the width (the natural form's only with the width), so that in three or four
+    dimensions the boxes near the excluded ball need not be tiny. :meth:`point` gives
+    the values at a point, which the search uses to refute a level at once."""
+
+    def __init__(self, V: sp.Expr, Vdot: sp.Expr, symbols: Sequence[sp.Symbol]):
+        syms = list(symbols)
+        self.natural = IntervalProgram([V, Vdot], syms)
+        self.gradient = IntervalProgram([sp.diff(q, x) for q in (V, Vdot) for x in syms], syms)
+        self.n = len(syms)
+
+    def point(self, c: Sequence[float]) -> list:
+        arb = _flint()
+        return self.natural([arb(float(v)) for v in c])
+
+    def __call__(self, box: list) -> list:
+        arb = _flint()
+        natural = self.natural(box)
+        mid = [b.mid() for b in box]
+        at_mid = self.natural(mid)
+        g = self.gradient(box)
+        dev = [b - m for b, m in zip(box, mid)]
+        out = []
+        for j, (nat, c) in enumerate(zip(natural, at_mid)):
+            centred = c + sum((g[j * self.n + i] * dev[i] for i in range(self.n)), arb(0))
+            out.append(_meet(nat, centred))
+        return out
+
+
+def _meet(a, b):
+    """The intersection of two enclosures of the same range (either may be non-finite)."""
+    if not b.is_finite():
+        return a
+    if not a.is_finite():
+        return b
+    return a.intersection(b)
+
+
 def _boundary_faces(chi: Chi, lo: tuple, hi: tuple) -> list[tuple[int, float]]:
     """The faces of the box ``[lo, hi]`` that lie on a box chi's boundary, as ``(axis,
     value)``: the box ``[lo, hi]`` with ``x[axis] = value`` is part of chi's boundary."""
@@ -556,6 +597,22 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
     widest axis of that face. With ``record``, the cover is appended to it as the
     certificate file's tokens (:mod:`cladp_verify.certificate_format`), in visiting order."""
     note = record.append if record is not None else (lambda token: None)
+    point = getattr(prog, "point", None)
+
+    def refuted(lo, hi) -> bool:
+        """A point of chi, outside the excluded ball, where ``V < level`` and ``dV/dt >= 0``
+        (or, on a box chi's boundary, ``V < level``): the level is false, stop at once."""
+        if point is None:
+            return False
+        c = [(a + b) / 2 for a, b in zip(lo, hi)]
+        if not chi.contains(c) or within(c, r_min):
+            return False
+        Vc, Vdc = point(c)
+        if Vc < level and Vdc >= 0:
+            return True
+        faces = _boundary_faces(chi, lo, hi)
+        return any(point(c[:k] + [v] + c[k + 1:])[0] < level for k, v in faces)
+
     lo0, hi0 = tuple(chi.lower.tolist()), tuple(chi.upper.tolist())
     min_width = min_width if min_width is not None else 1e-4 * max(b - a for a, b in zip(lo0, hi0))
     stack, seen = [(lo0, hi0)], 0
@@ -575,6 +632,8 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
         if V > level:
             note("above")
             continue                                          # outside the sublevel set
+        if refuted(lo, hi):
+            return LevelCertificate(level, r_min, False, seen)
         inside = chi.radius is None or within(far, chi.radius)
         decreasing = inside and Vdot < 0
         failed = [(k, v) for k, v in _boundary_faces(chi, lo, hi) if not prog(to_box(*_face(lo, hi, k, v)))[0] > level]
@@ -601,7 +660,7 @@ def region_of_attraction(chi: Chi, V: sp.Expr, Vdot: sp.Expr, symbols, estimate:
     is. The proven level is usually just below the sampled one, so the levels
     ``estimate (1 - 2^-k)`` are tried from ``k = steps`` down first, and the bisection
     runs between the last two of them."""
-    prog = IntervalProgram([V, Vdot], symbols)
+    prog = LevelProgram(V, Vdot, symbols)
     certify = lambda level: certify_level(chi, prog, level, r_min)
     first = certify(estimate)
     if first.certified:
