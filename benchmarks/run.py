@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).parent))
 
-from cladp_verify import kernel, scenario, simulation  # noqa: E402
+from cladp_verify import controller, controllers, kernel, scenario, simulation  # noqa: E402
 from cladp_verify.fmu import build  # noqa: E402
 
 FLAGSHIP = ROOT / "scenarios" / "paper_two_state.toml"
@@ -121,7 +121,7 @@ def bench_points():
     per_step, numpy_rate = {}, None
     for N in (1000, 10000, 100000):
         base.__dict__["_points_and_design"] = (box([-0.5] * 4, [0.5] * 4, N, seed=0), None)   # cached property
-        ctrl, z = simulation.build_controller(base)
+        ctrl, z = controllers.build(base)
         assert isinstance(ctrl, kernel.CompiledController)
         zd, u = np.zeros(ctrl.layout.size), np.zeros(ctrl.model.m)
         args = (ctrl.ctx_ptr, 0.0, x.ctypes.data, z.ctypes.data, None, zd.ctypes.data, u.ctypes.data, None)
@@ -131,8 +131,8 @@ def bench_points():
         per_step[N] = median_time(lambda f=f, a=a, reps=reps: [f(*a) for _ in range(reps)], 5) / reps
         print(f"   N = {N:>6}: {per_step[N] * 1e6:9.1f} us per evaluation, {N / per_step[N] / 1e6:6.1f} M points/s")
         if N == 10000:
-            ref, _ = simulation.build_controller(scenario.load(ROBOT, ['controller.kernel="numpy"']))
-            ref_ctrl = simulation.Controller(ref.model, base.Q, base.R, base.gains, ctrl.points, ref.history)
+            ref, _ = controllers.build(scenario.load(ROBOT, ['controller.kernel="numpy"']))
+            ref_ctrl = controller.Controller(ref.model, base.Q, base.R, base.gains, ctrl.points, ref.history)
             ref_ctrl.rates(x, z)
             numpy_rate = N / (median_time(lambda c=ref_ctrl, z=z: [c.rates(x, z) for _ in range(20)], 3) / 20)
     rate = 10000 / per_step[10000]

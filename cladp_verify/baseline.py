@@ -63,11 +63,13 @@ def actor_rate_simplified(W1, W2, s2, D1W2, a2, f2) -> np.ndarray:
 
 
 class PEActorCritic(Controller):
-    """Right-hand side of the PE actor-critic (same interface as :class:`Controller`)."""
+    """Right-hand side of the PE actor-critic (same interface as :class:`Controller`), with
+    the actor's tuning gains ``f1``, ``f2`` and its published law (``published``) or the
+    simplified one."""
 
-    f1: float = 1.0
-    f2: float = 1.0
-    published: bool = True
+    def __init__(self, *args, f1: float = 1.0, f2: float = 1.0, published: bool = True, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.f1, self.f2, self.published = f1, f2, published
 
     def rates(self, x, z, t: float = 0.0):
         e = self.evaluate(x, z, t)

@@ -7,17 +7,19 @@ stack (changed only at sampling instants) is read, never written, here.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
 from . import actor, critic, identifier
+from . import laws as registry
 from .extrapolation import PointTerms
 from .model import ControlAffineModel, Terms
 
-LAWS = ("paper", "published-code")
-ACTOR_LAWS = ("full", "reduced")
+LAWS = registry.variant_names("laws")
+ACTOR_LAWS = registry.variant_names("actor")
 
 
 @dataclass(frozen=True)
@@ -111,19 +113,23 @@ class Controller:
         The paper's identifier and gain laws, or the published code's variant.
     actor_law : {"full", "reduced"}
         `eq:actorupdate`, or the reduced ``Wa_dot = eta_a1 (Wc - Wa)``.
+    probe : callable, optional
+        A probing signal ``(t, m) -> added control`` (:class:`~cladp_verify.baseline.Probing`).
+    learning : bool
+        False: a frozen policy (``controller.learning``), every rate zero.
     """
 
     def __init__(self, model: ControlAffineModel, Q, R, gains: Gains, points: PointTerms,
-                 history: identifier.HistoryStack, laws: str = "paper", actor_law: str = "full"):
+                 history: identifier.HistoryStack, laws: str = "paper", actor_law: str = "full", *,
+                 probe: Callable[[float, int], np.ndarray] | None = None, learning: bool = True):
         if laws not in LAWS or actor_law not in ACTOR_LAWS:
             raise ValueError(f"laws must be in {LAWS} and actor_law in {ACTOR_LAWS}")
         self.model, self.Q, self.R = model, np.asarray(Q, float), np.asarray(R, float)
         self.Rinv = np.linalg.inv(self.R)
         self.gains, self.points, self.history = gains, points, history
         self.laws, self.actor_law = laws, actor_law
+        self.probe, self.learning = probe, learning
         self.layout = Layout(model.n, model.p, model.L)
-
-    probe = None   # optional probing signal, a callable (t, m) -> added control
 
     def evaluate(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> Evaluation:
         """Every per-step quantity at measured state ``x`` and controller vector ``z``:
@@ -162,8 +168,6 @@ class Controller:
         if self.laws == "paper":
             return x_hat_dot, identifier.parameter_rate(t.Y, x_tilde, s.theta, H.S, H.b, k.Gamma_theta, k.k_theta)
         return x_hat_dot, identifier.parameter_rate_published(s.theta, H.S, H.b, H.count, k.Gamma_theta, k.k_theta)
-
-    learning = True          # False: a frozen policy (controller.learning), every rate zero
 
     def rates(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, Evaluation]:
         """``(z_dot, u, e)``: the controller's ODE at measured state ``x``; ``e`` holds the

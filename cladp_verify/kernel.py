@@ -24,6 +24,7 @@ import numpy as np
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
+from . import laws
 from .controller import Controller, Diagnostics, Evaluation
 from .errors import BuildError
 from .identifier import HistoryStack
@@ -171,7 +172,7 @@ class CompiledController(Controller):
         for name in ("Y", "d", "_YtY"):
             setattr(H, name, c(getattr(H, name)))
         ctx = Context(N=len(P), M=H.size, W=W,
-                      paper=int(self.laws == "paper"), full_actor=int(self.actor_law == "full"), learning=1,
+                      **laws.kernel_flags(self.laws, self.actor_law), learning=int(self.learning),
                       eta_c1=k.eta_c1, eta_c2=k.eta_c2, eta_a1=k.eta_a1, eta_a2=k.eta_a2, beta=k.beta, nu=k.nu,
                       Gamma_bar=k.Gamma_bar, k_theta=k.k_theta, x_limit=limits[0], w_limit=limits[1],
                       sample_from=sample_from,
@@ -184,14 +185,6 @@ class CompiledController(Controller):
         self._row = np.zeros(self.row_width)
         self._zd, self._u = np.zeros(self.layout.size), np.zeros(m)      # scratch outputs of row_at
         self._Hint, self._Hlam = keep["Hint"], keep["Hlam"]
-
-    @property
-    def learning(self) -> bool:
-        return bool(self.ctx.learning)
-
-    @learning.setter
-    def learning(self, on: bool) -> None:
-        self.ctx.learning = int(bool(on))
 
     # ---- the right-hand side -----------------------------------------------------
 

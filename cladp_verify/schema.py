@@ -13,9 +13,10 @@ import typing
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 from . import integrators
+from . import laws as law_registry
 from .errors import InputError
 from .gates import GateConfig, requirement_error
 
@@ -134,17 +135,21 @@ class PlantConfig(_Strict):
     divergence_limit: float = Field(1e6, gt=0, description="a run stops as diverged when ||x|| exceeds this")
 
 
+def _variants(key: str) -> str:
+    return "; ".join(f"`{v.name}`, {v.summary}" for v in law_registry.VARIANTS[key].values())
+
+
 class ControllerConfig(_Strict):
     """Which laws the controller runs."""
 
-    algorithm: Literal["cl", "pe-actor-critic", "pe-actor-critic-simplified"] = Field(
-        "cl", description="the paper's concurrent-learning controller; the persistence-of-excitation baseline of "
-        "Vamvoudakis and Lewis (2010) with its published actor law; or that baseline with the simplified tuning "
-        "term F2 (W2 - W1)")
-    laws: Literal["paper", "published-code"] = Field("paper", description="the paper's identifier and gain laws, "
-                                                     "or the published code's variants")
-    actor: Literal["full", "reduced"] = Field("full", description="eq:actorupdate, or the reduced "
-                                              "Wa_dot = eta_a1 (Wc - Wa) of the published robot code")
+    algorithm: str = Field(
+        "cl", json_schema_extra={"choices": list(law_registry.BUILTIN)},
+        description="the controller law: one of the [controller laws](#controller-laws) below, or a law a package "
+        f"registers with an entry point of the group `{law_registry.GROUP}`")
+    laws: Literal[law_registry.variant_names("laws")] = Field(
+        "paper", description="the identifier and gain laws: " + _variants("laws"))
+    actor: Literal[law_registry.variant_names("actor")] = Field(
+        "full", description="the actor law: " + _variants("actor"))
     derivatives: Literal["savitzky-golay", "exact"] = Field("savitzky-golay", description="state derivatives "
                                                             "for the history stack: filtered, or the FMU's (ME only)")
     divergence_limit: float = Field(1e6, gt=0, description="a run stops as diverged when a weight or parameter "
@@ -154,8 +159,14 @@ class ControllerConfig(_Strict):
                            "the plant, and verified, on its own")
     kernel: Literal["c", "numpy"] = Field("c", description="the controller's right-hand side, history stack and "
                                           "sampler compiled from the scenario's expressions (C, cached; used when a "
-                                          "C compiler is found and the algorithm is cl, else numpy with a warning), "
-                                          "or the NumPy reference")
+                                          "C compiler is found and the law has a compiled kernel, else numpy with a "
+                                          "warning), or the NumPy reference")
+
+    @field_validator("algorithm")
+    @classmethod
+    def _known_law(cls, name: str) -> str:
+        law_registry.get(name)           # an unknown name, or an entry point that is not a well-formed Law
+        return name
 
 
 class GainsConfig(_Strict):
@@ -445,10 +456,28 @@ class ScenarioConfig(_Strict):
         return self
 
     @model_validator(mode="after")
+    def _law(self):
+        """What the law of ``controller.algorithm`` needs: its gains, its
+        :data:`~cladp_verify.laws.NEEDS`, and for a frozen policy a law that runs as one."""
+        law = law_registry.get(self.controller.algorithm)
+        for gain in law.gains:
+            if gain not in GainsConfig.model_fields:
+                raise InputError(f"the law {law.name!r} takes the gain {gain!r}, which is not a key of [gains]",
+                                 key="controller.algorithm")
+        has = {"probing": self.probing is not None, "exact-derivatives": self.controller.derivatives == "exact",
+               "model-exchange": self.plant.kind == "ME"}
+        for need in law.needs:
+            if not has[need]:
+                raise InputError(f"the law {law.name!r} needs {law_registry.NEEDS[need]}", key="controller.algorithm")
+        if not self.controller.learning and not law.frozen:
+            frozen = " or ".join(f'"{name}"' for name, other in law_registry.BUILTIN.items() if other.frozen)
+            raise InputError(f"a frozen policy (controller.learning = false) is the policy of eq:Vu with initial.Wa, "
+                             f"which the law {law.name!r} does not run; use controller.algorithm = "
+                             f"{frozen}", key="controller.learning")
+        return self
+
+    @model_validator(mode="after")
     def _cross(self):
-        if not self.controller.learning and self.controller.algorithm != "cl":
-            raise InputError("a frozen policy (controller.learning = false) is the cl controller's policy of eq:Vu; "
-                             'use controller.algorithm = "cl"', key="controller.learning")
         if self.controller.derivatives == "exact" and self.plant.kind != "ME":
             raise InputError('exact derivatives come from the FMU\'s Model Exchange derivatives; use plant.kind = "ME"',
                              key="controller.derivatives")
@@ -502,9 +531,12 @@ def reference_markdown() -> str:
             value = f.default_factory() if f.default_factory is not None else f.default
             default = "required" if f.is_required() else f"`{value!r}`".replace("|", "\\|")
             desc = (f.description or "").replace("|", "\\|")
-            out.append(f"| `{name}` | {_type_name(f.annotation)} | {default} | {desc} |")
+            choices = (f.json_schema_extra or {}).get("choices") if isinstance(f.json_schema_extra, dict) else None
+            kind = " \\| ".join([*(f'`"{c}"`' for c in choices), "a registered law"]) if choices else \
+                _type_name(f.annotation)
+            out.append(f"| `{name}` | {kind} | {default} | {desc} |")
         out.append("")
-    return "\n".join(out)
+    return "\n".join(out + law_registry.reference_markdown())
 
 
 if __name__ == "__main__":

@@ -15,10 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import __version__, critic, integrators
+from . import __version__, controllers, critic, integrators
 from .controller import Controller, ControllerState, Diagnostics
 from .errors import FMUCallError
-from .extrapolation import PointTerms
 from .fmu.plant import Plant, RawCalls
 from .identifier import HistoryStack, SavitzkyGolay
 from .integrators import Stiff
@@ -115,56 +114,6 @@ class Diverged(Exception):
     def __init__(self, quantity: str, message: str):
         super().__init__(message)
         self.quantity = quantity
-
-
-def build_controller(scn: Scenario, controller_class=None, notes: list | None = None) -> tuple[Controller, np.ndarray]:
-    """The controller of ``scn`` (the paper's, compiled or NumPy, or the PE baseline) and its
-    packed initial state. Why a requested compiled kernel was not used goes into ``notes``."""
-    model, cfg = scn.model, scn.config
-    points = PointTerms.build(model, scn.points, scn.Q, np.linalg.inv(scn.R))
-    stack = HistoryStack(cfg.history.size, model.n, model.p)
-    args = (model, scn.Q, scn.R, scn.gains, points, stack, cfg.controller.laws, cfg.controller.actor)
-    ctrl = None
-    if controller_class is None and cfg.controller.algorithm == "cl" and cfg.controller.kernel == "c":
-        ctrl = _compiled(scn, args, notes if notes is not None else [])
-    if ctrl is None:
-        if controller_class is None:
-            from .baseline import PEActorCritic
-            controller_class = PEActorCritic if cfg.controller.algorithm.startswith("pe-actor-critic") else Controller
-        ctrl = controller_class(*args)
-    ctrl.learning = cfg.controller.learning
-    if cfg.probing is not None:
-        from .baseline import Probing
-        p = cfg.probing
-        ctrl.probe = Probing(tuple(p.amplitudes), tuple(p.frequencies), tuple(p.phases or ()), p.decay, p.off_time)
-    if cfg.controller.algorithm.startswith("pe-actor-critic"):
-        ctrl.f1, ctrl.f2 = cfg.gains.f1, cfg.gains.f2
-        ctrl.published = cfg.controller.algorithm == "pe-actor-critic"
-    ini = cfg.initial
-    s0 = ControllerState(np.asarray(ini.x_hat if ini.x_hat is not None else np.zeros(model.n), float),
-                         np.asarray(ini.theta, float), np.asarray(ini.Wc, float),
-                         np.asarray(ini.Wa, float), scn.Gamma0.copy())
-    return ctrl, s0.pack()
-
-
-def _compiled(scn: Scenario, args, notes: list):
-    """The :class:`~cladp_verify.kernel.CompiledController`, or None (with the reason in
-    ``notes``) when there is no C compiler or the kernel cannot be built."""
-    from . import kernel
-    from .errors import BuildError
-    cfg = scn.config
-    if not kernel.available():
-        notes.append('controller.kernel = "c" but no C compiler was found (set CC); the NumPy controller ran')
-        return None
-    h = cfg.history
-    coeffs = None if cfg.controller.derivatives == "exact" else \
-        SavitzkyGolay(h.savgol_window, h.savgol_order, cfg.dt, scn.model.n).coeffs
-    try:
-        return kernel.CompiledController(*args, limits=(cfg.plant.divergence_limit, cfg.controller.divergence_limit),
-                                         sg_coeffs=coeffs, sample_from=h.start)
-    except (BuildError, OSError) as e:          # OSError: the kernel's C file or the cache cannot be read or written
-        notes.append(f"the compiled controller kernel could not be built; the NumPy controller ran ({e})")
-        return None
 
 
 @dataclass
@@ -481,7 +430,7 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     every = cfg.output.record_every or max(1, -(-n_steps // MAX_RECORDS))
     notes: list[str] = []
     try:
-        ctrl, z = build_controller(scn, controller_class, notes)
+        ctrl, z = controllers.build(scn, controller_class, notes)
     except ArithmeticError as err:          # a model term that is not finite at an extrapolation point
         return _not_started(scn, Failure("numerical", f"at t = 0, before the first step: {err}", 0.0))
     model = scn.model

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import conditions, integrators
+from . import conditions, integrators, laws
 
 if TYPE_CHECKING:
     from .reference import Reference
@@ -162,8 +162,8 @@ def refusal(cfg: ScenarioConfig) -> tuple[str, str, str] | None:
     """``(key, value, wanted)`` when the scenario's laws are not those `eq:conditions1`
     are derived for (the concurrent-learning laws with the full actor law), else None."""
     ctl = cfg.controller
-    if ctl.algorithm != "cl":
-        return "controller.algorithm", ctl.algorithm, "cl"
+    if not laws.get(ctl.algorithm).conditions:
+        return "controller.algorithm", ctl.algorithm, next(n for n, law in laws.BUILTIN.items() if law.conditions)
     if ctl.actor != "full":
         return "controller.actor", ctl.actor, "full"
     return None

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import certificates, conditions
+from . import certificates, conditions, laws
 from . import reference as reference_mod
 from .actor import policy_at
 from .model import sigma_g
@@ -69,7 +69,7 @@ def _true_rates(scn: Scenario, X: np.ndarray, U: np.ndarray, theta_star: np.ndar
 def law_notes(scn: Scenario) -> list[str]:
     """Where the run's laws differ from those `eq:conditions1` were derived for."""
     ctl, notes = scn.config.controller, []
-    if ctl.algorithm != "cl":
+    if not laws.get(ctl.algorithm).conditions:
         notes.append(f"the run uses controller.algorithm = {ctl.algorithm!r}; eq:conditions1 are the paper's "
                      "conditions for its concurrent-learning laws, so they describe those laws with these gains")
     if ctl.actor != "full":

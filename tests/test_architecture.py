@@ -13,7 +13,7 @@ import pytest
 import scipy.linalg
 from shipped import ROOT, SCENARIOS
 
-from cladp_verify import integrators, pipeline, results, scenario, simulation
+from cladp_verify import controllers, integrators, pipeline, results, scenario
 
 LAW_VARIANTS = [("paper", "full"), ("published-code", "full"), ("paper", "reduced"), ("published-code", "reduced")]
 
@@ -34,8 +34,8 @@ def test_controller_ode_matches_the_per_point_oracle_at_random_states(name, laws
     sets = [f'controller.laws="{laws}"', f'controller.actor="{actor}"']
     sets.append("gains.eta_a2=0" if actor == "reduced" else "gains.eta_a2=0.1")
     scn = scenario.load(SCENARIOS / f"{name}.toml", sets)
-    fast, z0 = simulation.build_controller(scn)
-    slow, _ = simulation.build_controller(scn, _naive())
+    fast, z0 = controllers.build(scn)
+    slow, _ = controllers.build(scn, _naive())
     rng = np.random.default_rng(3)
     n, p, L = scn.model.n, scn.model.p, scn.model.L
     for _ in range(8):                                   # the same samples in both stacks

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from shipped import FMUS, ROOT, SCENARIOS
 
-from cladp_verify import kernel, scenario, simulation
+from cladp_verify import controllers, kernel, scenario, simulation
 from cladp_verify.identifier import HistoryStack
 
 CL_SCENARIOS = sorted(p.stem for p in SCENARIOS.glob("*.toml")
@@ -115,7 +115,7 @@ def test_the_kernels_history_stack_matches_numpys_offer_by_offer():
     """The pruned candidate test (Rayleigh bounds from S's eigenpairs, then Jacobi on the
     survivors) makes the same choices as the batched eigvalsh of every candidate."""
     scn = scenario.load(SCENARIOS / "paper_two_state.toml")
-    ctrl, _ = simulation.build_controller(scn)
+    ctrl, _ = controllers.build(scn)
     assert isinstance(ctrl, kernel.CompiledController)
     ref = HistoryStack(scn.config.history.size, scn.model.n, scn.model.p)
     rng = np.random.default_rng(7)
@@ -145,8 +145,15 @@ def test_without_a_compiler_or_a_kernel_the_run_is_numpy_and_says_so(monkeypatch
     assert any("could not be built" in w for w in res.warnings)
 
 
-def test_the_pe_baseline_runs_numpy_without_a_warning():
-    res = simulation.simulate(scenario.load(SCENARIOS / "pe_comparison_pe_probing.toml", ["duration=0.2"]))
+def test_a_law_without_a_compiled_kernel_runs_numpy_and_says_so_when_the_kernel_was_asked_for():
+    """The PE baseline declares no compiled kernel (laws.BUILTIN): with the default
+    controller.kernel = "c" the run says that the NumPy controller ran; asked for numpy, it
+    says nothing."""
+    path = SCENARIOS / "pe_comparison_pe_probing.toml"
+    res = simulation.simulate(scenario.load(path, ["duration=0.2"]))
+    notes = [w for w in res.warnings if "kernel" in w]
+    assert res.settings.kernel == "numpy" and len(notes) == 1 and "'pe-actor-critic-simplified'" in notes[0]
+    res = simulation.simulate(scenario.load(path, ["duration=0.2", 'controller.kernel="numpy"']))
     assert res.settings.kernel == "numpy" and not any("kernel" in w for w in res.warnings)
 
 
@@ -155,9 +162,9 @@ def test_kernels_compiled_at_once_by_several_processes_are_all_complete(tmp_path
     sweep workers do): every one loads a complete library, and one library is cached."""
     code = textwrap.dedent(f"""
         import sys; sys.path.insert(0, {str(ROOT)!r})
-        from cladp_verify import scenario, kernel, simulation
+        from cladp_verify import scenario, kernel, controllers
         scn = scenario.load({str(SCENARIOS / "paper_two_state.toml")!r})
-        ctrl, z = simulation.build_controller(scn)
+        ctrl, z = controllers.build(scn)
         assert isinstance(ctrl, kernel.CompiledController)
         zd, u, _ = ctrl.rates([0.5, -0.5], z)
         print(float(u[0]))

@@ -213,11 +213,11 @@ def test_probing_leaves_the_trajectory_bellman_error_zero_at_the_optimum():
     """The critic evaluates the policy it learns: with a probing signal on, the trajectory
     Bellman error eq:delta3 at W*, theta* is still zero (with the probed input it would be
     p'Rp)."""
-    from cladp_verify import simulation
+    from cladp_verify import controllers
     sets = ['probing.amplitudes=[0.5]', 'probing.frequencies=[3.0]', 'initial.Wc=[0.5, 0, 1]',
             'initial.Wa=[0.5, 0, 1]', 'initial.theta=[-1, 1, -0.5, -0.5]']
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", sets)
-    ctrl, z = simulation.build_controller(scn)
+    ctrl, z = controllers.build(scn)
     rng = np.random.default_rng(0)
     for t in (0.3, 1.1, 2.7):
         x = rng.uniform(-1.5, 1.5, 2)

@@ -25,8 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import kernel
-from ..controller import Controller
+from .. import controllers, kernel
 from ..errors import InputError
 from ..identifier import SavitzkyGolay
 from .archive import Variable, build_description, build_fmu, c_array, c_double, guid, model_description
@@ -94,9 +93,8 @@ def variables(scn, z0: np.ndarray) -> list[Variable]:
 
 
 def _files(scn, fmi: int) -> dict[str, bytes]:
-    from ..simulation import build_controller
     cfg, model = scn.config, scn.model
-    ctrl, z0 = build_controller(scn, controller_class=Controller)
+    ctrl, z0 = controllers.build(scn, compiled=False)
     P, h = ctrl.points, cfg.history
     sg = SavitzkyGolay(h.savgol_window, h.savgol_order, cfg.dt, model.n).coeffs
     probe = cfg.probing
