@@ -89,6 +89,7 @@ class Settings:
     kernel: str | None = None         # "c" (compiled) or "numpy", the one the run used
     fast_loop: bool | None = None     # whether the master loop ran its allocation-free path (raw FMI calls)
     learning: bool | None = None      # False: a frozen policy (controller.learning = false)
+    algorithm: str | None = None      # the law that ran (controller.algorithm, cladp_verify.laws)
 
 
 @dataclass

@@ -535,7 +535,7 @@ def _settings(scn: Scenario, run: _Run) -> Settings:
     return Settings(dt=cfg.dt, duration=cfg.duration, steps=run.n_steps, record_every=run.every, kind=cfg.plant.kind,
                     integrator=name if cfg.plant.kind == "ME" else f"fmu internal + controller {name}",
                     laws=cfg.controller.laws, actor=cfg.controller.actor, derivatives=cfg.controller.derivatives,
-                    learning=cfg.controller.learning,
+                    learning=cfg.controller.learning, algorithm=cfg.controller.algorithm,
                     extrapolation_points=len(scn.points), point_design=scn.design, toolkit_version=__version__)
 
 
