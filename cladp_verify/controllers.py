@@ -36,7 +36,7 @@ def build(scn: Scenario, controller_class: type[Controller] | None = None, notes
     args = (model, scn.Q, scn.R, scn.gains, points, stack, cfg.controller.laws, cfg.controller.actor)
     options = {"probe": probe(scn), "learning": cfg.controller.learning, **law.options,
                **{g: getattr(cfg.gains, g) for g in law.gains}}
-    ctrl = None
+    ctrl: Controller | None = None
     if controller_class is None and compiled and cfg.controller.kernel == "c":
         ctrl = _compiled(scn, law, args, options, notes if notes is not None else [])
     if ctrl is None:
@@ -70,8 +70,8 @@ def implementation(law: laws.Law, file: str | None = None) -> type[Controller]:
     try:
         cls = getattr(importlib.import_module(module), attr)
     except Exception as e:  # noqa: BLE001 - any fault of the law's module, said in one line
-        raise InputError(f"{where} cannot be imported: {type(e).__name__}: {' '.join(str(e).split())}",
-                         file=file, key=laws.KEY) from None
+        raise InputError(f"{where} cannot be imported: {type(e).__name__}: {laws.one_line(e)}", file=file,
+                         key=laws.KEY) from None
     if not (isinstance(cls, type) and issubclass(cls, Controller)):
         raise InputError(f"{where} is not a subclass of cladp_verify.controller.Controller", file=file, key=laws.KEY)
     return cls

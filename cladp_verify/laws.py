@@ -155,7 +155,7 @@ def _checked(ep: metadata.EntryPoint) -> Law:
     try:
         law = ep.load()
     except Exception as e:  # noqa: BLE001 - any fault of the registering package's module, said in one line
-        raise InputError(f"{where} cannot be loaded: {type(e).__name__}: {_one_line(e)}", key=KEY) from None
+        raise InputError(f"{where} cannot be loaded: {type(e).__name__}: {one_line(e)}", key=KEY) from None
     if not isinstance(law, Law):
         raise InputError(f"{where} is a {type(law).__name__}, not a cladp_verify.laws.Law", key=KEY)
     module, _, attr = law.controller.partition(":")
@@ -170,7 +170,8 @@ def _checked(ep: metadata.EntryPoint) -> Law:
     return law
 
 
-def _one_line(e: BaseException) -> str:
+def one_line(e: BaseException) -> str:
+    """An exception's message on one line (a user's module may raise any text)."""
     return " ".join(str(e).split()) or "(no message)"
 
 

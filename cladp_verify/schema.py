@@ -143,12 +143,12 @@ class ControllerConfig(_Strict):
     """Which laws the controller runs."""
 
     algorithm: str = Field(
-        "cl", json_schema_extra={"choices": list(law_registry.BUILTIN)},
+        "cl", json_schema_extra={"choices": list(law_registry.BUILTIN), "or": "a registered law"},
         description="the controller law: one of the [controller laws](#controller-laws) below, or a law a package "
         f"registers with an entry point of the group `{law_registry.GROUP}`")
-    laws: Literal[law_registry.variant_names("laws")] = Field(
+    laws: Literal[law_registry.variant_names("laws")] = Field(  # type: ignore[valid-type]
         "paper", description="the identifier and gain laws: " + _variants("laws"))
-    actor: Literal[law_registry.variant_names("actor")] = Field(
+    actor: Literal[law_registry.variant_names("actor")] = Field(  # type: ignore[valid-type]
         "full", description="the actor law: " + _variants("actor"))
     derivatives: Literal["savitzky-golay", "exact"] = Field("savitzky-golay", description="state derivatives "
                                                             "for the history stack: filtered, or the FMU's (ME only)")
@@ -531,9 +531,10 @@ def reference_markdown() -> str:
             value = f.default_factory() if f.default_factory is not None else f.default
             default = "required" if f.is_required() else f"`{value!r}`".replace("|", "\\|")
             desc = (f.description or "").replace("|", "\\|")
-            choices = (f.json_schema_extra or {}).get("choices") if isinstance(f.json_schema_extra, dict) else None
-            kind = " \\| ".join([*(f'`"{c}"`' for c in choices), "a registered law"]) if choices else \
-                _type_name(f.annotation)
+            extra = f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}
+            choices = extra.get("choices")           # a str key whose values come from a registry
+            kind = " \\| ".join([f'`"{c}"`' for c in choices] + [str(extra.get("or", ""))]) \
+                if isinstance(choices, list) else _type_name(f.annotation)
             out.append(f"| `{name}` | {kind} | {default} | {desc} |")
         out.append("")
     return "\n".join(out + law_registry.reference_markdown())
