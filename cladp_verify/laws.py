@@ -31,7 +31,6 @@ from .errors import InputError
 
 GROUP = "cladp_verify.laws"
 KEY = "controller.algorithm"
-KERNELS = ("cl",)     # the compiled kernels: templates/kernel.c, with the flags of VARIANTS
 
 #: What a law may need from the scenario (:attr:`Law.needs`), with the words of the refusal.
 NEEDS = {"probing": "a probing signal (a [probing] table)",
@@ -46,9 +45,9 @@ class Law:
     ``controller`` is the NumPy implementation, ``"module:Class"`` of a ``Controller``
     subclass built as ``Class(model, Q, R, gains, points, history, laws, actor, probe=...,
     learning=..., **options, **{gain: value for each of gains})``. ``kernel`` names the
-    compiled kernel that runs it (``"cl"``: ``templates/kernel.c`` with the flags of
-    :data:`VARIANTS`), None when it runs in NumPy only (a run that asks for the kernel then
-    says so in its warnings). ``gains`` are keys of ``[gains]`` passed to the constructor
+    compiled kernel that computes exactly this law (``"cl"``: ``templates/kernel.c`` with
+    the flags of :data:`VARIANTS`, built-in laws only), None when it runs in NumPy only (a
+    run that asks for the kernel then says so in its warnings). ``gains`` are keys of ``[gains]`` passed to the constructor
     by name; ``needs`` keys of :data:`NEEDS`; ``variants`` the keys of :data:`VARIANTS`
     (``laws``, ``actor``) the law reads. ``conditions``: the sufficient conditions
     `eq:conditions1` of the verification and ``tune`` are derived for it. ``frozen``: it
@@ -163,8 +162,10 @@ def _checked(ep: metadata.EntryPoint) -> Law:
         ([f"its controller {law.controller!r} is not 'module:Class'"] if not (module and attr) else []) + \
         [f"it needs {n!r}, which is none of {', '.join(NEEDS)}" for n in law.needs if n not in NEEDS] + \
         [f"it reads the variant {v!r}, which is none of {', '.join(VARIANTS)}" for v in law.variants if v not in VARIANTS]
-    if law.kernel is not None and law.kernel not in KERNELS:
-        problems.append(f"its kernel {law.kernel!r} is none of {', '.join(KERNELS)} (or None: NumPy only)")
+    if law.kernel is not None:            # the kernel's C computes the built-in laws, not the package's class
+        problems.append(f"it names the compiled kernel {law.kernel!r}, which computes the built-in laws "
+                        f"({', '.join(n for n, b in BUILTIN.items() if b.kernel)}), not its class: a registered law "
+                        "runs in NumPy (kernel = None)")
     if problems:
         raise InputError(f"{where} is refused: {'; '.join(problems)}", key=KEY)
     return law

@@ -95,6 +95,10 @@ def test_a_registered_law_is_built_by_its_constructor_with_the_scenarios_options
         from cladp_verify.laws import Law
         LAW = Law("broken", "s", (), "cladp_verify.controller:Controller", needs=("probing",))
      """}, "the law 'broken' needs a probing signal"),
+    ("broken = badlaw_kernel:LAW\n", {"badlaw_kernel": """
+        from cladp_verify.laws import Law
+        LAW = Law("broken", "s", (), "cladp_verify.controller:Controller", kernel="cl")
+     """}, "names the compiled kernel 'cl', which computes the built-in laws (cl), not its class"),
     ("broken = badlaw_class:LAW\n", {"badlaw_class": """
         from cladp_verify.laws import Law
         LAW = Law("broken", "s", (), "json:JSONDecoder")
