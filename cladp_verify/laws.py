@@ -21,6 +21,7 @@ are :data:`VARIANTS`: each says which flag of the kernel's ``cv_ctx`` it sets.
 """
 from __future__ import annotations
 
+import difflib
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -144,8 +145,10 @@ def get(name: str) -> Law:
         return BUILTIN[name]
     ep = registered().get(name)
     if ep is None:
-        raise InputError(f"unknown law {name!r}; the laws are {', '.join(map(repr, names()))} (a package adds one "
-                         f"with an entry point of the group {GROUP!r})", key=KEY)
+        near = difflib.get_close_matches(name, names(), n=1)
+        raise InputError(f"unknown law {name!r}" + (f" (did you mean {near[0]!r}?)" if near else "") +
+                         f"; the laws are {', '.join(map(repr, names()))} (a package adds one with an entry point of "
+                         f"the group {GROUP!r})", key=KEY)
     return _checked(ep)
 
 

@@ -117,4 +117,4 @@ def test_an_unknown_law_names_the_choices_and_a_builtin_name_cannot_be_taken(tmp
     assert laws.get("cl") is laws.BUILTIN["cl"] and "other" in laws.names()
     assert main(["run", str(FLAGSHIP), "--set", 'controller.algorithm="c1"', "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
-    assert "unknown law 'c1'" in err and "'pe-actor-critic'" in err and "'other'" in err and "paper_two_state.toml" in err
+    assert "unknown law 'c1' (did you mean 'cl'?)" in err and "'pe-actor-critic'" in err and "'other'" in err and "paper_two_state.toml" in err
