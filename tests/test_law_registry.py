@@ -115,6 +115,8 @@ def test_a_bad_law_entry_point_is_refused_in_one_line(tmp_path, monkeypatch, cap
 def test_an_unknown_law_names_the_choices_and_a_builtin_name_cannot_be_taken(tmp_path, monkeypatch, capsys):
     _dist(tmp_path, monkeypatch, "cl = no_such_module_for_cladp:LAW\nother = no_such_module_for_cladp:LAW\n")
     assert laws.get("cl") is laws.BUILTIN["cl"] and "other" in laws.names()
-    assert main(["run", str(FLAGSHIP), "--set", 'controller.algorithm="c1"', "--out", str(tmp_path / "out")]) == 2
+    args = ["run", str(FLAGSHIP), "--set", 'controller.algorithm="pe-actor-critc"', "--out", str(tmp_path / "out")]
+    assert main(args) == 2
     err = capsys.readouterr().err
-    assert "unknown law 'c1' (did you mean 'cl'?)" in err and "'pe-actor-critic'" in err and "'other'" in err and "paper_two_state.toml" in err
+    assert "paper_two_state.toml [controller.algorithm]: unknown law 'pe-actor-critc' (did you mean " \
+           "'pe-actor-critic'?)" in err and "'cl'" in err and "'other'" in err
