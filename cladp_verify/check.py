@@ -78,78 +78,143 @@ def _power(v: arb, n: int) -> arb:
     return out
 
 
-def _derivative(name: str, v: arb) -> arb:
-    """d/dv of the unary function ``name`` at the ball ``v``."""
-    table = {"sin": lambda: v.cos(), "cos": lambda: -v.sin(), "tan": lambda: 1 + v.tan() ** 2,
-             "asin": lambda: 1 / (1 - v * v).sqrt(), "acos": lambda: -1 / (1 - v * v).sqrt(),
-             "atan": lambda: 1 / (1 + v * v), "sinh": lambda: v.cosh(), "cosh": lambda: v.sinh(),
-             "tanh": lambda: 1 - v.tanh() ** 2, "exp": lambda: v.exp(), "log": lambda: 1 / v,
-             "sqrt": lambda: 1 / (2 * v.sqrt()), "abs": lambda: v.sgn()}
-    return table[name]()
-
-
-def evaluate(node, box: list[arb], grad: bool = False):
-    """The enclosure of the tree ``node`` on ``box`` (a list of arb balls); with ``grad``,
-    the pair (value, gradient) by forward-mode differentiation."""
+def evaluate(node, box: list[arb]) -> arb:
+    """The enclosure of the tree ``node`` on ``box`` (a list of arb balls)."""
     if not isinstance(node, list) or not node:
         raise CertificateError(f"not an expression: {node!r}")
     op, args = node[0], node[1:]
     if op in ("x", "q", "pi", "e"):
-        return _leaf(op, args, box, grad)
+        return _leaf(op, args, box)
     if op in ("+", "*"):
-        return _nary(op, [evaluate(a, box, grad) for a in args], grad)
-    if op in ("^", "pow"):
-        return _power_node(op, args, box, grad)
+        parts = [evaluate(a, box) for a in args]
+        out = parts[0]
+        for q in parts[1:]:
+            out = out + q if op == "+" else out * q
+        return out
+    if op == "pow":
+        return (evaluate(args[1], box) * evaluate(args[0], box).log()).exp()
+    if op == "^":
+        return _power(evaluate(args[0], box), _exponent(args[1]))
     if op in _UNARY:
-        if not grad:
-            return _UNARY[op](evaluate(args[0], box))
-        v, g = evaluate(args[0], box, True)
-        d = _derivative(op, v)
-        return _UNARY[op](v), [d * gi for gi in g]
+        return _UNARY[op](evaluate(args[0], box))
     raise CertificateError(f"unknown operation {op!r}")
 
 
-def _leaf(op, args, box, grad):
-    n = len(box)
+def _leaf(op, args, box) -> arb:
     if op == "x":
-        i = args[0]
-        if not isinstance(i, int) or not 0 <= i < n:
-            raise CertificateError(f"no variable {i!r}")
-        return (box[i], [arb(int(j == i)) for j in range(n)]) if grad else box[i]
-    c = _ball(_q(args[0])) if op == "q" else (arb.pi() if op == "pi" else arb.const_e())
-    return (c, [arb(0)] * n) if grad else c
+        return box[_index(args[0], len(box))]
+    return _ball(_q(args[0])) if op == "q" else (arb.pi() if op == "pi" else arb.const_e())
 
 
-def _nary(op, parts, grad):
-    if not grad:
-        out = parts[0]
-        for p in parts[1:]:
-            out = out + p if op == "+" else out * p
-        return out
-    v, g = parts[0]
-    for pv, pg in parts[1:]:
-        if op == "+":
-            v, g = v + pv, [a + b for a, b in zip(g, pg)]
-        else:
-            v, g = v * pv, [a * pv + v * b for a, b in zip(g, pg)]
-    return v, g
+def _index(i, n: int) -> int:
+    if not isinstance(i, int) or isinstance(i, bool) or not 0 <= i < n:
+        raise CertificateError(f"no variable {i!r}")
+    return i
 
 
-def _power_node(op, args, box, grad):
-    if op == "pow":
-        if grad:
-            (b, gb), (e, ge) = evaluate(args[0], box, True), evaluate(args[1], box, True)
-            val = (e * b.log()).exp()
-            return val, [val * (ge_i * b.log() + e * gb_i / b) for gb_i, ge_i in zip(gb, ge)]
-        return (evaluate(args[1], box) * evaluate(args[0], box).log()).exp()
-    k = args[1]
+def _exponent(k) -> int:
     if not isinstance(k, int) or isinstance(k, bool):
         raise CertificateError(f"integer power expected, found {k!r}")
-    if not grad:
-        return _power(evaluate(args[0], box), k)
-    v, g = evaluate(args[0], box, True)
-    d = k * _power(v, k - 1) if k != 0 else arb(0)
-    return _power(v, k), [d * gi for gi in g]
+    return k
+
+
+def _derivatives(name: str, v: arb) -> tuple[arb, arb]:
+    """The first and second derivative of the unary function ``name`` on the ball ``v``."""
+    if name in ("sin", "cos"):
+        s, c = v.sin(), v.cos()
+        return (c, -s) if name == "sin" else (-s, -c)
+    if name in ("tan", "tanh"):
+        t = v.tan() if name == "tan" else v.tanh()
+        sign = 1 if name == "tan" else -1
+        d1 = 1 + sign * t * t
+        return d1, 2 * sign * t * d1
+    if name in ("asin", "acos"):
+        w = 1 - v * v
+        d1, d2 = 1 / w.sqrt(), v / (w * w.sqrt())
+        return (d1, d2) if name == "asin" else (-d1, -d2)
+    if name == "atan":
+        w = 1 + v * v
+        return 1 / w, -2 * v / (w * w)
+    if name in ("sinh", "cosh"):
+        sh, ch = v.sinh(), v.cosh()
+        return (ch, sh) if name == "sinh" else (sh, ch)
+    if name == "exp":
+        e = v.exp()
+        return e, e
+    if name == "log":
+        return 1 / v, -1 / (v * v)
+    if name == "sqrt":
+        r = v.sqrt()
+        return 1 / (2 * r), -1 / (4 * v * r)
+    raise CertificateError(f"{name} has no second derivative")       # abs: not differentiable at 0
+
+
+class Jet:
+    """A value with its gradient and Hessian (second-order forward mode) in arb: the
+    enclosures of ``q``, ``grad q`` and ``hess q`` on a box."""
+
+    __slots__ = ("v", "g", "h")
+
+    def __init__(self, v: arb, g: list, h: list):
+        self.v, self.g, self.h = v, g, h
+
+    @classmethod
+    def constant(cls, c: arb, n: int) -> Jet:
+        return cls(c, [arb(0)] * n, [[arb(0)] * n for _ in range(n)])
+
+    def __add__(self, o: Jet) -> Jet:
+        return Jet(self.v + o.v, [a + b for a, b in zip(self.g, o.g)],
+                   [[a + b for a, b in zip(r, t)] for r, t in zip(self.h, o.h)])
+
+    def __mul__(self, o: Jet) -> Jet:
+        n = len(self.g)
+        h = [[self.h[i][j] * o.v + self.g[i] * o.g[j] + o.g[i] * self.g[j] + self.v * o.h[i][j] for j in range(n)]
+             for i in range(n)]
+        return Jet(self.v * o.v, [a * o.v + self.v * b for a, b in zip(self.g, o.g)], h)
+
+    def apply(self, f: arb, d1: arb, d2: arb) -> Jet:
+        """``phi(self)`` given ``phi``, ``phi'`` and ``phi''`` at ``self.v`` (the chain rule)."""
+        n = len(self.g)
+        return Jet(f, [d1 * a for a in self.g],
+                   [[d1 * self.h[i][j] + d2 * self.g[i] * self.g[j] for j in range(n)] for i in range(n)])
+
+
+def jet(node, box: list[arb]) -> Jet:
+    """The :class:`Jet` of the tree ``node`` on ``box``."""
+    n = len(box)
+    op, args = node[0], node[1:]
+    if op == "x":
+        i = _index(args[0], n)
+        return Jet(box[i], [arb(int(j == i)) for j in range(n)], [[arb(0)] * n for _ in range(n)])
+    if op in ("q", "pi", "e"):
+        return Jet.constant(_leaf(op, args, box), n)
+    if op in ("+", "*"):
+        parts = [jet(a, box) for a in args]
+        out = parts[0]
+        for q in parts[1:]:
+            out = out + q if op == "+" else out * q
+        return out
+    if op == "^":
+        k, b = _exponent(args[1]), jet(args[0], box)
+        d1 = k * _power(b.v, k - 1) if k else arb(0)
+        d2 = k * (k - 1) * _power(b.v, k - 2) if k not in (0, 1) else arb(0)
+        return b.apply(_power(b.v, k), d1, d2)
+    if op == "pow":                                   # exp(e log b)
+        b, e = jet(args[0], box), jet(args[1], box)
+        m = e * b.apply(b.v.log(), *_derivatives("log", b.v))
+        ex = m.v.exp()
+        return m.apply(ex, ex, ex)
+    if op in _UNARY:
+        a = jet(args[0], box)
+        return a.apply(_UNARY[op](a.v), *_derivatives(op, a.v))
+    raise CertificateError(f"unknown operation {op!r}")
+
+
+def smooth(node) -> bool:
+    """Whether the tree has no ``abs`` (whose derivative jumps at 0: no mean-value form)."""
+    if not isinstance(node, list):
+        return True
+    return node[:1] != ["abs"] and all(smooth(a) for a in node[1:])
 
 
 # ---- the cover -------------------------------------------------------------------------
@@ -181,6 +246,7 @@ class _Claim:
         if self.level <= 0:
             raise CertificateError("the level is not positive")
         self.V, self.F = doc["V"], doc["F"]
+        self.smooth = smooth(self.V) and all(smooth(f) for f in self.F)
         if len(self.F) != n:
             raise CertificateError("F does not have one component per variable")
 
@@ -195,15 +261,42 @@ class _Claim:
         return sum(max(abs(a), abs(b)) ** 2 for a, b in zip(lo, hi))
 
     def above(self, lo, hi) -> bool:
-        return bool(evaluate(self.V, self.box(lo, hi)) > self.level_ball)
+        """``V > level`` on the box: the natural enclosure, else the mean-value form."""
+        b = self.box(lo, hi)
+        if evaluate(self.V, b) > self.level_ball:
+            return True
+        if not self.smooth:
+            return False
+        c, dev = self.centre(lo, hi)
+        g = jet(self.V, b).g
+        return bool(evaluate(self.V, c) + sum((gi * d for gi, d in zip(g, dev)), arb(0)) > self.level_ball)
+
+    def centre(self, lo, hi) -> tuple[list[arb], list[arb]]:
+        """The box's centre (exact) and the box minus it."""
+        mid = [(a + b) / 2 for a, b in zip(lo, hi)]
+        return [_ball(m) for m in mid], [_ball(a - m).union(_ball(b - m)) for a, b, m in zip(lo, hi, mid)]
+
+    def vdot_below_zero(self, lo, hi) -> bool:
+        """``dV/dt = grad V . F < 0`` on the box, computed here from V and F: the natural
+        form, else the mean-value form about the centre with ``grad(dV/dt)_j = sum_i
+        (hess V)_ij F_i + (grad V)_i dF_i/dx_j``."""
+        if not self.smooth:
+            raise CertificateError("dV/dt needs a differentiable V and F (no abs)")
+        b = self.box(lo, hi)
+        J, Fj = jet(self.V, b), [jet(f, b) for f in self.F]
+        n = len(b)
+        if sum((J.g[i] * Fj[i].v for i in range(n)), arb(0)) < 0:
+            return True
+        c, dev = self.centre(lo, hi)
+        Jc = jet(self.V, c)
+        at_c = sum((Jc.g[i] * evaluate(self.F[i], c) for i in range(n)), arb(0))
+        grad = [sum((J.h[i][j] * Fj[i].v + J.g[i] * Fj[i].g[j] for i in range(n)), arb(0)) for j in range(n)]
+        return bool(at_c + sum((gj * d for gj, d in zip(grad, dev)), arb(0)) < 0)
 
     def decreasing(self, lo, hi) -> bool:
         if self.radius2 is not None and self.far2(lo, hi) > self.radius2:
             return False                                  # leaves the ball chi
-        b = self.box(lo, hi)
-        _, g = evaluate(self.V, b, grad=True)
-        vdot = sum((gi * evaluate(fi, b) for gi, fi in zip(g, self.F)), arb(0))
-        if not vdot < 0:
+        if not self.vdot_below_zero(lo, hi):
             return False
         if self.radius2 is None:                          # V > level on each face on chi's boundary
             for k in range(len(lo)):
