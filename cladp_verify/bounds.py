@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
+from .arithmetic import BallArithmetic, Tree
+
 BUDGET = 6000          # boxes split at most, per bound
 REL_TOL = 2e-3
 _MEMO: dict = {}       # bounds that depend on the model and chi only (ChiConstants._memo)
@@ -46,105 +48,19 @@ class Bound:
 
 # ---- interval evaluation of SymPy trees ----------------------------------------------------
 
-def _const(expr, arb):
-    if expr == sp.pi:
-        return arb.pi()
-    if expr == sp.E:
-        return arb.const_e()
-    if expr.is_Integer:
-        return arb(int(expr))
-    if expr.is_Rational:
-        return arb(int(expr.p)) / arb(int(expr.q))
-    return arb(float(expr))                      # a float the scenario wrote: the run uses this value too
-
-
-def _pow_int(v, n: int, arb):
-    """``v ** n`` for an integer ``n`` (the library's real power is undefined below 0)."""
-    if n == 0:
-        return arb(1)
-    if n < 0:
-        return 1 / _pow_int(v, -n, arb)
-    if n % 2 == 0:
-        a = abs(v)
-        lo = a.abs_lower()
-        a = arb(lo).union(arb(a.abs_upper())) if lo < a.abs_upper() else a
-        out = a
-        for _ in range(n - 1):
-            out = out * a
-        return out.nonnegative_part()
-    out = v
-    for _ in range(n - 1):
-        out = out * v
-    return out
-
-
-_FUNCS = {sp.sin: "sin", sp.cos: "cos", sp.tan: "tan", sp.asin: "asin", sp.acos: "acos", sp.atan: "atan",
-          sp.sinh: "sinh", sp.cosh: "cosh", sp.tanh: "tanh", sp.exp: "exp", sp.log: "log"}
-
-
-def _compile(expr, slot, arb) -> Callable:
-    if expr.is_Symbol:
-        i = slot[expr]
-        return lambda env: env[i]
-    if expr.is_Number or expr in (sp.pi, sp.E):
-        c = _const(expr, arb)
-        return lambda env: c
-    args = [_compile(a, slot, arb) for a in expr.args]
-    if expr.is_Add:
-        def add(env):
-            v = args[0](env)
-            for f in args[1:]:
-                v = v + f(env)
-            return v
-        return add
-    if expr.is_Mul:
-        def mul(env):
-            v = args[0](env)
-            for f in args[1:]:
-                v = v * f(env)
-            return v
-        return mul
-    if expr.is_Pow:
-        base, ex = args[0], expr.args[1]
-        if ex.is_Integer:
-            n = int(ex)
-            return lambda env: _pow_int(base(env), n, arb)
-        if ex == sp.Rational(1, 2):
-            return lambda env: base(env).nonnegative_part().sqrt()
-        p = args[1]
-        return lambda env: (p(env) * base(env).log()).exp()
-    if expr.func is sp.Abs:
-        a = args[0]
-        return lambda env: abs(a(env))
-    if expr.func is sp.sign:
-        a = args[0]
-        return lambda env: a(env).sgn()
-    name = _FUNCS.get(expr.func)
-    if name is None:
-        raise ValueError(f"no interval extension of {expr.func}")
-    a = args[0]
-    return lambda env: getattr(a(env), name)()
-
-
 class IntervalProgram:
-    """Many expressions of the same symbols evaluated on a box, common subexpressions
-    shared (as :class:`cladp_verify.expressions.Program` does for floats)."""
+    """Many expressions of the same symbols evaluated on a box in ball arithmetic
+    (:class:`cladp_verify.arithmetic.BallArithmetic`), common subexpressions shared (the
+    compiler of :class:`cladp_verify.expressions.Program`, over arb balls)."""
 
     def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
-        arb = _flint()
-        subs, reduced = sp.cse(list(exprs), symbols=sp.numbered_symbols("_iv"))
-        slot = {s: i for i, s in enumerate(symbols)}
-        for s, _ in subs:
-            slot[s] = len(slot)
-        self.n_in, self.n_env = len(symbols), len(slot)
-        self._pre = [(slot[s], _compile(e, slot, arb)) for s, e in subs]
-        self._outs = [_compile(e, slot, arb) for e in reduced]
+        tree = Tree(exprs, symbols, "_iv")
+        self.n_in, self.n_env = tree.n_in, tree.n_env
+        self._steps = tree.compile(BallArithmetic(_flint()))
 
     def __call__(self, box: list) -> list:
-        env = list(box) + [None] * (self.n_env - self.n_in)
-        for i, f in self._pre:
-            env[i] = f(env)
-        return [f(env) for f in self._outs]
+        env = self._steps.fill(list(box) + [None] * (self.n_env - self.n_in))
+        return [f(env) for f in self._steps.outs]
 
 
 # ---- norms of interval matrices, rigorous upper bounds ---------------------------------------

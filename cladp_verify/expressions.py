@@ -2,11 +2,12 @@
 
 User text is parsed with :func:`ast.parse` and walked node by node; only numbers, the
 declared names, ``+ - * / ** ^`` (``^`` is read as ``**``, as in MATLAB), unary minus and calls of
-the functions in :data:`FUNCTIONS` are accepted. The tree is rebuilt as a SymPy
-expression from those nodes (no ``eval``, ``exec`` or ``sympify`` of user text), so
-gradients are derived symbolically. :class:`Program` turns a list of SymPy expressions
-into a closure tree over common subexpressions, evaluated at one point (floats, ``math``)
-or at many points at once (arrays, ``numpy``).
+the functions and constants of :mod:`cladp_verify.functions` (its table is the one list) are
+accepted. The tree is rebuilt as a SymPy expression from those nodes (no ``eval``,
+``exec`` or ``sympify`` of user text), so gradients are derived symbolically.
+:class:`Program` compiles a list of SymPy expressions over common subexpressions
+(:class:`cladp_verify.arithmetic.Tree`), evaluated at one point (floats, ``math``) or at
+many points at once (arrays, ``numpy``).
 """
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import sympy as sp
 
+from . import functions
+from .arithmetic import SCALAR, VECTOR, Tree
 from .errors import InputError
 
 MAX_LENGTH = 2000
@@ -25,12 +28,8 @@ MAX_DEPTH = 40
 MAX_EXPONENT = 64
 MAX_MAGNITUDE = 300        # constants folded while parsing stay below 1e300
 
-FUNCTIONS: dict[str, Callable] = {
-    "sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "asin": sp.asin, "acos": sp.acos,
-    "atan": sp.atan, "sinh": sp.sinh, "cosh": sp.cosh, "tanh": sp.tanh, "exp": sp.exp,
-    "log": sp.log, "sqrt": sp.sqrt, "abs": sp.Abs, "sign": sp.sign,
-}
-CONSTANTS = {"pi": sp.pi, "e": sp.E}
+FUNCTIONS: dict[str, Callable] = {f.name: f.sympy for f in functions.TABLE}
+CONSTANTS: dict[str, sp.Expr] = {k.name: k.sympy for k in functions.CONSTANTS_TABLE}
 
 _BINOPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
            ast.Mult: lambda a, b: a * b, ast.Div: lambda a, b: a / b,
@@ -153,56 +152,6 @@ def parse_definitions(defs: dict[str, str], symbols: dict[str, sp.Symbol], file=
 
 # ---- evaluation -------------------------------------------------------------
 
-_SCALAR = {sp.sin: math.sin, sp.cos: math.cos, sp.tan: math.tan, sp.asin: math.asin,
-           sp.acos: math.acos, sp.atan: math.atan, sp.sinh: math.sinh, sp.cosh: math.cosh,
-           sp.tanh: math.tanh, sp.exp: math.exp, sp.log: math.log, sp.Abs: abs,
-           sp.sign: lambda v: math.copysign(1.0, v) if v else 0.0}
-_VECTOR = {sp.sin: np.sin, sp.cos: np.cos, sp.tan: np.tan, sp.asin: np.arcsin,
-           sp.acos: np.arccos, sp.atan: np.arctan, sp.sinh: np.sinh, sp.cosh: np.cosh,
-           sp.tanh: np.tanh, sp.exp: np.exp, sp.log: np.log, sp.Abs: np.abs, sp.sign: np.sign}
-
-
-def _compile(expr: sp.Expr, slot: dict[sp.Symbol, int], lib: dict, sqrt) -> Callable:
-    if expr.is_Symbol:
-        i = slot[expr]
-        return lambda env: env[i]
-    if expr.is_Number or expr in (sp.pi, sp.E):
-        c = float(expr)
-        return lambda env: c
-    args = [_compile(a, slot, lib, sqrt) for a in expr.args]
-    if expr.is_Add:
-        if len(args) == 2:
-            a, b = args
-            return lambda env: a(env) + b(env)
-        return lambda env: sum(f(env) for f in args)
-    if expr.is_Mul:
-        if len(args) == 2:
-            a, b = args
-            return lambda env: a(env) * b(env)
-
-        def mul(env):
-            v = args[0](env)
-            for f in args[1:]:
-                v = v * f(env)
-            return v
-        return mul
-    if expr.is_Pow:
-        base, ex = args[0], expr.args[1]
-        if ex == 2:
-            return lambda env: (lambda v: v * v)(base(env))
-        if ex == -1:
-            return lambda env: 1.0 / base(env)
-        if ex == sp.Rational(1, 2):
-            return lambda env: sqrt(base(env))
-        p = args[1]
-        return lambda env: base(env) ** p(env)
-    fn = lib.get(expr.func)
-    if fn is None:
-        raise InputError(f"cannot evaluate {expr.func}")
-    a = args[0]
-    return lambda env: fn(a(env))
-
-
 class Program:
     """Evaluate many expressions of the same symbols, sharing common subexpressions.
 
@@ -215,32 +164,20 @@ class Program:
     """
 
     def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
-        subs, reduced = sp.cse(list(exprs), symbols=sp.numbered_symbols("_cse"))
-        slot = {s: i for i, s in enumerate(symbols)}
-        for s, _ in subs:
-            slot[s] = len(slot)
-        self.n_in, self.n_out, self.n_env = len(symbols), len(reduced), len(slot)
-        self._steps = {}
-        for mode, lib, sqrt in (("scalar", _SCALAR, math.sqrt), ("vector", _VECTOR, np.sqrt)):
-            self._steps[mode] = ([(slot[s], _compile(e, slot, lib, sqrt)) for s, e in subs],
-                                 [_compile(e, slot, lib, sqrt) for e in reduced])
+        tree = Tree(exprs, symbols, "_cse")
+        self.n_in, self.n_out, self.n_env = tree.n_in, tree.n_out, tree.n_env
+        self._scalar, self._vector = tree.compile(SCALAR), tree.compile(VECTOR)
 
     def scalar(self, x) -> np.ndarray:
         """All outputs at one point ``x`` (length ``n_in``)."""
-        env = [float(v) for v in x] + [0.0] * (self.n_env - self.n_in)
-        pre, outs = self._steps["scalar"]
-        for i, f in pre:
-            env[i] = f(env)
-        return np.array([f(env) for f in outs], dtype=float)
+        env = self._scalar.fill([float(v) for v in x] + [0.0] * (self.n_env - self.n_in))
+        return np.array([f(env) for f in self._scalar.outs], dtype=float)
 
     def vector(self, X) -> np.ndarray:
         """All outputs at the rows of ``X`` (shape ``(N, n_in)``); returns ``(N, n_out)``."""
         X = np.asarray(X, dtype=float)
-        env: list = [X[:, k] for k in range(self.n_in)] + [None] * (self.n_env - self.n_in)
-        pre, outs = self._steps["vector"]
-        for i, f in pre:
-            env[i] = f(env)
+        env = self._vector.fill([X[:, k] for k in range(self.n_in)] + [None] * (self.n_env - self.n_in))
         out = np.empty((X.shape[0], self.n_out))
-        for k, f in enumerate(outs):
+        for k, f in enumerate(self._vector.outs):
             out[:, k] = f(env)
         return out

@@ -24,6 +24,7 @@ import numpy as np
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
+from . import functions
 from .controller import Controller, Diagnostics, Evaluation
 from .errors import BuildError
 from .identifier import HistoryStack
@@ -41,13 +42,25 @@ def available() -> bool:
 
 
 class _Printer(C99CodePrinter):
-    """C99 with small integer powers as products (what the NumPy path computes as ``v*v``)."""
+    """C99 with the functions and constants in the forms of :data:`cladp_verify.functions.TABLE`
+    (a node outside the table is SymPy's C99), small integer powers as products (what
+    the NumPy path computes as ``v*v``) and cube roots as ``pow``, as the NumPy path does."""
+
+    def _print(self, expr, **kwargs) -> str:
+        fn = functions.BY_SYMPY.get(getattr(expr, "func", None))
+        if fn is not None and len(expr.args) == 1:
+            return fn.c.format(self._print(expr.args[0]))
+        if isinstance(expr, sp.Basic) and expr in functions.CONSTANT_BY_SYMPY:
+            return functions.CONSTANT_BY_SYMPY[expr].c
+        return super()._print(expr, **kwargs)
 
     def _print_Pow(self, expr):
         base, ex = expr.args
         if ex.is_Integer and 2 <= int(ex) <= 4:
             b = self.parenthesize(base, 0)
             return "(" + "*".join([f"({b})"] * int(ex)) + ")"
+        if ex == sp.Rational(1, 3):              # SymPy's cbrt is real below 0, where the NumPy path is not
+            return f"pow({self._print(base)}, {self._print(ex)})"
         return super()._print_Pow(expr)
 
 
@@ -89,8 +102,9 @@ def terms_source(model: ControlAffineModel) -> str:
 
 
 def model_key(model: ControlAffineModel) -> str:
-    """A hash of what the kernel depends on: the model's expressions and the fixed C file."""
-    h = hashlib.sha256((template("inverse.c") + template("kernel.c")).encode())
+    """A hash of what the kernel depends on: the model's expressions, the fixed C files and
+    the C forms of the expression functions."""
+    h = hashlib.sha256((template("inverse.c") + template("kernel.c") + functions.signature()).encode())
     h.update(sp.srepr([list(model.symbols), _flat(model)]).encode())
     return h.hexdigest()
 

@@ -1,0 +1,238 @@
+"""One compiler of SymPy trees, parameterized by the arithmetic the numbers are computed in.
+
+:class:`Tree` splits a list of expressions into common subexpressions (``sp.cse``), each a
+slot of an environment list after the inputs; :meth:`Tree.compile` turns every node into a
+closure over that environment, asking an :class:`Arithmetic` how to compute constants,
+sums, products, powers and the functions of :data:`cladp_verify.functions.TABLE`. Two
+arithmetics are defined here:
+
+- :class:`FloatArithmetic`, floats (``math``) or NumPy arrays: what a run computes
+  (:class:`cladp_verify.expressions.Program`); its evaluation order is fixed (runs are
+  bit-identical from one version to the next, and the compiled kernel is compared with it);
+- :class:`BallArithmetic`, python-flint's arb balls: every result encloses the true range
+  on a box, for the proofs of :mod:`cladp_verify.bounds`.
+
+Another arithmetic (exact rationals for the constants, say) is a class with the five
+methods of :class:`Arithmetic`; nothing else changes.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import sympy as sp
+
+from . import functions
+from .errors import InputError
+from .functions import Function
+
+Env = list
+Closure = Callable[[Env], Any]
+
+
+class Arithmetic(Protocol):
+    """How the nodes of a tree are computed, given the closures of their arguments."""
+
+    def constant(self, expr: sp.Expr) -> Any:
+        """The value of a SymPy number or named constant (``pi``, ``E``)."""
+
+    def add(self, terms: Sequence[Closure]) -> Closure:
+        """The sum of two or more terms."""
+
+    def mul(self, factors: Sequence[Closure]) -> Closure:
+        """The product of two or more factors."""
+
+    def power(self, base: Closure, exponent: sp.Expr, exponent_value: Closure) -> Closure:
+        """``base ** exponent`` (``exponent_value`` computes the exponent, a constant or not)."""
+
+    def function(self, fn: Function, arg: Closure) -> Closure:
+        """A function of the table at its argument."""
+
+
+def left_sum(terms: Sequence[Closure]) -> Closure:
+    """``((t0 + t1) + t2) + ...``."""
+    if len(terms) == 2:
+        a, b = terms
+        return lambda env: a(env) + b(env)
+
+    def add(env):
+        v = terms[0](env)
+        for f in terms[1:]:
+            v = v + f(env)
+        return v
+    return add
+
+
+def left_product(factors: Sequence[Closure]) -> Closure:
+    """``((f0 * f1) * f2) * ...``."""
+    if len(factors) == 2:
+        a, b = factors
+        return lambda env: a(env) * b(env)
+
+    def mul(env):
+        v = factors[0](env)
+        for f in factors[1:]:
+            v = v * f(env)
+        return v
+    return mul
+
+
+def compile_tree(expr: sp.Expr, slot: dict[sp.Symbol, int], arithmetic: Arithmetic) -> Closure:
+    """The closure computing ``expr`` from the environment (``slot`` maps each symbol to
+    its index there), node by node in ``arithmetic``."""
+    if expr.is_Symbol:
+        i = slot[expr]
+        return lambda env: env[i]
+    if expr.is_Number or expr in functions.CONSTANT_BY_SYMPY:
+        c = arithmetic.constant(expr)
+        return lambda env: c
+    args = [compile_tree(a, slot, arithmetic) for a in expr.args]
+    if expr.is_Add:
+        return arithmetic.add(args)
+    if expr.is_Mul:
+        return arithmetic.mul(args)
+    if expr.is_Pow:
+        return arithmetic.power(args[0], expr.args[1], args[1])
+    fn = functions.BY_SYMPY.get(expr.func)
+    if fn is None or len(args) != 1:
+        raise InputError(f"cannot evaluate {expr.func} (not a function of the expression table)")
+    return arithmetic.function(fn, args[0])
+
+
+@dataclass(frozen=True)
+class Steps:
+    """A compiled :class:`Tree`: ``pre`` writes each common subexpression into its slot,
+    in order; ``outs`` compute the outputs from the filled environment."""
+
+    pre: list[tuple[int, Closure]]
+    outs: list[Closure]
+
+    def fill(self, env: Env) -> Env:
+        """Compute the common subexpressions into ``env`` (the inputs first, then one slot each)."""
+        for i, f in self.pre:
+            env[i] = f(env)
+        return env
+
+
+class Tree:
+    """Expressions of the same symbols with their common subexpressions shared.
+
+    ``prefix`` names the subexpressions' symbols; it is part of the result, since SymPy
+    orders the terms of a sum by the names in it (each program keeps its own, so that its
+    evaluation order stays as it was).
+    """
+
+    def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], prefix: str):
+        self.subs, self.reduced = sp.cse(list(exprs), symbols=sp.numbered_symbols(prefix))
+        self.slot = {s: i for i, s in enumerate(symbols)}
+        for s, _ in self.subs:
+            self.slot[s] = len(self.slot)
+        self.n_in, self.n_out, self.n_env = len(symbols), len(self.reduced), len(self.slot)
+
+    def compile(self, arithmetic: Arithmetic) -> Steps:
+        return Steps([(self.slot[s], compile_tree(e, self.slot, arithmetic)) for s, e in self.subs],
+                     [compile_tree(e, self.slot, arithmetic) for e in self.reduced])
+
+
+# ---- floats and arrays: the run ---------------------------------------------------------------
+
+class FloatArithmetic:
+    """Floats (``vector=False``: ``math``, which raises outside a function's domain) or
+    NumPy arrays (``vector=True``: nan outside). Sums of more than two terms are Python's
+    ``sum``, squares ``v * v``, ``v ** -1`` is ``1.0 / v``, ``v ** (1/2)`` the square root,
+    any other power ``**`` with a float exponent: the order the run's numbers come from."""
+
+    def __init__(self, vector: bool):
+        self.vector = vector
+        self._sqrt = functions.SQRT.vector if vector else functions.SQRT.scalar
+
+    def constant(self, expr: sp.Expr) -> float:
+        return float(expr)
+
+    def add(self, terms: Sequence[Closure]) -> Closure:
+        if len(terms) == 2:
+            return left_sum(terms)
+        return lambda env: sum(f(env) for f in terms)
+
+    def mul(self, factors: Sequence[Closure]) -> Closure:
+        return left_product(factors)
+
+    def power(self, base: Closure, exponent: sp.Expr, exponent_value: Closure) -> Closure:
+        if exponent == 2:
+            return lambda env: (lambda v: v * v)(base(env))
+        if exponent == -1:
+            return lambda env: 1.0 / base(env)
+        if exponent == sp.Rational(1, 2):
+            sqrt = self._sqrt
+            return lambda env: sqrt(base(env))
+        return lambda env: base(env) ** exponent_value(env)
+
+    def function(self, fn: Function, arg: Closure) -> Closure:
+        f = fn.vector if self.vector else fn.scalar
+        return lambda env: f(arg(env))
+
+
+SCALAR = FloatArithmetic(vector=False)
+VECTOR = FloatArithmetic(vector=True)
+
+
+# ---- arb balls: the proofs ----------------------------------------------------------------------
+
+class BallArithmetic:
+    """python-flint's arb balls (``arb`` the ball type): each result encloses every value
+    its arguments' balls allow. A float constant is the ball of that double (what the run
+    computes with); integer powers are repeated products (even powers of the magnitude,
+    so that they stay nonnegative); any other power is ``exp(p log v)``."""
+
+    def __init__(self, arb: Any):
+        self.arb = arb
+
+    def constant(self, expr: sp.Expr) -> Any:
+        arb = self.arb
+        if expr in functions.CONSTANT_BY_SYMPY:
+            return functions.CONSTANT_BY_SYMPY[expr].ball(arb)
+        if expr.is_Integer:
+            return arb(int(expr))
+        if expr.is_Rational:
+            return arb(int(expr.p)) / arb(int(expr.q))
+        return arb(float(expr))                  # a float the scenario wrote: the run uses this value too
+
+    def add(self, terms: Sequence[Closure]) -> Closure:
+        return left_sum(terms)
+
+    def mul(self, factors: Sequence[Closure]) -> Closure:
+        return left_product(factors)
+
+    def power(self, base: Closure, exponent: sp.Expr, exponent_value: Closure) -> Closure:
+        if exponent.is_Integer:
+            n, pow_int = int(exponent), self.pow_int
+            return lambda env: pow_int(base(env), n)
+        if exponent == sp.Rational(1, 2):
+            sqrt = functions.SQRT.ball
+            return lambda env: sqrt(base(env))
+        return lambda env: (exponent_value(env) * base(env).log()).exp()
+
+    def function(self, fn: Function, arg: Closure) -> Closure:
+        f = fn.ball
+        return lambda env: f(arg(env))
+
+    def pow_int(self, v: Any, n: int) -> Any:
+        """``v ** n`` for an integer ``n`` (the library's real power is undefined below 0)."""
+        arb = self.arb
+        if n == 0:
+            return arb(1)
+        if n < 0:
+            return 1 / self.pow_int(v, -n)
+        if n % 2 == 0:
+            a = abs(v)
+            lo = a.abs_lower()
+            a = arb(lo).union(arb(a.abs_upper())) if lo < a.abs_upper() else a
+            out = a
+            for _ in range(n - 1):
+                out = out * a
+            return out.nonnegative_part()
+        out = v
+        for _ in range(n - 1):
+            out = out * v
+        return out
