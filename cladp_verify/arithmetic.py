@@ -27,7 +27,7 @@ from . import functions
 from .errors import InputError
 from .functions import Function
 
-Env = list
+Env = list[Any]
 Closure = Callable[[Env], Any]
 
 
@@ -56,7 +56,7 @@ def left_sum(terms: Sequence[Closure]) -> Closure:
         a, b = terms
         return lambda env: a(env) + b(env)
 
-    def add(env):
+    def add(env: Env) -> Any:
         v = terms[0](env)
         for f in terms[1:]:
             v = v + f(env)
@@ -70,7 +70,7 @@ def left_product(factors: Sequence[Closure]) -> Closure:
         a, b = factors
         return lambda env: a(env) * b(env)
 
-    def mul(env):
+    def mul(env: Env) -> Any:
         v = factors[0](env)
         for f in factors[1:]:
             v = v * f(env)
