@@ -177,12 +177,33 @@ SCALAR = FloatArithmetic(vector=False)
 VECTOR = FloatArithmetic(vector=True)
 
 
+# ---- exact constants: what the proofs are built from ---------------------------------------------
+
+def rational(value: Any) -> sp.Rational:
+    """The exact value of a double (or of a SymPy Float, at its precision) as a rational."""
+    return sp.Rational(value) if isinstance(value, sp.Float) else sp.Rational(*float(value).as_integer_ratio())
+
+
+def exact(expr: Any) -> Any:
+    """``expr`` (an expression or a matrix) with every Float replaced by its exact rational
+    (:func:`rational`). SymPy folds Floats with ordinary rounding whenever trees are combined
+    (``0.1*(3*x)`` becomes ``0.30000000000000004*x``); rationals fold exactly, so a tree
+    built from exact pieces holds the constants the doubles stand for, and the ball
+    arithmetic encloses them. The run's trees are never made exact: its numbers are the
+    doubles folded as they always were."""
+    if not isinstance(expr, (sp.Basic, sp.MatrixBase)):
+        return expr
+    floats = expr.atoms(sp.Float)
+    return expr.xreplace({f: rational(f) for f in floats}) if floats else expr
+
+
 # ---- arb balls: the proofs ----------------------------------------------------------------------
 
 class BallArithmetic:
     """python-flint's arb balls (``arb`` the ball type): each result encloses every value
-    its arguments' balls allow. A float constant is the ball of that double (what the run
-    computes with); integer powers are repeated products (even powers of the magnitude,
+    its arguments' balls allow. A rational constant is enclosed by a ball (exact for the
+    rational of a double, :func:`exact`), a float constant is the ball of that double;
+    integer powers are repeated products (even powers of the magnitude,
     so that they stay nonnegative); any other power is ``exp(p log v)``."""
 
     def __init__(self, arb: Any):
@@ -196,7 +217,7 @@ class BallArithmetic:
             return arb(int(expr))
         if expr.is_Rational:
             return arb(int(expr.p)) / arb(int(expr.q))
-        return arb(float(expr))                  # a float the scenario wrote: the run uses this value too
+        return arb(float(expr))                  # a Float of 53 bits: its double, exactly
 
     def add(self, terms: Sequence[Closure]) -> Closure:
         return left_sum(terms)

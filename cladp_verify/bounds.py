@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from .arithmetic import BallArithmetic, Tree
+from .arithmetic import BallArithmetic, Tree, exact, rational
 
 BUDGET = 6000          # boxes split at most, per bound
 REL_TOL = 2e-3
@@ -51,10 +51,11 @@ class Bound:
 class IntervalProgram:
     """Many expressions of the same symbols evaluated on a box in ball arithmetic
     (:class:`cladp_verify.arithmetic.BallArithmetic`), common subexpressions shared (the
-    compiler of :class:`cladp_verify.expressions.Program`, over arb balls)."""
+    compiler of :class:`cladp_verify.expressions.Program`, over arb balls). Every Float of
+    the trees is taken as the exact rational of its double (:func:`~cladp_verify.arithmetic.exact`)."""
 
     def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
-        tree = Tree(exprs, symbols, "_iv")
+        tree = Tree([exact(e) for e in exprs], symbols, "_iv")
         self.n_in, self.n_env = tree.n_in, tree.n_env
         self._steps = tree.compile(BallArithmetic(_flint()))
 
@@ -265,16 +266,21 @@ class ChiConstants:
         n = model.n
         self.Rinv = np.asarray(Rinv, float)
         self.R_norm = float(np.nextafter(np.linalg.norm(Rinv, 2) * (1 + 1e-9), math.inf))
+        # the values at points come from the trees in floats, as the run folds them; the
+        # enclosures from the same trees with exact constants (arithmetic.exact), combined
+        # with the exact rationals of theta and the weights, so that SymPy rounds nothing
         th = sp.Matrix([sp.Float(float(t)) for t in theta])
         self.f = model.f0 + model.Y * th
+        self.Y_exact = exact(model.Y)
+        self.f_exact = exact(model.f0) + self.Y_exact * sp.Matrix([rational(t) for t in theta])
         origin = {s: 0 for s in self.syms}
-        self.f_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.f)
-        self.Y_zero = all(sp.simplify(e.subs(origin)) == 0 for e in model.Y)
+        self.f_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.f_exact)
+        self.Y_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.Y_exact)
         self.Bg = model.dsigma * model.g                                   # L x m
         self._dsigma = IntervalProgram(_vec(model.dsigma), self.syms)
-        self._Bg = IntervalProgram(_vec(self.Bg), self.syms)
-        self._Y = IntervalProgram(_vec(model.Y), self.syms)
-        self._dY = IntervalProgram([sp.diff(e, s) for e in model.Y for s in self.syms], self.syms)
+        self._Bg = IntervalProgram(_vec(exact(model.dsigma) * exact(model.g)), self.syms)
+        self._Y = IntervalProgram(_vec(self.Y_exact), self.syms)
+        self._dY = IntervalProgram([sp.diff(e, s) for e in self.Y_exact for s in self.syms], self.syms)
         self.theta = np.asarray(theta, float)
         from .expressions import Program
         self._points = Program(_vec(model.dsigma) + _vec(self.Bg) + _vec(model.Y) + _vec(self.f), self.syms)
@@ -284,8 +290,9 @@ class ChiConstants:
             W = sp.Matrix([sp.Float(float(w)) for w in W_star])
             e = v_star - (W.T * model.basis)[0]
             grad = [sp.diff(e, s) for s in self.syms]
-            self._eps = IntervalProgram([e], self.syms)
-            self._deps = IntervalProgram(grad, self.syms)
+            e_exact = exact(v_star) - (sp.Matrix([rational(w) for w in W_star]).T * exact(model.basis))[0]
+            self._eps = IntervalProgram([e_exact], self.syms)
+            self._deps = IntervalProgram([sp.diff(e_exact, s) for s in self.syms], self.syms)
             self._eps_pts = Program([e] + grad, self.syms)
             self.eps = True
         self.n = n
@@ -352,7 +359,8 @@ class ChiConstants:
     def L_Y(self, chi: Chi) -> Bound:
         m = self.model
         return self._memo("L_Y", (m.Y,), chi, lambda: self._lipschitz(
-            chi, self._Y, self._dY, m.n, m.p, self.Y_zero, lambda x: self._at(x)[2], _factored(list(m.Y), self.syms)))
+            chi, self._Y, self._dY, m.n, m.p, self.Y_zero, lambda x: self._at(x)[2],
+            _factored(list(self.Y_exact), self.syms)))
 
     def _memo(self, name: str, parts: tuple, chi: Chi, compute: Callable[[], Bound]) -> Bound:
         """A bound that depends only on the expressions in ``parts`` and on chi is computed
@@ -379,22 +387,25 @@ class ChiConstants:
         if all(e == 0 for e in m.f0) and norm > 0:
             d = np.round(th / norm, 12)
             off = float(np.linalg.norm(th / norm - d))
-            along = self._memo("L_f_direction", (m.Y, d.tobytes()), chi,
-                               lambda: self._lipschitz_of(m.Y * sp.Matrix([sp.Float(float(v)) for v in d]), chi))
+            along = self._memo("L_f_direction", (m.Y, d.tobytes()), chi, lambda: self._lipschitz_of(
+                m.Y * sp.Matrix([sp.Float(float(v)) for v in d]), self.Y_exact * sp.Matrix([rational(v) for v in d]),
+                chi))
             ly = self.L_Y(chi).upper if off > 0 else 0.0
             scale = lambda v, sign: float(np.nextafter(norm * v * (1 + sign * 1e-15), sign * math.inf))
             return Bound(upper=scale(along.upper + ly * off, 1) if math.isfinite(along.upper) else math.inf,
                          lower=max(0.0, scale(along.lower - ly * off, -1)), boxes=along.boxes, converged=along.converged)
-        return self._lipschitz_of(self.f, chi)
+        return self._lipschitz_of(self.f, self.f_exact, chi)
 
-    def _lipschitz_of(self, F: sp.Matrix, chi: Chi) -> Bound:
-        """The branch and bound of :meth:`_lipschitz` for the column ``F(x)``, ``F(0) = 0``."""
+    def _lipschitz_of(self, F: sp.Matrix, F_exact: sp.Matrix, chi: Chi) -> Bound:
+        """The branch and bound of :meth:`_lipschitz` for the column ``F(x)``, ``F(0) = 0``:
+        values at points of ``F`` (floats), enclosures of ``F_exact`` (the same column with
+        exact constants)."""
         from .expressions import Program
-        prog = IntervalProgram(_vec(F), self.syms)
-        dprog = IntervalProgram([sp.diff(e, s) for e in F for s in self.syms], self.syms)
+        prog = IntervalProgram(_vec(F_exact), self.syms)
+        dprog = IntervalProgram([sp.diff(e, s) for e in F_exact for s in self.syms], self.syms)
         at = Program(_vec(F), self.syms)
         return self._lipschitz(chi, prog, dprog, self.n, 1, True, lambda x: at.scalar(x).reshape(-1, 1),
-                               _factored(_vec(F), self.syms))
+                               _factored(_vec(F_exact), self.syms))
 
     def eps_bar(self, chi: Chi) -> Bound | None:
         if not self.eps:

@@ -15,6 +15,8 @@ import ast
 import difflib
 import math
 from collections.abc import Callable, Sequence
+from decimal import Decimal
+from fractions import Fraction
 
 import numpy as np
 import sympy as sp
@@ -37,10 +39,12 @@ _BINOPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
 
 
 class _Walker:
-    """Rebuilds a whitelisted :mod:`ast` tree as a SymPy expression, one method per node kind."""
+    """Rebuilds a whitelisted :mod:`ast` tree as a SymPy expression, one method per node kind.
+    With ``source`` (the text :func:`ast.parse` read), a decimal literal is the exact rational
+    it is written as (``0.1`` is 1/10), not the nearest double."""
 
-    def __init__(self, text: str, names: dict[str, sp.Expr], file, key):
-        self.text, self.names, self.file, self.key = text, names, file, key
+    def __init__(self, text: str, names: dict[str, sp.Expr], file, key, source: str | None = None):
+        self.text, self.names, self.file, self.key, self.source = text, names, file, key, source
 
     def bad(self, msg: str) -> InputError:
         return InputError(f"{msg} in expression {self.text[:80]!r}", file=self.file, key=self.key)
@@ -62,7 +66,11 @@ class _Walker:
         if isinstance(node.value, float) and not math.isfinite(node.value) or (
                 isinstance(node.value, int) and node.value.bit_length() > 1000):
             raise self.bad(f"the constant {str(node.value)[:20]} is not a finite double")
-        return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
+        if isinstance(node.value, int):
+            return sp.Integer(node.value)
+        if self.source is not None:
+            return decimal_rational(ast.get_source_segment(self.source, node) or repr(node.value))
+        return sp.Float(node.value)
 
     def _Name(self, node, depth):
         if node.id in self.names:
@@ -109,16 +117,30 @@ class _Walker:
         return fn(self.walk(node.args[0], depth + 1))
 
 
+def decimal_rational(literal: str) -> sp.Rational:
+    """The exact rational a decimal literal (``0.1``, ``2.5e-3``, ``1_000.5``) is written as."""
+    q = Fraction(Decimal(literal))
+    return sp.Rational(q.numerator, q.denominator)
+
+
 def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
-          key: str | None = None) -> sp.Expr:
+          key: str | None = None, exact: bool = False) -> sp.Expr:
     """Parse one expression over ``names`` (symbol name -> SymPy expression).
 
     Raises :class:`InputError` naming ``file`` and ``key`` for anything outside the
     whitelist: unknown names or functions, attribute access, subscripts, lambdas,
     comprehensions, strings, keyword arguments, over-long or too deeply nested input.
+
+    The tree's decimal constants are Floats, folded by SymPy with the doubles' rounding
+    (``0.1*(3*x) - 0.3*x`` is ``5.55e-17*x``): the run's numbers. With ``exact``, after the
+    same checks, they are the rationals written (that expression is 0; a number given
+    as a float, not as text, is the shortest decimal of its double), for proofs about the
+    expression as written.
     """
     if isinstance(text, (int, float)) and not isinstance(text, bool):
-        return sp.Float(text) if isinstance(text, float) else sp.Integer(text)
+        if isinstance(text, int):
+            return sp.Integer(text)
+        return decimal_rational(repr(float(text))) if exact else sp.Float(text)
     if not isinstance(text, str):
         raise InputError(f"expected an expression (string or number), got {type(text).__name__}",
                          file=file, key=key)
@@ -133,20 +155,24 @@ def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
     except (ValueError, RecursionError, MemoryError):
         raise w.bad("unparseable input") from None
     try:
-        return w.walk(tree)
+        out = w.walk(tree)
+        if exact:
+            out = _Walker(text, names, file, key, source=text.strip().replace("^", "**")).walk(tree)
+        return out
     except RecursionError:
         raise w.bad("nesting too deep") from None
 
 
 def parse_definitions(defs: dict[str, str], symbols: dict[str, sp.Symbol], file=None,
-                      key="system.definitions") -> dict[str, sp.Expr]:
-    """Parse named intermediate expressions, each over the symbols and earlier definitions."""
+                      key="system.definitions", exact: bool = False) -> dict[str, sp.Expr]:
+    """Parse named intermediate expressions, each over the symbols and earlier definitions
+    (``exact`` as in :func:`parse`)."""
     names: dict[str, sp.Expr] = dict(symbols)
     out = {}
     for name, text in defs.items():
         if not name.isidentifier() or name in FUNCTIONS or name in CONSTANTS or name in symbols:
             raise InputError(f"{name!r} cannot be used as a definition name", file=file, key=f"{key}.{name}")
-        out[name] = names[name] = parse(text, names, file, f"{key}.{name}")
+        out[name] = names[name] = parse(text, names, file, f"{key}.{name}", exact)
     return out
 
 

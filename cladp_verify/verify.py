@@ -140,16 +140,18 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
     scenario's true model ``f0 + Y theta* + g u`` under the learned policy (`eq:Vu`)."""
     import sympy as sp
 
-    from . import bounds
+    from . import arithmetic, bounds
     model = scn.model
     if not np.isfinite(estimate) or estimate <= 0:
         return {"certified": False, "level": 0.0, "note": "no sampled level to certify"}
-    W = lambda w: sp.Matrix([sp.Float(float(v)) for v in w])
-    grad = model.dsigma.T * W(Wc)
-    u = -sp.Rational(1, 2) * sp.Matrix(np.linalg.inv(scn.R).tolist()) * model.g.T * model.dsigma.T * W(Wa)
-    f = model.f0 + model.Y * W(theta_star)
-    V = (W(Wc).T * model.basis)[0]
-    Vdot = (grad.T * (f + model.g * u))[0]
+    # exact constants (arithmetic.exact: the doubles' rationals), so that SymPy folds nothing with rounding
+    W = lambda w: sp.Matrix([[arithmetic.rational(v) for v in row] for row in np.atleast_2d(w)])
+    f0, Y, g, dsigma, basis = (arithmetic.exact(getattr(model, k)) for k in ("f0", "Y", "g", "dsigma", "basis"))
+    grad = dsigma.T * W(Wc).T
+    u = -sp.Rational(1, 2) * W(np.linalg.inv(scn.R)) * g.T * dsigma.T * W(Wa).T
+    f = f0 + Y * W(theta_star).T
+    V = (W(Wc) * basis)[0]
+    Vdot = (grad.T * (f + g * u))[0]
     region = (bounds.Chi.ball(model.n, chi["radius"]) if chi["kind"] == "ball"
               else bounds.Chi.box(chi["lower"], chi["upper"]))
     r_min = 0.01 * float(np.min(region.upper - region.lower)) / 2
