@@ -16,6 +16,7 @@ from flint import arb
 from shipped import ROOT
 
 from cladp_verify import arithmetic, bounds, functions, kernel
+from cladp_verify.bounds import ChiConstants, IntervalProgram, to_box
 from cladp_verify.errors import InputError
 from cladp_verify.expressions import Program, parse
 from cladp_verify.model import ControlAffineModel
@@ -122,9 +123,10 @@ def test_the_parser_accepts_exactly_the_table():
     "gamma(x1)", "floor(x1)", "exp2(x1)", "Abs(x1)", "x1.subs(x1, 2)", "sin.__class__", "sin", "sin(x1, x2)",
     "sin(x=x1)", "exp(x1)(x2)", "eval('1')", "exec('1')",
 ])
-def test_sympys_other_names_and_forms_are_refused(text):
+@pytest.mark.parametrize("exact", [False, True])
+def test_sympys_other_names_and_forms_are_refused(text, exact):
     with pytest.raises(InputError) as e:
-        parse(text, NAMES, "f.toml", "system.basis.0")
+        parse(text, NAMES, "f.toml", "system.basis.0", exact=exact)
     assert "f.toml [system.basis.0]" in str(e.value)
 
 
@@ -173,3 +175,50 @@ def test_a_node_outside_the_table_is_refused_by_every_arithmetic():
     for make in (lambda: Program([sp.gamma(X1)], [X1]), lambda: bounds.IntervalProgram([sp.floor(X1)], [X1])):
         with pytest.raises(InputError, match="not a function of the expression table"):
             make()
+
+
+# ---- exact constants for the proofs (issue 25, point 3) ----------------------------------------
+
+def _ball_at(exprs, x):
+    return IntervalProgram(exprs, [X1, X2])(to_box(x, x))
+
+
+def _holds(ball, q: Fraction) -> bool:
+    return ball.contains(arb(q.numerator) / arb(q.denominator))
+
+
+def test_literals_written_as_decimals_are_exact_in_an_exact_parse():
+    """``0.1*(3*x1) - 0.3*x1`` is ``2^-54 x1`` once SymPy folds the doubles (and the run
+    computes exactly that), and 0 as written; its exact parse is 0, and so is its ball."""
+    text = "0.1*(3*x1) - 0.3*x1"
+    folded = parse(text, NAMES)
+    assert folded == sp.Float(2.0 ** -54) * X1 and 0.1 * 3 - 0.3 == 2.0 ** -54
+    assert Program([folded], [X1, X2]).scalar([1.0, 0.0])[0] == 2.0 ** -54          # the run's number, as before
+    assert parse(text, NAMES, exact=True) == 0
+    assert parse("1_000.5*x1 + 2.5e-3 + (0.1*x1)^2", NAMES, exact=True) == \
+        sp.Rational(2001, 2) * X1 + sp.Rational(1, 400) + X1 ** 2 / 100
+    assert parse(0.1, NAMES, exact=True) == sp.Rational(1, 10)                     # a TOML float: its shortest decimal
+    zero = _ball_at([parse(text, NAMES, exact=True)], [1.5, 0.0])[0]
+    assert zero.is_exact() and zero == 0
+    assert not _ball_at([folded], [1.5, 0.0])[0].contains(0)
+
+
+def test_proofs_combine_theta_with_the_model_in_exact_arithmetic():
+    """``f = Y theta`` with ``Y = [[0.1 x1, x1], [x2, 0]]`` and ``theta = (3, -0.3)``: in the
+    doubles' exact values the first entry is ``2^-55 x1`` (Fractions, the oracle), where
+    SymPy's Float folding gives ``2^-54 x1``. The chi constants' enclosures are built from
+    the exact column and hold the exact value (the folded one is a point ball that does
+    not); their values at points stay the float trees."""
+    Y = sp.Matrix([[parse("0.1*x1", NAMES), X1], [X2, 0]])
+    model = ControlAffineModel([X1, X2], sp.zeros(2, 1), Y, sp.Matrix([0, 1]), sp.Matrix([X1 ** 2, X2 ** 2]))
+    cc = ChiConstants(model, np.eye(1), np.array([3.0, -0.3]))
+    exact = Fraction(0.1) * 3 - Fraction(0.3)
+    assert exact == Fraction(1, 2 ** 55)
+    assert cc.f_exact[0] == sp.Rational(1, 2 ** 55) * X1 and cc.f_exact[1] == 3 * X2
+    assert cc.f[0] == sp.Float(2.0 ** -54) * X1                                   # the points' trees, as before
+    assert _holds(_ball_at([cc.f_exact[0]], [1.0, 0.0])[0], exact)
+    assert not _holds(_ball_at([cc.f[0]], [1.0, 0.0])[0], exact)
+    # every Float reaching an interval program is taken as its double's exact rational:
+    # x1^2.0 is the square, enclosed below zero too (exp(2.0 log x1) is not finite there)
+    square = _ball_at([parse("x1^2.0", NAMES)], [-1.5, 0.0])[0]
+    assert square.is_finite() and square.contains(arb(2.25))
