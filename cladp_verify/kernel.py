@@ -43,8 +43,9 @@ def available() -> bool:
 
 class _Printer(C99CodePrinter):
     """C99 with the functions and constants in the forms of :data:`cladp_verify.functions.TABLE`
-    (a node outside the table is SymPy's C99), small integer powers as products (what
-    the NumPy path computes as ``v*v``) and cube roots as ``pow``, as the NumPy path does."""
+    (a node outside the table is SymPy's C99), powers 2 to 4 as products (the NumPy path
+    computes squares as ``v*v``, higher powers with ``pow``: their last bits may differ) and
+    cube roots as ``pow``, as the NumPy path does."""
 
     def _print(self, expr, **kwargs) -> str:
         fn = functions.BY_SYMPY.get(getattr(expr, "func", None))
