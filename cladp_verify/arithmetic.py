@@ -12,8 +12,10 @@ arithmetics are defined here:
 - :class:`BallArithmetic`, python-flint's arb balls: every result encloses the true range
   on a box, for the proofs of :mod:`cladp_verify.bounds`.
 
-Another arithmetic (exact rationals for the constants, say) is a class with the five
-methods of :class:`Arithmetic`; nothing else changes.
+Another arithmetic (exact rationals, say: ``tests/test_expressions.py`` runs one over
+Fractions) is a class with the five methods of :class:`Arithmetic`; nothing else changes.
+:func:`exact` makes the trees a proof is built from hold exact constants (SymPy folds
+Floats with rounding whenever trees are combined; rationals it folds exactly).
 """
 from __future__ import annotations
 
