@@ -20,6 +20,8 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
+from .arithmetic import BallArithmetic, Tree, exact, rational
+
 BUDGET = 6000          # boxes split at most, per bound
 REL_TOL = 2e-3
 _MEMO: dict = {}       # bounds that depend on the model and chi only (ChiConstants._memo)
@@ -47,105 +49,20 @@ class Bound:
 
 # ---- interval evaluation of SymPy trees ----------------------------------------------------
 
-def _const(expr, arb):
-    if expr == sp.pi:
-        return arb.pi()
-    if expr == sp.E:
-        return arb.const_e()
-    if expr.is_Integer:
-        return arb(int(expr))
-    if expr.is_Rational:
-        return arb(int(expr.p)) / arb(int(expr.q))
-    return arb(float(expr))                      # a float the scenario wrote: the run uses this value too
-
-
-def _pow_int(v, n: int, arb):
-    """``v ** n`` for an integer ``n`` (the library's real power is undefined below 0)."""
-    if n == 0:
-        return arb(1)
-    if n < 0:
-        return 1 / _pow_int(v, -n, arb)
-    if n % 2 == 0:
-        a = abs(v)
-        lo = a.abs_lower()
-        a = arb(lo).union(arb(a.abs_upper())) if lo < a.abs_upper() else a
-        out = a
-        for _ in range(n - 1):
-            out = out * a
-        return out.nonnegative_part()
-    out = v
-    for _ in range(n - 1):
-        out = out * v
-    return out
-
-
-_FUNCS = {sp.sin: "sin", sp.cos: "cos", sp.tan: "tan", sp.asin: "asin", sp.acos: "acos", sp.atan: "atan",
-          sp.sinh: "sinh", sp.cosh: "cosh", sp.tanh: "tanh", sp.exp: "exp", sp.log: "log"}
-
-
-def _compile(expr, slot, arb) -> Callable:
-    if expr.is_Symbol:
-        i = slot[expr]
-        return lambda env: env[i]
-    if expr.is_Number or expr in (sp.pi, sp.E):
-        c = _const(expr, arb)
-        return lambda env: c
-    args = [_compile(a, slot, arb) for a in expr.args]
-    if expr.is_Add:
-        def add(env):
-            v = args[0](env)
-            for f in args[1:]:
-                v = v + f(env)
-            return v
-        return add
-    if expr.is_Mul:
-        def mul(env):
-            v = args[0](env)
-            for f in args[1:]:
-                v = v * f(env)
-            return v
-        return mul
-    if expr.is_Pow:
-        base, ex = args[0], expr.args[1]
-        if ex.is_Integer:
-            n = int(ex)
-            return lambda env: _pow_int(base(env), n, arb)
-        if ex == sp.Rational(1, 2):
-            return lambda env: base(env).nonnegative_part().sqrt()
-        p = args[1]
-        return lambda env: (p(env) * base(env).log()).exp()
-    if expr.func is sp.Abs:
-        a = args[0]
-        return lambda env: abs(a(env))
-    if expr.func is sp.sign:
-        a = args[0]
-        return lambda env: a(env).sgn()
-    name = _FUNCS.get(expr.func)
-    if name is None:
-        raise ValueError(f"no interval extension of {expr.func}")
-    a = args[0]
-    return lambda env: getattr(a(env), name)()
-
-
 class IntervalProgram:
-    """Many expressions of the same symbols evaluated on a box, common subexpressions
-    shared (as :class:`cladp_verify.expressions.Program` does for floats)."""
+    """Many expressions of the same symbols evaluated on a box in ball arithmetic
+    (:class:`cladp_verify.arithmetic.BallArithmetic`), common subexpressions shared (the
+    compiler of :class:`cladp_verify.expressions.Program`, over arb balls). Every Float of
+    the trees is taken as the exact rational of its double (:func:`~cladp_verify.arithmetic.exact`)."""
 
     def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
-        arb = _flint()
-        subs, reduced = sp.cse(list(exprs), symbols=sp.numbered_symbols("_iv"))
-        slot = {s: i for i, s in enumerate(symbols)}
-        for s, _ in subs:
-            slot[s] = len(slot)
-        self.n_in, self.n_env = len(symbols), len(slot)
-        self._pre = [(slot[s], _compile(e, slot, arb)) for s, e in subs]
-        self._outs = [_compile(e, slot, arb) for e in reduced]
+        tree = Tree([exact(e) for e in exprs], symbols, "_iv")
+        self.n_in, self.n_env = tree.n_in, tree.n_env
+        self._steps = tree.compile(BallArithmetic(_flint()))
 
     def __call__(self, box: list) -> list:
-        env = list(box) + [None] * (self.n_env - self.n_in)
-        for i, f in self._pre:
-            env[i] = f(env)
-        return [f(env) for f in self._outs]
+        env = self._steps.fill(list(box) + [None] * (self.n_env - self.n_in))
+        return [f(env) for f in self._steps.outs]
 
 
 # ---- norms of interval matrices, rigorous upper bounds ---------------------------------------
@@ -365,16 +282,21 @@ class ChiConstants:
         n = model.n
         self.Rinv = np.asarray(Rinv, float)
         self.R_norm = float(np.nextafter(np.linalg.norm(Rinv, 2) * (1 + 1e-9), math.inf))
+        # the values at points come from the trees in floats, as the run folds them; the
+        # enclosures from the same trees with exact constants (arithmetic.exact), combined
+        # with the exact rationals of theta and the weights, so that SymPy rounds nothing
         th = sp.Matrix([sp.Float(float(t)) for t in theta])
         self.f = model.f0 + model.Y * th
+        self.Y_exact = exact(model.Y)
+        self.f_exact = exact(model.f0) + self.Y_exact * sp.Matrix([rational(t) for t in theta])
         origin = {s: 0 for s in self.syms}
-        self.f_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.f)
-        self.Y_zero = all(sp.simplify(e.subs(origin)) == 0 for e in model.Y)
+        self.f_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.f_exact)
+        self.Y_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.Y_exact)
         self.Bg = model.dsigma * model.g                                   # L x m
         self._dsigma = IntervalProgram(_vec(model.dsigma), self.syms)
-        self._Bg = IntervalProgram(_vec(self.Bg), self.syms)
-        self._Y = IntervalProgram(_vec(model.Y), self.syms)
-        self._dY = IntervalProgram([sp.diff(e, s) for e in model.Y for s in self.syms], self.syms)
+        self._Bg = IntervalProgram(_vec(exact(model.dsigma) * exact(model.g)), self.syms)
+        self._Y = IntervalProgram(_vec(self.Y_exact), self.syms)
+        self._dY = IntervalProgram([sp.diff(e, s) for e in self.Y_exact for s in self.syms], self.syms)
         self.theta = np.asarray(theta, float)
         from .expressions import Program
         self._points = Program(_vec(model.dsigma) + _vec(self.Bg) + _vec(model.Y) + _vec(self.f), self.syms)
@@ -384,8 +306,9 @@ class ChiConstants:
             W = sp.Matrix([sp.Float(float(w)) for w in W_star])
             e = v_star - (W.T * model.basis)[0]
             grad = [sp.diff(e, s) for s in self.syms]
-            self._eps = IntervalProgram([e], self.syms)
-            self._deps = IntervalProgram(grad, self.syms)
+            e_exact = exact(v_star) - (sp.Matrix([rational(w) for w in W_star]).T * exact(model.basis))[0]
+            self._eps = IntervalProgram([e_exact], self.syms)
+            self._deps = IntervalProgram([sp.diff(e_exact, s) for s in self.syms], self.syms)
             self._eps_pts = Program([e] + grad, self.syms)
             self.eps = True
         self.n = n
@@ -452,7 +375,8 @@ class ChiConstants:
     def L_Y(self, chi: Chi) -> Bound:
         m = self.model
         return self._memo("L_Y", (m.Y,), chi, lambda: self._lipschitz(
-            chi, self._Y, self._dY, m.n, m.p, self.Y_zero, lambda x: self._at(x)[2], _factored(list(m.Y), self.syms)))
+            chi, self._Y, self._dY, m.n, m.p, self.Y_zero, lambda x: self._at(x)[2],
+            _factored(list(self.Y_exact), self.syms)))
 
     def _memo(self, name: str, parts: tuple, chi: Chi, compute: Callable[[], Bound]) -> Bound:
         """A bound that depends only on the expressions in ``parts`` and on chi is computed
@@ -479,22 +403,25 @@ class ChiConstants:
         if all(e == 0 for e in m.f0) and norm > 0:
             d = np.round(th / norm, 12)
             off = float(np.linalg.norm(th / norm - d))
-            along = self._memo("L_f_direction", (m.Y, d.tobytes()), chi,
-                               lambda: self._lipschitz_of(m.Y * sp.Matrix([sp.Float(float(v)) for v in d]), chi))
+            along = self._memo("L_f_direction", (m.Y, d.tobytes()), chi, lambda: self._lipschitz_of(
+                m.Y * sp.Matrix([sp.Float(float(v)) for v in d]), self.Y_exact * sp.Matrix([rational(v) for v in d]),
+                chi))
             ly = self.L_Y(chi).upper if off > 0 else 0.0
             scale = lambda v, sign: float(np.nextafter(norm * v * (1 + sign * 1e-15), sign * math.inf))
             return Bound(upper=scale(along.upper + ly * off, 1) if math.isfinite(along.upper) else math.inf,
                          lower=max(0.0, scale(along.lower - ly * off, -1)), boxes=along.boxes, converged=along.converged)
-        return self._lipschitz_of(self.f, chi)
+        return self._lipschitz_of(self.f, self.f_exact, chi)
 
-    def _lipschitz_of(self, F: sp.Matrix, chi: Chi) -> Bound:
-        """The branch and bound of :meth:`_lipschitz` for the column ``F(x)``, ``F(0) = 0``."""
+    def _lipschitz_of(self, F: sp.Matrix, F_exact: sp.Matrix, chi: Chi) -> Bound:
+        """The branch and bound of :meth:`_lipschitz` for the column ``F(x)``, ``F(0) = 0``:
+        values at points of ``F`` (floats), enclosures of ``F_exact`` (the same column with
+        exact constants)."""
         from .expressions import Program
-        prog = IntervalProgram(_vec(F), self.syms)
-        dprog = IntervalProgram([sp.diff(e, s) for e in F for s in self.syms], self.syms)
+        prog = IntervalProgram(_vec(F_exact), self.syms)
+        dprog = IntervalProgram([sp.diff(e, s) for e in F_exact for s in self.syms], self.syms)
         at = Program(_vec(F), self.syms)
         return self._lipschitz(chi, prog, dprog, self.n, 1, True, lambda x: at.scalar(x).reshape(-1, 1),
-                               _factored(_vec(F), self.syms))
+                               _factored(_vec(F_exact), self.syms))
 
     def eps_bar(self, chi: Chi) -> Bound | None:
         if not self.eps:
