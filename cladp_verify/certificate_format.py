@@ -24,6 +24,7 @@ from __future__ import annotations
 from fractions import Fraction
 from typing import Any
 
+import numpy as np
 import sympy as sp
 
 FORMAT = "cladp-verify region-of-attraction certificate 1"
@@ -35,12 +36,6 @@ def rational(value: float | int | Fraction) -> str:
     """``value`` exactly, as ``"p/q"`` (a float at its exact binary value)."""
     q = Fraction(value)
     return f"{q.numerator}/{q.denominator}"
-
-
-def exact(value: float) -> sp.Rational:
-    """A float of the run as the exact SymPy rational it denotes (no decimal rounding)."""
-    q = Fraction(float(value))
-    return sp.Rational(q.numerator, q.denominator)
 
 
 def tree(expr: sp.Expr, symbols: list[sp.Symbol]) -> list[Any]:
@@ -94,11 +89,14 @@ def document(chi, V: sp.Expr, F: list[sp.Expr], symbols: list[sp.Symbol], level:
 
 def closed_loop(model, Rinv, Wc, Wa, theta) -> tuple[sp.Expr, list[sp.Expr]]:
     """``V_hat = Wc' sigma`` and the closed-loop field ``F = f0 + Y theta + g u`` under the
-    policy ``u = -1/2 R^-1 g' sigma'' Wa`` (`eq:Vu`), with every float of the run as its
-    exact rational, so that the certificate states exactly which V and F it is about."""
-    W = lambda w: sp.Matrix([exact(v) for v in w])
-    Rq = sp.Matrix([[exact(v) for v in row] for row in Rinv.tolist()])
-    u = -sp.Rational(1, 2) * Rq * model.g.T * model.dsigma.T * W(Wa)
-    F = model.f0 + model.Y * W(theta) + model.g * u
-    V = (W(Wc).T * model.basis)[0]
+    policy ``u = -1/2 R^-1 g' sigma'' Wa`` (`eq:Vu`), with every float of the model and
+    the run as its exact rational (:func:`cladp_verify.arithmetic.exact`), so that SymPy
+    folds nothing with rounding and the certificate states exactly which V and F it is
+    about."""
+    from . import arithmetic
+    W = lambda w: sp.Matrix([[arithmetic.rational(v) for v in row] for row in np.atleast_2d(w)])
+    f0, Y, g, dsigma, basis = (arithmetic.exact(getattr(model, k)) for k in ("f0", "Y", "g", "dsigma", "basis"))
+    u = -sp.Rational(1, 2) * W(Rinv) * g.T * dsigma.T * W(Wa).T
+    F = f0 + Y * W(theta).T + g * u
+    V = (W(Wc) * basis)[0]
     return V, list(F)

@@ -140,18 +140,12 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
     scenario's true model ``f0 + Y theta* + g u`` under the learned policy (`eq:Vu`)."""
     import sympy as sp
 
-    from . import arithmetic, bounds
+    from . import bounds, certificate_format
     model = scn.model
     if not np.isfinite(estimate) or estimate <= 0:
         return {"certified": False, "level": 0.0, "note": "no sampled level to certify"}
-    # exact constants (arithmetic.exact: the doubles' rationals), so that SymPy folds nothing with rounding
-    W = lambda w: sp.Matrix([[arithmetic.rational(v) for v in row] for row in np.atleast_2d(w)])
-    f0, Y, g, dsigma, basis = (arithmetic.exact(getattr(model, k)) for k in ("f0", "Y", "g", "dsigma", "basis"))
-    grad = dsigma.T * W(Wc).T
-    u = -sp.Rational(1, 2) * W(np.linalg.inv(scn.R)) * g.T * dsigma.T * W(Wa).T
-    f = f0 + Y * W(theta_star).T
-    V = (W(Wc) * basis)[0]
-    Vdot = (grad.T * (f + g * u))[0]
+    V, F = certificate_format.closed_loop(model, np.linalg.inv(scn.R), Wc, Wa, theta_star)
+    Vdot = (sp.Matrix([V]).jacobian(model.symbols) * sp.Matrix(F))[0]
     region = (bounds.Chi.ball(model.n, chi["radius"]) if chi["kind"] == "ball"
               else bounds.Chi.box(chi["lower"], chi["upper"]))
     r_min = 0.01 * float(np.min(region.upper - region.lower)) / 2
