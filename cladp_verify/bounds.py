@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -449,6 +450,7 @@ class LevelCertificate:
     r_min: float
     certified: bool
     boxes: int
+    timed_out: bool = False
 
 
 
@@ -511,7 +513,8 @@ def _face(lo: tuple, hi: tuple, axis: int, value: float) -> tuple[tuple, tuple]:
 
 
 def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, budget: int = 40000,
-                  min_width: float | None = None, record: list | None = None) -> LevelCertificate:
+                  min_width: float | None = None, record: list | None = None,
+                  deadline: float = math.inf) -> LevelCertificate:
     """Prove the level set property of :class:`LevelCertificate` by branch and bound;
     ``prog(box)`` returns the enclosures ``[V, dV/dt]`` on a box.
 
@@ -548,6 +551,8 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
         seen += 1
         if seen > budget:
             return LevelCertificate(level, r_min, False, seen)
+        if seen % 256 == 0 and time.monotonic() > deadline:
+            return LevelCertificate(level, r_min, False, seen, timed_out=True)
         if not chi.meets(lo, hi):
             note("off")
             continue
@@ -581,26 +586,46 @@ def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, b
 
 
 def region_of_attraction(chi: Chi, V: sp.Expr, Vdot: sp.Expr, symbols, estimate: float, r_min: float,
-                         steps: int = 12) -> LevelCertificate:
+                         steps: int = 12, time_limit: float = math.inf) -> LevelCertificate:
     """The largest level below ``estimate`` (the sampled level) that :func:`certify_level`
     proves, to ``2^-steps`` of the estimate; level 0 with ``certified = False`` when none
     is. The proven level is usually just below the sampled one, so the levels
     ``estimate (1 - 2^-k)`` are tried from ``k = steps`` down first, and the bisection
-    runs between the last two of them."""
+    runs between the last two of them. Past ``time_limit`` seconds the search stops: the
+    result is the largest level proven by then (``timed_out`` set), or level 0."""
     prog = LevelProgram(V, Vdot, symbols)
-    certify = lambda level: certify_level(chi, prog, level, r_min)
-    first = certify(estimate)
-    if first.certified:
-        return first
-    hi = estimate
-    for k in range(steps, 0, -1):                  # galloping down from the estimate
-        level = estimate * (1 - 2.0 ** -k)
-        cert = certify(level)
-        if cert.certified:
-            return _bisect(certify, level, hi, cert, max(0, steps - k - 1))
-        hi = level
-    best = _bisect(certify, 0.0, hi, None, steps)
-    return best if best is not None else LevelCertificate(0.0, r_min, False, first.boxes)
+    deadline = time.monotonic() + time_limit
+    best: LevelCertificate | None = None
+
+    def certify(level: float) -> LevelCertificate:
+        nonlocal best
+        cert = certify_level(chi, prog, level, r_min, deadline=deadline)
+        if cert.timed_out:
+            raise _OutOfTime
+        if cert.certified and (best is None or cert.level > best.level):
+            best = cert
+        return cert
+
+    try:
+        first = certify(estimate)
+        if first.certified:
+            return first
+        hi = estimate
+        for k in range(steps, 0, -1):                  # galloping down from the estimate
+            level = estimate * (1 - 2.0 ** -k)
+            if certify(level).certified:
+                return _bisect(certify, level, hi, best, max(0, steps - k - 1))
+            hi = level
+        found = _bisect(certify, 0.0, hi, None, steps)
+        return found if found is not None else LevelCertificate(0.0, r_min, False, first.boxes)
+    except _OutOfTime:
+        if best is not None:
+            return LevelCertificate(best.level, r_min, True, best.boxes, timed_out=True)
+        return LevelCertificate(0.0, r_min, False, 0, timed_out=True)
+
+
+class _OutOfTime(Exception):
+    """The certificate search reached its time limit."""
 
 
 def _bisect(certify: Callable, lo: float, hi: float, best, steps: int):

@@ -327,6 +327,9 @@ class VerificationConfig(_Strict):
     samples: int = Field(20000, gt=0, le=1_000_000, description="samples of chi for the sampled suprema")
     seed: int = Field(0, description="seed of the samples")
     warmup: float = Field(1.0, ge=0, description="the constants are taken over t >= warmup")
+    time_limit: float = Field(60.0, gt=0, le=86400, description="seconds of wall-clock time the region-of-attraction "
+                              "certificate may take; past it the search stops and says 'not certified within N s', "
+                              "keeping the largest level proven by then")
 
     @model_validator(mode="after")
     def _box(self):

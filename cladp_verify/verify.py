@@ -149,11 +149,17 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
     region = (bounds.Chi.ball(model.n, chi["radius"]) if chi["kind"] == "ball"
               else bounds.Chi.box(chi["lower"], chi["upper"]))
     r_min = 0.01 * float(np.min(region.upper - region.lower)) / 2
-    cert = bounds.region_of_attraction(region, V, Vdot, model.symbols, estimate, r_min)
-    return {"certified": cert.certified, "level": cert.level, "r_min": r_min, "boxes": cert.boxes,
-            "x0_inside": bool(cert.certified and V0 < cert.level), "dynamics": "the scenario's model with the true "
-            "parameters", "how": "interval branch and bound: dV_hat/dt < 0 on the sublevel set minus the ball of "
-            "radius r_min, and V_hat > level on chi's boundary"}
+    limit = scn.config.verification.time_limit
+    cert = bounds.region_of_attraction(region, V, Vdot, model.symbols, estimate, r_min, time_limit=limit)
+    out = {"certified": cert.certified, "level": cert.level, "r_min": r_min, "boxes": cert.boxes,
+           "x0_inside": bool(cert.certified and V0 < cert.level), "dynamics": "the scenario's model with the true "
+           "parameters", "how": "interval branch and bound: dV_hat/dt < 0 on the sublevel set minus the ball of "
+           "radius r_min, and V_hat > level on chi's boundary", "time_limit": limit}
+    if cert.timed_out:
+        out["note"] = (f"not certified within {limit:g} s (verification.time_limit): the search stopped; "
+                       + (f"the largest level proven by then is {cert.level:.6g}" if cert.certified else
+                          "no level was proven by then"))
+    return out
 
 
 def _gain_conditions(out: Verification, scn: Scenario, ref: Reference, c, extra) -> None:

@@ -250,6 +250,28 @@ def test_certify_level_refuses_a_level_whose_sublevel_set_leaves_a_box_chi(chi_b
     assert not bounds.certify_level(chi, prog, 5 * floor, r_min=1e-3).certified
 
 
+def test_certificate_search_stops_at_its_time_limit_and_says_so(tmp_path):
+    """A search that cannot finish in its limit returns at once with ``timed_out`` and no
+    level (0 s on a 3-D problem); through the pipeline, the flagship with
+    verification.time_limit = 1e-6 s says 'not certified within' and certifies nothing,
+    while its default limit certifies the level."""
+    import time
+
+    import sympy as sp
+
+    from cladp_verify import bounds
+    xs = sp.symbols("x1:4", real=True)
+    V = sum(x * x for x in xs)
+    t = time.monotonic()
+    cert = bounds.region_of_attraction(bounds.Chi.ball(3, 1.0), V, -V, xs, 0.9, 1e-3, time_limit=0.0)
+    assert cert.timed_out and not cert.certified and cert.level == 0.0 and time.monotonic() - t < 5
+    out = tmp_path / "limit"
+    main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out), "-q",
+          "--set", "verification.time_limit=1e-6"])
+    c = json.loads((out / "results.json").read_text())["verification"]["region_of_attraction"]["certificate"]
+    assert not c["certified"] and "not certified within 1e-06 s" in c["note"], c
+
+
 def test_published_pe_actor_law_against_a_hand_computation():
     """Vamvoudakis and Lewis (2010): W2_dot = -a2 (F2 W2 - F1 s2_bar'W1 - 1/4 D1 W2 m'W1),
     here with L = 2: s2 = [1, 2] (s2's2 + 1 = 6), W1 = [1, -1], W2 = [2, 1], D1 W2 = [3, 0],
