@@ -351,6 +351,7 @@ def _cmd_gate(args) -> int:
     if twice:
         raise InputError(f"two scenarios would write to the same folder {twice[0]!r} (their names); give them "
                          "distinct names", key="gate")
+    _claim_gate_outputs(Path(args.out_root), names, args.junit)
     suites, ok = [], True
     for path, name in zip(args.scenarios, names):
         started = time.perf_counter()
@@ -376,6 +377,21 @@ def _cmd_gate(args) -> int:
     print(f"gate: {sum(r.passed for _, r, _ in suites)}/{len(suites)} scenarios passed; "
           f"index {Path(args.out_root) / 'index.html'}")
     return EXIT_OK if ok else EXIT_FAILED
+
+
+def _claim_gate_outputs(root: Path, names: list[str], junit: str | None) -> None:
+    """Refuse, before anything runs, a gate whose outputs would replace the user's files:
+    each scenario's folder under ``root`` must be new, empty or a results folder, the files
+    ``root`` gets beside them (index, summary, history, plotly.js) new or the toolkit's, and
+    ``--junit`` an ordinary file."""
+    from .report import HISTORY, PLOTLY_FILE
+    from .results import check_writable, claim_file, output_file
+    for name in names:
+        check_writable(root / name)
+    for name in ("index.html", "summary.md", HISTORY, PLOTLY_FILE):
+        claim_file(root / name, "--out-root")
+    if junit:
+        output_file(junit, "--junit")
 
 
 def _write_overview(run_dirs: list[Path], root: Path) -> None:
@@ -571,11 +587,15 @@ def _cmd_sweep(args) -> int:
 
 def _cmd_export(args) -> int:
     from . import export
+    from .results import output_file
     out, source = Path(args.output), Path(args.source)
     if out.suffix != ".fmu":
         raise InputError("the output must be a .fmu file", file=str(out), key="--output")
     if args.ssp and not args.ssp.endswith(".ssp"):
         raise InputError("the SSP file must end in .ssp", file=args.ssp, key="--ssp")
+    output_file(out, "--output")                     # a folder or a FIFO there: refused before anything is built
+    if args.ssp:
+        output_file(args.ssp, "--ssp")
     if not args.learning:
         if source.is_file():
             raise InputError("the policy comes from a run: give its results folder, or add --learning to export the "
@@ -614,10 +634,15 @@ def _cmd_export(args) -> int:
 
 def _cmd_report(args) -> int:
     from .report import write_index, write_report
+    from .results import claim, output_file
     dirs = [Path(d) for d in args.results]
     for d in dirs:
         if not (d / "results.json").is_file():
             raise InputError("no results.json in this folder", file=str(d))
+        claim(d, key="results")                      # its report.html (and plotly.js) replace only the toolkit's
+    if args.index:
+        output_file(args.index, "--index")
+    for d in dirs:
         print(write_report(d, standalone=args.standalone))
     if args.index:
         print(write_index(dirs, Path(args.index)))
@@ -676,7 +701,9 @@ def _cmd_init(args) -> int:
     from .fmu.build import prepare
     folder, _ = prepare(args.fmu)
     name = scaffold.identifier(read_info(folder, args.fmu).model_name, set()).lower()
-    out = Path(args.output or f"{name}.toml")
+    out = Path(args.output or f"{name}.toml").absolute()
+    from .results import output_file
+    output_file(out, "--output")                     # a folder or a FIFO is refused, even with --force
     if out.exists() and not args.force:
         raise InputError("the scenario file exists; use --force to overwrite it", file=str(out), key="--output")
     write_text(out, scaffold.scenario_text(args.fmu, out, args.kind, structural))
@@ -691,11 +718,31 @@ def _structural(item: str) -> tuple[str, int]:
     return name.strip(), int(value)
 
 
+PATH_ARGS = ("scenario", "scenarios", "results", "source", "fmu", "path", "out", "out_root", "junit", "output",
+             "index", "ssp")
+
+
+def _absolute(args) -> None:
+    """Every path the user gave (and the cache folder) made absolute once, at start: an FMU
+    that calls ``chdir()`` during a run cannot move where results are written or which
+    files are read afterwards."""
+    import os
+    for name in PATH_ARGS:
+        value = getattr(args, name, None)
+        if isinstance(value, str):
+            setattr(args, name, os.path.abspath(value))
+        elif isinstance(value, list):
+            setattr(args, name, [os.path.abspath(v) for v in value])
+    if os.environ.get("CLADP_VERIFY_CACHE"):
+        os.environ["CLADP_VERIFY_CACHE"] = os.path.abspath(os.environ["CLADP_VERIFY_CACHE"])
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
     if hasattr(signal, "SIGPIPE") and argv is None:
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
     args = _parser().parse_args(argv)
+    _absolute(args)
     for flag in ("debug", "quiet", "verbose"):
         setattr(args, flag, getattr(args, flag, False))
     OPTIONS.update(quiet=args.quiet, verbose=args.verbose)

@@ -86,8 +86,9 @@ def folder_name(name: str) -> str:
 
 
 def default_out(scn: Scenario) -> Path:
-    """``reports/<scenario name>``, the name made safe (:func:`folder_name`)."""
-    return Path("reports") / folder_name(scn.name)
+    """``reports/<scenario name>`` under the current folder, as an absolute path (an FMU
+    that calls ``chdir()`` cannot move it), the name made safe (:func:`folder_name`)."""
+    return Path("reports").absolute() / folder_name(scn.name)
 
 
 def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = False,
@@ -111,8 +112,8 @@ def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Pa
     :func:`save` it into ``out`` (default ``reports/<name>``)."""
     from .results import check_writable
     scn = scenario.load(path, overrides)
-    out_dir = Path(out) if out is not None else default_out(scn)
-    check_writable(out_dir)
+    out_dir = Path(out).absolute() if out is not None else default_out(scn)
+    check_writable(out_dir)                   # refused before the run: a file, or a folder of the user's
     res = run(scn, verification=verification, progress=progress, overrides=overrides)
     save(res, out_dir, fmt or scn.config.output.format, standalone=standalone, shared=shared)
     return res, out_dir

@@ -427,7 +427,8 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     _require_dask()                               # before anything is planned or written
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
     from .pipeline import folder_name
-    out = Path(out or Path("reports") / f"sweep_{folder_name(scn.name)}")
+    from .results import claim, mark
+    out = claim(out or Path("reports") / f"sweep_{folder_name(scn.name)}")     # new, empty or a sweep's: refused else
     from . import __version__
     from .fmu.build import content_hash
     spec = {"scenario": str(scenario_path), "sha256": hashlib.sha256(Path(scenario_path).read_bytes()).hexdigest(),
@@ -435,6 +436,7 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
             "runs": runs, "seed": seed, "vary": specs, "set": list(sets)}
     done = _previous(out, spec, resume)
     out.mkdir(parents=True, exist_ok=True)
+    mark(out, "sweep")
     write_text(out / "sweep.json", json.dumps({"spec": spec}, indent=2))
     finished = {r["run"] for r in done}
     t0 = time.perf_counter()

@@ -5,7 +5,6 @@ for this platform), the GUID, the model description from its variables
 from __future__ import annotations
 
 import hashlib
-import shutil
 import tempfile
 import uuid
 import zipfile
@@ -19,17 +18,15 @@ from ..errors import InputError
 def write_zip(out, members: list, what: str) -> Path:
     """The archive ``out`` of ``(name, bytes or str or file)`` members, written beside it
     and moved into place, so a failed write leaves no partial file."""
+    from ..results import atomic_path
     out = Path(out)
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        part = out.with_name(out.name + ".part")
-        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+        with atomic_path(out) as part, zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
             for name, data in members:
                 if isinstance(data, (bytes, str)):
                     z.writestr(name, data)
                 else:
                     z.write(data, name)
-        shutil.move(part, out)
     except OSError as e:
         raise InputError(f"cannot write the {what} ({e.strerror})", file=str(out)) from None
     return out

@@ -278,9 +278,10 @@ def build_fmu(path: str | Path, out: str | Path | None = None) -> Path:
     """Compile a source FMU and write a ``.fmu`` archive that carries the binary."""
     path = Path(path)
     folder, _ = prepare(path)
+    from ..results import atomic_path
     out = Path(out) if out else path.with_name(path.stem + ".binary.fmu" if path.suffix == ".fmu" else path.name + ".fmu")
     try:
-        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+        with atomic_path(out) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
             for f in sorted(p for p in folder.rglob("*") if p.is_file() and p.name != ".complete"):
                 z.write(f, f.relative_to(folder).as_posix())
     except OSError as e:
