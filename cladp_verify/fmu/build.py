@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -257,7 +258,27 @@ def read_model_description_checked(fmu: Path, origin: Path):
         raise FMUError(f"invalid model description: {e}".replace("\n", " "), file=str(origin)) from None
     if md.fmiVersion not in ("2.0", "3.0"):
         raise FMUError(f"FMI version {md.fmiVersion} is not supported (2.0 and 3.0 are)", file=str(origin))
+    _check_identifiers(md, origin)
     return md
+
+
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,199}")
+
+
+def _check_identifiers(md, origin: Path) -> None:
+    """Every ``modelIdentifier`` (Model Exchange, Co-Simulation, Scheduled Execution and
+    the build configurations) must be a C identifier, as FMI requires: it names the shared
+    library and its functions, so ``../x`` or ``/abs`` would load or write a library
+    outside the FMU. Checked before anything is compiled or loaded."""
+    kinds = [("ModelExchange", md.modelExchange), ("CoSimulation", md.coSimulation),
+             ("ScheduledExecution", getattr(md, "scheduledExecution", None))]
+    found = [(f"{tag}.modelIdentifier", kind.modelIdentifier) for tag, kind in kinds if kind is not None]
+    found += [("BuildConfiguration.modelIdentifier", bc.modelIdentifier) for bc in md.buildConfigurations or []]
+    for key, ident in found:
+        if not isinstance(ident, str) or not _IDENTIFIER.fullmatch(ident):
+            raise FMUError(f"modelIdentifier {ident!r} is not a plain name (FMI requires a C identifier: "
+                           "letters, digits and _, at most 200 characters); the FMU is not loaded",
+                           file=str(origin), key=key)
 
 
 def _fmi_version(fmu: Path, origin: Path) -> str | None:
