@@ -353,3 +353,323 @@ def test_resume_refuses_a_changed_fmu_and_recovers_a_damaged_last_row(tmp_path, 
         z.writestr("documentation/changed.txt", "a rebuilt plant")
     assert main(args + ["--resume"]) == 2
     assert "FMU (content)" in capsys.readouterr().err
+
+
+# ---- data loss and escapes: user folders, library paths, includes (issue 26) ---------------------
+
+SHORT = ["--set", "duration=0.2", "-q"]
+
+
+def _user_folder(path: Path) -> Path:
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "notes.txt").write_text("my notes")
+    return path
+
+
+def _refused(code: int, err: str, folder: Path, words: str) -> None:
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("cladp-verify: error: "), err
+    assert str(folder) in err and words in err, err
+
+
+@pytest.mark.parametrize("command", ["run", "verify", "tune"])
+def test_out_on_a_folder_of_the_users_files_is_refused_and_nothing_is_touched(command, tmp_path, capsys):
+    out = _user_folder(tmp_path / "project")
+    before = tree(tmp_path)
+    code = main([command, str(SCENARIOS / "paper_two_state.toml"), "--out", str(out), *SHORT])
+    _refused(code, capsys.readouterr().err, out, "did not write")
+    assert tree(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["project"]
+
+
+def test_a_results_folder_is_marked_and_replaced_whole_and_an_old_unmarked_one_still_is(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out), *SHORT]) == 0
+    marker = json.loads((out / ".cladp-verify").read_text())
+    assert marker["written_by"] == "cladp-verify" and marker["kind"] == "results"
+    (out / ".cladp-verify").unlink()                      # a folder written before markers: its results.json says
+    (out / "stale.txt").write_text("from an earlier run")
+    assert main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out), *SHORT]) == 0
+    assert not (out / "stale.txt").exists() and (out / ".cladp-verify").is_file()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(empty), *SHORT]) == 0
+    fake = _user_folder(tmp_path / "fake")                # a results.json that is not the toolkit's
+    (fake / "results.json").write_text('{"status": "mine"}')
+    capsys.readouterr()
+    _refused(main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(fake), *SHORT]),
+             capsys.readouterr().err, fake, "did not write")
+    assert (fake / "notes.txt").read_text() == "my notes"
+
+
+def test_results_save_from_the_api_refuses_a_folder_of_the_users_files(tmp_path):
+    import cladp_verify as cv
+    from cladp_verify.errors import InputError
+    res = cv.run(str(SCENARIOS / "first_order_conditions.toml"), ["duration=0.2"])
+    folder = _user_folder(tmp_path / "mine")
+    (folder / "maps.npz").write_bytes(b"the user's maps")
+    with pytest.raises(InputError, match="did not write"):
+        res.save(folder)
+    assert (folder / "maps.npz").read_bytes() == b"the user's maps"
+    res.save(tmp_path / "fresh")
+    assert (tmp_path / "fresh" / ".cladp-verify").is_file()
+
+
+@pytest.mark.parametrize("where", ["scenario-folder", "index", "summary", "history", "plotly"])
+def test_gate_refuses_before_running_when_an_output_would_replace_a_users_file(where, tmp_path, capsys):
+    root = tmp_path / "reports"
+    root.mkdir()
+    (root / "README.md").write_text("the user's readme")          # other files of the user's are fine
+    target = {"scenario-folder": root / "paper_two_state" / "notes.txt", "index": root / "index.html",
+              "summary": root / "summary.md", "history": root / "history.jsonl",
+              "plotly": root / "plotly.min.js"}[where]
+    target.parent.mkdir(exist_ok=True)
+    target.write_text("the user's file")
+    before = tree(tmp_path)
+    started = time.perf_counter()
+    code = main(["gate", str(SCENARIOS / "paper_two_state.toml"), "--out-root", str(root), *SHORT])
+    err = capsys.readouterr().err
+    _refused(code, err, target.parent if where == "scenario-folder" else target, "")
+    assert time.perf_counter() - started < 20 and tree(tmp_path) == before
+
+
+def test_gate_writes_beside_the_users_files_and_reruns_over_its_own(tmp_path, capsys):
+    root = tmp_path / "reports"
+    root.mkdir()
+    (root / "README.md").write_text("the user's readme")
+    args = ["gate", str(SCENARIOS / "first_order_conditions.toml"), "--out-root", str(root), "--no-isolate", *SHORT]
+    assert main(args) in (0, 1)
+    assert main(args) in (0, 1)                                  # index, summary, history, plotly are its own
+    assert (root / "README.md").read_text() == "the user's readme"
+    assert len((root / "history.jsonl").read_text().splitlines()) == 2
+
+
+@pytest.mark.parametrize("kind", ["fifo", "folder"])
+def test_junit_onto_a_fifo_or_a_folder_is_refused_before_anything_runs(kind, tmp_path, capsys):
+    target = tmp_path / "gates.xml"
+    os.mkfifo(target) if kind == "fifo" else target.mkdir()
+    code = main(["gate", str(SCENARIOS / "paper_two_state.toml"), "--out-root", str(tmp_path / "r"),
+                 "--junit", str(target), *SHORT])
+    _refused(code, capsys.readouterr().err, target, "--junit")
+    assert not (tmp_path / "r").exists()
+    assert target.is_fifo() if kind == "fifo" else target.is_dir()
+
+
+def test_sweep_out_on_a_folder_of_the_users_files_is_refused(tmp_path, capsys):
+    pytest.importorskip("dask")
+    out = _user_folder(tmp_path / "mine")
+    code = main(["sweep", str(SCENARIOS / "paper_two_state.toml"), "--runs", "2", "--vary", "x0=uniform(-1,1)",
+                 "--out", str(out), "--no-progress"])
+    _refused(code, capsys.readouterr().err, out, "did not write")
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+@pytest.fixture(scope="module")
+def saved_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("saved") / "run"
+    assert main(["run", str(SCENARIOS / "first_order_conditions.toml"), "--out", str(out), *SHORT]) == 0
+    return out
+
+
+@pytest.mark.parametrize("target, key", [("folder.fmu", "--output"), ("fifo.fmu", "--output"),
+                                         ("dev", "--output"), ("folder.ssp", "--ssp")])
+def test_export_onto_a_folder_fifo_or_device_is_refused_and_writes_nothing(target, key, saved_run, tmp_path, capsys):
+    path = tmp_path / ("null.fmu" if target == "dev" else target)
+    if target.startswith("folder"):
+        path.mkdir()
+    elif target == "fifo.fmu":
+        os.mkfifo(path)
+    else:
+        path.symlink_to("/dev/null")                      # a device, behind a name that ends in .fmu
+    args = ["export", str(saved_run), "-o", str(tmp_path / "p.fmu" if key == "--ssp" else path)]
+    if key == "--ssp":
+        args += ["--ssp", str(path)]
+    _refused(main(args), capsys.readouterr().err, path, key)
+    assert path.is_symlink() or path.exists()
+    assert not list(tmp_path.rglob("*.part")) and not (tmp_path / "p.fmu").exists()
+
+
+def test_report_refuses_a_folder_that_is_not_a_results_folder_and_an_index_that_is_a_folder(saved_run, tmp_path,
+                                                                                          capsys):
+    mine = _user_folder(tmp_path / "mine")
+    (mine / "results.json").write_text('{"scenario": "mine"}')
+    _refused(main(["report", str(mine)]), capsys.readouterr().err, mine, "did not write")
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt", "results.json"]
+    (tmp_path / "index.html").mkdir()
+    _refused(main(["report", str(saved_run), "--index", str(tmp_path / "index.html")]), capsys.readouterr().err,
+             tmp_path / "index.html", "existing folder")
+
+
+def test_init_refuses_a_fifo_or_folder_even_with_force_and_a_file_without_it(tmp_path, capsys):
+    fifo, folder, mine = tmp_path / "s.toml", tmp_path / "d.toml", tmp_path / "m.toml"
+    os.mkfifo(fifo)
+    folder.mkdir()
+    mine.write_text("# the user's scenario")
+    for path, extra, words in ((fifo, ["--force"], "not a regular file"), (folder, ["--force"], "existing folder"),
+                               (mine, [], "--force")):
+        _refused(main(["init", str(FMUS / "two_state.fmu"), "-o", str(path), *extra]), capsys.readouterr().err, path,
+                 words)
+    assert fifo.is_fifo() and folder.is_dir() and mine.read_text() == "# the user's scenario"
+
+
+def _wandering_fmu(make_fmu, elsewhere: Path):
+    """The two-state plant whose first derivative call moves the process to ``elsewhere``."""
+    return make_fmu("two_state", "wanders", f"""
+#include <unistd.h>
+int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {{
+    static int moved;
+    double c = cos(2 * x[X_x1]) + 2;
+    if (!moved) {{ moved = 1; if (chdir("{elsewhere}") != 0) abort(); }}
+    dx[X_x1] = p[P_theta1] * x[X_x1] + p[P_theta2] * x[X_x2];
+    dx[X_x2] = p[P_theta3] * x[X_x1] + p[P_theta4] * x[X_x2] * (1 - c * c) + c * u[U_u];
+    (void)t;
+    return 0;
+}}
+""")
+
+
+@pytest.mark.slow
+def test_an_fmu_that_calls_chdir_cannot_move_relative_outputs(make_fmu, tmp_path, monkeypatch):
+    """Relative --out, default out, --out-root, --junit and the second scenario of a gate
+    stay where they were named, though the FMU moves the process to another folder."""
+    elsewhere, here = tmp_path / "elsewhere", tmp_path / "here"
+    elsewhere.mkdir()
+    here.mkdir()
+    fmu = _wandering_fmu(make_fmu, elsewhere)
+    (here / "w.toml").write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', f'fmu = "{fmu}"').replace(
+        'name = "paper_two_state"', 'name = "wanders"'))
+    (here / "second.toml").write_text(BASE)
+    monkeypatch.chdir(here)
+    assert main(["run", "w.toml", "--out", "out", *SHORT]) == 0
+    assert (here / "out" / "results.json").is_file()
+    monkeypatch.chdir(here)
+    assert main(["run", "w.toml", *SHORT]) == 0
+    assert (here / "reports" / "wanders" / "results.json").is_file()
+    monkeypatch.chdir(here)
+    assert main(["gate", "w.toml", "second.toml", "--no-isolate", "--out-root", "g", "--junit", "g.xml",
+                 *SHORT]) in (0, 1)
+    assert (here / "g" / "wanders" / "results.json").is_file() and (here / "g" / "paper_two_state").is_dir()
+    assert (here / "g.xml").is_file() and (here / "g" / "index.html").is_file()
+    assert not any(elsewhere.iterdir())
+
+
+def _with_identifier(src: Path, target: Path, ident: str) -> Path:
+    """``src`` with every modelIdentifier replaced by ``ident``."""
+    from xml.sax.saxutils import quoteattr
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(target, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'modelIdentifier="two_state"', f"modelIdentifier={quoteattr(ident)}".encode())
+            zout.writestr(item, data)
+    return target
+
+
+@pytest.mark.parametrize("ident", ["../../../escaped", "/tmp/cladp-escaped", "two state", "x.so", "sub/lib",
+                                   "a" * 201])
+def test_a_model_identifier_that_is_not_a_plain_name_is_refused_before_any_build(ident, tmp_path, capsys,
+                                                                                 fmu_cache):
+    fmu = _with_identifier(FMUS / "two_state.fmu", tmp_path / "bad.fmu", ident)
+    before = {p for p in fmu_cache.rglob("*")}
+    for args in (["fmu", "inspect", str(fmu)], ["fmu", "build", str(fmu), "-o", str(tmp_path / "b.fmu")],
+                 ["init", str(fmu), "-o", str(tmp_path / "s.toml")]):
+        code = main(args)
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.strip().splitlines()) == 1 and str(fmu) in err, err
+        assert "modelIdentifier" in err and "not a plain name" in err
+    assert not [p for p in fmu_cache.rglob("*") if p not in before and p.suffix == ".so"]
+    assert not Path("/tmp/cladp-escaped.so").exists() and not list(tmp_path.glob("*.so"))
+
+
+def test_a_binary_fmu_with_an_escaping_identifier_loads_no_library(tmp_path, capsys, fmu_cache):
+    """A binary-only FMU naming ``../../../evil``: that library (whose constructor would
+    leave a file) sits where fmpy would look for it, and is never loaded."""
+    import shutil
+    import subprocess as sp
+
+    from foreign import strip_sources
+
+    from cladp_verify.fmu import build
+    binary = strip_sources(build.build_fmu(FMUS / "two_state.fmu", tmp_path / "built.fmu"), tmp_path / "bin.fmu")
+    with zipfile.ZipFile(binary) as zin, zipfile.ZipFile(tmp_path / "evil.fmu", "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'modelIdentifier="two_state"', b'modelIdentifier="../../../evil"')
+            zout.writestr(item, data)
+    mark = tmp_path / "constructor-ran"
+    src = tmp_path / "evil.c"
+    src.write_text(f'#include <stdio.h>\n__attribute__((constructor)) static void f(void) '
+                   f'{{ FILE *f = fopen("{mark}", "w"); if (f) fclose(f); }}\n')
+    (fmu_cache / "fmus").mkdir(exist_ok=True)
+    sp.run(["cc", "-shared", "-fPIC", str(src), "-o", str(fmu_cache / "fmus" / "evil.so")], check=True)
+    scn = tmp_path / "s.toml"
+    scn.write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', f'fmu = "{tmp_path / "evil.fmu"}"'))
+    try:
+        code = main(["run", str(scn), "--out", str(tmp_path / "o"), *SHORT])
+        err = capsys.readouterr().err
+        assert code == 2 and "[ModelExchange.modelIdentifier]" in err and len(err.strip().splitlines()) == 1, err
+        assert not mark.exists() and not (tmp_path / "o").exists()
+    finally:
+        (fmu_cache / "fmus" / "evil.so").unlink()
+        shutil.rmtree(tmp_path / "o", ignore_errors=True)
+
+
+SECRET_LINE = "root-secret-line: do not print me"
+
+
+@pytest.mark.parametrize("case", ["quoted-absolute", "angle-dotdot", "macro-path", "nested-header", "incbin",
+                                  "incbin-escaped", "embed"])
+def test_sources_that_read_a_file_outside_the_fmu_are_refused_and_nothing_of_it_is_shown(case, make_fmu, tmp_path,
+                                                                                         capsys):
+    secret = tmp_path / "secret.txt"
+    secret.write_text(f"{SECRET_LINE}\nint x = ;\n")
+    depth = "../" * len(tmp_path.parts)
+    head = {"quoted-absolute": f'#include "{secret}"\n',
+            "angle-dotdot": f"#include <{depth}{str(secret).lstrip('/')}>\n",
+            "macro-path": f'#define SECRET "{secret}"\n#include SECRET\n',
+            "nested-header": '#include "helper.h"\n',
+            "incbin": f'__asm__(".section .rodata\\n.incbin \\"{secret}\\"\\n.text");\n',
+            "incbin-escaped": f'__asm__(".section .rodata\\n\\x2eincbin \\"{secret}\\"\\n.text");\n',
+            "embed": f'static const char s[] = {{\n#embed "{secret}"\n}};\n'}[case]
+    fmu = make_fmu("first_order", "reads", head + """
+int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
+    dx[0] = -p[0] * x[0] + u[0]; (void)t;
+    return 0;
+}
+""")
+    if case == "nested-header":                    # the FMU's own header includes the outside file
+        with zipfile.ZipFile(fmu, "a") as z:
+            z.writestr("sources/helper.h", f'#include "{secret}"\n')
+    code = main(["fmu", "build", str(fmu), "-o", str(tmp_path / "out.fmu")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("cladp-verify: error: "), err
+    assert SECRET_LINE not in err and "int x = ;" not in err, err
+    assert not (tmp_path / "out.fmu").exists()
+
+
+def test_a_compile_error_in_the_fmus_own_file_shows_its_lines_only(make_fmu, tmp_path, capsys):
+    fmu = make_fmu("first_order", "broken", """
+int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
+    dx[0] = -p[0] * x[0] + u[0] + undefined_thing; (void)t;
+    return 0;
+}
+""")
+    assert main(["fmu", "build", str(fmu), "-o", str(tmp_path / "out.fmu")]) == 2
+    err = capsys.readouterr().err
+    assert "compilation failed" in err and "model.c:" in err and "undefined_thing" in err, err
+    assert not (tmp_path / "out.fmu").exists()
+
+
+@pytest.mark.parametrize("name", ["evil.s", "evil.S", "lib.o"])
+def test_only_c_files_of_the_fmu_are_compiled(name, tmp_path, capsys):
+    src = tmp_path / "bad.fmu"
+    with zipfile.ZipFile(FMUS / "two_state.fmu") as zin, zipfile.ZipFile(src, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'<File name="model.c"/>', f'<File name="model.c"/><File name="{name}"/>'.encode())
+            zout.writestr(item, data)
+        zout.writestr(f"sources/{name}", '.section .rodata\n.incbin "/etc/passwd"\n')
+    assert main(["fmu", "build", str(src), "-o", str(tmp_path / "out.fmu")]) == 2
+    err = capsys.readouterr().err
+    assert name in err and "only C" in err and len(err.strip().splitlines()) == 1, err

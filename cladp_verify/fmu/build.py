@@ -7,6 +7,7 @@ the SHA-256 of the FMU's content, so the second load of the same FMU costs one h
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -110,6 +111,7 @@ def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Pa
     cc = compiler or os.environ.get("CC", "cc")
     out_dir = unzipdir / "binaries" / binary_dir(md.fmiVersion)
     out_dir.mkdir(parents=True, exist_ok=True)
+    sources = unzipdir / "sources"
     built = []
     for identifier in _identifiers(md):
         files, defs = _source_files(md, unzipdir, identifier)
@@ -117,20 +119,112 @@ def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Pa
             raise BuildError("the FMU has neither a binary for this platform nor C sources",
                              file=str(unzipdir))
         out = out_dir / (identifier + _SUFFIX)
-        cmd = [cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=default",
-               f"-I{unzipdir / 'sources'}", f"-I{HEADERS}",
-               *[f"-D{d}" for d in defs],
-               *[str(_inside(unzipdir / "sources", f)) for f in files if not f.endswith(".h")],
-               "-o", str(out), "-lm"]
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-        except FileNotFoundError:
-            raise BuildError(f"C compiler {cc!r} not found (set CC)", file=str(unzipdir)) from None
+        flags = ["-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=default", f"-I{sources}", f"-I{HEADERS}",
+                 *[f"-D{d}" for d in defs]]
+        other = [f for f in files if not f.endswith((".c", ".h"))]
+        if other:
+            raise BuildError(f"the source file {other[0]!r} is not C: only C sources (.c) are compiled",
+                             file=str(unzipdir))
+        c_files = [str(_inside(sources, f)) for f in files if f.endswith(".c")]
+        cmd = [cc, "-shared", *flags, *c_files, "-o", str(out), "-lm"]
+        _check_sources(cmd, sources, unzipdir)
+        proc = _compiler(cmd, sources, unzipdir)
         if proc.returncode != 0:
-            output = (proc.stderr or proc.stdout).strip()
-            raise BuildError(f"compilation failed: {shlex.join(cmd)}\n{output}", file=str(unzipdir))
+            raise BuildError(f"compilation failed: {shlex.join(cmd)}\n{_own_lines(proc.stderr or proc.stdout, sources)}",
+                             file=str(unzipdir))
         built.append(out)
     return built
+
+
+def _compiler(cmd: list[str], sources: Path, origin: Path) -> subprocess.CompletedProcess:
+    """Run the compiler in ``sources`` with no input, at most 300 s and 4 GiB of memory (an
+    ``#include`` of ``/dev/zero`` ends, it does not hang)."""
+    def limit():                                   # in the child, before exec
+        import resource
+        resource.setrlimit(resource.RLIMIT_AS, (MAX_COMPILER_MEMORY, MAX_COMPILER_MEMORY))
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=sources, stdin=subprocess.DEVNULL,
+                              errors="replace", preexec_fn=limit if os.name == "posix" else None)
+    except FileNotFoundError:
+        raise BuildError(f"C compiler {cmd[0]!r} not found (set CC)", file=str(origin)) from None
+    except subprocess.TimeoutExpired:
+        raise BuildError("the compiler ran for more than 300 s on the FMU's sources and was stopped",
+                         file=str(origin)) from None
+
+
+MAX_COMPILER_MEMORY = 4 * 2 ** 30
+_HEADER = re.compile(r"^\.+ (.+)$")                  # a line of `cc -H`: dots (the depth), then the file
+_LOCATION = re.compile(r"^(?:In file included from |\s+from )?(?P<file>[^:\s][^:]*):(?:\d+[:,]| In | At )")
+_ASM_FILE = re.compile(r"\.(?:incbin|include|macro|irpc?|altmacro)\b", re.IGNORECASE)
+_EMBED = re.compile(rb"(?:#|%:)[ \t]*(?:/\*.*?\*/[ \t]*)*embed\b|__has_embed", re.DOTALL)
+
+
+def _check_sources(cmd: list[str], sources: Path, origin: Path) -> None:
+    """Compile nothing but the FMU's own files (``cmd`` is the build's command, ``cc
+    -shared FLAGS FILES -o LIB -lm``): each C file is compiled to assembly once
+    with ``-H``, which lists every file the preprocessor read, and any file outside
+    ``sources``, fmpy's FMI headers and the compiler's system include folders is refused
+    (``#include "/etc/passwd"``, ``<../../etc/x>``, a macro that expands to a path); so is
+    assembly that reads a file (``.incbin`` in an ``asm`` statement) and ``#embed``. Nothing
+    of an outside file is printed: compiler messages keep only lines about the FMU's files."""
+    cc, flags = cmd[0], [a for a in cmd[2:] if a.startswith("-") and a not in ("-o", "-lm")]
+    c_files = [a for a in cmd[2:] if a.endswith(".c") and not a.startswith("-")]
+    roots = (sources.resolve(), HEADERS.resolve(), *_system_include_dirs(cc))
+    for f in sorted(p for p in sources.rglob("*") if p.is_file()):
+        if _EMBED.search(f.read_bytes().replace(b"\\\n", b"").replace(b"\\\r\n", b"")):
+            raise BuildError(f"{f.relative_to(sources)} uses #embed or __has_embed, which the build "
+                             "refuses (only the FMU's own sources and system headers are compiled)", file=str(origin))
+    for c in c_files:
+        proc = _compiler([cc, *flags, "-S", "-H", "-o", "-", c], sources, origin)
+        for line in proc.stderr.splitlines():
+            m = _HEADER.match(line)
+            if m and not any((sources / m.group(1)).resolve().is_relative_to(r) for r in roots):
+                raise BuildError(f"{Path(c).relative_to(sources.resolve())} includes {m.group(1)!r}, a file outside "
+                                 "the FMU's sources and the compiler's system headers; only the FMU's own files are "
+                                 "compiled", file=str(origin))
+        if proc.returncode != 0:
+            raise BuildError(f"compilation failed: {shlex.join(cmd)}\n"
+                             f"{_own_lines(proc.stderr, sources)}", file=str(origin))
+        if _ASM_FILE.search(proc.stdout):
+            raise BuildError(f"{Path(c).relative_to(sources.resolve())} has an asm statement with an assembler "
+                             "directive that reads a file or defines macros (.incbin, .include, .macro, ...); "
+                             "the build refuses it", file=str(origin))
+
+
+def _own_lines(output: str, sources: Path) -> str:
+    """The compiler's messages about the FMU's own files (``file:line: ...`` inside
+    ``sources``) and the tools' own lines (``cc1:``, the linker); source excerpts and
+    messages about any other file are left out, so no line of an outside file is shown."""
+    root, kept, dropped = sources.resolve(), [], 0
+    for line in output.split("Multiple include guards may be useful for:")[0].splitlines():
+        m = _LOCATION.match(line)
+        if m and (sources / m.group("file").strip()).resolve().is_relative_to(root) or re.match(
+                r"^(?:cc1\w*|collect2|\S*ld|clang|gcc|cc): ", line) and not m:
+            kept.append(line)
+        elif line.strip() and not _HEADER.match(line) and not re.match(r"^\s*\d*\s*\|", line):
+            dropped += 1                           # not counted: source excerpts (` 12 | ...`) and -H lines
+    if dropped:
+        kept.append(f"({dropped} line(s) about files other than the FMU's left out)")
+    return "\n".join(kept).strip()
+
+
+@functools.lru_cache(maxsize=8)
+def _system_include_dirs(cc: str) -> tuple[Path, ...]:
+    """The folders ``cc`` searches for ``#include <...>`` by default (``cc -E -v``)."""
+    try:
+        proc = subprocess.run([cc, "-E", "-v", "-x", "c", "-", "-o", os.devnull], input="", capture_output=True,
+                              text=True, timeout=60)
+    except (FileNotFoundError, subprocess.TimeoutExpired):
+        return ()
+    dirs, inside = [], False
+    for line in proc.stderr.splitlines():
+        if line.startswith("#include <...> search starts here"):
+            inside = True
+        elif line.startswith("End of search list"):
+            break
+        elif inside and line.startswith(" "):
+            dirs.append(Path(line.strip().removesuffix(" (framework directory)")).resolve())
+    return tuple(dirs)
 
 
 def _inside(sources: Path, name: str) -> Path:
@@ -180,7 +274,10 @@ def prepare(path: str | Path) -> tuple[Path, bool]:
         md = read_model_description_checked(tmp, path)
         compiled = False
         if not has_binary(tmp, md):
-            compile_binaries(tmp, md)
+            try:
+                compile_binaries(tmp, md)
+            except BuildError as e:                   # named by the FMU the user gave, not the cache folder
+                raise BuildError(e.message, file=str(path)) from None
             compiled = True
         (tmp / ".complete").write_text(json.dumps({"origin": str(path), "binaries": _binaries_hash(tmp)}))
         try:
