@@ -564,10 +564,10 @@ def _with_identifier(src: Path, target: Path, ident: str) -> Path:
     return target
 
 
-@pytest.mark.parametrize("ident", ["../../../escaped", "/tmp/cladp-escaped", "two state", "x.so", "sub/lib",
-                                   "a" * 201])
+@pytest.mark.parametrize("ident", ["../../../escaped", "ABSOLUTE", "two state", "x.so", "sub/lib", "a" * 201])
 def test_a_model_identifier_that_is_not_a_plain_name_is_refused_before_any_build(ident, tmp_path, capsys,
                                                                                  fmu_cache):
+    ident = str(tmp_path / "escaped") if ident == "ABSOLUTE" else ident     # the old build wrote escaped.so there
     fmu = _with_identifier(FMUS / "two_state.fmu", tmp_path / "bad.fmu", ident)
     before = {p for p in fmu_cache.rglob("*")}
     for args in (["fmu", "inspect", str(fmu)], ["fmu", "build", str(fmu), "-o", str(tmp_path / "b.fmu")],
@@ -577,7 +577,7 @@ def test_a_model_identifier_that_is_not_a_plain_name_is_refused_before_any_build
         assert code == 2 and len(err.strip().splitlines()) == 1 and str(fmu) in err, err
         assert "modelIdentifier" in err and "not a plain name" in err
     assert not [p for p in fmu_cache.rglob("*") if p not in before and p.suffix == ".so"]
-    assert not Path("/tmp/cladp-escaped.so").exists() and not list(tmp_path.glob("*.so"))
+    assert not list(tmp_path.glob("*.so")) and not list(fmu_cache.parent.glob("*.so"))
 
 
 def test_a_binary_fmu_with_an_escaping_identifier_loads_no_library(tmp_path, capsys, fmu_cache):

@@ -175,7 +175,7 @@ def _check_sources(cmd: list[str], sources: Path, origin: Path) -> None:
             raise BuildError(f"{f.relative_to(sources)} uses #embed or __has_embed, which the build "
                              "refuses (only the FMU's own sources and system headers are compiled)", file=str(origin))
     for c in c_files:
-        proc = _compiler([cc, *flags, "-S", "-H", "-o", "-", c], sources, origin)
+        proc = _compiler([cc, *flags, "-O0", "-S", "-H", "-o", "-", c], sources, origin)   # -O0: fast, keeps every asm
         for line in proc.stderr.splitlines():
             m = _HEADER.match(line)
             if m and not any((sources / m.group(1)).resolve().is_relative_to(r) for r in roots):
@@ -398,6 +398,8 @@ def build_fmu(path: str | Path, out: str | Path | None = None) -> Path:
     folder, _ = prepare(path)
     from ..results import atomic_path
     out = Path(out) if out else path.with_name(path.stem + ".binary.fmu" if path.suffix == ".fmu" else path.name + ".fmu")
+    if not out.parent.is_dir():
+        raise FMUError(f"cannot write the FMU (no folder {out.parent})", file=str(out))
     try:
         with atomic_path(out) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
             for f in sorted(p for p in folder.rglob("*") if p.is_file() and p.name != ".complete"):
