@@ -673,3 +673,11 @@ def test_only_c_files_of_the_fmu_are_compiled(name, tmp_path, capsys):
     assert main(["fmu", "build", str(src), "-o", str(tmp_path / "out.fmu")]) == 2
     err = capsys.readouterr().err
     assert name in err and "only C" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_fmu_build_onto_a_folder_is_refused(tmp_path, capsys):
+    target = tmp_path / "built.fmu"
+    target.mkdir()
+    _refused(main(["fmu", "build", str(FMUS / "two_state.fmu"), "-o", str(target)]), capsys.readouterr().err, target,
+             "existing folder")
+    assert target.is_dir() and not any(target.iterdir()) and not list(tmp_path.glob(".built.fmu.*"))
