@@ -17,6 +17,37 @@ from .results import Failure, OptimalControl, Results
 from .scenario import Scenario
 
 
+def _keeps_cwd(func):
+    """Run ``func`` and give the process back its working folder if an FMU moved it
+    (``chdir()`` in C), said in the run's warnings: relative paths the caller uses after
+    the run (``res.save("out")``) mean what they meant before it."""
+    import functools
+    import os
+
+    def where():
+        try:
+            return os.getcwd()
+        except OSError:                           # moved into a folder that was then removed
+            return "a removed folder"
+
+    @functools.wraps(func)
+    def wrapper(scn, *args, **kwargs):
+        cwd, moved = where(), None
+        try:
+            res = func(scn, *args, **kwargs)
+        finally:
+            now = where()
+            if now != cwd and os.path.isdir(cwd):
+                os.chdir(cwd)
+                moved = now
+        if moved is not None:
+            res.warnings.append(f"{scn.fmu_path}: the FMU changed the working folder to {moved}; it was restored to "
+                                f"{cwd} after the run")
+        return res
+    return wrapper
+
+
+@_keeps_cwd
 def run(scn: Scenario, *, verification: bool | None = None, progress=None, overrides: list[str] | None = None
         ) -> Results:
     """Run ``scn`` and judge it: the reference, the simulation, the verification engine

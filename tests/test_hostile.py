@@ -512,13 +512,12 @@ def test_init_refuses_a_fifo_or_folder_even_with_force_and_a_file_without_it(tmp
 
 
 def _wandering_fmu(make_fmu, elsewhere: Path):
-    """The two-state plant whose first derivative call moves the process to ``elsewhere``."""
+    """The two-state plant whose derivative calls move the process to ``elsewhere``."""
     return make_fmu("two_state", "wanders", f"""
 #include <unistd.h>
 int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {{
-    static int moved;
     double c = cos(2 * x[X_x1]) + 2;
-    if (!moved) {{ moved = 1; if (chdir("{elsewhere}") != 0) abort(); }}
+    if (chdir("{elsewhere}") != 0) abort();           /* at every call: whichever run loads it */
     dx[X_x1] = p[P_theta1] * x[X_x1] + p[P_theta2] * x[X_x2];
     dx[X_x2] = p[P_theta3] * x[X_x1] + p[P_theta4] * x[X_x2] * (1 - c * c) + c * u[U_u];
     (void)t;
@@ -550,6 +549,12 @@ def test_an_fmu_that_calls_chdir_cannot_move_relative_outputs(make_fmu, tmp_path
     assert (here / "g" / "wanders" / "results.json").is_file() and (here / "g" / "paper_two_state").is_dir()
     assert (here / "g.xml").is_file() and (here / "g" / "index.html").is_file()
     assert not any(elsewhere.iterdir())
+    import cladp_verify as cv
+    monkeypatch.chdir(here)                                # the API gives the process its folder back
+    res = cv.run(str(here / "w.toml"), ["duration=0.2"])
+    assert os.getcwd() == str(here) and any("changed the working folder" in w for w in res.warnings)
+    res.save("api")
+    assert (here / "api" / "results.json").is_file() and not any(elsewhere.iterdir())
 
 
 def _with_identifier(src: Path, target: Path, ident: str) -> Path:
