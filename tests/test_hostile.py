@@ -622,8 +622,8 @@ def test_a_binary_fmu_with_an_escaping_identifier_loads_no_library(tmp_path, cap
 SECRET_LINE = "root-secret-line: do not print me"
 
 
-@pytest.mark.parametrize("case", ["quoted-absolute", "angle-dotdot", "macro-path", "nested-header", "incbin",
-                                  "incbin-escaped", "embed"])
+@pytest.mark.parametrize("case", ["quoted-absolute", "angle-dotdot", "macro-path", "macro-angle-dotdot",
+                                  "comment-split", "nested-header", "incbin", "incbin-escaped", "embed"])
 def test_sources_that_read_a_file_outside_the_fmu_are_refused_and_nothing_of_it_is_shown(case, make_fmu, tmp_path,
                                                                                          capsys):
     secret = tmp_path / "secret.txt"
@@ -632,6 +632,8 @@ def test_sources_that_read_a_file_outside_the_fmu_are_refused_and_nothing_of_it_
     head = {"quoted-absolute": f'#include "{secret}"\n',
             "angle-dotdot": f"#include <{depth}{str(secret).lstrip('/')}>\n",
             "macro-path": f'#define SECRET "{secret}"\n#include SECRET\n',
+            "macro-angle-dotdot": f"#define SECRET <{depth}{str(secret).lstrip('/')}>\n#include SECRET\n",
+            "comment-split": f'#include/**/"{secret}"\n',
             "nested-header": '#include "helper.h"\n',
             "incbin": f'__asm__(".section .rodata\\n.incbin \\"{secret}\\"\\n.text");\n',
             "incbin-escaped": f'__asm__(".section .rodata\\n\\x2eincbin \\"{secret}\\"\\n.text");\n',

@@ -127,7 +127,7 @@ def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Pa
                              file=str(unzipdir))
         c_files = [str(_inside(sources, f)) for f in files if f.endswith(".c")]
         cmd = [cc, "-shared", *flags, *c_files, "-o", str(out), "-lm"]
-        _check_sources(cmd, sources, unzipdir)
+        _check_sources(cmd, flags, c_files, sources, unzipdir)
         proc = _compiler(cmd, sources, unzipdir)
         if proc.returncode != 0:
             raise BuildError(f"compilation failed: {shlex.join(cmd)}\n{_own_lines(proc.stderr or proc.stdout, sources)}",
@@ -137,43 +137,59 @@ def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Pa
 
 
 def _compiler(cmd: list[str], sources: Path, origin: Path) -> subprocess.CompletedProcess:
-    """Run the compiler in ``sources`` with no input, at most 300 s and 4 GiB of memory (an
-    ``#include`` of ``/dev/zero`` ends, it does not hang)."""
-    def limit():                                   # in the child, before exec
-        import resource
-        resource.setrlimit(resource.RLIMIT_AS, (MAX_COMPILER_MEMORY, MAX_COMPILER_MEMORY))
+    """Run the compiler in ``sources`` with no input, for at most 300 s and (on Linux) 2 GiB
+    of address space, set with ``prlimit`` right after it starts (``preexec_fn`` is not safe
+    with threads, as in a Dask worker)."""
     try:
-        return subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=sources, stdin=subprocess.DEVNULL,
-                              errors="replace", preexec_fn=limit if os.name == "posix" else None)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                                text=True, errors="replace", cwd=sources)
     except FileNotFoundError:
         raise BuildError(f"C compiler {cmd[0]!r} not found (set CC)", file=str(origin)) from None
+    try:
+        import resource
+        resource.prlimit(proc.pid, resource.RLIMIT_AS, (MAX_COMPILER_MEMORY, MAX_COMPILER_MEMORY))
+    except (ImportError, AttributeError, OSError, ValueError):
+        pass                                       # no prlimit here (or it already ended): the time limit holds
+    try:
+        out, err = proc.communicate(timeout=300)
     except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
         raise BuildError("the compiler ran for more than 300 s on the FMU's sources and was stopped",
                          file=str(origin)) from None
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
-MAX_COMPILER_MEMORY = 4 * 2 ** 30
+MAX_COMPILER_MEMORY = 2 * 2 ** 30
 _HEADER = re.compile(r"^\.+ (.+)$")                  # a line of `cc -H`: dots (the depth), then the file
 _LOCATION = re.compile(r"^(?:In file included from |\s+from )?(?P<file>[^:\s][^:]*):(?:\d+[:,]| In | At )")
 _ASM_FILE = re.compile(r"\.(?:incbin|include|macro|irpc?|altmacro)\b", re.IGNORECASE)
 _EMBED = re.compile(rb"(?:#|%:)[ \t]*(?:/\*.*?\*/[ \t]*)*embed\b|__has_embed", re.DOTALL)
+_INCLUDE = re.compile(rb"^[ \t]*(?:#|%:)[ \t]*include(?:_next)?[ \t]*[<\"]([^>\"\n]*)[>\"]", re.MULTILINE)
 
 
-def _check_sources(cmd: list[str], sources: Path, origin: Path) -> None:
-    """Compile nothing but the FMU's own files (``cmd`` is the build's command, ``cc
-    -shared FLAGS FILES -o LIB -lm``): each C file is compiled to assembly once
-    with ``-H``, which lists every file the preprocessor read, and any file outside
-    ``sources``, fmpy's FMI headers and the compiler's system include folders is refused
-    (``#include "/etc/passwd"``, ``<../../etc/x>``, a macro that expands to a path); so is
-    assembly that reads a file (``.incbin`` in an ``asm`` statement) and ``#embed``. Nothing
-    of an outside file is printed: compiler messages keep only lines about the FMU's files."""
-    cc, flags = cmd[0], [a for a in cmd[2:] if a.startswith("-") and a not in ("-o", "-lm")]
-    c_files = [a for a in cmd[2:] if a.endswith(".c") and not a.startswith("-")]
+def _check_sources(cmd: list[str], flags: list[str], c_files: list[str], sources: Path, origin: Path) -> None:
+    """Compile nothing but the FMU's own files (``cmd`` is the build's command, of
+    ``flags`` and ``c_files``). First the text: an ``#include`` by absolute path or with
+    ``..`` (``/dev/zero`` would never end) and ``#embed`` are refused. Then each C file is
+    compiled to assembly once with ``-H``, which lists every file the preprocessor read,
+    and any file outside ``sources``, fmpy's FMI headers and the compiler's system include
+    folders is refused (``<../../etc/x>`` through a system folder, a macro that expands to a
+    path, an FMU header that includes one); so is assembly that reads a file (``.incbin``
+    in an ``asm`` statement). Nothing of an outside file is printed: compiler messages keep
+    only lines about the FMU's files."""
+    cc = cmd[0]
     roots = (sources.resolve(), HEADERS.resolve(), *_system_include_dirs(cc))
     for f in sorted(p for p in sources.rglob("*") if p.is_file()):
-        if _EMBED.search(f.read_bytes().replace(b"\\\n", b"").replace(b"\\\r\n", b"")):
+        text = f.read_bytes().replace(b"\\\n", b"").replace(b"\\\r\n", b"")
+        if _EMBED.search(text):
             raise BuildError(f"{f.relative_to(sources)} uses #embed or __has_embed, which the build "
                              "refuses (only the FMU's own sources and system headers are compiled)", file=str(origin))
+        for m in _INCLUDE.finditer(text):
+            name = m.group(1).decode(errors="replace")
+            if name.startswith(("/", "\\")) or ".." in re.split(r"[/\\]", name):
+                raise BuildError(f"{f.relative_to(sources)} includes {name!r}, by an absolute path or with '..'; "
+                                 "only the FMU's own files and system headers are compiled", file=str(origin))
     for c in c_files:
         proc = _compiler([cc, *flags, "-O0", "-S", "-H", "-o", "-", c], sources, origin)   # -O0: fast, keeps every asm
         for line in proc.stderr.splitlines():
