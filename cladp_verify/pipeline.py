@@ -17,6 +17,37 @@ from .results import Failure, OptimalControl, Results
 from .scenario import Scenario
 
 
+def _keeps_cwd(func):
+    """Run ``func`` and give the process back its working folder if an FMU moved it
+    (``chdir()`` in C), said in the run's warnings: relative paths the caller uses after
+    the run (``res.save("out")``) mean what they meant before it."""
+    import functools
+    import os
+
+    def where():
+        try:
+            return os.getcwd()
+        except OSError:                           # moved into a folder that was then removed
+            return "a removed folder"
+
+    @functools.wraps(func)
+    def wrapper(scn, *args, **kwargs):
+        cwd, moved = where(), None
+        try:
+            res = func(scn, *args, **kwargs)
+        finally:
+            now = where()
+            if now != cwd and os.path.isdir(cwd):
+                os.chdir(cwd)
+                moved = now
+        if moved is not None:
+            res.warnings.append(f"{scn.fmu_path}: the FMU changed the working folder to {moved}; it was restored to "
+                                f"{cwd} after the run")
+        return res
+    return wrapper
+
+
+@_keeps_cwd
 def run(scn: Scenario, *, verification: bool | None = None, progress=None, overrides: list[str] | None = None
         ) -> Results:
     """Run ``scn`` and judge it: the reference, the simulation, the verification engine
@@ -86,8 +117,9 @@ def folder_name(name: str) -> str:
 
 
 def default_out(scn: Scenario) -> Path:
-    """``reports/<scenario name>``, the name made safe (:func:`folder_name`)."""
-    return Path("reports") / folder_name(scn.name)
+    """``reports/<scenario name>`` under the current folder, as an absolute path (an FMU
+    that calls ``chdir()`` cannot move it), the name made safe (:func:`folder_name`)."""
+    return Path("reports").absolute() / folder_name(scn.name)
 
 
 def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = False,
@@ -111,8 +143,8 @@ def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Pa
     :func:`save` it into ``out`` (default ``reports/<name>``)."""
     from .results import check_writable
     scn = scenario.load(path, overrides)
-    out_dir = Path(out) if out is not None else default_out(scn)
-    check_writable(out_dir)
+    out_dir = Path(out).absolute() if out is not None else default_out(scn)
+    check_writable(out_dir)                   # refused before the run: a file, or a folder of the user's
     res = run(scn, verification=verification, progress=progress, overrides=overrides)
     save(res, out_dir, fmt or scn.config.output.format, standalone=standalone, shared=shared)
     return res, out_dir

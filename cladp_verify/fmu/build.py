@@ -7,9 +7,11 @@ the SHA-256 of the FMU's content, so the second load of the same FMU costs one h
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -109,6 +111,7 @@ def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Pa
     cc = compiler or os.environ.get("CC", "cc")
     out_dir = unzipdir / "binaries" / binary_dir(md.fmiVersion)
     out_dir.mkdir(parents=True, exist_ok=True)
+    sources = unzipdir / "sources"
     built = []
     for identifier in _identifiers(md):
         files, defs = _source_files(md, unzipdir, identifier)
@@ -116,20 +119,128 @@ def compile_binaries(unzipdir: Path, md, compiler: str | None = None) -> list[Pa
             raise BuildError("the FMU has neither a binary for this platform nor C sources",
                              file=str(unzipdir))
         out = out_dir / (identifier + _SUFFIX)
-        cmd = [cc, "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=default",
-               f"-I{unzipdir / 'sources'}", f"-I{HEADERS}",
-               *[f"-D{d}" for d in defs],
-               *[str(_inside(unzipdir / "sources", f)) for f in files if not f.endswith(".h")],
-               "-o", str(out), "-lm"]
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-        except FileNotFoundError:
-            raise BuildError(f"C compiler {cc!r} not found (set CC)", file=str(unzipdir)) from None
+        flags = ["-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=default", f"-I{sources}", f"-I{HEADERS}",
+                 *[f"-D{d}" for d in defs]]
+        other = [f for f in files if not f.endswith((".c", ".h"))]
+        if other:
+            raise BuildError(f"the source file {other[0]!r} is not C: only C sources (.c) are compiled",
+                             file=str(unzipdir))
+        c_files = [str(_inside(sources, f)) for f in files if f.endswith(".c")]
+        cmd = [cc, "-shared", *flags, *c_files, "-o", str(out), "-lm"]
+        _check_sources(cmd, flags, c_files, sources, unzipdir)
+        proc = _compiler(cmd, sources, unzipdir)
         if proc.returncode != 0:
-            output = (proc.stderr or proc.stdout).strip()
-            raise BuildError(f"compilation failed: {shlex.join(cmd)}\n{output}", file=str(unzipdir))
+            raise BuildError(f"compilation failed: {shlex.join(cmd)}\n{_own_lines(proc.stderr or proc.stdout, sources)}",
+                             file=str(unzipdir))
         built.append(out)
     return built
+
+
+def _compiler(cmd: list[str], sources: Path, origin: Path) -> subprocess.CompletedProcess:
+    """Run the compiler in ``sources`` with no input, for at most 300 s and (on Linux) 2 GiB
+    of address space, set with ``prlimit`` right after it starts (``preexec_fn`` is not safe
+    with threads, as in a Dask worker)."""
+    try:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                                text=True, errors="replace", cwd=sources)
+    except FileNotFoundError:
+        raise BuildError(f"C compiler {cmd[0]!r} not found (set CC)", file=str(origin)) from None
+    try:
+        import resource
+        resource.prlimit(proc.pid, resource.RLIMIT_AS, (MAX_COMPILER_MEMORY, MAX_COMPILER_MEMORY))
+    except (ImportError, AttributeError, OSError, ValueError):
+        pass                                       # no prlimit here (or it already ended): the time limit holds
+    try:
+        out, err = proc.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise BuildError("the compiler ran for more than 300 s on the FMU's sources and was stopped",
+                         file=str(origin)) from None
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
+MAX_COMPILER_MEMORY = 2 * 2 ** 30
+_HEADER = re.compile(r"^\.+ (.+)$")                  # a line of `cc -H`: dots (the depth), then the file
+_LOCATION = re.compile(r"^(?:In file included from |\s+from )?(?P<file>[^:\s][^:]*):(?:\d+[:,]| In | At )")
+_ASM_FILE = re.compile(r"\.(?:incbin|include|macro|irpc?|altmacro)\b", re.IGNORECASE)
+_EMBED = re.compile(rb"(?:#|%:)[ \t]*(?:/\*.*?\*/[ \t]*)*embed\b|__has_embed", re.DOTALL)
+_INCLUDE = re.compile(rb"^[ \t]*(?:#|%:)[ \t]*include(?:_next)?[ \t]*[<\"]([^>\"\n]*)[>\"]", re.MULTILINE)
+
+
+def _check_sources(cmd: list[str], flags: list[str], c_files: list[str], sources: Path, origin: Path) -> None:
+    """Compile nothing but the FMU's own files (``cmd`` is the build's command, of
+    ``flags`` and ``c_files``). First the text: an ``#include`` by absolute path or with
+    ``..`` (``/dev/zero`` would never end) and ``#embed`` are refused. Then each C file is
+    compiled to assembly once with ``-H``, which lists every file the preprocessor read,
+    and any file outside ``sources``, fmpy's FMI headers and the compiler's system include
+    folders is refused (``<../../etc/x>`` through a system folder, a macro that expands to a
+    path, an FMU header that includes one); so is assembly that reads a file (``.incbin``
+    in an ``asm`` statement). Nothing of an outside file is printed: compiler messages keep
+    only lines about the FMU's files."""
+    cc = cmd[0]
+    roots = (sources.resolve(), HEADERS.resolve(), *_system_include_dirs(cc))
+    for f in sorted(p for p in sources.rglob("*") if p.is_file()):
+        text = f.read_bytes().replace(b"\\\n", b"").replace(b"\\\r\n", b"")
+        if _EMBED.search(text):
+            raise BuildError(f"{f.relative_to(sources)} uses #embed or __has_embed, which the build "
+                             "refuses (only the FMU's own sources and system headers are compiled)", file=str(origin))
+        for m in _INCLUDE.finditer(text):
+            name = m.group(1).decode(errors="replace")
+            if name.startswith(("/", "\\")) or ".." in re.split(r"[/\\]", name):
+                raise BuildError(f"{f.relative_to(sources)} includes {name!r}, by an absolute path or with '..'; "
+                                 "only the FMU's own files and system headers are compiled", file=str(origin))
+    for c in c_files:
+        proc = _compiler([cc, *flags, "-O0", "-S", "-H", "-o", "-", c], sources, origin)   # -O0: fast, keeps every asm
+        for line in proc.stderr.splitlines():
+            m = _HEADER.match(line)
+            if m and not any((sources / m.group(1)).resolve().is_relative_to(r) for r in roots):
+                raise BuildError(f"{Path(c).relative_to(sources.resolve())} includes {m.group(1)!r}, a file outside "
+                                 "the FMU's sources and the compiler's system headers; only the FMU's own files are "
+                                 "compiled", file=str(origin))
+        if proc.returncode != 0:
+            raise BuildError(f"compilation failed: {shlex.join(cmd)}\n"
+                             f"{_own_lines(proc.stderr, sources)}", file=str(origin))
+        if _ASM_FILE.search(proc.stdout):
+            raise BuildError(f"{Path(c).relative_to(sources.resolve())} has an asm statement with an assembler "
+                             "directive that reads a file or defines macros (.incbin, .include, .macro, ...); "
+                             "the build refuses it", file=str(origin))
+
+
+def _own_lines(output: str, sources: Path) -> str:
+    """The compiler's messages about the FMU's own files (``file:line: ...`` inside
+    ``sources``) and the tools' own lines (``cc1:``, the linker); source excerpts and
+    messages about any other file are left out, so no line of an outside file is shown."""
+    root, kept, dropped = sources.resolve(), [], 0
+    for line in output.split("Multiple include guards may be useful for:")[0].splitlines():
+        m = _LOCATION.match(line)
+        if m and (sources / m.group("file").strip()).resolve().is_relative_to(root) or re.match(
+                r"^(?:cc1\w*|collect2|\S*ld|clang|gcc|cc): ", line) and not m:
+            kept.append(line)
+        elif line.strip() and not _HEADER.match(line) and not re.match(r"^\s*\d*\s*\|", line):
+            dropped += 1                           # not counted: source excerpts (` 12 | ...`) and -H lines
+    if dropped:
+        kept.append(f"({dropped} line(s) about files other than the FMU's left out)")
+    return "\n".join(kept).strip()
+
+
+@functools.lru_cache(maxsize=8)
+def _system_include_dirs(cc: str) -> tuple[Path, ...]:
+    """The folders ``cc`` searches for ``#include <...>`` by default (``cc -E -v``)."""
+    try:
+        proc = subprocess.run([cc, "-E", "-v", "-x", "c", "-", "-o", os.devnull], input="", capture_output=True,
+                              text=True, timeout=60)
+    except (FileNotFoundError, subprocess.TimeoutExpired):
+        return ()
+    dirs, inside = [], False
+    for line in proc.stderr.splitlines():
+        if line.startswith("#include <...> search starts here"):
+            inside = True
+        elif line.startswith("End of search list"):
+            break
+        elif inside and line.startswith(" "):
+            dirs.append(Path(line.strip().removesuffix(" (framework directory)")).resolve())
+    return tuple(dirs)
 
 
 def _inside(sources: Path, name: str) -> Path:
@@ -179,7 +290,10 @@ def prepare(path: str | Path) -> tuple[Path, bool]:
         md = read_model_description_checked(tmp, path)
         compiled = False
         if not has_binary(tmp, md):
-            compile_binaries(tmp, md)
+            try:
+                compile_binaries(tmp, md)
+            except BuildError as e:                   # named by the FMU the user gave, not the cache folder
+                raise BuildError(e.message, file=str(path)) from None
             compiled = True
         (tmp / ".complete").write_text(json.dumps({"origin": str(path), "binaries": _binaries_hash(tmp)}))
         try:
@@ -257,7 +371,27 @@ def read_model_description_checked(fmu: Path, origin: Path):
         raise FMUError(f"invalid model description: {e}".replace("\n", " "), file=str(origin)) from None
     if md.fmiVersion not in ("2.0", "3.0"):
         raise FMUError(f"FMI version {md.fmiVersion} is not supported (2.0 and 3.0 are)", file=str(origin))
+    _check_identifiers(md, origin)
     return md
+
+
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,199}")
+
+
+def _check_identifiers(md, origin: Path) -> None:
+    """Every ``modelIdentifier`` (Model Exchange, Co-Simulation, Scheduled Execution and
+    the build configurations) must be a C identifier, as FMI requires: it names the shared
+    library and its functions, so ``../x`` or ``/abs`` would load or write a library
+    outside the FMU. Checked before anything is compiled or loaded."""
+    kinds = [("ModelExchange", md.modelExchange), ("CoSimulation", md.coSimulation),
+             ("ScheduledExecution", getattr(md, "scheduledExecution", None))]
+    found = [(f"{tag}.modelIdentifier", kind.modelIdentifier) for tag, kind in kinds if kind is not None]
+    found += [("BuildConfiguration.modelIdentifier", bc.modelIdentifier) for bc in md.buildConfigurations or []]
+    for key, ident in found:
+        if not isinstance(ident, str) or not _IDENTIFIER.fullmatch(ident):
+            raise FMUError(f"modelIdentifier {ident!r} is not a plain name (FMI requires a C identifier: "
+                           "letters, digits and _, at most 200 characters); the FMU is not loaded",
+                           file=str(origin), key=key)
 
 
 def _fmi_version(fmu: Path, origin: Path) -> str | None:
@@ -278,9 +412,12 @@ def build_fmu(path: str | Path, out: str | Path | None = None) -> Path:
     """Compile a source FMU and write a ``.fmu`` archive that carries the binary."""
     path = Path(path)
     folder, _ = prepare(path)
+    from ..results import atomic_path
     out = Path(out) if out else path.with_name(path.stem + ".binary.fmu" if path.suffix == ".fmu" else path.name + ".fmu")
+    if not out.parent.is_dir():
+        raise FMUError(f"cannot write the FMU (no folder {out.parent})", file=str(out))
     try:
-        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+        with atomic_path(out) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
             for f in sorted(p for p in folder.rglob("*") if p.is_file() and p.name != ".complete"):
                 z.write(f, f.relative_to(folder).as_posix())
     except OSError as e:
