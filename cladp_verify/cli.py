@@ -36,6 +36,10 @@ exit codes: 0 success, 1 a run or gate failed, 2 bad input, 130 interrupted""",
   cladp-verify run scenarios/paper_two_state.toml
   cladp-verify run scenarios/paper_two_state.toml --set gains.eta_c2=2.0 --set duration=20 --format csv
   cladp-verify run scenarios/paper_two_state.toml --strict      # exit 1 when a gate fails""",
+    "check": """examples:
+  cladp-verify run scenarios/paper_two_state.toml --out reports/flagship
+  cladp-verify check reports/flagship          # re-proves verification/region_of_attraction.json
+exit codes: 0 the certificate holds, 1 it is refused, 2 not a certificate""",
     "gate": """examples:
   cladp-verify gate scenarios/*.toml --junit reports/gates.xml --out-root reports""",
     "sweep": """examples:
@@ -139,6 +143,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("results", nargs="+", help="results folders written by run or gate")
     rep.add_argument("--index", help="also write an index page here")
     rep.add_argument("--standalone", action="store_true", help="inline plotly.js in each report")
+
+    chk = sub.add_parser("check", help="re-check a results folder's region-of-attraction certificate with an "
+                         "independent checker (arb balls, exact rationals; no code shared with the prover)")
+    chk.add_argument("results", help="a results folder (or its verification/region_of_attraction.json)")
 
     exp = sub.add_parser("export", help="a run's learned policy (FMI 2.0 or 3.0, ME and CS) or a scenario's learning "
                          "controller (--learning, FMI 2.0 CS) as an FMU with a binary")
@@ -677,6 +685,26 @@ def write_junit(path: str, suites) -> None:
     write_text(path, to_xml_report_string(out, prettyprint=True, encoding="utf-8"))
 
 
+def _cmd_check(args) -> int:
+    """``cladp-verify check``: :mod:`cladp_verify.check` on the certificate file."""
+    from . import check
+    path = Path(args.results)
+    file = path / "verification" / "region_of_attraction.json" if path.is_dir() else path
+    if not file.is_file():
+        raise InputError(f"{file}: no region-of-attraction certificate here (run with verification enabled and a "
+                         "certified level)", key="results")
+    start = time.perf_counter()
+    try:
+        verdict = check.check_file(file)
+    except check.CertificateError as e:
+        raise InputError(f"{file}: {e}", key="results") from None
+    took = time.perf_counter() - start
+    word = "accepted" if verdict.accepted else "REFUSED"
+    print(f"certificate {word}: {verdict.reason} ({verdict.leaves} leaves, {verdict.boxes_checked} boxes checked, "
+          f"{took:.2f} s; arb ball arithmetic at 53 bits, exact rational distances)")
+    return 0 if verdict.accepted else EXIT_FAILED
+
+
 def _cmd_fmu(args) -> int:
     from .fmu import build, info
     if args.fmu_command == "build":
@@ -748,7 +776,7 @@ def main(argv: list[str] | None = None) -> int:
     OPTIONS.update(quiet=args.quiet, verbose=args.verbose)
     commands = {"run": _cmd_run, "gate": _cmd_gate, "report": _cmd_report, "sweep": _cmd_sweep,
                 "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init,
-                "export": _cmd_export}
+                "export": _cmd_export, "check": _cmd_check}
     try:
         return commands[args.command](args)
     except KeyboardInterrupt:
