@@ -383,7 +383,7 @@ def _write_overview(run_dirs: list[Path], root: Path) -> None:
     $GITHUB_STEP_SUMMARY when that is set."""
     import os
 
-    from .report import append_history, markdown_summary, write_index
+    from .overview import append_history, markdown_summary, write_index
     append_history(root, run_dirs)
     write_index(run_dirs, root / "index.html")
     md = markdown_summary(run_dirs)
@@ -613,7 +613,7 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .report import write_index, write_report
+    from .overview import write_index, write_report
     dirs = [Path(d) for d in args.results]
     for d in dirs:
         if not (d / "results.json").is_file():

@@ -1,42 +1,26 @@
-"""Gates: pass/fail checks declared in the scenario, evaluated on a run's results.
+"""Gates evaluated on a run's results: one evaluator per gate kind.
 
-Every gate kind is one entry of :data:`REGISTRY`: what it needs from the scenario (checked
-when the scenario is validated), how its value is computed and compared with its limit
-(``relation``), and its wording. The schema (:class:`GateConfig`), the scenario's
-validation, the evaluator and the report all read the registry; nothing else knows a
-gate kind. A run that did not complete fails every gate except ``completed``, which
+The kinds themselves (name, relation, wording, what each needs from the scenario) and the
+``[[gates]]`` table are declared in :mod:`cladp_verify.gatekinds`, which the schema reads;
+this module computes each kind's value from a run (:data:`EVALUATORS`) and compares it
+with its limit. A run that did not complete fails every gate except ``completed``, which
 reports the reason.
 """
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
+from .gatekinds import REGISTRY, GateConfig, GateKind, requirement_error
 from .results import GateResult
 
 if TYPE_CHECKING:
     from .results import Results
 
-
-@dataclass(frozen=True)
-class GateKind:
-    """One kind of gate.
-
-    ``needs`` lists what the scenario must provide: ``"tol"``, ``"verification"``
-    (``verification.enabled``), ``"optimal_control"`` (``optimal_control.enabled``) or
-    ``"theta"`` (``reference.theta``). ``evaluate(gate, res)`` returns ``(value, limit,
-    passed, detail)``; ``relation`` says how value and limit compare.
-    """
-
-    relation: str
-    description: str
-    evaluate: Callable
-    needs: tuple[str, ...] = ()
-    tol_meaning: str = "the limit"
+__all__ = ["EVALUATORS", "REGISTRY", "GateConfig", "GateKind", "convergence_time", "evaluate", "evaluate_all",
+           "requirement_error"]
 
 
 def _error(value, ref, metric: str) -> float:
@@ -135,62 +119,22 @@ def _completed(gate, res):
     return res.status, "completed", done, "" if done else res.failure.message
 
 
-REGISTRY: dict[str, GateKind] = {
-    "completed": GateKind("==", "the run completed (did not diverge or fail)", _completed),
-    "critic_weights": GateKind("<=", "error of the final critic weights against the reference",
-                               _weights("critic_weights", "critic weights"), ("tol",)),
-    "actor_weights": GateKind("<=", "error of the final actor weights against the reference",
-                              _weights("actor_weights", "actor weights"), ("tol",)),
-    "parameters": GateKind("<=", "error of the final parameter estimates against reference.theta", _parameters,
-                           ("tol", "theta")),
-    "final_state_norm": GateKind("<=", "||x(T)||", _final_state_norm, ("tol",)),
-    "convergence_time": GateKind("<=", "time from which the critic stays within `within` of the reference",
-                                 _convergence_time, ("tol",), "the latest allowed convergence time, s"),
-    "history_rank": GateKind(">", "min of lambda_min(sum_j Y_j'Y_j) after `after` (eq:RankCond)",
-                             _rank("history_lambda_min", "eq:RankCond")),
-    "extrapolation_rank": GateKind(">", "min of lambda_min(sum_i w_i w_i'/rho_i)/N after `after` (eq:PEFreeCond)",
-                                   _rank("excitation", "eq:PEFreeCond")),
-    "gain_conditions": GateKind(">", "smallest margin of the sufficient gain conditions eq:conditions1",
-                                _gain_conditions, ("verification",)),
-    "decay_rate": GateKind("<=", "|alpha_learned / alpha_LQR - 1| of the LMI decay-rate certificates", _decay_rate,
-                           ("verification", "tol"), "allowed relative difference from LQR's"),
-    "region_of_attraction": GateKind("<", "V_hat(x0) against the level of the region-of-attraction estimate",
-                                     _region_of_attraction, ("verification",)),
-    "optimality_gap": GateKind("<=", "max (J_learned - J*)/J* over the optimal-control initial states",
-                               _optimality_gap, ("optimal_control", "tol")),
+EVALUATORS: dict[str, Callable] = {
+    "completed": _completed,
+    "critic_weights": _weights("critic_weights", "critic weights"),
+    "actor_weights": _weights("actor_weights", "actor weights"),
+    "parameters": _parameters,
+    "final_state_norm": _final_state_norm,
+    "convergence_time": _convergence_time,
+    "history_rank": _rank("history_lambda_min", "eq:RankCond"),
+    "extrapolation_rank": _rank("excitation", "eq:PEFreeCond"),
+    "gain_conditions": _gain_conditions,
+    "decay_rate": _decay_rate,
+    "region_of_attraction": _region_of_attraction,
+    "optimality_gap": _optimality_gap,
 }
-
-
-class GateConfig(BaseModel):
-    """One ``[[gates]]`` entry: a pass/fail check on the run."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    kind: Literal[tuple(REGISTRY)] = Field(description="what is checked: " + "; ".join(
-        f"`{k}`: {g.description}" for k, g in REGISTRY.items()))
-    name: str | None = Field(None, description="name in reports and JUnit (default: the kind)")
-    tol: float | None = Field(None, gt=0, description="the limit (see each kind; required by most)")
-    metric: Literal["max_abs", "rel_norm"] = Field("max_abs", description="error metric of the weight and "
-                                                   "parameter gates: max |error| or ||error|| / ||reference||")
-    expect: Literal["converges", "does_not_converge"] = Field(
-        "converges", description="convergence_time: whether the critic must settle or must not")
-    within: float = Field(0.02, gt=0, description="convergence_time: band around the reference, relative to "
-                                                  "max |W*|")
-    after: float = Field(0.0, ge=0, description="rank gates: consider t >= after only")
-
-
-def requirement_error(gate: GateConfig, has: dict[str, bool]) -> tuple[str, str] | None:
-    """``(key suffix, message)`` when the scenario lacks what ``gate`` needs, else None;
-    ``has`` says whether verification, optimal_control and theta are there."""
-    spec = REGISTRY[gate.kind]
-    needs_tol = "tol" in spec.needs and not (gate.kind == "convergence_time" and gate.expect != "converges")
-    if needs_tol and gate.tol is None:
-        return "tol", f"a {gate.kind} gate needs tol ({spec.tol_meaning})"
-    words = {"verification": "verification.enabled = true", "optimal_control": "optimal_control.enabled = true",
-             "theta": "reference.theta (the true parameters)"}
-    for need in spec.needs:
-        if need != "tol" and not has[need]:
-            return "kind", f"a {gate.kind} gate needs {words[need]}"
-    return None
+"""``kind -> evaluate(gate, res)``, one per kind of :data:`gatekinds.REGISTRY`, returning
+``(value, limit, passed, detail)``."""
 
 
 def evaluate(gate: GateConfig, res: Results) -> GateResult:
@@ -202,7 +146,7 @@ def evaluate(gate: GateConfig, res: Results) -> GateResult:
         out.detail = f"run failed: {res.failure.message or res.failure.reason}"
         out.evaluated = False
         return out
-    out.value, out.limit, passed, out.detail = spec.evaluate(gate, res)
+    out.value, out.limit, passed, out.detail = EVALUATORS[gate.kind](gate, res)
     out.passed = bool(passed)
     out.evaluated = not out.detail.startswith("verification ")
     if gate.kind == "convergence_time" and gate.expect != "converges":

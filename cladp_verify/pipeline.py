@@ -95,7 +95,7 @@ def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = Fal
     """Write the results folder ``out`` (``results.json``, series, maps) and its
     ``report.html`` (self-contained with ``standalone``, else sharing ``plotly.min.js``
     in the folder ``shared``, default ``out``); returns ``out``."""
-    from .report import write_report
+    from .overview import write_report
     from .results import fresh_folder
     out = Path(out)
     with fresh_folder(out) as tmp:            # tmp sits beside out: relative links to a shared plotly.js hold

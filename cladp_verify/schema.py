@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
 from . import integrators
 from .errors import InputError
-from .gates import GateConfig, requirement_error
+from .gatekinds import GateConfig, requirement_error
 
 Expr = str | float | int
 Matrixish = float | list[float] | list[list[float]]

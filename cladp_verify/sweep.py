@@ -422,7 +422,7 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     ``sweep.json``, ``sweep.html``); returns ``(scenario, out, summary)``."""
     import hashlib
 
-    from .report import write_sweep_report
+    from .overview import write_sweep_report
     from .results import write_text
     _require_dask()                               # before anything is planned or written
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)

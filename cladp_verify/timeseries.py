@@ -7,13 +7,49 @@ vector series as ``key.name`` with the scenario's names: ``x.x1``, ``u.u``,
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .results import SERIES, Names
-
 UNITS = {"time": "s"}
+
+SERIES = ("t", "x", "u", "x_hat", "theta", "Wc", "Wa", "gamma_norm", "gamma_min", "bellman_error",
+          "bellman_error_points_rms", "excitation", "history_lambda_min")
+
+
+@dataclass
+class Names:
+    """What the recorded columns are: the system's names for states, inputs, parameters
+    and basis terms, the FMU variables they map to and the FMU's units (None where it
+    declares none)."""
+
+    states: list[str] = field(default_factory=list)
+    inputs: list[str] = field(default_factory=list)
+    parameters: list[str] = field(default_factory=list)
+    basis: list[str] = field(default_factory=list)
+    state_variables: list[str] = field(default_factory=list)
+    input_variables: list[str] = field(default_factory=list)
+    state_units: list = field(default_factory=list)
+    input_units: list = field(default_factory=list)
+
+    def elements(self, key: str, size: int) -> list[str]:
+        """The element names of series ``key`` (``x``, ``u``, ``theta``, ``Wc``, ...)."""
+        names = {"x": self.states, "x_hat": self.states, "u": self.inputs, "theta": self.parameters,
+                 "Wc": self.basis, "Wa": self.basis}.get(key) or []
+        return list(names) if len(names) == size else [str(k + 1) for k in range(size)]
+
+    def display(self, key: str, size: int) -> list[str]:
+        """Element names for legends: ``x1 (angle)`` where the FMU variable has another name."""
+        fmu = {"x": self.state_variables, "x_hat": self.state_variables, "u": self.input_variables}.get(key) or []
+        own = self.elements(key, size)
+        if len(fmu) != size:
+            return own
+        return [a if a == b else f"{a} ({b})" for a, b in zip(own, fmu)]
+
+    def units(self, key: str, size: int) -> list:
+        u = {"x": self.state_units, "x_hat": self.state_units, "u": self.input_units}.get(key) or []
+        return list(u) if len(u) == size else [None] * size
 
 
 def columns(series: dict[str, np.ndarray], names: Names) -> list[tuple[str, np.ndarray, str | None]]:
