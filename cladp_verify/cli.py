@@ -395,85 +395,42 @@ def _write_overview(run_dirs: list[Path], root: Path) -> None:
             f.write("## cladp-verify\n\n" + md)
 
 
-def _print_verification(v: dict) -> None:
-    if v.get("skipped"):
-        print(f"verification skipped: {v['skipped']}")
+def _print_verification(v) -> None:
+    """The verification's description (:func:`findings.describe`), as the HTML report has it."""
+    from .findings import describe
+    if v is not None and v.skipped:
+        print(f"verification skipped: {v.skipped}")
         return
-    rc = v["rank_conditions"]
-    for name, eq in (("history", "eq:RankCond"), ("extrapolation", "eq:PEFreeCond")):
-        r = rc[name]
-        print(f"  rank {name:<14} inf after {r['warmup']:g} s = {_fmt(r['infimum_after_warmup'])}, "
-              f"first positive at t = {_fmt(r['first_positive_time'])} ({eq})")
-    c = v["constants"]
-    chi = v["chi"]
-    print(f"  chi: {chi['kind']}" + (f" of radius {_fmt(chi.get('radius'))}" if chi.get("radius") else "")
-          + (f"; {chi['verdict']}" if chi.get("verdict") else "; holds the trajectory, the points and Z_bar"))
-    print(f"  {'constant':<12}{'value':>12}  {'kind':<10}{'sampled':>12}  how")
-    for name, k in c.get("kinds", {}).items():
-        print(f"  {name:<12}{_fmt(c[name]):>12}  {k['kind']:<10}{_fmt(k.get('sampled')):>12}  {k['how']}")
-    runs = c.get("run_infima") or {}
-    if runs:
-        print(f"  over the whole run (the theorem from t = 0): c = {_fmt(runs.get('c_lower'))}, "
-              f"y = {_fmt(runs.get('y_lower'))}, Gamma_lower = {_fmt(runs.get('Gamma_lower'))}; the conditions below "
-              "apply the theorem from t = warmup on, with the state at that time")
-    gc = v["gain_conditions"]
-    verdict = gc.get("verdict") or {}
-    print(f"  gain conditions (eq:conditions1): {verdict.get('verdict', 'FEASIBLE' if gc['feasible'] else 'NOT satisfied')}"
-          + (f", zeta_1 = {_fmt(gc['zeta_1'])}, zeta_2 = {_fmt(gc['zeta_2'])}" if gc.get("zeta_1") else ""))
-    if verdict.get("estimated"):
-        print(f"    estimated: {', '.join(verdict['estimated'])}; computed: {', '.join(verdict['computed'])}; "
-              f"proven: {', '.join(verdict['proven']) or 'none'}")
-    for name, m in gc["margins"].items():
-        print(f"    {name:<8} value {_fmt(m['value']):>10}  needs > {_fmt(m['bound']):>10}  margin {_fmt(m['margin'])}")
-    for note in gc.get("notes", []):
-        print(f"    note: {note}")
-    if gc.get("radius") is not None:
-        print(f"  dV_L/dt < 0 for ||Z|| > sqrt(iota/kappa) = {_fmt(gc['radius'])} (iota = {_fmt(gc['iota'])}, kappa = "
-              f"{_fmt(gc['kappa'])}); ultimate bound ||Z|| <= {_fmt(gc.get('ultimate_bound'))} (class-K ratio "
-              f"{_fmt(gc.get('class_k_ratio'))}, estimated); observed tail max {_fmt(v['observed_Z']['tail_max'])}")
-    att = v.get("attainability") or {}
-    if att.get("alpha_upper_bound") is not None:
-        print(f"  attainability: gains meeting eq:conditions1 leave the actor at most alpha < "
-              f"{_fmt(att['alpha_upper_bound'])} of the critic" + (f"; {att['verdict']}" if att.get("verdict") else ""))
-    d = v["decay_rate"]
-    if d.get("learned"):
-        print(f"  decay rate (LMI, certified {d['learned']['certified']}): learned {_fmt(d['learned']['alpha'])}, "
-              f"LQR {_fmt(d['lqr']['alpha'])}, ratio {_fmt(d['ratio_to_lqr'])}")
-    roa = v["region_of_attraction"]
-    print(f"  region of attraction, estimated (samples): V_hat <= {_fmt(roa['level'])} (radius {_fmt(roa['radius'])}), "
-          f"x(0) {'inside' if roa['x0_inside'] else 'OUTSIDE'} (V_hat(x0) = {_fmt(roa['V_hat_x0'])})")
-    cert = roa.get("certificate") or {}
-    if cert:
-        print(f"  region of attraction, certified ({cert.get('dynamics', '')}): "
-              + (f"V_hat <= {_fmt(cert['level'])} minus the ball ||x|| < {_fmt(cert['r_min'])}, x(0) "
-                 f"{'inside' if cert['x0_inside'] else 'OUTSIDE'}" if cert.get("certified")
-                 else f"not certified ({cert.get('note', 'the branch and bound did not close')})"))
-    o = v["optimality"]
-    print(f"  optimality: sup|u_hat - u*| = {_fmt(o['sup_policy_error'])} ({_fmt(o['sup_policy_error_relative'])} rel), "
-          f"sup|V_hat - V*| = {_fmt(o['sup_value_error'])}, J(x0) = {_fmt(o['realised_cost'])} vs V*(x0) = "
-          f"{_fmt(o['reference_value_x0'])}")
+    sections = describe(v)
+    if sections:
+        print(f"  {v.samples_note}")
+    for sec in sections:
+        print(f"  {sec.title}" + (f" ({sec.note})" if sec.note else ""))
+        for r in sec.rows:
+            print(f"    {r.label}: {r.value}" + (f" (needs {r.limit})" if r.limit else "")
+                  + (f" [{r.kind}]" if r.kind else "") + (f"; {r.note}" if r.note else ""))
 
 
 def _cmd_verify(args) -> int:
     res, out = run_scenario(args.scenario, args.set, args.out, verification=True)
     d = res.as_dict()
     print_summary(d, out)
-    _print_verification(d["verification"])
+    _print_verification(res.verification)
     return EXIT_OK if res.status == "completed" else EXIT_FAILED
 
 
 def _print_round(k: int, rnd) -> None:
     _print_proposal(rnd.proposal, k)
-    g = rnd.gain_conditions or {}
+    g = rnd.gain_conditions
     if rnd.status != "completed":
         print(f"  re-run ({rnd.out}): FAILED, {rnd.failure.message or rnd.failure.reason}")
         return
     print(f"  re-run ({rnd.out}): completed; eq:conditions1 on the re-run's constants "
-          f"{'feasible' if g.get('feasible') else 'NOT satisfied'}"
-          + "".join(f"; {k} margin {_fmt(m['margin'])}" for k, m in g.get("margins", {}).items()))
-    if g.get("radius") is not None:
-        print(f"  ultimate bound: ||Z|| <= {_fmt(g['radius'])} (observed ||Z||: max "
-              f"{_fmt((rnd.observed_Z or {}).get('max'))})")
+          f"{'feasible' if g and g.feasible else 'NOT satisfied'}"
+          + "".join(f"; {k} margin {_fmt(m.margin)}" for k, m in (g.margins if g else {}).items()))
+    if g is not None and g.radius is not None:
+        print(f"  ultimate bound: ||Z|| <= {_fmt(g.radius)} (observed ||Z||: max "
+              f"{_fmt(rnd.observed_Z.max if rnd.observed_Z else None)})")
 
 
 def _cmd_tune(args) -> int:
@@ -497,9 +454,9 @@ def _cmd_tune(args) -> int:
         print(f"tune: {v.skipped}")
         return EXIT_FAILED
     gc = v.gain_conditions
-    print(f"current gains: eq:conditions1 {'feasible' if gc['feasible'] else 'NOT satisfied'} on the run in {out}")
-    for name, m in gc["margins"].items():
-        print(f"  {name:<8} value {_fmt(m['value']):>10}  needs > {_fmt(m['bound']):>10}")
+    print(f"current gains: eq:conditions1 {'feasible' if gc.feasible else 'NOT satisfied'} on the run in {out}")
+    for name, m in gc.margins.items():
+        print(f"  {name:<8} value {_fmt(m.value):>10}  needs > {_fmt(m.bound):>10}")
     last, rounds = tuning.round_trip(args.scenario, args.set, res, Path(out) / "tune", args.rounds, args.margin,
                                      on_round=_print_round)
     write_text(Path(out) / "tune" / "tune.json", json.dumps(json_safe(tuning.summary(gc, last, rounds)), indent=2))

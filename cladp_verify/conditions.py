@@ -17,13 +17,13 @@ a sampled supremum is an estimate, never a proof, and the report says so.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import extrapolation
 from . import reference as reference_mod
+from .findings import ConstantKind, Constants, Varthetas
 from .model import g_sigma, sigma_g
 
 if TYPE_CHECKING:
@@ -56,29 +56,6 @@ def sample_chi(kind: str, n: int, seed: int, count: int, radius=None, lower=None
 def _spec(M: np.ndarray) -> np.ndarray:
     """Spectral norms of a stack of matrices (N, a, b)."""
     return np.linalg.norm(M, ord=2, axis=(1, 2))
-
-
-@dataclass
-class Constants:
-    """The constants of the analysis (names as in the paper), with how each was obtained."""
-
-    L_f: float
-    L_Y: float
-    sup_dsigma: float
-    sup_G_sigma: float
-    eps_bar: float
-    eps_prime: float
-    W_bar: float
-    Gamma_lower: float
-    nu: float
-    y_lower: float
-    c_lower: float
-    q_lower: float
-    Z_bar: float
-    samples: int
-    notes: list
-    kinds: dict = field(default_factory=dict)    # name -> how it was obtained, with the sampled value
-    run_infima: dict = field(default_factory=dict)  # c, y, Gamma_lower over the whole run
 
 
 PROVEN = "proven"        # an upper (or lower) bound with an argument behind it: interval branch and bound
@@ -135,16 +112,16 @@ def _kinds(c: Constants, scn: Scenario, ref: Reference, theta_star: np.ndarray, 
     """Replace the sampled suprema with proven bounds where chi is given, and record for
     every constant what it is."""
     run = "the run's smallest value at the recorded instants from t = warmup on"
-    c.kinds = {"W_bar": {"kind": COMPUTED, "how": "||W*|| of the reference"},
-               "q_lower": {"kind": COMPUTED, "how": "lambda_min(Q)"}, "nu": {"kind": COMPUTED, "how": "the gain"},
-               "Gamma_lower": {"kind": COMPUTED, "how": f"lambda_min(Gamma): {run}"},
-               "y_lower": {"kind": COMPUTED, "how": f"lambda_min(sum_j Yj'Yj) (eq:RankCond): {run}"},
-               "c_lower": {"kind": COMPUTED, "how": f"eq:cbar: {run}"},
-               "Z_bar": {"kind": ESTIMATED, "how": "the largest ||Z(t)|| observed from t = warmup on, standing in "
-                                                   "for the paper's v_l^-1(v_l_bar(.))"}}
+    c.kinds = {"W_bar": ConstantKind(COMPUTED, "||W*|| of the reference"),
+               "q_lower": ConstantKind(COMPUTED, "lambda_min(Q)"), "nu": ConstantKind(COMPUTED, "the gain"),
+               "Gamma_lower": ConstantKind(COMPUTED, f"lambda_min(Gamma): {run}"),
+               "y_lower": ConstantKind(COMPUTED, f"lambda_min(sum_j Yj'Yj) (eq:RankCond): {run}"),
+               "c_lower": ConstantKind(COMPUTED, f"eq:cbar: {run}"),
+               "Z_bar": ConstantKind(ESTIMATED, "the largest ||Z(t)|| observed from t = warmup on, standing in "
+                                                "for the paper's v_l^-1(v_l_bar(.))")}
     sampled = {k: getattr(c, k) for k in ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma", "eps_bar", "eps_prime")}
     for k, v in sampled.items():
-        c.kinds[k] = {"kind": ESTIMATED, "how": f"largest value over {c.samples} samples of chi", "sampled": v}
+        c.kinds[k] = ConstantKind(ESTIMATED, f"largest value over {c.samples} samples of chi", sampled=v)
     if chi is None:
         return
     from . import bounds
@@ -159,25 +136,14 @@ def _kinds(c: Constants, scn: Scenario, ref: Reference, theta_star: np.ndarray, 
     for k in sampled:
         b = getattr(cc, k)(region)
         if b is None:
-            c.kinds[k]["how"] += "; not proven: the reference is not an analytic V*"
+            c.kinds[k].how += "; not proven: the reference is not an analytic V*"
             continue
         if not np.isfinite(b.upper):
-            c.kinds[k]["how"] += "; not proven: no finite interval bound (F(0) != 0, or a singular expression)"
+            c.kinds[k].how += "; not proven: no finite interval bound (F(0) != 0, or a singular expression)"
             continue
         setattr(c, k, max(b.upper, sampled[k]))
-        c.kinds[k] = {"kind": PROVEN, "how": f"interval branch and bound over {b.boxes} boxes covering chi",
-                      "sampled": sampled[k], "bound": b.as_dict()}
-
-
-@dataclass
-class Varthetas:
-    v1: float
-    v2: float
-    v3: float
-    v4: float
-    v5: float
-    v6: float
-    v7: float
+        c.kinds[k] = ConstantKind(PROVEN, f"interval branch and bound over {b.boxes} boxes covering chi",
+                                  sampled=sampled[k], bound=b.as_dict())
 
 
 def varthetas(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict) -> Varthetas:
@@ -447,7 +413,7 @@ CONDITIONS_USE = ("q_lower", "y_lower", "c_lower", "Z_bar", "W_bar")
 def verdict(gc: dict, c: Constants) -> dict:
     """What the verdict of `eq:conditions1` is worth: ``proven`` only when every constant
     it uses is proven (or exact); otherwise it names the computed and estimated ones."""
-    kinds = {k: v["kind"] for k, v in c.kinds.items()}
+    kinds = {k: v.kind for k, v in c.kinds.items()}
     kinds["samples"] = ESTIMATED
     used = set(CONDITIONS_USE) | {u for uses in VARTHETA_USES.values() for u in uses}
     estimated = sorted(k for k in used if kinds.get(k) == ESTIMATED and k != "samples")

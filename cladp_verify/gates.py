@@ -75,16 +75,16 @@ def _gain_conditions(gate, res):
     ver, why = _verification(res)
     if why:
         return None, 0.0, False, why
-    gc = ver.gain_conditions or {}
-    worst = min((m["margin"] for m in gc.get("margins", {}).values()), default=float("nan"))
-    return worst, 0.0, bool(gc.get("feasible")), "smallest margin of eq:conditions1 (feasible when every margin is positive)"
+    gc = ver.gain_conditions
+    worst = min((m.margin for m in gc.margins.values()), default=float("nan")) if gc else float("nan")
+    return worst, 0.0, bool(gc and gc.feasible), "smallest margin of eq:conditions1 (feasible when every margin is positive)"
 
 
 def _decay_rate(gate, res):
     ver, why = _verification(res)
     if why:
         return None, gate.tol, False, why
-    ratio = (ver.decay_rate or {}).get("ratio_to_lqr")
+    ratio = ver.decay_rate.ratio_to_lqr if ver.decay_rate else None
     v = abs(ratio - 1) if ratio is not None else float("nan")
     return v, gate.tol, bool(ratio is not None and v <= gate.tol), f"|alpha_learned / alpha_LQR - 1| (ratio {ratio})"
 
@@ -93,13 +93,13 @@ def _region_of_attraction(gate, res):
     ver, why = _verification(res)
     if why:
         return None, None, False, why
-    roa = ver.region_of_attraction or {}
-    cert = roa.get("certificate") or {}
-    if cert.get("certified"):
-        return (roa.get("V_hat_x0"), cert["level"], bool(cert.get("x0_inside")),
+    roa = ver.region_of_attraction
+    cert = roa.certificate if roa is not None else None
+    if cert is not None and cert.certified:
+        return (roa.V_hat_x0, cert.level, bool(cert.x0_inside),
                 "V_hat(x0) must lie below the level of the certified region of attraction (interval branch and "
                 "bound on the scenario's model)")
-    return (roa.get("V_hat_x0"), roa.get("level"), bool(roa.get("x0_inside")),
+    return (roa and roa.V_hat_x0, roa and roa.level, bool(roa and roa.x0_inside),
             "V_hat(x0) must lie below the level of the estimated region of attraction (samples; not certified)")
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
+from .findings import describe
 from .gatekinds import REGISTRY
 from .records import from_json
 from .timeseries import Names, label
@@ -200,7 +201,7 @@ def render_report(res, standalone: bool = True, plotly_src: str = PLOTLY_FILE) -
     return _env.get_template("report.html.j2").render(
         s=summary, figures=figures(summary, res.series, res.maps), versions=versions(),
         plotly_js=plotly_js() if standalone else None, plotly_src=plotly_src, formulas=formulas(),
-        gate_kinds={k: g.description for k, g in REGISTRY.items()})
+        gate_kinds={k: g.description for k, g in REGISTRY.items()}, verification=describe(res.verification))
 
 
 def summary_html(res) -> str:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .findings import Verification
 from .records import from_json, to_json
 from .reference import Reference
 from .timeseries import Names
@@ -102,26 +103,6 @@ class GateResult:
     relation: str = "<="
     detail: str = ""
     evaluated: bool = True            # False when it could not be judged (the run failed, no verification)
-
-
-@dataclass
-class Verification:
-    """What the verification engine found (:mod:`cladp_verify.verify`); ``skipped`` says
-    why nothing was checked. Each part is a JSON-ready dict documented in the docs'
-    results format."""
-
-    samples_note: str = ""
-    skipped: str | None = None
-    rank_conditions: dict | None = None
-    chi: dict | None = None
-    constants: dict | None = None
-    varthetas: dict | None = None
-    gain_conditions: dict | None = None
-    observed_Z: dict | None = None
-    decay_rate: dict | None = None
-    attainability: dict | None = None
-    region_of_attraction: dict | None = None
-    optimality: dict | None = None
 
 
 @dataclass

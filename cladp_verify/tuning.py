@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import conditions, integrators
+from .findings import GainConditions, ObservedZ
 
 if TYPE_CHECKING:
     from .reference import Reference
@@ -55,13 +56,13 @@ class Round:
     proposal: Proposal
     status: str
     failure: dict | None
-    gain_conditions: dict | None
-    observed_Z: dict | None
+    gain_conditions: GainConditions | None
+    observed_Z: ObservedZ | None
     out: str
 
     @property
     def passed(self) -> bool:
-        return self.status == "completed" and bool(self.gain_conditions and self.gain_conditions.get("feasible"))
+        return self.status == "completed" and bool(self.gain_conditions and self.gain_conditions.feasible)
 
 
 def assignments(gains: dict) -> list[str]:
@@ -103,10 +104,10 @@ def propose(scn: Scenario, res: Results, ref: Reference, margin: float = 1.1) ->
              "gains.Gamma_theta": _scaled(scn.config.gains.Gamma_theta, g.k_theta / syn["k_theta"])}
     if syn["q_min"] > c.q_lower:
         gains["system.Q"] = (np.asarray(scn.Q) * syn["q_min"] / c.q_lower).tolist()
-    cert = v.decay_rate or {}
+    cert = v.decay_rate
     bias = None
-    if "A" in cert:
-        bias = conditions.self_consistent_equilibrium(np.asarray(cert["A"]), np.asarray(cert["B"]), scn.Q, scn.R,
+    if cert is not None and cert.A is not None:
+        bias = conditions.self_consistent_equilibrium(np.asarray(cert.A), np.asarray(cert.B), scn.Q, scn.R,
                                                       g.eta_a1 / (g.eta_a1 + syn["eta_a2"]))
     return Proposal(True, gains=gains, synthesis=syn, bias=bias, limit=conditions.largest_actor_fraction(c, v_at))
 
@@ -142,7 +143,7 @@ def round_trip(path: str, overrides: list[str], first: Results, out: Path, round
             return prop, done
 
 
-def summary(first: dict, last: Proposal, rounds: list[Round]) -> dict:
+def summary(first: GainConditions, last: Proposal, rounds: list[Round]) -> dict:
     """What ``tune`` found, for ``tune.json``: the first run's check, each round's proposal
     and re-run, and the verdict."""
     def prop(p: Proposal) -> dict:

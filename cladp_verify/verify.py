@@ -13,8 +13,20 @@ import numpy as np
 from . import certificates, conditions
 from . import reference as reference_mod
 from .actor import policy_at
+from .findings import (
+    Attainability,
+    ChiSummary,
+    DecayRate,
+    GainConditions,
+    ObservedZ,
+    Optimality,
+    RankConditions,
+    RegionOfAttraction,
+    Verification,
+)
 from .model import sigma_g
-from .results import Results, Verification
+from .records import from_json
+from .results import Results
 
 if TYPE_CHECKING:
     from .reference import Reference
@@ -94,21 +106,25 @@ def verify(scn: Scenario, res: Results, ref: Reference) -> Verification:
     if t[-1] <= v.warmup:
         out.skipped = f"the run ({t[-1]:g} s) is not longer than verification.warmup ({v.warmup:g} s)"
         return out
-    out.rank_conditions = {
+    out.rank_conditions = _record(RankConditions, {
         "history": conditions.rank_summary(t, series["history_lambda_min"], v.warmup),
         "extrapolation": conditions.rank_summary(t, series["excitation"], v.warmup),
-        "kind": "computed: eigenvalues of the recorded matrices at the recorded instants"}
+        "kind": "computed: eigenvalues of the recorded matrices at the recorded instants"})
     X, B, chi = chi_samples(scn, series)
-    out.chi = {**chi, "samples": len(X)}
     theta_star = ref.theta if ref.theta is not None else np.asarray(res.final.parameters, float)
     c, extra = conditions.constants(scn, series, ref, theta_star, X, v.warmup, chi)
     extra["X"] = X
-    out.chi.update(_chi_check(chi, series, scn.points, c.Z_bar))
+    out.chi = _record(ChiSummary, {**chi, "samples": len(X), **_chi_check(chi, series, scn.points, c.Z_bar)})
     _gain_conditions(out, scn, ref, c, extra)
     A, B_ = _linearization(out, scn, ref, res.final.actor_weights)
     _attainability(out, scn, ref, c, extra, A, B_)
-    _region_and_optimality(out, scn, res, ref, X, B, theta_star)
+    _region_and_optimality(out, scn, res, ref, X, B, theta_star, chi)
     return out
+
+
+def _record(tp, data: dict):
+    """The engine's dict ``data`` as the record ``tp`` (a key the record lacks is an error)."""
+    return from_json(tp, data, strict=True)
 
 
 def _chi_check(chi: dict, series: dict, points: np.ndarray, Z_bar: float) -> dict:
@@ -170,16 +186,15 @@ def _gain_conditions(out: Verification, scn: Scenario, ref: Reference, c, extra)
     gc["class_k"] = ratio_info
     gc["verdict"] = conditions.verdict(gc, c)
     gc["notes"] += law_notes(scn)
-    out.constants = dict(c.__dict__)
+    out.constants = c
     if ref.theta is None:
-        out.constants["notes"].append("no reference.theta: the final estimates stand in for theta*")
-    out.varthetas = dict(th.__dict__)
-    out.varthetas["kinds"] = {k: ("estimated" if "samples" in uses else "from the constants: " + ", ".join(uses))
-                              for k, uses in conditions.VARTHETA_USES.items()}
-    out.gain_conditions = gc
+        out.constants.notes.append("no reference.theta: the final estimates stand in for theta*")
+    out.varthetas = th
+    th.kinds = {k: ("estimated" if "samples" in uses else "from the constants: " + ", ".join(uses))
+                for k, uses in conditions.VARTHETA_USES.items()}
+    out.gain_conditions = _record(GainConditions, gc)
     Z = extra["Z"]
-    out.observed_Z = {"initial": float(Z[0]), "max": float(np.max(Z)),
-                      "tail_max": float(np.max(Z[int(0.9 * len(Z)):]))}
+    out.observed_Z = ObservedZ(initial=float(Z[0]), max=float(np.max(Z)), tail_max=float(np.max(Z[int(0.9 * len(Z)):])))
 
 
 def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
@@ -208,7 +223,7 @@ def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
                 "ratio_to_lqr": (learned["alpha"] / lqr_rate["alpha"]) if learned["alpha"] and lqr_rate["alpha"]
                 else None,
                 "kind": "computed: an LMI on the linearization at the origin (local), checked with eigenvalues"}
-    out.decay_rate = cert
+    out.decay_rate = _record(DecayRate, cert)
     return A, B
 
 
@@ -233,10 +248,11 @@ def _attainability(out: Verification, scn: Scenario, ref: Reference, c, extra, A
                               f"then settle (linearization, G_sigma terms left out) to a stable closed loop whose "
                               f"slowest mode has time constant {eq['time_constant']:.3g} s, with ||P|| = "
                               f"{eq['P_norm']:.3g} against {att['P_star_norm']:.3g} at the optimum")
-    out.attainability = att
+    out.attainability = _record(Attainability, att)
 
 
-def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: Reference, X, B, theta_star):
+def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: Reference, X, B, theta_star,
+                           chi: dict):
     """The region-of-attraction estimate of the learned value function under the learned
     policy, and the policy and value errors against the reference; the reference policy is
     `eq:u*def`, ``u* = -1/2 R^-1 g' grad V*``, from the reference's gradient."""
@@ -253,8 +269,8 @@ def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: 
     boundary = float(np.min(model.sigma_at(B) @ Wc))
     roa = {**certificates.region_of_attraction(V, Vdot, X, V0, boundary), "dynamics": source, "kind": "estimated",
            "how": "dV_hat/dt < 0 at the samples of the sublevel set"}
-    roa["certificate"] = _certified_region(scn, out.chi, Wc, Wa, theta_star, roa["level"], V0)
-    out.region_of_attraction = roa
+    roa["certificate"] = _certified_region(scn, chi, Wc, Wa, theta_star, roa["level"], V0)
+    out.region_of_attraction = _record(RegionOfAttraction, roa)
 
     V_ref, dV = reference_mod.value(scn, ref, X)
     u_ref = -0.5 * np.einsum("mk,ink,in->im", Rinv, t_X.g, dV)
@@ -263,11 +279,11 @@ def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: 
     dV_ = np.abs(V - V_ref)
     x, u = series["x"], series["u"]
     run_cost = np.einsum("in,nk,ik->i", x, scn.Q, x) + np.einsum("im,mk,ik->i", u, scn.R, u)
-    out.optimality = {
+    out.optimality = _record(Optimality, {
         "sup_policy_error": float(np.max(du)),
         "sup_policy_error_relative": float(np.max(du) / max(np.max(np.linalg.norm(u_ref, axis=1)), 1e-300)),
         "sup_value_error": float(np.max(dV_)),
         "sup_value_error_relative": float(np.max(dV_) / max(np.max(np.abs(V_ref)), 1e-300)),
         "realised_cost": float(np.trapezoid(run_cost, series["t"])), "reference_value_x0": V_ref_x0, "V_hat_x0": V0,
         "reference": ref.source, "note": "realised cost integrates x'Qx + u'Ru over the run's duration",
-        "kind": "estimated: suprema over the samples of chi"}
+        "kind": "estimated: suprema over the samples of chi"})

@@ -191,7 +191,7 @@ def test_closed_loop_reaches_the_lqr_reference(fmus, case, tmp_path):
         assert res.reference.detail["linearization"] == FROM_MODEL
     if case == "statespace3_me":          # array states linearize, so the decay-rate certificate is there
         cert = res.verification.decay_rate
-        assert cert["learned"]["certified"] and abs(cert["ratio_to_lqr"] - 1) < 0.05
+        assert cert.learned.certified and abs(cert.ratio_to_lqr - 1) < 0.05
     if name == "events_msd":
         x1 = res.series["x"][:, 0]
         crossings = int(np.sum(np.diff(np.sign(x1 - 0.5)) != 0))
