@@ -1,11 +1,14 @@
 """Results of a run: a named, structured object that is saved, verified and reported.
 
 A :class:`Results` is made of typed records (:class:`Final`, :class:`Failure`,
-:class:`Settings`, :class:`GateResult`, :class:`Verification`, :class:`OptimalControl`);
+:class:`Settings`, :class:`GateResult`, :class:`OptimalControl`, and the verification's
+:class:`~cladp_verify.findings.Verification`);
 :meth:`Results.save` writes ``results.json`` (the summary), the time series
 (``timeseries.npz`` or ``.csv``, one array or column group per recorded quantity) and the
 value and policy maps (``maps.npz``), and :func:`load` reads a results folder back into the
-same types.
+same types. Its ``plot``, ``report``, ``to_pandas`` and ``_repr_html_`` hand the record to
+the modules that present one run (:mod:`plots`, :mod:`report`, :mod:`timeseries`), which
+sit below this one and never import it (the layers of ``docs/architecture.md``).
 """
 from __future__ import annotations
 
@@ -23,6 +26,7 @@ import numpy as np
 from .findings import Verification
 from .records import from_json, to_json
 from .reference import Reference
+from .timeseries import SERIES as SERIES  # the recorded quantities, named in timeseries; read here too
 from .timeseries import Names
 
 
