@@ -69,7 +69,7 @@ def from_json(tp, data, strict: bool = False):
         hints = typing.get_type_hints(tp)
         names = {f.name for f in dataclasses.fields(tp) if f.init}
         if strict and set(data) - names:
-            raise KeyError(f"{tp.__name__} has no field(s) {sorted(set(data) - names)}")
+            raise KeyError(f"{getattr(tp, '__name__', tp)} has no field(s) {sorted(set(data) - names)}")
         return tp(**{k: from_json(hints[k], v, strict) for k, v in data.items() if k in names})
     if tp is np.ndarray:
         return np.asarray([_float(v) for v in data] if isinstance(data, list) and data and

@@ -55,13 +55,11 @@ def module_of(path: Path) -> str:
     return rel.parts[0] if len(rel.parts) > 1 else rel.stem
 
 
-def _targets(node: ast.AST, path: Path) -> list[str]:
+def _targets(node: ast.Import | ast.ImportFrom, path: Path) -> list[str]:
     """The package's top-level modules an import node names (relative or absolute)."""
     rel = path.relative_to(PACKAGE)
     if isinstance(node, ast.Import):
         return [a.name.split(".")[1] for a in node.names if a.name.startswith("cladp_verify.")]
-    if not isinstance(node, ast.ImportFrom):
-        return []
     if node.level == 0:
         if node.module == "cladp_verify":
             return [a.name for a in node.names]
@@ -84,6 +82,8 @@ def imports() -> list[Import]:
         local_lines = {n.lineno for f in ast.walk(tree) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
                        for n in ast.walk(f) if isinstance(n, (ast.Import, ast.ImportFrom))}
         for node in ast.walk(tree):
+            if not isinstance(node, (ast.Import, ast.ImportFrom)):
+                continue
             for target in _targets(node, path):
                 if target != source:
                     found.append(Import(source, target, node.lineno, node.lineno in local_lines))
