@@ -1,11 +1,14 @@
 """Results of a run: a named, structured object that is saved, verified and reported.
 
 A :class:`Results` is made of typed records (:class:`Final`, :class:`Failure`,
-:class:`Settings`, :class:`GateResult`, :class:`Verification`, :class:`OptimalControl`);
+:class:`Settings`, :class:`GateResult`, :class:`OptimalControl`, and the verification's
+:class:`~cladp_verify.findings.Verification`);
 :meth:`Results.save` writes ``results.json`` (the summary), the time series
 (``timeseries.npz`` or ``.csv``, one array or column group per recorded quantity) and the
 value and policy maps (``maps.npz``), and :func:`load` reads a results folder back into the
-same types.
+same types. Its ``plot``, ``report``, ``to_pandas`` and ``_repr_html_`` hand the record to
+the modules that present one run (:mod:`plots`, :mod:`report`, :mod:`timeseries`), which
+sit below this one and never import it (the layers of ``docs/architecture.md``).
 """
 from __future__ import annotations
 
@@ -20,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .findings import Verification
 from .records import from_json, to_json
 from .reference import Reference
-
-SERIES = ("t", "x", "u", "x_hat", "theta", "Wc", "Wa", "gamma_norm", "gamma_min", "bellman_error",
-          "bellman_error_points_rms", "excitation", "history_lambda_min")
+from .timeseries import SERIES as SERIES  # the recorded quantities, named in timeseries; read here too
+from .timeseries import Names
 
 
 @dataclass
@@ -108,26 +111,6 @@ class GateResult:
 
 
 @dataclass
-class Verification:
-    """What the verification engine found (:mod:`cladp_verify.verify`); ``skipped`` says
-    why nothing was checked. Each part is a JSON-ready dict documented in the docs'
-    results format."""
-
-    samples_note: str = ""
-    skipped: str | None = None
-    rank_conditions: dict | None = None
-    chi: dict | None = None
-    constants: dict | None = None
-    varthetas: dict | None = None
-    gain_conditions: dict | None = None
-    observed_Z: dict | None = None
-    decay_rate: dict | None = None
-    attainability: dict | None = None
-    region_of_attraction: dict | None = None
-    optimality: dict | None = None
-
-
-@dataclass
 class OptimalControl:
     """The optimal-control reference (:mod:`cladp_verify.optimal`): one row per initial state."""
 
@@ -135,40 +118,6 @@ class OptimalControl:
     model: str
     horizon: float
     rows: list[dict] = field(default_factory=list)
-
-
-@dataclass
-class Names:
-    """What the recorded columns are: the system's names for states, inputs, parameters
-    and basis terms, the FMU variables they map to and the FMU's units (None where it
-    declares none)."""
-
-    states: list[str] = field(default_factory=list)
-    inputs: list[str] = field(default_factory=list)
-    parameters: list[str] = field(default_factory=list)
-    basis: list[str] = field(default_factory=list)
-    state_variables: list[str] = field(default_factory=list)
-    input_variables: list[str] = field(default_factory=list)
-    state_units: list = field(default_factory=list)
-    input_units: list = field(default_factory=list)
-
-    def elements(self, key: str, size: int) -> list[str]:
-        """The element names of series ``key`` (``x``, ``u``, ``theta``, ``Wc``, ...)."""
-        names = {"x": self.states, "x_hat": self.states, "u": self.inputs, "theta": self.parameters,
-                 "Wc": self.basis, "Wa": self.basis}.get(key) or []
-        return list(names) if len(names) == size else [str(k + 1) for k in range(size)]
-
-    def display(self, key: str, size: int) -> list[str]:
-        """Element names for legends: ``x1 (angle)`` where the FMU variable has another name."""
-        fmu = {"x": self.state_variables, "x_hat": self.state_variables, "u": self.input_variables}.get(key) or []
-        own = self.elements(key, size)
-        if len(fmu) != size:
-            return own
-        return [a if a == b else f"{a} ({b})" for a, b in zip(own, fmu)]
-
-    def units(self, key: str, size: int) -> list:
-        u = {"x": self.state_units, "x_hat": self.state_units, "u": self.input_units}.get(key) or []
-        return list(u) if len(u) == size else [None] * size
 
 
 @dataclass

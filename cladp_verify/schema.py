@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator,
 from . import integrators
 from . import laws as law_registry
 from .errors import InputError
-from .gates import GateConfig, requirement_error
+from .gatekinds import GateConfig, requirement_error
 
 Expr = str | float | int
 Matrixish = float | list[float] | list[list[float]]
