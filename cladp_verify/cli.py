@@ -392,8 +392,8 @@ def _claim_gate_outputs(root: Path, names: list[str], junit: str | None) -> None
     each scenario's folder under ``root`` must be new, empty or a results folder, the files
     ``root`` gets beside them (index, summary, history, plotly.js) new or the toolkit's, and
     ``--junit`` an ordinary file."""
-    from .report import HISTORY, PLOTLY_FILE
-    from .results import check_writable, claim_file, output_file
+    from .files import check_writable, claim_file, output_file
+    from .overview import HISTORY, PLOTLY_FILE
     for name in names:
         check_writable(root / name)
     for name in ("index.html", "summary.md", HISTORY, PLOTLY_FILE):
@@ -411,7 +411,7 @@ def _write_overview(run_dirs: list[Path], root: Path) -> None:
     append_history(root, run_dirs)
     write_index(run_dirs, root / "index.html")
     md = markdown_summary(run_dirs)
-    from .results import write_text
+    from .files import write_text
     write_text(root / "summary.md", md)
     target = os.environ.get("GITHUB_STEP_SUMMARY")
     if target:
@@ -460,7 +460,8 @@ def _print_round(k: int, rnd) -> None:
 def _cmd_tune(args) -> int:
     """Propose gains for `eq:conditions1` and re-run with them until a re-run passes."""
     from . import scenario, tuning
-    from .results import json_safe, write_text
+    from .files import write_text
+    from .results import json_safe
     if args.rounds < 1:
         raise InputError("--rounds must be at least 1: tune only reports gains a re-run has checked", key="--rounds")
     if not args.margin >= 1.0:
@@ -552,7 +553,7 @@ def _cmd_sweep(args) -> int:
 
 def _cmd_export(args) -> int:
     from . import export
-    from .results import output_file
+    from .files import output_file
     out, source = Path(args.output), Path(args.source)
     if out.suffix != ".fmu":
         raise InputError("the output must be a .fmu file", file=str(out), key="--output")
@@ -598,8 +599,8 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_report(args) -> int:
+    from .files import claim, output_file
     from .overview import write_index, write_report
-    from .results import claim, output_file
     dirs = [Path(d) for d in args.results]
     for d in dirs:
         if not (d / "results.json").is_file():
@@ -621,7 +622,7 @@ def write_junit(path: str, suites) -> None:
     could not be evaluated."""
     from junit_xml import TestCase, TestSuite, to_xml_report_string
 
-    from .results import write_text
+    from .files import write_text
     out = []
     for name, res, wall in suites:
         run = TestCase("run", classname=name, elapsed_sec=wall, status=res.status)
@@ -680,14 +681,14 @@ def _cmd_fmu(args) -> int:
 
 def _cmd_init(args) -> int:
     from . import scaffold
+    from .files import write_text
     from .fmu.info import read_info
-    from .results import write_text
     structural = dict(_structural(item) for item in args.structural)
     from .fmu.build import prepare
     folder, _ = prepare(args.fmu)
     name = scaffold.identifier(read_info(folder, args.fmu).model_name, set()).lower()
     out = Path(args.output or f"{name}.toml").absolute()
-    from .results import output_file
+    from .files import output_file
     output_file(out, "--output")                     # a folder or a FIFO is refused, even with --force
     if out.exists() and not args.force:
         raise InputError("the scenario file exists; use --force to overwrite it", file=str(out), key="--output")

@@ -224,6 +224,7 @@ class RegionCertificate:
     dynamics: str | None = optional()
     how: str | None = optional()
     note: str | None = optional()
+    time_limit: float | None = optional()
 
 
 @dataclass
@@ -413,8 +414,9 @@ def _certificates(d: DecayRate | None, roa: RegionOfAttraction | None, o: Optima
         if cert is not None:
             value = (f"V_hat <= {num(cert.level)} minus the ball ||x|| < {num(cert.r_min)}" if cert.certified
                      else "not certified")
-            note = (f"x(0) {'inside' if cert.x0_inside else 'OUTSIDE'}; {cert.how}" if cert.certified
-                    else cert.note or "the branch and bound did not close")
+            note = (f"x(0) {'inside' if cert.x0_inside else 'OUTSIDE'}; {cert.how}" + (f"; {cert.note}" if cert.note
+                                                                                      else "")
+                    if cert.certified else cert.note or "the branch and bound did not close")
             rows.append(Row(f"region of attraction, certified ({cert.dynamics or ''})", value,
                             "certified" if cert.certified else "", note=note,
                             ok=bool(cert.x0_inside) if cert.certified else None))

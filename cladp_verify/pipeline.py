@@ -127,8 +127,8 @@ def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = Fal
     """Write the results folder ``out`` (``results.json``, series, maps) and its
     ``report.html`` (self-contained with ``standalone``, else sharing ``plotly.min.js``
     in the folder ``shared``, default ``out``); returns ``out``."""
+    from .files import fresh_folder
     from .overview import write_report
-    from .results import fresh_folder
     out = Path(out)
     with fresh_folder(out) as tmp:            # tmp sits beside out: relative links to a shared plotly.js hold
         res.save(tmp, fmt)                    # gives res its run id, so the report matches the folder
@@ -141,7 +141,7 @@ def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Pa
              shared: str | Path | None = None) -> tuple[Results, Path]:
     """Load the scenario at ``path`` (with ``--set`` overrides), :func:`run` it and
     :func:`save` it into ``out`` (default ``reports/<name>``)."""
-    from .results import check_writable
+    from .files import check_writable
     scn = scenario.load(path, overrides)
     out_dir = Path(out).absolute() if out is not None else default_out(scn)
     check_writable(out_dir)                   # refused before the run: a file, or a folder of the user's

@@ -422,12 +422,12 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     ``sweep.json``, ``sweep.html``); returns ``(scenario, out, summary)``."""
     import hashlib
 
+    from .files import write_text
     from .overview import write_sweep_report
-    from .results import write_text
     _require_dask()                               # before anything is planned or written
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
+    from .files import claim, mark
     from .pipeline import folder_name
-    from .results import claim, mark
     out = claim(out or Path("reports") / f"sweep_{folder_name(scn.name)}")     # new, empty or a sweep's: refused else
     from . import __version__
     from .fmu.build import content_hash

@@ -18,7 +18,7 @@ from ..errors import InputError
 def write_zip(out, members: list, what: str) -> Path:
     """The archive ``out`` of ``(name, bytes or str or file)`` members, written beside it
     and moved into place, so a failed write leaves no partial file."""
-    from ..results import atomic_path
+    from ..files import atomic_path
     out = Path(out)
     try:
         with atomic_path(out) as part, zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:

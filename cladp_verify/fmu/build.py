@@ -412,7 +412,7 @@ def build_fmu(path: str | Path, out: str | Path | None = None) -> Path:
     """Compile a source FMU and write a ``.fmu`` archive that carries the binary."""
     path = Path(path)
     folder, _ = prepare(path)
-    from ..results import atomic_path
+    from ..files import atomic_path
     out = Path(out) if out else path.with_name(path.stem + ".binary.fmu" if path.suffix == ".fmu" else path.name + ".fmu")
     if not out.parent.is_dir():
         raise FMUError(f"cannot write the FMU (no folder {out.parent})", file=str(out))
