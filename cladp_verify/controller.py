@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import actor, critic, identifier
+from . import actor, critic, identifier, layout
 from .extrapolation import PointTerms
 from .model import ControlAffineModel, Terms
 
@@ -47,7 +47,8 @@ class ControllerState:
     Gamma: np.ndarray
 
     def pack(self) -> np.ndarray:
-        return np.concatenate([self.x_hat, self.theta, self.Wc, self.Wa, self.Gamma.ravel()])
+        """The packed vector, in the order of :data:`layout.CONTROLLER_STATE`."""
+        return np.concatenate([np.ravel(getattr(self, name)) for name in layout.CONTROLLER_STATE.names])
 
 
 class Evaluation(NamedTuple):
@@ -80,19 +81,19 @@ class Diagnostics(NamedTuple):
 
 
 class Layout:
-    """Slices of the packed controller vector."""
+    """Slices of the packed controller vector (:data:`layout.CONTROLLER_STATE`)."""
 
     def __init__(self, n: int, p: int, L: int):
-        cuts = np.cumsum([n, p, L, L])
         self.n, self.p, self.L = n, p, L
-        self.size = int(cuts[-1] + L * L)
-        self.x_hat, self.theta = slice(0, cuts[0]), slice(cuts[0], cuts[1])
-        self.Wc, self.Wa, self.Gamma = slice(cuts[1], cuts[2]), slice(cuts[2], cuts[3]), slice(cuts[3], None)
+        self.placed = placed = layout.CONTROLLER_STATE.at(n=n, p=p, L=L)
+        self.size = placed.size
+        self.x_hat, self.theta, self.Wc, self.Wa, self.Gamma = (
+            placed.slice(name) for name in ("x_hat", "theta", "Wc", "Wa", "Gamma"))
 
     def unpack(self, z: np.ndarray) -> ControllerState:
-        L = self.L
-        return ControllerState(z[self.x_hat], z[self.theta], z[self.Wc], z[self.Wa],
-                               z[self.Gamma].reshape(L, L))
+        """Views of ``z``, each block in its shape."""
+        sh = self.placed.shapes
+        return ControllerState(**{name: z[self.placed.slice(name)].reshape(sh[name]) for name in sh})
 
 
 class Controller:

@@ -226,12 +226,12 @@ class Plant:
         return self.derivatives()[order]
 
     def rates_many(self, order: np.ndarray, inputs: Selection, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """:meth:`rates_at` at every row of ``X`` and ``U``, through :class:`RawCalls` (one
+        """:meth:`rates_at` at every row of ``X`` and ``U``, through an :class:`Exchange` (one
         FMI call each for the states, the input and the derivatives)."""
         if len(order) != self.n_states:
             return np.array([self.rates_at(order, inputs, x, u) for x, u in zip(X, U)])
         y, dy, u = np.zeros(self.n_states), np.zeros(self.n_states), np.zeros(len(inputs))
-        io = RawCalls(self, self.select([]), inputs, np.zeros(0), u, y, dy)
+        io = self.exchange(self.select([]), inputs, np.zeros(0), u, y, dy)
         out = np.empty((len(X), self.n_states))
         for i, (x, ui) in enumerate(zip(X, U)):
             y[order] = x
@@ -243,6 +243,11 @@ class Plant:
         if not np.all(np.isfinite(out)):
             raise self.non_finite_derivatives()
         return out
+
+    def exchange(self, xsel: Selection, usel: Selection, x: np.ndarray, u: np.ndarray,
+                 states: np.ndarray | None = None, ders: np.ndarray | None = None) -> Exchange:
+        """The calls of a master step bound to these buffers (:class:`Exchange`)."""
+        return Exchange(self, xsel, usel, x, u, states, ders)
 
     @_fmi_errors
     def completed_step(self) -> bool:
@@ -304,6 +309,14 @@ class _Adapter:
     def _log(self, message: bytes | None) -> None:
         if message:
             self.last_message = message.decode("utf-8", "replace")
+
+    def raw(self, name: str, *argtypes):
+        """The FMI function ``name`` of the FMU's binary as a ctypes function returning its
+        status, first argument the instance (a new function object: fmpy's own keeps its
+        argtypes)."""
+        f = self.fmu.dll[name]
+        f.argtypes, f.restype = [c_void_p, *argtypes], c_int
+        return f
 
     # the same fmpy method names in both versions
     def completed_step(self):
@@ -525,15 +538,17 @@ class _Fmi3(_Adapter):
         self.fmu.fmi3GetContinuousStateDerivatives(self.fmu.component, ptr, n)
 
 
-class RawCalls:
-    """The FMI functions of the master's hot loop, called without per-call overhead.
+class Exchange:
+    """The FMI calls of one master step, bound to buffers fixed for the run (made by
+    :meth:`Plant.exchange`).
 
-    :class:`Plant` stays the contract for set-up, events, tear-down and errors; this object
-    only binds the handful of calls a step makes (set time and states, read the measured
-    state, write the input, read the derivatives, complete the step, do a communication
-    step) to buffers fixed for the run, with their ctypes arguments built once. Each call's
-    status is still checked: anything above Warning becomes the same
-    :class:`~cladp_verify.errors.FMUCallError` the :class:`Plant` methods raise.
+    :class:`Plant` stays the contract for set-up, events, tear-down and errors; an exchange
+    binds the handful of calls a step makes (set time and states, read the measured state,
+    write the input, read the derivatives, complete the step, do a communication step) to
+    fixed buffers, with their ctypes arguments built once, so that a step allocates
+    nothing. Each call's status is still checked: anything above Warning becomes the same
+    :class:`~cladp_verify.errors.FMUCallError` the :class:`Plant` methods raise, naming the
+    FMI function.
 
     Parameters
     ----------
@@ -543,71 +558,70 @@ class RawCalls:
         The measured state and the inputs.
     x, u : ndarray
         Buffers the measured state is read into and the input is written from.
-    y, dy : ndarray or None
-        Model Exchange: the joint state and its rate, whose first ``n_states`` entries are
-        the FMU's continuous states and derivatives.
+    states, ders : ndarray or None
+        Model Exchange: the buffers of the FMU's continuous states and their derivatives.
     """
 
     def __init__(self, plant: Plant, xsel: Selection, usel: Selection, x: np.ndarray, u: np.ndarray,
-                 y: np.ndarray | None = None, dy: np.ndarray | None = None):
-        self.plant, fmu = plant, plant._fmi.fmu
-        v3 = plant.info.fmi_version.startswith("3")
-        pre = "fmi3" if v3 else "fmi2"
-        comp = fmu.component
-        self._names = {}
+                 states: np.ndarray | None = None, ders: np.ndarray | None = None):
+        fmi, v3 = plant._fmi, plant.info.fmi_version.startswith("3")
+        comp = fmi.fmu.component
+        self.plant, self.x, self.u, self.states, self.ders = plant, x, u, states, ders
+        self.calls: dict[str, str] = {}               # role -> FMI function, for the errors
 
-        def raw(name, *argtypes):
-            f = fmu.dll[pre + name]                   # a new function object: fmpy's keeps its own argtypes
-            f.argtypes, f.restype = [c_void_p, *argtypes], c_int
-            self._names[id(f)] = pre + name
-            return f
-        self.x, self.u, self.y, self.dy = x, u, y, dy
-        nx = plant.n_states
+        def raw(role: str, name: str, *argtypes):
+            self.calls[role] = ("fmi3" if v3 else "fmi2") + name
+            return fmi.raw(self.calls[role], *argtypes)
         self._xsel, self._usel = xsel, usel
         self._xdirect = xsel.n_values == len(xsel) and np.array_equal(xsel.take, np.arange(len(xsel)))
         self._xtmp = x if self._xdirect else np.empty(xsel.n_values)
         self._udirect = usel.n_values == len(usel) and np.array_equal(usel.take, np.arange(len(usel)))
-        get = raw("GetFloat64" if v3 else "GetReal", c_void_p, c_size_t, c_void_p, *((c_size_t,) if v3 else ()))
-        put = raw("SetFloat64" if v3 else "SetReal", c_void_p, c_size_t, c_void_p, *((c_size_t,) if v3 else ()))
+        sizes = (c_size_t,) if v3 else ()
+        get = raw("get", "GetFloat64" if v3 else "GetReal", c_void_p, c_size_t, c_void_p, *sizes)
+        put = raw("set", "SetFloat64" if v3 else "SetReal", c_void_p, c_size_t, c_void_p, *sizes)
         xa, xn, xv, xnv = addressof(xsel.vr_array), len(xsel.vrs), self._xtmp.ctypes.data, xsel.n_values
         ua, un, uv, unv = addressof(usel.vr_array), len(usel.vrs), u.ctypes.data, usel.n_values
         self._get_x = (lambda: get(comp, xa, xn, xv, xnv)) if v3 else (lambda: get(comp, xa, xn, xv))
         self._put_u = (lambda: put(comp, ua, un, uv, unv)) if v3 else (lambda: put(comp, ua, un, uv))
-        self._fget, self._fput = get, put
+        if not len(xsel):                             # nothing to read or write: no call
+            self._get_x = lambda: 0
+        if not len(usel):
+            self._put_u = lambda: 0
         if plant.kind == "ME":
-            set_time = raw("SetTime", c_double)
-            set_states = raw("SetContinuousStates", c_void_p, c_size_t)
-            ders = raw("GetContinuousStateDerivatives" if v3 else "GetDerivatives", c_void_p, c_size_t)
+            assert states is not None and ders is not None
+            nx = plant.n_states
+            set_time = raw("set_time", "SetTime", c_double)
+            set_states = raw("set_states", "SetContinuousStates", c_void_p, c_size_t)
+            get_ders = raw("derivatives", "GetContinuousStateDerivatives" if v3 else "GetDerivatives",
+                           c_void_p, c_size_t)
             flag = c_bool if v3 else c_int
-            completed = raw("CompletedIntegratorStep", flag, c_void_p, c_void_p)
+            completed = raw("completed", "CompletedIntegratorStep", flag, c_void_p, c_void_p)
             self._enter, self._term = flag(), flag()
             ep, tp = addressof(self._enter), addressof(self._term)
-            yp, dyp = y.ctypes.data, dy.ctypes.data
+            sp, dp = states.ctypes.data, ders.ctypes.data
             self._set_time = lambda t: set_time(comp, t)
-            self._set_states = lambda: set_states(comp, yp, nx)
-            self._ders = lambda: ders(comp, dyp, nx)
+            self._set_states = lambda: set_states(comp, sp, nx)
+            self._ders = lambda: get_ders(comp, dp, nx)
             self._completed = lambda: completed(comp, 1, ep, tp)
-            self._fns = (set_time, set_states, ders, completed)
+        elif v3:
+            do_step3 = raw("do_step", "DoStep", c_double, c_double, c_bool, c_void_p, c_void_p, c_void_p, c_void_p)
+            self._flags = (c_bool(), c_bool(), c_bool(), c_double())
+            a = [addressof(f) for f in self._flags]
+            self._do_step = lambda t, h: do_step3(comp, t, h, True, a[0], a[1], a[2], a[3])
         else:
-            if v3:
-                do_step = raw("DoStep", c_double, c_double, c_bool, c_void_p, c_void_p, c_void_p, c_void_p)
-                self._flags = (c_bool(), c_bool(), c_bool(), c_double())
-                a = [addressof(f) for f in self._flags]
-                self._do_step = lambda t, h: do_step(comp, t, h, True, a[0], a[1], a[2], a[3])
-            else:
-                do_step = raw("DoStep", c_double, c_double, c_int)
-                self._do_step = lambda t, h: do_step(comp, t, h, 1)
-            self._fns = (do_step,)
+            do_step2 = raw("do_step", "DoStep", c_double, c_double, c_int)
+            self._do_step = lambda t, h: do_step2(comp, t, h, 1)
 
-    def _fail(self, call: str, status: int, message: str | None = None):
+    def _fail(self, role: str, status: int, message: str | None = None):
         p = self.plant
-        raise FMUCallError(p.info.file_name, call, p.time, message or p._fmi.last_message or f"status {status}")
+        raise FMUCallError(p.info.file_name, self.calls[role], p.time,
+                           message or p._fmi.last_message or f"status {status}")
 
     def read_x(self) -> np.ndarray:
         """The measured state into ``x``."""
         s = self._get_x()
         if s > 1:
-            self._fail(self._names[id(self._fget)], s)
+            self._fail("get", s)
         if not self._xdirect:
             np.take(self._xtmp, self._xsel.take, out=self.x)
         return self.x
@@ -619,38 +633,37 @@ class RawCalls:
             return
         s = self._put_u()
         if s > 1:
-            self._fail(self._names[id(self._fput)], s)
+            self._fail("set", s)
 
     def set_states(self, t: float) -> None:
-        """Time ``t`` and the continuous states ``y[:n_states]``."""
+        """Time ``t`` and the continuous states from ``states``."""
         self.plant.time = t
         s = self._set_time(t)
         if s > 1:
-            self._fail(self._names[id(self._fns[0])], s)
+            self._fail("set_time", s)
         s = self._set_states()
         if s > 1:
-            self._fail(self._names[id(self._fns[1])], s)
+            self._fail("set_states", s)
 
     def derivatives(self) -> None:
-        """The state derivatives into ``dy[:n_states]`` (their finiteness is checked by the
-        caller's update, :func:`cladp_verify.simulation` raising as :meth:`Plant.derivatives`)."""
+        """The state derivatives into ``ders`` (their finiteness is the caller's to check,
+        raising :meth:`Plant.non_finite_derivatives`)."""
         s = self._ders()
         if s > 1:
-            self._fail(self._names[id(self._fns[2])], s)
+            self._fail("derivatives", s)
 
     def completed_step(self) -> bool:
         """``CompletedIntegratorStep``; True when the FMU asks for an event."""
         s = self._completed()
         if s > 1:
-            self._fail(self._names[id(self._fns[3])], s)
+            self._fail("completed", s)
         if self._term.value:
-            self._fail(self._names[id(self._fns[3])], s, "the FMU requested termination")
+            self._fail("completed", s, "the FMU requested termination")
         return bool(self._enter.value)
 
     def do_step(self, t: float, h: float) -> None:
         """One communication step of the FMU from ``t``."""
         s = self._do_step(t, h)
         if s > 1:
-            self._fail(self._names[id(self._fns[0])], s)
+            self._fail("do_step", s)
         self.plant.time = t + h
-

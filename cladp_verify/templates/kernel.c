@@ -7,6 +7,8 @@
  *     CV_N, CV_P, CV_M, CV_L    states, parameters, inputs, basis functions
  *     CV_NT                     n + n p + n m + L n, the flat terms
  *     cv_terms(x, T)            T = [f0 (n) | Y (n x p) | g (n x m) | sigma' (L x n)], row-major
+ *     cv_ctx, CV_Z_*, CV_ROW_*  the context struct, the controller vector's and the recorder
+ *                               row's offsets, and the status codes (cladp_verify/layout.py)
  *
  * Every function here mirrors one function of the NumPy reference (named in its comment);
  * tests/test_kernel.py holds the two to 1e-10 on every shipped scenario. All arrays are
@@ -18,41 +20,9 @@
 
 enum { n = CV_N, p = CV_P, m = CV_M, L = CV_L, NT = CV_NT };
 
-/* Everything a run fixes: sizes, gains, cost, the terms at the points, and the
- * history stack and sampler buffers (mirrored field by field by kernel.Context). */
-typedef struct {
-    int64_t N;                 /* extrapolation points */
-    int64_t M;                 /* history stack size */
-    int64_t W;                 /* Savitzky-Golay window */
-    int64_t paper;             /* 1: the paper's laws; 0: the published code's */
-    int64_t full_actor;        /* 1: eq:actorupdate; 0: the reduced actor */
-    int64_t learning;          /* 0: a frozen policy, every rate zero (controller.learning) */
-    double eta_c1, eta_c2, eta_a1, eta_a2, beta, nu, Gamma_bar, k_theta;
-    double x_limit, w_limit;   /* divergence limits of the state and the weights */
-    double sample_from;        /* history.start: cv_sample takes samples from this time on */
-    const double *k_x;         /* n x n */
-    const double *Gamma_theta; /* p x p */
-    const double *Q, *R, *Rinv;
-    const double *Pc;          /* N x L      sigma'_i f0_i */
-    const double *PA;          /* N x L x p  sigma'_i Y_i */
-    const double *PBg;         /* N x L x m  sigma'_i g_i */
-    const double *PxQx;        /* N          x_i' Q x_i */
-    double *HY;                /* M x n x p  stored Y_j */
-    double *Hd;                /* M x n      stored xdot_j - f0_j - g_j u_j */
-    double *HYtY;              /* M x p x p  Y_j' Y_j */
-    double *HS;                /* p x p      sum_j Y_j' Y_j */
-    double *Hb;                /* p          sum_j Y_j' d_j */
-    double *Hvec;              /* p x p      eigenvectors of S (columns) */
-    double *Hval;              /* p          eigenvalues of S */
-    int64_t *Hint;             /* count, replacements, version, candidates solved */
-    double *Hlam;              /* lambda_min(S) */
-    const double *sg_coeffs;   /* W, oldest -> newest */
-    double *x_buf;             /* W x n */
-    double *u_buf;             /* W x m */
-    int64_t *sg_count;
-    double *imex;              /* p x p: (I - dt J)^-1, J = d theta_dot / d theta_hat */
-    int64_t *imex_version;     /* the stack version it was computed for (-1: none) */
-} cv_ctx;
+/* cv_ctx (everything a run fixes: sizes, gains, cost, the terms at the points, the history
+ * stack and sampler buffers), the CV_Z_* and CV_ROW_* offsets and the CV_<status> codes are
+ * generated above this file from cladp_verify/layout.py. */
 
 /* ---- small dense linear algebra ------------------------------------------------ */
 
@@ -131,8 +101,8 @@ static int cv_inputs_ok(const cv_ctx *c, const double *x, const double *z)
     double xx = 0.0;
     for (int k = 0; k < n; k++) xx += x[k] * x[k];
     if (!(xx <= c->x_limit * c->x_limit)) return 0;      /* also false for NaN */
-    if (!cv_finite(n + p + 2 * L + L * L, z)) return 0;
-    for (int k = 0; k < n + p + 2 * L; k++) if (fabs(z[k]) > c->w_limit) return 0;
+    if (!cv_finite(CV_Z_SIZE, z)) return 0;
+    for (int k = 0; k < CV_Z_GAMMA; k++) if (fabs(z[k]) > c->w_limit) return 0;
     return 1;
 }
 
@@ -142,14 +112,16 @@ static int cv_inputs_ok(const cv_ctx *c, const double *x, const double *z)
  * policy of eq:Vu plus `probe` when it is not NULL). With `row` not NULL it also writes
  * the recorder's row [t, x, u, x_hat, theta, Wc, Wa, delta, rms(delta_i), lambda_min,
  * Gamma, excitation matrix].
- * Returns 0; 1 when the inputs fail the divergence check; 2 when an output is not finite. */
+ * Returns CV_OK; CV_DIVERGED when the inputs fail the divergence check; CV_NOT_FINITE when an
+ * output is not finite. */
 int cv_rates(const cv_ctx *c, double t, const double *x, const double *z, const double *probe,
              double *zdot, double *u, double *row)
 {
-    const double *x_hat = z, *theta = z + n, *Wc = z + n + p, *Wa = z + n + p + L, *G = z + n + p + 2 * L;
-    double *x_hat_dot = zdot, *theta_dot = zdot + n, *Wc_dot = zdot + n + p, *Wa_dot = zdot + n + p + L,
-           *G_dot = zdot + n + p + 2 * L;
-    int status = cv_inputs_ok(c, x, z) ? 0 : 1;
+    const double *x_hat = z + CV_Z_X_HAT, *theta = z + CV_Z_THETA, *Wc = z + CV_Z_WC, *Wa = z + CV_Z_WA,
+                 *G = z + CV_Z_GAMMA;
+    double *x_hat_dot = zdot + CV_Z_X_HAT, *theta_dot = zdot + CV_Z_THETA, *Wc_dot = zdot + CV_Z_WC,
+           *Wa_dot = zdot + CV_Z_WA, *G_dot = zdot + CV_Z_GAMMA;
+    int status = cv_inputs_ok(c, x, z) ? CV_OK : CV_DIVERGED;
     double T[NT];
     cv_terms(x, T);
     const double *f0 = T, *Y = T + n, *g = T + n + n * p, *ds = T + n + n * p + n * m;
@@ -184,7 +156,7 @@ int cv_rates(const cv_ctx *c, double t, const double *x, const double *z, const 
     double delta = oWc + xQx + uRu;
 
     /* eq:deltai1 at the N points (critic.*_at, actor.policy_at), fused into one pass */
-    double ext[L], act[L], sq = 0.0, *exc = row ? row + 1 + 2 * n + m + p + 2 * L + 3 + L * L : NULL;
+    double ext[L], act[L], sq = 0.0, *exc = row ? row + CV_ROW_EXCITATION_MATRIX : NULL;
     memset(ext, 0, sizeof ext); memset(act, 0, sizeof act);
     if (exc) memset(exc, 0, sizeof(double) * L * L);
     const int64_t N = c->N;
@@ -276,19 +248,21 @@ int cv_rates(const cv_ctx *c, double t, const double *x, const double *z, const 
     }
 
     if (row) {                                       /* Recorder's row, Controller.diagnostics */
-        double *o = row;
-        *o++ = t;
-        for (int k = 0; k < n; k++) *o++ = x[k];
-        for (int j = 0; j < m; j++) *o++ = u[j];
-        for (int k = 0; k < n + p + 2 * L; k++) *o++ = z[k];
-        *o++ = delta;
-        *o++ = N ? sqrt(sq / (double)N) : 0.0;
-        *o++ = *c->Hlam;
-        for (int k = 0; k < L * L; k++) *o++ = G[k];
+        row[CV_ROW_T] = t;
+        memcpy(row + CV_ROW_X, x, sizeof(double) * CV_ROW_X_SIZE);
+        memcpy(row + CV_ROW_U, u, sizeof(double) * CV_ROW_U_SIZE);
+        memcpy(row + CV_ROW_X_HAT, x_hat, sizeof(double) * CV_ROW_X_HAT_SIZE);
+        memcpy(row + CV_ROW_THETA, theta, sizeof(double) * CV_ROW_THETA_SIZE);
+        memcpy(row + CV_ROW_WC, Wc, sizeof(double) * CV_ROW_WC_SIZE);
+        memcpy(row + CV_ROW_WA, Wa, sizeof(double) * CV_ROW_WA_SIZE);
+        row[CV_ROW_BELLMAN_ERROR] = delta;
+        row[CV_ROW_BELLMAN_ERROR_POINTS_RMS] = N ? sqrt(sq / (double)N) : 0.0;
+        row[CV_ROW_HISTORY_LAMBDA_MIN] = *c->Hlam;
+        memcpy(row + CV_ROW_GAMMA, G, sizeof(double) * CV_ROW_GAMMA_SIZE);
         if (N) for (int k = 0; k < L * L; k++) exc[k] /= (double)N;
     }
-    if (!c->learning) memset(zdot, 0, sizeof(double) * (n + p + 2 * L + L * L));
-    if (status == 0 && !(cv_finite(n + p + 2 * L + L * L, zdot) && cv_finite(m, u))) status = 2;
+    if (!c->learning) memset(zdot, 0, sizeof(double) * CV_Z_SIZE);
+    if (status == CV_OK && !(cv_finite(CV_Z_SIZE, zdot) && cv_finite(m, u))) status = CV_NOT_FINITE;
     return status;
 }
 
@@ -437,11 +411,11 @@ void cv_imex_prepare(cv_ctx *c, double dt)
 
 /* y += dt dy over `size` entries; with `theta_at` >= 0 the p entries from there take the
  * linearly implicit step y_b += dt (I - dt J)^-1 dy_b of integrators.Imex instead.
- * Returns 1, leaving y as it is, when one of the first `nf` rates (the FMU's derivatives)
- * is not finite. */
+ * Returns CV_NOT_FINITE, leaving y as it is, when one of the first `nf` rates (the FMU's
+ * derivatives) is not finite. */
 int cv_advance(const cv_ctx *c, double *y, const double *dy, int64_t size, double dt, int64_t theta_at, int64_t nf)
 {
-    if (!cv_finite((int)nf, dy)) return 1;
+    if (!cv_finite((int)nf, dy)) return CV_NOT_FINITE;
     for (int64_t k = 0; k < size; k++)
         if (theta_at < 0 || k < theta_at || k >= theta_at + p) y[k] += dt * dy[k];
     if (theta_at >= 0) {
@@ -449,22 +423,23 @@ int cv_advance(const cv_ctx *c, double *y, const double *dy, int64_t size, doubl
         for (int a = 0; a < p; a++) { double v = 0.0; for (int b = 0; b < p; b++) v += c->imex[a * p + b] * dy[theta_at + b]; s[a] = v; }
         for (int a = 0; a < p; a++) y[theta_at + a] += dt * s[a];
     }
-    return 0;
+    return CV_OK;
 }
 
-/* One Co-Simulation master step of the controller (simulation._run_cs_compiled): the
- * rates at (t, x, z), then, unless `last` or the rates returned a nonzero status, the
- * imex matrix, the sampler's step (from t = sample_from on) and the update of z. Returns the status of cv_rates,
- * or 3 when the model terms at the sampled state are not finite. */
+/* One Co-Simulation master step of the controller (stepper.KernelStepper.step, the fused
+ * form of stepper.Stepper.step): the rates at (t, x, z), then, unless `last` or the rates
+ * returned a nonzero status, the imex matrix, the sampler's step (from t = sample_from on)
+ * and the update of z. Returns the status of cv_rates, or CV_SAMPLE_NOT_FINITE when the
+ * model terms at the sampled state are not finite. */
 int cv_step_cs(cv_ctx *c, double t, const double *x, double *z, const double *probe, double *zdot, double *u,
                double *row, double dt, int64_t theta_at, int64_t last)
 {
     int status = cv_rates(c, t, x, z, probe, zdot, u, row);
     if (status || last) return status;
     if (theta_at >= 0) cv_imex_prepare(c, dt);
-    if (cv_sample(c, t, x, u, NULL) < 0) return 3;
-    cv_advance(c, z, zdot, n + p + 2 * L + L * L, dt, theta_at, 0);
-    return 0;
+    if (cv_sample(c, t, x, u, NULL) < 0) return CV_SAMPLE_NOT_FINITE;
+    cv_advance(c, z, zdot, CV_Z_SIZE, dt, theta_at, 0);
+    return CV_OK;
 }
 
 /* The model terms alone (for tests and the point-rate benchmark). */

@@ -1,0 +1,277 @@
+"""The controller as the master loops step it: one interface, three implementations.
+
+The ME and CS loops of :mod:`cladp_verify.simulation` reach the controller only through a
+:class:`Stepper`, over buffers fixed for the run (:meth:`Stepper.bind`): ``x`` the measured
+state, ``u`` the input, ``y`` the vector the master integrates and ``dy`` its rate. In
+Model Exchange ``y`` starts with the plant's ``offset`` continuous states; the controller's
+packed state is ``z = y[offset:]`` (:data:`~cladp_verify.layout.CONTROLLER_STATE`).
+
+- :class:`NumpyStepper`: the NumPy :class:`~cladp_verify.controller.Controller` (any law)
+  with any integrator, the history stack fed by :class:`Sampler`.
+- :class:`KernelStepper`: the compiled :class:`~cladp_verify.kernel.CompiledController`;
+  its rates, recorder row, sampler and, with ``euler`` or ``imex``, its update run in the
+  kernel on the fixed buffers (:attr:`Stepper.in_place`: nothing allocated per step), and
+  a Co-Simulation step is one kernel call (``cv_step_cs``).
+- :class:`OpenLoop`: no controller: the inputs held, the measured variables recorded.
+
+A step's order is written once, in :meth:`Stepper.step` (Co-Simulation) and the ME loop:
+the divergence check and the rates at ``(t, x, z)``, the recorder's row, then the
+Jacobian of ``imex``, the history stack's sample and the update.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .controller import Controller, ControllerState, Diagnostics
+from .identifier import HistoryStack, SavitzkyGolay
+from .integrators import Integrator, Stiff
+from .kernel import CompiledController
+from .layout import Status
+from .recorder import Recorder
+from .scenario import Scenario
+
+Check = Callable[[np.ndarray, np.ndarray, float], None]     # (x, z, t): raises Diverged
+
+
+def _row(t: float, x: np.ndarray, u: np.ndarray, s: ControllerState, d: Diagnostics) -> dict[str, object]:
+    """The recorder's row by name (:data:`~cladp_verify.layout.RECORDER_ROW`)."""
+    return {"t": t, "x": x, "u": u, **vars(s), **d._asdict()}
+
+
+class Stepper:
+    """The controller's side of a master step (see the module's docstring)."""
+
+    in_place = False        # the update runs in the kernel on the fixed buffers (euler or imex)
+
+    def __init__(self, integrator: Integrator, rec: Recorder, z0: np.ndarray):
+        self.integrator, self.rec, self.z0 = integrator, rec, np.asarray(z0, float)
+
+    def bind(self, x: np.ndarray, u: np.ndarray, y: np.ndarray, dy: np.ndarray, offset: int) -> None:
+        """The run's buffers: measured state, input, integrated vector and its rate, and
+        where the controller's state starts in them."""
+        self.x, self.u, self.y, self.dy, self.offset = x, u, y, dy, offset
+        self.z, self.zd = y[offset:], dy[offset:]
+
+    # ---- what each implementation provides -----------------------------------------
+
+    def rates(self, t: float, row: bool) -> None:
+        """The divergence check, then ``zd`` and ``u`` at ``(t, x, z)``; with ``row`` the
+        recorder's next row is written (the loop commits it)."""
+        raise NotImplementedError
+
+    def stage(self, t: float, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(z_dot, u)`` at any point, in new arrays: for integrator stages and events."""
+        raise NotImplementedError
+
+    def sample(self, t: float, xdot: np.ndarray | None) -> None:
+        """Offer ``(x, u)`` at ``t`` to the history stack (``xdot`` the plant's exact
+        derivative, in the measured state's order, or None: the Savitzky-Golay window)."""
+        raise NotImplementedError
+
+    def jacobian(self) -> Stiff | None:
+        """The stiff block of ``y`` and its Jacobian, for an integrator that takes it
+        implicitly (``imex``), from the history stack the step's rates saw."""
+        return None
+
+    def prepare(self, dt: float) -> None:
+        """Before the sample: what the in-place update needs from the stack the rates saw."""
+
+    def advance(self, dt: float) -> bool:
+        """The in-place update of ``y`` (only when :attr:`in_place`); False, leaving ``y``,
+        when one of the plant's derivatives ``dy[:offset]`` is not finite."""
+        raise NotImplementedError
+
+    # ---- composed here, once ----------------------------------------------------------
+
+    def hold(self, t: float, dt: float, stiff: Stiff | None) -> None:
+        """Co-Simulation: ``z`` over ``dt`` with ``x`` held, by the run's integrator."""
+        x = self.x.copy()
+        z = self.integrator.step(lambda tt, zz: self.stage(tt, x, zz)[0], t, self.z.copy(), dt, self.zd.copy(),
+                                 stiff)
+        self.z[:] = z
+
+    def step(self, t: float, dt: float, row: bool, last: bool) -> None:
+        """One Co-Simulation step of the controller: check and rates, the row, then (unless
+        ``last``) the Jacobian, the sample and the update with ``x`` held."""
+        self.rates(t, row)
+        self.rec.commit(row)
+        if last:
+            return
+        stiff = self.jacobian()
+        self.sample(t, None)
+        self.hold(t, dt, stiff)
+
+
+class Sampler:
+    """Feeds the NumPy history stack: Savitzky-Golay derivatives of the sampled states
+    (available ``delay`` samples after the recorded instant), or the plant's exact derivative."""
+
+    def __init__(self, scn: Scenario, stack: HistoryStack, dt: float):
+        h = scn.config.history
+        self.model, self.stack = scn.model, stack
+        self.exact = scn.config.controller.derivatives == "exact"
+        self.start = h.start
+        n, m = scn.model.n, scn.model.m
+        self.sg = None if self.exact else SavitzkyGolay(h.savgol_window, h.savgol_order, dt, n)
+        self.u_buf = np.zeros((h.savgol_window, m))
+        self.x_buf = np.zeros((h.savgol_window, n))
+
+    def sample(self, x: np.ndarray, u: np.ndarray, xdot: np.ndarray | None = None, t: float = np.inf) -> None:
+        """Offer the measurement at time ``t`` (nothing before ``history.start``)."""
+        if t < self.start:
+            return
+        if self.exact:
+            self._offer(x, u, xdot)
+            return
+        self.x_buf[:-1], self.u_buf[:-1] = self.x_buf[1:], self.u_buf[1:]
+        self.x_buf[-1], self.u_buf[-1] = x, u
+        assert self.sg is not None
+        d = self.sg.push(x)
+        if d is not None:
+            c = self.sg.delay
+            self._offer(self.x_buf[-1 - c], self.u_buf[-1 - c], d)
+
+    def _offer(self, x, u, xdot):
+        t = self.model.terms(x)
+        self.stack.offer(t.Y, xdot - t.f0 - t.g @ u)
+
+
+class _Controlled(Stepper):
+    """What both controller steppers share: the controller, its divergence check, its
+    rates at any point and the Jacobian of its parameter block."""
+
+    def __init__(self, ctrl: Controller, integrator: Integrator, rec: Recorder, z0: np.ndarray, check: Check):
+        super().__init__(integrator, rec, z0)
+        self.ctrl, self.check = ctrl, check
+
+    def stage(self, t, x, z):
+        zd, u, _ = self.ctrl.rates(x, z, t)
+        return zd, u
+
+    def jacobian(self):
+        if not self.integrator.needs_jacobian:
+            return None
+        b = self.ctrl.layout.theta
+        return Stiff(slice(b.start + self.offset, b.stop + self.offset), self.ctrl.parameter_jacobian())
+
+
+class NumpyStepper(_Controlled):
+    """The NumPy controller, any integrator: the reference every other path is tested against."""
+
+    def __init__(self, ctrl: Controller, integrator: Integrator, rec: Recorder, z0: np.ndarray, check: Check,
+                 sampler: Sampler):
+        super().__init__(ctrl, integrator, rec, z0, check)
+        self.sampler = sampler
+
+    def rates(self, t, row):
+        self.check(self.x, self.z, t)                   # before any law uses them
+        zd, u, e = self.ctrl.rates(self.x, self.z, t)
+        self.zd[:], self.u[:] = zd, u
+        if row:
+            self.rec.write(_row(t, self.x, self.u, self.ctrl.layout.unpack(self.z), self.ctrl.diagnostics(e)))
+
+    def sample(self, t, xdot):
+        self.sampler.sample(self.x, self.u, xdot, t)
+
+class KernelStepper(_Controlled):
+    """The compiled kernel on the run's buffers. A nonzero status of a kernel call is
+    handed to the reference: the divergence check diagnoses a failed fast check (raising),
+    and a value that is not finite goes to the NumPy controller, whose rates (or whose
+    error) replace the kernel's, so that failures read as without the kernel."""
+
+    ctrl: CompiledController
+
+    def __init__(self, ctrl: CompiledController, integrator: Integrator, rec: Recorder, z0: np.ndarray,
+                 check: Check):
+        super().__init__(ctrl, integrator, rec, z0, check)
+        self.lib, self.cp = ctrl.lib, ctrl.ctx_ptr
+        self.in_place = integrator.name in ("euler", "imex")
+        self.theta_at = ctrl.layout.theta.start if integrator.name == "imex" else -1
+
+    def bind(self, x, u, y, dy, offset):
+        super().bind(x, u, y, dy, offset)
+        self.xp, self.up, self.zp, self.zdp = x.ctypes.data, u.ctypes.data, self.z.ctypes.data, self.zd.ctypes.data
+        self.yp, self.dyp, self.size = y.ctypes.data, dy.ctypes.data, len(y)
+        self.theta_y = self.theta_at + offset if self.theta_at >= 0 else -1
+
+    def _probe(self, t: float) -> int | None:
+        """The probing signal's address (kept alive until the next call), or None."""
+        if self.ctrl.probe is None:
+            return None
+        self._probe_now = self.ctrl.probe(t, len(self.u))
+        return self._probe_now.ctypes.data
+
+    def rates(self, t, row):
+        address = self.rec.address() if row else None
+        status = self.lib.cv_rates(self.cp, t, self.xp, self.zp, self._probe(t), self.zdp, self.up, address)
+        if status:
+            self._recover(t, row)
+
+    def _recover(self, t: float, row: bool) -> None:
+        """After a nonzero status of the rates (see the class's docstring)."""
+        self.check(self.x, self.z, t)
+        if not (np.isfinite(self.zd).all() and np.isfinite(self.u).all()):
+            zd, u, e = self.ctrl.reference_rates(self.x, self.z.copy(), t)
+            self.zd[:], self.u[:] = zd, u
+            if row:
+                self.rec.write(_row(t, self.x.copy(), self.u.copy(), self.ctrl.layout.unpack(self.z.copy()),
+                                    self.ctrl.diagnostics(e)))
+
+    def sample(self, t, xdot):
+        if self.lib.cv_sample(self.cp, t, self.xp, self.up, None if xdot is None else xdot.ctypes.data) < 0:
+            self.ctrl.raise_at_sample(self.x, xdot is None)
+
+    def prepare(self, dt):
+        if self.theta_at >= 0:
+            self.lib.cv_imex_prepare(self.cp, dt)            # J from the stack this step's rates saw
+
+    def advance(self, dt):
+        return self.lib.cv_advance(self.cp, self.yp, self.dyp, self.size, dt, self.theta_y, self.offset) == Status.OK
+
+    def step(self, t, dt, row, last):
+        """:meth:`Stepper.step` in one kernel call (``cv_step_cs``) with euler or imex; after
+        a nonzero status the rest of the step is done call by call, in the same order."""
+        if not self.in_place:
+            super().step(t, dt, row, last)
+            return
+        address = self.rec.address() if row else None
+        status = self.lib.cv_step_cs(self.cp, t, self.xp, self.zp, self._probe(t), self.zdp, self.up, address, dt,
+                                     self.theta_at, last)
+        if status == Status.DIVERGED or status == Status.NOT_FINITE:
+            self._recover(t, row)                      # the divergence check comes first
+        self.rec.commit(row)
+        if status == Status.SAMPLE_NOT_FINITE:          # after the row, as the sampler raises in Stepper.step
+            self.ctrl.raise_at_sample(self.x, True)
+        if last or not status:
+            return
+        self.prepare(dt)
+        self.sample(t, None)
+        self.advance(dt)
+
+
+class OpenLoop(Stepper):
+    """No controller (no state): the inputs held at ``u0``, the measured variables recorded
+    as the columns ``t`` and ``x``."""
+
+    def __init__(self, integrator: Integrator, rec: Recorder, u0: np.ndarray):
+        super().__init__(integrator, rec, np.zeros(0))
+        self.u0 = u0
+
+    def bind(self, x, u, y, dy, offset):
+        super().bind(x, u, y, dy, offset)
+        u[:] = self.u0
+
+    def rates(self, t, row):
+        if row:
+            self.rec.write({"t": t, "x": self.x})
+
+    def stage(self, t, x, z):
+        return np.zeros(0), self.u.copy()
+
+    def sample(self, t, xdot):
+        pass
+
+    def hold(self, t, dt, stiff):
+        pass
