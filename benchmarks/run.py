@@ -221,7 +221,7 @@ def bench_allocations():
             for d in (1, 3):
                 scn = scenario.load(FLAGSHIP, [f'plant.kind="{kind}"', f'controller.kernel="{kern}"',
                                                "output.record_every=1", f"duration={d}"])
-                loops = simulation._COMPILED_LOOPS if kern == "c" else simulation._LOOPS
+                loops = simulation._LOOPS                 # one loop per kind, for both kernels
                 inner = loops[kind]
 
                 def counted(*a, inner=inner, d=d, counts=counts):

@@ -70,6 +70,15 @@ class Evaluation(NamedTuple):
     sgu_i: np.ndarray         # (N, L) sigma'_i g_i u_i
 
 
+class Point(NamedTuple):
+    """Where the rates were evaluated, for a :class:`Controller` that keeps no
+    :class:`Evaluation` (the compiled kernel): :meth:`Controller.diagnostics` evaluates there again."""
+
+    x: np.ndarray
+    z: np.ndarray
+    t: float
+
+
 class Diagnostics(NamedTuple):
     """What the recorder keeps of a step besides the states."""
 
@@ -166,9 +175,9 @@ class Controller:
 
     learning = True          # False: a frozen policy (controller.learning), every rate zero
 
-    def rates(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, Evaluation]:
+    def rates(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, Evaluation | Point]:
         """``(z_dot, u, e)``: the controller's ODE at measured state ``x``; ``e`` holds the
-        evaluated quantities for :meth:`diagnostics`."""
+        evaluated quantities (or the point) for :meth:`diagnostics`."""
         e = self.evaluate(x, z, time)
         s, k = e.s, self.gains
         x_hat_dot, theta_dot = self.identifier_rates(x, e)
@@ -201,11 +210,13 @@ class Controller:
             return -k.k_theta * (k.Gamma_theta @ H.S)
         return -(k.k_theta / H.count) * (k.Gamma_theta @ H.S) if H.count else np.zeros((self.model.p, self.model.p))
 
-    def diagnostics(self, e: Evaluation) -> Diagnostics:
+    def diagnostics(self, e: Evaluation | Point) -> Diagnostics:
         """Recorded quantities from an evaluation ``e`` of :meth:`rates`: Bellman errors, the
         history stack's rank condition (`eq:RankCond`), and the matrices Gamma and
         ``sum_i w_i w_i'/rho_i / N`` (`eq:PEFreeCond`), whose eigenvalues the recorder takes
         in one batched call at the end of the run."""
+        if isinstance(e, Point):
+            e = self.evaluate(e.x, e.z, e.t)
         d = e.delta_i
         return Diagnostics(e.delta, float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0, self.history.lambda_min,
                            e.s.Gamma, critic.excitation_matrix(e.omega_i, e.rho_i))

@@ -25,7 +25,7 @@ import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
 from . import layout
-from .controller import Controller, Diagnostics, Evaluation
+from .controller import Controller, Diagnostics, Evaluation, Point
 from .errors import BuildError
 from .identifier import HistoryStack
 from .model import ControlAffineModel
@@ -209,30 +209,29 @@ class CompiledController(Controller):
 
     # ---- the right-hand side -----------------------------------------------------
 
-    def rates(self, x, z, time: float = 0.0):
-        """As :meth:`Controller.rates`; the evaluation returned is the triple ``(x, z, t)``
-        that :meth:`diagnostics` evaluates again in the kernel."""
+    def rates(self, x, z, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, Evaluation | Point]:
+        """As :meth:`Controller.rates`; the evaluation returned is the :class:`Point`
+        ``(x, z, t)`` that :meth:`diagnostics` evaluates again in the kernel."""
         x = np.ascontiguousarray(x, dtype=float)
         z = np.ascontiguousarray(z, dtype=float)
         zd, u = np.empty(self.layout.size), np.empty(self.model.m)
         probe = self.probe(time, self.model.m) if self.probe is not None else None
         status = self.lib.cv_rates(self.ctx_ptr, time, x.ctypes.data, z.ctypes.data,
                                    None if probe is None else probe.ctypes.data, zd.ctypes.data, u.ctypes.data, None)
-        if status == 2:
+        if status == layout.Status.NOT_FINITE:
             return self.reference_rates(x, z, time)
-        return zd, u, (x, z, time)
+        return zd, u, Point(x, z, time)
 
-    def reference_rates(self, x, z, time):
+    def reference_rates(self, x, z, time) -> tuple[np.ndarray, np.ndarray, Evaluation | Point]:
         """The NumPy controller at the same inputs, for a step where the kernel met a value
         that is not finite: it raises (or returns) exactly what a run without the kernel
         would."""
         return Controller.rates(self, x, z, time)
 
-    def diagnostics(self, e) -> Diagnostics:
+    def diagnostics(self, e: Evaluation | Point) -> Diagnostics:
         if isinstance(e, Evaluation):                # from the NumPy reference
             return Controller.diagnostics(self, e)
-        x, z, t = e
-        self.row_at(t, x, z)
+        self.row_at(e.t, e.x, e.z)
         return self.unpack_row()
 
     def row_at(self, t, x, z) -> int:

@@ -1,0 +1,133 @@
+"""One ME loop and one CS loop, and one layout for Python and C (issue 24): the master
+loops of the package are exactly two, every run (NumPy, compiled, open loop) goes
+through them, and the controller vector, the recorder's row and the kernel's context are
+laid out once, in cladp_verify/layout.py, for the Python views and the compiled C alike."""
+from __future__ import annotations
+
+import ast
+import dataclasses
+import re
+
+import numpy as np
+import pytest
+from shipped import FMUS, ROOT, SCENARIOS
+
+from cladp_verify import kernel, layout, scenario, simulation
+from cladp_verify.controller import ControllerState, Diagnostics
+
+FLAGSHIP = SCENARIOS / "paper_two_state.toml"
+
+
+def _master_loops() -> list[tuple[str, str]]:
+    """(file, function) of every ``for`` over ``range(n_steps + 1)``, the master step count."""
+    found = []
+    for path in (ROOT / "cladp_verify").rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        for fn in ast.walk(tree):
+            if not isinstance(fn, ast.FunctionDef):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.For) and isinstance(node.iter, ast.Call) and \
+                        ast.unparse(node.iter).replace(" ", "") in ("range(n_steps+1)", "range(run.n_steps+1)"):
+                    found.append((path.name, fn.name))
+    return found
+
+
+def test_there_is_one_me_loop_and_one_cs_loop():
+    assert sorted(_master_loops()) == [("simulation.py", "_run_cs"), ("simulation.py", "_run_me")]
+    assert simulation._LOOPS == {"ME": simulation._run_me, "CS": simulation._run_cs}
+
+
+@pytest.mark.parametrize("kind", ["ME", "CS"])
+def test_every_run_goes_through_the_one_loop_of_its_kind(kind, monkeypatch):
+    """The compiled fast path, the compiled controller with a generic integrator, the NumPy
+    controller and the open loop all run the same loop function."""
+    calls = []
+    inner = simulation._LOOPS[kind]
+
+    def counted(run, *a):
+        calls.append(type(run.stepper).__name__)
+        return inner(run, *a)
+    monkeypatch.setitem(simulation._LOOPS, kind, counted)
+    runs = {}
+    for name, sets in (("fast", []), ("rk4", ['plant.integrator="rk4"']), ("numpy", ['controller.kernel="numpy"'])):
+        runs[name] = simulation.simulate(scenario.load(FLAGSHIP, [f'plant.kind="{kind}"', "duration=0.5", *sets]))
+        assert runs[name].status == "completed"
+    simulation.open_loop(FMUS / "two_state.fmu", kind, 0.1, 1e-3)
+    assert calls == ["KernelStepper", "KernelStepper", "NumpyStepper", "OpenLoop"]
+    assert runs["fast"].settings.fast_loop and not runs["rk4"].settings.fast_loop
+    assert not runs["numpy"].settings.fast_loop
+
+
+def _defines(source: str) -> dict[str, int]:
+    return {k: int(v) for k, v in re.findall(r"^#define (CV_(?:Z|ROW)_\w+) (\d+)$", source, flags=re.M)}
+
+
+@pytest.mark.parametrize("name", ["paper_two_state", "two_link_robot"])
+def test_python_views_and_c_defines_come_from_the_one_layout(name):
+    """The slices of the controller vector and the recorder's columns in Python are the
+    offsets the generated C defines; the ctypes Context is cv_ctx as compiled (sizeof and
+    every member's offset, from the kernel itself)."""
+    scn = scenario.load(SCENARIOS / f"{name}.toml")
+    model = scn.model
+    ctrl, z0 = simulation.build_controller(scn)
+    assert isinstance(ctrl, kernel.CompiledController)
+    defines = _defines(kernel.terms_source(model))
+    lay = ctrl.layout
+    for block in layout.CONTROLLER_STATE.names:
+        s = getattr(lay, block)
+        assert (defines[f"CV_Z_{block.upper()}"], defines[f"CV_Z_{block.upper()}_SIZE"]) == (s.start, s.stop - s.start)
+    assert defines["CV_Z_SIZE"] == lay.size == len(z0)
+    rec = simulation.Recorder(layout.RECORDER_ROW.at(n=model.n, p=model.p, m=model.m, L=model.L), 10, 1)
+    for col, view in rec.data.items():
+        offset = (view.ctypes.data - rec.flat.ctypes.data) // 8
+        assert defines[f"CV_ROW_{col.upper()}"] == offset, col
+        assert defines[f"CV_ROW_{col.upper()}_SIZE"] == int(np.prod(view.shape[1:])), col
+    assert defines["CV_ROW_SIZE"] == rec.width == ctrl.row_width
+    assert [f[0] for f in kernel.Context._fields_] == [m.name for m in layout.KERNEL_CONTEXT]
+    assert kernel.compiled_layout(ctrl.lib) == kernel.python_layout()
+
+
+def test_the_record_types_are_the_tables():
+    """ControllerState is the controller vector's table, and the recorder's row is t, x, u,
+    the state and the Diagnostics: a recorded quantity is a row of RECORDER_ROW and a field
+    of Diagnostics, computed in controller.py and in kernel.c."""
+    assert tuple(f.name for f in dataclasses.fields(ControllerState)) == layout.CONTROLLER_STATE.names
+    row = layout.RECORDER_ROW.names
+    assert set(row) == {"t", "x", "u"} | set(layout.CONTROLLER_STATE.names) | set(Diagnostics._fields)
+    assert row[-len(Diagnostics._fields):] == Diagnostics._fields
+
+
+def test_the_kernel_writes_the_row_python_reads():
+    """At random states the kernel's row, read through the Python views by name, equals the
+    NumPy controller's values (time, state, input, controller state, diagnostics)."""
+    scn = scenario.load(FLAGSHIP)
+    fast, z0 = simulation.build_controller(scn)
+    ref, _ = simulation.build_controller(scenario.load(FLAGSHIP, ['controller.kernel="numpy"']))
+    assert isinstance(fast, kernel.CompiledController) and not isinstance(ref, kernel.CompiledController)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = rng.uniform(-1, 1, scn.model.n)
+        z = z0 + 0.1 * rng.normal(size=len(z0))
+        t = float(rng.uniform(0, 10))
+        fast.row_at(t, x, z)
+        view = {k: v[0] for k, v in fast.row.views(fast._row[None, :]).items()}
+        zd, u, e = ref.rates(x, z, t)
+        expect = {"t": t, "x": x, "u": u, **vars(ref.layout.unpack(z)), **ref.diagnostics(e)._asdict()}
+        for key in layout.RECORDER_ROW.names:
+            np.testing.assert_allclose(view[key], expect[key], rtol=1e-10, atol=1e-12, err_msg=key)
+
+
+def test_status_codes_are_named_in_c_and_python():
+    src = kernel.terms_source(scenario.load(FLAGSHIP).model)
+    for s in layout.Status:
+        assert f"CV_{s.name} = {int(s)}" in src
+    body = kernel.template("kernel.c")
+    assert not re.search(r"status = [0-9]|return [23];|status == [0-9]", body)
+
+
+def test_the_recorder_owns_its_counter():
+    """No code outside the recorder moves its row counter."""
+    for path in (ROOT / "cladp_verify").rglob("*.py"):
+        if path.name != "recorder.py":
+            assert not re.search(r"rec\w*\.k\s*[+-]?=", path.read_text()), path
