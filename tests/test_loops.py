@@ -14,6 +14,7 @@ from shipped import FMUS, ROOT, SCENARIOS
 
 from cladp_verify import kernel, layout, scenario, simulation
 from cladp_verify.controller import ControllerState, Diagnostics
+from cladp_verify.results import SERIES
 
 FLAGSHIP = SCENARIOS / "paper_two_state.toml"
 
@@ -96,6 +97,7 @@ def test_the_record_types_are_the_tables():
     row = layout.RECORDER_ROW.names
     assert set(row) == {"t", "x", "u"} | set(layout.CONTROLLER_STATE.names) | set(Diagnostics._fields)
     assert row[-len(Diagnostics._fields):] == Diagnostics._fields
+    assert set(row) - {"Gamma", "excitation_matrix"} <= set(SERIES)    # saved (Gamma as gamma_norm, gamma_min)
 
 
 def test_the_kernel_writes_the_row_python_reads():
