@@ -243,7 +243,7 @@ def _run_cs(run: _Run, plant: Plant, xsel: Selection, usel: Selection) -> None:
     z = np.array(c.z0, dtype=float)
     io = plant.exchange(xsel, usel, np.zeros(len(xsel)), np.zeros(len(usel)))
     c.bind(io.x, io.u, z, np.zeros_like(z), 0)
-    read_x, write_u, do_step, step, every = io.read_x, io.write_u, io.do_step, c.step, rec.every
+    read_x, write_u, do_step, step, every = io.read_x, io.write_u, io.do_step, c.stepping(), rec.every
     for k in range(n_steps + 1):
         run.t = t = k * dt
         read_x()

@@ -92,6 +92,11 @@ class Stepper:
                                  stiff)
         self.z[:] = z
 
+    def stepping(self) -> Callable[[float, float, bool, bool], None]:
+        """The Co-Simulation step as one callable, ``(t, dt, row, last)``, bound to the
+        run's buffers (after :meth:`bind`): :meth:`step` unless an implementation fuses it."""
+        return self.step
+
     def step(self, t: float, dt: float, row: bool, last: bool) -> None:
         """One Co-Simulation step of the controller: check and rates, the row, then (unless
         ``last``) the Jacobian, the sample and the update with ``x`` held."""
@@ -204,8 +209,8 @@ class KernelStepper(_Controlled):
         return self._probe_now.ctypes.data
 
     def rates(self, t, row):
-        address = self.rec.address() if row else None
-        status = self.lib.cv_rates(self.cp, t, self.xp, self.zp, self._probe(t), self.zdp, self.up, address)
+        status = self.lib.cv_rates(self.cp, t, self.xp, self.zp, self._probe(t), self.zdp, self.up,
+                                   self.rec.address() if row else None)
         if status:
             self._recover(t, row)
 
@@ -228,23 +233,36 @@ class KernelStepper(_Controlled):
             self.lib.cv_imex_prepare(self.cp, dt)            # J from the stack this step's rates saw
 
     def advance(self, dt):
-        return self.lib.cv_advance(self.cp, self.yp, self.dyp, self.size, dt, self.theta_y, self.offset) == Status.OK
+        return not self.lib.cv_advance(self.cp, self.yp, self.dyp, self.size, dt, self.theta_y, self.offset)  # CV_OK
 
-    def step(self, t, dt, row, last):
-        """:meth:`Stepper.step` in one kernel call (``cv_step_cs``) with euler or imex; after
-        a nonzero status the rest of the step is done call by call, in the same order."""
+    def stepping(self) -> Callable[[float, float, bool, bool], None]:
+        """With euler or imex, :meth:`Stepper.step` as one kernel call (``cv_step_cs``),
+        its arguments bound once; after a nonzero status the rest of the step is done call
+        by call, in the same order (:meth:`_finish`)."""
         if not self.in_place:
-            super().step(t, dt, row, last)
-            return
-        address = self.rec.address() if row else None
-        status = self.lib.cv_step_cs(self.cp, t, self.xp, self.zp, self._probe(t), self.zdp, self.up, address, dt,
-                                     self.theta_at, last)
+            return super().stepping()
+        step_cs, cp, xp, zp, zdp, up, theta_at = (self.lib.cv_step_cs, self.cp, self.xp, self.zp, self.zdp, self.up,
+                                                  self.theta_at)
+        address, commit, finish, probe = self.rec.address, self.rec.commit, self._finish, self._probe
+        probing = self.ctrl.probe is not None
+
+        def step(t: float, dt: float, row: bool, last: bool) -> None:
+            status = step_cs(cp, t, xp, zp, probe(t) if probing else None, zdp, up, address() if row else None, dt,
+                             theta_at, last)
+            if status:
+                finish(status, t, dt, row, last)
+            elif row:
+                commit(row)
+        return step
+
+    def _finish(self, status: int, t: float, dt: float, row: bool, last: bool) -> None:
+        """The rest of a Co-Simulation step after ``cv_step_cs`` returned ``status`` (not OK)."""
         if status == Status.DIVERGED or status == Status.NOT_FINITE:
             self._recover(t, row)                      # the divergence check comes first
         self.rec.commit(row)
         if status == Status.SAMPLE_NOT_FINITE:          # after the row, as the sampler raises in Stepper.step
             self.ctrl.raise_at_sample(self.x, True)
-        if last or not status:
+        if last:
             return
         self.prepare(dt)
         self.sample(t, None)
