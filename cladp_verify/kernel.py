@@ -19,6 +19,7 @@ import hashlib
 import shutil
 from ctypes import POINTER, c_double, c_int, c_int64, c_void_p
 from importlib import resources
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -133,7 +134,7 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
     return _LIBS[key]
 
 
-_CTYPES = {"int64": c_int64, "double": c_double, "const double *": _P, "double *": _P, "int64 *": _PI}
+_CTYPES: dict[str, Any] = {"int64": c_int64, "double": c_double, "const double *": _P, "double *": _P, "int64 *": _PI}
 
 
 class Context(ctypes.Structure):
@@ -243,8 +244,8 @@ class CompiledController(Controller):
     def unpack_row(self) -> Diagnostics:
         """The diagnostics of the row :meth:`row_at` wrote, by name (:data:`layout.RECORDER_ROW`)."""
         view = self.row.views(self._row[None, :])
-        return Diagnostics(**{name: float(view[name][0]) if view[name].ndim == 1 else view[name][0].copy()
-                              for name in Diagnostics._fields})
+        cols = (view[name] for name in Diagnostics._fields)
+        return Diagnostics._make(float(c[0]) if c.ndim == 1 else c[0].copy() for c in cols)
 
     # ---- the history stack -------------------------------------------------------
 

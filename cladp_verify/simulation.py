@@ -189,7 +189,7 @@ def _run_me(run: _Run, plant: Plant, xsel: Selection, usel: Selection) -> None:
     io = plant.exchange(xsel, usel, np.zeros(len(xsel)), np.zeros(len(usel)), y[:nf], dy[:nf])
     c.bind(io.x, io.u, y, dy, nf)
     order = plant.state_order(run.state_vars)
-    xdot = np.zeros(len(order)) if run.exact and order is not None else None
+    xdot = np.zeros(len(order)) if run.exact and order is not None else None          # the sampler's x_dot
     in_place = c.in_place and plant.info.event_indicators == 0
 
     def fun(tt, yy):                                  # the integrator's stages and the events (me_step)
@@ -208,7 +208,7 @@ def _run_me(run: _Run, plant: Plant, xsel: Selection, usel: Selection) -> None:
         c.rates(t, row)
         io.write_u()
         io.derivatives()
-        if xdot is not None:
+        if xdot is not None and order is not None:
             np.take(dy[:nf], order, out=xdot)
         if in_place and k < n_steps and plant.next_event_time is None:
             c.prepare(dt)
@@ -419,7 +419,7 @@ def _check(x, z, t, lay, names, limits):
 
 def open_loop(path, kind: str, duration: float, dt: float, parameters: dict | None = None,
               structural: dict | None = None, inputs: dict | None = None, integrator: str = "rk4",
-              record: list[str] | None = None) -> dict[str, np.ndarray]:
+              record: list[str] | None = None) -> dict[str, np.ndarray | int]:
     """The FMU alone, with constant ``inputs``: the same plant contract and the same loops
     as a closed-loop run (:func:`_run_me`, :func:`_run_cs`), with a stepper that has no
     state (:class:`~cladp_verify.stepper.OpenLoop`). Returns ``t``, the recorded variables

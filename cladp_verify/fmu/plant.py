@@ -14,6 +14,7 @@ from __future__ import annotations
 from ctypes import POINTER, addressof, byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from fmpy.fmi1 import FMICallException
@@ -39,7 +40,7 @@ class Selection:
     vrs: tuple[int, ...]
     n_values: int
     take: np.ndarray
-    vr_array: object = field(repr=False, default=None)   # ctypes array of vrs, built once
+    vr_array: Any = field(repr=False, default=None)      # ctypes array of vrs, built once
 
     def __len__(self) -> int:
         return len(self.names)
