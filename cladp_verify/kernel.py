@@ -59,7 +59,8 @@ def _flat(model: ControlAffineModel) -> list:
 
 def source(model: ControlAffineModel) -> str:
     """The kernel's C source for ``model``: the generated ``cv_terms`` and the fixed laws."""
-    return "\n".join([terms_source(model), layout.c_layout_check(), template("inverse.c"), template("kernel.c")])
+    return "\n".join([terms_source(model), template("inverse.c"), template("kernel.c"),
+                      layout.c_plant_calls(), template("master.c"), layout.c_layout_check()])
 
 
 def template(name: str) -> str:
@@ -93,7 +94,8 @@ def terms_source(model: ControlAffineModel) -> str:
 
 def model_key(model: ControlAffineModel) -> str:
     """A hash of what the kernel depends on: the model's expressions and the fixed C file."""
-    h = hashlib.sha256((template("inverse.c") + template("kernel.c") + layout.fingerprint()).encode())
+    h = hashlib.sha256((template("inverse.c") + template("kernel.c") + template("master.c") +
+                        layout.fingerprint()).encode())
     h.update(sp.srepr([list(model.symbols), _flat(model)]).encode())
     return h.hexdigest()
 
@@ -119,6 +121,9 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
         lib.cv_step_cs.argtypes = [c_void_p, c_double, c_void_p, c_void_p, c_void_p, c_void_p, c_void_p, c_void_p,
                                    c_double, c_int64, c_int64]
         lib.cv_step_cs.restype = c_int
+        lib.cv_master_cs.argtypes = [c_void_p, c_void_p, c_double, c_double, c_void_p, c_void_p, c_void_p, c_void_p,
+                                     c_int64, c_int64]
+        lib.cv_master_cs.restype = c_int
         lib.cv_offer.argtypes = [c_void_p, c_void_p, c_void_p]
         lib.cv_offer.restype = c_int
         lib.cv_terms_at.argtypes = [c_void_p, c_void_p]
@@ -129,7 +134,8 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
         if tuple(sizes) != (model.n, model.p, model.m, model.L, model.n * (1 + model.p + model.m) + model.L * model.n):
             raise BuildError(f"the compiled kernel {path} does not match the model (sizes {sizes.tolist()})")
         if compiled_layout(lib) != python_layout():
-            raise BuildError(f"the compiled kernel {path} lays out cv_ctx unlike kernel.Context")
+            raise BuildError(f"the compiled kernel {path} lays out cv_ctx or cv_plant unlike kernel.Context or "
+                             "kernel.PlantCalls")
         _LIBS[key] = lib
     return _LIBS[key]
 
@@ -143,14 +149,22 @@ class Context(ctypes.Structure):
     _fields_ = [(f.name, _CTYPES[f.ctype]) for f in layout.KERNEL_CONTEXT]
 
 
+class PlantCalls(ctypes.Structure):
+    """``cv_plant`` of ``templates/master.c``: both come from :data:`layout.PLANT_CALLS`."""
+
+    _fields_ = [(f.name, c_void_p if f.ctype.endswith("*") else _CTYPES[f.ctype]) for f in layout.PLANT_CALLS]
+
+
 def python_layout() -> list[int]:
-    """``sizeof`` and member offsets of :class:`Context`, as ``cv_layout`` reports the C struct's."""
-    return [ctypes.sizeof(Context), *(getattr(Context, f.name).offset for f in layout.KERNEL_CONTEXT)]
+    """``sizeof`` and member offsets of :class:`Context` and :class:`PlantCalls`, as
+    ``cv_layout`` reports those of ``cv_ctx`` and ``cv_plant``."""
+    structs = {"cv_ctx": Context, "cv_plant": PlantCalls}
+    return layout.layout_of(lambda s: ctypes.sizeof(structs[s]), lambda s, name: getattr(structs[s], name).offset)
 
 
 def compiled_layout(lib: ctypes.CDLL) -> list[int]:
-    """``sizeof(cv_ctx)`` and its member offsets, as compiled into ``lib``."""
-    out = np.zeros(1 + len(layout.KERNEL_CONTEXT), np.int64)
+    """``sizeof`` and member offsets of ``cv_ctx`` and ``cv_plant``, as compiled into ``lib``."""
+    out = np.zeros(2 + len(layout.KERNEL_CONTEXT) + len(layout.PLANT_CALLS), np.int64)
     lib.cv_layout(out.ctypes.data)
     return out.tolist()
 

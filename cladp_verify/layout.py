@@ -11,6 +11,9 @@ written above ``templates/kernel.c`` by :func:`cladp_verify.kernel.terms_source`
 :func:`c_layout_check` is a C function that reports the compiled offsets, so that loading
 a kernel verifies both sides agree.
 
+:data:`PLANT_CALLS` (``cv_plant``) hands the FMU's own functions and buffers of a
+Co-Simulation step to ``templates/master.c``.
+
 A field's shape names the model's sizes: ``n`` states, ``p`` parameters, ``m`` inputs,
 ``L`` basis functions.
 """
@@ -149,13 +152,32 @@ KERNEL_CONTEXT: tuple[Member, ...] = (
     Member("imex_version", "int64 *", "the stack version it was computed for (-1: none)"))
 
 
+PLANT_CALLS: tuple[Member, ...] = (
+    Member("component", "void *", "the FMU instance"),
+    Member("fmi3", "int64", "1: FMI 3.0 signatures; 0: FMI 2.0"),
+    Member("get", "void *", "fmi2GetReal / fmi3GetFloat64"),
+    Member("set", "void *", "fmi2SetReal / fmi3SetFloat64"),
+    Member("do_step", "void *", "fmi2DoStep / fmi3DoStep"),
+    Member("xvr", "const unsigned *", "value references of the measured state"),
+    Member("nxvr", "int64", "their number"),
+    Member("x", "double *", "the measured state's buffer"),
+    Member("uvr", "const unsigned *", "value references of the input"),
+    Member("nuvr", "int64", "their number"),
+    Member("u", "double *", "the input's buffer"),
+    Member("status", "int64", "the FMI status of the call that failed"))
+
+
 class Status(IntEnum):
-    """What ``cv_rates``, ``cv_step_cs`` and ``cv_advance`` return (``CV_<NAME>`` in C)."""
+    """What ``cv_rates``, ``cv_step_cs``, ``cv_advance`` and ``cv_master_cs`` return
+    (``CV_<NAME>`` in C)."""
 
     OK = 0
     DIVERGED = 1                 # the inputs fail the divergence check (the loop diagnoses which)
     NOT_FINITE = 2               # a rate or the control is not finite (the NumPy reference takes over)
     SAMPLE_NOT_FINITE = 3        # the model's terms at the sampled state are not finite
+    FMI_GET = -1                 # cv_master_cs: reading the measured state failed (status in cv_plant)
+    FMI_SET = -2                 # writing the input failed
+    FMI_DO_STEP = -3             # the FMU's communication step failed
 
 
 def _c_type(ctype: str) -> str:
@@ -168,19 +190,41 @@ def c_header(**dims: int) -> str:
     lines += CONTROLLER_STATE.at(**dims).c_defines() + RECORDER_ROW.at(**dims).c_defines()
     lines += ["enum cv_status { " + ", ".join(f"CV_{s.name} = {int(s)}" for s in Status) + " };",
               "/* Everything a run fixes: sizes, gains, cost, the terms at the points, and the history",
-              " * stack and sampler buffers (kernel.Context is the same table). */", "typedef struct {"]
-    lines += [f"    {_c_type(f.ctype)}{'' if f.ctype.endswith('*') else ' '}{f.name};{f'  /* {f.doc} */' if f.doc else ''}"
-              for f in KERNEL_CONTEXT]
-    return "\n".join(lines + ["} cv_ctx;", ""])
+              " * stack and sampler buffers (kernel.Context is the same table). */"]
+    return "\n".join(lines) + "\n" + _c_struct("cv_ctx", KERNEL_CONTEXT)
+
+
+def c_plant_calls() -> str:
+    """``cv_plant``, the FMU's functions and buffers of a Co-Simulation step (``templates/master.c``)."""
+    return _c_struct("cv_plant", PLANT_CALLS)
+
+
+def _c_struct(name: str, members: tuple[Member, ...]) -> str:
+    lines = [f"    {_c_type(f.ctype)}{'' if f.ctype.endswith('*') else ' '}{f.name};{f'  /* {f.doc} */' if f.doc else ''}"
+             for f in members]
+    return "\n".join(["typedef struct {", *lines, f"}} {name};", ""])
 
 
 def c_layout_check() -> str:
-    """``cv_layout(out)``: ``sizeof(cv_ctx)``, then the offset of every member, as compiled."""
-    body = [f"    out[{i + 1}] = (int64_t)offsetof(cv_ctx, {f.name});" for i, f in enumerate(KERNEL_CONTEXT)]
-    return "\n".join(["#include <stddef.h>", "void cv_layout(int64_t *out)", "{",
-                      "    out[0] = (int64_t)sizeof(cv_ctx);", *body, "}", ""])
+    """``cv_layout(out)``: ``sizeof(cv_ctx)`` and the offset of every member, then the same
+    for ``cv_plant``, as compiled (:func:`layout_of` is the list Python expects)."""
+    body, i = [], 0
+    for struct, members in (("cv_ctx", KERNEL_CONTEXT), ("cv_plant", PLANT_CALLS)):
+        body.append(f"    out[{i}] = (int64_t)sizeof({struct});")
+        body += [f"    out[{i + 1 + j}] = (int64_t)offsetof({struct}, {f.name});" for j, f in enumerate(members)]
+        i += 1 + len(members)
+    return "\n".join(["#include <stddef.h>", "void cv_layout(int64_t *out)", "{", *body, "}", ""])
+
+
+def layout_of(sizeof, offsetof) -> list[int]:
+    """What ``cv_layout`` reports, from ``sizeof(struct name)`` and ``offsetof(struct name,
+    member)`` on the Python side."""
+    out: list[int] = []
+    for struct, members in (("cv_ctx", KERNEL_CONTEXT), ("cv_plant", PLANT_CALLS)):
+        out += [sizeof(struct), *(offsetof(struct, f.name) for f in members)]
+    return out
 
 
 def fingerprint() -> str:
     """What a compiled kernel depends on here (for its cache key)."""
-    return repr((CONTROLLER_STATE, RECORDER_ROW, KERNEL_CONTEXT, [(s.name, int(s)) for s in Status]))
+    return repr((CONTROLLER_STATE, RECORDER_ROW, KERNEL_CONTEXT, PLANT_CALLS, [(s.name, int(s)) for s in Status]))

@@ -236,23 +236,18 @@ def _run_me(run: _Run, plant: Plant, xsel: Selection, usel: Selection) -> None:
 
 
 def _run_cs(run: _Run, plant: Plant, xsel: Selection, usel: Selection) -> None:
-    """Co-Simulation: the FMU steps itself; the controller's step (:meth:`Stepper.step`:
-    check, rates, row, sample, update with ``x`` held) between reading the state and
-    stepping the FMU."""
+    """Co-Simulation: the FMU steps itself. Each step (:meth:`Stepper.cs_step`): read the
+    state, the controller's step (:meth:`Stepper.step`: check, rates, row, sample, update
+    with ``x`` held), write the input, the FMU's step; in one C call with the kernel."""
     c, rec, dt, n_steps = run.stepper, run.stepper.rec, run.dt, run.n_steps
     z = np.array(c.z0, dtype=float)
     io = plant.exchange(xsel, usel, np.zeros(len(xsel)), np.zeros(len(usel)))
     c.bind(io.x, io.u, z, np.zeros_like(z), 0)
-    read_x, write_u, do_step, step, every = io.read_x, io.write_u, io.do_step, c.stepping(), rec.every
+    step, every = c.cs_step(io), rec.every
     for k in range(n_steps + 1):
         run.t = t = k * dt
-        read_x()
         step(t, dt, k % every == 0 or k == n_steps, k == n_steps)
-        if k == n_steps:
-            return
-        write_u()
-        do_step(t, dt)
-        if k % 1000 == 0:
+        if k % 1000 == 0 and k < n_steps:
             run.tick(k)
 
 

@@ -20,19 +20,22 @@ Jacobian of ``imex``, the history stack's sample and the update.
 """
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Callable
 
 import numpy as np
 
 from .controller import Controller, ControllerState, Diagnostics
+from .fmu.plant import Exchange
 from .identifier import HistoryStack, SavitzkyGolay
 from .integrators import Integrator, Stiff
-from .kernel import CompiledController
+from .kernel import CompiledController, PlantCalls
 from .layout import Status
 from .recorder import Recorder
 from .scenario import Scenario
 
 Check = Callable[[np.ndarray, np.ndarray, float], None]     # (x, z, t): raises Diverged
+_FMI_ROLES = {Status.FMI_GET: "get", Status.FMI_SET: "set", Status.FMI_DO_STEP: "do_step"}   # Exchange's roles
 
 
 def _row(t: float, x: np.ndarray, u: np.ndarray, s: ControllerState, d: Diagnostics) -> dict[str, object]:
@@ -93,9 +96,23 @@ class Stepper:
         self.z[:] = z
 
     def stepping(self) -> Callable[[float, float, bool, bool], None]:
-        """The Co-Simulation step as one callable, ``(t, dt, row, last)``, bound to the
-        run's buffers (after :meth:`bind`): :meth:`step` unless an implementation fuses it."""
+        """The controller's Co-Simulation step as one callable, ``(t, dt, row, last)``,
+        bound to the run's buffers (after :meth:`bind`): :meth:`step` unless an
+        implementation fuses it."""
         return self.step
+
+    def cs_step(self, io: Exchange) -> Callable[[float, float, bool, bool], None]:
+        """The whole Co-Simulation master step as one callable ``(t, dt, row, last)``: read
+        ``x``, the controller's step, and unless ``last`` write ``u`` and the FMU's step."""
+        read_x, write_u, do_step, step = io.read_x, io.write_u, io.do_step, self.stepping()
+
+        def cs(t: float, dt: float, row: bool, last: bool) -> None:
+            read_x()
+            step(t, dt, row, last)
+            if not last:
+                write_u()
+                do_step(t, dt)
+        return cs
 
     def step(self, t: float, dt: float, row: bool, last: bool) -> None:
         """One Co-Simulation step of the controller: check and rates, the row, then (unless
@@ -254,6 +271,45 @@ class KernelStepper(_Controlled):
             elif row:
                 commit(row)
         return step
+
+    def cs_step(self, io: Exchange) -> Callable[[float, float, bool, bool], None]:
+        """:meth:`Stepper.cs_step` as one call into C (``cv_master_cs``: the FMU's own
+        functions for reading ``x``, writing ``u`` and its step around ``cv_step_cs``),
+        with euler or imex and plain scalar variables; a nonzero status is finished here
+        as :meth:`Stepper.cs_step` would (:meth:`_after_master`)."""
+        calls = io.native() if self.in_place else None
+        if calls is None:
+            return super().cs_step(io)
+        self._calls = native = PlantCalls(**calls, status=0)           # kept alive for the run
+        master, cp, pp, zp, zdp, theta_at = (self.lib.cv_master_cs, self.cp, ctypes.addressof(native), self.zp,
+                                             self.zdp, self.theta_at)
+        address, commit, after, probe, plant = self.rec.address, self.rec.commit, self._after_master, self._probe, io.plant
+        probing = self.ctrl.probe is not None
+
+        def cs(t: float, dt: float, row: bool, last: bool) -> None:
+            status = master(cp, pp, t, dt, probe(t) if probing else None, zp, zdp, address() if row else None,
+                            theta_at, last)
+            if status:
+                after(io, status, t, dt, row, last)
+                return
+            if row:
+                commit(row)
+            if not last:
+                plant.time = t + dt
+        return cs
+
+    def _after_master(self, io: Exchange, status: int, t: float, dt: float, row: bool, last: bool) -> None:
+        """A failed FMI call raises (after the row, when the controller's step was done);
+        a status of the controller's step is finished as in :meth:`stepping`, then the
+        input and the FMU's step follow."""
+        if status < 0:
+            if status != Status.FMI_GET:
+                self.rec.commit(row)
+            io.fail(_FMI_ROLES[Status(status)], int(self._calls.status))
+        self._finish(status, t, dt, row, last)
+        if not last:
+            io.write_u()
+            io.do_step(t, dt)
 
     def _finish(self, status: int, t: float, dt: float, row: bool, last: bool) -> None:
         """The rest of a Co-Simulation step after ``cv_step_cs`` returned ``status`` (not OK)."""

@@ -133,3 +133,40 @@ def test_the_recorder_owns_its_counter():
     for path in (ROOT / "cladp_verify").rglob("*.py"):
         if path.name != "recorder.py":
             assert not re.search(r"rec\w*\.k\s*[+-]?=", path.read_text()), path
+
+
+def _failure(res):
+    f = res.failure
+    return f.reason, f.quantity, f.call, f.time, f.message, len(res.series["t"])
+
+
+@pytest.mark.parametrize("sets", [['plant.kind="CS"'], []])
+def test_a_diverging_run_fails_alike_in_every_path(sets):
+    """The kernel (in CS one C call per step, cv_master_cs) and the NumPy controller: the
+    same diagnosis, time and rows."""
+    runs = [simulation.simulate(scenario.load(FLAGSHIP, [*sets, "gains.k_theta=200", "duration=2", k]))
+            for k in ('controller.kernel="c"', 'controller.kernel="numpy"')]
+    assert runs[0].failure is not None and runs[0].failure.reason == "diverged"
+    assert runs[0].settings.fast_loop and not runs[1].settings.fast_loop
+    assert _failure(runs[0]) == _failure(runs[1])
+
+
+@pytest.mark.parametrize("kind", ["CS", "ME"])
+def test_a_failing_fmi_call_mid_run_fails_alike_with_the_kernel_and_numpy(make_fmu, tmp_path, kind):
+    """The FMU's derivatives turn NaN at t = 0.3: its DoStep (CS) fails, named, at the same
+    step, with the same rows recorded, whether the call was made from C (the kernel's CS
+    step) or from Python."""
+    fmu = make_fmu("two_state", "nan_after", """
+int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
+    double g = cos(2.0 * x[0]) + 2.0;
+    dx[0] = p[0] * x[0] + p[1] * x[1];
+    dx[1] = p[2] * x[0] + p[3] * x[1] * (1.0 - g * g) + g * u[0] + log(0.3 - t);
+    return 0;
+}""")
+    path = tmp_path / "s.toml"
+    path.write_text(FLAGSHIP.read_text().replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{fmu}"'))
+    runs = [simulation.simulate(scenario.load(path, [f'plant.kind="{kind}"', "duration=1", k]))
+            for k in ('controller.kernel="c"', 'controller.kernel="numpy"')]
+    assert runs[0].failure is not None and runs[0].failure.reason == "fmu_error"
+    assert runs[0].failure.call in (("fmi2DoStep",) if kind == "CS" else ("fmi2GetReal", "fmi2GetDerivatives"))
+    assert _failure(runs[0]) == _failure(runs[1])

@@ -11,7 +11,7 @@ naming the FMU, the call and the simulation time.
 """
 from __future__ import annotations
 
-from ctypes import POINTER, addressof, byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p
+from ctypes import POINTER, addressof, byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p, cast
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -582,6 +582,9 @@ class Exchange:
         put = raw("set", "SetFloat64" if v3 else "SetReal", c_void_p, c_size_t, c_void_p, *sizes)
         xa, xn, xv, xnv = addressof(xsel.vr_array), len(xsel.vrs), self._xtmp.ctypes.data, xsel.n_values
         ua, un, uv, unv = addressof(usel.vr_array), len(usel.vrs), u.ctypes.data, usel.n_values
+        self._native = {"component": comp.value if isinstance(comp, c_void_p) else comp, "fmi3": int(v3),
+                        "get": cast(get, c_void_p).value, "set": cast(put, c_void_p).value, "xvr": xa, "nxvr": xn,
+                        "x": xv, "uvr": ua, "nuvr": un, "u": uv}
         self._get_x = (lambda: get(comp, xa, xn, xv, xnv)) if v3 else (lambda: get(comp, xa, xn, xv))
         self._put_u = (lambda: put(comp, ua, un, uv, unv)) if v3 else (lambda: put(comp, ua, un, uv))
         if not len(xsel):                             # nothing to read or write: no call
@@ -609,11 +612,24 @@ class Exchange:
             self._flags = (c_bool(), c_bool(), c_bool(), c_double())
             a = [addressof(f) for f in self._flags]
             self._do_step = lambda t, h: do_step3(comp, t, h, True, a[0], a[1], a[2], a[3])
+            self._native["do_step"] = cast(do_step3, c_void_p).value
         else:
             do_step2 = raw("do_step", "DoStep", c_double, c_double, c_int)
             self._do_step = lambda t, h: do_step2(comp, t, h, 1)
+            self._native["do_step"] = cast(do_step2, c_void_p).value
 
-    def _fail(self, role: str, status: int, message: str | None = None):
+    def native(self) -> dict[str, int] | None:
+        """Co-Simulation: the FMU's functions, instance and buffers of a step, for a step
+        made in C (:data:`cladp_verify.layout.PLANT_CALLS`; the functions stay alive with
+        this exchange); None when the measured state or the input are array elements, which
+        are read and patched here, or nothing is measured."""
+        if self.plant.kind != "CS" or not (self._xdirect and self._udirect and len(self._xsel)):
+            return None
+        return dict(self._native)
+
+    def fail(self, role: str, status: int, message: str | None = None):
+        """Raise the :class:`FMUCallError` of the call ``role`` (``get``, ``set``,
+        ``set_time``, ``set_states``, ``derivatives``, ``completed``, ``do_step``)."""
         p = self.plant
         raise FMUCallError(p.info.file_name, self.calls[role], p.time,
                            message or p._fmi.last_message or f"status {status}")
@@ -622,7 +638,7 @@ class Exchange:
         """The measured state into ``x``."""
         s = self._get_x()
         if s > 1:
-            self._fail("get", s)
+            self.fail("get", s)
         if not self._xdirect:
             np.take(self._xtmp, self._xsel.take, out=self.x)
         return self.x
@@ -634,37 +650,37 @@ class Exchange:
             return
         s = self._put_u()
         if s > 1:
-            self._fail("set", s)
+            self.fail("set", s)
 
     def set_states(self, t: float) -> None:
         """Time ``t`` and the continuous states from ``states``."""
         self.plant.time = t
         s = self._set_time(t)
         if s > 1:
-            self._fail("set_time", s)
+            self.fail("set_time", s)
         s = self._set_states()
         if s > 1:
-            self._fail("set_states", s)
+            self.fail("set_states", s)
 
     def derivatives(self) -> None:
         """The state derivatives into ``ders`` (their finiteness is the caller's to check,
         raising :meth:`Plant.non_finite_derivatives`)."""
         s = self._ders()
         if s > 1:
-            self._fail("derivatives", s)
+            self.fail("derivatives", s)
 
     def completed_step(self) -> bool:
         """``CompletedIntegratorStep``; True when the FMU asks for an event."""
         s = self._completed()
         if s > 1:
-            self._fail("completed", s)
+            self.fail("completed", s)
         if self._term.value:
-            self._fail("completed", s, "the FMU requested termination")
+            self.fail("completed", s, "the FMU requested termination")
         return bool(self._enter.value)
 
     def do_step(self, t: float, h: float) -> None:
         """One communication step of the FMU from ``t``."""
         s = self._do_step(t, h)
         if s > 1:
-            self._fail("do_step", s)
+            self.fail("do_step", s)
         self.plant.time = t + h
