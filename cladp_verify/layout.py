@@ -160,9 +160,11 @@ PLANT_CALLS: tuple[Member, ...] = (
     Member("do_step", "void *", "fmi2DoStep / fmi3DoStep"),
     Member("xvr", "const unsigned *", "value references of the measured state"),
     Member("nxvr", "int64", "their number"),
+    Member("nx", "int64", "the values they hold (FMI 3.0: array variables count every element)"),
     Member("x", "double *", "the measured state's buffer"),
     Member("uvr", "const unsigned *", "value references of the input"),
     Member("nuvr", "int64", "their number"),
+    Member("nu", "int64", "the values they hold"),
     Member("u", "double *", "the input's buffer"),
     Member("status", "int64", "the FMI status of the call that failed"))
 

@@ -584,7 +584,7 @@ class Exchange:
         ua, un, uv, unv = addressof(usel.vr_array), len(usel.vrs), u.ctypes.data, usel.n_values
         self._native = {"component": comp.value if isinstance(comp, c_void_p) else comp, "fmi3": int(v3),
                         "get": cast(get, c_void_p).value, "set": cast(put, c_void_p).value, "xvr": xa, "nxvr": xn,
-                        "x": xv, "uvr": ua, "nuvr": un, "u": uv}
+                        "nx": xnv, "x": xv, "uvr": ua, "nuvr": un, "nu": unv, "u": uv}
         self._get_x = (lambda: get(comp, xa, xn, xv, xnv)) if v3 else (lambda: get(comp, xa, xn, xv))
         self._put_u = (lambda: put(comp, ua, un, uv, unv)) if v3 else (lambda: put(comp, ua, un, uv))
         if not len(xsel):                             # nothing to read or write: no call

@@ -19,13 +19,13 @@ typedef int (*cv_fmi3_step)(void *, double, double, bool, bool *, bool *, bool *
 int cv_master_cs(cv_ctx *c, cv_plant *P, double t, double dt, const double *probe, double *z, double *zdot,
                  double *row, int64_t theta_at, int64_t last)
 {
-    int s = P->fmi3 ? ((cv_fmi3_io)P->get)(P->component, P->xvr, (size_t)P->nxvr, P->x, (size_t)P->nxvr)
+    int s = P->fmi3 ? ((cv_fmi3_io)P->get)(P->component, P->xvr, (size_t)P->nxvr, P->x, (size_t)P->nx)
                     : ((cv_fmi2_io)P->get)(P->component, P->xvr, (size_t)P->nxvr, P->x);
     if (s > 1) { P->status = s; return CV_FMI_GET; }
     int status = cv_step_cs(c, t, P->x, z, probe, zdot, P->u, row, dt, theta_at, last);
     if (status != CV_OK || last) return status;
     if (P->nuvr)
-        s = P->fmi3 ? ((cv_fmi3_io)P->set)(P->component, P->uvr, (size_t)P->nuvr, P->u, (size_t)P->nuvr)
+        s = P->fmi3 ? ((cv_fmi3_io)P->set)(P->component, P->uvr, (size_t)P->nuvr, P->u, (size_t)P->nu)
                     : ((cv_fmi2_io)P->set)(P->component, P->uvr, (size_t)P->nuvr, P->u);
     if (s > 1) { P->status = s; return CV_FMI_SET; }
     if (P->fmi3) {
