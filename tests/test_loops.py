@@ -170,3 +170,14 @@ int model_derivatives(double t, const double *x, const double *u, const double *
     assert runs[0].failure is not None and runs[0].failure.reason == "fmu_error"
     assert runs[0].failure.call in (("fmi2DoStep",) if kind == "CS" else ("fmi2GetReal", "fmi2GetDerivatives"))
     assert _failure(runs[0]) == _failure(runs[1])
+
+
+def test_the_fast_fmi_calls_live_in_the_plant_and_are_named():
+    """Only the FMI adapter of fmu/plant.py reaches into the FMU's binary; no call is known
+    by its position."""
+    for path in (ROOT / "cladp_verify").rglob("*.py"):
+        text = path.read_text()
+        assert "_fns" not in text, path
+        if path.name != "plant.py":
+            assert ".dll[" not in text and "_fmi." not in text, path
+    assert (ROOT / "cladp_verify" / "fmu" / "plant.py").read_text().count(".dll[") == 1
