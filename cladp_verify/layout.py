@@ -152,20 +152,18 @@ KERNEL_CONTEXT: tuple[Member, ...] = (
     Member("imex_version", "int64 *", "the stack version it was computed for (-1: none)"))
 
 
+def _io(side: str, what: str) -> tuple[Member, ...]:
+    return (Member(f"{side}vr", "const unsigned *", f"value references of {what}"),
+            Member(f"n{side}vr", "int64", "their number"),
+            Member(f"n{side}", "int64", "the values they hold (FMI 3.0: an array counts every element)"),
+            Member(side, "double *", f"the buffer of {what}"))
+
+
 PLANT_CALLS: tuple[Member, ...] = (
     Member("component", "void *", "the FMU instance"),
     Member("fmi3", "int64", "1: FMI 3.0 signatures; 0: FMI 2.0"),
-    Member("get", "void *", "fmi2GetReal / fmi3GetFloat64"),
-    Member("set", "void *", "fmi2SetReal / fmi3SetFloat64"),
-    Member("do_step", "void *", "fmi2DoStep / fmi3DoStep"),
-    Member("xvr", "const unsigned *", "value references of the measured state"),
-    Member("nxvr", "int64", "their number"),
-    Member("nx", "int64", "the values they hold (FMI 3.0: array variables count every element)"),
-    Member("x", "double *", "the measured state's buffer"),
-    Member("uvr", "const unsigned *", "value references of the input"),
-    Member("nuvr", "int64", "their number"),
-    Member("nu", "int64", "the values they hold"),
-    Member("u", "double *", "the input's buffer"),
+    *_members("void *", "get set do_step", "GetReal / GetFloat64, SetReal / SetFloat64, DoStep"),
+    *_io("x", "the measured state"), *_io("u", "the input"),
     Member("status", "int64", "the FMI status of the call that failed"))
 
 
