@@ -11,10 +11,12 @@ packed state is ``z = y[offset:]`` (:data:`~cladp_verify.layout.CONTROLLER_STATE
 - :class:`KernelStepper`: the compiled :class:`~cladp_verify.kernel.CompiledController`;
   its rates, recorder row, sampler and, with ``euler`` or ``imex``, its update run in the
   kernel on the fixed buffers (:attr:`Stepper.in_place`: nothing allocated per step), and
-  a Co-Simulation step is one kernel call (``cv_step_cs``).
+  a Co-Simulation master step is one C call (``cv_master_cs`` of ``templates/master.c``:
+  the FMU's own calls around the kernel's ``cv_step_cs``).
 - :class:`OpenLoop`: no controller: the inputs held, the measured variables recorded.
 
-A step's order is written once, in :meth:`Stepper.step` (Co-Simulation) and the ME loop:
+A step's order is written once, in :meth:`Stepper.step` and :meth:`Stepper.cs_step`
+(Co-Simulation; the kernel's fused forms follow it) and in the ME loop:
 the divergence check and the rates at ``(t, x, z)``, the recorder's row, then the
 Jacobian of ``imex``, the history stack's sample and the update.
 """

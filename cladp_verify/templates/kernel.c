@@ -426,11 +426,12 @@ int cv_advance(const cv_ctx *c, double *y, const double *dy, int64_t size, doubl
     return CV_OK;
 }
 
-/* One Co-Simulation master step of the controller (stepper.KernelStepper.step, the fused
- * form of stepper.Stepper.step): the rates at (t, x, z), then, unless `last` or the rates
- * returned a nonzero status, the imex matrix, the sampler's step (from t = sample_from on)
- * and the update of z. Returns the status of cv_rates, or CV_SAMPLE_NOT_FINITE when the
- * model terms at the sampled state are not finite. */
+/* One Co-Simulation step of the controller (the fused form of stepper.Stepper.step, called
+ * by master.c's cv_master_cs or stepper.KernelStepper.stepping): the rates at (t, x, z),
+ * then, unless `last` or the rates returned a nonzero status, the imex matrix, the
+ * sampler's step (from t = sample_from on) and the update of z. Returns the status of
+ * cv_rates, or CV_SAMPLE_NOT_FINITE when the model terms at the sampled state are not
+ * finite. */
 int cv_step_cs(cv_ctx *c, double t, const double *x, double *z, const double *probe, double *zdot, double *u,
                double *row, double dt, int64_t theta_at, int64_t last)
 {
