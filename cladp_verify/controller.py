@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import actor, critic, identifier
+from . import actor, critic, identifier, layout
 from . import laws as registry
 from .extrapolation import PointTerms
 from .model import ControlAffineModel, Terms
@@ -49,7 +49,8 @@ class ControllerState:
     Gamma: np.ndarray
 
     def pack(self) -> np.ndarray:
-        return np.concatenate([self.x_hat, self.theta, self.Wc, self.Wa, self.Gamma.ravel()])
+        """The packed vector, in the order of :data:`layout.CONTROLLER_STATE`."""
+        return np.concatenate([np.ravel(getattr(self, name)) for name in layout.CONTROLLER_STATE.names])
 
 
 class Evaluation(NamedTuple):
@@ -71,6 +72,15 @@ class Evaluation(NamedTuple):
     sgu_i: np.ndarray         # (N, L) sigma'_i g_i u_i
 
 
+class Point(NamedTuple):
+    """Where the rates were evaluated, for a :class:`Controller` that keeps no
+    :class:`Evaluation` (the compiled kernel): :meth:`Controller.diagnostics` evaluates there again."""
+
+    x: np.ndarray
+    z: np.ndarray
+    t: float
+
+
 class Diagnostics(NamedTuple):
     """What the recorder keeps of a step besides the states."""
 
@@ -82,19 +92,19 @@ class Diagnostics(NamedTuple):
 
 
 class Layout:
-    """Slices of the packed controller vector."""
+    """Slices of the packed controller vector (:data:`layout.CONTROLLER_STATE`)."""
 
     def __init__(self, n: int, p: int, L: int):
-        cuts = np.cumsum([n, p, L, L])
         self.n, self.p, self.L = n, p, L
-        self.size = int(cuts[-1] + L * L)
-        self.x_hat, self.theta = slice(0, cuts[0]), slice(cuts[0], cuts[1])
-        self.Wc, self.Wa, self.Gamma = slice(cuts[1], cuts[2]), slice(cuts[2], cuts[3]), slice(cuts[3], None)
+        self.placed = placed = layout.CONTROLLER_STATE.at(n=n, p=p, L=L)
+        self.size = placed.size
+        self.x_hat, self.theta, self.Wc, self.Wa, self.Gamma = (
+            placed.slice(name) for name in ("x_hat", "theta", "Wc", "Wa", "Gamma"))
 
     def unpack(self, z: np.ndarray) -> ControllerState:
-        L = self.L
-        return ControllerState(z[self.x_hat], z[self.theta], z[self.Wc], z[self.Wa],
-                               z[self.Gamma].reshape(L, L))
+        """Views of ``z``, each block in its shape."""
+        sh = self.placed.shapes
+        return ControllerState(**{name: z[self.placed.slice(name)].reshape(sh[name]) for name in sh})
 
 
 class Controller:
@@ -169,9 +179,9 @@ class Controller:
             return x_hat_dot, identifier.parameter_rate(t.Y, x_tilde, s.theta, H.S, H.b, k.Gamma_theta, k.k_theta)
         return x_hat_dot, identifier.parameter_rate_published(s.theta, H.S, H.b, H.count, k.Gamma_theta, k.k_theta)
 
-    def rates(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, Evaluation]:
+    def rates(self, x: np.ndarray, z: np.ndarray, time: float = 0.0) -> tuple[np.ndarray, np.ndarray, Evaluation | Point]:
         """``(z_dot, u, e)``: the controller's ODE at measured state ``x``; ``e`` holds the
-        evaluated quantities for :meth:`diagnostics`."""
+        evaluated quantities (or the point) for :meth:`diagnostics`."""
         e = self.evaluate(x, z, time)
         s, k = e.s, self.gains
         x_hat_dot, theta_dot = self.identifier_rates(x, e)
@@ -204,11 +214,13 @@ class Controller:
             return -k.k_theta * (k.Gamma_theta @ H.S)
         return -(k.k_theta / H.count) * (k.Gamma_theta @ H.S) if H.count else np.zeros((self.model.p, self.model.p))
 
-    def diagnostics(self, e: Evaluation) -> Diagnostics:
+    def diagnostics(self, e: Evaluation | Point) -> Diagnostics:
         """Recorded quantities from an evaluation ``e`` of :meth:`rates`: Bellman errors, the
         history stack's rank condition (`eq:RankCond`), and the matrices Gamma and
         ``sum_i w_i w_i'/rho_i / N`` (`eq:PEFreeCond`), whose eigenvalues the recorder takes
         in one batched call at the end of the run."""
+        if isinstance(e, Point):
+            e = self.evaluate(e.x, e.z, e.t)
         d = e.delta_i
         return Diagnostics(e.delta, float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0, self.history.lambda_min,
                            e.s.Gamma, critic.excitation_matrix(e.omega_i, e.rho_i))

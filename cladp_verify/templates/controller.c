@@ -103,7 +103,7 @@ static void cl_bind(Model *c)
     k->sg_count = s->sg_count; k->imex = s->imex; k->imex_version = s->imex_version;
 }
 
-/* The state at t0: z = z0, an empty history stack and window (as simulation.build_controller). */
+/* The state at t0: z = z0, an empty history stack and window (as controllers.build). */
 static void cl_start(Model *c)
 {
     State *s = &c->s;
