@@ -199,14 +199,17 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
         return {"status": "failed", "reason": "input_error", "passed": False, "detail": e.one_line(),
                 "wall_time": time.perf_counter() - t0}
     f, s, ref = res.final, res.series, res.reference
-    W = np.asarray(ref.critic_weights, float)
-    err = np.max(np.abs(s["Wc"] - W), axis=1) if len(s["t"]) else np.array([np.nan])
-    conv = gates.convergence_time(s["t"], s["Wc"], W) if len(s["t"]) else None
-    theta_ok = ref.theta is not None and f.parameters is not None
+    err, conv = np.array([np.nan]), None        # without steps, or without a reference (it failed, so did the run)
+    if ref is not None and len(s["t"]):
+        W = np.asarray(ref.critic_weights, float)
+        err = np.max(np.abs(s["Wc"] - W), axis=1)
+        conv = gates.convergence_time(s["t"], s["Wc"], W)
+    theta = ref.theta if ref is not None else None
+    par_err = float(np.max(np.abs(f.parameters - theta))) if theta is not None and f.parameters is not None else None
     return {"status": res.status, "reason": res.failure.reason if res.failure else "", "passed": res.passed,
             "detail": res.failure.message if res.failure else "",
             "critic_error": float(err[-1]) if len(err) else None,
-            "parameter_error": float(np.max(np.abs(f.parameters - ref.theta))) if theta_ok else None,
+            "parameter_error": par_err,
             "final_state_norm": float(np.linalg.norm(f.state)) if f.state is not None else None,
             "convergence_time": conv, "gates": {g.name: bool(g.passed) for g in res.gates},
             "wall_time": time.perf_counter() - t0}
@@ -336,7 +339,7 @@ def summarize(rows: list[dict], scenario_path: str, spec: dict) -> dict:
         lo, hi = wilson(k, n)
         rates[g] = {"passed": k, "runs": n, "rate": k / n if n else float("nan"), "ci95": [lo, hi]}
     failed = [r for r in rows if r["status"] != "completed"]
-    reasons = {}
+    reasons: dict[str, int] = {}
     for r in failed:
         reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from shipped import SCENARIOS
+from shipped import FMUS, SCENARIOS
 
 from cladp_verify import scenario, sweep
 from cladp_verify.cli import main
@@ -48,6 +48,21 @@ def test_bad_vary_key_is_exit_2(capsys, tmp_path):
                  "--out", str(tmp_path / "s"), "--no-progress"])
     assert code == 2 and "eta_c9" in capsys.readouterr().err
     assert not (tmp_path / "s" / "runs.csv").exists()
+
+
+def test_a_run_whose_reference_fails_is_a_failed_row(tmp_path):
+    # the reference cannot fit x1^(4/3) (not finite for x1 < 0): the run fails before its first step and
+    # the row says why, with no critic or parameter error (there is no reference to compare with)
+    text = (SCENARIOS / "paper_two_state.toml").read_text().replace(
+        'fmu = "../fmus/two_state.fmu"', f'fmu = "{FMUS / "two_state.fmu"}"').replace(
+        'basis = ["x1^2", "x1*x2", "x2^2"]', 'basis = ["x1^2", "x1*x2", "x1^(4/3)"]')
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    with np.errstate(invalid="ignore"):
+        row = sweep.run_one(path, ["duration=0.5"], None)
+    assert row["status"] == "failed" and row["reason"] == "numerical" and not row["passed"]
+    assert "x1**(4/3)" in row["detail"] and np.isnan(row["critic_error"]) and row["parameter_error"] is None
+    assert row["convergence_time"] is None and not any(row["gates"].values())
 
 
 def _crasher(make_fmu, tmp_path) -> Path:
