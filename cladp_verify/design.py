@@ -37,6 +37,7 @@ def e_optimal(M: np.ndarray, count: int, max_swaps: int = 200) -> dict:
     prob = cp.Problem(cp.Maximize(cp.lambda_min((S + S.T) / 2)), [lam >= 0, lam <= 1, cp.sum(lam) == count])
     prob.solve(solver=cp.CLARABEL)
     bound = float(prob.value)
+    assert lam.value is not None          # feasible (l_i = N/C) and solved: cvxpy set the weights
     chosen = list(np.argsort(-lam.value)[:count])
     best = _lmin(M, chosen)
     rest = [i for i in range(C) if i not in chosen]

@@ -8,7 +8,7 @@ per step only products with ``theta_hat``, ``Wa``, ``Wc`` and ``Gamma`` remain.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -54,14 +54,18 @@ class PointTerms:
     Bg: np.ndarray
     G: np.ndarray
     xQx: np.ndarray
+    # flat, contiguous views for the per-step products (BLAS matrix-vector products), set by
+    # __post_init__: A (N L, p), the Bg_i' stacked (N m, L), and Bg by input (m, N, L)
+    A_flat: np.ndarray = field(init=False, repr=False, compare=False)
+    BgT_flat: np.ndarray = field(init=False, repr=False, compare=False)
+    Bg_cols: np.ndarray = field(init=False, repr=False, compare=False)
 
-    def __post_init__(self):
-        # flat, contiguous views for the per-step products (BLAS matrix-vector products)
+    def __post_init__(self) -> None:
         N, L = self.c.shape
         m = self.Bg.shape[2]
         object.__setattr__(self, "A_flat", np.ascontiguousarray(self.A.reshape(N * L, self.A.shape[2])))
         object.__setattr__(self, "BgT_flat", np.ascontiguousarray(self.Bg.transpose(0, 2, 1).reshape(N * m, L)))
-        object.__setattr__(self, "Bg_cols", np.ascontiguousarray(self.Bg.transpose(2, 0, 1)))   # (m, N, L)
+        object.__setattr__(self, "Bg_cols", np.ascontiguousarray(self.Bg.transpose(2, 0, 1)))
 
     @classmethod
     def build(cls, model: ControlAffineModel, X: np.ndarray, Q: np.ndarray, Rinv: np.ndarray) -> PointTerms:

@@ -44,5 +44,5 @@ def fit_points(n: int, box: float = 1.0, seed: int = 0, count: int | None = None
 def project(sigma_values: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, float]:
     """Least-squares weights ``W`` with ``sigma W ~= values``, and the relative residual."""
     W, *_ = np.linalg.lstsq(sigma_values, values, rcond=None)
-    resid = float(np.linalg.norm(sigma_values @ W - values) / max(np.linalg.norm(values), 1e-300))
+    resid = float(np.linalg.norm(sigma_values @ W - values) / max(float(np.linalg.norm(values)), 1e-300))
     return W, resid

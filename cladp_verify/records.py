@@ -53,7 +53,7 @@ def from_json(tp, data):
             if dataclasses.is_dataclass(a) and isinstance(data, dict):
                 return from_json(a, data)
         return data
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         hints = typing.get_type_hints(tp)
         names = {f.name for f in dataclasses.fields(tp) if f.init}
         return tp(**{k: from_json(hints[k], v) for k, v in data.items() if k in names})

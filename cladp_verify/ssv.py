@@ -31,7 +31,7 @@ def read(path: Path, key: str) -> dict[str, float]:
             v = p.find(f"{NS}{kind}")
             if v is not None and name:
                 try:
-                    out[name] = float(v.get("value"))
+                    out[name] = float(v.get("value", ""))    # no value: a ValueError
                 except (TypeError, ValueError):
                     raise InputError(f"parameter {name!r} has no numeric value", file=str(path), key=key) from None
     return out

@@ -86,17 +86,17 @@ class FMUInfo:
         if m and m.group("base") in self.variables:
             base, element = m.group("base"), int(m.group("index"))
         var = self.variables.get(base)
-        where = dict(file=str(self.path), key=key or name)
+        file, key = str(self.path), key or name
         if var is None:
             near = difflib.get_close_matches(name, list(self.variables), n=1)
             hint = f" (did you mean {near[0]!r}?)" if near else ""
             raise InputError(f"the FMU has no variable {name!r}{hint}; it has: {', '.join(sorted(self.variables))}",
-                             **where)
+                             file=file, key=key)
         if element is not None and not 1 <= element <= var.size:
             raise InputError(f"{base!r} has {var.size} element(s); {name!r} is out of range (indices are 1-based)",
-                             **where)
+                             file=file, key=key)
         if element is None and var.size != 1:
-            raise InputError(f"{name!r} is an array of {var.size}; name one element as {name}[k]", **where)
+            raise InputError(f"{name!r} is an array of {var.size}; name one element as {name}[k]", file=file, key=key)
         return var, element
 
     def start_like_parameters(self, state: str) -> list[str]:
@@ -135,8 +135,7 @@ class FMUInfo:
                    if self.start_like_parameters(name) else ""))
             out.append(f"    {name:<14}{' ' + v.unit if v.unit else ''}   {how}")
         for title, names in (("inputs", self.inputs), ("outputs", self.outputs)):
-            out.append(f"  {title:<16} " + (", ".join(f"{n}{_shape(self.variables[n])}"
-                                                      f"{' ' + self.variables[n].unit if self.variables[n].unit else ''}"
+            out.append(f"  {title:<16} " + (", ".join(f"{n}{_shape(self.variables[n])}{_unit(self.variables[n])}"
                                                       for n in names) or "none"))
         out.append("  parameters (plant.parameters)")
         for n in self.parameters:
@@ -171,6 +170,10 @@ def _shape(x: VariableInfo) -> str:
         return ""
     return "[" + ", ".join(str(d) for d in x.dims) + "]" + (f" ({x.size} elements)" if any(
         isinstance(d, str) for d in x.dims) else "")
+
+
+def _unit(x: VariableInfo) -> str:
+    return f" {x.unit}" if x.unit else ""
 
 
 def _variable_dict(x: VariableInfo) -> dict:
@@ -226,7 +229,8 @@ def read_info(folder: str | Path, origin: str | Path, structural: dict[str, int]
     struct = {var.name: var for var in md.modelVariables if var.causality == "structuralParameter"}
     values = {name: int(float(var.start)) for name, var in struct.items() if var.start is not None}
     values.update(structural or {})
-    variables, others = {}, {}
+    variables: dict[str, VariableInfo] = {}
+    others: dict[str, VariableInfo] = {}
     for var in md.modelVariables:
         if var.causality == "independent":
             continue

@@ -81,12 +81,12 @@ def linearize(path: str | Path, inputs: list[str], values: dict[str, float] | No
         A = np.empty((n, n))
         for j in range(n):
             h = step(names[j], x0[j])
-            e = np.zeros(n); e[j] = h
-            A[:, j] = (f(x0 + e, u0) - f(x0 - e, u0)) / (2 * h)
+            dx = np.zeros(n); dx[j] = h
+            A[:, j] = (f(x0 + dx, u0) - f(x0 - dx, u0)) / (2 * h)
         B = np.empty((n, m))
         for j in range(m):
             h = step(inputs[j], u0[j])
-            e = np.zeros(m); e[j] = h
-            B[:, j] = (f(x0, u0 + e) - f(x0, u0 - e)) / (2 * h)
+            du = np.zeros(m); du[j] = h
+            B[:, j] = (f(x0, u0 + du) - f(x0, u0 - du)) / (2 * h)
         f0 = f(x0, u0)
     return Linearization(A, B, tuple(names), tuple(inputs), x0, u0, f0)
