@@ -7,6 +7,7 @@ writes the results folder and its report.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +17,12 @@ from .errors import FMUCallError
 from .results import Failure, OptimalControl, Results
 from .scenario import Scenario
 
+Progress = Callable[[int, int], object]
+"""``progress(k, n_steps)``, called every 1000 steps; it may raise to stop the run."""
 
-def run(scn: Scenario, *, verification: bool | None = None, progress=None, overrides: list[str] | None = None
-        ) -> Results:
+
+def run(scn: Scenario, *, verification: bool | None = None, progress: Progress | None = None,
+        overrides: list[str] | None = None) -> Results:
     """Run ``scn`` and judge it: the reference, the simulation, the verification engine
     (when the scenario enables it, or ``verification``), the optimal-control reference
     (when enabled and the run completed), every gate, and the value and policy maps.
@@ -56,7 +60,8 @@ def run(scn: Scenario, *, verification: bool | None = None, progress=None, overr
     return res
 
 
-def _without_reference(scn: Scenario, failure: Failure, progress, overrides) -> Results:
+def _without_reference(scn: Scenario, failure: Failure, progress: Progress | None, overrides: list[str] | None
+                       ) -> Results:
     """A run whose reference could not be computed: the simulation's own outcome where it
     failed too, else ``failure``; judged as failed."""
     res = simulation.simulate(scn, progress=progress)
@@ -67,10 +72,11 @@ def _without_reference(scn: Scenario, failure: Failure, progress, overrides) -> 
     return res
 
 
-def _maps(scn: Scenario, res: Results) -> dict | None:
+def _maps(scn: Scenario, res: Results) -> dict[str, np.ndarray] | None:
     """Value and policy maps for the report (None when the final weights are not finite)."""
     f = res.final
-    if f.critic_weights is None or not (np.all(np.isfinite(f.critic_weights)) and np.all(np.isfinite(f.actor_weights))):
+    if f.critic_weights is None or f.actor_weights is None or res.reference is None or not (
+            np.all(np.isfinite(f.critic_weights)) and np.all(np.isfinite(f.actor_weights))):
         return None
     from . import maps
     x = res.series["x"]
@@ -105,7 +111,8 @@ def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = Fal
 
 
 def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Path | None = None,
-             fmt: str | None = None, verification: bool | None = None, progress=None, standalone: bool = False,
+             fmt: str | None = None, verification: bool | None = None, progress: Progress | None = None,
+             standalone: bool = False,
              shared: str | Path | None = None) -> tuple[Results, Path]:
     """Load the scenario at ``path`` (with ``--set`` overrides), :func:`run` it and
     :func:`save` it into ``out`` (default ``reports/<name>``)."""

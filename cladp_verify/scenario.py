@@ -17,7 +17,7 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import sympy as sp
@@ -28,7 +28,10 @@ from .controller import Gains
 from .errors import InputError
 from .expressions import parse, parse_definitions
 from .model import ControlAffineModel
-from .schema import CandidatesConfig, ScenarioConfig
+from .schema import CandidatesConfig, Expr, ScenarioConfig
+
+if TYPE_CHECKING:
+    from .fmu.info import FMUInfo, VariableInfo
 
 
 @dataclass
@@ -55,7 +58,7 @@ class Scenario:
         return self.config.name
 
     @functools.cached_property
-    def _points_and_design(self) -> tuple[np.ndarray, dict | None]:
+    def _points_and_design(self) -> tuple[np.ndarray, dict[str, Any] | None]:
         e = self.config.extrapolation
         if e.kind == "e-optimal":
             return _design(self)
@@ -67,11 +70,11 @@ class Scenario:
         return self._points_and_design[0]
 
     @property
-    def design(self) -> dict | None:
+    def design(self) -> dict[str, Any] | None:
         """The E-optimal design's figures, for ``extrapolation.kind = "e-optimal"``."""
         return self._points_and_design[1]
 
-    def describe(self) -> dict:
+    def describe(self) -> dict[str, Any]:
         return {"name": self.name, "path": str(self.path), "sha256": self.sha256,
                 "description": self.config.description}
 
@@ -98,9 +101,9 @@ def _line_of(text: str, key: str) -> int | None:
     return None
 
 
-def _model_for(path: tuple, root=ScenarioConfig):
+def _model_for(path: tuple[str | int, ...], root: type[BaseModel] = ScenarioConfig) -> type[BaseModel] | None:
     """The pydantic model class that owns the key at ``path`` (or None for free dicts)."""
-    model = root
+    model: type[BaseModel] | None = root
     for part in path:
         if isinstance(part, int) or (isinstance(part, str) and part.isdigit()):
             continue
@@ -150,7 +153,7 @@ def parse_override(item: str) -> tuple[str, Any]:
         return key, value
 
 
-def apply_override(data: dict, key: str, value: Any) -> None:
+def apply_override(data: dict[str, Any], key: str, value: Any) -> None:
     """Set dotted ``key`` in the raw scenario ``data``; the key must exist in the schema."""
     parts = key.split(".")
     model: Any = ScenarioConfig
@@ -220,15 +223,19 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
         raise InputError(e.message, file=file, key=e.key, line=_line_of(text, e.key or "")) from None
 
 
-def _expressions(cfg: ScenarioConfig, file: str):
+def _expressions(cfg: ScenarioConfig, file: str
+                 ) -> tuple[dict[str, sp.Symbol], dict[str, sp.Expr], ControlAffineModel]:
     """The symbols, definitions and SymPy matrices of the system's expressions."""
     s = cfg.system
     symbols = {name: sp.Symbol(name, real=True) for name in s.states}
     defs = parse_definitions(s.definitions, symbols, file)
     scope = {**symbols, **defs}
-    mat = lambda rows, key: sp.Matrix([[parse(v, scope, file, f"{key}.{i}.{j}") for j, v in enumerate(r)]
-                                       for i, r in enumerate(rows)])
-    vec = lambda items, key: sp.Matrix([parse(v, scope, file, f"{key}.{i}") for i, v in enumerate(items)])
+
+    def mat(rows: list[list[Expr]], key: str) -> sp.Matrix:
+        return sp.Matrix([[parse(v, scope, file, f"{key}.{i}.{j}") for j, v in enumerate(r)] for i, r in enumerate(rows)])
+
+    def vec(items: list[Expr], key: str) -> sp.Matrix:
+        return sp.Matrix([parse(v, scope, file, f"{key}.{i}") for i, v in enumerate(items)])
     f0 = sp.zeros(len(s.states), 1) if s.f0 is None else vec(s.f0, "system.f0")
     model = ControlAffineModel(list(symbols.values()), f0, mat(s.Y, "system.Y"), mat(s.g, "system.g"),
                                vec(s.basis, "system.basis"))
@@ -262,7 +269,7 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
                          "unzipped folder)", key="plant.fmu")
     if cfg.plant.parameter_files:
         from . import ssv
-        merged: dict = {}
+        merged: dict[str, float] = {}
         for i, f in enumerate(cfg.plant.parameter_files):
             merged.update(ssv.read(path.parent / f if not Path(f).is_absolute() else Path(f), f"plant.parameter_files.{i}"))
         cfg.plant.parameters = {**merged, **cfg.plant.parameters}
@@ -278,7 +285,7 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
                     gains, M["Gamma0"], fmu_path, state_vars, input_vars, symbols, defs, warnings)
 
 
-def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars, input_vars) -> None:
+def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars: list[str], input_vars: list[str]) -> None:
     """Every FMU variable the scenario names must exist and play the part the scenario
     gives it, checked from the model description alone (nothing is extracted or compiled):
     structural parameters, the kind, states, inputs, the initial state and parameters."""
@@ -305,21 +312,21 @@ def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars, input_vars
             raise InputError(f"{var!r} has causality {v.causality!r}; a control input must be an input of the FMU "
                              f"(inputs: {', '.join(info.inputs) or 'none'})", key=f"plant.variables.{ctrl_name}")
     for name in cfg.plant.parameters:
-        var = _resolve(info, name, f"plant.parameters.{name}")
-        if not var.settable_before_init or var.causality == "structuralParameter":
-            raise InputError(f"{name!r} cannot be set before initialization (causality {var.causality}, variability "
-                             f"{var.variability}, initial {var.initial}); plant.parameters takes parameters, inputs "
+        par = _resolve(info, name, f"plant.parameters.{name}")
+        if not par.settable_before_init or par.causality == "structuralParameter":
+            raise InputError(f"{name!r} cannot be set before initialization (causality {par.causality}, variability "
+                             f"{par.variability}, initial {par.initial}); plant.parameters takes parameters, inputs "
                              "and variables with a start value", key=f"plant.parameters.{name}")
 
 
-def _resolve(info, name: str, key: str):
+def _resolve(info: FMUInfo, name: str, key: str) -> VariableInfo:
     try:
         return info.resolve(name, key)[0]
     except InputError as e:
         raise InputError(e.message, key=key) from None
 
 
-def _check_structural(cfg: ScenarioConfig, info) -> None:
+def _check_structural(cfg: ScenarioConfig, info: FMUInfo) -> None:
     for name in cfg.plant.structural:
         if name not in info.structural:
             have = ", ".join(info.structural) or "none (structural parameters are FMI 3.0)"
@@ -327,7 +334,7 @@ def _check_structural(cfg: ScenarioConfig, info) -> None:
                              key=f"plant.structural.{name}")
 
 
-def _check_initial(cfg: ScenarioConfig, info, ctrl_name: str, var: str, v) -> None:
+def _check_initial(cfg: ScenarioConfig, info: FMUInfo, ctrl_name: str, var: str, v: VariableInfo) -> None:
     """``plant.x0`` goes in as start values where the FMU takes them, else (Model
     Exchange) with SetContinuousStates after initialization; Co-Simulation cannot."""
     if v.accepts_start or (cfg.plant.kind == "ME" and var in info.states):
@@ -345,18 +352,20 @@ def _check_initial(cfg: ScenarioConfig, info, ctrl_name: str, var: str, v) -> No
                      "plant.x0 out to start from the FMU's own start values", key="plant.x0")
 
 
-def _design(scn: Scenario) -> tuple[np.ndarray, dict]:
+def _design(scn: Scenario) -> tuple[np.ndarray, dict[str, Any]]:
     """E-optimal points from the candidate cloud at the initial estimates, with the
     relaxation bound and a grid of about the same size for comparison."""
     from . import design
     from .extrapolation import PointTerms
     e, n, cfg = scn.config.extrapolation, scn.model.n, scn.config
+    assert e.candidates is not None and e.count is not None     # the schema's check: e-optimal needs both
     cand = _points(e.candidates, n)
     Rinv = np.linalg.inv(scn.R)
     ini = cfg.initial
-    info = lambda X: design.information(PointTerms.build(scn.model, X, scn.Q, Rinv), Rinv,
-                                        np.asarray(ini.theta, float), np.asarray(ini.Wa, float), scn.Gamma0,
-                                        scn.gains.nu)
+
+    def info(X: np.ndarray) -> np.ndarray:
+        return design.information(PointTerms.build(scn.model, X, scn.Q, Rinv), Rinv, np.asarray(ini.theta, float),
+                                  np.asarray(ini.Wa, float), scn.Gamma0, scn.gains.nu)
     res = design.e_optimal(info(cand), e.count)
     chosen = cand[res["chosen"]]
     k = max(2, int(round(e.count ** (1.0 / n))))
@@ -371,7 +380,9 @@ def _points(e: CandidatesConfig, n: int) -> np.ndarray:
     if e.kind == "grid":
         return extrapolation.grid(e.lower, e.upper, e.per_axis)
     if e.kind == "box":
+        assert e.count is not None
         return extrapolation.box(e.lower, e.upper, e.count, e.seed)
     if e.kind == "ball":
+        assert e.count is not None and e.radius is not None
         return extrapolation.ball(e.center if e.center is not None else [0.0] * n, e.radius, e.count, e.seed)
     return np.asarray(e.points, float).reshape(-1, n)

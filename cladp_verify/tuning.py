@@ -29,8 +29,9 @@ from . import conditions, integrators
 
 if TYPE_CHECKING:
     from .reference import Reference
-    from .results import Results
-    from .scenario import Scenario, ScenarioConfig
+    from .results import Failure, Results
+    from .scenario import Scenario
+    from .schema import ScenarioConfig
 
 
 @dataclass
@@ -54,7 +55,7 @@ class Round:
 
     proposal: Proposal
     status: str
-    failure: dict | None
+    failure: Failure | None
     gain_conditions: dict | None
     observed_Z: dict | None
     out: str
@@ -83,11 +84,12 @@ def _scaled(value, factor: float):
     return float(value) * factor
 
 
-def propose(scn: Scenario, res: Results, ref: Reference, margin: float = 1.1) -> Proposal:
-    """Synthesize gains from the run ``res`` of ``scn`` (its verification included)."""
+def propose(scn: Scenario, res: Results, ref: Reference | None, margin: float = 1.1) -> Proposal:
+    """Synthesize gains from the run ``res`` of ``scn`` (its verification included) and
+    its reference ``ref`` (which a verified run has)."""
     from .verify import chi_samples
     v = res.verification
-    if v is None or v.skipped:
+    if v is None or v.skipped or ref is None:
         return Proposal(False, reason=v.skipped if v is not None else "the run was not verified")
     X, _, chi = chi_samples(scn, res.series)
     W_star = np.asarray(ref.critic_weights, float)
