@@ -12,11 +12,12 @@ import dataclasses
 import math
 import types
 import typing
+from typing import Any
 
 import numpy as np
 
 
-def to_json(obj):
+def to_json(obj: object) -> Any:
     """JSON-safe values: dataclasses to dicts, arrays to lists, non-finite floats to strings."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: to_json(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.metadata.get("json", True)}
@@ -36,11 +37,11 @@ def to_json(obj):
     return obj
 
 
-def _float(v):
+def _float(v: object) -> object:
     return float(v) if isinstance(v, (int, float, str)) and not isinstance(v, bool) else v
 
 
-def from_json(tp, data):
+def from_json(tp: Any, data: Any) -> Any:
     """``data`` (as :func:`to_json` wrote it) read back as type ``tp``."""
     if data is None:
         return None
