@@ -184,7 +184,8 @@ def progress_bar(label: str):
     if not show:
         if OPTIONS["quiet"]:
             return None, lambda: None
-        started, said = time.perf_counter(), []
+        started = time.perf_counter()
+        said: list[str] = []
 
         def estimate(k, n):             # no bar off a terminal: one line when the run will take long
             elapsed = time.perf_counter() - started

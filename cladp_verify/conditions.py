@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -234,7 +234,7 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta,
     and the radius beyond which ``dV_L/dt < 0`` (`eq:VLdot`), the ultimate bound on ``||Z||``."""
     import cvxpy as cp
     W, Z, y, cb = c.W_bar, c.Z_bar, c.y_lower, c.c_lower
-    out = {"zeta_1": None, "zeta_2": None, "feasible": False, "margins": {}, "notes": []}
+    out: dict[str, Any] = {"zeta_1": None, "zeta_2": None, "feasible": False, "margins": {}, "notes": []}
     m3 = c.q_lower - v.v1
     if not (y > 0 and cb > 0 and np.isfinite(y) and np.isfinite(cb)):
         out["notes"].append("a rank condition is not positive on the run, so eq:conditions1 cannot hold")

@@ -110,7 +110,7 @@ class _Walker:
         return fn(self.walk(node.args[0], depth + 1))
 
 
-def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
+def parse(text: str | float | int, names: dict[str, sp.Expr], file: str | None = None,
           key: str | None = None) -> sp.Expr:
     """Parse one expression over ``names`` (symbol name -> SymPy expression).
 
@@ -139,7 +139,7 @@ def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
         raise w.bad("nesting too deep") from None
 
 
-def parse_definitions(defs: dict[str, str], symbols: dict[str, sp.Symbol], file=None,
+def parse_definitions(defs: dict[str, str | float | int], symbols: dict[str, sp.Symbol], file=None,
                       key="system.definitions") -> dict[str, sp.Expr]:
     """Parse named intermediate expressions, each over the symbols and earlier definitions."""
     names: dict[str, sp.Expr] = dict(symbols)

@@ -232,7 +232,8 @@ def _expressions(cfg: ScenarioConfig, file: str
     scope = {**symbols, **defs}
 
     def mat(rows: list[list[Expr]], key: str) -> sp.Matrix:
-        return sp.Matrix([[parse(v, scope, file, f"{key}.{i}.{j}") for j, v in enumerate(r)] for i, r in enumerate(rows)])
+        return sp.Matrix([[parse(v, scope, file, f"{key}.{i}.{j}") for j, v in enumerate(r)]
+                          for i, r in enumerate(rows)])
 
     def vec(items: list[Expr], key: str) -> sp.Matrix:
         return sp.Matrix([parse(v, scope, file, f"{key}.{i}") for i, v in enumerate(items)])

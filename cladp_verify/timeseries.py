@@ -18,7 +18,9 @@ UNITS = {"time": "s"}
 
 def columns(series: dict[str, np.ndarray], names: Names) -> list[tuple[str, np.ndarray, str | None]]:
     """``(column name, values, unit)`` in the order of :data:`results.SERIES`."""
-    out = [("time", np.asarray(series["t"], float), "s")] if "t" in series else []
+    out: list[tuple[str, np.ndarray, str | None]] = []
+    if "t" in series:
+        out.append(("time", np.asarray(series["t"], float), "s"))
     for key in SERIES:
         if key == "t" or key not in series:
             continue

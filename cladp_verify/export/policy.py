@@ -30,7 +30,7 @@ def policy_fmu(results_dir: str | Path, out: str | Path, fmi: int = 2) -> Path:
     return write_policy(*run(results_dir), out, fmi)
 
 
-def scenario_of(results_dir) -> tuple:
+def scenario_of(results_dir) -> tuple[results.Results, scenario.Scenario]:
     """The run's results and its scenario, loaded from the path the run recorded with the
     run's overrides and checked against the recorded hash."""
     res = results.load(results_dir)
@@ -44,7 +44,7 @@ def scenario_of(results_dir) -> tuple:
     return res, scn
 
 
-def run(results_dir) -> tuple:
+def run(results_dir) -> tuple[results.Results, scenario.Scenario, np.ndarray]:
     """The run's results, its scenario (:func:`scenario_of`) and its final Wa."""
     res, scn = scenario_of(results_dir)
     Wa = np.asarray(res.final.actor_weights if res.final.actor_weights is not None else [], float)
