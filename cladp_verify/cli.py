@@ -185,7 +185,7 @@ def progress_bar(label: str):
         if OPTIONS["quiet"]:
             return None, lambda: None
         started = time.perf_counter()
-        said: list[str] = []
+        said: list[bool] = []
 
         def estimate(k, n):             # no bar off a terminal: one line when the run will take long
             elapsed = time.perf_counter() - started
