@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -248,3 +250,31 @@ def test_the_api_exports_the_policy_and_the_learning_controller(tmp_path):
                              overrides=["history.start=0.001"])
     assert validate_fmu(str(p)) == [] and validate_fmu(str(c)) == []
     assert read_ssd(str(tmp_path / "p.ssp")).name == read_ssd(str(tmp_path / "c.ssp")).name == "paper_two_state_closed_loop"
+
+
+def test_a_users_type_checker_sees_the_typed_api(tmp_path, monkeypatch):
+    # the package ships py.typed (PEP 561): mypy, run on a user's script against the package
+    # installed as an editable path (a .pth file, as pip -e does), takes the API's annotations
+    # instead of treating the package as untyped (every name Any)
+    import sysconfig
+    import venv
+
+    from mypy import api
+    env = tmp_path / "venv"
+    venv.create(env, with_pip=False)
+    python = env / "bin" / "python"
+    purelib = sysconfig.get_paths(vars={"base": str(env), "platbase": str(env)})["purelib"]
+    (Path(purelib) / "cladp.pth").write_text(str(ROOT) + "\n")
+    monkeypatch.chdir(tmp_path)                 # mypy also finds modules in the working directory
+    script = tmp_path / "user.py"
+    script.write_text("import cladp_verify as cv\n"
+                      "res = cv.run('s.toml', ['duration=1'])\n"
+                      "reveal_type(res)\n"
+                      "reveal_type(cv.export_policy)\n"
+                      "cv.run(3)\n")
+    out, err, status = api.run(["--python-executable", str(python), "--no-incremental", "--cache-dir", os.devnull,
+                                str(script)])
+    assert 'Revealed type is "cladp_verify.results.Results"' in out, out + err
+    assert "def (results_dir: str | pathlib.Path, out: str | pathlib.Path, fmi: int =" in out, out
+    assert 'Argument 1 to "run" has incompatible type "int"; expected "Scenario | str | Path"' in out, out
+    assert status == 1 and out.count("error:") == 1, out
