@@ -123,7 +123,7 @@ def decimal_rational(literal: str) -> sp.Rational:
     return sp.Rational(q.numerator, q.denominator)
 
 
-def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
+def parse(text: str | float | int, names: dict[str, sp.Expr], file: str | None = None,
           key: str | None = None, exact: bool = False) -> sp.Expr:
     """Parse one expression over ``names`` (symbol name -> SymPy expression).
 
@@ -163,7 +163,7 @@ def parse(text: str, names: dict[str, sp.Expr], file: str | None = None,
         raise w.bad("nesting too deep") from None
 
 
-def parse_definitions(defs: dict[str, str], symbols: dict[str, sp.Symbol], file=None,
+def parse_definitions(defs: dict[str, str | float | int], symbols: dict[str, sp.Symbol], file=None,
                       key="system.definitions", exact: bool = False) -> dict[str, sp.Expr]:
     """Parse named intermediate expressions, each over the symbols and earlier definitions
     (``exact`` as in :func:`parse`)."""

@@ -13,6 +13,7 @@ import dataclasses
 import math
 import types
 import typing
+from typing import Any
 
 import numpy as np
 
@@ -26,7 +27,7 @@ def _written(obj, f: dataclasses.Field) -> bool:
     return f.metadata.get("json", True) and not (f.metadata.get("omit_none") and getattr(obj, f.name) is None)
 
 
-def to_json(obj):
+def to_json(obj: object) -> Any:
     """JSON-safe values: dataclasses to dicts, arrays to lists, non-finite floats to strings."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: to_json(getattr(obj, f.name)) for f in dataclasses.fields(obj) if _written(obj, f)}
@@ -46,11 +47,11 @@ def to_json(obj):
     return obj
 
 
-def _float(v):
+def _float(v: object) -> object:
     return float(v) if isinstance(v, (int, float, str)) and not isinstance(v, bool) else v
 
 
-def from_json(tp, data, strict: bool = False):
+def from_json(tp: Any, data: Any, strict: bool = False) -> Any:
     """``data`` (as :func:`to_json` wrote it) read back as type ``tp``. Keys a record does
     not have are dropped, or with ``strict`` raise :class:`KeyError` (for records built in
     this process, where an unknown key is a programming error, not an older file)."""
@@ -65,7 +66,7 @@ def from_json(tp, data, strict: bool = False):
             if dataclasses.is_dataclass(a) and isinstance(data, dict):
                 return from_json(a, data, strict)
         return data
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         hints = typing.get_type_hints(tp)
         names = {f.name for f in dataclasses.fields(tp) if f.init}
         if strict and set(data) - names:
