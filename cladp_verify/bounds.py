@@ -240,11 +240,12 @@ def factor_states(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]) -> lis
         h = [sp.Integer(0)] * len(symbols)
         for term in sp.Add.make_args(e):
             for t in (sp.Add.make_args(sp.expand(term)) if not _divides_any(term, symbols) else (term,)):
+                if t == 0:
+                    continue
                 k = _divides_any(t, symbols)
-                if t != 0 and k is None:
+                if k is None:
                     return None
-                if t != 0:
-                    h[k] += t / symbols[k]
+                h[k] += t / symbols[k]
         out += h
     return out
 

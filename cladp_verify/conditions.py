@@ -130,8 +130,9 @@ def _kinds(c: Constants, scn: Scenario, ref: Reference, theta_star: np.ndarray, 
     v_star = None
     if ref.source == "analytic":
         from .expressions import parse
-        v_star = parse(scn.config.reference.value, {**scn.symbols, **scn.definitions}, str(scn.path),
-                       "reference.value")
+        value = scn.config.reference.value
+        assert value is not None                # the schema requires it for source = "analytic"
+        v_star = parse(value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
     cc = bounds.ChiConstants(scn.model, np.linalg.inv(scn.R), theta_star, v_star, ref.critic_weights)
     for k in sampled:
         b = getattr(cc, k)(region)
@@ -380,7 +381,7 @@ def self_consistent_equilibrium(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: 
     slowest = float(np.max(eig.real))
     return {"alpha": alpha, "stabilizing": bool(slowest < 0), "slowest_eigenvalue": slowest,
             "time_constant": (1 / -slowest) if slowest < 0 else None, "P_norm": float(np.linalg.norm(P, 2)),
-            "identity_residual": float(np.linalg.norm(resid) / max(np.linalg.norm(Pi) * np.linalg.norm(A), 1e-300)),
+            "identity_residual": float(np.linalg.norm(resid) / max(float(np.linalg.norm(Pi) * np.linalg.norm(A)), 1e-300)),
             "note": "the self-consistent equilibrium of the linearization (G_sigma terms left out)"}
 
 

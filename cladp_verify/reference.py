@@ -41,7 +41,9 @@ class Reference:
 
 def analytic_program(scn: Scenario, gradient: bool = False) -> Program:
     """``V*`` of ``reference.value`` (and its gradient, as the next n outputs), compiled."""
-    expr = parse(scn.config.reference.value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
+    value = scn.config.reference.value
+    assert value is not None                    # the schema requires it for source = "analytic"
+    expr = parse(value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
     syms = list(scn.symbols.values())
     return Program([expr] + ([expr.diff(s) for s in syms] if gradient else []), syms)
 

@@ -222,13 +222,13 @@ class Results:
                 ts.write_parquet(tmp, self.series, self.names)
             else:
                 with tmp.open("wb") as f:
-                    np.savez_compressed(f, **self.series)
+                    np.savez_compressed(f, **self.series)  # type: ignore[arg-type]  # numpy's stub: a name could be allow_pickle
         for other in set(files.values()) - {files[fmt]}:
             (out / other).unlink(missing_ok=True)
         (out / "maps.npz").unlink(missing_ok=True)
         if self.maps:
             with atomic_path(out / "maps.npz") as tmp, tmp.open("wb") as f:
-                np.savez_compressed(f, **self.maps)
+                np.savez_compressed(f, **self.maps)  # type: ignore[arg-type]  # numpy's stub: a name could be allow_pickle
         return write_text(out / "results.json", json.dumps(self.as_dict(), indent=2))
 
 

@@ -116,7 +116,8 @@ class PlantConfig(_Strict):
     fmu: str = Field(description="path of the .fmu (or unzipped folder), relative to the scenario file")
     kind: Literal["ME", "CS"] = Field("ME", description="Model Exchange (the master integrates) or Co-Simulation "
                                       "(the FMU steps itself)")
-    integrator: Literal[integrators.NAMES] = Field(
+    # the registry's names, a Literal pydantic builds at import; mypy takes no computed Literal
+    integrator: Literal[integrators.NAMES] = Field(  # type: ignore[valid-type]
         "euler", description="master integrator: " + "; ".join(
             f"`{k}` ({c.summary})" for k, c in integrators.INTEGRATORS.items()))
     rtol: float = Field(1e-8, gt=0, description="relative tolerance of the scipy integrators")
@@ -250,9 +251,11 @@ class CandidatesConfig(_Strict):
     def size(self) -> int:
         """How many points the set has."""
         if self.kind == "grid":
+            assert self.lower is not None               # each kind's keys are required (check)
             return int(np.prod(np.broadcast_to(np.asarray(self.per_axis, int), (len(self.lower),))))
         if self.kind == "list":
             return len(self.points)
+        assert self.count is not None
         return int(self.count)
 
     def check(self, n: int, key: str) -> None:
@@ -279,16 +282,18 @@ class ExtrapolationConfig(CandidatesConfig):
     """The extrapolation points of Assumption ass:ADPLearnCond: a generated set, an
     explicit list, or an E-optimal choice of `count` points from `candidates`."""
 
-    kind: Literal["grid", "box", "ball", "list", "e-optimal"] = Field(
+    # two kinds more than a candidate set (pydantic allows the wider field; mypy does not)
+    kind: Literal["grid", "box", "ball", "list", "e-optimal"] = Field(  # type: ignore[assignment]
         description="grid, box, ball, an explicit list, or e-optimal (count points chosen from candidates)")
     candidates: CandidatesConfig | None = Field(None, description="e-optimal: the candidate set")
     points: list[list[float]] | None = Field(None, description="list: the points, one row per point")
 
     def check(self, n: int, key: str) -> None:
         super().check(n, key)
-        if self.kind == "list" and any(len(p) != n for p in self.points):
+        if self.kind == "list" and any(len(p) != n for p in self.points or []):
             raise InputError(f"each point needs {n} coordinates", key=f"{key}.points")
         if self.kind == "e-optimal":
+            assert self.candidates is not None and self.count is not None     # required (super().check)
             self.candidates.check(n, f"{key}.candidates")
             if self.count > self.candidates.size():
                 raise InputError(f"count {self.count} exceeds the {self.candidates.size()} candidates",
@@ -531,7 +536,7 @@ def reference_markdown() -> str:
                 continue
             if name in ("probing", "candidates") and f.description is None:
                 continue
-            value = f.default_factory() if f.default_factory is not None else f.default
+            value = f.get_default(call_default_factory=True)
             default = "required" if f.is_required() else f"`{value!r}`".replace("|", "\\|")
             desc = (f.description or "").replace("|", "\\|")
             extra = f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}

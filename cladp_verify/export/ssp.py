@@ -25,8 +25,8 @@ def closed_loop_ssp(scn, controller: Path, what: str, out: str | Path, component
     (not connected), so that a master records them (the learning controller's weights)."""
     from ..fmu import build
     cfg = scn.config
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
+    with tempfile.TemporaryDirectory() as name:
+        tmp = Path(name)
         plant = build.build_fmu(scn.fmu_path, tmp / "plant.fmu")
         values = {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0 or []))}
         ssv = "\n".join(['<?xml version="1.0" encoding="UTF-8"?>',

@@ -96,9 +96,9 @@ def _source_files(md, unzipdir: Path, identifier: str) -> tuple[list[str], list[
                     defs += [f"{d.name}={d.value}" if d.value else d.name for d in sfs.preprocessorDefinitions]
                 return files, defs
     for kind in (md.modelExchange, md.coSimulation):
-        files = getattr(kind, "sourceFiles", None) if kind is not None else None
-        if kind is not None and kind.modelIdentifier == identifier and files:
-            return list(files), []
+        listed = getattr(kind, "sourceFiles", None) if kind is not None else None
+        if kind is not None and kind.modelIdentifier == identifier and listed:
+            return list(listed), []
     sources = unzipdir / "sources"
     return (sorted(p.name for p in sources.glob("*.c")) if sources.is_dir() else []), []
 
