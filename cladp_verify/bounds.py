@@ -15,7 +15,7 @@ import heapq
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fractions import Fraction
 
 import numpy as np
@@ -452,6 +452,7 @@ class LevelCertificate:
     certified: bool
     boxes: int
     timed_out: bool = False
+    cover: list = field(default_factory=list, compare=False, repr=False)   # the tokens, when recorded
 
 
 
@@ -593,14 +594,17 @@ def region_of_attraction(chi: Chi, V: sp.Expr, Vdot: sp.Expr, symbols, estimate:
     is. The proven level is usually just below the sampled one, so the levels
     ``estimate (1 - 2^-k)`` are tried from ``k = steps`` down first, and the bisection
     runs between the last two of them. Past ``time_limit`` seconds the search stops: the
-    result is the largest level proven by then (``timed_out`` set), or level 0."""
+    result is the largest level proven by then (``timed_out`` set), or level 0. A certified
+    result carries its cover (the certificate file's tokens)."""
     prog = LevelProgram(V, Vdot, symbols)
     deadline = time.monotonic() + time_limit
     best: LevelCertificate | None = None
 
     def certify(level: float) -> LevelCertificate:
         nonlocal best
-        cert = certify_level(chi, prog, level, r_min, deadline=deadline)
+        cover: list = []
+        cert = certify_level(chi, prog, level, r_min, deadline=deadline, record=cover)
+        cert.cover.extend(cover)
         if cert.timed_out:
             raise _OutOfTime
         if cert.certified and (best is None or cert.level > best.level):
@@ -621,7 +625,7 @@ def region_of_attraction(chi: Chi, V: sp.Expr, Vdot: sp.Expr, symbols, estimate:
         return found if found is not None else LevelCertificate(0.0, r_min, False, first.boxes)
     except _OutOfTime:
         if best is not None:
-            return LevelCertificate(best.level, r_min, True, best.boxes, timed_out=True)
+            return LevelCertificate(best.level, r_min, True, best.boxes, timed_out=True, cover=best.cover)
         return LevelCertificate(0.0, r_min, False, 0, timed_out=True)
 
 

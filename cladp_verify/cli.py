@@ -648,7 +648,8 @@ def _cmd_check(args) -> int:
     """``cladp-verify check``: :mod:`cladp_verify.check` on the certificate file."""
     from . import check
     path = Path(args.results)
-    file = path / "verification" / "region_of_attraction.json" if path.is_dir() else path
+    from .results import CERTIFICATE_FILE
+    file = path / CERTIFICATE_FILE if path.is_dir() else path
     if not file.is_file():
         raise InputError(f"{file}: no region-of-attraction certificate here (run with verification enabled and a "
                          "certified level)", key="results")

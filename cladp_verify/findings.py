@@ -276,6 +276,9 @@ class Verification:
     attainability: Attainability | None = None
     region_of_attraction: RegionOfAttraction | None = None
     optimality: Optimality | None = None
+    # the region-of-attraction certificate for a separate checker (certificate_format):
+    # written by Results.save as verification/region_of_attraction.json, not in results.json
+    certificate_file: dict | None = field(default=None, metadata={"json": False})
 
 
 # ---- one description, for the terminal and the HTML report ---------------------------

@@ -226,12 +226,24 @@ class Results:
         for other in set(files.values()) - {files[fmt]}:
             (out / other).unlink(missing_ok=True)
         (out / "maps.npz").unlink(missing_ok=True)
+        self._save_certificate(out)
         if self.maps:
             with atomic_path(out / "maps.npz") as tmp, tmp.open("wb") as f:
                 np.savez_compressed(f, **self.maps)  # type: ignore[arg-type]  # numpy's stub: a name could be allow_pickle
         return write_text(out / "results.json", json.dumps(self.as_dict(), indent=2))
 
+    def _save_certificate(self, out: Path) -> None:
+        """``verification/region_of_attraction.json``: the certificate a separate checker
+        re-checks (``cladp-verify check``), when the verification certified a level."""
+        doc = self.verification.certificate_file if self.verification is not None else None
+        path = out / CERTIFICATE_FILE
+        if doc is None:
+            path.unlink(missing_ok=True)
+            return
+        write_text(path, json.dumps(doc, separators=(",", ":")))
 
+
+CERTIFICATE_FILE = "verification/region_of_attraction.json"
 json_safe = to_json
 
 

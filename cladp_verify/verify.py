@@ -150,7 +150,8 @@ def _chi_check(chi: dict, series: dict, points: np.ndarray, Z_bar: float) -> dic
     return res
 
 
-def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: float, V0: float) -> dict:
+def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: float, V0: float, x0
+                      ) -> tuple[dict, dict | None]:
     """The region of attraction as a certificate: ``dV_hat/dt < 0`` on ``{V_hat <= level}``
     in chi, minus a small ball about the origin, proven by interval branch and bound on the
     scenario's true model ``f0 + Y theta* + g u`` under the learned policy (`eq:Vu`)."""
@@ -159,7 +160,7 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
     from . import bounds, certificate_format
     model = scn.model
     if not np.isfinite(estimate) or estimate <= 0:
-        return {"certified": False, "level": 0.0, "note": "no sampled level to certify"}
+        return {"certified": False, "level": 0.0, "note": "no sampled level to certify"}, None
     V, F = certificate_format.closed_loop(model, np.linalg.inv(scn.R), Wc, Wa, theta_star)
     Vdot = (sp.Matrix([V]).jacobian(model.symbols) * sp.Matrix(F))[0]
     region = (bounds.Chi.ball(model.n, chi["radius"]) if chi["kind"] == "ball"
@@ -175,7 +176,9 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
         out["note"] = (f"not certified within {limit:g} s (verification.time_limit): the search stopped; "
                        + (f"the largest level proven by then is {cert.level:.6g}" if cert.certified else
                           "no level was proven by then"))
-    return out
+    document = (certificate_format.document(region, V, F, list(model.symbols), cert.level, r_min, cert.cover,
+                                            x0=[float(v) for v in x0]) if cert.certified else None)
+    return out, document
 
 
 def _gain_conditions(out: Verification, scn: Scenario, ref: Reference, c, extra) -> None:
@@ -271,7 +274,7 @@ def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: 
     boundary = float(np.min(model.sigma_at(B) @ Wc))
     roa = {**certificates.region_of_attraction(V, Vdot, X, V0, boundary), "dynamics": source, "kind": "estimated",
            "how": "dV_hat/dt < 0 at the samples of the sublevel set"}
-    roa["certificate"] = _certified_region(scn, chi, Wc, Wa, theta_star, roa["level"], V0)
+    roa["certificate"], out.certificate_file = _certified_region(scn, chi, Wc, Wa, theta_star, roa["level"], V0, x0)
     out.region_of_attraction = _record(RegionOfAttraction, roa)
 
     V_ref, dV = reference_mod.value(scn, ref, X)

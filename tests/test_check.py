@@ -84,3 +84,39 @@ def test_checker_imports_nothing_of_the_prover():
     names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     names |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     assert not any(m.startswith(("cladp_verify", "sympy", "numpy", ".")) or m == "" for m in names), names
+
+
+@pytest.mark.parametrize("name, sets", [("paper_two_state", []),
+                                        ("mass_spring_damper_lqr", ["verification.enabled=true"])])
+def test_check_command_on_a_results_folder_and_tampered_copies(tmp_path, capsys, name, sets):
+    """A run with verification writes verification/region_of_attraction.json; ``cladp-verify
+    check`` accepts it (exit 0), refuses a copy whose level is raised to twice the boundary's
+    V_hat or whose first split is moved outside its box (exit 1), and says a file that is no
+    certificate is bad input (exit 2)."""
+    import json
+    import shutil
+
+    from cladp_verify.cli import main
+    out = tmp_path / name
+    main(["run", str(SCENARIOS / f"{name}.toml"), "--out", str(out), "-q", *[a for s in sets for a in ("--set", s)]])
+    cert = json.loads((out / "results.json").read_text())["verification"]["region_of_attraction"]["certificate"]
+    assert cert["certified"]
+    path = out / "verification" / "region_of_attraction.json"
+    doc = json.loads(path.read_text())
+    assert doc["level"] == certificate_format.rational(cert["level"])
+    capsys.readouterr()
+    assert main(["check", str(out)]) == 0
+    assert "certificate accepted" in capsys.readouterr().out
+    for label, edit in (("level", lambda d: d.__setitem__("level", certificate_format.rational(50 * cert["level"]))),
+                        ("box", lambda d: d["cover"].__setitem__(0, ["s", 0, "1000/1"]))):
+        bad = tmp_path / f"{name}-{label}"
+        shutil.copytree(out, bad)
+        tampered = copy.deepcopy(doc)
+        edit(tampered)
+        (bad / "verification" / "region_of_attraction.json").write_text(json.dumps(tampered))
+        assert main(["check", str(bad)]) == 1, label
+        assert "REFUSED" in capsys.readouterr().out
+    junk = tmp_path / "junk.json"
+    junk.write_text('{"format": "something else"}')
+    assert main(["check", str(junk)]) == 2
+    assert "cladp-verify: error:" in capsys.readouterr().err
