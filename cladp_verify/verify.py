@@ -170,8 +170,10 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
     cert = bounds.region_of_attraction(region, V, Vdot, model.symbols, estimate, r_min, time_limit=limit)
     out = {"certified": cert.certified, "level": cert.level, "r_min": r_min, "boxes": cert.boxes,
            "x0_inside": bool(cert.certified and V0 < cert.level), "dynamics": "the scenario's model with the true "
-           "parameters", "how": "interval branch and bound: dV_hat/dt < 0 on the sublevel set minus the ball of "
-           "radius r_min, and V_hat > level on chi's boundary", "time_limit": limit}
+           "parameters", "how": "proven by interval branch and bound in arb ball arithmetic (53-bit midpoints, "
+           "rigorous radii, every constant the exact rational of its double): dV_hat/dt < 0 on the sublevel set in chi "
+           "minus the ball of radius r_min, and V_hat > level on chi's boundary; the cover is in "
+           "verification/region_of_attraction.json for cladp-verify check", "time_limit": limit}
     if cert.timed_out:
         out["note"] = (f"not certified within {limit:g} s (verification.time_limit): the search stopped; "
                        + (f"the largest level proven by then is {cert.level:.6g}" if cert.certified else
