@@ -218,6 +218,7 @@ class RegionCertificate:
 
     certified: bool = False
     level: float = 0.0
+    kind: str = "not certified"       # "certified" when the branch and bound closed
     r_min: float | None = optional()
     boxes: int | None = optional()
     x0_inside: bool | None = optional()
@@ -420,8 +421,7 @@ def _certificates(d: DecayRate | None, roa: RegionOfAttraction | None, o: Optima
             note = (f"x(0) {'inside' if cert.x0_inside else 'OUTSIDE'}; {cert.how}" + (f"; {cert.note}" if cert.note
                                                                                       else "")
                     if cert.certified else cert.note or "the branch and bound did not close")
-            rows.append(Row(f"region of attraction, certified ({cert.dynamics or ''})", value,
-                            "certified" if cert.certified else "", note=note,
+            rows.append(Row(f"region of attraction, certified ({cert.dynamics or ''})", value, cert.kind, note=note,
                             ok=bool(cert.x0_inside) if cert.certified else None))
     if o is not None:
         rows += [Row("sup |u_hat - u*| over chi", num(o.sup_policy_error), o.kind,

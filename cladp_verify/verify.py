@@ -97,8 +97,10 @@ def law_notes(scn: Scenario) -> list[str]:
 def verify(scn: Scenario, res: Results, ref: Reference) -> Verification:
     """Everything the verification engine reports, for results.json and the gates."""
     v, series = scn.config.verification, res.series
-    out = Verification(samples_note="suprema over chi are estimated from seeded samples; they are estimates, "
-                                    "not proofs")
+    out = Verification(samples_note="each figure carries its kind: proven (an interval bound over all of chi), "
+                                    "certified (the region-of-attraction certificate, re-checkable with cladp-verify "
+                                    "check), computed (exact for the run at its recorded instants) or estimated (from "
+                                    "seeded samples of chi, or a floating-point solve)")
     if res.status != "completed" or not len(series.get("t", [])):
         out.skipped = "the run did not complete"
         return out
@@ -168,7 +170,8 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
     r_min = 0.01 * float(np.min(region.upper - region.lower)) / 2
     limit = scn.config.verification.time_limit
     cert = bounds.region_of_attraction(region, V, Vdot, model.symbols, estimate, r_min, time_limit=limit)
-    out = {"certified": cert.certified, "level": cert.level, "r_min": r_min, "boxes": cert.boxes,
+    out = {"certified": cert.certified, "kind": "certified" if cert.certified else "not certified",
+           "level": cert.level, "r_min": r_min, "boxes": cert.boxes,
            "x0_inside": bool(cert.certified and V0 < cert.level), "dynamics": "the scenario's model with the true "
            "parameters", "how": "proven by interval branch and bound in arb ball arithmetic (53-bit midpoints, "
            "rigorous radii, every constant the exact rational of its double): dV_hat/dt < 0 on the sublevel set in chi "
@@ -229,7 +232,8 @@ def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
                 "K_learned": K.tolist(), "learned": learned, "lqr": lqr_rate,
                 "ratio_to_lqr": (learned["alpha"] / lqr_rate["alpha"]) if learned["alpha"] and lqr_rate["alpha"]
                 else None,
-                "kind": "computed: an LMI on the linearization at the origin (local), checked with eigenvalues"}
+                "kind": "estimated: an interior-point LMI solve on the linearization at the origin (local; the "
+                        "reference's or the FMU's finite-difference A and B), checked with floating-point eigenvalues"}
     out.decay_rate = _record(DecayRate, cert)
     return A, B
 
@@ -251,9 +255,11 @@ def _attainability(out: Verification, scn: Scenario, ref: Reference, c, extra, A
         att["P_star_norm"] = float(np.linalg.norm(conditions.self_consistent_equilibrium(A, B, scn.Q, scn.R, 1.0)
                                                   .get("P_norm", np.nan)))
         if eq.get("stabilizing"):
-            att["verdict"] = (f"any gains meeting eq:conditions1 need eta_a2/eta_a1 >= {1 / alpha - 1:.3g}; the laws "
-                              f"then settle (linearization, G_sigma terms left out) to a stable closed loop whose "
-                              f"slowest mode has time constant {eq['time_constant']:.3g} s, with ||P|| = "
+            att["verdict"] = (f"with this run's constants (c and Gamma from t = warmup on, the suprema on chi), "
+                              f"any gains meeting eq:conditions1 need eta_a2/eta_a1 >= {1 / alpha - 1:.3g}; at that "
+                              f"ratio the self-consistent equilibrium of the laws on the linearization (G_sigma terms "
+                              f"left out; an equilibrium computed, not a run) is a stable closed loop whose slowest "
+                              f"mode has time constant {eq['time_constant']:.3g} s, with ||P|| = "
                               f"{eq['P_norm']:.3g} against {att['P_star_norm']:.3g} at the optimum")
     out.attainability = _record(Attainability, att)
 
