@@ -217,6 +217,78 @@ def smooth(node) -> bool:
     return node[:1] != ["abs"] and all(smooth(a) for a in node[1:])
 
 
+# ---- polynomial trees, exactly ---------------------------------------------------------
+
+Poly = dict  # monomial (a tuple of exponents) -> Fraction
+
+
+def polynomial(node, n: int) -> Poly | None:
+    """The tree as an exact polynomial (sparse: exponents -> rational), or None when it is
+    not one (a function, a real or negative power)."""
+    op, args = node[0], node[1:]
+    if op == "x":
+        i = _index(args[0], n)
+        return {tuple(int(j == i) for j in range(n)): Fraction(1)}
+    if op == "q":
+        return {(0,) * n: _q(args[0])}
+    if op in ("+", "*"):
+        parts = [polynomial(a, n) for a in args]
+        if any(p is None for p in parts):
+            return None
+        out = parts[0]
+        for p in parts[1:]:
+            out = _padd(out, p) if op == "+" else _pmul(out, p)
+        return out
+    if op == "^":
+        k = _exponent(args[1])
+        base = polynomial(args[0], n)
+        if base is None or k < 0:
+            return None
+        out: Poly = {(0,) * n: Fraction(1)}
+        for _ in range(k):
+            out = _pmul(out, base)
+        return out
+    return None
+
+
+def _padd(a: Poly, b: Poly) -> Poly:
+    out = dict(a)
+    for m, c in b.items():
+        out[m] = out.get(m, Fraction(0)) + c
+    return {m: c for m, c in out.items() if c != 0}
+
+
+def _pmul(a: Poly, b: Poly) -> Poly:
+    out: Poly = {}
+    for ma, ca in a.items():
+        for mb, cb in b.items():
+            m = tuple(i + j for i, j in zip(ma, mb))
+            out[m] = out.get(m, Fraction(0)) + ca * cb
+    return {m: c for m, c in out.items() if c != 0}
+
+
+def _pdiff(a: Poly, i: int) -> Poly:
+    out: Poly = {}
+    for m, c in a.items():
+        if m[i]:
+            d = m[:i] + (m[i] - 1,) + m[i + 1:]
+            out[d] = out.get(d, Fraction(0)) + c * m[i]
+    return out
+
+
+def peval(a: Poly, box: list[arb]) -> arb:
+    """The enclosure of the polynomial on the box (each power of a variable enclosed
+    once, even powers of a ball that holds 0 from 0 up)."""
+    out = arb(0)
+    for m, c in a.items():
+        term = _ball(c)
+        for v, k in zip(box, m):
+            if k:
+                term = term * _power(v, k)
+        out = out + term
+    return out
+
+
 # ---- the cover -------------------------------------------------------------------------
 
 class _Claim:
@@ -249,6 +321,14 @@ class _Claim:
         self.smooth = smooth(self.V) and all(smooth(f) for f in self.F)
         if len(self.F) != n:
             raise CertificateError("F does not have one component per variable")
+        # polynomial V and F: dV/dt and every gradient exactly, as polynomials (tight enclosures)
+        pv, pf = polynomial(self.V, n), [polynomial(f, n) for f in self.F]
+        self.poly = None
+        if pv is not None and all(p is not None for p in pf):
+            vdot: Poly = {}
+            for i, fi in enumerate(pf):
+                vdot = _padd(vdot, _pmul(_pdiff(pv, i), fi))
+            self.poly = (pv, [_pdiff(pv, i) for i in range(n)], vdot, [_pdiff(vdot, i) for i in range(n)])
 
     def box(self, lo, hi) -> list[arb]:
         return [_ball(a).union(_ball(b)) for a, b in zip(lo, hi)]
@@ -268,6 +348,9 @@ class _Claim:
         if not self.smooth:
             return False
         c, dev = self.centre(lo, hi)
+        if self.poly is not None:
+            pv, grad, _, _ = self.poly
+            return bool(peval(pv, c) + sum((peval(g, b) * d for g, d in zip(grad, dev)), arb(0)) > self.level_ball)
         g = jet(self.V, b).g
         return bool(evaluate(self.V, c) + sum((gi * d for gi, d in zip(g, dev)), arb(0)) > self.level_ball)
 
@@ -283,6 +366,12 @@ class _Claim:
         if not self.smooth:
             raise CertificateError("dV/dt needs a differentiable V and F (no abs)")
         b = self.box(lo, hi)
+        if self.poly is not None:
+            _, _, vdot, vgrad = self.poly
+            if peval(vdot, b) < 0:
+                return True
+            c, dev = self.centre(lo, hi)
+            return bool(peval(vdot, c) + sum((peval(g, b) * d for g, d in zip(vgrad, dev)), arb(0)) < 0)
         J, Fj = jet(self.V, b), [jet(f, b) for f in self.F]
         n = len(b)
         if sum((J.g[i] * Fj[i].v for i in range(n)), arb(0)) < 0:
