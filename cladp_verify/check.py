@@ -78,31 +78,61 @@ def _power(v: arb, n: int) -> arb:
     return out
 
 
-def evaluate(node, box: list[arb]) -> arb:
-    """The enclosure of the tree ``node`` on ``box`` (a list of arb balls)."""
+def _walk(node, box: list[arb], arith):
+    """The tree ``node`` on ``box`` in the arithmetic ``arith``: :class:`_Balls` (values)
+    or :class:`Jet` (values with derivatives), one walk for both. ``arith.variable(box, i)``
+    and ``arith.constant(c, n)`` make the leaves; ``arith.power(v, k)`` and
+    ``arith.unary(v, name)`` act on a value (for :class:`Jet`, its methods called through
+    the class); ``+`` and ``*`` are the values' own."""
     if not isinstance(node, list) or not node:
         raise CertificateError(f"not an expression: {node!r}")
     op, args = node[0], node[1:]
-    if op in ("x", "q", "pi", "e"):
-        return _leaf(op, args, box)
+    if op == "x":
+        return arith.variable(box, _index(args[0], len(box)))
+    if op in ("q", "pi", "e"):
+        return arith.constant(_constant(op, args), len(box))
     if op in ("+", "*"):
-        parts = [evaluate(a, box) for a in args]
+        parts = [_walk(a, box, arith) for a in args]
         out = parts[0]
         for q in parts[1:]:
             out = out + q if op == "+" else out * q
         return out
-    if op == "pow":
-        return (evaluate(args[1], box) * evaluate(args[0], box).log()).exp()
+    if op == "pow":                                   # exp(e log b)
+        exponent, base = _walk(args[1], box, arith), _walk(args[0], box, arith)
+        return arith.unary(exponent * arith.unary(base, "log"), "exp")
     if op == "^":
-        return _power(evaluate(args[0], box), _exponent(args[1]))
+        return arith.power(_walk(args[0], box, arith), _exponent(args[1]))
     if op in _UNARY:
-        return _UNARY[op](evaluate(args[0], box))
+        return arith.unary(_walk(args[0], box, arith), op)
     raise CertificateError(f"unknown operation {op!r}")
 
 
-def _leaf(op, args, box) -> arb:
-    if op == "x":
-        return box[_index(args[0], len(box))]
+class _Balls:
+    """The arithmetic of plain enclosures: a value is an arb ball."""
+
+    @staticmethod
+    def variable(box: list[arb], i: int) -> arb:
+        return box[i]
+
+    @staticmethod
+    def constant(c: arb, n: int) -> arb:
+        return c
+
+    @staticmethod
+    def power(v: arb, k: int) -> arb:
+        return _power(v, k)
+
+    @staticmethod
+    def unary(v: arb, name: str) -> arb:
+        return _UNARY[name](v)
+
+
+def evaluate(node, box: list[arb]) -> arb:
+    """The enclosure of the tree ``node`` on ``box`` (a list of arb balls)."""
+    return _walk(node, box, _Balls)
+
+
+def _constant(op, args) -> arb:
     return _ball(_q(args[0])) if op == "q" else (arb.pi() if op == "pi" else arb.const_e())
 
 
@@ -178,36 +208,24 @@ class Jet:
         return Jet(f, [d1 * a for a in self.g],
                    [[d1 * self.h[i][j] + d2 * self.g[i] * self.g[j] for j in range(n)] for i in range(n)])
 
+    # the arithmetic that :func:`_walk` computes in
+    @classmethod
+    def variable(cls, box: list[arb], i: int) -> Jet:
+        n = len(box)
+        return cls(box[i], [arb(int(j == i)) for j in range(n)], [[arb(0)] * n for _ in range(n)])
+
+    def power(self, k: int) -> Jet:
+        d1 = k * _power(self.v, k - 1) if k else arb(0)
+        d2 = k * (k - 1) * _power(self.v, k - 2) if k not in (0, 1) else arb(0)
+        return self.apply(_power(self.v, k), d1, d2)
+
+    def unary(self, name: str) -> Jet:
+        return self.apply(_UNARY[name](self.v), *_derivatives(name, self.v))
+
 
 def jet(node, box: list[arb]) -> Jet:
     """The :class:`Jet` of the tree ``node`` on ``box``."""
-    n = len(box)
-    op, args = node[0], node[1:]
-    if op == "x":
-        i = _index(args[0], n)
-        return Jet(box[i], [arb(int(j == i)) for j in range(n)], [[arb(0)] * n for _ in range(n)])
-    if op in ("q", "pi", "e"):
-        return Jet.constant(_leaf(op, args, box), n)
-    if op in ("+", "*"):
-        parts = [jet(a, box) for a in args]
-        out = parts[0]
-        for q in parts[1:]:
-            out = out + q if op == "+" else out * q
-        return out
-    if op == "^":
-        k, b = _exponent(args[1]), jet(args[0], box)
-        d1 = k * _power(b.v, k - 1) if k else arb(0)
-        d2 = k * (k - 1) * _power(b.v, k - 2) if k not in (0, 1) else arb(0)
-        return b.apply(_power(b.v, k), d1, d2)
-    if op == "pow":                                   # exp(e log b)
-        b, e = jet(args[0], box), jet(args[1], box)
-        m = e * b.apply(b.v.log(), *_derivatives("log", b.v))
-        ex = m.v.exp()
-        return m.apply(ex, ex, ex)
-    if op in _UNARY:
-        a = jet(args[0], box)
-        return a.apply(_UNARY[op](a.v), *_derivatives(op, a.v))
-    raise CertificateError(f"unknown operation {op!r}")
+    return _walk(node, box, Jet)
 
 
 def smooth(node) -> bool:
