@@ -290,10 +290,21 @@ class Plant:
         self.time = t + h
 
 
+def _functions(prefix: str, **own: str) -> dict[str, str]:
+    """The FMI function of each role: ``prefix`` and the name both versions share, or the
+    version's ``own`` name."""
+    shared = {"get_states": "GetContinuousStates", "set_states": "SetContinuousStates", "set_time": "SetTime",
+              "event_indicators": "GetEventIndicators", "completed": "CompletedIntegratorStep", "do_step": "DoStep"}
+    return {role: prefix + name for role, name in (shared | own).items()}
+
+
 class _Adapter:
-    """What both FMI versions share: fmpy instance, captured log messages, raw I/O."""
+    """What both FMI versions share: fmpy instance, captured log messages, raw I/O, the
+    event iteration; a version names its FMI functions (``names``, role -> function) and
+    says whether its array calls take the number of values (``sized``)."""
 
     names: dict[str, str]
+    sized: bool
 
     def __init__(self, info: FMUInfo, folder: Path, kind: str, instance_name: str):
         self.info, self.kind = info, kind
@@ -319,7 +330,68 @@ class _Adapter:
         f.argtypes, f.restype = [c_void_p, *argtypes], c_int
         return f
 
+    def instantiate(self):
+        """A new instance (the old one freed), with the version's callbacks
+        (``_instantiate``)."""
+        if self._instantiated:
+            self.close(False)
+        try:
+            self._instantiate()
+        except Exception as e:
+            raise FMUCallError(self.info.file_name, self.names["instantiate_" + self.kind], 0.0,
+                               self.last_message or str(e)) from None
+        self._instantiated = True
+
+    def _call(self, role: str, *args):
+        """The FMI function of ``role`` on this instance (fmpy checks the status)."""
+        return getattr(self.fmu, self.names[role])(self.fmu.component, *args)
+
+    def event_iteration(self):
+        changed, next_time = False, None
+        for _ in range(MAX_EVENT_ITERATIONS):
+            needs_update, terminate, _, values_changed, next_defined, t_next = self.discrete_states()
+            if terminate:
+                raise FMICallException(self.names["discrete"], 3)
+            changed |= bool(values_changed)
+            next_time = float(t_next) if next_defined else None
+            if not needs_update:
+                return changed, next_time
+        self.last_message = f"the event iteration did not converge in {MAX_EVENT_ITERATIONS} iterations"
+        raise FMICallException(self.names["discrete"], 3)
+
+    def event_indicators(self, ptr, n):
+        self._call("event_indicators", ptr, n)
+
+    def get_float(self, sel):
+        buf = np.empty(sel.n_values)
+        self._call("get", sel.vr_array, len(sel.vrs), buf.ctypes.data_as(POINTER(c_double)),
+                   *((sel.n_values,) if self.sized else ()))
+        return buf
+
+    def set_float(self, sel, values):
+        values = np.ascontiguousarray(values, dtype=float)
+        self._call("set", sel.vr_array, len(sel.vrs), values.ctypes.data_as(POINTER(c_double)),
+                   *((len(values),) if self.sized else ()))
+
+    def get_states(self, ptr, n):
+        self._call("get_states", ptr, n)
+
+    def set_states(self, ptr, n):
+        self._call("set_states", ptr, n)
+
+    def set_time(self, t):
+        self._call("set_time", t)
+
+    def derivatives(self, ptr, n):
+        self._call("derivatives", ptr, n)
+
     # the same fmpy method names in both versions
+    def enter_continuous(self):
+        self.fmu.enterContinuousTimeMode()
+
+    def enter_event(self):
+        self.fmu.enterEventMode()
+
     def completed_step(self):
         return self.fmu.completedIntegratorStep()
 
@@ -388,9 +460,11 @@ def _fmi2_logger():
 class _Fmi2(_Adapter):
     from fmpy.fmi2 import FMU2Model, FMU2Slave
     classes = {"ME": FMU2Model, "CS": FMU2Slave}
-    names = {"derivatives": "fmi2GetDerivatives", "completed": "fmi2CompletedIntegratorStep"}
+    names = _functions("fmi2", get="GetReal", set="SetReal", derivatives="GetDerivatives",
+                       discrete="NewDiscreteStates", instantiate_ME="Instantiate", instantiate_CS="Instantiate")
+    sized = False
 
-    def instantiate(self):
+    def _instantiate(self):
         from fmpy import calloc, free
         from fmpy.fmi2 import (
             fmi2CallbackAllocateMemoryTYPE,
@@ -398,8 +472,6 @@ class _Fmi2(_Adapter):
             fmi2CallbackFunctions,
         )
         from fmpy.logging import addLoggerProxy
-        if self._instantiated:
-            self.close(False)
         cb = fmi2CallbackFunctions()
         cb.logger = _fmi2_logger()
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
@@ -407,101 +479,37 @@ class _Fmi2(_Adapter):
         cb.componentEnvironment = _LOG_TARGETS.add(self)
         addLoggerProxy(byref(cb))
         self._callbacks = cb            # keep alive
-        try:
-            self.fmu.instantiate(callbacks=cb)
-        except Exception as e:
-            raise FMUCallError(self.info.file_name, "fmi2Instantiate", 0.0, self.last_message or str(e)) from None
-        self._instantiated = True
+        self.fmu.instantiate(callbacks=cb)
 
     def initialize(self, t0):
         self.fmu.setupExperiment(startTime=t0)
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
 
-    def event_iteration(self):
-        changed, next_time = False, None
-        for _ in range(MAX_EVENT_ITERATIONS):
-            new_needed, terminate, _, values_changed, next_defined, t_next = self.fmu.newDiscreteStates()
-            if terminate:
-                raise FMICallException("fmi2NewDiscreteStates", 3)
-            changed |= bool(values_changed)
-            next_time = float(t_next) if next_defined else None
-            if not new_needed:
-                return changed, next_time
-        self.last_message = f"the event iteration did not converge in {MAX_EVENT_ITERATIONS} iterations"
-        raise FMICallException("fmi2NewDiscreteStates", 3)
-
-    def enter_continuous(self):
-        self.fmu.enterContinuousTimeMode()
-
-    def enter_event(self):
-        self.fmu.enterEventMode()
+    def discrete_states(self):
+        return self.fmu.newDiscreteStates()
 
     def configure(self, values: dict[int, int]):
         raise FMUError("FMI 2.0 has no structural parameters", file=str(self.info.path))
-
-    def event_indicators(self, ptr, n):
-        self.fmu.fmi2GetEventIndicators(self.fmu.component, ptr, n)
-
-    def get_float(self, sel):
-        buf = np.empty(sel.n_values)
-        self.fmu.fmi2GetReal(self.fmu.component, sel.vr_array, len(sel.vrs), buf.ctypes.data_as(POINTER(c_double)))
-        return buf
-
-    def set_float(self, sel, values):
-        values = np.ascontiguousarray(values, dtype=float)
-        self.fmu.fmi2SetReal(self.fmu.component, sel.vr_array, len(sel.vrs), values.ctypes.data_as(POINTER(c_double)))
-
-    def get_states(self, ptr, n):
-        self.fmu.fmi2GetContinuousStates(self.fmu.component, ptr, n)
-
-    def set_states(self, ptr, n):
-        self.fmu.fmi2SetContinuousStates(self.fmu.component, ptr, n)
-
-    def set_time(self, t):
-        self.fmu.fmi2SetTime(self.fmu.component, t)
-
-    def derivatives(self, ptr, n):
-        self.fmu.fmi2GetDerivatives(self.fmu.component, ptr, n)
 
 
 class _Fmi3(_Adapter):
     from fmpy.fmi3 import FMU3Model, FMU3Slave
     classes = {"ME": FMU3Model, "CS": FMU3Slave}
-    names = {"derivatives": "fmi3GetContinuousStateDerivatives", "completed": "fmi3CompletedIntegratorStep"}
+    names = _functions("fmi3", get="GetFloat64", set="SetFloat64", derivatives="GetContinuousStateDerivatives",
+                       discrete="UpdateDiscreteStates", instantiate_ME="InstantiateModelExchange",
+                       instantiate_CS="InstantiateCoSimulation")
+    sized = True
 
-    def instantiate(self):
-        if self._instantiated:
-            self.close(False)
-        try:
-            self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self._log(msg))
-        except Exception as e:
-            call = "fmi3InstantiateModelExchange" if self.kind == "ME" else "fmi3InstantiateCoSimulation"
-            raise FMUCallError(self.info.file_name, call, 0.0, self.last_message or str(e)) from None
-        self._instantiated = True
+    def _instantiate(self):
+        self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self._log(msg))
 
     def initialize(self, t0):
         self.fmu.enterInitializationMode(startTime=t0)
         self.fmu.exitInitializationMode()
 
-    def event_iteration(self):
-        changed, next_time = False, None
-        for _ in range(MAX_EVENT_ITERATIONS):
-            needs_update, terminate, _, values_changed, next_defined, t_next = self.fmu.updateDiscreteStates()
-            if terminate:
-                raise FMICallException("fmi3UpdateDiscreteStates", 3)
-            changed |= bool(values_changed)
-            next_time = float(t_next) if next_defined else None
-            if not needs_update:
-                return changed, next_time
-        self.last_message = f"the event iteration did not converge in {MAX_EVENT_ITERATIONS} iterations"
-        raise FMICallException("fmi3UpdateDiscreteStates", 3)
-
-    def enter_continuous(self):
-        self.fmu.enterContinuousTimeMode()
-
-    def enter_event(self):
-        self.fmu.enterEventMode()
+    def discrete_states(self):
+        return self.fmu.updateDiscreteStates()
 
     def configure(self, values: dict[int, int]):
         """Structural parameters, in Configuration Mode (before initialization)."""
@@ -511,32 +519,6 @@ class _Fmi3(_Adapter):
         self.fmu.fmi3SetUInt64(self.fmu.component, (c_uint * len(vrs))(*vrs), len(vrs),
                                (c_uint64 * len(vrs))(*values.values()), len(vrs))
         self.fmu.exitConfigurationMode()
-
-    def event_indicators(self, ptr, n):
-        self.fmu.fmi3GetEventIndicators(self.fmu.component, ptr, n)
-
-    def get_float(self, sel):
-        buf = np.empty(sel.n_values)
-        self.fmu.fmi3GetFloat64(self.fmu.component, sel.vr_array, len(sel.vrs),
-                                buf.ctypes.data_as(POINTER(c_double)), sel.n_values)
-        return buf
-
-    def set_float(self, sel, values):
-        values = np.ascontiguousarray(values, dtype=float)
-        self.fmu.fmi3SetFloat64(self.fmu.component, sel.vr_array, len(sel.vrs),
-                                values.ctypes.data_as(POINTER(c_double)), len(values))
-
-    def get_states(self, ptr, n):
-        self.fmu.fmi3GetContinuousStates(self.fmu.component, ptr, n)
-
-    def set_states(self, ptr, n):
-        self.fmu.fmi3SetContinuousStates(self.fmu.component, ptr, n)
-
-    def set_time(self, t):
-        self.fmu.fmi3SetTime(self.fmu.component, t)
-
-    def derivatives(self, ptr, n):
-        self.fmu.fmi3GetContinuousStateDerivatives(self.fmu.component, ptr, n)
 
 
 class Exchange:
@@ -570,16 +552,16 @@ class Exchange:
         self.plant, self.x, self.u, self.states, self.ders = plant, x, u, states, ders
         self.calls: dict[str, str] = {}               # role -> FMI function, for the errors
 
-        def raw(role: str, name: str, *argtypes):
-            self.calls[role] = ("fmi3" if v3 else "fmi2") + name
+        def raw(role: str, *argtypes):
+            self.calls[role] = fmi.names[role]
             return fmi.raw(self.calls[role], *argtypes)
         self._xsel, self._usel = xsel, usel
         self._xdirect = xsel.n_values == len(xsel) and np.array_equal(xsel.take, np.arange(len(xsel)))
         self._xtmp = x if self._xdirect else np.empty(xsel.n_values)
         self._udirect = usel.n_values == len(usel) and np.array_equal(usel.take, np.arange(len(usel)))
         sizes = (c_size_t,) if v3 else ()
-        get = raw("get", "GetFloat64" if v3 else "GetReal", c_void_p, c_size_t, c_void_p, *sizes)
-        put = raw("set", "SetFloat64" if v3 else "SetReal", c_void_p, c_size_t, c_void_p, *sizes)
+        get = raw("get", c_void_p, c_size_t, c_void_p, *sizes)
+        put = raw("set", c_void_p, c_size_t, c_void_p, *sizes)
         xa, xn, xv, xnv = addressof(xsel.vr_array), len(xsel.vrs), self._xtmp.ctypes.data, xsel.n_values
         ua, un, uv, unv = addressof(usel.vr_array), len(usel.vrs), u.ctypes.data, usel.n_values
         self._native = {"component": comp.value if isinstance(comp, c_void_p) else comp, "fmi3": int(v3),
@@ -594,12 +576,11 @@ class Exchange:
         if plant.kind == "ME":
             assert states is not None and ders is not None
             nx = plant.n_states
-            set_time = raw("set_time", "SetTime", c_double)
-            set_states = raw("set_states", "SetContinuousStates", c_void_p, c_size_t)
-            get_ders = raw("derivatives", "GetContinuousStateDerivatives" if v3 else "GetDerivatives",
-                           c_void_p, c_size_t)
+            set_time = raw("set_time", c_double)
+            set_states = raw("set_states", c_void_p, c_size_t)
+            get_ders = raw("derivatives", c_void_p, c_size_t)
             flag = c_bool if v3 else c_int
-            completed = raw("completed", "CompletedIntegratorStep", flag, c_void_p, c_void_p)
+            completed = raw("completed", flag, c_void_p, c_void_p)
             self._enter, self._term = flag(), flag()
             ep, tp = addressof(self._enter), addressof(self._term)
             sp, dp = states.ctypes.data, ders.ctypes.data
@@ -608,13 +589,13 @@ class Exchange:
             self._ders = lambda: get_ders(comp, dp, nx)
             self._completed = lambda: completed(comp, 1, ep, tp)
         elif v3:
-            do_step3 = raw("do_step", "DoStep", c_double, c_double, c_bool, c_void_p, c_void_p, c_void_p, c_void_p)
+            do_step3 = raw("do_step", c_double, c_double, c_bool, c_void_p, c_void_p, c_void_p, c_void_p)
             self._flags = (c_bool(), c_bool(), c_bool(), c_double())
             a = [addressof(f) for f in self._flags]
             self._do_step = lambda t, h: do_step3(comp, t, h, True, a[0], a[1], a[2], a[3])
             self._native["do_step"] = cast(do_step3, c_void_p).value
         else:
-            do_step2 = raw("do_step", "DoStep", c_double, c_double, c_int)
+            do_step2 = raw("do_step", c_double, c_double, c_int)
             self._do_step = lambda t, h: do_step2(comp, t, h, 1)
             self._native["do_step"] = cast(do_step2, c_void_p).value
 
