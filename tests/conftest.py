@@ -40,3 +40,16 @@ def make_fmu(tmp_path):
         (d / "model.c").write_text('#include <math.h>\n#include <stdlib.h>\n#include "model.h"\n' + body)
         return source.pack(d, tmp_path / f"{name}.fmu")
     return make
+
+
+@pytest.fixture
+def nan_after_fmu(make_fmu):
+    """The two-state plant whose derivatives turn NaN at t = 0.3 (``log(0.3 - t)``): an FMU
+    whose FMI calls fail mid-run (``nan_after.fmu``)."""
+    return make_fmu("two_state", "nan_after", """
+int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
+    double g = cos(2.0 * x[0]) + 2.0;
+    dx[0] = p[0] * x[0] + p[1] * x[1];
+    dx[1] = p[2] * x[0] + p[3] * x[1] * (1.0 - g * g) + g * u[0] + log(0.3 - t);
+    return 0;
+}""")

@@ -86,12 +86,31 @@ def binary_only(fmu: Path, target: Path) -> Path:
     return strip_sources(built, target)
 
 
-def strip_sources(fmu: Path, target: Path) -> Path:
+def rewrite(fmu: Path, target: Path, change=lambda name, data: data, add: dict | None = None) -> Path:
+    """A copy of the FMU archive ``fmu`` at ``target``, each member's bytes passed through
+    ``change(name, data)`` (None leaves the member out), with the members ``add`` (name ->
+    data) added: the damaged and hostile variants of a shipped FMU."""
     with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as zout:
         for item in zin.infolist():
-            if not item.filename.startswith("sources/"):
-                zout.writestr(item, zin.read(item.filename))
+            data = change(item.filename, zin.read(item.filename))
+            if data is not None:
+                zout.writestr(item, data)
+        for name, data in (add or {}).items():
+            zout.writestr(name, data)
     return target
+
+
+def edit_model_description(fmu: Path, target: Path, old: bytes, new: bytes, add: dict | None = None) -> Path:
+    """A copy of ``fmu`` whose modelDescription.xml has ``old`` replaced by ``new`` (and the
+    members ``add``, as :func:`rewrite`); ``old`` must stand there."""
+    with zipfile.ZipFile(fmu) as z:
+        assert old in z.read("modelDescription.xml"), f"{old!r} is not in {fmu}'s modelDescription.xml"
+    return rewrite(fmu, target, lambda name, data: data.replace(old, new) if name == "modelDescription.xml" else data,
+                   add)
+
+
+def strip_sources(fmu: Path, target: Path) -> Path:
+    return rewrite(fmu, target, lambda name, data: None if name.startswith("sources/") else data)
 
 
 def qfmu_statespace(out: Path) -> Path:

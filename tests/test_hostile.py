@@ -12,6 +12,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from foreign import edit_model_description
 from shipped import FMUS, SCENARIOS
 
 from cladp_verify.cli import main
@@ -297,13 +298,8 @@ def test_source_files_outside_the_archive_are_not_compiled(tmp_path, capsys):
     """A model description whose <SourceFiles> names an absolute path outside the FMU."""
     evil = tmp_path / "evil.c"
     evil.write_text("__attribute__((constructor)) static void f(void) { }\n")
-    src = tmp_path / "bad.fmu"
-    with zipfile.ZipFile(FMUS / "two_state.fmu") as zin, zipfile.ZipFile(src, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item.filename)
-            if item.filename == "modelDescription.xml":
-                data = data.replace(b'<File name="model.c"/>', f'<File name="{evil}"/>'.encode())
-            zout.writestr(item, data)
+    src = edit_model_description(FMUS / "two_state.fmu", tmp_path / "bad.fmu", b'<File name="model.c"/>',
+                                 f'<File name="{evil}"/>'.encode())
     assert main(["fmu", "build", str(src), "-o", str(tmp_path / "out.fmu")]) == 2
     assert "is not a file inside the FMU's sources" in capsys.readouterr().err
 
@@ -560,13 +556,7 @@ def test_an_fmu_that_calls_chdir_cannot_move_relative_outputs(make_fmu, tmp_path
 def _with_identifier(src: Path, target: Path, ident: str) -> Path:
     """``src`` with every modelIdentifier replaced by ``ident``."""
     from xml.sax.saxutils import quoteattr
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(target, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item.filename)
-            if item.filename == "modelDescription.xml":
-                data = data.replace(b'modelIdentifier="two_state"', f"modelIdentifier={quoteattr(ident)}".encode())
-            zout.writestr(item, data)
-    return target
+    return edit_model_description(src, target, b'modelIdentifier="two_state"', f"modelIdentifier={quoteattr(ident)}".encode())
 
 
 @pytest.mark.parametrize("ident", ["../../../escaped", "ABSOLUTE", "two state", "x.so", "sub/lib", "a" * 201])
@@ -595,12 +585,8 @@ def test_a_binary_fmu_with_an_escaping_identifier_loads_no_library(tmp_path, cap
 
     from cladp_verify.fmu import build
     binary = strip_sources(build.build_fmu(FMUS / "two_state.fmu", tmp_path / "built.fmu"), tmp_path / "bin.fmu")
-    with zipfile.ZipFile(binary) as zin, zipfile.ZipFile(tmp_path / "evil.fmu", "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item.filename)
-            if item.filename == "modelDescription.xml":
-                data = data.replace(b'modelIdentifier="two_state"', b'modelIdentifier="../../../evil"')
-            zout.writestr(item, data)
+    edit_model_description(binary, tmp_path / "evil.fmu", b'modelIdentifier="two_state"',
+                           b'modelIdentifier="../../../evil"')
     mark = tmp_path / "constructor-ran"
     src = tmp_path / "evil.c"
     src.write_text(f'#include <stdio.h>\n__attribute__((constructor)) static void f(void) '
@@ -669,14 +655,9 @@ int model_derivatives(double t, const double *x, const double *u, const double *
 
 @pytest.mark.parametrize("name", ["evil.s", "evil.S", "lib.o"])
 def test_only_c_files_of_the_fmu_are_compiled(name, tmp_path, capsys):
-    src = tmp_path / "bad.fmu"
-    with zipfile.ZipFile(FMUS / "two_state.fmu") as zin, zipfile.ZipFile(src, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item.filename)
-            if item.filename == "modelDescription.xml":
-                data = data.replace(b'<File name="model.c"/>', f'<File name="model.c"/><File name="{name}"/>'.encode())
-            zout.writestr(item, data)
-        zout.writestr(f"sources/{name}", '.section .rodata\n.incbin "/etc/passwd"\n')
+    src = edit_model_description(FMUS / "two_state.fmu", tmp_path / "bad.fmu", b'<File name="model.c"/>',
+                                 f'<File name="model.c"/><File name="{name}"/>'.encode(),
+                                 {f"sources/{name}": '.section .rodata\n.incbin "/etc/passwd"\n'})
     assert main(["fmu", "build", str(src), "-o", str(tmp_path / "out.fmu")]) == 2
     err = capsys.readouterr().err
     assert name in err and "only C" in err and len(err.strip().splitlines()) == 1, err

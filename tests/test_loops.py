@@ -152,19 +152,12 @@ def test_a_diverging_run_fails_alike_in_every_path(sets):
 
 
 @pytest.mark.parametrize("kind", ["CS", "ME"])
-def test_a_failing_fmi_call_mid_run_fails_alike_with_the_kernel_and_numpy(make_fmu, tmp_path, kind):
+def test_a_failing_fmi_call_mid_run_fails_alike_with_the_kernel_and_numpy(nan_after_fmu, tmp_path, kind):
     """The FMU's derivatives turn NaN at t = 0.3: its DoStep (CS) fails, named, at the same
     step, with the same rows recorded, whether the call was made from C (the kernel's CS
     step) or from Python."""
-    fmu = make_fmu("two_state", "nan_after", """
-int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
-    double g = cos(2.0 * x[0]) + 2.0;
-    dx[0] = p[0] * x[0] + p[1] * x[1];
-    dx[1] = p[2] * x[0] + p[3] * x[1] * (1.0 - g * g) + g * u[0] + log(0.3 - t);
-    return 0;
-}""")
     path = tmp_path / "s.toml"
-    path.write_text(FLAGSHIP.read_text().replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{fmu}"'))
+    path.write_text(FLAGSHIP.read_text().replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{nan_after_fmu}"'))
     runs = [simulation.simulate(scenario.load(path, [f'plant.kind="{kind}"', "duration=1", k]))
             for k in ('controller.kernel="c"', 'controller.kernel="numpy"')]
     assert runs[0].failure is not None and runs[0].failure.reason == "fmu_error"

@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 import os
 import tomllib
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import tomli_w
+from foreign import edit_model_description, rewrite
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shipped import FMUS, SCENARIOS
@@ -213,15 +213,6 @@ def _with_fmu(tmp_path, fmu: Path) -> Path:
     return path
 
 
-def _rewrite(src: Path, dst: Path, change):
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            out = change(item.filename, zin.read(item))
-            if out is not None:
-                zout.writestr(out[0], out[1])
-    return dst
-
-
 @pytest.mark.parametrize("fault, words", [
     ("corrupt", "not a valid FMU archive"),
     ("truncated", "not a valid FMU archive"),
@@ -238,13 +229,13 @@ def test_faulty_fmus_are_clear_input_errors(fault, words, tmp_path, capsys):
     elif fault == "truncated":
         bad.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
     elif fault == "no-model-description":
-        _rewrite(src, bad, lambda n, d: None if n == "modelDescription.xml" else (n, d))
+        rewrite(src, bad, lambda n, d: None if n == "modelDescription.xml" else d)
     elif fault == "fmi-1.0":
-        _rewrite(src, bad, lambda n, d: (n, d.replace(b'fmiVersion="2.0"', b'fmiVersion="1.0"')) if n == "modelDescription.xml" else (n, d))
+        edit_model_description(src, bad, b'fmiVersion="2.0"', b'fmiVersion="1.0"')
     elif fault == "invalid-xml":
-        _rewrite(src, bad, lambda n, d: (n, d.replace(b'valueReference="1"', b'valueReference="x"')) if n == "modelDescription.xml" else (n, d))
+        edit_model_description(src, bad, b'valueReference="1"', b'valueReference="x"')
     else:
-        _rewrite(src, bad, lambda n, d: None if n.startswith("sources/") else (n, d.replace(b"<SourceFiles><File name=\"fmi2.c\"/><File name=\"model.c\"/></SourceFiles>", b"")))
+        rewrite(src, bad, lambda n, d: None if n.startswith("sources/") else d.replace(b"<SourceFiles><File name=\"fmi2.c\"/><File name=\"model.c\"/></SourceFiles>", b""))
     scenario_file = _with_fmu(tmp_path, bad)
     before = set(os.listdir(tmp_path))
     code = main(["run", str(scenario_file), "--out", str(tmp_path / "out")])
@@ -258,26 +249,17 @@ def test_zip_slip_archive_is_refused_and_writes_nothing_outside(tmp_path):
     src = FMUS / "two_state.fmu"
     bad = tmp_path / "inner" / "slip.fmu"
     bad.parent.mkdir()
-    _rewrite(src, bad, lambda n, d: (n, d))
-    with zipfile.ZipFile(bad, "a") as z:
-        z.writestr("../../escaped.txt", "gotcha")
+    rewrite(src, bad, add={"../../escaped.txt": "gotcha"})
     with pytest.raises(InputError, match="outside the extraction folder"):
         build.prepare(bad)
     assert not list(tmp_path.rglob("escaped.txt"))
     assert not list(build.cache_root().parent.rglob("escaped.txt"))
 
 
-def test_fmu_error_status_mid_run_is_recorded_and_reported(make_fmu, tmp_path):
-    fmu = make_fmu("two_state", "nan_after", """
-int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
-    double g = cos(2.0 * x[0]) + 2.0;
-    dx[0] = p[0] * x[0] + p[1] * x[1];
-    dx[1] = p[2] * x[0] + p[3] * x[1] * (1.0 - g * g) + g * u[0] + log(0.3 - t);
-    return 0;
-}""")
+def test_fmu_error_status_mid_run_is_recorded_and_reported(nan_after_fmu, tmp_path):
     for kind in ("ME", "CS"):
         out = tmp_path / f"out-{kind}"
-        code = main(["run", str(_with_fmu(tmp_path, fmu)), "--set", f'plant.kind="{kind}"', "--set",
+        code = main(["run", str(_with_fmu(tmp_path, nan_after_fmu)), "--set", f'plant.kind="{kind}"', "--set",
                      'reference.source="weights"', "--set", "reference.weights=[0.5, 0, 1]", "--out", str(out)])
         res = json.loads((out / "results.json").read_text())
         assert code == 1 and res["status"] == "failed" and res["failure"]["reason"] == "fmu_error"
