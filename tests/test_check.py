@@ -84,3 +84,36 @@ def test_checker_imports_nothing_of_the_prover():
     names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     names |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     assert not any(m.startswith(("cladp_verify", "sympy", "numpy", ".")) or m == "" for m in names), names
+
+
+def test_values_and_jets_walk_the_tree_alike():
+    """One tree with every operation, on a point box: the value equals ``evaluate``'s, and
+    the Jet's gradient and Hessian enclose SymPy's derivatives (an independent oracle)."""
+    from flint import arb
+    x, y = sp.symbols("x y", real=True)
+    tree = ["+", ["*", ["sin", ["x", 0]], ["^", ["x", 1], 3]], ["pow", ["+", ["q", "2/1"], ["x", 0]], ["x", 1]],
+            ["exp", ["*", ["q", "-1/2"], ["x", 1]]], ["log", ["+", ["e"], ["x", 0]]], ["atan", ["x", 1]], ["pi"]]
+    expr = (sp.sin(x) * y ** 3 + (2 + x) ** y + sp.exp(-y / 2) + sp.log(sp.E + x) + sp.atan(y) + sp.pi)
+    point = {x: sp.Rational(3, 10), y: sp.Rational(7, 10)}
+    box = [arb(3) / 10, arb(7) / 10]
+    J = check.jet(tree, box)
+    assert J.v.overlaps(check.evaluate(tree, box)) and J.v.contains(arb(str(sp.N(expr.subs(point), 30))))
+    for i, a in enumerate((x, y)):
+        assert J.g[i].contains(arb(str(sp.N(sp.diff(expr, a).subs(point), 30))))
+        for j, b in enumerate((x, y)):
+            assert J.h[i][j].contains(arb(str(sp.N(sp.diff(expr, a, b).subs(point), 30)))), (i, j)
+
+
+@pytest.mark.parametrize("where, bad", [("V", 5), ("F", 5), ("F", []), ("F", ["frobnicate", ["x", 0]]),
+                                         ("F", ["x", 7])])
+def test_a_malformed_expression_is_a_certificate_error(where, bad):
+    """A tree that is not one (a number, an empty list, an unknown operation, a variable
+    that does not exist) refuses the file with a CertificateError, in V (read by value) as
+    in F (read first by its Jet)."""
+    doc = _flagship_document()
+    if where == "V":
+        doc["V"] = bad
+    else:
+        doc["F"] = [bad, doc["F"][1]]
+    with pytest.raises(check.CertificateError):
+        check.check(doc)
