@@ -54,8 +54,8 @@ class GateConfig(BaseModel):
     """One ``[[gates]]`` entry: a pass/fail check on the run."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    kind: Literal[tuple(REGISTRY)] = Field(description="what is checked: " + "; ".join(
-        f"`{k}`: {g.description}" for k, g in REGISTRY.items()))
+    kind: Literal[tuple(REGISTRY)] = Field(  # type: ignore[valid-type]  # the choices come from the registry
+        description="what is checked: " + "; ".join(f"`{k}`: {g.description}" for k, g in REGISTRY.items()))
     name: str | None = Field(None, description="name in reports and JUnit (default: the kind)")
     tol: float | None = Field(None, gt=0, description="the limit (see each kind; required by most)")
     metric: Literal["max_abs", "rel_norm"] = Field("max_abs", description="error metric of the weight and "

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Concatenate, ParamSpec
 
 import numpy as np
 
@@ -20,21 +21,24 @@ from .scenario import Scenario
 Progress = Callable[[int, int], object]
 """``progress(k, n_steps)``, called every 1000 steps; it may raise to stop the run."""
 
-def _keeps_cwd(func):
+_P = ParamSpec("_P")
+
+
+def _keeps_cwd(func: Callable[Concatenate[Scenario, _P], Results]) -> Callable[Concatenate[Scenario, _P], Results]:
     """Run ``func`` and give the process back its working folder if an FMU moved it
     (``chdir()`` in C), said in the run's warnings: relative paths the caller uses after
     the run (``res.save("out")``) mean what they meant before it."""
     import functools
     import os
 
-    def where():
+    def where() -> str:
         try:
             return os.getcwd()
         except OSError:                           # moved into a folder that was then removed
             return "a removed folder"
 
     @functools.wraps(func)
-    def wrapper(scn, *args, **kwargs):
+    def wrapper(scn: Scenario, /, *args: _P.args, **kwargs: _P.kwargs) -> Results:
         cwd, moved = where(), None
         try:
             res = func(scn, *args, **kwargs)

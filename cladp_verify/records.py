@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 
 
-def optional(default=None):
+def optional(default: Any = None) -> Any:
     """A record field that ``results.json`` has only when it is not None."""
     return dataclasses.field(default=default, metadata={"omit_none": True})
 
 
-def _written(obj, f: dataclasses.Field) -> bool:
-    return f.metadata.get("json", True) and not (f.metadata.get("omit_none") and getattr(obj, f.name) is None)
+def _written(obj: object, f: dataclasses.Field[Any]) -> bool:
+    return bool(f.metadata.get("json", True)) and not (f.metadata.get("omit_none") and getattr(obj, f.name) is None)
 
 
 def to_json(obj: object) -> Any:
