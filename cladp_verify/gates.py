@@ -17,6 +17,7 @@ from .gatekinds import REGISTRY, GateConfig, GateKind, requirement_error
 from .results import GateResult
 
 if TYPE_CHECKING:
+    from .findings import Verification
     from .results import Results
 
 __all__ = ["EVALUATORS", "REGISTRY", "GateConfig", "GateKind", "convergence_time", "evaluate", "evaluate_all",
@@ -26,7 +27,7 @@ __all__ = ["EVALUATORS", "REGISTRY", "GateConfig", "GateKind", "convergence_time
 def _error(value, ref, metric: str) -> float:
     value, ref = np.asarray(value, float), np.asarray(ref, float)
     if metric == "rel_norm":
-        return float(np.linalg.norm(value - ref) / max(np.linalg.norm(ref), 1e-300))
+        return float(np.linalg.norm(value - ref) / max(float(np.linalg.norm(ref)), 1e-300))
     return float(np.max(np.abs(value - ref)))
 
 
@@ -64,38 +65,39 @@ def _convergence_time(gate, res):
             f"the critic must not settle within {gate.within:.0%} of the reference in the run")
 
 
-def _verification(res) -> tuple[object, str | None]:
+def _verification(res: Results) -> Verification | str:
+    """The run's verification, or why it has none to judge: not run, or skipped."""
     ver = res.verification
     if ver is None:
-        return None, "verification was not run"
-    return ver, (f"verification skipped: {ver.skipped}" if ver.skipped else None)
+        return "verification was not run"
+    return f"verification skipped: {ver.skipped}" if ver.skipped else ver
 
 
 def _gain_conditions(gate, res):
-    ver, why = _verification(res)
-    if why:
-        return None, 0.0, False, why
+    ver = _verification(res)
+    if isinstance(ver, str):
+        return None, 0.0, False, ver
     gc = ver.gain_conditions
     worst = min((m.margin for m in gc.margins.values()), default=float("nan")) if gc else float("nan")
     return worst, 0.0, bool(gc and gc.feasible), "smallest margin of eq:conditions1 (feasible when every margin is positive)"
 
 
 def _decay_rate(gate, res):
-    ver, why = _verification(res)
-    if why:
-        return None, gate.tol, False, why
+    ver = _verification(res)
+    if isinstance(ver, str):
+        return None, gate.tol, False, ver
     ratio = ver.decay_rate.ratio_to_lqr if ver.decay_rate else None
     v = abs(ratio - 1) if ratio is not None else float("nan")
     return v, gate.tol, bool(ratio is not None and v <= gate.tol), f"|alpha_learned / alpha_LQR - 1| (ratio {ratio})"
 
 
 def _region_of_attraction(gate, res):
-    ver, why = _verification(res)
-    if why:
-        return None, None, False, why
+    ver = _verification(res)
+    if isinstance(ver, str):
+        return None, None, False, ver
     roa = ver.region_of_attraction
     cert = roa.certificate if roa is not None else None
-    if cert is not None and cert.certified:
+    if roa is not None and cert is not None and cert.certified:
         return (roa.V_hat_x0, cert.level, bool(cert.x0_inside),
                 "V_hat(x0) must lie below the level of the certified region of attraction (interval branch and "
                 "bound on the scenario's model)")
@@ -143,6 +145,7 @@ def evaluate(gate: GateConfig, res: Results) -> GateResult:
     spec = REGISTRY[gate.kind]
     out = GateResult(name=gate.name or gate.kind, kind=gate.kind, limit=gate.tol, relation=spec.relation)
     if gate.kind != "completed" and res.status != "completed":
+        assert res.failure is not None                  # a run that did not complete says why
         out.detail = f"run failed: {res.failure.message or res.failure.reason}"
         out.evaluated = False
         return out
