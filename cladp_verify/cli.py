@@ -11,6 +11,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from . import __version__
 from .errors import CladpError, InputError
@@ -60,9 +61,9 @@ exit codes: 0 the certificate holds, 1 it is refused, 2 not a certificate""",
 }
 
 
-def _common() -> argparse.ArgumentParser:
+def _common() -> _Parser:
     """The flags every command takes, before or after its name."""
-    c = argparse.ArgumentParser(add_help=False)
+    c = _Parser(add_help=False)
     c.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     c.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
                    help="no progress bars and no warnings on stderr")
@@ -80,9 +81,9 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add = sub.add_parser
 
-    def add_parser(name, **kw):
+    def add_parser(name: str, **kw: Any) -> _Parser:
         return _add(name, parents=[_common()], epilog=EXAMPLES.get(name), formatter_class=fmt, **kw)
-    sub.add_parser = add_parser
+    sub.add_parser = add_parser  # type: ignore[method-assign]  # every command gets the common flags, its examples
 
     run = sub.add_parser("run", help="run one scenario, print a summary, write results")
     run.add_argument("scenario", help="the scenario file (TOML)")
@@ -283,7 +284,7 @@ def _child(path, overrides, out, fmt, queue, shared=None, options=None):
         queue.put(f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
 
 
-def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | None,
+def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: str | None,
                  time_limit: float | None = None, shared=None):
     """:func:`run_scenario` in a supervised child process. A child that dies (a native
     crash in the FMU), ends the process early (an FMU that calls ``exit``) or exceeds
@@ -320,6 +321,7 @@ def run_isolated(path: str, overrides: list[str], out: str | None, fmt: str | No
                 print(message, file=sys.stderr)
                 reason, why = "error", f"internal error in cladp-verify (please report it): {message.splitlines()[0]}"
             else:
+                assert proc.exitcode is not None      # the child has ended: joined and not alive
                 how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
                 reason, why = "crash", (f"the plant process ended ({how}) before the run finished; the FMU crashed "
                                         "or exited")
