@@ -513,7 +513,7 @@ def _face(lo: tuple, hi: tuple, axis: int, value: float) -> tuple[tuple, tuple]:
     return lo[:axis] + (value,) + lo[axis + 1:], hi[:axis] + (value,) + hi[axis + 1:]
 
 
-def certify_level(chi: Chi, prog: IntervalProgram, level: float, r_min: float, budget: int = 40000,
+def certify_level(chi: Chi, prog: IntervalProgram | LevelProgram, level: float, r_min: float, budget: int = 40000,
                   min_width: float | None = None, record: list | None = None,
                   deadline: float = math.inf) -> LevelCertificate:
     """Prove the level set property of :class:`LevelCertificate` by branch and bound;

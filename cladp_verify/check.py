@@ -229,7 +229,7 @@ class _Claim:
         n = len(self.names)
         chi = doc["chi"]
         if chi.get("kind") == "ball":
-            self.radius2 = _q(chi["radius"]) ** 2
+            self.radius2: Fraction | None = _q(chi["radius"]) ** 2
             r = _q(chi["radius"])
             self.lower, self.upper = [-r] * n, [r] * n
         elif chi.get("kind") == "box":

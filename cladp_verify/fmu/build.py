@@ -193,9 +193,9 @@ def _check_sources(cmd: list[str], flags: list[str], c_files: list[str], sources
     for c in c_files:
         proc = _compiler([cc, *flags, "-O0", "-S", "-H", "-o", "-", c], sources, origin)   # -O0: fast, keeps every asm
         for line in proc.stderr.splitlines():
-            m = _HEADER.match(line)
-            if m and not any((sources / m.group(1)).resolve().is_relative_to(r) for r in roots):
-                raise BuildError(f"{Path(c).relative_to(sources.resolve())} includes {m.group(1)!r}, a file outside "
+            h = _HEADER.match(line)
+            if h and not any((sources / h.group(1)).resolve().is_relative_to(r) for r in roots):
+                raise BuildError(f"{Path(c).relative_to(sources.resolve())} includes {h.group(1)!r}, a file outside "
                                  "the FMU's sources and the compiler's system headers; only the FMU's own files are "
                                  "compiled", file=str(origin))
         if proc.returncode != 0:
