@@ -294,6 +294,7 @@ class _Adapter:
     """What both FMI versions share: fmpy instance, captured log messages, raw I/O."""
 
     names: dict[str, str]
+    classes: dict[str, type]                  # fmpy's instance class of each kind, set by each version
 
     def __init__(self, info: FMUInfo, folder: Path, kind: str, instance_name: str):
         self.info, self.kind = info, kind
@@ -348,7 +349,8 @@ class _LogTargets:
     def __init__(self):
         import itertools
         import weakref
-        self._next, self._targets = itertools.count(1), weakref.WeakValueDictionary()
+        self._next = itertools.count(1)
+        self._targets: weakref.WeakValueDictionary[int, _Adapter] = weakref.WeakValueDictionary()
 
     def add(self, adapter) -> int:
         key = next(self._next)
@@ -360,7 +362,7 @@ class _LogTargets:
 
 
 _LOG_TARGETS = _LogTargets()
-_LOGGER = []
+_LOGGER: list[Any] = []                       # fmpy's ctypes callback, kept alive
 
 
 def _fmi2_logger():
@@ -563,6 +565,8 @@ class Exchange:
         Model Exchange: the buffers of the FMU's continuous states and their derivatives.
     """
 
+    _native: dict[str, int | None]            # what :meth:`native` gives a step made in C
+
     def __init__(self, plant: Plant, xsel: Selection, usel: Selection, x: np.ndarray, u: np.ndarray,
                  states: np.ndarray | None = None, ders: np.ndarray | None = None):
         fmi, v3 = plant._fmi, plant.info.fmi_version.startswith("3")
@@ -618,7 +622,7 @@ class Exchange:
             self._do_step = lambda t, h: do_step2(comp, t, h, 1)
             self._native["do_step"] = cast(do_step2, c_void_p).value
 
-    def native(self) -> dict[str, int] | None:
+    def native(self) -> dict[str, int | None] | None:
         """Co-Simulation: the FMU's functions, instance and buffers of a step, for a step
         made in C (:data:`cladp_verify.layout.PLANT_CALLS`; the functions stay alive with
         this exchange); None when the measured state or the input are array elements, which
