@@ -129,6 +129,8 @@ class Controller:
         False: a frozen policy (``controller.learning``), every rate zero.
     """
 
+    history: identifier.Stack                 # the compiled controller puts the kernel's in its place
+
     def __init__(self, model: ControlAffineModel, Q, R, gains: Gains, points: PointTerms,
                  history: identifier.HistoryStack, laws: str = "paper", actor_law: str = "full", *,
                  probe: Callable[[float, int], np.ndarray] | None = None, learning: bool = True):

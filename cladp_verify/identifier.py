@@ -7,6 +7,7 @@ differentiator supplies ``xdot_j`` from sampled states.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from scipy.signal import savgol_coeffs
@@ -44,6 +45,26 @@ def parameter_rate_published(theta: np.ndarray, S: np.ndarray, b: np.ndarray, M:
 def min_eig(S: np.ndarray) -> float:
     """Smallest eigenvalue of a symmetric matrix (the quantity of `eq:RankCond`)."""
     return float(np.linalg.eigvalsh(S)[0]) if S.size else 0.0
+
+
+class Stack(Protocol):
+    """A history stack of `eq:RankCond` as the controller, the sampler and the results read
+    it: :class:`HistoryStack`, or the compiled kernel's
+    :class:`~cladp_verify.kernel.KernelStack` over the same arrays."""
+
+    size: int
+    Y: np.ndarray
+    d: np.ndarray
+    S: np.ndarray
+    b: np.ndarray
+
+    @property
+    def count(self) -> int: ...
+    @property
+    def replacements(self) -> int: ...
+    @property
+    def lambda_min(self) -> float: ...
+    def offer(self, Yc: np.ndarray, dc: np.ndarray) -> bool: ...
 
 
 @dataclass

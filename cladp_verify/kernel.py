@@ -198,6 +198,7 @@ class CompiledController(Controller):
     def __init__(self, *args, limits=(np.inf, np.inf), sg_coeffs=None, sample_from=0.0, **kwargs):
         super().__init__(*args, **kwargs)
         model, k, P, H = self.model, self.gains, self.points, self.history
+        assert isinstance(H, HistoryStack)                  # the NumPy stack given, until the kernel's replaces it
         self.lib = load(model)
         n, p, m, L = model.n, model.p, model.m, model.L
         c = lambda a: np.ascontiguousarray(a, dtype=float)

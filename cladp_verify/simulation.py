@@ -24,7 +24,7 @@ from . import __version__, controllers, integrators, layout
 from .controller import Controller
 from .errors import FMUCallError
 from .fmu.plant import Plant, Selection
-from .identifier import HistoryStack
+from .identifier import Stack
 from .integrators import Stiff
 from .kernel import CompiledController
 from .recorder import MAX_RECORDS, Recorder
@@ -313,7 +313,7 @@ def _initial_values(scn: Scenario, plant: Plant) -> tuple[dict, dict]:
     return start, later
 
 
-def _final(series: dict, stack: HistoryStack) -> Final:
+def _final(series: dict, stack: Stack) -> Final:
     last = {key: (arr[-1] if len(arr) else None) for key, arr in series.items()}
     return Final(time=last["t"], state=last["x"], critic_weights=last["Wc"], actor_weights=last["Wa"],
                  parameters=last["theta"], observer_state=last["x_hat"], gamma_norm=last["gamma_norm"],

@@ -29,7 +29,7 @@ import numpy as np
 
 from .controller import Controller, ControllerState, Diagnostics
 from .fmu.plant import Exchange
-from .identifier import HistoryStack, SavitzkyGolay
+from .identifier import SavitzkyGolay, Stack
 from .integrators import Integrator, Stiff
 from .kernel import CompiledController, PlantCalls
 from .layout import Status
@@ -132,7 +132,7 @@ class Sampler:
     """Feeds the NumPy history stack: Savitzky-Golay derivatives of the sampled states
     (available ``delay`` samples after the recorded instant), or the plant's exact derivative."""
 
-    def __init__(self, scn: Scenario, stack: HistoryStack, dt: float):
+    def __init__(self, scn: Scenario, stack: Stack, dt: float):
         h = scn.config.history
         self.model, self.stack = scn.model, stack
         self.exact = scn.config.controller.derivatives == "exact"

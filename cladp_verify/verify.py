@@ -213,7 +213,7 @@ def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
             A, B, cert["linearization"] = reference_mod.linearization(scn)
         except CladpError as e:
             cert["note"] = f"no linearization: {e}"
-    if A is not None:
+    if A is not None and B is not None:             # set together
         from .lqr import lqr
         Rinv = np.linalg.inv(scn.R)
         K = certificates.policy_gain(scn.model, Rinv, np.asarray(Wa, float))
