@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import results as results_mod
+from .files import write_text
 from .report import PLOTLY_FILE, _env, _finite, _layout, plotly_js, render_report, versions
 
 
@@ -20,7 +21,7 @@ def write_plotly(folder: Path) -> Path:
     """``plotly.min.js`` in ``folder``, written once (the reports there share it)."""
     target = Path(folder) / PLOTLY_FILE
     if not target.exists() or target.stat().st_size != len(plotly_js().encode()):
-        results_mod.write_text(target, plotly_js())
+        write_text(target, plotly_js())
     return target
 
 
@@ -37,7 +38,7 @@ def write_report(out_dir: str | Path, standalone: bool = False, shared: str | Pa
         folder = Path(shared) if shared is not None else out_dir
         write_plotly(folder)
         src = os.path.relpath(folder / PLOTLY_FILE, out_dir)
-    return results_mod.write_text(out_dir / "report.html", render_report(res, standalone, src))
+    return write_text(out_dir / "report.html", render_report(res, standalone, src))
 
 
 HISTORY = "history.jsonl"
@@ -114,7 +115,7 @@ def write_index(run_dirs: list[Path], out: str | Path) -> Path:
                      "gates": s["gates"], "failure": s.get("failure"), "spark": sparkline(critic_error(res)),
                      "trend": sparkline(trend) if len(trend) > 1 else "", "runs": len(past),
                      "passes": sum(bool(h.get("passed")) for h in past)})
-    return results_mod.write_text(out, _env.get_template("index.html.j2").render(
+    return write_text(out, _env.get_template("index.html.j2").render(
         rows=rows, versions=versions(), spark_w=SPARK_W, spark_h=SPARK_H))
 
 
@@ -174,4 +175,4 @@ def write_sweep_report(out_dir: Path, summary: dict, rows: list[dict], state_nam
         figs.append(outcome)
     html = _env.get_template("sweep.html.j2").render(s=summary, rows=rows, figures=figs, versions=versions(),
                                                      plotly_js=plotly_js())
-    return results_mod.write_text(Path(out_dir) / "sweep.html", html)
+    return write_text(Path(out_dir) / "sweep.html", html)

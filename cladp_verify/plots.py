@@ -2,7 +2,13 @@
 one axis per series, legends with the scenario's names, axis labels with the FMU's units."""
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 from .timeseries import columns, label
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 TITLES = {"x": "states", "u": "control inputs", "x_hat": "observer states", "theta": "parameter estimates",
           "Wc": "critic weights", "Wa": "actor weights", "gamma_norm": "||Gamma||",
@@ -10,7 +16,7 @@ TITLES = {"x": "states", "u": "control inputs", "x_hat": "observer states", "the
           "history_lambda_min": "eq:RankCond lambda_min"}
 
 
-def plot_results(res, keys=("x", "u", "Wc", "theta")):
+def plot_results(res, keys: Sequence[str] = ("x", "u", "Wc", "theta")) -> Figure:
     """The figure: for each key, its columns against time, the reference dashed where
     there is one (weights, parameters)."""
     import matplotlib.pyplot as plt

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import json
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -25,6 +27,9 @@ from .records import from_json, to_json
 from .reference import Reference
 from .timeseries import SERIES as SERIES  # the recorded quantities, named in timeseries; read here too
 from .timeseries import Names
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 @dataclass
@@ -61,7 +66,7 @@ class Failure:
     reason: str
     message: str
     time: float | None = None
-    last_good_state: list | None = None
+    last_good_state: list[float] | None = None
     quantity: str | None = None
     call: str | None = None
 
@@ -80,12 +85,12 @@ class Settings:
     actor: str | None = None
     derivatives: str | None = None
     extrapolation_points: int | None = None
-    point_design: dict | None = None
+    point_design: dict[str, Any] | None = None
     toolkit_version: str | None = None
     overrides: list[str] = field(default_factory=list)
     isolated: bool = False
     run_id: str | None = None         # ties results.json, the series, the maps and the report to one run
-    x0_written: dict | None = None    # which x0 entries went in as start values, which as states
+    x0_written: dict[str, Any] | None = None    # which x0 entries went in as start values, which as states
     kernel: str | None = None         # "c" (compiled) or "numpy", the one the run used
     fast_loop: bool | None = None     # whether the master loop ran its allocation-free path (raw FMI calls)
     learning: bool | None = None      # False: a frozen policy (controller.learning = false)
@@ -114,7 +119,7 @@ class OptimalControl:
     method: str
     model: str
     horizon: float
-    rows: list[dict] = field(default_factory=list)
+    rows: list[dict[str, Any]] = field(default_factory=list)
 
 
 @dataclass
@@ -134,7 +139,7 @@ class Results:
     series: dict[str, np.ndarray]
     final: Final
     settings: Settings
-    fmu: dict
+    fmu: dict[str, Any]
     failure: Failure | None = None
     wall_time: float = 0.0
     warnings: list[str] = field(default_factory=list)
@@ -149,19 +154,20 @@ class Results:
     def passed(self) -> bool:
         return self.status == "completed" and all(g.passed for g in self.gates)
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         """The content of ``results.json``."""
-        return to_json({
+        return cast("dict[str, Any]", to_json({
             "scenario": self.scenario, "status": self.status, "passed": self.passed,
             "failure": self.failure, "final": self.final,
             "reference": self.reference.as_dict() if self.reference is not None else None,
             "gates": self.gates, "verification": self.verification, "optimal_control": self.optimal_control,
             "settings": self.settings, "fmu": self.fmu, "wall_time": self.wall_time, "warnings": self.warnings,
             "series": sorted(self.series), "names": self.names,
-        })
+        }))
 
     @classmethod
-    def from_dict(cls, d: dict, series: dict | None = None, maps: dict | None = None) -> Results:
+    def from_dict(cls, d: dict[str, Any], series: dict[str, np.ndarray] | None = None,
+                  maps: dict[str, np.ndarray] | None = None) -> Results:
         """The inverse of :meth:`as_dict` (with the series and maps read separately)."""
         return cls(scenario=from_json(ScenarioInfo, d["scenario"]), status=d["status"], series=series or {},
                    final=from_json(Final, d.get("final") or {}), settings=from_json(Settings, d.get("settings") or {}),
@@ -182,13 +188,13 @@ class Results:
         from .timeseries import structured
         return structured(self.series, self.names)
 
-    def to_pandas(self):
+    def to_pandas(self) -> Any:
         """The recorded series as a pandas DataFrame with the same columns;
         ``df.attrs["units"]`` has the FMU's units of the state and input columns."""
         from .timeseries import to_pandas
         return to_pandas(self.series, self.names)
 
-    def plot(self, keys=("x", "u", "Wc", "theta")):
+    def plot(self, keys: Sequence[str] = ("x", "u", "Wc", "theta")) -> Figure:
         """A matplotlib figure with one axis per series key, legends and axis labels with
         the scenario's names and the FMU's units."""
         from .plots import plot_results

@@ -28,9 +28,10 @@ from .identifier import Stack
 from .integrators import Stiff
 from .kernel import CompiledController
 from .recorder import MAX_RECORDS, Recorder
-from .results import Failure, Final, HistoryStackSummary, Names, Results, ScenarioInfo, Settings
+from .results import Failure, Final, HistoryStackSummary, Results, ScenarioInfo, Settings
 from .scenario import Scenario
 from .stepper import KernelStepper, NumpyStepper, OpenLoop, Sampler, Stepper
+from .timeseries import Names
 
 __all__ = ["MAX_RECORDS", "Recorder", "Sampler", "Diverged", "me_step", "simulate", "open_loop"]
 
