@@ -15,6 +15,7 @@ time is ``k*dt`` from the integer step count.
 from __future__ import annotations
 
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 
@@ -54,13 +55,13 @@ class _Run:
     n_steps: int
     state_vars: list[str]
     exact: bool = False              # the history stack takes the plant's derivatives (ME)
-    progress: object = None
+    progress: Callable[[int, int], object] | None = None
     t: float = 0.0
     fast: bool = False
 
     def tick(self, k: int) -> None:
         if self.progress is not None and k % 1000 == 0:
-            self.progress(k, self.n_steps)          # type: ignore[operator]
+            self.progress(k, self.n_steps)
 
 
 EVENT_TOL = 1e-10          # state events are located to this fraction of the master step
