@@ -254,22 +254,23 @@ def polynomial(node, n: int) -> Poly | None:
     if op == "q":
         return {(0,) * n: _q(args[0])}
     if op in ("+", "*"):
-        parts = [polynomial(a, n) for a in args]
-        if any(p is None for p in parts):
+        found = [polynomial(a, n) for a in args]
+        parts = [q for q in found if q is not None]
+        if len(parts) != len(found):
             return None
-        out = parts[0]
-        for p in parts[1:]:
-            out = _padd(out, p) if op == "+" else _pmul(out, p)
-        return out
+        total = parts[0]
+        for q in parts[1:]:
+            total = _padd(total, q) if op == "+" else _pmul(total, q)
+        return total
     if op == "^":
         k = _exponent(args[1])
         base = polynomial(args[0], n)
         if base is None or k < 0:
             return None
-        out: Poly = {(0,) * n: Fraction(1)}
+        power: Poly = {(0,) * n: Fraction(1)}
         for _ in range(k):
-            out = _pmul(out, base)
-        return out
+            power = _pmul(power, base)
+        return power
     return None
 
 
@@ -323,7 +324,7 @@ class _Claim:
         n = len(self.names)
         chi = doc["chi"]
         if chi.get("kind") == "ball":
-            self.radius2 = _q(chi["radius"]) ** 2
+            self.radius2: Fraction | None = _q(chi["radius"]) ** 2
             r = _q(chi["radius"])
             self.lower, self.upper = [-r] * n, [r] * n
         elif chi.get("kind") == "box":
@@ -344,9 +345,10 @@ class _Claim:
         if len(self.F) != n:
             raise CertificateError("F does not have one component per variable")
         # polynomial V and F: dV/dt and every gradient exactly, as polynomials (tight enclosures)
-        pv, pf = polynomial(self.V, n), [polynomial(f, n) for f in self.F]
-        self.poly = None
-        if pv is not None and all(p is not None for p in pf):
+        pv, found = polynomial(self.V, n), [polynomial(f, n) for f in self.F]
+        pf = [q for q in found if q is not None]
+        self.poly: tuple[Poly, list[Poly], Poly, list[Poly]] | None = None
+        if pv is not None and len(pf) == len(found):
             vdot: Poly = {}
             for i, fi in enumerate(pf):
                 vdot = _padd(vdot, _pmul(_pdiff(pv, i), fi))

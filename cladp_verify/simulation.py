@@ -15,6 +15,7 @@ time is ``k*dt`` from the integer step count.
 from __future__ import annotations
 
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 
@@ -24,13 +25,14 @@ from . import __version__, controllers, integrators, layout
 from .controller import Controller
 from .errors import FMUCallError
 from .fmu.plant import Plant, Selection
-from .identifier import HistoryStack
+from .identifier import Stack
 from .integrators import Stiff
 from .kernel import CompiledController
 from .recorder import MAX_RECORDS, Recorder
-from .results import Failure, Final, HistoryStackSummary, Names, Results, ScenarioInfo, Settings
+from .results import Failure, Final, HistoryStackSummary, Results, ScenarioInfo, Settings
 from .scenario import Scenario
 from .stepper import KernelStepper, NumpyStepper, OpenLoop, Sampler, Stepper
+from .timeseries import Names
 
 __all__ = ["MAX_RECORDS", "Recorder", "Sampler", "Diverged", "me_step", "simulate", "open_loop"]
 
@@ -53,13 +55,13 @@ class _Run:
     n_steps: int
     state_vars: list[str]
     exact: bool = False              # the history stack takes the plant's derivatives (ME)
-    progress: object = None
+    progress: Callable[[int, int], object] | None = None
     t: float = 0.0
     fast: bool = False
 
     def tick(self, k: int) -> None:
         if self.progress is not None and k % 1000 == 0:
-            self.progress(k, self.n_steps)          # type: ignore[operator]
+            self.progress(k, self.n_steps)
 
 
 EVENT_TOL = 1e-10          # state events are located to this fraction of the master step
@@ -313,7 +315,7 @@ def _initial_values(scn: Scenario, plant: Plant) -> tuple[dict, dict]:
     return start, later
 
 
-def _final(series: dict, stack: HistoryStack) -> Final:
+def _final(series: dict, stack: Stack) -> Final:
     last = {key: (arr[-1] if len(arr) else None) for key, arr in series.items()}
     return Final(time=last["t"], state=last["x"], critic_weights=last["Wc"], actor_weights=last["Wa"],
                  parameters=last["theta"], observer_state=last["x_hat"], gamma_norm=last["gamma_norm"],
