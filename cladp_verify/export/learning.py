@@ -25,14 +25,26 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import controllers, kernel
+from .. import controllers, kernel, laws
 from ..errors import InputError
 from ..identifier import SavitzkyGolay
+from ..layout import CONTROLLER_STATE, Field, Table
 from .archive import Variable, build_fmu, c_array, c_double, fmu_files, guid
 
 IDENTIFIER = "controller"
+#: The integrators the FMU steps with, ``CV_<NAME>`` in C (``CV_INTEGRATOR`` is the scenario's).
 INTEGRATORS = {"euler": 0, "imex": 1, "rk4": 2}
 SCALAR_GAINS = ("eta_c1", "eta_c2", "eta_a1", "eta_a2", "beta", "nu", "Gamma_bar", "k_theta")
+
+#: The FMU's parameter vector (its ``VR_PAR`` block, ``controller.c``'s ``par``), written
+#: once: :func:`variables` names its rows from it and the C reads ``CV_PAR_<FIELD>``; ``z``
+#: is the size of the controller vector.
+PARAMETERS = Table("PAR", (*(Field(g, (), "gain") for g in SCALAR_GAINS),
+                           Field("history_start", (), "the history stack takes samples from this time on (s), as "
+                                 "history.start"),
+                           Field("k_x", ("n", "n"), "observer gain (eq:observer)"),
+                           Field("Gamma_theta", ("p", "p"), "identifier gain (eq:ThetaUpdate)"),
+                           Field("z0", ("z",), "the initial controller vector")))
 
 
 def learning_fmu(scn, out, fmi: int = 2) -> Path:
@@ -44,9 +56,11 @@ def learning_fmu(scn, out, fmi: int = 2) -> Path:
 
 def _check(scn) -> None:
     cfg, file = scn.config, str(scn.path)
-    if cfg.controller.algorithm != "cl":
-        raise InputError("only the concurrent-learning controller (controller.algorithm = \"cl\") is exported "
-                         "as a learning FMU", file=file, key="controller.algorithm")
+    law = laws.get(cfg.controller.algorithm)
+    if law.kernel is None:
+        with_kernel = ", ".join(repr(name) for name, b in laws.BUILTIN.items() if b.kernel)
+        raise InputError(f"the law {law.name!r} has no compiled kernel, and the learning FMU is the kernel's C: only "
+                         f"a law with one ({with_kernel}) is exported as a learning FMU", file=file, key=laws.KEY)
     if cfg.controller.derivatives == "exact":
         raise InputError("the learning FMU runs in Co-Simulation, where the plant's derivatives are not available: "
                          'it samples x_dot with the Savitzky-Golay filter; use controller.derivatives = "savitzky-golay"',
@@ -61,9 +75,8 @@ def variables(scn, z0: np.ndarray) -> list[Variable]:
     outputs), in the blocks ``controller.c`` reads their value references by; ``z0`` the controller's packed initial
     state (the start values of its initial-state parameters)."""
     cfg, model = scn.config, scn.model
-    n, p, L = model.n, model.p, model.L
+    p, L = model.p, model.L
     basis = [str(b) for b in cfg.system.basis]
-    k = scn.gains
     rows = [Variable(v, "input", "continuous", 0.0, f"measured state {s}", block="x")
             for v, s in zip(scn.state_vars, cfg.system.states)]
     rows += [Variable(v, "output", "continuous", None, f"control input {s} (the policy of eq:Vu, plus the probe)",
@@ -78,19 +91,30 @@ def variables(scn, z0: np.ndarray) -> list[Variable]:
     rows += [Variable("delta", "output", "continuous", None, "instantaneous Bellman error (eq:delta3)", feedthrough=True,
                       block="delta"),
              state("lambda_min", "lambda_min of the history stack's sum Y'Y (eq:RankCond)", "lambda")]
-    param = lambda name, value, desc: Variable(name, "parameter", "fixed", float(value), desc, block="par")
-    rows += [param(g, getattr(k, g), "gain") for g in SCALAR_GAINS]
-    rows += [param("history_start", cfg.history.start, "the history stack takes samples from this time on (s), as "
-                   "history.start")]
-    rows += [param(f"k_x_{a + 1}_{b + 1}", k.k_x[a, b], "observer gain (eq:observer)") for a in range(n) for b in range(n)]
-    rows += [param(f"Gamma_theta_{a + 1}_{b + 1}", k.Gamma_theta[a, b], "identifier gain (eq:ThetaUpdate)")
-             for a in range(p) for b in range(p)]
-    initial = [(name + "0" + s, "initial " + d) for name, suf, desc in blocks for s, d in zip(suf, desc)]
-    assert len(initial) == len(z0) == n + p + 2 * L + L * L
-    rows += [param(name, value, desc) for (name, desc), value in zip(initial, z0)]
+    rows += _parameters(scn, [(name + "0" + s, "initial " + d) for name, suf, desc in blocks for s, d in zip(suf, desc)],
+                        z0)
     rows += [Variable("history_count", "output", "discrete", None, "samples in the history stack", False, True, "hint"),
              Variable("history_replacements", "output", "discrete", None, "samples the history stack replaced", False,
                       True, "hint")]
+    return rows
+
+
+def _parameters(scn, initial: list[tuple[str, str]], z0: np.ndarray) -> list[Variable]:
+    """The rows of the block ``par``, field by field of :data:`PARAMETERS`, the scenario's
+    values as start values: a scalar by its name, a matrix entry as ``k_x_1_2``, the
+    entries of ``z0`` by the names and descriptions in ``initial``."""
+    model, k = scn.model, scn.gains
+    values = {**{g: getattr(k, g) for g in SCALAR_GAINS}, "history_start": scn.config.history.start,
+              "k_x": k.k_x, "Gamma_theta": k.Gamma_theta, "z0": z0}
+    rows = []
+    for f in PARAMETERS.fields:
+        a = np.asarray(values[f.name], float)
+        named = initial if f.name == "z0" else \
+            [(f.name + "".join(f"_{i + 1}" for i in at), f.doc) for at in np.ndindex(a.shape)]
+        rows += [Variable(name, "parameter", "fixed", float(v), desc, block="par")
+                 for (name, desc), v in zip(named, a.ravel(), strict=True)]
+    assert len(rows) == PARAMETERS.at(n=model.n, p=model.p, z=len(z0)).size
+    assert len(z0) == CONTROLLER_STATE.at(n=model.n, p=model.p, m=model.m, L=model.L).size
     return rows
 
 
@@ -107,9 +131,11 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     gid = guid("learning", scn.sha256, scn.config.model_dump_json(), *(["fmi3"] if fmi == 3 else []))
     head = [kernel.terms_source(model),
             f"#define CV_POINTS {len(P.xQx)}", f"#define CV_HISTORY {h.size}", f"#define CV_WINDOW {len(sg)}",
-            f"#define CV_PAPER {int(cfg.controller.laws == 'paper')}",
-            f"#define CV_FULL_ACTOR {int(cfg.controller.actor == 'full')}",
+            *PARAMETERS.at(n=model.n, p=model.p, z=len(z0)).c_defines(),
+            *(f"#define CV_{flag.upper()} {value}"
+              for flag, value in laws.kernel_flags(cfg.controller.laws, cfg.controller.actor).items()),
             f"#define CV_LEARNING {int(cfg.controller.learning)}",
+            *(f"#define CV_{name.upper()} {code}" for name, code in INTEGRATORS.items()),
             f"#define CV_INTEGRATOR {INTEGRATORS[cfg.plant.integrator]}",
             f"#define CV_DT {c_double(cfg.dt)}",
             f"#define CV_X_LIMIT {c_double(cfg.plant.divergence_limit)}",

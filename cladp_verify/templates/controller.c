@@ -4,7 +4,8 @@
  * The concurrent-learning actor-critic of Kamalapurkar, Walters and Dixon (observer
  * eq:observer, identifier eq:ThetaUpdate with its history stack eq:RankCond, critic
  * eq:criticupdate, actor eq:actorupdate, policy eq:Vu), stepped exactly as the toolkit's
- * loops step it (simulation._run_cs_compiled): at each communication point the master
+ * Co-Simulation loop steps it (simulation._run_cs over stepper.KernelStepper, kernel.c's
+ * cv_step_cs): at each communication point the master
  * sets the measured state x and reads the control u = policy + probe, computed by cv_rates
  * at (t, x, z); the step then offers the sample to the history stack (cv_sample,
  * Savitzky-Golay derivative) and advances z with the scenario's integrator, x held over
@@ -12,37 +13,40 @@
  *
  * Above this file the export writes: the value references (generated from the model
  * description's rows, export.learning.variables), model.h, the generated cv_terms (CV_N,
- * CV_P, CV_M, CV_L), the run's constants (CV_* sizes and flags, the point terms cv_Pc,
- * cv_PA, cv_PBg, cv_PxQx, the cost cv_Q, cv_R, cv_Rinv, the Savitzky-Golay coefficients
- * cv_sg, the probe) and the parameters' start values cv_start, and inverse.c and kernel.c.
+ * CV_P, CV_M, CV_L) with the layouts of cladp_verify/layout.py (the controller vector's
+ * CV_Z_* and the recorder row's CV_ROW_* offsets and sizes, the status codes CV_OK,
+ * CV_DIVERGED, CV_NOT_FINITE, ..., and cv_ctx), the parameter vector's CV_PAR_* offsets
+ * (export.learning.PARAMETERS), the run's constants (CV_* sizes, the law's kernel flags
+ * CV_PAPER and CV_FULL_ACTOR, the integrator CV_INTEGRATOR, one of CV_EULER, CV_IMEX,
+ * CV_RK4, the point terms cv_Pc, cv_PA, cv_PBg, cv_PxQx, the cost cv_Q, cv_R, cv_Rinv,
+ * the Savitzky-Golay coefficients cv_sg, the probe) and the parameters' start values
+ * cv_start, and inverse.c and kernel.c. No offset here is written by hand.
  *
- * Float value references: 0 time; then the blocks VR_X (x, n inputs), VR_U (u, m
- * outputs), VR_Z (outputs: x_hat n, theta p, Wc L, Wa L, Gamma L x L), VR_DELTA and
- * VR_LAMBDA (delta and lambda_min, outputs), VR_PAR (the parameters: the eight scalar
- * gains, history_start, k_x (n x n), Gamma_theta (p x p) and the initial z). The two
- * Integer outputs history_count and history_replacements are the stack's Hint[0..1].
+ * Float value references: 0 time; then the blocks VR_X (x, the inputs), VR_U (u,
+ * outputs), VR_Z (outputs: the controller vector z), VR_DELTA and VR_LAMBDA (delta and
+ * lambda_min, outputs), VR_PAR (the parameters, laid out as CV_PAR_*). The two Integer
+ * outputs history_count and history_replacements are the stack's counters Hint[k] from
+ * VR_INT0 on, in the order of cv_ctx's Hint.
  */
 #include <stdio.h>
 #include <stdlib.h>
 
-#define NZ (n + p + 2 * L + L * L)
-#define NS 9                 /* scalar parameters: the eight gains and history_start */
-#define NPAR (NS + n * n + p * p + NZ)
 #define DIM(k) ((k) > 0 ? (k) : 1)
-enum { ROW = 1 + 2 * CV_N + CV_M + CV_P + 2 * CV_L + 3 + 2 * CV_L * CV_L,
-       HM = DIM(CV_HISTORY), WN = DIM(CV_WINDOW) };
-/* The generated value references have the blocks in this order and size (a compile error if not). */
-typedef char cl_value_references_check[(VR_X == 1 && VR_U == VR_X + n && VR_Z == VR_U + m && VR_DELTA == VR_Z + NZ
-                                        && VR_LAMBDA == VR_DELTA + 1 && VR_PAR == VR_LAMBDA + 1
-                                        && N_FLOAT == VR_PAR + NPAR && N_INT == 2) ? 1 : -1];
+enum { HM = DIM(CV_HISTORY), WN = DIM(CV_WINDOW) };
+/* The generated value references have the blocks in this order and size, and the
+ * parameters' initial z is the controller vector (a compile error if not). */
+typedef char cl_value_references_check[(VR_X == 1 && VR_U == VR_X + n && VR_Z == VR_U + m
+                                        && VR_DELTA == VR_Z + CV_Z_SIZE && VR_LAMBDA == VR_DELTA + 1
+                                        && VR_PAR == VR_LAMBDA + 1 && N_FLOAT == VR_PAR + CV_PAR_SIZE
+                                        && CV_PAR_Z0_SIZE == CV_Z_SIZE && N_INT == 2) ? 1 : -1];
 
 /* What the controller holds between steps: fixed-size arrays only, so that saving the
  * FMU state is one copy of this struct. */
 typedef struct {
     int64_t steps;             /* completed communication steps: t = t0 + steps dt */
     double t0;
-    double x[n], u[m], z[NZ], zdot[NZ];
-    double par[NPAR];          /* gains, history_start, k_x, Gamma_theta, z0 */
+    double x[n], u[m], z[CV_Z_SIZE], zdot[CV_Z_SIZE];
+    double par[CV_PAR_SIZE];   /* gains, history_start, k_x, Gamma_theta, z0 (CV_PAR_*) */
     double HY[HM * n * p], Hd[HM * n], HYtY[HM * p * p], HS[p * p], Hb[p], Hvec[p * p], Hval[p];
     int64_t Hint[4];
     double Hlam[1];
@@ -50,7 +54,7 @@ typedef struct {
     int64_t sg_count[1];
     double imex[p * p];
     int64_t imex_version[1];
-    double row[ROW];
+    double row[CV_ROW_SIZE];
     double probe[m];
     int fresh;                 /* zdot, u are the rates at (t, x, z) */
     int rows_fresh;            /* row is the recorder's row at (t, x, z) */
@@ -91,11 +95,11 @@ static void cl_bind(Model *c)
     const double *g = s->par;
     k->N = CV_POINTS; k->M = CV_HISTORY; k->W = CV_WINDOW; k->paper = CV_PAPER; k->full_actor = CV_FULL_ACTOR;
     k->learning = CV_LEARNING;
-    k->eta_c1 = g[0]; k->eta_c2 = g[1]; k->eta_a1 = g[2]; k->eta_a2 = g[3];
-    k->beta = g[4]; k->nu = g[5]; k->Gamma_bar = g[6]; k->k_theta = g[7];
+    k->eta_c1 = g[CV_PAR_ETA_C1]; k->eta_c2 = g[CV_PAR_ETA_C2]; k->eta_a1 = g[CV_PAR_ETA_A1]; k->eta_a2 = g[CV_PAR_ETA_A2];
+    k->beta = g[CV_PAR_BETA]; k->nu = g[CV_PAR_NU]; k->Gamma_bar = g[CV_PAR_GAMMA_BAR]; k->k_theta = g[CV_PAR_K_THETA];
     k->x_limit = CV_X_LIMIT; k->w_limit = CV_W_LIMIT;
-    k->sample_from = g[8];
-    k->k_x = s->par + NS; k->Gamma_theta = s->par + NS + n * n;
+    k->sample_from = g[CV_PAR_HISTORY_START];
+    k->k_x = g + CV_PAR_K_X; k->Gamma_theta = g + CV_PAR_GAMMA_THETA;
     k->Q = cv_Q; k->R = cv_R; k->Rinv = cv_Rinv;
     k->Pc = cv_Pc; k->PA = cv_PA; k->PBg = cv_PBg; k->PxQx = cv_PxQx;
     k->HY = s->HY; k->Hd = s->Hd; k->HYtY = s->HYtY; k->HS = s->HS; k->Hb = s->Hb; k->Hvec = s->Hvec; k->Hval = s->Hval;
@@ -107,7 +111,7 @@ static void cl_bind(Model *c)
 static void cl_start(Model *c)
 {
     State *s = &c->s;
-    memcpy(s->z, s->par + NS + n * n + p * p, sizeof s->z);
+    memcpy(s->z, s->par + CV_PAR_Z0, sizeof s->z);
     memset(s->HY, 0, sizeof s->HY); memset(s->Hd, 0, sizeof s->Hd); memset(s->HYtY, 0, sizeof s->HYtY);
     memset(s->HS, 0, sizeof s->HS); memset(s->Hb, 0, sizeof s->Hb);
     memset(s->Hvec, 0, sizeof s->Hvec); memset(s->Hval, 0, sizeof s->Hval);
@@ -145,12 +149,13 @@ static const char *cl_rates(Model *c, int row)
 {
     State *s = &c->s;
     if (s->fresh && (!row || s->rows_fresh)) return NULL;
-    if (!s->initialized) memcpy(s->z, s->par + NS + n * n + p * p, sizeof s->z);
+    if (!s->initialized) memcpy(s->z, s->par + CV_PAR_Z0, sizeof s->z);
     cl_bind(c);
     double t = model_time(c);
     int status = cv_rates(&c->ctx, t, s->x, s->z, cl_probe(c, t), s->zdot, s->u, row ? s->row : NULL);
-    if (status == 1) return "diverged: the state or a controller weight left its divergence limit (or is not finite)";
-    if (status == 2) return "a rate of the controller or the control is not finite";
+    if (status == CV_DIVERGED)
+        return "diverged: the state or a controller weight left its divergence limit (or is not finite)";
+    if (status == CV_NOT_FINITE) return "a rate of the controller or the control is not finite";
     s->fresh = 1;
     s->rows_fresh = row;
     return NULL;
@@ -160,21 +165,24 @@ static const char *cl_rates(Model *c, int row)
 static const char *cl_rk4(Model *c, double t, double h)
 {
     State *s = &c->s;
-    double k1[NZ], k2[NZ], k3[NZ], k4[NZ], y[NZ], u[m];
+    double k1[CV_Z_SIZE], k2[CV_Z_SIZE], k3[CV_Z_SIZE], k4[CV_Z_SIZE], y[CV_Z_SIZE], u[m];
     memcpy(k1, s->zdot, sizeof k1);
-    for (int i = 0; i < NZ; i++) y[i] = s->z[i] + h / 2 * k1[i];
-    if (cv_rates(&c->ctx, t + h / 2, s->x, y, cl_probe(c, t + h / 2), k2, u, NULL) == 2) return "a stage rate is not finite";
-    for (int i = 0; i < NZ; i++) y[i] = s->z[i] + h / 2 * k2[i];
-    if (cv_rates(&c->ctx, t + h / 2, s->x, y, cl_probe(c, t + h / 2), k3, u, NULL) == 2) return "a stage rate is not finite";
-    for (int i = 0; i < NZ; i++) y[i] = s->z[i] + h * k3[i];
-    if (cv_rates(&c->ctx, t + h, s->x, y, cl_probe(c, t + h), k4, u, NULL) == 2) return "a stage rate is not finite";
-    for (int i = 0; i < NZ; i++) s->z[i] = s->z[i] + h / 6 * (((k1[i] + 2 * k2[i]) + 2 * k3[i]) + k4[i]);
+    for (int i = 0; i < CV_Z_SIZE; i++) y[i] = s->z[i] + h / 2 * k1[i];
+    if (cv_rates(&c->ctx, t + h / 2, s->x, y, cl_probe(c, t + h / 2), k2, u, NULL) == CV_NOT_FINITE)
+        return "a stage rate is not finite";
+    for (int i = 0; i < CV_Z_SIZE; i++) y[i] = s->z[i] + h / 2 * k2[i];
+    if (cv_rates(&c->ctx, t + h / 2, s->x, y, cl_probe(c, t + h / 2), k3, u, NULL) == CV_NOT_FINITE)
+        return "a stage rate is not finite";
+    for (int i = 0; i < CV_Z_SIZE; i++) y[i] = s->z[i] + h * k3[i];
+    if (cv_rates(&c->ctx, t + h, s->x, y, cl_probe(c, t + h), k4, u, NULL) == CV_NOT_FINITE)
+        return "a stage rate is not finite";
+    for (int i = 0; i < CV_Z_SIZE; i++) s->z[i] = s->z[i] + h / 6 * (((k1[i] + 2 * k2[i]) + 2 * k3[i]) + k4[i]);
     return NULL;
 }
 
 /* One communication step from t over h: the sample offered to the history stack, then z
- * advanced with x held (simulation._run_cs_compiled, kernel.c's cv_step_cs after its
- * rates). NULL, or why not (written into `why`). */
+ * advanced with x held (stepper.Stepper.step, kernel.c's cv_step_cs after its rates).
+ * NULL, or why not (written into `why`). */
 static const char *model_step(Model *c, double t, double h, char *why, size_t size)
 {
     State *s = &c->s;
@@ -189,14 +197,14 @@ static const char *model_step(Model *c, double t, double h, char *why, size_t si
     const char *bad = cl_rates(c, 0);
     if (bad) return bad;
     const double tk = model_time(c);
-    if (CV_INTEGRATOR == 1) cv_imex_prepare(&c->ctx, CV_DT);        /* J from the stack the rates saw */
+    if (CV_INTEGRATOR == CV_IMEX) cv_imex_prepare(&c->ctx, CV_DT);        /* J from the stack the rates saw */
     if (cv_sample(&c->ctx, tk, s->x, s->u, NULL) < 0)
         return "the model's terms are not finite at the sampled state";
-    if (CV_INTEGRATOR == 2) {
+    if (CV_INTEGRATOR == CV_RK4) {
         bad = cl_rk4(c, tk, CV_DT);
         if (bad) return bad;
     } else
-        cv_advance(&c->ctx, s->z, s->zdot, NZ, CV_DT, CV_INTEGRATOR == 1 ? n : -1, 0);
+        cv_advance(&c->ctx, s->z, s->zdot, CV_Z_SIZE, CV_DT, CV_INTEGRATOR == CV_IMEX ? CV_Z_THETA : -1, 0);
     s->steps += 1;
     s->fresh = s->rows_fresh = 0;
     return NULL;
@@ -223,8 +231,8 @@ static const char *model_get_float(Model *c, unsigned vr, double *out)
     *out = vr == 0 ? model_time(c)
          : vr < VR_U ? s->x[vr - VR_X]
          : vr < VR_Z ? s->u[vr - VR_U]
-         : vr < VR_DELTA ? (s->initialized ? s->z[vr - VR_Z] : s->par[NS + n * n + p * p + (vr - VR_Z)])
-         : vr == VR_DELTA ? s->row[1 + 2 * n + m + p + 2 * L]
+         : vr < VR_DELTA ? (s->initialized ? s->z[vr - VR_Z] : s->par[CV_PAR_Z0 + (vr - VR_Z)])
+         : vr == VR_DELTA ? s->row[CV_ROW_BELLMAN_ERROR]
          : vr == VR_LAMBDA ? s->Hlam[0]
          : s->par[vr - VR_PAR];
     return NULL;
