@@ -205,7 +205,7 @@ class CompiledController(Controller):
         self._keep = keep = {
             "k_x": c(k.k_x), "Gamma_theta": c(k.Gamma_theta), "Q": c(self.Q), "R": c(self.R), "Rinv": c(self.Rinv),
             "Pc": c(P.c), "PA": c(P.A), "PBg": c(P.Bg), "PxQx": c(P.xQx),
-            "Hvec": np.zeros((p, p)), "Hval": np.zeros(p), "Hint": np.zeros(4, np.int64), "Hlam": np.zeros(1),
+            "Hvec": np.zeros((p, p)), "Hval": np.zeros(p), "Hint": np.zeros(len(layout.Counter), np.int64), "Hlam": np.zeros(1),
             "sg_coeffs": c(sg_coeffs if W else np.zeros(1)),
             "x_buf": np.zeros((max(W, 1), n)), "u_buf": np.zeros((max(W, 1), m)),
             "sg_count": np.zeros(1, np.int64), "imex": np.eye(p), "imex_version": np.full(1, -1, np.int64)}
@@ -289,7 +289,7 @@ class CompiledController(Controller):
     @property
     def eigen_solves(self) -> int:
         """Candidate eigenvalue problems the history stack's offers solved (after pruning)."""
-        return int(self._Hint[3])
+        return int(self._Hint[layout.Counter.SOLVED])
 
 
 class KernelStack:
@@ -302,8 +302,8 @@ class KernelStack:
         self.Y, self.d, self._YtY, self.S, self.b = stack.Y, stack.d, stack._YtY, stack.S, stack.b
         self._lib, self._ctx, self._ints, self._lam = lib, ctx_ptr, ints, lam
 
-    count = property(lambda self: int(self._ints[0]))
-    replacements = property(lambda self: int(self._ints[1]))
+    count = property(lambda self: int(self._ints[layout.Counter.COUNT]))
+    replacements = property(lambda self: int(self._ints[layout.Counter.REPLACEMENTS]))
     lambda_min = property(lambda self: float(self._lam[0]))
 
     def offer(self, Yc: np.ndarray, dc: np.ndarray) -> bool:

@@ -28,7 +28,7 @@ import numpy as np
 from .. import controllers, kernel, laws
 from ..errors import InputError
 from ..identifier import SavitzkyGolay
-from ..layout import CONTROLLER_STATE, Field, Table
+from ..layout import CONTROLLER_STATE, Counter, Field, Table
 from .archive import Variable, build_fmu, c_array, c_double, fmu_files, guid
 
 IDENTIFIER = "controller"
@@ -45,6 +45,11 @@ PARAMETERS = Table("PAR", (*(Field(g, (), "gain") for g in SCALAR_GAINS),
                            Field("k_x", ("n", "n"), "observer gain (eq:observer)"),
                            Field("Gamma_theta", ("p", "p"), "identifier gain (eq:ThetaUpdate)"),
                            Field("z0", ("z",), "the initial controller vector")))
+
+#: The Integer outputs: the history stack's counters (``cv_ctx``'s ``Hint``) that ``controller.c``
+#: reads through ``cv_int_outputs``, in value-reference order.
+INT_OUTPUTS = (("history_count", Counter.COUNT, "samples in the history stack"),
+               ("history_replacements", Counter.REPLACEMENTS, "samples the history stack replaced"))
 
 
 def learning_fmu(scn, out, fmi: int = 2) -> Path:
@@ -93,9 +98,7 @@ def variables(scn, z0: np.ndarray) -> list[Variable]:
              state("lambda_min", "lambda_min of the history stack's sum Y'Y (eq:RankCond)", "lambda")]
     rows += _parameters(scn, [(name + "0" + s, "initial " + d) for name, suf, desc in blocks for s, d in zip(suf, desc)],
                         z0)
-    rows += [Variable("history_count", "output", "discrete", None, "samples in the history stack", False, True, "hint"),
-             Variable("history_replacements", "output", "discrete", None, "samples the history stack replaced", False,
-                      True, "hint")]
+    rows += [Variable(name, "output", "discrete", None, desc, False, True, "hint") for name, _, desc in INT_OUTPUTS]
     return rows
 
 
@@ -132,6 +135,7 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     head = [kernel.terms_source(model),
             f"#define CV_POINTS {len(P.xQx)}", f"#define CV_HISTORY {h.size}", f"#define CV_WINDOW {len(sg)}",
             *PARAMETERS.at(n=model.n, p=model.p, z=len(z0)).c_defines(),
+            "static const int cv_int_outputs[] = {" + ", ".join(f"CV_HINT_{c.name}" for _, c, _ in INT_OUTPUTS) + "};",
             *(f"#define CV_{flag.upper()} {value}"
               for flag, value in laws.kernel_flags(cfg.controller.laws, cfg.controller.actor).items()),
             f"#define CV_LEARNING {int(cfg.controller.learning)}",

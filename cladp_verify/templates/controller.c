@@ -25,8 +25,8 @@
  * Float value references: 0 time; then the blocks VR_X (x, the inputs), VR_U (u,
  * outputs), VR_Z (outputs: the controller vector z), VR_DELTA and VR_LAMBDA (delta and
  * lambda_min, outputs), VR_PAR (the parameters, laid out as CV_PAR_*). The two Integer
- * outputs history_count and history_replacements are the stack's counters Hint[k] from
- * VR_INT0 on, in the order of cv_ctx's Hint.
+ * outputs from VR_INT0 on are the stack's counters Hint[cv_int_outputs[k]] (CV_HINT_COUNT,
+ * CV_HINT_REPLACEMENTS: history_count, history_replacements).
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -38,7 +38,8 @@ enum { HM = DIM(CV_HISTORY), WN = DIM(CV_WINDOW) };
 typedef char cl_value_references_check[(VR_X == 1 && VR_U == VR_X + n && VR_Z == VR_U + m
                                         && VR_DELTA == VR_Z + CV_Z_SIZE && VR_LAMBDA == VR_DELTA + 1
                                         && VR_PAR == VR_LAMBDA + 1 && N_FLOAT == VR_PAR + CV_PAR_SIZE
-                                        && CV_PAR_Z0_SIZE == CV_Z_SIZE && N_INT == 2) ? 1 : -1];
+                                        && CV_PAR_Z0_SIZE == CV_Z_SIZE
+                                        && N_INT == sizeof cv_int_outputs / sizeof *cv_int_outputs) ? 1 : -1];
 
 /* What the controller holds between steps: fixed-size arrays only, so that saving the
  * FMU state is one copy of this struct. */
@@ -48,7 +49,7 @@ typedef struct {
     double x[n], u[m], z[CV_Z_SIZE], zdot[CV_Z_SIZE];
     double par[CV_PAR_SIZE];   /* gains, history_start, k_x, Gamma_theta, z0 (CV_PAR_*) */
     double HY[HM * n * p], Hd[HM * n], HYtY[HM * p * p], HS[p * p], Hb[p], Hvec[p * p], Hval[p];
-    int64_t Hint[4];
+    int64_t Hint[CV_HINT_SIZE];
     double Hlam[1];
     double x_buf[WN * n], u_buf[WN * m];
     int64_t sg_count[1];
@@ -249,9 +250,9 @@ static const char *model_set_float(Model *c, unsigned vr, double value)
     return NULL;
 }
 
-/* The Integer outputs: the history stack's count and replacements. */
+/* The Integer outputs: the history stack's counters cv_int_outputs (count, replacements). */
 static const char *model_get_int(Model *c, unsigned k, int *out)
 {
-    *out = (int)c->s.Hint[k];
+    *out = (int)c->s.Hint[cv_int_outputs[k]];
     return NULL;
 }

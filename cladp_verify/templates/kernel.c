@@ -204,7 +204,7 @@ int cv_rates(const cv_ctx *c, double t, const double *x, const double *z, const 
         for (int q = 0; q < n; q++) kx += c->k_x[k * n + q] * xt[q];
         x_hat_dot[k] = (f_hat[k] + gu_k) + kx;
     }
-    const int64_t count = c->Hint[0];
+    const int64_t count = c->Hint[CV_HINT_COUNT];
     double r[p];                                     /* b - S theta */
     for (int a = 0; a < p; a++) { double s = 0.0; for (int b = 0; b < p; b++) s += c->HS[a * p + b] * theta[b]; r[a] = c->Hb[a] - s; }
     for (int a = 0; a < p; a++) {
@@ -271,7 +271,7 @@ int cv_rates(const cv_ctx *c, double t, const double *x, const double *z, const 
 /* HistoryStack._recompute: S, b, the eigen-decomposition of S and lambda_min (eq:RankCond). */
 static void cv_recompute(cv_ctx *c)
 {
-    const int64_t k = c->Hint[0];
+    const int64_t k = c->Hint[CV_HINT_COUNT];
     memset(c->HS, 0, sizeof(double) * p * p);
     memset(c->Hb, 0, sizeof(double) * p);
     for (int64_t j = 0; j < k; j++) {
@@ -286,7 +286,7 @@ static void cv_recompute(cv_ctx *c)
     memcpy(A, c->HS, sizeof A);
     cv_jacobi(p, A, c->Hvec, c->Hval);
     *c->Hlam = cv_min(p, c->Hval);
-    c->Hint[2] += 1;
+    c->Hint[CV_HINT_VERSION] += 1;
 }
 
 /* HistoryStack.offer of (Yc, dc). While the stack fills, the sample is appended;
@@ -307,8 +307,8 @@ int cv_offer(cv_ctx *c, const double *Yc, const double *dc)
             C[a * p + b] = s;
         }
     int64_t j;
-    if (c->Hint[0] < c->M) {
-        j = c->Hint[0]++;
+    if (c->Hint[CV_HINT_COUNT] < c->M) {
+        j = c->Hint[CV_HINT_COUNT]++;
     } else {
         const double lam0 = *c->Hlam, threshold = lam0 * (1 + 1e-12);
         double trS = 0.0, trC = 0.0, gain[p];
@@ -334,12 +334,12 @@ int cv_offer(cv_ctx *c, const double *Yc, const double *dc)
             double A[p * p], w[p];
             for (int a = 0; a < p * p; a++) A[a] = c->HS[a] - c->HYtY[i * p * p + a] + C[a];
             cv_jacobi(p, A, NULL, w);
-            c->Hint[3] += 1;
+            c->Hint[CV_HINT_SOLVED] += 1;
             double lam = cv_min(p, w);
             if (lam > best) { best = lam; j = i; }
         }
         if (j < 0 || best <= threshold) return 0;
-        c->Hint[1] += 1;
+        c->Hint[CV_HINT_REPLACEMENTS] += 1;
     }
     memcpy(c->HY + j * n * p, Yc, sizeof(double) * n * p);
     memcpy(c->Hd + j * n, dc, sizeof(double) * n);
@@ -393,8 +393,8 @@ int cv_sample(cv_ctx *c, double t, const double *x, const double *u, const doubl
  * J = -k_theta Gamma_theta S (divided by the count in the published variant). */
 void cv_imex_prepare(cv_ctx *c, double dt)
 {
-    if (*c->imex_version == c->Hint[2]) return;
-    const int64_t count = c->Hint[0];
+    if (*c->imex_version == c->Hint[CV_HINT_VERSION]) return;
+    const int64_t count = c->Hint[CV_HINT_COUNT];
     double f = c->paper ? c->k_theta : (count ? c->k_theta / (double)count : 0.0), A[p * p];
     for (int a = 0; a < p; a++)
         for (int b = 0; b < p; b++) {
@@ -406,7 +406,7 @@ void cv_imex_prepare(cv_ctx *c, double dt)
         memset(c->imex, 0, sizeof(double) * p * p);
         for (int a = 0; a < p; a++) c->imex[a * p + a] = 1.0;
     }
-    *c->imex_version = c->Hint[2];
+    *c->imex_version = c->Hint[CV_HINT_VERSION];
 }
 
 /* y += dt dy over `size` entries; with `theta_at` >= 0 the p entries from there take the
