@@ -483,3 +483,75 @@ def test_the_exported_fmus_value_references_come_from_their_model_description_ro
              archive.Variable("c", "input", "continuous", block="x")]
     with pytest.raises(ValueError, match="not consecutive"):
         archive.c_value_references(fmi, apart)
+
+
+_HAND_LAYOUT = [
+    (r"\[[^\]\[]*\b(?!0\]|1\])\d+\b[^\]\[]*\]", "an index or size written as a number"),
+    (r"(==|!=)\s*-?[1-9]\d*\b", "a status or code compared with a bare number"),
+    (r"^\s*(#define|enum)\s*\{?\s*(?!DIM\b|MODEL_STATE_SIZE\b|HM\b)(\w+)", "a size or offset defined by hand"),
+]
+
+
+def _hand_written_layout(c: str) -> list[str]:
+    """The places in the C text ``c`` (comments dropped) where a layout is written by hand:
+    a number inside ``[...]`` other than ``[0]`` or ``[1]`` (a one-element array), a
+    comparison with a nonzero number (status codes, integrator codes), a ``#define`` or
+    ``enum`` other than the C file's own DIM, MODEL_STATE_SIZE and HM/WN (the buffers'
+    sizes). The compile-time check of the generated value references (``typedef char
+    ..._check[(VR_X == 1 && ...) ? 1 : -1]``) is where the blocks' order is asserted, and
+    is not scanned."""
+    import re
+    code = re.sub(r"/\*.*?\*/|typedef char \w+_check\[.*?\? 1 : -1\];", "", c, flags=re.S)
+    return [f"{why}: {m.group(0).strip()}" for pattern, why in _HAND_LAYOUT
+            for m in re.finditer(pattern, code, flags=re.M)]
+
+
+def test_the_learning_fmus_c_reads_every_layout_from_the_generated_names():
+    """controller.c finds delta, z, the parameters, the stack's counters and the status
+    codes through the generated names only (CV_ROW_*, CV_Z_*, CV_PAR_*, CV_HINT_*, the
+    enum cv_status, CV_EULER/CV_IMEX/CV_RK4), so that a change of a layout cannot leave it
+    reading the wrong slot. The scan fails on the hand-written forms it used to have."""
+    from cladp_verify import kernel
+    assert _hand_written_layout(kernel.template("controller.c")) == []
+    old = ["double row[1 + 2 * CV_N + CV_M + CV_P + 2 * CV_L + 3];", ": vr == VR_DELTA ? s->row[1 + 2 * n + m + p + 2 * L]",
+           'if (status == 1) return "diverged";', "if (cv_rates(c, t, x, y, NULL, k2, u, NULL) == 2) return x;",
+           "#define NZ (n + p + 2 * L + L * L)", "enum { ROW = 1 + 2 * CV_N };", "k->beta = g[4];",
+           "if (CV_INTEGRATOR == 1) cv_imex_prepare(&c->ctx, CV_DT);", "int64_t Hint[4];"]
+    assert all(_hand_written_layout(line) for line in old)
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_the_learning_fmus_parameter_offsets_name_the_model_descriptions_rows(fmi):
+    """The two generations of the parameter vector agree: for every field of
+    export.learning.PARAMETERS, VR_PAR + CV_PAR_<FIELD> is the value reference of the
+    model description's variable of that name (its first entry), and the start values
+    are the scenario's gains; the Integer outputs read the stack's counters by name."""
+    import re
+
+    from cladp_verify.export import archive, learning
+    scn = scenario.load(SCENARIOS / "two_link_robot.toml")
+    files = learning._files(scn, fmi)
+    source = files["sources/controller.c"].decode()
+    defines = {k: int(v) for k, v in re.findall(r"#define (CV_PAR_\w+|VR_PAR) (\d+)", source)}
+    first = {"z0": "x_hat0_x1"}
+    rows = {r["name"]: r for r in archive.numbered(fmi, learning.variables(scn, np.zeros(defines["CV_PAR_Z0_SIZE"])))}
+    for f in learning.PARAMETERS.fields:
+        name = first.get(f.name, f.name if not f.shape else f.name + "_1" * len(f.shape))
+        assert defines["VR_PAR"] + defines[f"CV_PAR_{f.name.upper()}"] == rows[name]["vr"]
+    assert rows["k_x_1_1"]["start"] == scn.gains.k_x[0, 0] and rows["nu"]["start"] == scn.gains.nu
+    assert "static const int cv_int_outputs[] = {CV_HINT_COUNT, CV_HINT_REPLACEMENTS};" in source
+
+
+def test_export_learning_refuses_a_law_without_a_compiled_kernel(tmp_path, capsys, monkeypatch):
+    """The learning FMU is the kernel's C, so a law the registry declares without a kernel
+    (the PE baseline, or the test package's cl-spectral registered through the entry point)
+    is refused in one line naming controller.algorithm and the law, exit 2, no FMU."""
+    from pathlib import Path
+    monkeypatch.syspath_prepend(str(Path(__file__).parent / "lawpkg"))
+    for law in ("pe-actor-critic", "cl-spectral"):
+        assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "-o", str(tmp_path / "c.fmu"),
+                     "--set", f'controller.algorithm="{law}"']) == 2
+        err = capsys.readouterr().err
+        assert "[controller.algorithm]" in err and f"{law!r} has no compiled kernel" in err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+        assert not (tmp_path / "c.fmu").exists()
