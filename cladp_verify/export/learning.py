@@ -130,14 +130,14 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     amps = list(probe.amplitudes) if probe else []
     phases = list(probe.phases or [0.0] * len(amps)) if probe else []
     rows = variables(scn, z0)
+    flags = laws.kernel_flags(cfg.controller.laws, cfg.controller.actor)     # the law's variants in cv_ctx
     starts = [v.start for v in rows if v.causality == "parameter"]
     gid = guid("learning", scn.sha256, scn.config.model_dump_json(), *(["fmi3"] if fmi == 3 else []))
     head = [kernel.terms_source(model),
             f"#define CV_POINTS {len(P.xQx)}", f"#define CV_HISTORY {h.size}", f"#define CV_WINDOW {len(sg)}",
             *PARAMETERS.at(n=model.n, p=model.p, z=len(z0)).c_defines(),
             "static const int cv_int_outputs[] = {" + ", ".join(f"CV_HINT_{c.name}" for _, c, _ in INT_OUTPUTS) + "};",
-            *(f"#define CV_{flag.upper()} {value}"
-              for flag, value in laws.kernel_flags(cfg.controller.laws, cfg.controller.actor).items()),
+            "#define CV_SET_KERNEL_FLAGS(k) (" + ", ".join(f"(k)->{f} = {v}" for f, v in flags.items()) + ")",
             f"#define CV_LEARNING {int(cfg.controller.learning)}",
             *(f"#define CV_{name.upper()} {code}" for name, code in INTEGRATORS.items()),
             f"#define CV_INTEGRATOR {INTEGRATORS[cfg.plant.integrator]}",

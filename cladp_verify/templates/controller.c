@@ -14,13 +14,14 @@
  * Above this file the export writes: the value references (generated from the model
  * description's rows, export.learning.variables), model.h, the generated cv_terms (CV_N,
  * CV_P, CV_M, CV_L) with the layouts of cladp_verify/layout.py (the controller vector's
- * CV_Z_* and the recorder row's CV_ROW_* offsets and sizes, the status codes CV_OK,
- * CV_DIVERGED, CV_NOT_FINITE, ..., and cv_ctx), the parameter vector's CV_PAR_* offsets
- * (export.learning.PARAMETERS), the run's constants (CV_* sizes, the law's kernel flags
- * CV_PAPER and CV_FULL_ACTOR, the integrator CV_INTEGRATOR, one of CV_EULER, CV_IMEX,
- * CV_RK4, the point terms cv_Pc, cv_PA, cv_PBg, cv_PxQx, the cost cv_Q, cv_R, cv_Rinv,
- * the Savitzky-Golay coefficients cv_sg, the probe) and the parameters' start values
- * cv_start, and inverse.c and kernel.c. No offset here is written by hand.
+ * CV_Z_* and the recorder row's CV_ROW_* offsets and sizes, the stack's counters
+ * CV_HINT_*, the status codes CV_OK, CV_DIVERGED, CV_NOT_FINITE, ..., and cv_ctx), the
+ * parameter vector's CV_PAR_* offsets (export.learning.PARAMETERS), the run's constants
+ * (CV_* sizes; CV_SET_KERNEL_FLAGS, the law's variants in cv_ctx from laws.kernel_flags;
+ * CV_INTEGRATOR, one of CV_EULER, CV_IMEX, CV_RK4; the point terms cv_Pc, cv_PA, cv_PBg,
+ * cv_PxQx, the cost cv_Q, cv_R, cv_Rinv, the Savitzky-Golay coefficients cv_sg, the
+ * probe), the parameters' start values cv_start and the Integer outputs' counters
+ * cv_int_outputs, and inverse.c and kernel.c. No offset or code here is written by hand.
  *
  * Float value references: 0 time; then the blocks VR_X (x, the inputs), VR_U (u,
  * outputs), VR_Z (outputs: the controller vector z), VR_DELTA and VR_LAMBDA (delta and
@@ -94,7 +95,8 @@ static void cl_bind(Model *c)
     State *s = &c->s;
     cv_ctx *k = &c->ctx;
     const double *g = s->par;
-    k->N = CV_POINTS; k->M = CV_HISTORY; k->W = CV_WINDOW; k->paper = CV_PAPER; k->full_actor = CV_FULL_ACTOR;
+    k->N = CV_POINTS; k->M = CV_HISTORY; k->W = CV_WINDOW;
+    CV_SET_KERNEL_FLAGS(k);
     k->learning = CV_LEARNING;
     k->eta_c1 = g[CV_PAR_ETA_C1]; k->eta_c2 = g[CV_PAR_ETA_C2]; k->eta_a1 = g[CV_PAR_ETA_A1]; k->eta_a2 = g[CV_PAR_ETA_A2];
     k->beta = g[CV_PAR_BETA]; k->nu = g[CV_PAR_NU]; k->Gamma_bar = g[CV_PAR_GAMMA_BAR]; k->k_theta = g[CV_PAR_K_THETA];
