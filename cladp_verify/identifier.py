@@ -10,7 +10,6 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from scipy.signal import savgol_coeffs
 
 
 def observer_rate(x_hat_model_rate: np.ndarray, k_x: np.ndarray, x_tilde: np.ndarray) -> np.ndarray:
@@ -117,8 +116,24 @@ class HistoryStack:
         self.lambda_min = min_eig(self.S)
 
 
+def savgol_derivative_coeffs(window: int, order: int, dt: float) -> np.ndarray:
+    """The weights of the centred Savitzky-Golay first derivative: fit a polynomial of
+    ``order`` by least squares to ``window`` samples ``dt`` apart and differentiate it at the
+    centre sample, ``x'(t_c) ~ sum_j c_j x(t_j)`` (oldest sample first). The weights are the
+    minimum-norm solution of ``A c = e_1 / dt`` with the Vandermonde ``A_kj = s_j^k``,
+    ``s_j = j - (window - 1)/2`` (what ``scipy.signal.savgol_coeffs(window, order, deriv=1,
+    delta=dt, use="dot")`` computes, bit for bit, without importing ``scipy.signal``, which
+    took about 1 s of every process's start-up)."""
+    half = window // 2
+    s = np.arange(-half, window - half, dtype=float)
+    A = s ** np.arange(order + 1).reshape(-1, 1)
+    rhs = np.zeros(order + 1)
+    rhs[1] = 1.0 / dt
+    return np.linalg.lstsq(A, rhs, rcond=None)[0]
+
+
 class SavitzkyGolay:
-    """Derivative of sampled states by a Savitzky-Golay filter (scipy.signal.savgol_coeffs).
+    """Derivative of sampled states by a Savitzky-Golay filter (:func:`savgol_derivative_coeffs`).
 
     The derivative at a sample is available ``(window - 1) / 2`` samples later, because the
     filter is centred: it uses samples before and after the recorded instant.
@@ -129,7 +144,7 @@ class SavitzkyGolay:
             raise ValueError("the window must be odd and longer than the polynomial order")
         self.window, self.delay = window, (window - 1) // 2
         # coefficients for the centre sample, in the order oldest -> newest
-        self.coeffs = savgol_coeffs(window, order, deriv=1, delta=dt, use="dot")
+        self.coeffs = savgol_derivative_coeffs(window, order, dt)
         self.buf = np.zeros((window, n))
         self.count = 0
 

@@ -109,6 +109,21 @@ def test_savitzky_golay_derivative_is_exact_for_quintics():
         assert out[k][0] == pytest.approx(df(t[k - 4]), rel=1e-7)
 
 
+@pytest.mark.parametrize("window, order, dt", [(9, 5, 1e-3), (7, 3, 1e-3), (11, 4, 5e-4), (21, 6, 1e-2), (5, 2, 2e-3)])
+def test_savitzky_golay_weights_equal_scipys_and_differentiate_polynomials_exactly(window, order, dt):
+    """The weights equal scipy.signal.savgol_coeffs(..., deriv=1, use="dot") bit for bit (an
+    independent implementation), and they differentiate every monomial s^k, k <= order,
+    exactly at the centre (1/dt for k = 1, 0 otherwise: the closed form)."""
+    from scipy.signal import savgol_coeffs
+
+    from cladp_verify.identifier import savgol_derivative_coeffs
+    c = savgol_derivative_coeffs(window, order, dt)
+    assert np.array_equal(c, savgol_coeffs(window, order, deriv=1, delta=dt, use="dot"))
+    s = np.arange(window) - (window - 1) / 2
+    for k in range(order + 1):
+        assert c @ s ** k == pytest.approx(1 / dt if k == 1 else 0.0, abs=1e-9 / dt)
+
+
 def test_parameter_update_laws():
     rng = np.random.default_rng(0)
     Y = [rng.normal(size=(2, 3)) for _ in range(5)]
