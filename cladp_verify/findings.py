@@ -405,7 +405,8 @@ def _certificates(d: DecayRate | None, roa: RegionOfAttraction | None, o: Optima
     rows = []
     if d is not None and d.learned is not None and d.lqr is not None:
         rows.append(Row("decay rate, learned policy (LMI, checked by eigenvalues)", num(d.learned.alpha), d.kind or "",
-                        note=f"certified {d.learned.certified}; eigenvalue bound {num(d.learned.eigenvalue_bound)}"))
+                        note=f"the LMI solve {'found' if d.learned.certified else 'found no'} P; eigenvalue "
+                        f"check {num(d.learned.eigenvalue_bound)}"))
         rows.append(Row("decay rate, LQR", num(d.lqr.alpha), d.kind or "", note=f"ratio {num(d.ratio_to_lqr)}"))
     elif d is not None:
         rows.append(Row("decay rate", d.note or "n/a"))
