@@ -141,6 +141,40 @@ def _validation_error(e: ValidationError, file: str, text: str) -> InputError:
     return InputError(msg, file=file, key=key, line=_line_of(text, key))
 
 
+MAX_DEPTH = 32             # tables and arrays nested in a scenario (the schema needs 4)
+MAX_INT_BITS = 1000        # about 300 digits: beyond what any key of the schema can mean
+
+
+def _toml(text: str, key: str | None = None) -> dict[str, Any]:
+    """``tomllib.loads``, with the inputs it cannot survive refused in one line: nesting
+    deeper than Python's recursion (``RecursionError``) and integers past Python's
+    digit limit for ``int(str)`` (``ValueError``); syntax errors pass through."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        raise
+    except RecursionError:
+        raise InputError(f"the TOML is nested too deeply (the limit is {MAX_DEPTH} levels)", key=key) from None
+    except ValueError as e:                      # int('9' * 5000): "Exceeds the limit (4300 digits) ..."
+        raise InputError(f"a number has too many digits ({str(e).split(':')[0].lower()})", key=key) from None
+
+
+def check_limits(node: Any, key: str = "", depth: int = 0) -> None:
+    """Refuse nesting deeper than :data:`MAX_DEPTH` and integers longer than
+    :data:`MAX_INT_BITS` bits anywhere in the raw scenario, naming the key."""
+    if depth > MAX_DEPTH:
+        raise InputError(f"nested more than {MAX_DEPTH} levels deep", key=key or None)
+    if isinstance(node, dict):
+        for k, v in node.items():
+            check_limits(v, f"{key}.{k}" if key else str(k), depth + 1)
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            check_limits(v, f"{key}.{i}", depth + 1)
+    elif isinstance(node, int) and not isinstance(node, bool) and node.bit_length() > MAX_INT_BITS:
+        raise InputError(f"an integer of {len(str(abs(node)))} digits (at most about 300 are meaningful)",
+                         key=key or None)
+
+
 def parse_override(item: str) -> tuple[str, Any]:
     """``"gains.eta_c2=2.0"`` -> ``("gains.eta_c2", 2.0)``; the value is read as TOML,
     falling back to a plain string."""
@@ -148,7 +182,7 @@ def parse_override(item: str) -> tuple[str, Any]:
         raise InputError(f"--set expects KEY=VALUE, got {item!r}", key="--set")
     key, value = (s.strip() for s in item.split("=", 1))
     try:
-        return key, tomllib.loads(f"v = {value}")["v"]
+        return key, _toml(f"v = {value}", key=key)["v"]
     except tomllib.TOMLDecodeError:
         return key, value
 
@@ -197,18 +231,24 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
         raise InputError(f"cannot read the scenario ({e.strerror})", file=file) from None
     try:
         text = raw.decode("utf-8")
-        data = tomllib.loads(text)
+        data = _toml(text)
     except UnicodeDecodeError:
         raise InputError("the scenario is not UTF-8 text", file=file) from None
     except tomllib.TOMLDecodeError as e:
         m = re.search(r"line (\d+)", str(e))
         raise InputError(f"TOML syntax error: {e}", file=file, line=int(m.group(1)) if m else None) from None
+    except InputError as e:
+        raise InputError(e.message, file=file, key=e.key) from None
     for item in overrides or []:
         try:
             key, value = parse_override(item)
             apply_override(data, key, value)
         except InputError as e:
             raise InputError(e.message, file=file, key=e.key) from None
+    try:
+        check_limits(data)
+    except InputError as e:
+        raise InputError(e.message, file=file, key=e.key, line=_line_of(text, e.key or "")) from None
     try:
         cfg = ScenarioConfig.model_validate(data)
     except ValidationError as e:

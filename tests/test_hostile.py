@@ -74,6 +74,20 @@ CASES = [
     ("gate-tol-inf", None, ["gates.0.tol=inf"], "gates.0.tol", "finite number"),
     ("within-nan", None, ["gates.0.within=nan"], "gates.0.within", "finite number"),
     ("divergence-limit-inf", None, ["plant.divergence_limit=inf"], "plant.divergence_limit", "finite number"),
+    # nesting and integer sizes that the TOML reader or Python itself cannot survive, or the schema could not mean
+    # (the reader's own RecursionError or the depth check, whichever comes first under the recursion limit in force)
+    ("toml-array-3000-deep", lambda t: "junk = " + "[" * 3000 + "]" * 3000 + "\n" + t, [], None, "nested"),
+    ("toml-inline-table-2000-deep", lambda t: "junk = " + "{a = " * 2000 + "1" + "}" * 2000 + "\n" + t, [], None,
+     "nested"),
+    ("toml-array-40-deep", lambda t: "junk = " + "[" * 40 + "]" * 40 + "\n" + t, [], "junk", "levels deep"),
+    ("toml-table-40-deep", lambda t: "junk." + ".".join(["a"] * 40) + " = 1\n" + t, [], "junk.a", "levels deep"),
+    ("toml-integer-5000-digits", sub("duration = 10.0", "duration = " + "9" * 5000), [], None, "too many digits"),
+    ("toml-integer-1000-digits", sub("duration = 10.0", "duration = " + "9" * 1000), [], "duration",
+     "an integer of 1000 digits"),
+    ("set-array-3000-deep", None, ["gains.eta_c2=" + "[" * 3000 + "]" * 3000], "gains.eta_c2", "nested"),
+    ("set-integer-5000-digits", None, ["duration=" + "9" * 5000], "duration", "too many digits"),
+    ("set-integer-1000-digits", None, ["verification.seed=" + "9" * 1000], "verification.seed",
+     "an integer of 1000 digits"),
 ]
 
 
