@@ -475,11 +475,13 @@ class LevelProgram:
         arb = _flint()
         return self.natural([arb(float(v)) for v in c])
 
+    centre: list | None = None      # [V, dV/dt] at the centre of the box last enclosed
+
     def __call__(self, box: list) -> list:
         arb = _flint()
         natural = self.natural(box)
         mid = [b.mid() for b in box]
-        at_mid = self.natural(mid)
+        at_mid = self.centre = self.natural(mid)
         g = self.gradient(box)
         dev = [b - m for b, m in zip(box, mid)]
         out = []
@@ -531,18 +533,18 @@ def certify_level(chi: Chi, prog: IntervalProgram | LevelProgram, level: float, 
     note = record.append if record is not None else (lambda token: None)
     point = getattr(prog, "point", None)
 
-    def refuted(lo, hi) -> bool:
+    def refuted(lo, hi, faces) -> bool:
         """A point of chi, outside the excluded ball, where ``V < level`` and ``dV/dt >= 0``
-        (or, on a box chi's boundary, ``V < level``): the level is false, stop at once."""
+        (or, on a box chi's boundary, ``V < level``): the level is false, stop at once. The
+        centre's values are those ``prog`` just computed for the box's centred form."""
         if point is None:
             return False
         c = [(a + b) / 2 for a, b in zip(lo, hi)]
         if not chi.contains(c) or within(c, r_min):
             return False
-        Vc, Vdc = point(c)
+        Vc, Vdc = getattr(prog, "centre", None) or point(c)
         if Vc < level and Vdc >= 0:
             return True
-        faces = _boundary_faces(chi, lo, hi)
         return any(point(c[:k] + [v] + c[k + 1:])[0] < level for k, v in faces)
 
     lo0, hi0 = tuple(chi.lower.tolist()), tuple(chi.upper.tolist())
@@ -566,11 +568,12 @@ def certify_level(chi: Chi, prog: IntervalProgram | LevelProgram, level: float, 
         if V > level:
             note("above")
             continue                                          # outside the sublevel set
-        if refuted(lo, hi):
+        faces = _boundary_faces(chi, lo, hi)
+        if refuted(lo, hi, faces):
             return LevelCertificate(level, r_min, False, seen)
         inside = chi.radius is None or within(far, chi.radius)
         decreasing = inside and Vdot < 0
-        failed = [(k, v) for k, v in _boundary_faces(chi, lo, hi) if not prog(to_box(*_face(lo, hi, k, v)))[0] > level]
+        failed = [(k, v) for k, v in faces if not prog(to_box(*_face(lo, hi, k, v)))[0] > level]
         if decreasing and not failed:
             note("decreasing")
             continue                                          # V decreases here, and is above level on chi's faces
