@@ -275,7 +275,9 @@ SWEEP = ["--vary", "x0=uniform(-2,2)", "--vary", "plant.theta_scale=normal(1,0.1
 
 def bench_sweep():
     """Row 8: the README's flagship sweep (200 runs, imex, 2 local workers, every run with
-    the full verification engine), and 2 workers over 1 on 20 of those runs."""
+    the full verification engine), and 2 workers over 1 on 100 of those runs (issue 28's
+    definition: with runs of about 0.6 s, 20 runs measured the cluster's start-up more
+    than the workers' scaling)."""
     from cladp_verify.cli import main as cli
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
@@ -290,11 +292,11 @@ def bench_sweep():
     for workers in (1, 2):
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
-            cli(["sweep", str(FLAGSHIP), "--runs", "20", *SWEEP, "--workers", str(workers), "--out", d,
+            cli(["sweep", str(FLAGSHIP), "--runs", "100", *SWEEP, "--workers", str(workers), "--out", d,
                  "--no-progress", "-q"])
             times[workers] = time.perf_counter() - t0
     s = times[1] / times[2]
-    report("8 sweep speed-up, 2 workers over 1 (20 of those runs)", s, ">= 1.6x", s >= 1.6, "x",
+    report("8 sweep speed-up, 2 workers over 1 (100 of those runs)", s, ">= 1.8x", s >= 1.8, "x",
            f"{times[1]:.1f} s on 1 worker, {times[2]:.1f} s on 2 (start-up included)")
 
 

@@ -254,6 +254,44 @@ def _append(path: Path, row: dict) -> None:
         f.flush()
 
 
+#: What every local worker imports once, in the fork server it is forked from.
+WORKER_PRELOAD = ("distributed", "numpy", "scipy.linalg", "cvxpy", "control", "cladp_verify.pipeline",
+                  "cladp_verify.verify", "cladp_verify.bounds")
+#: Single-threaded BLAS in the fork server (its numpy picks its thread count at import).
+_ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def start_worker_server() -> bool:
+    """Start the fork server that local workers are forked from, now, with the modules of
+    :data:`WORKER_PRELOAD` imported once and BLAS single-threaded (one thread per worker is
+    what a sweep wants on a shared machine). It imports while the caller plans the sweep,
+    each worker then starts warm in milliseconds instead of importing for about 2 s, and
+    workers close at once. Without ``fork`` (Windows) workers are spawned as before.
+    Returns whether workers will be forked."""
+    import multiprocessing
+    import os
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return False
+    import dask
+    from distributed.utils import get_mp_context
+    dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})
+    ctx = get_mp_context()                # dask's own preload first, then ours (it sets it once)
+    from multiprocessing import forkserver
+    if getattr(forkserver._forkserver, "_forkserver_pid", None) is None:
+        ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+        saved = {k: os.environ.get(k) for k in _ONE_THREAD}
+        os.environ.update(_ONE_THREAD)
+        try:
+            forkserver.ensure_running()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+    return True
+
+
 def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = None,
             scheduler: str | None = None, time_limit: float | None = None, progress: bool = True) -> list[dict]:
     """Run ``jobs`` on Dask, appending each finished row to ``out/runs.csv``.
@@ -274,6 +312,7 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
         client = Client(scheduler)
     else:
         import os
+        start_worker_server()
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=40)
         client = Client(cluster)
@@ -428,6 +467,8 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     from .files import write_text
     from .overview import write_sweep_report
     _require_dask()                               # before anything is planned or written
+    if scheduler is None:
+        start_worker_server()                     # workers import while the sweep is planned
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
     from .files import claim, mark
     from .pipeline import folder_name
