@@ -259,6 +259,50 @@ print(json.dumps({{"rss_mb": hwm / 1024,
     report("6 final weights, record every 1 vs every 97 steps", d, "== 0", d == 0.0, "max diff")
 
 
+FLAGSHIP_LEVEL = 3.1232791398245983     # the region-of-attraction level the flagship certified (commit 4ea0175)
+VERIFY_TARGETS = [("9 verification, flagship (2 states)", FLAGSHIP, 0.5),
+                  ("9 verification, DC motor (3 states)", ROOT / "scenarios" / "dc_motor_lqr.toml", 30.0),
+                  ("9 verification, two-link robot (4 states)", ROBOT, 120.0)]
+
+
+def bench_verification():
+    """Row 9 (issue 25): the verification engine's own time on a finished run, in a fresh
+    process (the modules imported and the run simulated before the clock starts; nothing
+    shared from an earlier verification), with what it reached: every supremum over chi
+    converged (proven) and a certified region-of-attraction level above 0 (the flagship's
+    at least the level it certified before)."""
+    code = """
+import sys, json, time
+sys.path.insert(0, {root!r})
+from cladp_verify import scenario, pipeline, verify
+import cvxpy, control  # noqa: F401
+scn = scenario.load({path!r}, [])
+res = pipeline.run(scn, verification=False)
+t0 = time.perf_counter()
+v = verify.verify(scn, res, res.reference)
+wall = time.perf_counter() - t0
+kinds = v.constants.kinds if v.constants else {{}}
+sups = {{k: (kinds[k].bound or {{}}).get("converged", False) for k in ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma")
+        if k in kinds}}
+cert = v.region_of_attraction.certificate if v.region_of_attraction else None
+print(json.dumps({{"wall": wall, "sups": sups, "level": cert.level if cert and cert.certified else 0.0,
+                   "kind": cert.kind if cert else "none"}}))
+"""
+    for name, path, limit in VERIFY_TARGETS:
+        r = subprocess.run([sys.executable, "-c", code.format(root=str(ROOT), path=str(path))],
+                           capture_output=True, text=True)
+        if r.returncode:
+            report(name, float("nan"), f"<= {limit:g} s", False, "s", f"failed: {r.stderr.strip().splitlines()[-1]}")
+            continue
+        out = json.loads(r.stdout.strip().splitlines()[-1])
+        unconverged = [k for k, ok in out["sups"].items() if not ok]
+        floor = FLAGSHIP_LEVEL * (1 - 1e-9) if path == FLAGSHIP else 0.0
+        met = out["wall"] <= limit and not unconverged and out["level"] > floor
+        report(name, out["wall"], f"<= {limit:g} s, sups converged, level > {floor:.4g}", met, "s",
+               f"level {out['level']:.4g} ({out['kind']}); "
+               + (f"not converged: {', '.join(unconverged)}" if unconverged else "every supremum converged"))
+
+
 def bench_startup():
     exe = [sys.executable, "-m", "cladp_verify", "--help"]
 
@@ -301,7 +345,8 @@ def bench_sweep():
 
 
 BENCHES = {"closed_loop": bench_closed_loop, "naive": bench_naive, "points": bench_points, "compile": bench_compile,
-           "allocations": bench_allocations, "memory": None, "startup": bench_startup, "sweep": bench_sweep}
+           "allocations": bench_allocations, "memory": None, "startup": bench_startup, "sweep": bench_sweep,
+           "verification": bench_verification}
 
 
 def main():
