@@ -29,6 +29,56 @@ def lqr(A, B, Q, R) -> LQR:
     return LQR(np.asarray(K), np.asarray(S), np.asarray(E))
 
 
+RELATIVE_RESIDUAL = 1e-6     # an ARE solution whose residual is above this, relative to its terms, is refused
+
+
+def unstabilizable_modes(A, B, tol: float = 1e-9) -> list[complex]:
+    """The eigenvalues ``lam`` of ``A`` with ``Re lam >= 0`` that ``B`` cannot move: the
+    Popov-Belevitch-Hautus test, ``rank [A - lam I, B] < n`` (singular values below
+    ``tol`` times the largest)."""
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    n = A.shape[0]
+    out = []
+    for lam in np.linalg.eigvals(A):
+        if lam.real < -tol:
+            continue
+        s = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)
+        if s[-1] <= tol * max(float(s[0]), 1.0):
+            out.append(complex(lam))
+    return out
+
+
+def refusal(A, B, Q, R, solution: LQR | None) -> str | None:
+    """Why ``solution`` (None: python-control found none) is not the LQR ground truth of
+    ``(A, B, Q, R)``, or None: B cannot stabilize a mode of A (PBH), no solution, P not
+    positive semidefinite, a closed loop that is not stable, or an ARE residual above
+    :data:`RELATIVE_RESIDUAL` relative to the equation's largest term."""
+    modes = unstabilizable_modes(A, B)
+    if modes:
+        return (f"the linearization is not stabilizable: the input cannot move the mode(s) "
+                f"{[complex(round(m.real, 6), round(m.imag, 6)) for m in modes]} of A (PBH test)")
+    if solution is None:
+        return "the Riccati equation has no stabilizing solution (is the pair (A, Q) detectable?)"
+    P = np.asarray(solution.P, float)
+    eig = np.linalg.eigvalsh((P + P.T) / 2)
+    A, B, Q, R = (np.asarray(a, float) for a in (A, B, Q, R))
+    terms = [A.T @ P, P @ B @ np.linalg.solve(R, B.T) @ P, Q]
+    scale = max(float(np.linalg.norm(t)) for t in terms)
+    rel = are_residual(A, B, Q, R, P) / max(scale, 1e-300)
+    poles = np.asarray(solution.poles)
+    why = []
+    if eig[0] < -1e-9 * max(abs(eig[-1]), 1.0):
+        why.append("P is indefinite")
+    if not np.all(poles.real < 0):
+        why.append("the closed loop A - B K is not stable")
+    if not rel <= RELATIVE_RESIDUAL:
+        why.append(f"the ARE residual is {rel:.3g} of its largest term (limit {RELATIVE_RESIDUAL:g})")
+    if why:
+        return (f"{', '.join(why)}: not a ground truth (P's eigenvalues {np.round(eig, 6).tolist()}, "
+                f"closed-loop poles {np.round(poles, 6).tolist()})")
+    return None
+
+
 def are_residual(A, B, Q, R, P) -> float:
     """``||A'P + PA - P B R^-1 B' P + Q||_F``."""
     A, B, Q, R, P = (np.asarray(a, float) for a in (A, B, Q, R, P))

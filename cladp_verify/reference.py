@@ -76,7 +76,16 @@ def resolve(scn: Scenario) -> Reference:
         return Reference(W, "analytic", theta, {"expression": r.value, "fit_residual": resid,
                                                  "representable": resid < lqr_mod.EXACT})
     A, B, how, f0 = _linearization(scn)
-    res = lqr_mod.lqr(A, B, scn.Q, scn.R)
+    try:
+        res: lqr_mod.LQR | None = lqr_mod.lqr(A, B, scn.Q, scn.R)
+    except np.linalg.LinAlgError:
+        res = None
+    why = lqr_mod.refusal(A, B, scn.Q, scn.R, res)
+    if why is not None or res is None:
+        from .errors import InputError
+        raise InputError(f"the LQR reference of the plant's linearization at the origin ({how}): {why}; "
+                         f"A = {np.round(A, 6).tolist()}, B = {np.round(B, 6).tolist()}", file=str(scn.path),
+                         key="reference.source")
     V = np.einsum("in,nk,ik->i", X, res.P, X)
     W, resid = lqr_mod.project(sig, V)
     return Reference(W, "lqr", theta, {

@@ -323,3 +323,51 @@ def test_the_learning_fmu_drives_foreign_plants_in_a_plain_fmpy_loop_as_the_tool
     for key, value in (("Wc", f.critic_weights), ("Wa", f.actor_weights), ("theta", f.parameters), ("x", f.state)):
         assert np.max(np.abs(theirs[key] - value)) <= 1e-8 * np.max(np.abs(value)), (case, key)
     assert theirs["history"] == [f.history_stack.count, f.history_stack.replacements]
+
+
+# ---- an LQR reference that is not a ground truth is refused (issue 27) ---------------------
+
+def test_lqr_refusal_names_the_mode_the_input_cannot_move():
+    """PBH oracle by hand: A = diag(1, -2), B = [0, 1]': the unstable mode 1 is not reachable;
+    A = 0 (2 x 2) with B = [0, 1]': the double eigenvalue 0 keeps rank [A, B] = 1 < 2."""
+    from cladp_verify import lqr
+    assert lqr.unstabilizable_modes(np.diag([1.0, -2.0]), [[0.0], [1.0]]) == [1.0]
+    assert lqr.unstabilizable_modes(np.zeros((2, 2)), [[0.0], [1.0]]) == [0.0, 0.0]
+    why = lqr.refusal(np.zeros((2, 2)), [[0.0], [1.0]], np.eye(2), np.eye(1), None)
+    assert why is not None and "not stabilizable" in why and "PBH" in why
+    # a stable mode the input cannot move is no obstacle: diag(-1, -2), B = [0, 1]'
+    assert lqr.unstabilizable_modes(np.diag([-1.0, -2.0]), [[0.0], [1.0]]) == []
+
+
+def test_lqr_refusal_accepts_the_closed_form_double_integrator_and_refuses_a_wrong_P():
+    """Double integrator, Q = I, R = 1: P = [[sqrt 3, 1], [1, sqrt 3]] in closed form."""
+    from cladp_verify import lqr
+    A, B, Q, R = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]), np.eye(2), np.eye(1)
+    sol = lqr.lqr(A, B, Q, R)
+    assert np.allclose(sol.P, [[3 ** 0.5, 1.0], [1.0, 3 ** 0.5]], atol=1e-12)
+    assert lqr.refusal(A, B, Q, R, sol) is None
+    indefinite = lqr.LQR(sol.K, np.array([[1.0, 0.0], [0.0, -1.0]]), sol.poles)
+    why = lqr.refusal(A, B, Q, R, indefinite)
+    assert why is not None and "P is indefinite" in why and "ARE residual" in why
+    off = lqr.LQR(sol.K, sol.P * (1 + 1e-4), sol.poles)           # residual ~1e-4 of the terms
+    assert "ARE residual" in (lqr.refusal(A, B, Q, R, off) or "")
+    unstable = lqr.LQR(sol.K, sol.P, np.array([0.5, -1.0]))
+    assert "not stable" in (lqr.refusal(A, B, Q, R, unstable) or "")
+
+
+@pytest.mark.parametrize("b", ["0", "1e-12"])
+def test_run_refuses_an_lqr_reference_of_a_plant_its_input_cannot_stabilize(tmp_path, b):
+    """der(x) = x + b u with b = 0 (or too small to move x): exit 2 naming reference.source,
+    with A and B, and no results folder (before: a run judged against P = 2e18, ARE
+    residual 3e14, or a diverged run)."""
+    import subprocess
+    import sys
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "cladp_verify", "run", str(SCENARIOS / "first_order_conditions.toml"),
+                        "--set", 'reference.source="lqr"', "--set", "plant.parameters.a=1",
+                        "--set", f"plant.parameters.b={b}", "--out", str(out), "-q"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2, p.stderr
+    line, = p.stderr.strip().splitlines()
+    assert "first_order_conditions.toml" in line and "[reference.source]" in line and "not stabilizable" in line
+    assert "A = [[1.0]]" in line and not out.exists()
