@@ -24,8 +24,11 @@ def decay_lmi_feasible(A: np.ndarray, alpha: float, margin: float = 1e-7):
     M = A.T @ P + P @ A + 2 * alpha * P
     cons = [P >> np.eye(n), (M + M.T) / 2 << -margin * np.eye(n)]
     prob = cp.Problem(cp.Minimize(cp.trace(P)), cons)
+    import warnings
     try:
-        prob.solve(solver=cp.CLARABEL)
+        with warnings.catch_warnings():      # "solution may be inaccurate": the eigenvalue check below decides
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=cp.CLARABEL)
     except cp.error.SolverError:
         return None
     if prob.status not in ("optimal", "optimal_inaccurate") or P.value is None:
