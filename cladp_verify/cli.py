@@ -353,18 +353,42 @@ def _cmd_run(args) -> int:
     return EXIT_OK if ok else EXIT_FAILED
 
 
-def _cmd_gate(args) -> int:
-    # validate every scenario first: bad input is exit 2 before anything runs
+def _loadable(paths: list[str], sets: list[str]) -> tuple[list[tuple[str, str]], list[tuple[str, InputError]]]:
+    """Each scenario of a gate loaded (validated) before anything runs: ``(path, folder
+    name)`` of those that load, and ``(path, error)`` of those that do not (bad input, an
+    FMU that cannot be read), so that one broken scenario does not stop the others."""
     from .pipeline import folder_name
     from .scenario import load
-    names = [folder_name(load(p, args.set).name) for p in args.scenarios]
+    good, bad = [], []
+    for p in paths:
+        try:
+            good.append((p, folder_name(load(p, sets).name)))
+        except InputError as e:
+            bad.append((p, e))
+    return good, bad
+
+
+def _cmd_gate(args) -> int:
+    from .scenario import load
+    good, bad = _loadable(args.scenarios, args.set)
+    def line(file: str, e: InputError) -> str:
+        return e.one_line() if e.file == file else f"{file}: {e.one_line()}"
+    if not good:                  # nothing can run: bad input, one line per scenario
+        if len(bad) == 1:
+            raise bad[0][1]
+        for file, e in bad:
+            print(f"cladp-verify: error: {line(file, e)}", file=sys.stderr)
+        return EXIT_INPUT
+    for file, e in bad:
+        print(f"gate: not run: {line(file, e)}", file=sys.stderr)
+    names = [name for _, name in good]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise InputError(f"two scenarios would write to the same folder {twice[0]!r} (their names); give them "
                          "distinct names", key="gate")
     _claim_gate_outputs(Path(args.out_root), names, args.junit)
-    suites, ok = [], True
-    for path, name in zip(args.scenarios, names):
+    suites, ok = [], not bad
+    for path, name in good:
         started = time.perf_counter()
         if args.no_isolate:
             res, out = run_scenario(path, args.set, str(Path(args.out_root) / name), standalone=args.standalone,
@@ -383,10 +407,11 @@ def _cmd_gate(args) -> int:
                   file=sys.stderr)
             return EXIT_INTERRUPTED
     if args.junit:
-        write_junit(args.junit, suites)
+        write_junit(args.junit, suites, bad)
     _write_overview([Path(args.out_root) / name for name, *_ in suites], Path(args.out_root))
-    print(f"gate: {sum(r.passed for _, r, _ in suites)}/{len(suites)} scenarios passed; "
-          f"index {Path(args.out_root) / 'index.html'}")
+    print(f"gate: {sum(r.passed for _, r, _ in suites)}/{len(suites) + len(bad)} scenarios passed"
+          + (f" ({len(bad)} could not be run: bad input)" if bad else "")
+          + f"; index {Path(args.out_root) / 'index.html'}")
     return EXIT_OK if ok else EXIT_FAILED
 
 
@@ -618,15 +643,20 @@ def _cmd_report(args) -> int:
     return EXIT_OK
 
 
-def write_junit(path: str, suites) -> None:
+def write_junit(path: str, suites, bad=()) -> None:
     """JUnit XML (junit-xml): one test suite per scenario with its real wall time; a
     ``run`` case that is an ``<error>`` when the run failed before the gates could be
     judged, and one case per gate: a ``<failure>`` when it failed, ``<skipped>`` when it
-    could not be evaluated."""
+    could not be evaluated. A scenario that could not be loaded (``bad``: path and error)
+    is a suite named for its file whose ``load`` case is an ``<error>`` with the reason."""
     from junit_xml import TestCase, TestSuite, to_xml_report_string
 
     from .files import write_text
     out = []
+    for file, err in bad:
+        case = TestCase("load", classname=Path(file).stem, elapsed_sec=0.0)
+        case.add_error_info(message=f"{file}: the scenario could not be loaded (bad input)", output=err.one_line())
+        out.append(TestSuite(Path(file).stem, [case], package="cladp-verify", timestamp=None))
     for name, res, wall in suites:
         run = TestCase("run", classname=name, elapsed_sec=wall, status=res.status)
         if res.status != "completed":

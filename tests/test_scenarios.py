@@ -240,3 +240,44 @@ def test_failed_run_still_writes_truthful_results(tmp_path):
     assert code == 1 and res["status"] == "failed" and not res["passed"]
     assert res["failure"]["reason"] == "diverged" and res["failure"]["last_good_state"] is not None
     assert res["gates"][0]["name"] == "completed" and not res["gates"][0]["passed"]
+
+
+def _broken_copies(tmp_path):
+    """Two scenarios that cannot load: an FMU that is not a zip archive, and a missing FMU."""
+    text = (SCENARIOS / "paper_two_state.toml").read_text()
+    junk = tmp_path / "junk.fmu"
+    junk.write_bytes(b"not a zip archive" * 10)
+    a, b = tmp_path / "junk_fmu.toml", tmp_path / "missing_fmu.toml"
+    a.write_text(text.replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{junk}"').replace(
+        'name = "paper_two_state"', 'name = "junk_fmu"'))
+    b.write_text(text.replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{tmp_path / "missing.fmu"}"').replace(
+        'name = "paper_two_state"', 'name = "missing_fmu"'))
+    return a, b
+
+
+def test_gate_runs_every_scenario_it_can_and_reports_the_others_as_errors(tmp_path, capsys):
+    """Issue 27: one scenario whose FMU cannot be read stopped the whole gate (exit 2, no
+    JUnit). Now the loadable ones run, each unloadable one is a JUnit <error> naming its
+    reason, and the exit code is 1."""
+    import xml.etree.ElementTree as ET
+    a, b = _broken_copies(tmp_path)
+    junit = tmp_path / "gate.xml"
+    code = main(["gate", str(a), str(SCENARIOS / "first_order_conditions.toml"), str(b), "--no-isolate",
+                 "--set", "duration=0.5", "--out-root", str(tmp_path / "r"), "--junit", str(junit)])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "junk_fmu.toml" in err and "not a valid FMU archive" in err and "FMU not found" in err
+    assert (tmp_path / "r" / "first_order_conditions" / "results.json").exists()
+    suites = {s.get("name"): s for s in ET.parse(junit).getroot()}
+    assert set(suites) == {"junk_fmu", "missing_fmu", "first_order_conditions"}
+    for name, reason in (("junk_fmu", "not a valid FMU archive"), ("missing_fmu", "FMU not found")):
+        error = suites[name].find("testcase/error")
+        assert error is not None and reason in (error.text or "") + error.get("message", "")
+
+
+def test_gate_of_only_unloadable_scenarios_is_bad_input_one_line_each(tmp_path, capsys):
+    a, b = _broken_copies(tmp_path)
+    assert main(["gate", str(a), str(b), "--out-root", str(tmp_path / "r")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2 and "junk_fmu.toml" in lines[0] and "missing_fmu.toml" in lines[1]
+    assert not (tmp_path / "r").exists()
