@@ -68,6 +68,37 @@ def decay_rate(A: np.ndarray, tol: float = 1e-4) -> dict:
     return {"alpha": lo, "certified": True, "P": P.tolist(), "eigenvalue_bound": eig_bound}
 
 
+def positive_definite_exactly(M) -> bool:
+    """Whether the symmetric matrix ``M`` of exact rationals (``fractions.Fraction``) is
+    positive definite: every pivot of its LDL' factorization, computed exactly, is > 0."""
+    M = [list(row) for row in M]
+    n = len(M)
+    for k in range(n):
+        if M[k][k] <= 0:
+            return False
+        for i in range(k + 1, n):
+            f = M[i][k] / M[k][k]
+            for j in range(k + 1, n):
+                M[i][j] -= f * M[k][j]
+    return True
+
+
+def prove_decay(A_exact, P: np.ndarray, alpha: float) -> bool:
+    """The decay LMI of :func:`decay_lmi_feasible` re-checked in exact rational arithmetic:
+    with ``A_exact`` the closed loop's Jacobian at the origin as exact rationals and ``P``
+    (symmetrized) and ``alpha`` taken as the exact rationals of their doubles, ``P > 0`` and
+    ``-(A'P + PA + 2 alpha P) > 0`` (:func:`positive_definite_exactly`). Then ``V = x'Px``
+    decays at least as ``exp(-2 alpha t)`` along ``x' = A x``: a proof for the linearization."""
+    from fractions import Fraction
+    n = len(A_exact)
+    Pf = [[(Fraction(float(P[i, j])) + Fraction(float(P[j, i]))) / 2 for j in range(n)] for i in range(n)]
+    A = [[Fraction(a) for a in row] for row in A_exact]
+    a2 = 2 * Fraction(float(alpha))
+    M = [[-(sum(A[k][i] * Pf[k][j] + Pf[i][k] * A[k][j] for k in range(n)) + a2 * Pf[i][j]) for j in range(n)]
+         for i in range(n)]
+    return positive_definite_exactly(Pf) and positive_definite_exactly(M)
+
+
 def policy_gain(model, Rinv: np.ndarray, Wa: np.ndarray, h: float = 1e-6) -> np.ndarray:
     """``K = du/dx`` at the origin of the policy `eq:Vu` with weights ``Wa`` (central
     differences), so that the closed loop's linearization is ``A + B K``."""

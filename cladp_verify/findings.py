@@ -182,6 +182,18 @@ class LMICertificate:
 
 
 @dataclass
+class DecayProof:
+    """The learned policy's decay rate proven on the exact linearization of the scenario's
+    model with the true parameters (``alpha``, ``A``, ``P``, ``how``), or why not (``note``)."""
+
+    alpha: float | None = optional()
+    A: list | None = optional()
+    P: list | None = optional()
+    how: str | None = optional()
+    note: str | None = optional()
+
+
+@dataclass
 class DecayRate:
     """The local certificate: decay rates of the learned policy and of LQR on the
     linearization at the origin; only ``note`` when there is no linearization."""
@@ -196,6 +208,7 @@ class DecayRate:
     ratio_to_lqr: float | None = None
     kind: str | None = optional()
     note: str | None = optional()
+    proof: DecayProof | None = optional()
 
 
 @dataclass
@@ -408,6 +421,10 @@ def _certificates(d: DecayRate | None, roa: RegionOfAttraction | None, o: Optima
                         note=f"the LMI solve {'found' if d.learned.certified else 'found no'} P; eigenvalue "
                         f"check {num(d.learned.eigenvalue_bound)}"))
         rows.append(Row("decay rate, LQR", num(d.lqr.alpha), d.kind or "", note=f"ratio {num(d.ratio_to_lqr)}"))
+        if d.proof is not None:
+            rows.append(Row("decay rate, learned policy, on the model's exact linearization",
+                            num(d.proof.alpha) if d.proof.alpha is not None else "not proven",
+                            "proven" if d.proof.alpha is not None else "", note=d.proof.how or d.proof.note or ""))
     elif d is not None:
         rows.append(Row("decay rate", d.note or "n/a"))
     if roa is not None:

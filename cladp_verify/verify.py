@@ -118,7 +118,7 @@ def verify(scn: Scenario, res: Results, ref: Reference) -> Verification:
     extra["X"] = X
     out.chi = _record(ChiSummary, {**chi, "samples": len(X), **_chi_check(chi, series, scn.points, c.Z_bar)})
     _gain_conditions(out, scn, ref, c, extra)
-    A, B_ = _linearization(out, scn, ref, res.final.actor_weights)
+    A, B_ = _linearization(out, scn, ref, res.final.actor_weights, ref.theta)
     _attainability(out, scn, ref, c, extra, A, B_)
     _region_and_optimality(out, scn, res, ref, X, B, theta_star, chi)
     return out
@@ -207,9 +207,43 @@ def _gain_conditions(out: Verification, scn: Scenario, ref: Reference, c, extra)
     out.observed_Z = ObservedZ(initial=float(Z[0]), max=float(np.max(Z)), tail_max=float(np.max(Z[int(0.9 * len(Z)):])))
 
 
-def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
+def _decay_proof(scn: Scenario, Wa, theta, learned: dict | None = None) -> dict:
+    """The learned policy's decay rate proven on the exact linearization at the origin of
+    the scenario's model with the true parameters under the policy `eq:Vu` (the closed loop
+    the region-of-attraction certificate is about): the symbolic Jacobian of that field at
+    the origin in exact rationals, the LMI solved on it in floats, and its ``P`` re-checked
+    in exact rational arithmetic (:func:`certificates.prove_decay`). The ``P`` of the
+    ``learned`` certificate (on the FMU's linearization) is tried first: where the FMU is
+    the model, it is a proof already and no second LMI is solved."""
+    from fractions import Fraction
+
+    import sympy as sp
+
+    from . import certificate_format
+    if theta is None:
+        return {"note": "not proven: the true parameters (reference.theta) are not given"}
+    _, F = certificate_format.closed_loop(scn.model, np.linalg.inv(scn.R), Wa, Wa, np.asarray(theta, float))
+    origin = {s: 0 for s in scn.model.symbols}
+    J = sp.Matrix(F).jacobian(list(scn.model.symbols)).subs(origin)
+    if not all(e.is_Rational for e in J):
+        return {"note": "not proven: the closed loop's Jacobian at the origin is not rational (irrational constants)"}
+    A = [[Fraction(int(e.p), int(e.q)) for e in J.row(i)] for i in range(J.rows)]
+    Af = np.array([[float(a) for a in row] for row in A])
+    rate = learned if learned and learned.get("alpha") and learned.get("P") is not None else None
+    if rate is None or not certificates.prove_decay(A, np.asarray(rate["P"]), rate["alpha"]):
+        rate = certificates.decay_rate(Af)
+    if not rate["alpha"] or not certificates.prove_decay(A, np.asarray(rate["P"]), rate["alpha"]):
+        return {"note": "not proven: the LMI on the exact linearization has no solution that the exact check accepts"}
+    return {"alpha": rate["alpha"], "A": Af.tolist(), "P": rate["P"],
+            "how": "proven for the linearization: A'P + PA + 2 alpha P < 0 and P > 0 checked in exact rational "
+                   "arithmetic (LDL' pivots), A the exact Jacobian at the origin of the scenario's model with the true "
+                   "parameters under the learned policy, P and alpha the exact values of the LMI solution's doubles"}
+
+
+def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa, theta=None):
     """The local certificate `decay_rate`: the closed-loop linearization under the final
-    policy, on the true plant (the LQR reference's linearization or the FMU's)."""
+    policy, on the true plant (the LQR reference's linearization or the FMU's), and the
+    learned policy's rate proven on the model's exact linearization (:func:`_decay_proof`)."""
     A = B = None
     cert: dict = {}
     if ref.source == "lqr":
@@ -233,7 +267,8 @@ def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa):
                 "ratio_to_lqr": (learned["alpha"] / lqr_rate["alpha"]) if learned["alpha"] and lqr_rate["alpha"]
                 else None,
                 "kind": "estimated: an interior-point LMI solve on the linearization at the origin (local; the "
-                        "reference's or the FMU's finite-difference A and B), checked with floating-point eigenvalues"}
+                        "reference's or the FMU's finite-difference A and B), checked with floating-point eigenvalues",
+                "proof": _decay_proof(scn, Wa, theta, learned)}
     out.decay_rate = _record(DecayRate, cert)
     return A, B
 

@@ -25,6 +25,25 @@ def test_lmi_decay_rate_matches_the_eigenvalue_closed_form(A):
     assert np.linalg.eigvalsh(M)[-1] < 0 and np.linalg.eigvalsh(P)[0] >= 1 - 1e-6
 
 
+def test_exact_decay_proof_holds_below_the_rate_and_refuses_it_at_the_rate():
+    """A = diag(-1, -2), P = I: A'P + PA + 2 alpha P = diag(2 alpha - 2, 2 alpha - 4), negative
+    definite exactly for alpha < 1. At alpha = 1 a pivot is exactly 0 (refused, where a
+    floating-point eigenvalue check sits on the boundary); an indefinite P is refused."""
+    from fractions import Fraction
+
+    from cladp_verify.certificates import positive_definite_exactly, prove_decay
+    A = [[Fraction(-1), Fraction(0)], [Fraction(0), Fraction(-2)]]
+    assert prove_decay(A, np.eye(2), 0.999) and prove_decay(A, np.eye(2), float(np.nextafter(1.0, 0.0)))
+    assert not prove_decay(A, np.eye(2), 1.0)
+    assert not prove_decay(A, np.diag([1.0, -1.0]), 0.5)
+    # a rotation-like A whose symmetric part is indefinite: P = I fails, the Lyapunov P succeeds
+    B = [[Fraction(0), Fraction(1)], [Fraction(-1), Fraction(-1)]]
+    assert not prove_decay(B, np.eye(2), 0.1)
+    assert prove_decay(B, np.array([[1.5, 0.5], [0.5, 1.0]]), 0.1)
+    assert positive_definite_exactly([[Fraction(2), Fraction(1)], [Fraction(1), Fraction(1)]])
+    assert not positive_definite_exactly([[Fraction(1), Fraction(1)], [Fraction(1), Fraction(1)]])
+
+
 def test_unstable_matrix_gets_no_certificate():
     res = certificates.decay_rate(np.array([[0.1, 0.0], [0.0, -1.0]]))
     assert not res["certified"] and res["alpha"] is None
@@ -67,6 +86,11 @@ def test_flagship_verification(tmp_path):
     assert not gc["feasible"] and gc["margins"]["eta_c2"]["bound"] > 100 * gc["margins"]["eta_c2"]["value"]
     d = v["decay_rate"]
     assert d["learned"]["certified"] and abs(d["ratio_to_lqr"] - 1) < 0.05
+    # proven on the model's exact linearization; the optimal policy's closed loop there is
+    # [[-1, 1], [-0.5, 4 - 9]] (B = [0, 3], P = diag(0.5, 1)): decay rate 3 - sqrt(3.5)
+    proof = d["proof"]
+    assert proof["alpha"] == pytest.approx(3 - 3.5 ** 0.5, rel=0.01) and "exact rational" in proof["how"]
+    assert "decay rate, learned policy, on the model&#39;s exact linearization" in (out / "report.html").read_text()
     assert v["region_of_attraction"]["x0_inside"]
     assert v["optimality"]["sup_policy_error_relative"] < 0.05
     assert v["constants"]["eps_prime"] < 1e-10                       # V* lies in the basis
