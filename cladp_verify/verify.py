@@ -224,7 +224,10 @@ def _decay_proof(scn: Scenario, Wa, theta, learned: dict | None = None) -> dict:
         return {"note": "not proven: the true parameters (reference.theta) are not given"}
     _, F = certificate_format.closed_loop(scn.model, np.linalg.inv(scn.R), Wa, Wa, np.asarray(theta, float))
     origin = {s: 0 for s in scn.model.symbols}
-    J = sp.Matrix(F).jacobian(list(scn.model.symbols)).subs(origin)
+    try:
+        J = sp.Matrix(F).jacobian(list(scn.model.symbols)).subs(origin)
+    except (ArithmeticError, TypeError, ValueError) as e:     # a field SymPy cannot differentiate at 0
+        return {"note": f"not proven: the closed loop's Jacobian at the origin: {type(e).__name__}: {e}"}
     if not all(e.is_Rational for e in J):
         return {"note": "not proven: the closed loop's Jacobian at the origin is not rational (irrational constants)"}
     A = [[Fraction(int(e.p), int(e.q)) for e in J.row(i)] for i in range(J.rows)]
