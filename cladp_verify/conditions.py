@@ -385,22 +385,88 @@ def self_consistent_equilibrium(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: 
             "note": "the self-consistent equilibrium of the linearization (G_sigma terms left out)"}
 
 
+def quadratic_form(scn: Scenario, ref: Reference):
+    """``P`` (exact rationals, ``fractions.Fraction``) with ``V*(x) = x'Px`` when the
+    reference's value function is a quadratic form (an analytic ``reference.value``, or the
+    weights on a basis of quadratic monomials, every float its exact rational), else None."""
+    from fractions import Fraction
+
+    import sympy as sp
+
+    from .arithmetic import exact, rational
+    syms = list(scn.model.symbols)
+    value = scn.config.reference.value
+    if ref.source == "analytic" and value is not None:
+        from .expressions import parse
+        V = exact(parse(value, {**scn.symbols, **scn.definitions}, str(scn.path),
+                        "reference.value"))
+    else:
+        V = sum((rational(w) * b for w, b in zip(ref.critic_weights, exact(scn.model.basis))), sp.Integer(0))
+    try:
+        poly = sp.Poly(sp.expand(V), *syms)
+    except sp.PolynomialError:
+        return None
+    if poly.is_zero or any(sum(m) != 2 for m in poly.monoms()) or not all(c.is_Rational for c in poly.coeffs()):
+        return None
+    n = len(syms)
+    P = [[Fraction(0)] * n for _ in range(n)]
+    for m, coef in zip(poly.monoms(), poly.coeffs()):
+        i, j = [k for k, e in enumerate(m) for _ in range(e)]
+        q = Fraction(int(coef.p), int(coef.q))
+        if i == j:
+            P[i][i] += q
+        else:
+            P[i][j] += q / 2
+            P[j][i] += q / 2
+    return P
+
+
+def eigenvalue_bracket(P) -> tuple[float, float] | None:
+    """Proven ``[lo, hi]`` with ``lo <= lambda_min(P)`` and ``lambda_max(P) <= hi`` for a
+    symmetric matrix of exact rationals: floating-point eigenvalues moved outward until
+    ``P - lo I`` and ``hi I - P`` are positive definite by exact LDL' pivots."""
+    from fractions import Fraction
+
+    from .certificates import positive_definite_exactly
+    n = len(P)
+    lam = np.linalg.eigvalsh(np.array([[float(v) for v in row] for row in P]))
+    scale = max(abs(float(lam[0])), abs(float(lam[-1])), 1e-300)
+
+    def shifted(t: Fraction, sign: int):
+        return [[sign * (P[i][j] - (t if i == j else 0)) for j in range(n)] for i in range(n)]
+    for pad in (1e-12, 1e-9, 1e-6):
+        lo, hi = Fraction(float(lam[0]) - pad * scale), Fraction(float(lam[-1]) + pad * scale)
+        if positive_definite_exactly(shifted(lo, 1)) and positive_definite_exactly(shifted(hi, -1)):
+            return float(lo), float(hi)
+    return None
+
+
 def class_k_ratio(scn: Scenario, c: Constants, ref: Reference, X: np.ndarray) -> tuple[float, dict]:
     """``sqrt(v_bar / v_lower)`` for quadratic class-K bounds ``v ||Z||^2`` of `eq:VL`,
     ``V_L = V* + 1/2 Wc~' Gamma^-1 Wc~ + 1/2 ||Wa~||^2 + V_0``: ``V*`` between ``a ||x||^2``
-    and ``b ||x||^2`` on chi (sampled, so an estimate), ``Gamma`` between ``Gamma_lower``
-    and ``Gamma_bar`` (`eq:Gammabound`), ``V_0`` of `eq:V0` with ``Gamma_theta``."""
-    V, _ = reference_mod.value(scn, ref, X)
-    nx2 = np.sum(X * X, axis=1)
-    keep = nx2 > 1e-12
-    ratio_v = V[keep] / nx2[keep]
+    and ``b ||x||^2`` (proven by :func:`eigenvalue_bracket` when ``V*`` is a quadratic form,
+    on all of R^n; else over the samples of chi, an estimate), ``Gamma`` between
+    ``Gamma_lower`` (computed from the run) and ``Gamma_bar`` (`eq:Gammabound`), ``V_0`` of
+    `eq:V0` with ``Gamma_theta``."""
+    P = quadratic_form(scn, ref)
+    bracket = eigenvalue_bracket(P) if P is not None else None
+    if bracket is not None:
+        v_lo, v_hi = bracket
+        kind, how = COMPUTED, ("V*/||x||^2 between the eigenvalues of the quadratic form V* = x'Px (proven: exact LDL' "
+                               "pivots); Gamma's bounds from eq:Gammabound and the run's Gamma_lower (computed)")
+    else:
+        V, _ = reference_mod.value(scn, ref, X)
+        nx2 = np.sum(X * X, axis=1)
+        keep = nx2 > 1e-12
+        ratio_v = V[keep] / nx2[keep]
+        v_lo, v_hi = float(ratio_v.min()), float(ratio_v.max())
+        kind, how = ESTIMATED, "V*/||x||^2 over the samples of chi; Gamma's bounds from eq:Gammabound and the run"
     lam_t = np.linalg.eigvalsh(scn.gains.Gamma_theta)
-    lower = [float(ratio_v.min()), 1 / (2 * scn.gains.Gamma_bar), 0.5, 1 / (2 * lam_t[-1])]
-    upper = [float(ratio_v.max()), 1 / (2 * c.Gamma_lower), 0.5, 1 / (2 * lam_t[0])]
+    lower = [v_lo, 1 / (2 * scn.gains.Gamma_bar), 0.5, 1 / (2 * lam_t[-1])]
+    upper = [v_hi, 1 / (2 * c.Gamma_lower), 0.5, 1 / (2 * lam_t[0])]
     a, b = min(lower), max(upper)
     return (float(np.sqrt(b / a)) if a > 0 else float("inf"),
-            {"v_lower": a, "v_bar": b, "V_star_over_x2": [lower[0], upper[0]], "kind": ESTIMATED,
-             "how": "V*/||x||^2 over the samples of chi; Gamma's bounds from eq:Gammabound and the run"})
+            {"v_lower": a, "v_bar": b, "V_star_over_x2": [lower[0], upper[0]], "kind": kind, "how": how})
 
 
 # which constants each vartheta is made of: a vartheta is as good as the worst of them

@@ -379,8 +379,11 @@ def _conditions(gc: GainConditions | None, Z: ObservedZ | None, att: Attainabili
     if gc.radius is not None:
         rows.append(Row("dV_L/dt < 0 outside ||Z|| = sqrt(iota/kappa)", num(gc.radius),
                         note=f"iota = {num(gc.iota)}, kappa = {num(gc.kappa)}"))
-        rows.append(Row("ultimate bound on ||Z||", num(gc.ultimate_bound), "estimated",
-                        note=f"class-K ratio {num(gc.class_k_ratio)}, estimated"))
+        ratio_kind = gc.class_k.kind if gc.class_k is not None else "estimated"
+        bound_kind = "estimated" if "estimated" in (ratio_kind, verdict.kind if verdict else "estimated") else "computed"
+        rows.append(Row("ultimate bound on ||Z||", num(gc.ultimate_bound), bound_kind,
+                        note=f"class-K ratio {num(gc.class_k_ratio)}, {ratio_kind}"
+                             + (f" ({gc.class_k.how})" if gc.class_k is not None else "")))
     if Z is not None:
         rows.append(Row("observed ||Z||", num(Z.max), note=f"start {num(Z.initial)}, max {num(Z.max)}, last 10 % max "
                         f"{num(Z.tail_max)}"))

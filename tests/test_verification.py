@@ -422,3 +422,29 @@ def test_tune_refuses_laws_the_conditions_are_not_derived_for(tmp_path, capsys, 
     err = capsys.readouterr().err
     assert code == 2 and key in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "t").exists()
+
+
+def test_class_k_bounds_of_a_quadratic_value_function_are_its_proven_eigenvalues():
+    """V* = x1^2/2 + x2^2 on the flagship: V*/||x||^2 lies in [1/2, 1] exactly (closed
+    form); the bracket contains it and is tight to 1e-9, on all of R^2 rather than on samples.
+    [[2, 1], [1, 2]] has eigenvalues 1 and 3. An irrational coefficient ((sqrt 2 - 1) x^2)
+    is no exact quadratic form: the sampled estimate stays, labelled so."""
+    from fractions import Fraction
+
+    from cladp_verify import conditions, reference
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml")
+    ref = reference.resolve(scn)
+    P = conditions.quadratic_form(scn, ref)
+    assert P == [[Fraction(1, 2), 0], [0, 1]]
+    lo, hi = conditions.eigenvalue_bracket(P)
+    assert lo <= 0.5 <= lo + 1e-9 and hi - 1e-9 <= 1.0 <= hi
+    lo, hi = conditions.eigenvalue_bracket([[Fraction(2), Fraction(1)], [Fraction(1), Fraction(2)]])
+    assert lo <= 1 <= lo + 1e-9 and hi - 1e-9 <= 3 <= hi
+    fo = scenario.load(SCENARIOS / "first_order_conditions.toml")
+    assert conditions.quadratic_form(fo, reference.resolve(fo)) is None
+    from cladp_verify.findings import CONSTANT_NAMES, Constants
+    c = Constants(**{k: 1.0 for k in CONSTANT_NAMES}, samples=0, notes=[])
+    _, info = conditions.class_k_ratio(scn, c, ref, np.zeros((1, 2)))
+    assert info["kind"] == "computed" and info["V_star_over_x2"][0] == pytest.approx(0.5, abs=1e-9)
+    _, info = conditions.class_k_ratio(fo, c, reference.resolve(fo), np.array([[0.5], [1.0]]))
+    assert info["kind"] == "estimated"
