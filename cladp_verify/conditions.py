@@ -81,6 +81,7 @@ def constants(scn: Scenario, series: dict, ref: Reference, theta_star: np.ndarra
     G_sigma = g_sigma(sigma_g(t), Rinv)
     sup_dsigma = float(np.max(_spec(t.dsigma)))
     sup_G_sigma = float(np.max(_spec(G_sigma)))
+    sup_G = float(np.max(_spec(np.einsum("inm,mk,ijk->inj", t.g, Rinv, t.g))))         # g R^-1 g
     # reconstruction error eps = V* - W*'sigma and its gradient
     V, dV = reference_mod.value(scn, ref, X)
     if ref.source != "analytic":
@@ -100,7 +101,7 @@ def constants(scn: Scenario, series: dict, ref: Reference, theta_star: np.ndarra
                   eps_bar=float(np.max(np.abs(eps))), eps_prime=float(np.max(np.linalg.norm(eps_grad, axis=1))),
                   W_bar=float(np.linalg.norm(W_star)), Gamma_lower=Gamma_lower, nu=scn.gains.nu,
                   y_lower=y_lower, c_lower=c_lower, q_lower=float(np.linalg.eigvalsh(scn.Q)[0]),
-                  Z_bar=float(np.max(Z[after])), samples=len(X), notes=notes)
+                  Z_bar=float(np.max(Z[after])), samples=len(X), notes=notes, sup_G=sup_G)
     c.run_infima = {"c_lower": float(np.nanmin(s["excitation"])), "y_lower": float(np.nanmin(s["history_lambda_min"])),
                     "Gamma_lower": float(np.nanmin(s["gamma_min"])) if "gamma_min" in s else float("nan")}
     _kinds(c, scn, ref, theta_star, chi)
@@ -119,7 +120,7 @@ def _kinds(c: Constants, scn: Scenario, ref: Reference, theta_star: np.ndarray, 
                "c_lower": ConstantKind(COMPUTED, f"eq:cbar: {run}"),
                "Z_bar": ConstantKind(ESTIMATED, "the largest ||Z(t)|| observed from t = warmup on, standing in "
                                                 "for the paper's v_l^-1(v_l_bar(.))")}
-    sampled = {k: getattr(c, k) for k in ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma", "eps_bar", "eps_prime")}
+    sampled = {k: getattr(c, k) for k in ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma", "sup_G", "eps_bar", "eps_prime")}
     for k, v in sampled.items():
         c.kinds[k] = ConstantKind(ESTIMATED, f"largest value over {c.samples} samples of chi", sampled=v)
     if chi is None:
@@ -150,7 +151,9 @@ def _kinds(c: Constants, scn: Scenario, ref: Reference, theta_star: np.ndarray, 
 def varthetas(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict) -> Varthetas:
     """vartheta_1 ... vartheta_7 of the stability analysis. ``vartheta_5`` is bounded with
     `eq:RegBound` (``||omega/rho|| <= 1/(2 sqrt(nu Gamma_lower))``), and the sums over the
-    extrapolation points use the scenario's points."""
+    extrapolation points use the scenario's points. ``vartheta_4`` .. ``vartheta_6`` hold
+    maxima over samples of chi of terms in ``eps'``, ``g R^-1 g'`` and ``G_sigma``; where
+    those suprema are proven (:func:`eps_terms_proven`) they are bounded by them instead."""
     k = scn.gains
     root = np.sqrt(c.nu * c.Gamma_lower)
     model = scn.model
@@ -166,17 +169,42 @@ def varthetas(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict) -> V
     G = np.einsum("inm,mk,ijk->inj", t.g, Rinv, t.g)                       # g R^-1 g'
     eg = extra["eps_grad"]
     G_eps = np.einsum("in,inj,ij->i", eg, G, eg)
+    v7 = k.eta_c1 * c.sup_G_sigma / (8 * root) + float(np.sum(k.eta_c2 * G_i / (8 * N * root)))
+    far = float(np.max(np.linalg.norm(scn.points, axis=1))) if N else 0.0
+    if eps_terms_proven(c):
+        # the sampled maxima below, bounded by the proven suprema on chi (rounded upward):
+        # |eps' G eps'| <= ||G|| ||eps'||^2, |W' sigma' G eps'| <= ||W|| ||sigma'|| ||G|| ||eps'||,
+        # ||1/2 W' G_sigma + 1/2 eps' G sigma''|| <= (||W|| ||G_sigma|| + ||eps'|| ||G|| ||sigma'||) / 2
+        Gs, ep = c.sup_G, c.eps_prime
+        v4 = _up(Gs * ep * ep / 4)
+        Delta_bar = _up(0.5 * c.W_bar * c.sup_dsigma * Gs * ep + v4 + ep * c.L_f * far) if N else 0.0
+        v5 = _up(k.eta_c1 * (2 * c.W_bar * c.sup_dsigma * Gs * ep + Gs * ep * ep) / (8 * root)
+                 + k.eta_c2 * Delta_bar / (2 * root))
+        v6 = _up(0.5 * (c.W_bar * c.sup_G_sigma + ep * Gs * c.sup_dsigma) + v7 * c.W_bar ** 2 + k.eta_a2 * c.W_bar)
+        return Varthetas(v1, v2, v3, v4, v5, v6, v7)
     v4 = float(np.max(np.abs(G_eps))) / 4
     cross = np.einsum("l,iln,inj,ij->i", W_star, t.dsigma, G, eg)            # W' sigma' G eps'
     # Delta_i at the points is bounded by the same sampled sups (eps' on chi)
-    Delta_bar = 0.5 * c.W_bar * c.sup_dsigma * float(np.max(_spec(G))) * c.eps_prime + v4 + c.eps_prime * c.L_f * float(
-        np.max(np.linalg.norm(scn.points, axis=1))) if N else 0.0
+    Delta_bar = 0.5 * c.W_bar * c.sup_dsigma * float(np.max(_spec(G))) * c.eps_prime + v4 + c.eps_prime * c.L_f * far \
+        if N else 0.0
     v5 = k.eta_c1 * float(np.max(np.abs(2 * cross + G_eps))) / (8 * root) + k.eta_c2 * Delta_bar / (2 * root)
-    v7 = k.eta_c1 * c.sup_G_sigma / (8 * root) + float(np.sum(k.eta_c2 * G_i / (8 * N * root)))
     half = 0.5 * np.einsum("l,ilj->ij", W_star, extra["G_sigma"]) + 0.5 * np.einsum(
         "in,inj,ilj->il", eg, G, t.dsigma)
     v6 = float(np.max(np.linalg.norm(half, axis=1))) + v7 * c.W_bar ** 2 + k.eta_a2 * c.W_bar
     return Varthetas(v1, v2, v3, v4, v5, v6, v7)
+
+
+def _up(x: float) -> float:
+    """``x`` moved up past the rounding of the few float operations that made it."""
+    return float(np.nextafter(x * (1 + 1e-12), np.inf))
+
+
+def eps_terms_proven(c: Constants) -> bool:
+    """Whether vartheta_4 .. vartheta_6 can be bounded by proven suprema instead of their
+    sampled terms: ``eps'`` (against an analytic V*) and ``sup ||g R^-1 g'||`` proven."""
+    kinds = c.kinds
+    return all(name in kinds and kinds[name].kind == PROVEN for name in ("eps_prime", "sup_G", "sup_dsigma",
+                                                                          "sup_G_sigma", "L_f"))
 
 
 def vartheta_map(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict):
@@ -475,6 +503,16 @@ VARTHETA_USES = {"v1": ("L_f", "eps_prime", "Gamma_lower"), "v2": ("W_bar", "Gam
                  "v5": ("samples", "eps_prime", "L_f", "Gamma_lower"), "v6": ("samples", "W_bar", "sup_G_sigma"),
                  "v7": ("sup_G_sigma", "Gamma_lower")}
 CONDITIONS_USE = ("q_lower", "y_lower", "c_lower", "Z_bar", "W_bar")
+# vartheta_4 .. vartheta_6 when eps_terms_proven: from proven suprema, no sampled term
+PROVEN_EPS_USES = {"v4": ("sup_G", "eps_prime"),
+                   "v5": ("sup_G", "eps_prime", "W_bar", "sup_dsigma", "L_f", "Gamma_lower"),
+                   "v6": ("W_bar", "sup_G_sigma", "sup_G", "eps_prime", "sup_dsigma")}
+
+
+def vartheta_uses(c: Constants) -> dict[str, tuple]:
+    """Which constants each vartheta is made of, for these constants (:data:`VARTHETA_USES`,
+    with :data:`PROVEN_EPS_USES` when :func:`eps_terms_proven`)."""
+    return {**VARTHETA_USES, **(PROVEN_EPS_USES if eps_terms_proven(c) else {})}
 
 
 def verdict(gc: dict, c: Constants) -> dict:
@@ -482,10 +520,11 @@ def verdict(gc: dict, c: Constants) -> dict:
     it uses is proven (or exact); otherwise it names the computed and estimated ones."""
     kinds = {k: v.kind for k, v in c.kinds.items()}
     kinds["samples"] = ESTIMATED
-    used = set(CONDITIONS_USE) | {u for uses in VARTHETA_USES.values() for u in uses}
+    uses_now = vartheta_uses(c)
+    used = set(CONDITIONS_USE) | {u for uses in uses_now.values() for u in uses}
     estimated = sorted(k for k in used if kinds.get(k) == ESTIMATED and k != "samples")
     computed = sorted(k for k in used if kinds.get(k) == COMPUTED)
-    sampled_varthetas = sorted(k for k, uses in VARTHETA_USES.items() if "samples" in uses)
+    sampled_varthetas = sorted(k for k, uses in uses_now.items() if "samples" in uses)
     if gc["feasible"]:
         words = ("satisfied, with estimated constants: an estimate, not a proof" if estimated or sampled_varthetas
                  else "satisfied, with proven bounds on chi and the run's computed constants")

@@ -85,11 +85,12 @@ class Constants:
     Z_bar: float
     samples: int
     notes: list[str]
+    sup_G: float = float("nan")        # sup ||g R^-1 g'|| on chi (older results files have none)
     kinds: dict[str, ConstantKind] = field(default_factory=dict)   # name -> how it was obtained
     run_infima: dict[str, float] = field(default_factory=dict)      # c, y, Gamma_lower over the whole run
 
 
-CONSTANT_NAMES = ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma", "eps_bar", "eps_prime", "W_bar", "Gamma_lower", "nu",
+CONSTANT_NAMES = ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma", "sup_G", "eps_bar", "eps_prime", "W_bar", "Gamma_lower", "nu",
                   "y_lower", "c_lower", "q_lower", "Z_bar")
 
 

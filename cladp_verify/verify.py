@@ -201,7 +201,7 @@ def _gain_conditions(out: Verification, scn: Scenario, ref: Reference, c, extra)
         out.constants.notes.append("no reference.theta: the final estimates stand in for theta*")
     out.varthetas = th
     th.kinds = {k: ("estimated" if "samples" in uses else "from the constants: " + ", ".join(uses))
-                for k, uses in conditions.VARTHETA_USES.items()}
+                for k, uses in conditions.vartheta_uses(c).items()}
     out.gain_conditions = _record(GainConditions, gc)
     Z = extra["Z"]
     out.observed_Z = ObservedZ(initial=float(Z[0]), max=float(np.max(Z)), tail_max=float(np.max(Z[int(0.9 * len(Z)):])))

@@ -448,3 +448,31 @@ def test_class_k_bounds_of_a_quadratic_value_function_are_its_proven_eigenvalues
     assert info["kind"] == "computed" and info["V_star_over_x2"][0] == pytest.approx(0.5, abs=1e-9)
     _, info = conditions.class_k_ratio(fo, c, reference.resolve(fo), np.array([[0.5], [1.0]]))
     assert info["kind"] == "estimated"
+
+
+def test_varthetas_4_to_6_from_proven_suprema_bound_their_sampled_values():
+    """On the flagship (analytic V*, so eps' is proven), vartheta_4 .. vartheta_6 come from
+    proven suprema (sup ||g R^-1 g'||, eps', sigma', G_sigma) and are at least the maxima of
+    their terms over the samples of chi; the verdict no longer lists them as sampled."""
+    import copy
+
+    from cladp_verify import pipeline, reference
+    from cladp_verify.findings import ConstantKind
+    from cladp_verify.verify import chi_samples
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml")
+    res = pipeline.run(scn, verification=False)
+    ref = reference.resolve(scn)
+    X, _, chi = chi_samples(scn, res.series)
+    c, extra = conditions.constants(scn, res.series, ref, np.asarray(ref.theta, float), X,
+                                    scn.config.verification.warmup, chi)
+    assert c.kinds["sup_G"].kind == "proven" and conditions.eps_terms_proven(c)
+    assert c.sup_G >= 9.0 >= c.kinds["sup_G"].sampled - 1e-9       # ||g||^2 = (cos(2 x1) + 2)^2 <= 9, at x1 = 0
+    proven = conditions.varthetas(scn, c, ref.critic_weights, extra)
+    sampled_c = copy.deepcopy(c)
+    sampled_c.kinds["sup_G"] = ConstantKind("estimated", "as sampled")
+    sampled = conditions.varthetas(scn, sampled_c, ref.critic_weights, extra)
+    for k in ("v4", "v5", "v6"):
+        assert getattr(proven, k) >= getattr(sampled, k), k
+    assert (proven.v1, proven.v2, proven.v3, proven.v7) == (sampled.v1, sampled.v2, sampled.v3, sampled.v7)
+    assert not any("sampled terms" in e for e in conditions.verdict({"feasible": False}, c)["estimated"])
+    assert any("sampled terms" in e for e in conditions.verdict({"feasible": False}, sampled_c)["estimated"])
