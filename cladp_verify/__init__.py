@@ -37,19 +37,21 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
 
 def run(scenario: Scenario | str | Path, overrides: list[str] | None = None, verification: bool | None = None,
         progress: Callable[[int, int], object] | None = None) -> Results:
-    """Run a scenario (a :class:`Scenario` or a path) and judge it: the reference, the
+    """Run a scenario (a :class:`Scenario` or a path, with ``overrides`` applied either
+    way; ``results.settings.overrides`` lists every override the run's scenario had) and judge it: the reference, the
     simulation, the verification engine (when enabled, or ``verification=True``), the
     optimal-control reference, every gate. Returns :class:`Results`; nothing is written.
     ``progress(k, n_steps)`` is called every 1000 steps (it may raise to stop the run)."""
     from . import pipeline
-    return pipeline.run(_scenario(scenario, overrides), verification=verification, progress=progress,
-                        overrides=overrides)
+    return pipeline.run(_scenario(scenario, overrides), verification=verification, progress=progress)
 
 
 def _scenario(scenario: Scenario | str | Path, overrides: list[str] | None) -> Scenario:
-    """``scenario`` itself, or the scenario file at that path loaded with ``overrides``."""
-    from .scenario import Scenario
-    return scenario if isinstance(scenario, Scenario) else load(scenario, overrides)
+    """The scenario file at that path loaded with ``overrides``, or a loaded scenario with
+    ``overrides`` applied (its file loaded again with its own overrides and these, checked
+    against its hash: :func:`cladp_verify.scenario.with_overrides`)."""
+    from .scenario import Scenario, with_overrides
+    return with_overrides(scenario, overrides) if isinstance(scenario, Scenario) else load(scenario, overrides)
 
 
 def export_policy(results_dir: str | Path, out: str | Path, fmi: int = 2, ssp: str | Path | None = None) -> Path:

@@ -55,30 +55,32 @@ def _keeps_cwd(func: Callable[Concatenate[Scenario, _P], Results]) -> Callable[C
 
 
 @_keeps_cwd
-def run(scn: Scenario, *, verification: bool | None = None, progress: Progress | None = None,
-        overrides: list[str] | None = None) -> Results:
+def run(scn: Scenario, *, verification: bool | None = None, progress: Progress | None = None) -> Results:
     """Run ``scn`` and judge it: the reference, the simulation, the verification engine
     (when the scenario enables it, or ``verification``), the optimal-control reference
     (when enabled and the run completed), every gate, and the value and policy maps.
 
     ``progress(k, n_steps)`` is called every 1000 steps (it may raise to stop the run).
-    Nothing is written; see :func:`save`.
+    Nothing is written; see :func:`save`. The run records the overrides ``scn`` was
+    loaded with; a scenario changed in memory after loading is refused
+    (:func:`cladp_verify.scenario.check_unchanged`).
     """
+    scenario.check_unchanged(scn)
     try:
         ref = reference.resolve(scn)
     except FMUCallError as e:                   # the FMU fails while it is linearized: a failed run
         return _without_reference(scn, Failure("fmu_error", f"the LQR reference could not linearize the FMU: {e}",
-                                               e.time, call=e.call), progress, overrides)
+                                               e.time, call=e.call), progress)
     except (ArithmeticError, np.linalg.LinAlgError, ValueError, TypeError) as e:
         return _without_reference(scn, Failure("numerical", "the reference could not be computed (the basis or the "
                                                f"reference value is not finite on the fit box?): {type(e).__name__}: "
-                                               f"{e}", 0.0), progress, overrides)
+                                               f"{e}", 0.0), progress)
     res = simulation.simulate(scn, progress=progress)
     if ref.detail.get("equilibrium") is False:
         res.warnings.append(f"{scn.path} [reference.source]: the plant's derivatives at the origin are "
                             f"{np.round(ref.detail['derivative_at_origin'], 6).tolist()}, not zero: the origin is not an "
                             "equilibrium, so the LQR reference (and regulation to the origin) describe another problem")
-    res.settings.overrides = list(overrides or [])
+    res.settings.overrides = list(scn.overrides)
     res.reference = ref
     if verification or (verification is None and scn.config.verification.enabled):
         from .verify import verify
@@ -94,12 +96,11 @@ def run(scn: Scenario, *, verification: bool | None = None, progress: Progress |
     return res
 
 
-def _without_reference(scn: Scenario, failure: Failure, progress: Progress | None, overrides: list[str] | None
-                       ) -> Results:
+def _without_reference(scn: Scenario, failure: Failure, progress: Progress | None) -> Results:
     """A run whose reference could not be computed: the simulation's own outcome where it
     failed too, else ``failure``; judged as failed."""
     res = simulation.simulate(scn, progress=progress)
-    res.settings.overrides = list(overrides or [])
+    res.settings.overrides = list(scn.overrides)
     if res.status == "completed":
         res.status, res.failure = "failed", failure
     res.gates = gates.evaluate_all(scn.config.gates, res)
@@ -155,6 +156,6 @@ def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Pa
     scn = scenario.load(path, overrides)
     out_dir = Path(out).absolute() if out is not None else default_out(scn)
     check_writable(out_dir)                   # refused before the run: a file, or a folder of the user's
-    res = run(scn, verification=verification, progress=progress, overrides=overrides)
+    res = run(scn, verification=verification, progress=progress)
     save(res, out_dir, fmt or scn.config.output.format, standalone=standalone, shared=shared)
     return res, out_dir

@@ -52,6 +52,8 @@ class Scenario:
     symbols: dict[str, sp.Symbol]
     definitions: dict[str, sp.Expr]
     warnings: list[str] = field(default_factory=list)
+    overrides: list[str] = field(default_factory=list)     # the ``--set`` items :func:`load` applied
+    loaded_config: str = ""            # ``config`` as loaded (JSON): :func:`check_unchanged` compares
 
     @property
     def name(self) -> str:
@@ -256,11 +258,41 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     except InputError as e:                     # a cross-field rule of the schema
         raise InputError(e.message, file=file, key=e.key, line=_line_of(text, e.key or "")) from None
     try:
-        return build(cfg, path, hashlib.sha256(raw).hexdigest())
+        scn = build(cfg, path, hashlib.sha256(raw).hexdigest())
     except InputError as e:
         if e.file is not None:
             raise
         raise InputError(e.message, file=file, key=e.key, line=_line_of(text, e.key or "")) from None
+    scn.overrides, scn.loaded_config = list(overrides or []), cfg.model_dump_json()
+    return scn
+
+
+def check_unchanged(scn: Scenario) -> None:
+    """Refuse a scenario whose ``config`` was changed in memory after :func:`load`: a run
+    records the file, its hash and the overrides, which would not describe it (and parts
+    of the config, such as the gains, were built into the scenario at load and would not
+    even take effect)."""
+    if scn.loaded_config and scn.config.model_dump_json() != scn.loaded_config:
+        raise InputError("the scenario's config was changed after it was loaded: a run records the file, its hash and "
+                         "its overrides, which would not describe it; give the change as an override instead "
+                         "(cv.load(path, ['key=value']) or cv.run(scenario, ['key=value']))", file=str(scn.path))
+
+
+def with_overrides(scn: Scenario, overrides: list[str] | None) -> Scenario:
+    """``scn`` with further ``--set`` items applied: its file loaded again with its own
+    overrides, then ``overrides``, through the same validation as ``--set``. Refused when
+    the file is gone or changed since ``scn`` was loaded (the run would not be ``scn``'s)."""
+    check_unchanged(scn)
+    if not overrides:
+        return scn
+    if not scn.path.is_file():
+        raise InputError("overrides need the loaded scenario's file, which is not there any more; load the scenario "
+                         "again", file=str(scn.path))
+    new = load(scn.path, [*scn.overrides, *overrides])
+    if new.sha256 != scn.sha256:
+        raise InputError("the scenario file changed since it was loaded, so overrides cannot be applied to the loaded "
+                         "scenario; load it again (cv.load) to run what the file says now", file=str(scn.path))
+    return new
 
 
 def _expressions(cfg: ScenarioConfig, file: str

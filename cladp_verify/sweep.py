@@ -191,7 +191,7 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
             raise RunTimeout(f"run exceeded the time limit of {time_limit:g} s")
     try:
         scn = scenario.load(scenario_path, overrides)
-        res = pipeline.run(scn, progress=progress, overrides=overrides)
+        res = pipeline.run(scn, progress=progress)
     except RunTimeout as e:
         return {"status": "failed", "reason": "timeout", "passed": False, "detail": str(e),
                 "wall_time": time.perf_counter() - t0}

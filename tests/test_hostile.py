@@ -683,3 +683,96 @@ def test_fmu_build_onto_a_folder_is_refused(tmp_path, capsys):
     _refused(main(["fmu", "build", str(FMUS / "two_state.fmu"), "-o", str(target)]), capsys.readouterr().err, target,
              "existing folder")
     assert target.is_dir() and not any(target.iterdir()) and not list(tmp_path.glob(".built.fmu.*"))
+
+
+# ---- truth in results: overrides with a loaded scenario, FILL IN markers (issue 26) ---------------
+
+FIRST = SCENARIOS / "first_order_conditions.toml"
+
+
+def _first_order_copy(tmp_path: Path) -> Path:
+    path = tmp_path / "first.toml"
+    path.write_text(FIRST.read_text().replace('fmu = "../fmus/first_order.fmu"',
+                                              f'fmu = "{FMUS / "first_order.fmu"}"'))
+    return path
+
+
+@pytest.mark.parametrize("loaded_with, given, duration, dt", [
+    ([], ["duration=0.2"], 0.2, 0.001),
+    (["duration=0.5"], ["duration=0.2"], 0.2, 0.001),           # the later override wins, both are recorded
+    (["duration=0.3"], ["dt=0.002"], 0.3, 0.002),               # the loaded override stays applied
+    (["duration=0.25"], [], 0.25, 0.001),                       # recorded even with nothing given to cv.run
+    (["duration=0.25"], None, 0.25, 0.001),
+])
+def test_overrides_given_with_a_loaded_scenario_are_applied_and_recorded_as_applied(loaded_with, given, duration,
+                                                                                     dt):
+    import cladp_verify as cv
+    res = cv.run(cv.load(FIRST, loaded_with), given)
+    assert res.settings.duration == duration and res.settings.dt == dt
+    assert abs(res.series["t"][-1] - duration) < 1e-9 and res.settings.steps == round(duration / dt)
+    assert res.settings.overrides == [*loaded_with, *(given or [])]
+
+
+def test_a_loaded_scenarios_recorded_overrides_are_what_export_loads_again(tmp_path):
+    # the policy export loads the scenario from the path and the overrides the run recorded
+    import cladp_verify as cv
+    from cladp_verify.export import scenario_of
+    cv.run(cv.load(FIRST, ["duration=0.2"]), ["gains.eta_a1=3.5"]).save(tmp_path / "run")
+    _, scn = scenario_of(tmp_path / "run")
+    assert scn.config.duration == 0.2 and scn.config.gains.eta_a1 == 3.5
+
+
+@pytest.mark.parametrize("given, key, words", [
+    (["gains.eta_c9=1"], "gains.eta_c9", "unknown key"),
+    (["duration=-1"], "duration", ""),
+    (["duration=inf"], "duration", "finite number"),
+    (["no-equals-sign"], "--set", "KEY=VALUE"),
+])
+def test_bad_overrides_with_a_loaded_scenario_are_refused_as_set_refuses_them(given, key, words):
+    import cladp_verify as cv
+    from cladp_verify.errors import InputError
+    with pytest.raises(InputError) as e:
+        cv.run(cv.load(FIRST), given)
+    assert e.value.file == str(FIRST) and e.value.key == key and words in e.value.message
+
+
+def test_overrides_with_a_loaded_scenario_whose_file_changed_or_went_are_refused(tmp_path):
+    import cladp_verify as cv
+    from cladp_verify.errors import InputError
+    path = _first_order_copy(tmp_path)
+    scn = cv.load(path)
+    path.write_text(path.read_text().replace("duration = 10.0", "duration = 3.0"))
+    with pytest.raises(InputError, match="changed since it was loaded") as e:
+        cv.run(scn, ["duration=0.2"])
+    assert e.value.file == str(path)
+    path.unlink()
+    with pytest.raises(InputError, match="not there any more"):
+        cv.run(scn, ["duration=0.2"])
+
+
+@pytest.mark.parametrize("change", ["duration", "gains", "controller"])
+def test_a_scenario_changed_in_memory_after_loading_is_refused_not_run_as_another(change):
+    # the gains are built into the scenario at load: a change to scn.config.gains had no effect
+    import cladp_verify as cv
+    from cladp_verify.errors import InputError
+    scn = cv.load(FIRST, ["duration=0.2"])
+    if change == "duration":
+        scn.config.duration = 0.1
+    elif change == "gains":
+        scn.config.gains.eta_c1 = 5.0
+    else:
+        scn.config.controller.learning = False
+    for given in (None, ["dt=0.002"]):
+        with pytest.raises(InputError, match="changed after it was loaded"):
+            cv.run(scn, given)
+
+
+def test_export_controller_applies_overrides_given_with_a_loaded_scenario(tmp_path):
+    import cladp_verify as cv
+    from cladp_verify.errors import InputError
+    scn = cv.load(FIRST)                       # exact derivatives: the learning FMU refuses them
+    with pytest.raises(InputError, match="savitzky-golay"):
+        cv.export_controller(scn, tmp_path / "c.fmu")
+    fmu = cv.export_controller(scn, tmp_path / "c.fmu", overrides=['controller.derivatives="savitzky-golay"'])
+    description = zipfile.ZipFile(fmu).read("modelDescription.xml").decode()
+    assert 'overrides="[&#34;controller.derivatives=' in description and "with the overrides" in description

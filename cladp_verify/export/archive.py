@@ -162,3 +162,15 @@ def model_description(fmi: int, variables: list[Variable], *, identifier: str, m
     env = jinja2.Environment(loader=jinja2.PackageLoader("cladp_verify", "templates"), keep_trailing_newline=True,
                              undefined=jinja2.StrictUndefined)
     return env.get_template(f"export_fmi{fmi}.xml.j2").render(d=d)
+
+
+def overrides_note(scn) -> str:
+    """``", with the overrides a=1, b=2"`` for a scenario loaded with ``--set`` items, else
+    ``""``: an exported FMU's description names what it was built from, not only the file."""
+    return f", with the overrides {', '.join(scn.overrides)}" if scn.overrides else ""
+
+
+def overrides_annotation(scn) -> dict[str, str]:
+    """``{"overrides": "[...]"}`` (JSON) for the vendor annotation when the scenario had overrides."""
+    import json
+    return {"overrides": json.dumps(list(scn.overrides))} if scn.overrides else {}

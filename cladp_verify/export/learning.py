@@ -29,7 +29,7 @@ from .. import controllers, kernel, laws
 from ..errors import InputError
 from ..identifier import SavitzkyGolay
 from ..layout import CONTROLLER_STATE, Counter, Field, Table
-from .archive import Variable, build_fmu, c_array, c_double, fmu_files, guid
+from .archive import Variable, build_fmu, c_array, c_double, fmu_files, guid, overrides_annotation, overrides_note
 
 IDENTIFIER = "controller"
 #: The integrators the FMU steps with, ``CV_<NAME>`` in C (``CV_INTEGRATOR`` is the scenario's).
@@ -156,9 +156,10 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     source = [*head, kernel.template("inverse.c"), kernel.template("kernel.c"), kernel.template("controller.c")]
     desc = (f"The learning controller (concurrent-learning actor-critic, Kamalapurkar, Walters and Dixon) of "
             f"scenario {scn.name} (sha256 {scn.sha256}): {cfg.controller.laws} laws, {cfg.controller.actor} actor, "
-            f"{cfg.plant.integrator} at the fixed communication step {cfg.dt!r}")
+            f"{cfg.plant.integrator} at the fixed communication step {cfg.dt!r}{overrides_note(scn)}")
     return fmu_files(fmi, rows, source, identifier=IDENTIFIER, token=gid, me=False,
                      model_name="learning controller of " + scn.name, description=desc, tag="Controller",
                      step=float(cfg.dt), stop=float(cfg.duration),
                      annotation={"scenario": scn.name, "scenarioSha256": scn.sha256, "laws": cfg.controller.laws,
-                                 "integrator": cfg.plant.integrator, "stepSize": repr(float(cfg.dt))})
+                                 "integrator": cfg.plant.integrator, "stepSize": repr(float(cfg.dt)),
+                                 **overrides_annotation(scn)})

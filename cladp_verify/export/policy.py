@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import kernel, results, scenario
 from ..errors import InputError
-from .archive import Variable, build_fmu, fmu_files, guid
+from .archive import Variable, build_fmu, fmu_files, guid, overrides_annotation, overrides_note
 
 IDENTIFIER = "policy"
 
@@ -66,10 +66,11 @@ def _files(scn, Wa: np.ndarray, verdict: str, fmi: int) -> dict[str, bytes]:
     source = [kernel.terms_source(scn.model), f"#define CV_START_VALUES {', '.join(repr(v) for v in starts)}",
               kernel.template("inverse.c"), kernel.template("policy.c")]
     desc = (f"The learned policy u = -1/2 R^-1 g(x)' sigma'(x)' Wa of scenario {scn.name} "
-            f"(sha256 {scn.sha256}), exported from a run whose verdict is: {verdict}")
+            f"(sha256 {scn.sha256}{overrides_note(scn)}), exported from a run whose verdict is: {verdict}")
     return fmu_files(fmi, rows, source, identifier=IDENTIFIER, token=_guid(scn, Wa, fmi), me=True,
                      model_name="policy of " + scn.name, description=desc, tag="Run",
-                     annotation={"scenario": scn.name, "scenarioSha256": scn.sha256, "verdict": verdict})
+                     annotation={"scenario": scn.name, "scenarioSha256": scn.sha256, "verdict": verdict,
+                                 **overrides_annotation(scn)})
 
 
 def _guid(scn, Wa, fmi: int = 2) -> str:
