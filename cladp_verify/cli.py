@@ -696,8 +696,15 @@ def _cmd_init(args) -> int:
     output_file(out, "--output")                     # a folder or a FIFO is refused, even with --force
     if out.exists() and not args.force:
         raise InputError("the scenario file exists; use --force to overwrite it", file=str(out), key="--output")
-    write_text(out, scaffold.scenario_text(args.fmu, out, args.kind, structural))
-    print(f"wrote {out}; run it with: cladp-verify run {out}")
+    text = scaffold.scenario_text(args.fmu, out, args.kind, structural)
+    write_text(out, text)
+    from .placeholders import MARKER, find
+    left = find(text)
+    if left:
+        print(f"wrote {out}; still to fill in (marked {MARKER}): {', '.join(p.describe() for p in left)}; run refuses "
+              "the scenario until each is written and its marker deleted")
+    else:
+        print(f"wrote {out}; run it with: cladp-verify run {out}")
     return EXIT_OK
 
 

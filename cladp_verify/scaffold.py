@@ -67,6 +67,11 @@ def scenario_text(fmu: str | Path, out: str | Path, kind: str | None = None,
                per_axis=5 if n <= 3 else 3, x0=[1.0] + [0.0] * (n - 1), lin=lin, num=_num, eye=_eye,
                placeholder_Y="[" + ", ".join("[" + ", ".join(f'"{x[i]}"' if i == j else "0" for j in range(n)) + "]"
                                              for i in range(n)) + "]")
+    unusable = _degenerate(lin[0], lin[1], structural) if lin is not None else None
+    if unusable:                                # placeholders marked FILL IN, as without a linearization
+        lin = ctx["lin"] = None
+    ctx["why"] = unusable or ("the FMU has no Model Exchange side" if "ME" not in info.kinds else
+                              "the FMU has no continuous states") + ", so init cannot linearize it"
     if lin is not None:
         A, B = lin
         entries = [(i, j) for i in range(n) for j in range(n) if abs(A[i, j]) > TOL]
@@ -74,6 +79,19 @@ def scenario_text(fmu: str | Path, out: str | Path, kind: str | None = None,
                    Y=[[x[j] if i == r else 0 for (r, j) in entries] for i in range(n)],
                    g=[[_num(B[i, k]) for k in range(len(u))] for i in range(n)])
     return _TEMPLATE.get_template("scenario.toml.j2").render(**ctx)
+
+
+def _degenerate(A: np.ndarray, B: np.ndarray, structural: dict[str, int] | None) -> str | None:
+    """Why a linearization gives no model to start from (A = 0: no unknown parameter for
+    the identifier; B = 0: no input reaches the states), or None."""
+    zero = {name: what for name, M, what in (("A", A, "no unknown parameter for the identifier"),
+                                               ("B", B, "no input reaches the states")) if not np.any(np.abs(M) > TOL)}
+    if not zero:
+        return None
+    given = f" with {', '.join(f'{k} = {v}' for k, v in structural.items())}" if structural else ""
+    why = (f"the FMU's linearization at the origin{given} (and its own start values) has {' and '.join(zero)} = 0: "
+           f"{' and '.join(zero.values())}; set the FMU's parameters in plant.parameters, or write the model")
+    return re.sub(r"[\x00-\x1f\x7f]", "?", why)      # one comment line: no name can start a TOML line
 
 
 def _linearization(fmu: Path, info: FMUInfo, states, inputs, structural):

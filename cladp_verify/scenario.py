@@ -241,12 +241,15 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
         raise InputError(f"TOML syntax error: {e}", file=file, line=int(m.group(1)) if m else None) from None
     except InputError as e:
         raise InputError(e.message, file=file, key=e.key) from None
+    set_keys = []
     for item in overrides or []:
         try:
             key, value = parse_override(item)
             apply_override(data, key, value)
         except InputError as e:
             raise InputError(e.message, file=file, key=e.key) from None
+        set_keys.append(key)
+    _refuse_placeholders(text, set_keys, file)
     try:
         check_limits(data)
     except InputError as e:
@@ -265,6 +268,18 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
         raise InputError(e.message, file=file, key=e.key, line=_line_of(text, e.key or "")) from None
     scn.overrides, scn.loaded_config = list(overrides or []), cfg.model_dump_json()
     return scn
+
+
+def _refuse_placeholders(text: str, set_keys: list[str], file: str) -> None:
+    """Refuse a scenario that still holds ``FILL IN`` markers (:mod:`cladp_verify.placeholders`)
+    on keys no ``--set`` gives, naming each."""
+    from .placeholders import MARKER, unfilled
+    left = unfilled(text, set_keys)
+    if left:
+        first = left[0]
+        raise InputError(f"the scenario still has {len(left)} {MARKER} marker{'s' if len(left) > 1 else ''} (from "
+                         f"cladp-verify init): {', '.join(p.describe() for p in left)}; write each marked value and "
+                         f"delete its '# {MARKER}' comment", file=file, key=first.key, line=first.line)
 
 
 def check_unchanged(scn: Scenario) -> None:

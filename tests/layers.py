@@ -25,7 +25,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("plant", ("fmu",)),
     ("controller", ("laws", "model", "extrapolation", "actor", "critic", "identifier", "controller", "design", "kernel",
               "baseline")),
-    ("scenario", ("gatekinds", "schema", "scenario", "scaffold")),
+    ("scenario", ("gatekinds", "schema", "placeholders", "scenario", "scaffold")),
     ("reference", ("reference",)),
     ("views of a run", ("findings", "timeseries", "plots", "report")),
     ("results", ("results",)),

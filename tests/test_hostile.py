@@ -776,3 +776,147 @@ def test_export_controller_applies_overrides_given_with_a_loaded_scenario(tmp_pa
     fmu = cv.export_controller(scn, tmp_path / "c.fmu", overrides=['controller.derivatives="savitzky-golay"'])
     description = zipfile.ZipFile(fmu).read("modelDescription.xml").decode()
     assert 'overrides="[&#34;controller.derivatives=' in description and "with the overrides" in description
+
+
+MARKED = [   # (case, the edit of BASE, what the refusal names)
+    ("trailing", [("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]   # FILL IN")], ["system.Q (line 18)"]),
+    ("no-space-and-colon", [("R = [[1]]", "R = [[1]]  #FILL IN: the weights")], ["system.R (line 19)"]),
+    ("last-line-of-a-multi-line-value", [('[0, 0, "x1", "x2*(1 - c^2)"]]', '[0, 0, "x1", "x2*(1 - c^2)"]]  # FILL IN')],
+     ["system.Y (line 16)"]),
+    ("first-line-of-a-multi-line-value", [('Y = [["x1", "x2", 0, 0],', 'Y = [["x1", "x2", 0, 0],  # FILL IN')],
+     ["system.Y (line 15)"]),
+    ("table-header", [("[gains]", "[gains]  # FILL IN")], ["gains (line 33)"]),
+    ("array-of-tables-header", [("[[gates]]\nkind = \"critic_weights\"", "[[gates]]  # FILL IN\nkind = \"critic_weights\"")],
+     ["gates.0 (line 76)"]),
+    ("top-level-key", [("dt = 0.001", "dt = 0.001  # FILL IN")], ["dt (line 8)"]),
+    ("own-line-above-its-key", [("Q = [[1, 0], [0, 1]]", "# FILL IN: your weights\nQ = [[1, 0], [0, 1]]")],
+     ["system.Q (line 18)"]),
+    ("a-note-of-its-own", [("duration = 10.0", "duration = 10.0\n\n# FILL IN the rest\n")], ["a FILL IN note at line 9"]),
+    ("two-keys", [("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]  # FILL IN"), ("R = [[1]]", "R = [[1]]  # FILL IN")],
+     ["system.Q (line 18)", "system.R (line 19)"]),
+]
+
+
+def _edited(tmp_path: Path, edits, name: str = "marked.toml") -> Path:
+    text = BASE
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("case, edits, named", MARKED, ids=[m[0] for m in MARKED])
+def test_a_scenario_with_fill_in_markers_is_refused_naming_each_marked_key(case, edits, named, tmp_path, capsys):
+    path = _edited(tmp_path, edits)
+    out = tmp_path / "out"
+    _refused(main(["run", str(path), "--out", str(out), *SHORT]), capsys.readouterr().err, path, "FILL IN marker")
+    assert not out.exists()
+    from cladp_verify import scenario
+    from cladp_verify.errors import InputError
+    with pytest.raises(InputError) as e:
+        scenario.load(path)
+    assert f"{len(named)} FILL IN marker" in e.value.message and f": {', '.join(named)}; write" in e.value.message
+    assert e.value.file == str(path) and e.value.line == int(named[0].rsplit(" ", 1)[1].strip(")"))
+
+
+NOT_MARKED = [   # the words where a marker cannot be: the scenario loads
+    ("in-a-string", [('V* = 0.5*x1^2 + x2^2"', 'V* = 0.5*x1^2 + x2^2 # FILL IN later"')]),
+    ("the-whole-string", [('description = "Two-state nonlinear system, paper\'s laws; V* = 0.5*x1^2 + x2^2"',
+                           'description = "# FILL IN"')]),
+    ("a-literal-string", [('description = "Two-state nonlinear system, paper\'s laws; V* = 0.5*x1^2 + x2^2"',
+                           "description = '#FILL IN'")]),
+    ("a-line-of-a-multi-line-string", [('description = "Two-state nonlinear system, paper\'s laws; V* = 0.5*x1^2 + x2^2"',
+                                        'description = """two states\n# FILL IN: not a comment\n"""')]),
+    ("later-in-another-comment", [("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]  # weights; see # FILL IN")]),
+    ("lower-case", [("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]  # fill in")]),
+]
+
+
+@pytest.mark.parametrize("case, edits", NOT_MARKED, ids=[m[0] for m in NOT_MARKED])
+def test_the_marker_words_in_a_string_or_inside_another_comment_are_not_a_marker(case, edits, tmp_path):
+    from cladp_verify import placeholders, scenario
+    path = _edited(tmp_path, edits)
+    assert placeholders.find(path.read_text()) == []
+    scenario.load(path)
+
+
+def test_a_set_on_a_marked_key_fills_it_and_other_sets_do_not(tmp_path, capsys):
+    from cladp_verify import scenario
+    from cladp_verify.errors import InputError
+    path = _edited(tmp_path, MARKED[-1][1])                      # Q and R marked
+    assert scenario.load(path, ["system.Q=[[2, 0], [0, 2]]", "system.R=[[1]]"]).config.system.Q == [[2, 0], [0, 2]]
+    with pytest.raises(InputError, match=r"system\.R \(line 19\)") as e:
+        scenario.load(path, ["system.Q=[[2, 0], [0, 2]]", "duration=1"])
+    assert "system.Q" not in e.value.message
+
+
+@pytest.mark.parametrize("command", ["run", "verify", "gate", "sweep", "tune", "export"])
+def test_every_command_that_loads_a_scenario_refuses_fill_in_markers(command, tmp_path, capsys):
+    path = _edited(tmp_path, MARKED[-1][1])
+    out = tmp_path / "out"
+    args = {"run": ["run", str(path), "--out", str(out)], "verify": ["verify", str(path), "--out", str(out)],
+            "gate": ["gate", str(path), "--out-root", str(out)], "tune": ["tune", str(path), "--out", str(out)],
+            "sweep": ["sweep", str(path), "--runs", "1", "--out", str(out)],
+            "export": ["export", str(path), "--learning", "-o", str(tmp_path / "c.fmu")]}[command]
+    err = (main(args), capsys.readouterr().err)
+    _refused(*err, path, "system.Q (line 18), system.R (line 19)")
+    assert not out.exists() and not (tmp_path / "c.fmu").exists()
+
+
+@pytest.fixture(scope="module")
+def init_fmus(tmp_path_factory):
+    from foreign import own
+    out = tmp_path_factory.mktemp("init-fmus")
+    return {name: own(name, out) for name in ("cs_only_msd", "statespace3")}
+
+
+CS_ONLY_FILLED = [   # the mass-spring-damper's model in place of init's placeholders
+    (r'^parameters = .*# FILL IN$', 'parameters = ["k", "c"]\nf0 = ["vel", "0"]'),
+    (r'^Y = .*# FILL IN$', 'Y = [[0, 0], ["-pos", "-vel"]]'),
+    (r'^g = .*# FILL IN$', 'g = [[0], [1]]'),
+    (r'^theta = .*# FILL IN.*$', 'theta = [2.0, 0.5]'),
+]
+
+
+def test_init_on_a_co_simulation_only_fmu_says_what_is_left_and_run_refuses_it_until_filled_in(init_fmus, tmp_path,
+                                                                                                capsys):
+    import re
+
+    from cladp_verify import scenario
+    path = tmp_path / "cs.toml"
+    assert main(["init", str(init_fmus["cs_only_msd"]), "-o", str(path)]) == 0
+    said = capsys.readouterr().out
+    assert "run it with" not in said and "still to fill in" in said
+    keys = ["system.parameters", "system.Y", "system.g", "reference.theta"]
+    assert all(k in said for k in keys), said
+    out = tmp_path / "out"
+    _refused(main(["run", str(path), "--out", str(out), *SHORT]), capsys.readouterr().err, path,
+             "4 FILL IN markers")
+    assert not out.exists()
+    text = path.read_text()
+    for pattern, replacement in CS_ONLY_FILLED:
+        text = re.sub(pattern, replacement, text, count=1, flags=re.M)
+    path.write_text(text)
+    scn = scenario.load(path)                          # init's own notes are not markers
+    assert scn.config.system.parameters == ["k", "c"] and scn.config.reference.theta == [2.0, 0.5]
+
+
+def test_init_whose_linearization_is_zero_marks_the_model_instead_of_writing_no_parameters(init_fmus, tmp_path,
+                                                                                          capsys):
+    # statespace3 with n = 2: its A and B start values are for n = 3, so the FMU linearizes to zero
+    import tomllib
+
+    from cladp_verify import placeholders
+    path = tmp_path / "ss.toml"
+    assert main(["init", str(init_fmus["statespace3"]), "-o", str(path), "--structural", "n=2"]) == 0
+    said = capsys.readouterr().out
+    text = path.read_text()
+    assert tomllib.loads(text)["system"]["parameters"] != [] and "A and B = 0" in text
+    assert "run it with" not in said and "system.parameters (line" in said and "system.g (line" in said
+    assert [p.key for p in placeholders.find(text)] == ["system.parameters", "system.Y", "system.g", "reference.theta"]
+    _refused(main(["run", str(path), "--out", str(tmp_path / "out")]), capsys.readouterr().err, path, "FILL IN")
+    assert main(["init", str(init_fmus["statespace3"]), "-o", str(tmp_path / "s3.toml")]) == 0
+    assert "run it with" in capsys.readouterr().out                # n = 3: a complete scenario, no marker
+    assert placeholders.find((tmp_path / "s3.toml").read_text()) == []

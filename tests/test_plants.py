@@ -18,7 +18,7 @@ from shipped import FMUS, SCENARIOS
 
 from cladp_verify import pipeline, scenario, simulation
 from cladp_verify.cli import main
-from cladp_verify.errors import FMUCallError
+from cladp_verify.errors import FMUCallError, InputError
 from cladp_verify.fmu import build
 from cladp_verify.reference import FROM_MODEL
 from cladp_verify.simulation import open_loop
@@ -219,7 +219,8 @@ def test_init_on_a_co_simulation_only_fmu_says_what_to_fill_in(fmus, tmp_path):
     assert main(["init", str(fmus["pythonfmu"]), "-o", str(out)]) == 0
     text = out.read_text()
     assert "FILL IN" in text and 'kind = "CS"' in text
-    assert scenario.load(out).config.plant.kind == "CS"               # it loads; the model is the user's to write
+    with pytest.raises(InputError, match="FILL IN markers"):            # refused until the user writes the model
+        scenario.load(out)
 
 
 # ---- validation before anything runs --------------------------------------------------------------
