@@ -244,6 +244,7 @@ def _fmt(v) -> str:
 def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
     """The summary table of one run, from its ``results.json`` content; ``command_wall``
     is the whole command's wall time (loading, reference, verification and writing too)."""
+    from .gatekinds import verdict
     f = s["final"]
     st = s["settings"]
     wall = (f"{command_wall:.1f} s wall, of which simulation {s['wall_time']:.1f} s" if command_wall is not None
@@ -267,7 +268,7 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
         print(f"  {'gate':<22}{'value':>12}{'limit':>15}  result")
         for g in s["gates"]:
             limit = f"{g.get('relation', '')} {_fmt(g['limit'])}".strip()
-            print(f"  {g['name']:<22}{_fmt(g['value']):>12}{limit:>15}  {'pass' if g['passed'] else 'FAIL'}")
+            print(f"  {g['name']:<22}{_fmt(g['value']):>12}{limit:>15}  {verdict(g)}")
     print(f"  results   {Path(out_dir) / 'results.json'}")
     print(f"  report    {Path(out_dir) / 'report.html'}")
 

@@ -8,7 +8,7 @@ which has one evaluator per kind declared here (a test holds the two to the same
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -41,7 +41,7 @@ REGISTRY: dict[str, GateKind] = {
     "extrapolation_rank": GateKind(">", "min of lambda_min(sum_i w_i w_i'/rho_i)/N after `after` (eq:PEFreeCond)"),
     "gain_conditions": GateKind(">", "smallest margin of the sufficient gain conditions eq:conditions1",
                                 ("verification",)),
-    "decay_rate": GateKind("<=", "|alpha_learned / alpha_LQR - 1| of the LMI decay-rate certificates",
+    "decay_rate": GateKind("<=", "|alpha_learned / alpha_LQR - 1| of the LMI decay rates (estimated, on the linearization at the origin)",
                            ("verification", "tol"), "allowed relative difference from LQR's"),
     "region_of_attraction": GateKind("<", "V_hat(x0) against the level of the region-of-attraction estimate",
                                      ("verification",)),
@@ -80,3 +80,15 @@ def requirement_error(gate: GateConfig, has: dict[str, bool]) -> tuple[str, str]
         if need != "tol" and not has[need]:
             return "kind", f"a {gate.kind} gate needs {words[need]}"
     return None
+
+
+NOT_EVALUATED = "not evaluated"
+
+
+def verdict(gate: Any) -> str:
+    """A gate result's verdict as every view shows it (a :class:`~cladp_verify.results.GateResult`
+    or its ``results.json`` dict): ``pass``, ``FAIL``, or ``not evaluated`` for a gate that
+    could not be judged (the run failed, the verification was skipped, no sample after
+    ``after``): such a gate does not pass, but it was not measured failing either."""
+    get = gate.get if isinstance(gate, dict) else lambda k, d=None: getattr(gate, k, d)
+    return "pass" if get("passed") else ("FAIL" if get("evaluated", True) else NOT_EVALUATED)

@@ -24,6 +24,11 @@ __all__ = ["EVALUATORS", "REGISTRY", "GateConfig", "GateKind", "convergence_time
            "requirement_error"]
 
 
+class Unjudged(str):
+    """An evaluator's detail saying why the gate could not be judged (no verification, no
+    sample in its window): the gate is recorded as not evaluated, not as measured failing."""
+
+
 def _error(value, ref, metric: str) -> float:
     value, ref = np.asarray(value, float), np.asarray(ref, float)
     if metric == "rel_norm":
@@ -69,8 +74,8 @@ def _verification(res: Results) -> Verification | str:
     """The run's verification, or why it has none to judge: not run, or skipped."""
     ver = res.verification
     if ver is None:
-        return "verification was not run"
-    return f"verification skipped: {ver.skipped}" if ver.skipped else ver
+        return Unjudged("verification was not run")
+    return Unjudged(f"verification skipped: {ver.skipped}") if ver.skipped else ver
 
 
 def _gain_conditions(gate, res):
@@ -109,8 +114,12 @@ def _rank(key: str, eq: str):
     def evaluate(gate, res):
         t = res.series["t"]
         window = res.series[key][t >= gate.after]
-        v = float(np.min(window)) if len(window) else float("nan")
         limit = gate.tol or 0.0
+        if not len(window):
+            end = f"the run ended at t = {float(t[-1]):g} s" if len(t) else "nothing was recorded"
+            return None, limit, False, Unjudged(f"no recorded sample at t >= {gate.after:g} s to judge ({end}): "
+                                                "give the gate an earlier after, or run longer")
+        v = float(np.min(window))
         return (v, limit, bool(np.isfinite(v) and v > limit),
                 f"min over t >= {gate.after:g} s of the minimum eigenvalue ({eq}); must exceed the limit")
     return evaluate
@@ -149,9 +158,9 @@ def evaluate(gate: GateConfig, res: Results) -> GateResult:
         out.detail = f"run failed: {res.failure.message or res.failure.reason}"
         out.evaluated = False
         return out
-    out.value, out.limit, passed, out.detail = EVALUATORS[gate.kind](gate, res)
-    out.passed = bool(passed)
-    out.evaluated = not out.detail.startswith("verification ")
+    out.value, out.limit, passed, detail = EVALUATORS[gate.kind](gate, res)
+    out.passed, out.detail = bool(passed), str(detail)
+    out.evaluated = not isinstance(detail, Unjudged)
     if gate.kind == "convergence_time" and gate.expect != "converges":
         out.relation = "never"
     return out

@@ -14,6 +14,7 @@ import numpy as np
 
 from . import results as results_mod
 from .files import write_text
+from .gatekinds import verdict
 from .report import PLOTLY_FILE, _env, _finite, _layout, plotly_js, render_report, versions
 
 
@@ -131,7 +132,7 @@ def markdown_summary(run_dirs: list[Path]) -> str:
     lines = ["| scenario | verdict | gates |", "|---|---|---|"]
     for d in run_dirs:
         res = results_mod.load(d)
-        gates = "; ".join(f"{_md(g.name)} {'pass' if g.passed else 'FAIL'} ({_env.filters['num'](g.value)})"
+        gates = "; ".join(f"{_md(g.name)} {verdict(g)} ({_env.filters['num'](g.value)})"
                           for g in res.gates)
         lines.append(f"| {_md(res.scenario.name)} | {'PASS' if res.passed else 'FAIL'} | {gates} |")
     return "\n".join(lines) + "\n"

@@ -17,13 +17,15 @@ import jinja2
 import numpy as np
 
 from .findings import describe
-from .gatekinds import REGISTRY
+from .gatekinds import REGISTRY, verdict
 from .records import from_json
 from .timeseries import Names, label
 
 MAX_POINTS = 1500          # display decimation per series; results are not changed
 _env = jinja2.Environment(loader=jinja2.PackageLoader("cladp_verify", "templates"),
                           autoescape=True, trim_blocks=True, lstrip_blocks=True)
+_env.filters["verdict"] = verdict
+_env.filters["verdict_class"] = lambda g: {"pass": "pass", "FAIL": "fail"}.get(verdict(g), "skip")
 _env.filters["num"] = lambda v: ("n/a" if v is None else f"{v:.4g}" if isinstance(v, (int, float)) and not isinstance(v, bool)
                                  else ("[" + ", ".join(f"{x:.4g}" for x in v) + "]" if isinstance(v, list)
                                        and all(isinstance(x, (int, float)) for x in v) else str(v)))

@@ -920,3 +920,52 @@ def test_init_whose_linearization_is_zero_marks_the_model_instead_of_writing_no_
     assert main(["init", str(init_fmus["statespace3"]), "-o", str(tmp_path / "s3.toml")]) == 0
     assert "run it with" in capsys.readouterr().out                # n = 3: a complete scenario, no marker
     assert placeholders.find((tmp_path / "s3.toml").read_text()) == []
+
+
+# ---- truth in results: gates that could not be judged (issue 26) ----------------------------------
+
+@pytest.mark.parametrize("sets, unjudged", [
+    (["duration=0.5"], {"history_rank", "extrapolation_rank", "decay_rate", "region_of_attraction"}),   # after = 1
+    (["duration=1.1", "gates.3.after=2"], {"history_rank"}),
+    (["duration=0.5", "plant.divergence_limit=1.2"], {"critic_weights", "parameters", "final_state_norm",
+                                                       "history_rank", "extrapolation_rank", "decay_rate",
+                                                       "region_of_attraction"}),          # the run fails at t = 0
+])
+def test_gates_that_could_not_be_judged_say_not_evaluated_everywhere_not_fail(sets, unjudged, tmp_path, capsys):
+    import cladp_verify as cv
+    from cladp_verify.overview import markdown_summary
+    from cladp_verify.report import summary_html
+    out = tmp_path / "r"
+    code = main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out), *[a for s in sets for a in
+                                                                                       ("--set", s)]])
+    said = capsys.readouterr().out
+    res = json.loads((out / "results.json").read_text())
+    assert code == (1 if res["status"] == "failed" else 0) and not res["passed"]
+    gates = {g["name"]: g for g in res["gates"]}
+    assert {n for n, g in gates.items() if not g["evaluated"]} == unjudged
+    for name in unjudged:
+        assert not gates[name]["passed"] and gates[name]["value"] is None, gates[name]
+        line = next(ln for ln in said.splitlines() if ln.strip().startswith(name + " "))
+        assert line.rstrip().endswith("not evaluated"), line
+    if "history_rank" in unjudged and res["status"] == "completed":
+        assert "no recorded sample at t >=" in gates["history_rank"]["detail"]
+    report = (out / "report.html").read_text()
+    assert report.count('class="skip">not evaluated<') == len(unjudged)
+    loaded = cv.results.load(out)
+    assert summary_html(loaded).count("<td>not evaluated</td>") == len(unjudged)
+    assert markdown_summary([out]).count("not evaluated") == len(unjudged)
+
+
+def test_the_report_names_the_runs_overrides_and_claims_no_kernel_it_did_not_record(tmp_path):
+    import cladp_verify as cv
+    from cladp_verify import results
+    from cladp_verify.report import render_report
+    res = cv.run(cv.load(FIRST, ["duration=0.2"]), ["gains.eta_a1=3.5"])
+    html = render_report(res)
+    assert '<td class="mono" id="overrides">duration=0.2<br>gains.eta_a1=3.5</td>' in html
+    crashed = results.Results(scenario=res.scenario, status="failed", series={}, final=results.Final(),
+                              settings=results.Settings(isolated=True), failure=results.Failure("crash", "it died"),
+                              fmu={"path": str(FMUS / "first_order.fmu")})
+    page = render_report(crashed)
+    assert "numpy kernel" not in page and "not recorded (no controller step ran" in page
+    assert "none: the file as it is" in page
