@@ -969,3 +969,16 @@ def test_the_report_names_the_runs_overrides_and_claims_no_kernel_it_did_not_rec
     page = render_report(crashed)
     assert "numpy kernel" not in page and "not recorded (no controller step ran" in page
     assert "none: the file as it is" in page
+
+
+def test_an_exported_policy_says_gates_not_evaluated_rather_than_failed_when_none_failed(tmp_path):
+    import cladp_verify as cv
+    from cladp_verify.export.policy import run_verdict
+    res = cv.run(FIRST, ["duration=0.5", "gates.0.tol=100", "gates.1.tol=100"])      # the rank gates start at 1 s
+    assert res.status == "completed" and not res.passed and not any(g.evaluated and not g.passed for g in res.gates)
+    assert run_verdict(res) == "gates not evaluated"
+    res.save(tmp_path / "run")
+    fmu = cv.export_policy(tmp_path / "run", tmp_path / "p.fmu")
+    assert 'verdict="gates not evaluated"' in zipfile.ZipFile(fmu).read("modelDescription.xml").decode()
+    failing = cv.run(FIRST, ["duration=0.5", "gates.0.tol=1e-12"])
+    assert run_verdict(failing) == "failed gates"

@@ -55,8 +55,18 @@ def run(results_dir) -> tuple[results.Results, scenario.Scenario, np.ndarray]:
 
 def write_policy(res, scn, Wa: np.ndarray, out, fmi: int = 2) -> Path:
     """The policy FMU ``out`` (FMI ``fmi``: 2 or 3) of the run ``res`` of ``scn`` with its final ``Wa``."""
-    verdict = "passed" if res.passed else ("failed gates" if res.status == "completed" else f"run {res.status}")
-    return build_fmu(_files(scn, Wa, verdict, fmi), out)
+    return build_fmu(_files(scn, Wa, run_verdict(res), fmi), out)
+
+
+def run_verdict(res) -> str:
+    """The run's verdict in words: ``passed``, ``failed gates`` (a gate was judged and
+    failed), ``gates not evaluated`` (none failed, but some could not be judged) or ``run
+    failed``."""
+    if res.passed:
+        return "passed"
+    if res.status != "completed":
+        return f"run {res.status}"
+    return "failed gates" if any(g.evaluated and not g.passed for g in res.gates) else "gates not evaluated"
 
 
 def _files(scn, Wa: np.ndarray, verdict: str, fmi: int) -> dict[str, bytes]:
