@@ -794,6 +794,9 @@ MARKED = [   # (case, the edit of BASE, what the refusal names)
     ("a-note-of-its-own", [("duration = 10.0", "duration = 10.0\n\n# FILL IN the rest\n")], ["a FILL IN note at line 9"]),
     ("two-keys", [("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]  # FILL IN"), ("R = [[1]]", "R = [[1]]  # FILL IN")],
      ["system.Q (line 18)", "system.R (line 19)"]),
+    ("quoted-key", [("Q = [[1, 0], [0, 1]]", '"Q" = [[1, 0], [0, 1]]  # FILL IN')], ["system.Q (line 18)"]),
+    ("crlf-line-ends", [("\n", "\r\n"), ("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]  # FILL IN")],
+     ["system.Q (line 18)"]),
 ]
 
 
@@ -801,9 +804,9 @@ def _edited(tmp_path: Path, edits, name: str = "marked.toml") -> Path:
     text = BASE
     for old, new in edits:
         assert old in text, old
-        text = text.replace(old, new, 1)
+        text = text.replace(old, new) if old == "\n" else text.replace(old, new, 1)
     path = tmp_path / name
-    path.write_text(text)
+    path.write_bytes(text.encode())
     return path
 
 
