@@ -800,6 +800,9 @@ MARKED = [   # (case, the edit of BASE, what the refusal names)
 ]
 
 
+TWO_MARKED = next(edits for case, edits, _ in MARKED if case == "two-keys")      # Q and R
+
+
 def _edited(tmp_path: Path, edits, name: str = "marked.toml") -> Path:
     text = BASE
     for old, new in edits:
@@ -848,7 +851,7 @@ def test_the_marker_words_in_a_string_or_inside_another_comment_are_not_a_marker
 def test_a_set_on_a_marked_key_fills_it_and_other_sets_do_not(tmp_path, capsys):
     from cladp_verify import scenario
     from cladp_verify.errors import InputError
-    path = _edited(tmp_path, MARKED[-1][1])                      # Q and R marked
+    path = _edited(tmp_path, TWO_MARKED)                      # Q and R marked
     assert scenario.load(path, ["system.Q=[[2, 0], [0, 2]]", "system.R=[[1]]"]).config.system.Q == [[2, 0], [0, 2]]
     with pytest.raises(InputError, match=r"system\.R \(line 19\)") as e:
         scenario.load(path, ["system.Q=[[2, 0], [0, 2]]", "duration=1"])
@@ -857,7 +860,7 @@ def test_a_set_on_a_marked_key_fills_it_and_other_sets_do_not(tmp_path, capsys):
 
 @pytest.mark.parametrize("command", ["run", "verify", "gate", "sweep", "tune", "export"])
 def test_every_command_that_loads_a_scenario_refuses_fill_in_markers(command, tmp_path, capsys):
-    path = _edited(tmp_path, MARKED[-1][1])
+    path = _edited(tmp_path, TWO_MARKED)
     out = tmp_path / "out"
     args = {"run": ["run", str(path), "--out", str(out)], "verify": ["verify", str(path), "--out", str(out)],
             "gate": ["gate", str(path), "--out-root", str(out)], "tune": ["tune", str(path), "--out", str(out)],
