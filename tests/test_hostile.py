@@ -988,3 +988,14 @@ def test_an_exported_policy_says_gates_not_evaluated_rather_than_failed_when_non
     assert 'verdict="gates not evaluated"' in zipfile.ZipFile(fmu).read("modelDescription.xml").decode()
     failing = cv.run(FIRST, ["duration=0.5", "gates.0.tol=1e-12"])
     assert run_verdict(failing) == "failed gates"
+
+
+def test_a_file_made_of_marker_words_is_examined_within_a_budget_and_refused_not_slow(tmp_path, monkeypatch):
+    from cladp_verify import placeholders, scenario
+    from cladp_verify.errors import InputError
+    monkeypatch.setattr(placeholders, "BUDGET", 200_000)      # the default (10 M characters) reads ~4 s
+    path = _edited(tmp_path, [('description = "Two-state', 'description = "' + "# FILL IN " * 2000 + 'Two-state')])
+    with pytest.raises(InputError, match="too many in the file to examine"):
+        scenario.load(path)
+    few = _edited(tmp_path, [('description = "Two-state', 'description = "' + "# FILL IN " * 3 + 'Two-state')], "few.toml")
+    scenario.load(few)                                        # a few in a string are examined, and are no marker
