@@ -683,3 +683,319 @@ def test_fmu_build_onto_a_folder_is_refused(tmp_path, capsys):
     _refused(main(["fmu", "build", str(FMUS / "two_state.fmu"), "-o", str(target)]), capsys.readouterr().err, target,
              "existing folder")
     assert target.is_dir() and not any(target.iterdir()) and not list(tmp_path.glob(".built.fmu.*"))
+
+
+# ---- truth in results: overrides with a loaded scenario, FILL IN markers (issue 26) ---------------
+
+FIRST = SCENARIOS / "first_order_conditions.toml"
+
+
+def _first_order_copy(tmp_path: Path) -> Path:
+    path = tmp_path / "first.toml"
+    path.write_text(FIRST.read_text().replace('fmu = "../fmus/first_order.fmu"',
+                                              f'fmu = "{FMUS / "first_order.fmu"}"'))
+    return path
+
+
+@pytest.mark.parametrize("loaded_with, given, duration, dt", [
+    ([], ["duration=0.2"], 0.2, 0.001),
+    (["duration=0.5"], ["duration=0.2"], 0.2, 0.001),           # the later override wins, both are recorded
+    (["duration=0.3"], ["dt=0.002"], 0.3, 0.002),               # the loaded override stays applied
+    (["duration=0.25"], [], 0.25, 0.001),                       # recorded even with nothing given to cv.run
+    (["duration=0.25"], None, 0.25, 0.001),
+])
+def test_overrides_given_with_a_loaded_scenario_are_applied_and_recorded_as_applied(loaded_with, given, duration,
+                                                                                     dt):
+    import cladp_verify as cv
+    res = cv.run(cv.load(FIRST, loaded_with), given)
+    assert res.settings.duration == duration and res.settings.dt == dt
+    assert abs(res.series["t"][-1] - duration) < 1e-9 and res.settings.steps == round(duration / dt)
+    assert res.settings.overrides == [*loaded_with, *(given or [])]
+
+
+def test_a_loaded_scenarios_recorded_overrides_are_what_export_loads_again(tmp_path):
+    # the policy export loads the scenario from the path and the overrides the run recorded
+    import cladp_verify as cv
+    from cladp_verify.export import scenario_of
+    cv.run(cv.load(FIRST, ["duration=0.2"]), ["gains.eta_a1=3.5"]).save(tmp_path / "run")
+    _, scn = scenario_of(tmp_path / "run")
+    assert scn.config.duration == 0.2 and scn.config.gains.eta_a1 == 3.5
+
+
+@pytest.mark.parametrize("given, key, words", [
+    (["gains.eta_c9=1"], "gains.eta_c9", "unknown key"),
+    (["duration=-1"], "duration", ""),
+    (["duration=inf"], "duration", "finite number"),
+    (["no-equals-sign"], "--set", "KEY=VALUE"),
+])
+def test_bad_overrides_with_a_loaded_scenario_are_refused_as_set_refuses_them(given, key, words):
+    import cladp_verify as cv
+    from cladp_verify.errors import InputError
+    with pytest.raises(InputError) as e:
+        cv.run(cv.load(FIRST), given)
+    assert e.value.file == str(FIRST) and e.value.key == key and words in e.value.message
+
+
+def test_overrides_with_a_loaded_scenario_whose_file_changed_or_went_are_refused(tmp_path):
+    import cladp_verify as cv
+    from cladp_verify.errors import InputError
+    path = _first_order_copy(tmp_path)
+    scn = cv.load(path)
+    path.write_text(path.read_text().replace("duration = 10.0", "duration = 3.0"))
+    with pytest.raises(InputError, match="changed since it was loaded") as e:
+        cv.run(scn, ["duration=0.2"])
+    assert e.value.file == str(path)
+    path.unlink()
+    with pytest.raises(InputError, match="not there any more"):
+        cv.run(scn, ["duration=0.2"])
+
+
+@pytest.mark.parametrize("change", ["duration", "gains", "controller"])
+def test_a_scenario_changed_in_memory_after_loading_is_refused_not_run_as_another(change):
+    # the gains are built into the scenario at load: a change to scn.config.gains had no effect
+    import cladp_verify as cv
+    from cladp_verify.errors import InputError
+    scn = cv.load(FIRST, ["duration=0.2"])
+    if change == "duration":
+        scn.config.duration = 0.1
+    elif change == "gains":
+        scn.config.gains.eta_c1 = 5.0
+    else:
+        scn.config.controller.learning = False
+    for given in (None, ["dt=0.002"]):
+        with pytest.raises(InputError, match="changed after it was loaded"):
+            cv.run(scn, given)
+
+
+def test_export_controller_applies_overrides_given_with_a_loaded_scenario(tmp_path):
+    import cladp_verify as cv
+    from cladp_verify.errors import InputError
+    scn = cv.load(FIRST)                       # exact derivatives: the learning FMU refuses them
+    with pytest.raises(InputError, match="savitzky-golay"):
+        cv.export_controller(scn, tmp_path / "c.fmu")
+    fmu = cv.export_controller(scn, tmp_path / "c.fmu", overrides=['controller.derivatives="savitzky-golay"'])
+    description = zipfile.ZipFile(fmu).read("modelDescription.xml").decode()
+    assert 'overrides="[&#34;controller.derivatives=' in description and "with the overrides" in description
+
+
+MARKED = [   # (case, the edit of BASE, what the refusal names)
+    ("trailing", [("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]   # FILL IN")], ["system.Q (line 18)"]),
+    ("no-space-and-colon", [("R = [[1]]", "R = [[1]]  #FILL IN: the weights")], ["system.R (line 19)"]),
+    ("last-line-of-a-multi-line-value", [('[0, 0, "x1", "x2*(1 - c^2)"]]', '[0, 0, "x1", "x2*(1 - c^2)"]]  # FILL IN')],
+     ["system.Y (line 16)"]),
+    ("first-line-of-a-multi-line-value", [('Y = [["x1", "x2", 0, 0],', 'Y = [["x1", "x2", 0, 0],  # FILL IN')],
+     ["system.Y (line 15)"]),
+    ("table-header", [("[gains]", "[gains]  # FILL IN")], ["gains (line 33)"]),
+    ("array-of-tables-header", [("[[gates]]\nkind = \"critic_weights\"", "[[gates]]  # FILL IN\nkind = \"critic_weights\"")],
+     ["gates.0 (line 76)"]),
+    ("top-level-key", [("dt = 0.001", "dt = 0.001  # FILL IN")], ["dt (line 8)"]),
+    ("own-line-above-its-key", [("Q = [[1, 0], [0, 1]]", "# FILL IN: your weights\nQ = [[1, 0], [0, 1]]")],
+     ["system.Q (line 18)"]),
+    ("a-note-of-its-own", [("duration = 10.0", "duration = 10.0\n\n# FILL IN the rest\n")], ["a FILL IN note at line 9"]),
+    ("two-keys", [("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]  # FILL IN"), ("R = [[1]]", "R = [[1]]  # FILL IN")],
+     ["system.Q (line 18)", "system.R (line 19)"]),
+    ("quoted-key", [("Q = [[1, 0], [0, 1]]", '"Q" = [[1, 0], [0, 1]]  # FILL IN')], ["system.Q (line 18)"]),
+    ("crlf-line-ends", [("\n", "\r\n"), ("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]  # FILL IN")],
+     ["system.Q (line 18)"]),
+]
+
+
+TWO_MARKED = next(edits for case, edits, _ in MARKED if case == "two-keys")      # Q and R
+
+
+def _edited(tmp_path: Path, edits, name: str = "marked.toml") -> Path:
+    text = BASE
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new) if old == "\n" else text.replace(old, new, 1)
+    path = tmp_path / name
+    path.write_bytes(text.encode())
+    return path
+
+
+@pytest.mark.parametrize("case, edits, named", MARKED, ids=[m[0] for m in MARKED])
+def test_a_scenario_with_fill_in_markers_is_refused_naming_each_marked_key(case, edits, named, tmp_path, capsys):
+    path = _edited(tmp_path, edits)
+    out = tmp_path / "out"
+    _refused(main(["run", str(path), "--out", str(out), *SHORT]), capsys.readouterr().err, path, "FILL IN marker")
+    assert not out.exists()
+    from cladp_verify import scenario
+    from cladp_verify.errors import InputError
+    with pytest.raises(InputError) as e:
+        scenario.load(path)
+    assert f"{len(named)} FILL IN marker" in e.value.message and f": {', '.join(named)}; write" in e.value.message
+    assert e.value.file == str(path) and e.value.line == int(named[0].rsplit(" ", 1)[1].strip(")"))
+
+
+NOT_MARKED = [   # the words where a marker cannot be: the scenario loads
+    ("in-a-string", [('V* = 0.5*x1^2 + x2^2"', 'V* = 0.5*x1^2 + x2^2 # FILL IN later"')]),
+    ("the-whole-string", [('description = "Two-state nonlinear system, paper\'s laws; V* = 0.5*x1^2 + x2^2"',
+                           'description = "# FILL IN"')]),
+    ("a-literal-string", [('description = "Two-state nonlinear system, paper\'s laws; V* = 0.5*x1^2 + x2^2"',
+                           "description = '#FILL IN'")]),
+    ("a-line-of-a-multi-line-string", [('description = "Two-state nonlinear system, paper\'s laws; V* = 0.5*x1^2 + x2^2"',
+                                        'description = """two states\n# FILL IN: not a comment\n"""')]),
+    ("later-in-another-comment", [("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]  # weights; see # FILL IN")]),
+    ("lower-case", [("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]  # fill in")]),
+]
+
+
+@pytest.mark.parametrize("case, edits", NOT_MARKED, ids=[m[0] for m in NOT_MARKED])
+def test_the_marker_words_in_a_string_or_inside_another_comment_are_not_a_marker(case, edits, tmp_path):
+    from cladp_verify import placeholders, scenario
+    path = _edited(tmp_path, edits)
+    assert placeholders.find(path.read_text()) == []
+    scenario.load(path)
+
+
+def test_a_set_on_a_marked_key_fills_it_and_other_sets_do_not(tmp_path, capsys):
+    from cladp_verify import scenario
+    from cladp_verify.errors import InputError
+    path = _edited(tmp_path, TWO_MARKED)                      # Q and R marked
+    assert scenario.load(path, ["system.Q=[[2, 0], [0, 2]]", "system.R=[[1]]"]).config.system.Q == [[2, 0], [0, 2]]
+    with pytest.raises(InputError, match=r"system\.R \(line 19\)") as e:
+        scenario.load(path, ["system.Q=[[2, 0], [0, 2]]", "duration=1"])
+    assert "system.Q" not in e.value.message
+
+
+@pytest.mark.parametrize("command", ["run", "verify", "gate", "sweep", "tune", "export"])
+def test_every_command_that_loads_a_scenario_refuses_fill_in_markers(command, tmp_path, capsys):
+    path = _edited(tmp_path, TWO_MARKED)
+    out = tmp_path / "out"
+    args = {"run": ["run", str(path), "--out", str(out)], "verify": ["verify", str(path), "--out", str(out)],
+            "gate": ["gate", str(path), "--out-root", str(out)], "tune": ["tune", str(path), "--out", str(out)],
+            "sweep": ["sweep", str(path), "--runs", "1", "--out", str(out)],
+            "export": ["export", str(path), "--learning", "-o", str(tmp_path / "c.fmu")]}[command]
+    err = (main(args), capsys.readouterr().err)
+    _refused(*err, path, "system.Q (line 18), system.R (line 19)")
+    assert not out.exists() and not (tmp_path / "c.fmu").exists()
+
+
+@pytest.fixture(scope="module")
+def init_fmus(tmp_path_factory):
+    from foreign import own
+    out = tmp_path_factory.mktemp("init-fmus")
+    return {name: own(name, out) for name in ("cs_only_msd", "statespace3")}
+
+
+CS_ONLY_FILLED = [   # the mass-spring-damper's model in place of init's placeholders
+    (r'^parameters = .*# FILL IN$', 'parameters = ["k", "c"]\nf0 = ["vel", "0"]'),
+    (r'^Y = .*# FILL IN$', 'Y = [[0, 0], ["-pos", "-vel"]]'),
+    (r'^g = .*# FILL IN$', 'g = [[0], [1]]'),
+    (r'^theta = .*# FILL IN.*$', 'theta = [2.0, 0.5]'),
+]
+
+
+def test_init_on_a_co_simulation_only_fmu_says_what_is_left_and_run_refuses_it_until_filled_in(init_fmus, tmp_path,
+                                                                                                capsys):
+    import re
+
+    from cladp_verify import scenario
+    path = tmp_path / "cs.toml"
+    assert main(["init", str(init_fmus["cs_only_msd"]), "-o", str(path)]) == 0
+    said = capsys.readouterr().out
+    assert "run it with" not in said and "still to fill in" in said
+    keys = ["system.parameters", "system.Y", "system.g", "reference.theta"]
+    assert all(k in said for k in keys), said
+    out = tmp_path / "out"
+    _refused(main(["run", str(path), "--out", str(out), *SHORT]), capsys.readouterr().err, path,
+             "4 FILL IN markers")
+    assert not out.exists()
+    text = path.read_text()
+    for pattern, replacement in CS_ONLY_FILLED:
+        text = re.sub(pattern, replacement, text, count=1, flags=re.M)
+    path.write_text(text)
+    scn = scenario.load(path)                          # init's own notes are not markers
+    assert scn.config.system.parameters == ["k", "c"] and scn.config.reference.theta == [2.0, 0.5]
+
+
+def test_init_whose_linearization_is_zero_marks_the_model_instead_of_writing_no_parameters(init_fmus, tmp_path,
+                                                                                          capsys):
+    # statespace3 with n = 2: its A and B start values are for n = 3, so the FMU linearizes to zero
+    import tomllib
+
+    from cladp_verify import placeholders
+    path = tmp_path / "ss.toml"
+    assert main(["init", str(init_fmus["statespace3"]), "-o", str(path), "--structural", "n=2"]) == 0
+    said = capsys.readouterr().out
+    text = path.read_text()
+    assert tomllib.loads(text)["system"]["parameters"] != [] and "A and B = 0" in text
+    assert "run it with" not in said and "system.parameters (line" in said and "system.g (line" in said
+    assert [p.key for p in placeholders.find(text)] == ["system.parameters", "system.Y", "system.g", "reference.theta"]
+    _refused(main(["run", str(path), "--out", str(tmp_path / "out")]), capsys.readouterr().err, path, "FILL IN")
+    assert main(["init", str(init_fmus["statespace3"]), "-o", str(tmp_path / "s3.toml")]) == 0
+    assert "run it with" in capsys.readouterr().out                # n = 3: a complete scenario, no marker
+    assert placeholders.find((tmp_path / "s3.toml").read_text()) == []
+
+
+# ---- truth in results: gates that could not be judged (issue 26) ----------------------------------
+
+@pytest.mark.parametrize("sets, unjudged", [
+    (["duration=0.5"], {"history_rank", "extrapolation_rank", "decay_rate", "region_of_attraction"}),   # after = 1
+    (["duration=1.1", "gates.3.after=2"], {"history_rank"}),
+    (["duration=0.5", "plant.divergence_limit=1.2"], {"critic_weights", "parameters", "final_state_norm",
+                                                       "history_rank", "extrapolation_rank", "decay_rate",
+                                                       "region_of_attraction"}),          # the run fails at t = 0
+])
+def test_gates_that_could_not_be_judged_say_not_evaluated_everywhere_not_fail(sets, unjudged, tmp_path, capsys):
+    import cladp_verify as cv
+    from cladp_verify.overview import markdown_summary
+    from cladp_verify.report import summary_html
+    out = tmp_path / "r"
+    code = main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out), *[a for s in sets for a in
+                                                                                       ("--set", s)]])
+    said = capsys.readouterr().out
+    res = json.loads((out / "results.json").read_text())
+    assert code == (1 if res["status"] == "failed" else 0) and not res["passed"]
+    gates = {g["name"]: g for g in res["gates"]}
+    assert {n for n, g in gates.items() if not g["evaluated"]} == unjudged
+    for name in unjudged:
+        assert not gates[name]["passed"] and gates[name]["value"] is None, gates[name]
+        line = next(ln for ln in said.splitlines() if ln.strip().startswith(name + " "))
+        assert line.rstrip().endswith("not evaluated"), line
+    if "history_rank" in unjudged and res["status"] == "completed":
+        assert "no recorded sample at t >=" in gates["history_rank"]["detail"]
+    report = (out / "report.html").read_text()
+    assert report.count('class="skip">not evaluated<') == len(unjudged)
+    loaded = cv.results.load(out)
+    assert summary_html(loaded).count("<td>not evaluated</td>") == len(unjudged)
+    assert markdown_summary([out]).count("not evaluated") == len(unjudged)
+
+
+def test_the_report_names_the_runs_overrides_and_claims_no_kernel_it_did_not_record(tmp_path):
+    import cladp_verify as cv
+    from cladp_verify import results
+    from cladp_verify.report import render_report
+    res = cv.run(cv.load(FIRST, ["duration=0.2"]), ["gains.eta_a1=3.5"])
+    html = render_report(res)
+    assert '<td class="mono" id="overrides">duration=0.2<br>gains.eta_a1=3.5</td>' in html
+    crashed = results.Results(scenario=res.scenario, status="failed", series={}, final=results.Final(),
+                              settings=results.Settings(isolated=True), failure=results.Failure("crash", "it died"),
+                              fmu={"path": str(FMUS / "first_order.fmu")})
+    page = render_report(crashed)
+    assert "numpy kernel" not in page and "not recorded (no controller step ran" in page
+    assert "none: the file as it is" in page
+
+
+def test_an_exported_policy_says_gates_not_evaluated_rather_than_failed_when_none_failed(tmp_path):
+    import cladp_verify as cv
+    from cladp_verify.export.policy import run_verdict
+    res = cv.run(FIRST, ["duration=0.5", "gates.0.tol=100", "gates.1.tol=100"])      # the rank gates start at 1 s
+    assert res.status == "completed" and not res.passed and not any(g.evaluated and not g.passed for g in res.gates)
+    assert run_verdict(res) == "gates not evaluated"
+    res.save(tmp_path / "run")
+    fmu = cv.export_policy(tmp_path / "run", tmp_path / "p.fmu")
+    assert 'verdict="gates not evaluated"' in zipfile.ZipFile(fmu).read("modelDescription.xml").decode()
+    failing = cv.run(FIRST, ["duration=0.5", "gates.0.tol=1e-12"])
+    assert run_verdict(failing) == "failed gates"
+
+
+def test_a_file_made_of_marker_words_is_examined_within_a_budget_and_refused_not_slow(tmp_path, monkeypatch):
+    from cladp_verify import placeholders, scenario
+    from cladp_verify.errors import InputError
+    monkeypatch.setattr(placeholders, "BUDGET", 200_000)      # the default (10 M characters) reads ~4 s
+    path = _edited(tmp_path, [('description = "Two-state', 'description = "' + "# FILL IN " * 2000 + 'Two-state')])
+    with pytest.raises(InputError, match="too many in the file to examine"):
+        scenario.load(path)
+    few = _edited(tmp_path, [('description = "Two-state', 'description = "' + "# FILL IN " * 3 + 'Two-state')], "few.toml")
+    scenario.load(few)                                        # a few in a string are examined, and are no marker
