@@ -16,7 +16,7 @@ from typing import Any
 from . import __version__
 from .errors import CladpError, InputError
 
-EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
 
 
 class _Parser(argparse.ArgumentParser):
@@ -90,14 +90,17 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="results folder (default: reports/<scenario name>)")
     run.add_argument("--strict", action="store_true", help="exit 1 when a gate fails (default: only a failed run)")
     run.add_argument("--time-limit", type=float, metavar="S",
-                     help="stop the run after S seconds of wall time (runs it supervised, as --isolate)")
+                     help="stop the run after S seconds of wall time (the supervising process kills it)")
     run.add_argument("--standalone", action="store_true", help="inline plotly.js in report.html (for sharing one file)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario key, e.g. gains.eta_c2=2.0 (repeatable)")
     run.add_argument("--format", choices=("npz", "csv", "parquet"), help="time-series format (default: scenario's)")
     run.add_argument("--isolate", action="store_true",
-                     help="run the plant (the whole run) in a child process, so a native crash of the FMU "
-                          "is recorded as a failed run instead of ending cladp-verify")
+                     help="the default: the run (and with it the FMU) is supervised in a child process, so a native "
+                          "crash, exit or hang of the FMU is recorded as a failed run instead of ending cladp-verify")
+    run.add_argument("--no-isolate", action="store_true",
+                     help="run in this process (no supervision: a crash of the FMU ends cladp-verify, and "
+                          "--time-limit is then refused)")
 
     gate = sub.add_parser("gate", help="run scenarios and exit 0 when every gate passes, 1 otherwise")
     gate.add_argument("scenarios", nargs="+", help="scenario files")
@@ -272,68 +275,44 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
     print(f"  report    {Path(out_dir) / 'report.html'}")
 
 
-def _child(path, overrides, out, fmt, queue, shared=None, options=None):
+def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False) -> None:
+    """The work of a supervised run (:func:`run_isolated`), in the child: run and save."""
     OPTIONS.update(options or {})
-    try:
-        run_scenario(path, overrides, out, fmt, shared=shared)
-        queue.put(None)
-    except CladpError as e:
-        queue.put(e)
-    except Exception as e:  # noqa: BLE001 - a fault of the toolkit, not of the FMU: said as such
-        import traceback
-        queue.put(f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
+    run_scenario(path, overrides, out, fmt, shared=shared, standalone=standalone)
 
 
 def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: str | None,
-                 time_limit: float | None = None, shared=None):
-    """:func:`run_scenario` in a supervised child process. A child that dies (a native
-    crash in the FMU), ends the process early (an FMU that calls ``exit``) or exceeds
-    ``time_limit`` seconds (it is killed) is a failed run with reason ``crash`` or
-    ``timeout``, whose truthful ``results.json`` the parent writes. The child is always
-    reaped. Returns ``(Results, results folder)``."""
-    import multiprocessing as mp
-    import queue as queue_mod
-
-    from . import pipeline, results
+                 time_limit: float | None = None, shared=None, standalone: bool = False):
+    """:func:`run_scenario` in a supervised child process (:func:`supervisor.call`). A
+    child that dies (a native crash in the FMU), ends the process early (an FMU that
+    calls ``exit``) or exceeds ``time_limit`` seconds (it is killed) is a failed run with
+    reason ``crash`` or ``timeout``, whose truthful ``results.json`` the parent writes.
+    Input errors, interrupts and failed writes (a full disk) raise here as they would in
+    this process. Returns ``(Results, results folder)``."""
+    from . import pipeline, results, supervisor
     from .scenario import load
     scn = load(path, overrides)                     # input errors surface here, in the parent
     out = Path(out) if out else pipeline.default_out(scn)
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    proc = ctx.Process(target=_child, args=(path, overrides, str(out), fmt, queue, shared, dict(OPTIONS)),
-                       daemon=True)
-    proc.start()
-    message = None
-    try:
-        proc.join(time_limit)
-        if proc.is_alive():
-            reason, why = "timeout", f"the run exceeded the time limit of {time_limit:g} s and was stopped"
-        else:
-            try:
-                message = queue.get(timeout=5)
-            except queue_mod.Empty:
-                message = "none"
-            if message is None:
-                return results.load(out), out
-            if isinstance(message, CladpError):
-                raise message
-            if isinstance(message, str) and message != "none":    # a fault of the toolkit: a failed run, said so
-                print(message, file=sys.stderr)
-                reason, why = "error", f"internal error in cladp-verify (please report it): {message.splitlines()[0]}"
-            else:
-                assert proc.exitcode is not None      # the child has ended: joined and not alive
-                how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
-                reason, why = "crash", (f"the plant process ended ({how}) before the run finished; the FMU crashed "
-                                        "or exited")
-    finally:
-        if proc.is_alive():
-            proc.kill()
-        proc.join()
+    outcome = supervisor.call(_child, (path, overrides, str(out), fmt, shared, dict(OPTIONS), standalone),
+                              time_limit)
+    if outcome is None:
+        return results.load(out), out
+    if isinstance(outcome, supervisor.Raised):
+        if isinstance(outcome.error, (CladpError, KeyboardInterrupt, OSError)):
+            raise outcome.error
+        print(outcome.trace, file=sys.stderr)       # a fault of the toolkit, not of the FMU: said as such
+        reason, why = "error", ("internal error in cladp-verify (please report it): "
+                                f"{type(outcome.error).__name__}: {outcome.error}")
+    elif outcome.reason == "timeout":
+        reason, why = "timeout", f"the run exceeded the time limit of {time_limit:g} s and was stopped"
+    else:
+        reason, why = "crash", (f"the plant process ended ({outcome.how}) before the run finished; the FMU crashed "
+                                "or exited")
     res = results.Results(scenario=results.ScenarioInfo(**scn.describe()), status="failed", series={},
                           final=results.Final(), settings=results.Settings(isolated=True, overrides=list(overrides)),
                           fmu={"path": str(scn.fmu_path)}, failure=results.Failure(reason, why),
                           warnings=list(scn.warnings))
-    return res, pipeline.save(res, out, fmt or scn.config.output.format, shared=shared)
+    return res, pipeline.save(res, out, fmt or scn.config.output.format, standalone=standalone, shared=shared)
 
 
 def _cmd_run(args) -> int:
@@ -342,13 +321,18 @@ def _cmd_run(args) -> int:
         raise InputError("--time-limit must be a positive number of seconds", key="--time-limit")
     from .scenario import load
     limit = args.time_limit if args.time_limit is not None else load(args.scenario, args.set).config.time_limit
-    if args.isolate or limit is not None:
-        res, out = run_isolated(args.scenario, args.set, args.out, args.format, limit)
-    else:
+    if args.no_isolate and args.isolate:
+        raise InputError("--isolate and --no-isolate contradict each other", key="--no-isolate")
+    if args.no_isolate and args.time_limit is not None:
+        raise InputError("--time-limit needs the supervised run (a hang inside the FMU is only stopped from "
+                         "outside); drop --no-isolate", key="--time-limit")
+    if args.no_isolate:
         res, out = run_scenario(args.scenario, args.set, args.out, args.format, standalone=args.standalone)
+    else:
+        res, out = run_isolated(args.scenario, args.set, args.out, args.format, limit, standalone=args.standalone)
     print_summary(res.as_dict(), out, time.perf_counter() - started)
     if res.failure is not None and res.failure.reason == "interrupted":
-        return EXIT_INTERRUPTED
+        return _interrupted()
     ok = res.passed if args.strict else res.status == "completed"
     return EXIT_OK if ok else EXIT_FAILED
 
@@ -372,7 +356,7 @@ def _cmd_gate(args) -> int:
         else:
             limit = args.time_limit if args.time_limit is not None else load(path, args.set).config.time_limit
             res, out = run_isolated(path, args.set, str(Path(args.out_root) / name), None, limit,
-                                    shared=Path(args.out_root))
+                                    shared=Path(args.out_root), standalone=args.standalone)
         wall = time.perf_counter() - started
         print_summary(res.as_dict(), out, wall)
         suites.append((name, res, wall))
@@ -537,8 +521,9 @@ def _cmd_sweep(args) -> int:
                                       workers=args.workers, scheduler=args.scheduler, time_limit=args.time_limit,
                                       progress=show)
     except sweep.Interrupted as e:
-        print(f"interrupted: finished rows are kept in {e.rows}; continue with --resume", file=sys.stderr)
-        return EXIT_FAILED
+        print(f"cladp-verify: sweep {'stopped (SIGTERM)' if SIGNALS['terminated'] else 'interrupted (Ctrl-C)'}; "
+              f"finished rows are kept in {e.rows}; continue with --resume", file=sys.stderr)
+        return _interrupted()
     print(f"sweep {scn.name}: {summary['runs']} runs, {summary['failed']} failed "
           f"({', '.join(f'{k} {v}' for k, v in summary['failure_reasons'].items()) or 'none'}), "
           f"{summary['wall_time']:.1f} s wall")
@@ -727,10 +712,29 @@ def _absolute(args) -> None:
         os.environ["CLADP_VERIFY_CACHE"] = os.path.abspath(os.environ["CLADP_VERIFY_CACHE"])
 
 
+SIGNALS = {"terminated": False}                # set when SIGTERM arrived: the exit code is then 143, not 130
+
+
+def _terminate(signum, frame):
+    """SIGTERM raises :class:`Terminated`, an interrupt: the run stops as on Ctrl-C, what
+    finished is kept, and every ``finally`` ends the children it started (no orphan)."""
+    from .errors import Terminated
+    SIGNALS["terminated"] = True
+    raise Terminated
+
+
+def _interrupted() -> int:
+    """The exit code of a command stopped by a signal: 143 after SIGTERM, 130 after Ctrl-C."""
+    return EXIT_TERMINATED if SIGNALS["terminated"] else EXIT_INTERRUPTED
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
-    if hasattr(signal, "SIGPIPE") and argv is None:
-        signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
+    if argv is None:
+        if hasattr(signal, "SIGPIPE"):
+            signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
+        signal.signal(signal.SIGTERM, _terminate)
+        signal.signal(signal.SIGINT, signal.default_int_handler)   # even when started with SIGINT ignored (`&`)
     args = _parser().parse_args(argv)
     _absolute(args)
     for flag in ("debug", "quiet", "verbose"):
@@ -744,8 +748,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         if args.debug:
             raise
-        print("cladp-verify: interrupted (Ctrl-C); what finished is kept", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        how = "stopped (SIGTERM)" if SIGNALS["terminated"] else "interrupted (Ctrl-C)"
+        print(f"cladp-verify: {how}; what finished is kept", file=sys.stderr)
+        return _interrupted()
     except InputError as e:
         if args.debug:
             raise

@@ -67,3 +67,9 @@ class FMUCallError(CladpError):
         self.fmu, self.call, self.time, self.detail = fmu, call, time, detail
         text = f"{fmu}: {call} failed at t = {time:.6g}"
         super().__init__(f"{text}: {detail}" if detail else text)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised as an interrupt (the command line installs the handler) so that it
+    stops a run as Ctrl-C does: what finished is kept, every ``finally`` runs (a supervised
+    child is ended, a half-written folder removed), and the exit code is 143."""

@@ -23,7 +23,7 @@ import numpy as np
 
 from . import __version__, controllers, integrators, layout
 from .controller import Controller
-from .errors import FMUCallError
+from .errors import FMUCallError, Terminated
 from .fmu.plant import Plant, Selection
 from .identifier import Stack
 from .integrators import Stiff
@@ -246,8 +246,9 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
                           "at x =" in str(err) else f"the model's expressions or the update laws could not be "
                           f"evaluated at t = {run.t:.6g} near x = {_last(rec, 'x')}: {type(err).__name__}: {err}",
                           run.t, _last(rec, "x"))
-    except KeyboardInterrupt:
-        failure = Failure("interrupted", f"interrupted (Ctrl-C) at t = {run.t:.6g}; the results so far are kept",
+    except KeyboardInterrupt as err:
+        how = "SIGTERM" if isinstance(err, Terminated) else "Ctrl-C"
+        failure = Failure("interrupted", f"interrupted ({how}) at t = {run.t:.6g}; the results so far are kept",
                           run.t, _last(rec, "x"))
     finally:
         plant.close()

@@ -114,10 +114,6 @@ def _fmu_parameters(scn) -> dict:
     return {p: info.variables[p].start for p in info.parameters}
 
 
-class RunTimeout(Exception):
-    pass
-
-
 @dataclass(frozen=True)
 class Bundle:
     """What a worker needs for the runs of a sweep, shipped to it so that workers on other
@@ -179,25 +175,37 @@ class Bundle:
 def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> dict:
     """One run of a sweep, in a worker: the same :func:`pipeline.run` as a plain ``run``
     (reference, verification, optimal-control reference, gates), as a row of plain values.
-    ``scenario_path`` is a path, or a :class:`Bundle` that brings the files along."""
-    from . import pipeline, scenario
+    ``scenario_path`` is a path, or a :class:`Bundle` that brings the files along.
+
+    The run is supervised (:func:`supervisor.call`), as ``gate``'s are: it runs in a child
+    process that is killed at ``time_limit`` (a hang inside the FMU's C code is stopped
+    too) and whose crash fails this run only, never the worker or the runs queued on it."""
+    from . import supervisor
     t0 = time.perf_counter()
     if isinstance(scenario_path, Bundle):
         scenario_path, sets = scenario_path.materialize()
         overrides = list(overrides) + sets
+    outcome = supervisor.call(_row, (scenario_path, overrides), time_limit, interruptible=False)
+    wall = time.perf_counter() - t0
+    if isinstance(outcome, dict):
+        return {**outcome, "wall_time": wall}
+    if isinstance(outcome, supervisor.Raised):
+        e = outcome.error
+        reason, detail = (("input_error", e.one_line()) if isinstance(e, InputError)
+                          else ("error", f"{type(e).__name__}: {e}"))
+    elif outcome.reason == "timeout":
+        reason, detail = "timeout", f"run exceeded the time limit of {time_limit:g} s and was stopped"
+    else:
+        reason, detail = "crash", (f"the run's process died ({outcome.how}) while running this run (a native "
+                                   "crash in the FMU, or it exited)")
+    return {"status": "failed", "reason": reason, "passed": False, "detail": detail, "wall_time": wall}
 
-    def progress(k, n):
-        if time_limit is not None and time.perf_counter() - t0 > time_limit:
-            raise RunTimeout(f"run exceeded the time limit of {time_limit:g} s")
-    try:
-        scn = scenario.load(scenario_path, overrides)
-        res = pipeline.run(scn, progress=progress, overrides=overrides)
-    except RunTimeout as e:
-        return {"status": "failed", "reason": "timeout", "passed": False, "detail": str(e),
-                "wall_time": time.perf_counter() - t0}
-    except InputError as e:
-        return {"status": "failed", "reason": "input_error", "passed": False, "detail": e.one_line(),
-                "wall_time": time.perf_counter() - t0}
+
+def _row(scenario_path, overrides: list[str]) -> dict:
+    """The work of :func:`run_one`, in its supervised child: load, run, and the row."""
+    from . import pipeline, scenario
+    scn = scenario.load(scenario_path, overrides)
+    res = pipeline.run(scn, overrides=overrides)
     f, s, ref = res.final, res.series, res.reference
     err, conv = np.array([np.nan]), None        # without steps, or without a reference (it failed, so did the run)
     if ref is not None and len(s["t"]):
@@ -211,8 +219,7 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
             "critic_error": float(err[-1]) if len(err) else None,
             "parameter_error": par_err,
             "final_state_norm": float(np.linalg.norm(f.state)) if f.state is not None else None,
-            "convergence_time": conv, "gates": {g.name: bool(g.passed) for g in res.gates},
-            "wall_time": time.perf_counter() - t0}
+            "convergence_time": conv, "gates": {g.name: bool(g.passed) for g in res.gates}}
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -304,7 +311,8 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
     from tqdm import tqdm
 
     csv_path = out / "runs.csv"
-    rows = []
+    rows: list[dict] = []
+    closing: list = []
     dask.config.set({"distributed.scheduler.allowed-failures": 0,
                      "distributed.worker.daemon": False})
     cluster = None
@@ -316,20 +324,36 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=40)
         client = Client(cluster)
+        client.register_plugin(_ignore_ctrl_c_plugin(), name="cladp-ignore-ctrl-c")
     try:
         if isinstance(scenario_path, Bundle):
             scenario_path = client.scatter(scenario_path, broadcast=True)
-        futures = {client.submit(run_one, scenario_path, job["overrides"], time_limit, pure=False,
-                                 key=f"cladp-run-{job['run']}-{time.time_ns()}"): job for job in jobs}
+        queue, futures = iter(jobs), {}
+
+        def submit() -> list:
+            """Jobs up to one per worker thread: a worker holds only the run it executes,
+            so a worker that dies (killed) fails that run only, none queued behind it."""
+            new, slots = [], max(1, sum(client.nthreads().values()))
+            while len(futures) < slots:
+                job = next(queue, None)
+                if job is None:
+                    break
+                fut = client.submit(run_one, scenario_path, job["overrides"], time_limit, pure=False,
+                                    key=f"cladp-run-{job['run']}-{time.time_ns()}")
+                futures[fut] = job
+                new.append(fut)
+            return new
         failures = 0
         bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="sweep")
-        for fut in as_completed(futures):
-            job = futures[fut]
+        closing.append(bar.close)
+        finished = as_completed(submit())
+        for fut in finished:
+            job = futures.pop(fut)
             try:
                 row = fut.result()
             except KilledWorker:
                 row = {"status": "failed", "reason": "crash", "passed": False,
-                       "detail": "the worker process died while running this run (a native crash in the FMU?)"}
+                       "detail": "the worker process died while running this run (killed, or out of memory?)"}
             except Exception as e:  # noqa: BLE001 - recorded in the row, the sweep goes on
                 row = {"status": "failed", "reason": "error", "passed": False, "detail": f"{type(e).__name__}: {e}"}
             row.update(run=job["run"], seed=job["seed"], overrides=job["overrides"], values=job["values"])
@@ -338,12 +362,29 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
             failures += row["status"] != "completed"
             bar.set_postfix(failed=failures)
             bar.update()
-        bar.close()
+            for new in submit():
+                finished.add(new)
     finally:
+        for close in closing:
+            close()
         client.close()
         if cluster is not None:
             cluster.close()
     return rows
+
+
+def _ignore_ctrl_c_plugin():
+    from distributed import WorkerPlugin
+
+    class IgnoreCtrlC(WorkerPlugin):
+        """Local workers ignore SIGINT: Ctrl-C reaches the whole process group, and the
+        sweep's own process decides (it stops the sweep and closes the cluster), instead
+        of every worker printing a ``KeyboardInterrupt`` traceback as it dies mid-run."""
+
+        def setup(self, worker):
+            import signal
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return IgnoreCtrlC()
 
 
 def _require_dask() -> None:
@@ -489,6 +530,9 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
                               workers=workers, scheduler=scheduler,
                               time_limit=time_limit or scn.config.sweep.time_limit, progress=progress)
     except KeyboardInterrupt:
+        kept = len(read_rows(out / "runs.csv"))
+        write_text(out / "sweep.json", json.dumps({"spec": spec, "interrupted": True, "finished_runs": kept,
+                                                   "runs": runs}, indent=2))
         raise Interrupted(out / "runs.csv") from None
     rows.sort(key=lambda r: r["run"])
     summary = summarize(rows, str(scenario_path), spec)

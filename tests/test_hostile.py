@@ -683,3 +683,102 @@ def test_fmu_build_onto_a_folder_is_refused(tmp_path, capsys):
     _refused(main(["fmu", "build", str(FMUS / "two_state.fmu"), "-o", str(target)]), capsys.readouterr().err, target,
              "existing folder")
     assert target.is_dir() and not any(target.iterdir()) and not list(tmp_path.glob(".built.fmu.*"))
+
+
+# ---- hangs, signals and faults (issue 26) ----------------------------------------------------------
+
+def _plant(make_fmu, name: str, fault: str) -> Path:
+    """The two-state plant with C code ``fault`` run in its derivatives (``t``, ``p`` in scope)."""
+    return make_fmu("two_state", name, f"""
+#include <stdio.h>
+#include <unistd.h>
+int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {{
+    const double g = cos(2.0 * x[X_x1]) + 2.0;
+    {fault}
+    dx[X_x1] = p[P_theta1] * x[X_x1] + p[P_theta2] * x[X_x2];
+    dx[X_x2] = p[P_theta3] * x[X_x1] + p[P_theta4] * x[X_x2] * (1.0 - g * g) + g * u[U_u];
+    return 0;
+}}
+""")
+
+
+def _scenario_of(fmu: Path, tmp_path: Path, name: str = "s") -> Path:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', f'fmu = "{fmu}"'))
+    return path
+
+
+def _cli(*args: str, timeout: float = 120, **kw) -> subprocess.CompletedProcess:
+    """``cladp-verify ARGS`` in a subprocess; a hang fails the test at ``timeout`` (a safety net, not a
+    speed target)."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    return subprocess.run([sys.executable, "-m", "cladp_verify", *args], capture_output=True, text=True,
+                          timeout=timeout, env=env, **kw)
+
+
+HANG = "if (p[P_theta1] > 0.0 && t > 0.05) { volatile double s = 0; for (;;) s += 1; }"
+SEGV = "if (p[P_theta1] > 0.0 && t > 0.05) *(volatile int *)0 = 1;"
+ABORT = "if (p[P_theta1] > 0.0 && t > 0.05) abort();"
+EXIT = "if (p[P_theta1] > 0.0 && t > 0.05) _exit(3);"
+
+
+@pytest.mark.slow
+def test_a_sweep_run_that_hangs_in_c_is_killed_at_the_time_limit_and_recorded_as_timeout(make_fmu, tmp_path):
+    """The limit used to be checked between steps in Python only: a loop inside the FMU's
+    C code ran forever. Now the run's supervising process kills it; the healthy run beside
+    it completes, and the sweep ends."""
+    path = _scenario_of(_plant(make_fmu, "hangs_in_c", HANG), tmp_path)
+    out = tmp_path / "sw"
+    done = _cli("sweep", str(path), "--runs", "3", "--vary", "plant.parameters.theta1=[0.5, -1]", "--set",
+                "duration=0.5", "--workers", "2", "--time-limit", "4", "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    rows = {int(r["run"]): r for r in __import__("csv").DictReader((out / "runs.csv").open())}
+    assert sorted(rows) == [0, 1, 2]
+    assert rows[0]["reason"] == rows[2]["reason"] == "timeout" and "time limit of 4 s" in rows[0]["detail"]
+    assert rows[1]["status"] == "completed"
+    assert "timeout 2" in done.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", [SEGV, ABORT, EXIT], ids=["segfault", "abort", "exit"])
+def test_a_crashing_sweep_run_fails_alone_and_healthy_runs_on_its_worker_complete(fault, make_fmu, tmp_path):
+    """One worker, crashing runs between healthy ones: each crash is charged to its own run
+    only (a worker used to hold the next run queued, and its death marked both crashed)."""
+    path = _scenario_of(_plant(make_fmu, "crashes", fault), tmp_path)
+    out = tmp_path / "sw"
+    code = main(["sweep", str(path), "--runs", "5", "--vary", "plant.parameters.theta1=[-1, 0.5]", "--set",
+                 "duration=0.3", "--workers", "1", "--out", str(out), "--no-progress", "-q"])
+    assert code == 0
+    import csv
+    rows = {int(r["run"]): r for r in csv.DictReader((out / "runs.csv").open())}
+    assert sorted(rows) == list(range(5))
+    for k, r in rows.items():
+        if k % 2:
+            assert r["status"] == "failed" and r["reason"] == "crash" and "died" in r["detail"], r
+        else:
+            assert r["status"] == "completed", r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", [SEGV, ABORT, EXIT], ids=["segfault", "abort", "exit"])
+def test_a_crash_under_plain_run_is_a_failed_run_with_its_results(fault, make_fmu, tmp_path):
+    """`run` without `--isolate` used to die with the FMU (exit 139, no message, no
+    results.json): runs are supervised by default now."""
+    path = _scenario_of(_plant(make_fmu, "crashes", fault), tmp_path)
+    out = tmp_path / "o"
+    done = _cli("run", str(path), "--set", "plant.parameters.theta1=0.5", "--set", "duration=0.3", "--out", str(out),
+                "-q")
+    assert done.returncode == 1, done.stderr
+    assert "Traceback" not in done.stderr + done.stdout
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "failed" and res["failure"]["reason"] == "crash" and not res["passed"]
+    assert "FAILED" in done.stdout and "the plant process ended" in done.stdout
+    assert (out / "report.html").exists()
+
+
+def test_run_no_isolate_refuses_a_time_limit_it_could_not_enforce(tmp_path, capsys):
+    code = main(["run", str(SCENARIOS / "paper_two_state.toml"), "--no-isolate", "--time-limit", "5",
+                 "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "[--time-limit]" in err
+    assert not (tmp_path / "o").exists()

@@ -1,0 +1,173 @@
+"""Work done in a child process that the caller can always stop: a run of an FMU.
+
+An FMU is native code: it can crash the process (a segfault, ``abort``), end it (``exit``),
+hang inside C where no Python check runs, or close the process's standard streams. Run in
+a supervised child (:func:`call`), any of these ends only the child, and the parent, which
+never loads the FMU, says what happened: the child's return value, its exception, or an
+:class:`Ended` (``crash`` with the exit code or signal, or ``timeout`` after it was killed
+at the time limit).
+
+The child is always reaped: killed at the time limit, killed when the parent is
+interrupted (after :data:`GRACE` seconds in which it may save what it has), and, on
+Linux, killed by the kernel when its parent dies (``PR_SET_PDEATHSIG``), even by ``kill
+-9``. Where ``fork`` is available the child is forked (a few milliseconds: it inherits the
+imported toolkit); elsewhere it is spawned.
+"""
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from .errors import Terminated
+
+#: Seconds an interrupted parent waits for its child to stop and save before killing it.
+GRACE = 5.0
+
+
+@dataclass(frozen=True)
+class Ended:
+    """A child that did not return: ``reason`` is ``crash`` (it died or exited, ``how``
+    says by which signal or exit code) or ``timeout`` (it was killed at the limit)."""
+
+    reason: str
+    how: str
+
+
+@dataclass(frozen=True)
+class Raised:
+    """A child whose work raised ``error``; ``trace`` is its formatted traceback."""
+
+    error: BaseException
+    trace: str
+
+
+def _context():
+    """``fork`` where the platform has it (Linux), ``spawn`` elsewhere."""
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("fork" if "fork" in methods and sys.platform.startswith("linux") else "spawn")
+
+
+def _die_with_parent(parent: int) -> None:
+    """Linux: the kernel kills this process when its parent dies (any way, ``kill -9`` too)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)     # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:                                          # it died before prctl took effect
+        os._exit(1)
+
+
+def _interrupt_once(signum, frame):
+    """In the child: the first SIGINT or SIGTERM raises :class:`KeyboardInterrupt` (the
+    run stops and saves what it has), later ones are ignored, so the parent's forwarded
+    signal and the terminal's Ctrl-C do not interrupt that saving."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+def _child(conn, parent: int, func: Callable[..., Any], args: tuple, interruptible: bool) -> None:
+    _die_with_parent(parent)
+    try:
+        signal.set_wakeup_fd(-1)                 # a forked event loop's wakeup pipe is the parent's
+    except (ValueError, OSError):
+        pass
+    handler = _interrupt_once if interruptible else signal.SIG_IGN
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    try:
+        message: Any = ("value", func(*args))
+    except BaseException as e:  # noqa: BLE001 - everything the work raised goes to the parent
+        message = ("raised", e, traceback.format_exc())
+    try:
+        conn.send(message)
+    except Exception as e:  # noqa: BLE001 - an exception that does not pickle goes as text
+        conn.send(("raised", RuntimeError(f"{type(message[1]).__name__}: {message[1]}"), str(e)))
+    conn.close()
+
+
+def call(func: Callable[..., Any], args: tuple = (), time_limit: float | None = None,
+         interruptible: bool = True) -> Any:
+    """``func(*args)`` in a supervised child process: its return value, a :class:`Raised`
+    when it raised, or an :class:`Ended` when it crashed, exited or passed ``time_limit``
+    seconds. With ``interruptible`` the child stops on SIGINT and SIGTERM as a run does
+    (records what it has), else it ignores them and only the parent decides. A
+    :class:`KeyboardInterrupt` (or :class:`Terminated`) in the parent is passed on to the
+    child as SIGINT (SIGTERM), which gets :data:`GRACE` seconds to stop and save what it
+    has before it is killed; the interrupt then goes on in the parent."""
+    ctx = _context()
+    receive, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(send, os.getpid(), func, args, interruptible), daemon=True)
+    for stream in (sys.stdout, sys.stderr):         # a forked child would print the parent's buffered text again
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    with _may_have_children():
+        proc.start()
+    send.close()
+    try:
+        return _wait(proc, receive, None if time_limit is None else time.monotonic() + time_limit)
+    except KeyboardInterrupt as e:
+        if proc.is_alive() and proc.pid is not None:
+            os.kill(proc.pid, signal.SIGTERM if isinstance(e, Terminated) else signal.SIGINT)
+            _wait(proc, receive, time.monotonic() + GRACE)
+        raise
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join()
+        receive.close()
+
+
+@contextlib.contextmanager
+def _may_have_children():
+    """Let a daemonic process (a Dask worker started by ``dask worker``) start the child:
+    multiprocessing refuses children to daemons so that none outlive them, which
+    ``PR_SET_PDEATHSIG`` and the reaping in :func:`call` already ensure."""
+    config = multiprocessing.current_process()._config         # type: ignore[attr-defined]
+    daemon = config.get("daemon")
+    config["daemon"] = False
+    try:
+        yield
+    finally:
+        if daemon is not None:
+            config["daemon"] = daemon
+        else:
+            config.pop("daemon", None)
+
+
+def _wait(proc, receive, deadline: float | None) -> Any:
+    """What the child sends, or how it ended; it is killed at ``deadline``."""
+    from multiprocessing.connection import wait
+    while True:
+        left = None if deadline is None else max(0.0, deadline - time.monotonic())
+        ready = wait([receive, proc.sentinel], left)
+        if receive in ready:
+            try:
+                message = receive.recv()
+            except EOFError:                          # it died after closing its end: see how below
+                ready = [proc.sentinel]
+            else:
+                proc.join()
+                return message[1] if message[0] == "value" else Raised(message[1], message[2])
+        if proc.sentinel in ready:
+            proc.join()
+            code = proc.exitcode
+            assert code is not None
+            return Ended("crash", f"signal {-code}" if code < 0 else f"exit code {code}")
+        if deadline is not None and time.monotonic() >= deadline:
+            proc.kill()
+            proc.join()
+            return Ended("timeout", "killed at the time limit")
