@@ -293,8 +293,16 @@ def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: s
     from .scenario import load
     scn = load(path, overrides)                     # input errors surface here, in the parent
     out = Path(out) if out else pipeline.default_out(scn)
-    outcome = supervisor.call(_child, (path, overrides, str(out), fmt, shared, dict(OPTIONS), standalone),
-                              time_limit)
+    started = time.time()
+    try:
+        outcome = supervisor.call(_child, (path, overrides, str(out), fmt, shared, dict(OPTIONS), standalone),
+                                  time_limit)
+    except KeyboardInterrupt:
+        if not _saved_since(out, started):         # the child was killed before it saved: say so in the folder
+            how = "SIGTERM" if SIGNALS["terminated"] else "Ctrl-C"
+            _save_failed(scn, overrides, out, fmt, "interrupted", f"interrupted ({how}) while the FMU was running; "
+                         "the run was stopped before it could save its results", standalone, shared)
+        raise
     if outcome is None:
         return results.load(out), out
     if isinstance(outcome, supervisor.Raised):
@@ -308,6 +316,21 @@ def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: s
     else:
         reason, why = "crash", (f"the plant process ended ({outcome.how}) before the run finished; the FMU crashed "
                                 "or exited")
+    return _save_failed(scn, overrides, out, fmt, reason, why, standalone, shared)
+
+
+def _saved_since(out: Path, started: float) -> bool:
+    """Whether a run saved ``out/results.json`` after ``started`` (a wall-clock time)."""
+    try:
+        return (out / "results.json").stat().st_mtime >= started - 1
+    except OSError:
+        return False
+
+
+def _save_failed(scn, overrides, out: Path, fmt, reason: str, why: str, standalone: bool, shared):
+    """The truthful results folder of a supervised run that could not save its own: a
+    failed run with ``reason``; returns ``(Results, out)``."""
+    from . import pipeline, results
     res = results.Results(scenario=results.ScenarioInfo(**scn.describe()), status="failed", series={},
                           final=results.Final(), settings=results.Settings(isolated=True, overrides=list(overrides)),
                           fmu={"path": str(scn.fmu_path)}, failure=results.Failure(reason, why),
@@ -347,7 +370,26 @@ def _cmd_gate(args) -> int:
         raise InputError(f"two scenarios would write to the same folder {twice[0]!r} (their names); give them "
                          "distinct names", key="gate")
     _claim_gate_outputs(Path(args.out_root), names, args.junit)
-    suites, ok = [], True
+    suites: list = []
+    started = time.time()
+    try:
+        return _gate_all(args, names, suites)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        root = Path(args.out_root)
+        kept = [root / n for n in names[:len(suites) + 1] if _saved_since(root / n, started)]
+        _write_overview(kept, root)
+        how = "stopped (SIGTERM)" if SIGNALS["terminated"] else "interrupted (Ctrl-C)"
+        print(f"cladp-verify: gate {how}; the {len(kept)} scenario folder(s) written so far are kept in {root}",
+              file=sys.stderr)
+        return _interrupted()
+
+
+def _gate_all(args, names: list[str], suites: list) -> int:
+    """Run every scenario of ``gate`` (appending to ``suites``), write JUnit and the index."""
+    from .scenario import load
+    ok = True
     for path, name in zip(args.scenarios, names):
         started = time.perf_counter()
         if args.no_isolate:
@@ -365,7 +407,7 @@ def _cmd_gate(args) -> int:
             _write_overview([Path(args.out_root) / n for n, *_ in suites], Path(args.out_root))
             print(f"gate: interrupted; the {len(suites)} scenario(s) run so far are kept in {args.out_root}",
                   file=sys.stderr)
-            return EXIT_INTERRUPTED
+            return _interrupted()
     if args.junit:
         write_junit(args.junit, suites)
     _write_overview([Path(args.out_root) / name for name, *_ in suites], Path(args.out_root))
@@ -728,9 +770,48 @@ def _interrupted() -> int:
     return EXIT_TERMINATED if SIGNALS["terminated"] else EXIT_INTERRUPTED
 
 
+def _own_streams() -> None:
+    """``sys.stdout`` and ``sys.stderr`` write through private copies of fds 1 and 2: an
+    FMU that closes (or reopens) the process's fd 1 or 2 cannot take the toolkit's summary
+    and messages with it (a closed fd 1 made the summary's print raise after the run)."""
+    import io
+    import os
+    for name, fd in (("stdout", 1), ("stderr", 2)):
+        old = getattr(sys, name)
+        if old is None or getattr(old, "fileno", None) is None:
+            continue
+        try:
+            old.flush()
+            if old.fileno() != fd:
+                continue
+            copy = os.dup(fd)
+        except (OSError, ValueError, io.UnsupportedOperation):
+            continue
+        setattr(sys, name, io.TextIOWrapper(io.FileIO(copy, "w"), encoding=old.encoding, errors=old.errors,
+                                            line_buffering=old.line_buffering))
+
+
+def _output_failed(e: OSError) -> str:
+    """The one line for a write that failed: a full disk, a closed or broken stream."""
+    import errno
+    import os
+    where = f"{e.filename}: " if e.filename else "writing the output: "
+    hint = {errno.ENOSPC: "; the disk is full (what was written before is kept, nothing half-written)",
+            errno.EDQUOT: "; the disk quota is exceeded", errno.EROFS: "", errno.EBADF: " (a closed stream?)",
+            errno.EPIPE: " (the reader went away)"}.get(e.errno or 0, "")
+    try:                                           # what is left in the stdout buffer must not fail again at exit
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+    except (OSError, ValueError, AttributeError):
+        pass
+    return f"{where}{e.strerror or e}{hint}"
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
     if argv is None:
+        _own_streams()
         if hasattr(signal, "SIGPIPE"):
             signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
         signal.signal(signal.SIGTERM, _terminate)
@@ -744,7 +825,9 @@ def main(argv: list[str] | None = None) -> int:
                 "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init,
                 "export": _cmd_export, "check": _cmd_check}
     try:
-        return commands[args.command](args)
+        code = commands[args.command](args)
+        sys.stdout.flush()                         # a full disk or a closed stdout is said here, not at exit
+        return code
     except KeyboardInterrupt:
         if args.debug:
             raise
@@ -760,6 +843,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             raise
         print(f"cladp-verify: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    except OSError as e:                           # a full disk, a closed or broken stream: one line, exit 1
+        if args.debug:
+            raise
+        message = _output_failed(e)
+        try:
+            print(f"cladp-verify: error: {message}", file=sys.stderr)
+        except (OSError, ValueError):
+            pass
         return EXIT_FAILED
 
 

@@ -322,7 +322,8 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
         import os
         start_worker_server()
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
+                               dashboard_address="127.0.0.1:0", silence_logs=40)   # a free port: no
+        # "port 8787 is already in use" warning when another sweep runs (dask always starts its HTTP server)
         client = Client(cluster)
         client.register_plugin(_ignore_ctrl_c_plugin(), name="cladp-ignore-ctrl-c")
     try:

@@ -712,7 +712,8 @@ def _cli(*args: str, timeout: float = 120, **kw) -> subprocess.CompletedProcess:
     """``cladp-verify ARGS`` in a subprocess; a hang fails the test at ``timeout`` (a safety net, not a
     speed target)."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    return subprocess.run([sys.executable, "-m", "cladp_verify", *args], capture_output=True, text=True,
+    kw.setdefault("stdout", subprocess.PIPE)
+    return subprocess.run([sys.executable, "-m", "cladp_verify", *args], stderr=subprocess.PIPE, text=True,
                           timeout=timeout, env=env, **kw)
 
 
@@ -782,3 +783,207 @@ def test_run_no_isolate_refuses_a_time_limit_it_could_not_enforce(tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "[--time-limit]" in err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.fixture
+def job():
+    """``job(*ARGS)``: ``cladp-verify ARGS`` started in its own process group (as a shell
+    starts a job); whatever is left of the group is killed at the end of the test."""
+    import signal
+    started = []
+
+    def start(*args: str, ignoring_sigint: bool = False) -> subprocess.Popen:
+        env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+        ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignoring_sigint else None
+        proc = subprocess.Popen([sys.executable, "-m", "cladp_verify", *args], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
+                                preexec_fn=ignore)
+        started.append(proc)
+        return proc
+    yield start
+    for proc in started:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*/children"):
+        kids += [int(k) for k in task.read_text().split()]
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
+def _until(condition, what: str, limit: float = 90.0) -> None:
+    """Wait until ``condition()`` holds (polling); a safety net, not a speed target."""
+    deadline = time.monotonic() + limit
+    while not condition():
+        assert time.monotonic() < deadline, f"never happened: {what}"
+        time.sleep(0.1)
+
+
+def _send(proc: subprocess.Popen, how: str) -> None:
+    import signal
+    if how == "ctrl-c":                                   # the terminal sends SIGINT to the whole process group
+        os.killpg(proc.pid, signal.SIGINT)
+    elif how == "sigint-to-a-background-job":              # started by `cmd &` in a script: SIGINT ignored
+        os.kill(proc.pid, signal.SIGINT)
+    else:
+        os.kill(proc.pid, {"sigint": signal.SIGINT, "sigterm": signal.SIGTERM, "sigkill": signal.SIGKILL}[how])
+
+
+EXPECTED = {"ctrl-c": 130, "sigint": 130, "sigint-to-a-background-job": 130, "sigterm": 143, "sigkill": -9}
+
+
+def _one_line(err: str, words: str) -> None:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and words in lines[0], err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["sigterm", "sigint", "ctrl-c", "sigkill"])
+def test_a_signal_to_gate_ends_its_supervised_child_and_marks_what_ran(how, make_fmu, tmp_path, job):
+    """The child running the FMU (here hung inside C) never outlives ``gate``: SIGTERM used
+    to leave it running; even ``kill -9`` of gate ends it (it dies with its parent)."""
+    path = _scenario_of(_plant(make_fmu, "hangs_in_c", HANG), tmp_path)
+    root = tmp_path / "r"
+    proc = job("gate", str(path), "--set", "plant.parameters.theta1=0.5", "--out-root", str(root), "-q")
+    _until(lambda: _children(proc.pid), "gate starts its supervised child")
+    child = _children(proc.pid)[0]
+    time.sleep(1.0)
+    _send(proc, how)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == EXPECTED[how], err
+    _until(lambda: not _alive(child), "the supervised child ends", 10)
+    if how != "sigkill":
+        _one_line(err, "stopped (SIGTERM)" if how == "sigterm" else "interrupted (Ctrl-C)")
+        res = json.loads((root / "paper_two_state" / "results.json").read_text())
+        assert res["status"] == "failed" and res["failure"]["reason"] == "interrupted"
+        assert (root / "index.html").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["sigint", "ctrl-c", "sigterm"])
+@pytest.mark.parametrize("plant", ["healthy", "hangs-in-c"])
+def test_an_interrupted_run_exits_130_with_one_line_and_a_truthful_results_folder(how, plant, make_fmu, tmp_path,
+                                                                                 job):
+    """A healthy run stops at the next step and keeps its series; a run hung inside the
+    FMU is killed after the grace and its folder says it was interrupted."""
+    fmu = FMUS / "two_state.fmu" if plant == "healthy" else _plant(make_fmu, "hangs_in_c", HANG)
+    path = _scenario_of(fmu, tmp_path)
+    out = tmp_path / "o"
+    theta1 = "-1" if plant == "healthy" else "0.5"
+    proc = job("run", str(path), "--set", f"plant.parameters.theta1={theta1}", "--set", "duration=100000",
+                  "--out", str(out), "-q")
+    _until(lambda: _children(proc.pid), "run starts its supervised child")
+    child = _children(proc.pid)[0]
+    time.sleep(2.0)
+    _send(proc, how)
+    outs, err = proc.communicate(timeout=60)
+    assert proc.returncode == EXPECTED[how], err
+    _one_line(err, "stopped (SIGTERM)" if how == "sigterm" else "interrupted (Ctrl-C)")
+    assert not _alive(child)
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "failed" and res["failure"]["reason"] == "interrupted"
+    assert ("SIGTERM" if how == "sigterm" else "Ctrl-C") in res["failure"]["message"]
+    assert (out / "report.html").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["sigint", "ctrl-c", "sigterm", "sigint-to-a-background-job"])
+def test_an_interrupted_sweep_exits_with_one_line_keeps_its_rows_and_resumes(how, make_fmu, tmp_path, job):
+    """SIGINT to the sweep used to be ignored (it ran to the end, exit 0) and Ctrl-C gave a
+    ``KeyboardInterrupt`` line per worker. Here run 1 hangs in C with no time limit, so
+    only the signal ends the sweep: the finished row is kept, sweep.json says interrupted,
+    and ``--resume`` (with a time limit now) runs only the rest."""
+    path = _scenario_of(_plant(make_fmu, "hangs_in_c", HANG), tmp_path)
+    out = tmp_path / "sw"
+    args = ["sweep", str(path), "--runs", "3", "--vary", "plant.parameters.theta1=[-1, 0.5]", "--set",
+            "duration=0.3", "--workers", "1", "--out", str(out), "--no-progress"]
+    proc = job(*args, ignoring_sigint=how == "sigint-to-a-background-job")
+    rows = out / "runs.csv"
+    _until(lambda: rows.exists() and len(rows.read_text().splitlines()) >= 2, "the first run's row")
+    _send(proc, how)
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == EXPECTED[how], err
+    _one_line(err, "continue with --resume")
+    marked = json.loads((out / "sweep.json").read_text())
+    assert marked["interrupted"] is True and marked["finished_runs"] == 1
+    import csv
+    assert [r["run"] for r in csv.DictReader(rows.open())] == ["0"]
+    first = rows.read_text().splitlines()[1]
+    done = _cli(*args, "--resume", "--time-limit", "3")
+    assert done.returncode == 0, done.stderr
+    again = list(csv.DictReader(rows.open()))
+    assert sorted(int(r["run"]) for r in again) == [0, 1, 2] and rows.read_text().splitlines()[1] == first
+    assert {r["run"]: r["reason"] for r in again}["1"] == "timeout"
+    assert "interrupted" not in json.loads((out / "sweep.json").read_text())
+
+
+CLOSE_STDOUT = "if (t > 0.05) close(1);"
+CLOSE_BOTH = "if (t > 0.05) { close(1); close(2); }"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", [CLOSE_STDOUT, CLOSE_BOTH], ids=["stdout", "stdout-and-stderr"])
+@pytest.mark.parametrize("mode", [[], ["--no-isolate"]], ids=["supervised", "in-process"])
+def test_an_fmu_that_closes_the_standard_streams_does_not_silence_the_toolkit(fault, mode, make_fmu, tmp_path):
+    """An FMU that closed fd 1 made the summary's print raise (a traceback, exit 1, beside
+    a results.json saying completed): the toolkit writes through its own copies of the
+    streams, so the summary still arrives and the exit code is the run's."""
+    path = _scenario_of(_plant(make_fmu, "closes_streams", fault), tmp_path)
+    out = tmp_path / "o"
+    done = _cli("run", str(path), "--set", "duration=0.3", "--out", str(out), *mode)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr and "results.json" in done.stdout
+    assert json.loads((out / "results.json").read_text())["status"] == "completed"
+
+
+@pytest.mark.parametrize("command", [["run"], ["run", "--no-isolate"], ["verify"]])
+def test_stdout_on_a_full_disk_is_one_line_and_exit_1_and_the_results_are_kept(command, tmp_path):
+    """``> /dev/full``: the summary cannot be written. It used to end in Python's own
+    complaint at exit (exit 120); now one line names the full disk, exit 1, and the results
+    folder (written before the summary) is complete and says what happened to the run."""
+    out = tmp_path / "o"
+    with open("/dev/full", "w") as full:
+        done = _cli(command[0], str(SCENARIOS / "paper_two_state.toml"), *command[1:], "--set", "duration=0.2",
+                    "--out", str(out), stdout=full)
+    assert done.returncode == 1, done.stderr
+    _one_line(done.stderr, "No space left on device")
+    assert "disk is full" in done.stderr
+    assert json.loads((out / "results.json").read_text())["status"] == "completed"
+
+
+@pytest.mark.parametrize("mode", [[], ["--no-isolate"]], ids=["supervised", "in-process"])
+def test_a_full_disk_while_saving_is_one_line_and_the_previous_results_stay_whole(mode, tmp_path, capsys,
+                                                                                   monkeypatch):
+    """The disk fills up while results.json is written: one line (no 27-line traceback),
+    exit 1, and the folder of the earlier run is left as it was (no half-written run)."""
+    import errno
+    out = tmp_path / "o"
+    args = ["run", str(SCENARIOS / "paper_two_state.toml"), "--set", "duration=0.2", "--out", str(out), "-q", *mode]
+    assert main(args) == 0
+    before = tree(tmp_path)
+    real = Path.write_text
+
+    def full(self, *a, **kw):
+        if self.name.startswith(".results.json."):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self))
+        return real(self, *a, **kw)
+    monkeypatch.setattr(Path, "write_text", full)
+    capsys.readouterr()
+    code = main(args)
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and len(err.splitlines()) == 1 and "disk is full" in err and ".results.json." in err, err
+    assert tree(tmp_path) == before
