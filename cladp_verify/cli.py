@@ -429,6 +429,9 @@ def _claim_gate_outputs(root: Path, names: list[str], junit: str | None) -> None
         claim_file(root / name, "--out-root")
     if junit:
         output_file(junit, "--junit")
+    import os
+    if os.environ.get("GITHUB_STEP_SUMMARY"):       # appended to at the end: a FIFO there would hang the gate
+        output_file(os.environ["GITHUB_STEP_SUMMARY"], "GITHUB_STEP_SUMMARY")
 
 
 def _write_overview(run_dirs: list[Path], root: Path) -> None:

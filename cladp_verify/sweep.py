@@ -329,7 +329,8 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
     try:
         if isinstance(scenario_path, Bundle):
             scenario_path = client.scatter(scenario_path, broadcast=True)
-        queue, futures = iter(jobs), {}
+        queue = iter(jobs)
+        futures: dict = {}                   # the runs in flight: future -> job
 
         def submit() -> list:
             """Jobs up to one per worker thread: a worker holds only the run it executes,
@@ -487,6 +488,9 @@ def _extremes(jobs: list[dict]) -> list[dict]:
 def _previous(out: Path, spec: dict, resume: bool) -> list[dict]:
     """The rows an interrupted sweep in ``out`` kept (``--resume``), after checking that it
     is the same sweep; without ``--resume`` an old ``runs.csv`` is removed."""
+    from .files import output_file
+    for name in ("runs.csv", "sweep.json"):         # a FIFO or a folder here would hang or break the sweep
+        output_file(out / name, "--out")
     if not resume:
         (out / "runs.csv").unlink(missing_ok=True)
         return []

@@ -987,3 +987,50 @@ def test_a_full_disk_while_saving_is_one_line_and_the_previous_results_stay_whol
     err = capsys.readouterr().err.strip()
     assert code == 1 and len(err.splitlines()) == 1 and "disk is full" in err and ".results.json." in err, err
     assert tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("case", ["junit-device", "junit-socket", "step-summary-fifo", "step-summary-folder",
+                                  "export-into-a-plain-folder"])
+def test_outputs_that_are_special_files_are_refused_before_anything_runs(case, tmp_path, capsys, monkeypatch):
+    """Siblings of ``--junit`` onto a FIFO: a device or a socket as ``--junit``, the
+    ``$GITHUB_STEP_SUMMARY`` the gate appends to (a FIFO there hung it after every run),
+    and ``export -o`` naming an existing folder (it used to leave a ``.part`` file)."""
+    import socket
+    target = tmp_path / ("gates.xml" if case.startswith("junit") else "summary.md" if "summary" in case else "dir")
+    args = ["gate", str(SCENARIOS / "paper_two_state.toml"), "--out-root", str(tmp_path / "r"), *SHORT]
+    key = "--junit"
+    if case == "junit-device":
+        target.symlink_to("/dev/null")
+    elif case == "junit-socket":
+        sock = socket.socket(socket.AF_UNIX)
+        sock.bind(str(target))
+    elif case.startswith("step-summary"):
+        os.mkfifo(target) if case.endswith("fifo") else target.mkdir()
+        monkeypatch.setenv("GITHUB_STEP_SUMMARY", str(target))
+        key = "GITHUB_STEP_SUMMARY"
+    else:
+        target.mkdir()
+        args, key = ["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "-o", str(target)], "--output"
+    if key == "--junit":
+        args += ["--junit", str(target)]
+    code = main(args)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and f"[{key}]" in err, err
+    assert not (tmp_path / "r").exists() and not list(tmp_path.rglob("*.part")) and not list(tmp_path.rglob(".*tmp"))
+    assert target.is_symlink() or target.exists()
+    if case == "export-into-a-plain-folder":
+        assert not list(target.iterdir())
+
+
+def test_sweep_resume_with_a_fifo_for_its_rows_is_refused_without_hanging(tmp_path, capsys):
+    pytest.importorskip("dask")
+    from cladp_verify.files import mark
+    out = tmp_path / "sw"
+    out.mkdir()
+    mark(out, "sweep")
+    os.mkfifo(out / "runs.csv")
+    code = main(["sweep", str(SCENARIOS / "paper_two_state.toml"), "--runs", "2", "--vary", "x0=uniform(-1,1)",
+                 "--out", str(out), "--no-progress", "--resume"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "runs.csv" in err and "not a regular file" in err and len(err.splitlines()) == 1, err
+    assert (out / "runs.csv").is_fifo()
