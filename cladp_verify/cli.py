@@ -218,9 +218,9 @@ def progress_bar(label: str):
 
 
 def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None,
-                 verification: bool | None = None, standalone: bool = False, shared=None):
+                 verification: bool | None = None, standalone: bool = False, shared=None, warn: bool = True):
     """Load, run, verify, gate and save one scenario (:func:`pipeline.run_file`), printing
-    the scenario's warnings; returns ``(Results, results folder)``."""
+    the scenario's warnings (with ``warn``); returns ``(Results, results folder)``."""
     from . import pipeline
     progress, close = progress_bar(Path(path).stem)
     try:
@@ -228,10 +228,16 @@ def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | No
                                          standalone=standalone, shared=shared)
     finally:
         close()
+    if warn:
+        _warn(res)
+    return res, out_dir
+
+
+def _warn(res) -> None:
+    """The run's warnings on stderr, unless ``--quiet``."""
     if not OPTIONS["quiet"]:
         for w in res.warnings:
             print(f"warning: {w}", file=sys.stderr)
-    return res, out_dir
 
 
 def _fmt(v) -> str:
@@ -278,20 +284,21 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
 def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False) -> None:
     """The work of a supervised run (:func:`run_isolated`), in the child: run and save."""
     OPTIONS.update(options or {})
-    run_scenario(path, overrides, out, fmt, shared=shared, standalone=standalone)
+    run_scenario(path, overrides, out, fmt, shared=shared, standalone=standalone, warn=False)   # the parent warns
 
 
 def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: str | None,
-                 time_limit: float | None = None, shared=None, standalone: bool = False):
+                 time_limit: float | None = None, shared=None, standalone: bool = False, scn=None):
     """:func:`run_scenario` in a supervised child process (:func:`supervisor.call`). A
     child that dies (a native crash in the FMU), ends the process early (an FMU that
     calls ``exit``) or exceeds ``time_limit`` seconds (it is killed) is a failed run with
     reason ``crash`` or ``timeout``, whose truthful ``results.json`` the parent writes.
     Input errors, interrupts and failed writes (a full disk) raise here as they would in
-    this process. Returns ``(Results, results folder)``."""
+    this process. ``scn`` is the scenario when the caller has loaded it already. Returns
+    ``(Results, results folder)``."""
     from . import pipeline, results, supervisor
     from .scenario import load
-    scn = load(path, overrides)                     # input errors surface here, in the parent
+    scn = scn if scn is not None else load(path, overrides)     # input errors surface here, in the parent
     out = Path(out) if out else pipeline.default_out(scn)
     started = time.time()
     try:
@@ -304,7 +311,9 @@ def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: s
                          "the run was stopped before it could save its results", standalone, shared)
         raise
     if outcome is None:
-        return results.load(out), out
+        res = results.load(out)
+        _warn(res)
+        return res, out
     if isinstance(outcome, supervisor.Raised):
         if isinstance(outcome.error, (CladpError, KeyboardInterrupt, OSError)):
             raise outcome.error
@@ -316,7 +325,9 @@ def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: s
     else:
         reason, why = "crash", (f"the plant process ended ({outcome.how}) before the run finished; the FMU crashed "
                                 "or exited")
-    return _save_failed(scn, overrides, out, fmt, reason, why, standalone, shared)
+    res, out = _save_failed(scn, overrides, out, fmt, reason, why, standalone, shared)
+    _warn(res)
+    return res, out
 
 
 def _saved_since(out: Path, started: float) -> bool:
@@ -343,7 +354,8 @@ def _cmd_run(args) -> int:
     if args.time_limit is not None and not args.time_limit > 0:
         raise InputError("--time-limit must be a positive number of seconds", key="--time-limit")
     from .scenario import load
-    limit = args.time_limit if args.time_limit is not None else load(args.scenario, args.set).config.time_limit
+    scn = load(args.scenario, args.set)
+    limit = args.time_limit if args.time_limit is not None else scn.config.time_limit
     if args.no_isolate and args.isolate:
         raise InputError("--isolate and --no-isolate contradict each other", key="--no-isolate")
     if args.no_isolate and args.time_limit is not None:
@@ -352,7 +364,8 @@ def _cmd_run(args) -> int:
     if args.no_isolate:
         res, out = run_scenario(args.scenario, args.set, args.out, args.format, standalone=args.standalone)
     else:
-        res, out = run_isolated(args.scenario, args.set, args.out, args.format, limit, standalone=args.standalone)
+        res, out = run_isolated(args.scenario, args.set, args.out, args.format, limit, standalone=args.standalone,
+                                scn=scn)
     print_summary(res.as_dict(), out, time.perf_counter() - started)
     if res.failure is not None and res.failure.reason == "interrupted":
         return _interrupted()
@@ -396,9 +409,10 @@ def _gate_all(args, names: list[str], suites: list) -> int:
             res, out = run_scenario(path, args.set, str(Path(args.out_root) / name), standalone=args.standalone,
                                     shared=Path(args.out_root))
         else:
-            limit = args.time_limit if args.time_limit is not None else load(path, args.set).config.time_limit
+            scn = load(path, args.set)
+            limit = args.time_limit if args.time_limit is not None else scn.config.time_limit
             res, out = run_isolated(path, args.set, str(Path(args.out_root) / name), None, limit,
-                                    shared=Path(args.out_root), standalone=args.standalone)
+                                    shared=Path(args.out_root), standalone=args.standalone, scn=scn)
         wall = time.perf_counter() - started
         print_summary(res.as_dict(), out, wall)
         suites.append((name, res, wall))

@@ -16,12 +16,14 @@ imported toolkit); elsewhere it is spawned.
 from __future__ import annotations
 
 import contextlib
+import gc
 import multiprocessing
 import os
 import signal
 import sys
 import time
 import traceback
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -78,7 +80,8 @@ def _interrupt_once(signum, frame):
 
 
 def _child(conn, parent: int, func: Callable[..., Any], args: tuple, interruptible: bool) -> None:
-    _die_with_parent(parent)
+    gc.freeze()           # what the fork inherited is never collected here: the collector would touch, and so
+    _die_with_parent(parent)  # copy, every page of the parent's heap (a sweep run took 0.37 s instead of 0.11 s)
     try:
         signal.set_wakeup_fd(-1)                 # a forked event loop's wakeup pipe is the parent's
     except (ValueError, OSError):
@@ -114,7 +117,11 @@ def call(func: Callable[..., Any], args: tuple = (), time_limit: float | None = 
             stream.flush()
         except (OSError, ValueError, AttributeError):
             pass
-    with _may_have_children():
+    with _may_have_children(), warnings.catch_warnings():
+        # Python 3.12+ warns on fork in a threaded process (a Dask worker): the child runs one run
+        # (numpy, the FMU) and exits, touching none of the worker's own machinery; one stuck anyway
+        # would be killed at the time limit like a hung FMU
+        warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks", category=DeprecationWarning)
         proc.start()
     send.close()
     try:

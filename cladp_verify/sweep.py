@@ -185,6 +185,7 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
     if isinstance(scenario_path, Bundle):
         scenario_path, sets = scenario_path.materialize()
         overrides = list(overrides) + sets
+    _warm(scenario_path, overrides)
     outcome = supervisor.call(_row, (scenario_path, overrides), time_limit, interruptible=False)
     wall = time.perf_counter() - t0
     if isinstance(outcome, dict):
@@ -199,6 +200,23 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
         reason, detail = "crash", (f"the run's process died ({outcome.how}) while running this run (a native "
                                    "crash in the FMU, or it exited)")
     return {"status": "failed", "reason": reason, "passed": False, "detail": detail, "wall_time": wall}
+
+
+_WARMED: set[str] = set()
+
+
+def _warm(scenario_path, overrides: list[str]) -> None:
+    """Load the scenario once in this worker (not the FMU: only its description) before the
+    first run is forked: the modules SymPy and fmpy import lazily, and SymPy's caches, are
+    then inherited by every run's child instead of being rebuilt in each (0.3 s a run)."""
+    if str(scenario_path) in _WARMED:
+        return
+    _WARMED.add(str(scenario_path))
+    from . import scenario
+    try:
+        scenario.load(scenario_path, overrides)
+    except InputError:
+        pass                                      # the run's child reports it
 
 
 def _row(scenario_path, overrides: list[str]) -> dict:
