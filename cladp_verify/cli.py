@@ -117,6 +117,7 @@ def _parser() -> argparse.ArgumentParser:
     ver.add_argument("scenario", help="the scenario file (TOML)")
     ver.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     ver.add_argument("--out", help="results folder (default: reports/<scenario name>)")
+    ver.add_argument("--no-isolate", action="store_true", help="run in this process (no supervision, as run's)")
 
     tune = sub.add_parser("tune", help="smallest gains meeting the paper's sufficient conditions, as a --set line")
     tune.add_argument("scenario", help="the scenario file (TOML)")
@@ -281,14 +282,23 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
     print(f"  report    {Path(out_dir) / 'report.html'}")
 
 
-def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False) -> None:
-    """The work of a supervised run (:func:`run_isolated`), in the child: run and save."""
+def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False, verification=None):
+    """The work of a supervised run (:func:`run_isolated`), in the child: run and save;
+    the Results go back to the parent (None when they do not pickle: it reads the folder)."""
+    import pickle
     OPTIONS.update(options or {})
-    run_scenario(path, overrides, out, fmt, shared=shared, standalone=standalone, warn=False)   # the parent warns
+    res, _ = run_scenario(path, overrides, out, fmt, shared=shared, standalone=standalone, warn=False,
+                          verification=verification)                   # the parent warns
+    try:
+        pickle.dumps(res)
+    except Exception:  # noqa: BLE001 - any pickling failure: the parent loads results.json instead
+        return None
+    return res
 
 
 def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: str | None,
-                 time_limit: float | None = None, shared=None, standalone: bool = False, scn=None):
+                 time_limit: float | None = None, shared=None, standalone: bool = False, scn=None,
+                 verification: bool | None = None):
     """:func:`run_scenario` in a supervised child process (:func:`supervisor.call`). A
     child that dies (a native crash in the FMU), ends the process early (an FMU that
     calls ``exit``) or exceeds ``time_limit`` seconds (it is killed) is a failed run with
@@ -302,16 +312,16 @@ def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: s
     out = Path(out) if out else pipeline.default_out(scn)
     started = time.time()
     try:
-        outcome = supervisor.call(_child, (path, overrides, str(out), fmt, shared, dict(OPTIONS), standalone),
-                                  time_limit)
+        outcome = supervisor.call(_child, (path, overrides, str(out), fmt, shared, dict(OPTIONS), standalone,
+                                           verification), time_limit)
     except KeyboardInterrupt:
         if not _saved_since(out, started):         # the child was killed before it saved: say so in the folder
             how = "SIGTERM" if SIGNALS["terminated"] else "Ctrl-C"
             _save_failed(scn, overrides, out, fmt, "interrupted", f"interrupted ({how}) while the FMU was running; "
                          "the run was stopped before it could save its results", standalone, shared)
         raise
-    if outcome is None:
-        res = results.load(out)
+    if outcome is None or isinstance(outcome, results.Results):
+        res = outcome if outcome is not None else results.load(out)
         _warn(res)
         return res, out
     if isinstance(outcome, supervisor.Raised):
@@ -482,7 +492,10 @@ def _print_verification(v) -> None:
 
 
 def _cmd_verify(args) -> int:
-    res, out = run_scenario(args.scenario, args.set, args.out, verification=True)
+    if args.no_isolate:
+        res, out = run_scenario(args.scenario, args.set, args.out, verification=True)
+    else:                                      # supervised, as run: a crash of the FMU is a failed run
+        res, out = run_isolated(args.scenario, args.set, args.out, None, verification=True)
     d = res.as_dict()
     print_summary(d, out)
     _print_verification(res.verification)

@@ -167,7 +167,7 @@ def _wait(proc, receive, deadline: float | None) -> Any:
             except EOFError:                          # it died after closing its end: see how below
                 ready = [proc.sentinel]
             else:
-                proc.join()
+                proc.join(GRACE)                      # it is exiting; one stuck in its exit is killed by call()
                 return message[1] if message[0] == "value" else Raised(message[1], message[2])
         if proc.sentinel in ready:
             proc.join()

@@ -761,14 +761,15 @@ def test_a_crashing_sweep_run_fails_alone_and_healthy_runs_on_its_worker_complet
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("command", ["run", "verify"])
 @pytest.mark.parametrize("fault", [SEGV, ABORT, EXIT], ids=["segfault", "abort", "exit"])
-def test_a_crash_under_plain_run_is_a_failed_run_with_its_results(fault, make_fmu, tmp_path):
-    """`run` without `--isolate` used to die with the FMU (exit 139, no message, no
-    results.json): runs are supervised by default now."""
+def test_a_crash_under_plain_run_is_a_failed_run_with_its_results(fault, command, make_fmu, tmp_path):
+    """`run` (and `verify`) without `--isolate` used to die with the FMU (exit 139, no
+    message, no results.json): runs are supervised by default now."""
     path = _scenario_of(_plant(make_fmu, "crashes", fault), tmp_path)
     out = tmp_path / "o"
-    done = _cli("run", str(path), "--set", "plant.parameters.theta1=0.5", "--set", "duration=0.3", "--out", str(out),
-                "-q")
+    done = _cli(command, str(path), "--set", "plant.parameters.theta1=0.5", "--set", "duration=0.3", "--out", str(out),
+                *(["-q"] if command == "run" else []))
     assert done.returncode == 1, done.stderr
     assert "Traceback" not in done.stderr + done.stdout
     res = json.loads((out / "results.json").read_text())
