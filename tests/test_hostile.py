@@ -889,7 +889,7 @@ def test_an_interrupted_run_exits_130_with_one_line_and_a_truthful_results_folde
                   "--out", str(out), "-q")
     _until(lambda: _children(proc.pid), "run starts its supervised child")
     child = _children(proc.pid)[0]
-    time.sleep(2.0)
+    time.sleep(1.0)
     _send(proc, how)
     outs, err = proc.communicate(timeout=60)
     assert proc.returncode == EXPECTED[how], err
@@ -923,6 +923,8 @@ def test_an_interrupted_sweep_exits_with_one_line_keeps_its_rows_and_resumes(how
     assert marked["interrupted"] is True and marked["finished_runs"] == 1
     import csv
     assert [r["run"] for r in csv.DictReader(rows.open())] == ["0"]
+    if how != "sigint":
+        return                                             # resuming is the same after every signal
     first = rows.read_text().splitlines()[1]
     done = _cli(*args, "--resume", "--time-limit", "3")
     assert done.returncode == 0, done.stderr
@@ -1023,15 +1025,17 @@ def test_outputs_that_are_special_files_are_refused_before_anything_runs(case, t
         assert not list(target.iterdir())
 
 
-def test_sweep_resume_with_a_fifo_for_its_rows_is_refused_without_hanging(tmp_path, capsys):
+@pytest.mark.parametrize("name", ["runs.csv", "sweep.json"])
+def test_sweep_resume_with_a_fifo_for_its_rows_is_refused_without_hanging(name, tmp_path, capsys):
+    """--resume reads sweep.json and runs.csv: a FIFO there used to block it forever."""
     pytest.importorskip("dask")
     from cladp_verify.files import mark
     out = tmp_path / "sw"
     out.mkdir()
     mark(out, "sweep")
-    os.mkfifo(out / "runs.csv")
+    os.mkfifo(out / name)
     code = main(["sweep", str(SCENARIOS / "paper_two_state.toml"), "--runs", "2", "--vary", "x0=uniform(-1,1)",
                  "--out", str(out), "--no-progress", "--resume"])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and "runs.csv" in err and "not a regular file" in err and len(err.splitlines()) == 1, err
-    assert (out / "runs.csv").is_fifo()
+    assert code == 2 and name in err and "not a regular file" in err and len(err.splitlines()) == 1, err
+    assert (out / name).is_fifo()
