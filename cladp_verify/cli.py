@@ -532,8 +532,13 @@ def _cmd_tune(args) -> int:
         raise InputError(f"tune synthesizes gains for the paper's concurrent-learning laws with the full actor law "
                          f"eq:actorupdate, and this scenario has {key} = {value!r}; add --set '{key}=\"{want}\"' "
                          "to tune those laws", file=args.scenario, key=key)
-    res, out = run_scenario(args.scenario, args.set, args.out, verification=True)
+    def supervised(path, sets, folder):            # each run in a supervised child, as run's
+        return run_isolated(path, sets, str(folder) if folder is not None else None, None, verification=True)
+    res, out = supervised(args.scenario, args.set, args.out)
     v = res.verification
+    if v is None:                                  # the run crashed or timed out: nothing to tune from
+        print(f"tune: the run failed ({res.failure.reason}): {res.failure.message}")
+        return EXIT_FAILED
     if v.skipped:
         print(f"tune: {v.skipped}")
         return EXIT_FAILED
@@ -542,7 +547,7 @@ def _cmd_tune(args) -> int:
     for name, m in gc.margins.items():
         print(f"  {name:<8} value {_fmt(m.value):>10}  needs > {_fmt(m.bound):>10}")
     last, rounds = tuning.round_trip(args.scenario, args.set, res, Path(out) / "tune", args.rounds, args.margin,
-                                     on_round=_print_round)
+                                     on_round=_print_round, runner=supervised)
     write_text(Path(out) / "tune" / "tune.json", json.dumps(json_safe(tuning.summary(gc, last, rounds)), indent=2))
     if rounds and rounds[-1].passed:
         print(f"tune: a re-run with these gains passes eq:conditions1 (round {len(rounds)}):")

@@ -115,11 +115,12 @@ def propose(scn: Scenario, res: Results, ref: Reference | None, margin: float = 
 
 
 def round_trip(path: str, overrides: list[str], first: Results, out: Path, rounds: int = 3,
-               margin: float = 1.1, on_round=None) -> tuple[Proposal, list[Round]]:
+               margin: float = 1.1, on_round=None, runner=None) -> tuple[Proposal, list[Round]]:
     """Propose gains from the run ``first`` and re-run with them, up to ``rounds`` times.
 
-    Each re-run goes through :func:`cladp_verify.pipeline.run_file` (verification on) into
-    ``out/round-<k>``. After a re-run that completes but fails the check, the next
+    Each re-run goes through ``runner(path, overrides, folder) -> (Results, folder)``
+    (default :func:`cladp_verify.pipeline.run_file` with verification on; the command line
+    gives its supervised runner) into ``out/round-<k>``. After a re-run that completes but fails the check, the next
     proposal comes from the re-run's constants. Returns the last proposal and the rounds
     run; the last round passed when ``rounds[-1].passed``.
     """
@@ -134,7 +135,9 @@ def round_trip(path: str, overrides: list[str], first: Results, out: Path, round
             return prop, done
         tuned.update(prop.gains)
         folder = out / f"round-{len(done) + 1}"
-        res, _ = pipeline.run_file(path, overrides + assignments(tuned), folder, verification=True)
+        sets = overrides + assignments(tuned)
+        res, _ = (runner(path, sets, folder) if runner is not None
+                  else pipeline.run_file(path, sets, folder, verification=True))
         ver = res.verification
         rnd = Round(prop, res.status, res.failure, ver.gain_conditions if ver else None,
                     ver.observed_Z if ver else None, str(folder))
