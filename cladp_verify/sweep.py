@@ -325,6 +325,7 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
     _require_dask()
     import dask
     from dask.distributed import Client, LocalCluster, as_completed
+    from distributed.client import FutureCancelledError
     from distributed.scheduler import KilledWorker
     from tqdm import tqdm
 
@@ -345,44 +346,33 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
         client = Client(cluster)
         client.register_plugin(_ignore_ctrl_c_plugin(), name="cladp-ignore-ctrl-c")
     try:
-        if isinstance(scenario_path, Bundle):
-            scenario_path = client.scatter(scenario_path, broadcast=True)
-        queue = iter(jobs)
-        futures: dict = {}                   # the runs in flight: future -> job
-
-        def submit() -> list:
-            """Jobs up to one per worker thread: a worker holds only the run it executes,
-            so a worker that dies (killed) fails that run only, none queued behind it."""
-            new, slots = [], max(1, sum(client.nthreads().values()))
-            while len(futures) < slots:
-                job = next(queue, None)
-                if job is None:
-                    break
-                fut = client.submit(run_one, scenario_path, job["overrides"], time_limit, pure=False,
-                                    key=f"cladp-run-{job['run']}-{time.time_ns()}")
-                futures[fut] = job
-                new.append(fut)
-            return new
+        runs = _InFlight(client, scenario_path, jobs, time_limit)
         failures = 0
         bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="sweep")
         closing.append(bar.close)
-        finished = as_completed(submit())
+        finished = as_completed(runs.submit())
         for fut in finished:
-            job = futures.pop(fut)
+            job = runs.futures.pop(fut)
             try:
                 row = fut.result()
             except KilledWorker:
                 row = {"status": "failed", "reason": "crash", "passed": False,
                        "detail": "the worker process died while running this run (killed, or out of memory?)"}
+            except FutureCancelledError as e:
+                if runs.again(job):                # it never ran: its bundle was on a worker that died
+                    row = None
+                else:
+                    row = {"status": "failed", "reason": "error", "passed": False, "detail": f"cancelled: {e}"}
             except Exception as e:  # noqa: BLE001 - recorded in the row, the sweep goes on
                 row = {"status": "failed", "reason": "error", "passed": False, "detail": f"{type(e).__name__}: {e}"}
-            row.update(run=job["run"], seed=job["seed"], overrides=job["overrides"], values=job["values"])
-            _append(csv_path, row)
-            rows.append(row)
-            failures += row["status"] != "completed"
-            bar.set_postfix(failed=failures)
-            bar.update()
-            for new in submit():
+            if row is not None:
+                row.update(run=job["run"], seed=job["seed"], overrides=job["overrides"], values=job["values"])
+                _append(csv_path, row)
+                rows.append(row)
+                failures += row["status"] != "completed"
+                bar.set_postfix(failed=failures)
+                bar.update()
+            for new in runs.submit():
                 finished.add(new)
     finally:
         for close in closing:
@@ -391,6 +381,42 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
         if cluster is not None:
             cluster.close()
     return rows
+
+
+class _InFlight:
+    """The runs of :func:`execute` in flight, at most one per worker thread: a worker holds
+    only the run it executes, so a worker that dies (killed) fails that run only, none
+    queued behind it. A :class:`Bundle` is scattered to every worker once, and again when
+    the workers that held it died (the runs that were waiting for it are submitted again)."""
+
+    def __init__(self, client, scenario_path, jobs: list[dict], time_limit: float | None):
+        self.client, self.bundle, self.time_limit = client, scenario_path, time_limit
+        self.queue: list[dict] = list(reversed(jobs))
+        self.futures: dict = {}                   # future -> job
+        self.retried: set[int] = set()
+        self.shipped = client.scatter(scenario_path, broadcast=True) if isinstance(scenario_path, Bundle) else None
+
+    def again(self, job: dict) -> bool:
+        """Queue ``job`` once more (once only), after its input was lost; whether it was."""
+        if job["run"] in self.retried:
+            return False
+        self.retried.add(job["run"])
+        self.queue.append(job)
+        return True
+
+    def submit(self) -> list:
+        """Submit queued jobs up to the number of worker threads; the new futures."""
+        new, slots = [], max(1, sum(self.client.nthreads().values()))
+        while len(self.futures) < slots and self.queue:
+            if self.shipped is not None and self.shipped.status != "finished":
+                self.shipped = self.client.scatter(self.bundle, broadcast=True)
+            job = self.queue.pop()
+            fut = self.client.submit(run_one, self.shipped if self.shipped is not None else self.bundle,
+                                     job["overrides"], self.time_limit, pure=False,
+                                     key=f"cladp-run-{job['run']}-{time.time_ns()}")
+            self.futures[fut] = job
+            new.append(fut)
+        return new
 
 
 def _ignore_ctrl_c_plugin():

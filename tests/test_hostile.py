@@ -1038,3 +1038,43 @@ def test_sweep_resume_with_a_fifo_for_its_rows_is_refused_without_hanging(name, 
     err = capsys.readouterr().err.strip()
     assert code == 2 and name in err and "not a regular file" in err and len(err.splitlines()) == 1, err
     assert (out / name).is_fifo()
+
+
+def _descendants(pid: int) -> list[int]:
+    found, todo = [], [pid]
+    while todo:
+        kids = _children(todo.pop())
+        found += kids
+        todo += kids
+    return found
+
+
+@pytest.mark.slow
+def test_a_killed_worker_fails_only_the_run_it_was_running(make_fmu, tmp_path, job):
+    """``kill -9`` of a Dask worker while it runs run 1 (hung in C): run 1 is a crash, and
+    run 2, which a worker used to hold queued behind it, completes."""
+    import signal
+    path = _scenario_of(_plant(make_fmu, "hangs_in_c", HANG), tmp_path)
+    out = tmp_path / "sw"
+    proc = job("sweep", str(path), "--runs", "3", "--vary", "plant.parameters.theta1=[-1, 0.5, -1]", "--set",
+               "duration=0.3", "--workers", "1", "--out", str(out), "--no-progress")
+    rows = out / "runs.csv"
+    _until(lambda: rows.exists() and len(rows.read_text().splitlines()) >= 2, "the first run's row")
+
+    def worker_running_a_run() -> int | None:
+        for pid in _descendants(proc.pid):
+            if "forkserver" in Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace"):
+                for worker in _children(pid):
+                    if _children(worker):
+                        return worker
+        return None
+    _until(lambda: worker_running_a_run() is not None, "a worker running run 1")
+    time.sleep(0.5)
+    os.kill(worker_running_a_run(), signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    import csv
+    got = {r["run"]: r for r in csv.DictReader(rows.open())}
+    assert sorted(got) == ["0", "1", "2"]
+    assert got["1"]["reason"] == "crash" and "worker process died" in got["1"]["detail"]
+    assert got["0"]["status"] == got["2"]["status"] == "completed", got
