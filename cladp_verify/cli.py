@@ -392,6 +392,9 @@ def _cmd_gate(args) -> int:
     if twice:
         raise InputError(f"two scenarios would write to the same folder {twice[0]!r} (their names); give them "
                          "distinct names", key="gate")
+    if args.no_isolate and args.time_limit is not None:
+        raise InputError("--time-limit needs the supervised runs (a hang inside the FMU is only stopped from "
+                         "outside); drop --no-isolate", key="--time-limit")
     _claim_gate_outputs(Path(args.out_root), names, args.junit)
     suites: list = []
     started = time.time()
@@ -789,7 +792,9 @@ def _absolute(args) -> None:
         os.environ["CLADP_VERIFY_CACHE"] = os.path.abspath(os.environ["CLADP_VERIFY_CACHE"])
 
 
-SIGNALS = {"terminated": False}                # set when SIGTERM arrived: the exit code is then 143, not 130
+# terminated: SIGTERM arrived (the exit code is then 143, not 130); own_process: main() runs as the command
+# (argv from the command line), so it may install signal handlers and replace the standard streams
+SIGNALS = {"terminated": False, "own_process": False}
 
 
 def _terminate(signum, frame):
@@ -834,18 +839,20 @@ def _output_failed(e: OSError) -> str:
     hint = {errno.ENOSPC: "; the disk is full (what was written before is kept, nothing half-written)",
             errno.EDQUOT: "; the disk quota is exceeded", errno.EROFS: "", errno.EBADF: " (a closed stream?)",
             errno.EPIPE: " (the reader went away)"}.get(e.errno or 0, "")
-    try:                                           # what is left in the stdout buffer must not fail again at exit
-        null = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(null, sys.stdout.fileno())
-        os.close(null)
-    except (OSError, ValueError, AttributeError):
-        pass
+    if e.filename is None and SIGNALS["own_process"]:   # stdout failed: what is left in its buffer must not
+        try:                                              # fail again at exit (in the command's own process only)
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, sys.stdout.fileno())
+            os.close(null)
+        except (OSError, ValueError, AttributeError):
+            pass
     return f"{where}{e.strerror or e}{hint}"
 
 
 def main(argv: list[str] | None = None) -> int:
     import signal
     if argv is None:
+        SIGNALS["own_process"] = True
         _own_streams()
         if hasattr(signal, "SIGPIPE"):
             signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly

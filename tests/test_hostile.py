@@ -777,9 +777,10 @@ def test_a_crash_under_plain_run_is_a_failed_run_with_its_results(fault, command
     assert "the plant process ended" in done.stdout and (out / "report.html").exists()
 
 
-def test_run_no_isolate_refuses_a_time_limit_it_could_not_enforce(tmp_path, capsys):
-    code = main(["run", str(SCENARIOS / "paper_two_state.toml"), "--no-isolate", "--time-limit", "5",
-                 "--out", str(tmp_path / "o")])
+@pytest.mark.parametrize("command", ["run", "gate"])
+def test_no_isolate_refuses_a_time_limit_it_could_not_enforce(command, tmp_path, capsys):
+    out = ["--out", str(tmp_path / "o")] if command == "run" else ["--out-root", str(tmp_path / "o")]
+    code = main([command, str(SCENARIOS / "paper_two_state.toml"), "--no-isolate", "--time-limit", "5", *out])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "[--time-limit]" in err
     assert not (tmp_path / "o").exists()
