@@ -317,8 +317,8 @@ def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: s
     except KeyboardInterrupt:
         if not _saved_since(out, started):         # the child was killed before it saved: say so in the folder
             how = "SIGTERM" if SIGNALS["terminated"] else "Ctrl-C"
-            _save_failed(scn, overrides, out, fmt, "interrupted", f"interrupted ({how}) while the FMU was running; "
-                         "the run was stopped before it could save its results", standalone, shared)
+            _save_failed(scn, overrides, out, fmt, "interrupted", f"interrupted ({how}) before the run had saved its "
+                         "results (it was stopped, or killed when it did not stop within the grace)", standalone, shared)
         raise
     if outcome is None or isinstance(outcome, results.Results):
         res = outcome if outcome is not None else results.load(out)
