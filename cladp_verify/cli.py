@@ -16,7 +16,7 @@ from typing import Any
 from . import __version__
 from .errors import CladpError, InputError
 
-EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
 
 
 class _Parser(argparse.ArgumentParser):
@@ -90,14 +90,17 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="results folder (default: reports/<scenario name>)")
     run.add_argument("--strict", action="store_true", help="exit 1 when a gate fails (default: only a failed run)")
     run.add_argument("--time-limit", type=float, metavar="S",
-                     help="stop the run after S seconds of wall time (runs it supervised, as --isolate)")
+                     help="stop the run after S seconds of wall time (the supervising process kills it)")
     run.add_argument("--standalone", action="store_true", help="inline plotly.js in report.html (for sharing one file)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario key, e.g. gains.eta_c2=2.0 (repeatable)")
     run.add_argument("--format", choices=("npz", "csv", "parquet"), help="time-series format (default: scenario's)")
     run.add_argument("--isolate", action="store_true",
-                     help="run the plant (the whole run) in a child process, so a native crash of the FMU "
-                          "is recorded as a failed run instead of ending cladp-verify")
+                     help="the default: the run (and with it the FMU) is supervised in a child process, so a native "
+                          "crash, exit or hang of the FMU is recorded as a failed run instead of ending cladp-verify")
+    run.add_argument("--no-isolate", action="store_true",
+                     help="run in this process (no supervision: a crash of the FMU ends cladp-verify, and "
+                          "--time-limit is then refused)")
 
     gate = sub.add_parser("gate", help="run scenarios and exit 0 when every gate passes, 1 otherwise")
     gate.add_argument("scenarios", nargs="+", help="scenario files")
@@ -114,6 +117,7 @@ def _parser() -> argparse.ArgumentParser:
     ver.add_argument("scenario", help="the scenario file (TOML)")
     ver.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     ver.add_argument("--out", help="results folder (default: reports/<scenario name>)")
+    ver.add_argument("--no-isolate", action="store_true", help="run in this process (no supervision, as run's)")
 
     tune = sub.add_parser("tune", help="smallest gains meeting the paper's sufficient conditions, as a --set line")
     tune.add_argument("scenario", help="the scenario file (TOML)")
@@ -215,9 +219,9 @@ def progress_bar(label: str):
 
 
 def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None,
-                 verification: bool | None = None, standalone: bool = False, shared=None):
+                 verification: bool | None = None, standalone: bool = False, shared=None, warn: bool = True):
     """Load, run, verify, gate and save one scenario (:func:`pipeline.run_file`), printing
-    the scenario's warnings; returns ``(Results, results folder)``."""
+    the scenario's warnings (with ``warn``); returns ``(Results, results folder)``."""
     from . import pipeline
     progress, close = progress_bar(Path(path).stem)
     try:
@@ -225,10 +229,16 @@ def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | No
                                          standalone=standalone, shared=shared)
     finally:
         close()
+    if warn:
+        _warn(res)
+    return res, out_dir
+
+
+def _warn(res) -> None:
+    """The run's warnings on stderr, unless ``--quiet``."""
     if not OPTIONS["quiet"]:
         for w in res.warnings:
             print(f"warning: {w}", file=sys.stderr)
-    return res, out_dir
 
 
 def _fmt(v) -> str:
@@ -273,68 +283,81 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
     print(f"  report    {Path(out_dir) / 'report.html'}")
 
 
-def _child(path, overrides, out, fmt, queue, shared=None, options=None):
+def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False, verification=None):
+    """The work of a supervised run (:func:`run_isolated`), in the child: run and save;
+    the Results go back to the parent (None when they do not pickle: it reads the folder)."""
+    import pickle
     OPTIONS.update(options or {})
+    res, _ = run_scenario(path, overrides, out, fmt, shared=shared, standalone=standalone, warn=False,
+                          verification=verification)                   # the parent warns
     try:
-        run_scenario(path, overrides, out, fmt, shared=shared)
-        queue.put(None)
-    except CladpError as e:
-        queue.put(e)
-    except Exception as e:  # noqa: BLE001 - a fault of the toolkit, not of the FMU: said as such
-        import traceback
-        queue.put(f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
+        pickle.dumps(res)
+    except Exception:  # noqa: BLE001 - any pickling failure: the parent loads results.json instead
+        return None
+    return res
 
 
 def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: str | None,
-                 time_limit: float | None = None, shared=None):
-    """:func:`run_scenario` in a supervised child process. A child that dies (a native
-    crash in the FMU), ends the process early (an FMU that calls ``exit``) or exceeds
-    ``time_limit`` seconds (it is killed) is a failed run with reason ``crash`` or
-    ``timeout``, whose truthful ``results.json`` the parent writes. The child is always
-    reaped. Returns ``(Results, results folder)``."""
-    import multiprocessing as mp
-    import queue as queue_mod
-
-    from . import pipeline, results
+                 time_limit: float | None = None, shared=None, standalone: bool = False, scn=None,
+                 verification: bool | None = None):
+    """:func:`run_scenario` in a supervised child process (:func:`supervisor.call`). A
+    child that dies (a native crash in the FMU), ends the process early (an FMU that
+    calls ``exit``) or exceeds ``time_limit`` seconds (it is killed) is a failed run with
+    reason ``crash`` or ``timeout``, whose truthful ``results.json`` the parent writes.
+    Input errors, interrupts and failed writes (a full disk) raise here as they would in
+    this process. ``scn`` is the scenario when the caller has loaded it already. Returns
+    ``(Results, results folder)``."""
+    from . import pipeline, results, supervisor
     from .scenario import load
-    scn = load(path, overrides)                     # input errors surface here, in the parent
+    scn = scn if scn is not None else load(path, overrides)     # input errors surface here, in the parent
     out = Path(out) if out else pipeline.default_out(scn)
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    proc = ctx.Process(target=_child, args=(path, overrides, str(out), fmt, queue, shared, dict(OPTIONS)),
-                       daemon=True)
-    proc.start()
-    message = None
+    started = time.time()
     try:
-        proc.join(time_limit)
-        if proc.is_alive():
-            reason, why = "timeout", f"the run exceeded the time limit of {time_limit:g} s and was stopped"
-        else:
-            try:
-                message = queue.get(timeout=5)
-            except queue_mod.Empty:
-                message = "none"
-            if message is None:
-                return results.load(out), out
-            if isinstance(message, CladpError):
-                raise message
-            if isinstance(message, str) and message != "none":    # a fault of the toolkit: a failed run, said so
-                print(message, file=sys.stderr)
-                reason, why = "error", f"internal error in cladp-verify (please report it): {message.splitlines()[0]}"
-            else:
-                assert proc.exitcode is not None      # the child has ended: joined and not alive
-                how = f"signal {-proc.exitcode}" if proc.exitcode < 0 else f"exit code {proc.exitcode}"
-                reason, why = "crash", (f"the plant process ended ({how}) before the run finished; the FMU crashed "
-                                        "or exited")
-    finally:
-        if proc.is_alive():
-            proc.kill()
-        proc.join()
+        outcome = supervisor.call(_child, (path, overrides, str(out), fmt, shared, dict(OPTIONS), standalone,
+                                           verification), time_limit)
+    except KeyboardInterrupt:
+        if not _saved_since(out, started):         # the child was killed before it saved: say so in the folder
+            how = "SIGTERM" if SIGNALS["terminated"] else "Ctrl-C"
+            _save_failed(scn, overrides, out, fmt, "interrupted", f"interrupted ({how}) before the run had saved its "
+                         "results (it was stopped, or killed when it did not stop within the grace)", standalone, shared)
+        raise
+    if outcome is None or isinstance(outcome, results.Results):
+        res = outcome if outcome is not None else results.load(out)
+        _warn(res)
+        return res, out
+    if isinstance(outcome, supervisor.Raised):
+        if isinstance(outcome.error, (CladpError, KeyboardInterrupt, OSError)):
+            raise outcome.error
+        print(outcome.trace, file=sys.stderr)       # a fault of the toolkit, not of the FMU: said as such
+        reason, why = "error", ("internal error in cladp-verify (please report it): "
+                                f"{type(outcome.error).__name__}: {outcome.error}")
+    elif outcome.reason == "timeout":
+        reason, why = "timeout", f"the run exceeded the time limit of {time_limit:g} s and was stopped"
+    else:
+        reason, why = "crash", (f"the plant process ended ({outcome.how}) before the run finished; the FMU crashed "
+                                "or exited")
+    res, out = _save_failed(scn, overrides, out, fmt, reason, why, standalone, shared)
+    _warn(res)
+    return res, out
+
+
+def _saved_since(out: Path, started: float) -> bool:
+    """Whether a run saved ``out/results.json`` after ``started`` (a wall-clock time)."""
+    try:
+        return (out / "results.json").stat().st_mtime >= started - 1
+    except OSError:
+        return False
+
+
+def _save_failed(scn, overrides, out: Path, fmt, reason: str, why: str, standalone: bool, shared):
+    """The truthful results folder of a supervised run that could not save its own: a
+    failed run with ``reason``; returns ``(Results, out)``."""
+    from . import pipeline, results
     res = results.Results(scenario=results.ScenarioInfo(**scn.describe()), status="failed", series={},
                           final=results.Final(), settings=results.Settings(isolated=True, overrides=list(overrides)),
                           fmu={"path": str(scn.fmu_path)}, failure=results.Failure(reason, why),
                           warnings=list(scn.warnings))
-    return res, pipeline.save(res, out, fmt or scn.config.output.format, shared=shared)
+    return res, pipeline.save(res, out, fmt or scn.config.output.format, standalone=standalone, shared=shared)
 
 
 def _cmd_run(args) -> int:
@@ -342,14 +365,21 @@ def _cmd_run(args) -> int:
     if args.time_limit is not None and not args.time_limit > 0:
         raise InputError("--time-limit must be a positive number of seconds", key="--time-limit")
     from .scenario import load
-    limit = args.time_limit if args.time_limit is not None else load(args.scenario, args.set).config.time_limit
-    if args.isolate or limit is not None:
-        res, out = run_isolated(args.scenario, args.set, args.out, args.format, limit)
-    else:
+    scn = load(args.scenario, args.set)
+    limit = args.time_limit if args.time_limit is not None else scn.config.time_limit
+    if args.no_isolate and args.isolate:
+        raise InputError("--isolate and --no-isolate contradict each other", key="--no-isolate")
+    if args.no_isolate and args.time_limit is not None:
+        raise InputError("--time-limit needs the supervised run (a hang inside the FMU is only stopped from "
+                         "outside); drop --no-isolate", key="--time-limit")
+    if args.no_isolate:
         res, out = run_scenario(args.scenario, args.set, args.out, args.format, standalone=args.standalone)
+    else:
+        res, out = run_isolated(args.scenario, args.set, args.out, args.format, limit, standalone=args.standalone,
+                                scn=scn)
     print_summary(res.as_dict(), out, time.perf_counter() - started)
     if res.failure is not None and res.failure.reason == "interrupted":
-        return EXIT_INTERRUPTED
+        return _interrupted()
     ok = res.passed if args.strict else res.status == "completed"
     return EXIT_OK if ok else EXIT_FAILED
 
@@ -370,7 +400,6 @@ def _loadable(paths: list[str], sets: list[str]) -> tuple[list[tuple[str, str]],
 
 
 def _cmd_gate(args) -> int:
-    from .scenario import load
     good, bad = _loadable(args.scenarios, args.set)
     def line(file: str, e: InputError) -> str:
         return e.one_line() if e.file == file else f"{file}: {e.one_line()}"
@@ -387,17 +416,41 @@ def _cmd_gate(args) -> int:
     if twice:
         raise InputError(f"two scenarios would write to the same folder {twice[0]!r} (their names); give them "
                          "distinct names", key="gate")
+    if args.no_isolate and args.time_limit is not None:
+        raise InputError("--time-limit needs the supervised runs (a hang inside the FMU is only stopped from "
+                         "outside); drop --no-isolate", key="--time-limit")
     _claim_gate_outputs(Path(args.out_root), names, args.junit)
-    suites, ok = [], not bad
+    suites: list = []
+    started = time.time()
+    try:
+        return _gate_all(args, good, bad, suites)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        root = Path(args.out_root)
+        kept = [root / n for n in names[:len(suites) + 1] if _saved_since(root / n, started)]
+        _write_overview(kept, root)
+        how = "stopped (SIGTERM)" if SIGNALS["terminated"] else "interrupted (Ctrl-C)"
+        print(f"cladp-verify: gate {how}; the {len(kept)} scenario folder(s) written so far are kept in {root}",
+              file=sys.stderr)
+        return _interrupted()
+
+
+def _gate_all(args, good: list[tuple[str, str]], bad: list, suites: list) -> int:
+    """Run every scenario of ``gate`` that loaded (``good``: path and folder name; appending
+    to ``suites``), write JUnit (with ``bad``, those that did not) and the index."""
+    from .scenario import load
+    ok = not bad
     for path, name in good:
         started = time.perf_counter()
         if args.no_isolate:
             res, out = run_scenario(path, args.set, str(Path(args.out_root) / name), standalone=args.standalone,
                                     shared=Path(args.out_root))
         else:
-            limit = args.time_limit if args.time_limit is not None else load(path, args.set).config.time_limit
+            scn = load(path, args.set)
+            limit = args.time_limit if args.time_limit is not None else scn.config.time_limit
             res, out = run_isolated(path, args.set, str(Path(args.out_root) / name), None, limit,
-                                    shared=Path(args.out_root))
+                                    shared=Path(args.out_root), standalone=args.standalone, scn=scn)
         wall = time.perf_counter() - started
         print_summary(res.as_dict(), out, wall)
         suites.append((name, res, wall))
@@ -406,7 +459,7 @@ def _cmd_gate(args) -> int:
             _write_overview([Path(args.out_root) / n for n, *_ in suites], Path(args.out_root))
             print(f"gate: interrupted; the {len(suites)} scenario(s) run so far are kept in {args.out_root}",
                   file=sys.stderr)
-            return EXIT_INTERRUPTED
+            return _interrupted()
     if args.junit:
         write_junit(args.junit, suites, bad)
     _write_overview([Path(args.out_root) / name for name, *_ in suites], Path(args.out_root))
@@ -429,6 +482,9 @@ def _claim_gate_outputs(root: Path, names: list[str], junit: str | None) -> None
         claim_file(root / name, "--out-root")
     if junit:
         output_file(junit, "--junit")
+    import os
+    if os.environ.get("GITHUB_STEP_SUMMARY"):       # appended to at the end: a FIFO there would hang the gate
+        output_file(os.environ["GITHUB_STEP_SUMMARY"], "GITHUB_STEP_SUMMARY")
 
 
 def _write_overview(run_dirs: list[Path], root: Path) -> None:
@@ -465,7 +521,10 @@ def _print_verification(v) -> None:
 
 
 def _cmd_verify(args) -> int:
-    res, out = run_scenario(args.scenario, args.set, args.out, verification=True)
+    if args.no_isolate:
+        res, out = run_scenario(args.scenario, args.set, args.out, verification=True)
+    else:                                      # supervised, as run: a crash of the FMU is a failed run
+        res, out = run_isolated(args.scenario, args.set, args.out, None, verification=True)
     d = res.as_dict()
     print_summary(d, out)
     _print_verification(res.verification)
@@ -502,8 +561,13 @@ def _cmd_tune(args) -> int:
         raise InputError(f"tune synthesizes gains for the paper's concurrent-learning laws with the full actor law "
                          f"eq:actorupdate, and this scenario has {key} = {value!r}; add --set '{key}=\"{want}\"' "
                          "to tune those laws", file=args.scenario, key=key)
-    res, out = run_scenario(args.scenario, args.set, args.out, verification=True)
+    def supervised(path, sets, folder):            # each run in a supervised child, as run's
+        return run_isolated(path, sets, str(folder) if folder is not None else None, None, verification=True)
+    res, out = supervised(args.scenario, args.set, args.out)
     v = res.verification
+    if v is None:                                  # the run crashed or timed out: nothing to tune from
+        print(f"tune: the run failed ({res.failure.reason}): {res.failure.message}")
+        return EXIT_FAILED
     if v.skipped:
         print(f"tune: {v.skipped}")
         return EXIT_FAILED
@@ -512,7 +576,7 @@ def _cmd_tune(args) -> int:
     for name, m in gc.margins.items():
         print(f"  {name:<8} value {_fmt(m.value):>10}  needs > {_fmt(m.bound):>10}")
     last, rounds = tuning.round_trip(args.scenario, args.set, res, Path(out) / "tune", args.rounds, args.margin,
-                                     on_round=_print_round)
+                                     on_round=_print_round, runner=supervised)
     write_text(Path(out) / "tune" / "tune.json", json.dumps(json_safe(tuning.summary(gc, last, rounds)), indent=2))
     if rounds and rounds[-1].passed:
         print(f"tune: a re-run with these gains passes eq:conditions1 (round {len(rounds)}):")
@@ -563,8 +627,9 @@ def _cmd_sweep(args) -> int:
                                       workers=args.workers, scheduler=args.scheduler, time_limit=args.time_limit,
                                       progress=show)
     except sweep.Interrupted as e:
-        print(f"interrupted: finished rows are kept in {e.rows}; continue with --resume", file=sys.stderr)
-        return EXIT_FAILED
+        print(f"cladp-verify: sweep {'stopped (SIGTERM)' if SIGNALS['terminated'] else 'interrupted (Ctrl-C)'}; "
+              f"finished rows are kept in {e.rows}; continue with --resume", file=sys.stderr)
+        return _interrupted()
     print(f"sweep {scn.name}: {summary['runs']} runs, {summary['failed']} failed "
           f"({', '.join(f'{k} {v}' for k, v in summary['failure_reasons'].items()) or 'none'}), "
           f"{summary['wall_time']:.1f} s wall")
@@ -765,10 +830,72 @@ def _absolute(args) -> None:
         os.environ["CLADP_VERIFY_CACHE"] = os.path.abspath(os.environ["CLADP_VERIFY_CACHE"])
 
 
+# terminated: SIGTERM arrived (the exit code is then 143, not 130); own_process: main() runs as the command
+# (argv from the command line), so it may install signal handlers and replace the standard streams
+SIGNALS = {"terminated": False, "own_process": False}
+
+
+def _terminate(signum, frame):
+    """SIGTERM raises :class:`Terminated`, an interrupt: the run stops as on Ctrl-C, what
+    finished is kept, and every ``finally`` ends the children it started (no orphan)."""
+    from .errors import Terminated
+    SIGNALS["terminated"] = True
+    raise Terminated
+
+
+def _interrupted() -> int:
+    """The exit code of a command stopped by a signal: 143 after SIGTERM, 130 after Ctrl-C."""
+    return EXIT_TERMINATED if SIGNALS["terminated"] else EXIT_INTERRUPTED
+
+
+def _own_streams() -> None:
+    """``sys.stdout`` and ``sys.stderr`` write through private copies of fds 1 and 2: an
+    FMU that closes (or reopens) the process's fd 1 or 2 cannot take the toolkit's summary
+    and messages with it (a closed fd 1 made the summary's print raise after the run)."""
+    import io
+    import os
+    for name, fd in (("stdout", 1), ("stderr", 2)):
+        old = getattr(sys, name)
+        if old is None or getattr(old, "fileno", None) is None:
+            continue
+        try:
+            old.flush()
+            if old.fileno() != fd:
+                continue
+            copy = os.dup(fd)
+        except (OSError, ValueError, io.UnsupportedOperation):
+            continue
+        setattr(sys, name, io.TextIOWrapper(io.FileIO(copy, "w"), encoding=old.encoding, errors=old.errors,
+                                            line_buffering=old.line_buffering))
+
+
+def _output_failed(e: OSError) -> str:
+    """The one line for a write that failed: a full disk, a closed or broken stream."""
+    import errno
+    import os
+    where = f"{e.filename}: " if e.filename else "writing the output: "
+    hint = {errno.ENOSPC: "; the disk is full (what was written before is kept, nothing half-written)",
+            errno.EDQUOT: "; the disk quota is exceeded", errno.EROFS: "", errno.EBADF: " (a closed stream?)",
+            errno.EPIPE: " (the reader went away)"}.get(e.errno or 0, "")
+    if e.filename is None and SIGNALS["own_process"]:   # stdout failed: what is left in its buffer must not
+        try:                                              # fail again at exit (in the command's own process only)
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, sys.stdout.fileno())
+            os.close(null)
+        except (OSError, ValueError, AttributeError):
+            pass
+    return f"{where}{e.strerror or e}{hint}"
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
-    if hasattr(signal, "SIGPIPE") and argv is None:
-        signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
+    if argv is None:
+        SIGNALS["own_process"] = True
+        _own_streams()
+        if hasattr(signal, "SIGPIPE"):
+            signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly
+        signal.signal(signal.SIGTERM, _terminate)
+        signal.signal(signal.SIGINT, signal.default_int_handler)   # even when started with SIGINT ignored (`&`)
     args = _parser().parse_args(argv)
     _absolute(args)
     for flag in ("debug", "quiet", "verbose"):
@@ -778,12 +905,15 @@ def main(argv: list[str] | None = None) -> int:
                 "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init,
                 "export": _cmd_export, "check": _cmd_check}
     try:
-        return commands[args.command](args)
+        code = commands[args.command](args)
+        sys.stdout.flush()                         # a full disk or a closed stdout is said here, not at exit
+        return code
     except KeyboardInterrupt:
         if args.debug:
             raise
-        print("cladp-verify: interrupted (Ctrl-C); what finished is kept", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        how = "stopped (SIGTERM)" if SIGNALS["terminated"] else "interrupted (Ctrl-C)"
+        print(f"cladp-verify: {how}; what finished is kept", file=sys.stderr)
+        return _interrupted()
     except InputError as e:
         if args.debug:
             raise
@@ -793,6 +923,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             raise
         print(f"cladp-verify: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    except OSError as e:                           # a full disk, a closed or broken stream: one line, exit 1
+        if args.debug:
+            raise
+        message = _output_failed(e)
+        try:
+            print(f"cladp-verify: error: {message}", file=sys.stderr)
+        except (OSError, ValueError):
+            pass
         return EXIT_FAILED
 
 

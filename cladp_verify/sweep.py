@@ -114,10 +114,6 @@ def _fmu_parameters(scn) -> dict:
     return {p: info.variables[p].start for p in info.parameters}
 
 
-class RunTimeout(Exception):
-    pass
-
-
 @dataclass(frozen=True)
 class Bundle:
     """What a worker needs for the runs of a sweep, shipped to it so that workers on other
@@ -179,25 +175,55 @@ class Bundle:
 def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> dict:
     """One run of a sweep, in a worker: the same :func:`pipeline.run` as a plain ``run``
     (reference, verification, optimal-control reference, gates), as a row of plain values.
-    ``scenario_path`` is a path, or a :class:`Bundle` that brings the files along."""
-    from . import pipeline, scenario
+    ``scenario_path`` is a path, or a :class:`Bundle` that brings the files along.
+
+    The run is supervised (:func:`supervisor.call`), as ``gate``'s are: it runs in a child
+    process that is killed at ``time_limit`` (a hang inside the FMU's C code is stopped
+    too) and whose crash fails this run only, never the worker or the runs queued on it."""
+    from . import supervisor
     t0 = time.perf_counter()
     if isinstance(scenario_path, Bundle):
         scenario_path, sets = scenario_path.materialize()
         overrides = list(overrides) + sets
+    _warm(scenario_path, overrides)
+    outcome = supervisor.call(_row, (scenario_path, overrides), time_limit, interruptible=False)
+    wall = time.perf_counter() - t0
+    if isinstance(outcome, dict):
+        return {**outcome, "wall_time": wall}
+    if isinstance(outcome, supervisor.Raised):
+        e = outcome.error
+        reason, detail = (("input_error", e.one_line()) if isinstance(e, InputError)
+                          else ("error", f"{type(e).__name__}: {e}"))
+    elif outcome.reason == "timeout":
+        reason, detail = "timeout", f"run exceeded the time limit of {time_limit:g} s and was stopped"
+    else:
+        reason, detail = "crash", (f"the run's process died ({outcome.how}) while running this run (a native "
+                                   "crash in the FMU, or it exited)")
+    return {"status": "failed", "reason": reason, "passed": False, "detail": detail, "wall_time": wall}
 
-    def progress(k, n):
-        if time_limit is not None and time.perf_counter() - t0 > time_limit:
-            raise RunTimeout(f"run exceeded the time limit of {time_limit:g} s")
+
+_WARMED: set[str] = set()
+
+
+def _warm(scenario_path, overrides: list[str]) -> None:
+    """Load the scenario once in this worker (not the FMU: only its description) before the
+    first run is forked: the modules SymPy and fmpy import lazily, and SymPy's caches, are
+    then inherited by every run's child instead of being rebuilt in each (0.3 s a run)."""
+    if str(scenario_path) in _WARMED:
+        return
+    _WARMED.add(str(scenario_path))
+    from . import scenario
     try:
-        scn = scenario.load(scenario_path, overrides)
-        res = pipeline.run(scn, progress=progress)
-    except RunTimeout as e:
-        return {"status": "failed", "reason": "timeout", "passed": False, "detail": str(e),
-                "wall_time": time.perf_counter() - t0}
-    except InputError as e:
-        return {"status": "failed", "reason": "input_error", "passed": False, "detail": e.one_line(),
-                "wall_time": time.perf_counter() - t0}
+        scenario.load(scenario_path, overrides)
+    except InputError:
+        pass                                      # the run's child reports it
+
+
+def _row(scenario_path, overrides: list[str]) -> dict:
+    """The work of :func:`run_one`, in its supervised child: load, run, and the row."""
+    from . import pipeline, scenario
+    scn = scenario.load(scenario_path, overrides)
+    res = pipeline.run(scn)
     f, s, ref = res.final, res.series, res.reference
     err, conv = np.array([np.nan]), None        # without steps, or without a reference (it failed, so did the run)
     if ref is not None and len(s["t"]):
@@ -211,8 +237,7 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
             "critic_error": float(err[-1]) if len(err) else None,
             "parameter_error": par_err,
             "final_state_norm": float(np.linalg.norm(f.state)) if f.state is not None else None,
-            "convergence_time": conv, "gates": {g.name: bool(g.passed) for g in res.gates},
-            "wall_time": time.perf_counter() - t0}
+            "convergence_time": conv, "gates": {g.name: bool(g.passed) for g in res.gates}}
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -300,11 +325,13 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
     _require_dask()
     import dask
     from dask.distributed import Client, LocalCluster, as_completed
+    from distributed.client import FutureCancelledError
     from distributed.scheduler import KilledWorker
     from tqdm import tqdm
 
     csv_path = out / "runs.csv"
-    rows = []
+    rows: list[dict] = []
+    closing: list = []
     dask.config.set({"distributed.scheduler.allowed-failures": 0,
                      "distributed.worker.daemon": False})
     cluster = None
@@ -314,36 +341,96 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
         import os
         start_worker_server()
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
+                               dashboard_address="127.0.0.1:0", silence_logs=40)   # a free port: no
+        # "port 8787 is already in use" warning when another sweep runs (dask always starts its HTTP server)
         client = Client(cluster)
+        client.register_plugin(_ignore_ctrl_c_plugin(), name="cladp-ignore-ctrl-c")
     try:
-        if isinstance(scenario_path, Bundle):
-            scenario_path = client.scatter(scenario_path, broadcast=True)
-        futures = {client.submit(run_one, scenario_path, job["overrides"], time_limit, pure=False,
-                                 key=f"cladp-run-{job['run']}-{time.time_ns()}"): job for job in jobs}
+        runs = _InFlight(client, scenario_path, jobs, time_limit)
         failures = 0
         bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="sweep")
-        for fut in as_completed(futures):
-            job = futures[fut]
+        closing.append(bar.close)
+        finished = as_completed(runs.submit())
+        for fut in finished:
+            job = runs.futures.pop(fut)
             try:
                 row = fut.result()
             except KilledWorker:
                 row = {"status": "failed", "reason": "crash", "passed": False,
-                       "detail": "the worker process died while running this run (a native crash in the FMU?)"}
+                       "detail": "the worker process died while running this run (killed, or out of memory?)"}
+            except FutureCancelledError as e:
+                if runs.again(job):                # it never ran: its bundle was on a worker that died
+                    row = None
+                else:
+                    row = {"status": "failed", "reason": "error", "passed": False, "detail": f"cancelled: {e}"}
             except Exception as e:  # noqa: BLE001 - recorded in the row, the sweep goes on
                 row = {"status": "failed", "reason": "error", "passed": False, "detail": f"{type(e).__name__}: {e}"}
-            row.update(run=job["run"], seed=job["seed"], overrides=job["overrides"], values=job["values"])
-            _append(csv_path, row)
-            rows.append(row)
-            failures += row["status"] != "completed"
-            bar.set_postfix(failed=failures)
-            bar.update()
-        bar.close()
+            if row is not None:
+                row.update(run=job["run"], seed=job["seed"], overrides=job["overrides"], values=job["values"])
+                _append(csv_path, row)
+                rows.append(row)
+                failures += row["status"] != "completed"
+                bar.set_postfix(failed=failures)
+                bar.update()
+            for new in runs.submit():
+                finished.add(new)
     finally:
+        for close in closing:
+            close()
         client.close()
         if cluster is not None:
             cluster.close()
     return rows
+
+
+class _InFlight:
+    """The runs of :func:`execute` in flight, at most one per worker thread: a worker holds
+    only the run it executes, so a worker that dies (killed) fails that run only, none
+    queued behind it. A :class:`Bundle` is scattered to every worker once, and again when
+    the workers that held it died (the runs that were waiting for it are submitted again)."""
+
+    def __init__(self, client, scenario_path, jobs: list[dict], time_limit: float | None):
+        self.client, self.bundle, self.time_limit = client, scenario_path, time_limit
+        self.queue: list[dict] = list(reversed(jobs))
+        self.futures: dict = {}                   # future -> job
+        self.retried: set[int] = set()
+        self.shipped = client.scatter(scenario_path, broadcast=True) if isinstance(scenario_path, Bundle) else None
+
+    def again(self, job: dict) -> bool:
+        """Queue ``job`` once more (once only), after its input was lost; whether it was."""
+        if job["run"] in self.retried:
+            return False
+        self.retried.add(job["run"])
+        self.queue.append(job)
+        return True
+
+    def submit(self) -> list:
+        """Submit queued jobs up to the number of worker threads; the new futures."""
+        new, slots = [], max(1, sum(self.client.nthreads().values()))
+        while len(self.futures) < slots and self.queue:
+            if self.shipped is not None and self.shipped.status != "finished":
+                self.shipped = self.client.scatter(self.bundle, broadcast=True)
+            job = self.queue.pop()
+            fut = self.client.submit(run_one, self.shipped if self.shipped is not None else self.bundle,
+                                     job["overrides"], self.time_limit, pure=False,
+                                     key=f"cladp-run-{job['run']}-{time.time_ns()}")
+            self.futures[fut] = job
+            new.append(fut)
+        return new
+
+
+def _ignore_ctrl_c_plugin():
+    from distributed import WorkerPlugin
+
+    class IgnoreCtrlC(WorkerPlugin):
+        """Local workers ignore SIGINT: Ctrl-C reaches the whole process group, and the
+        sweep's own process decides (it stops the sweep and closes the cluster), instead
+        of every worker printing a ``KeyboardInterrupt`` traceback as it dies mid-run."""
+
+        def setup(self, worker):
+            import signal
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return IgnoreCtrlC()
 
 
 def _require_dask() -> None:
@@ -445,6 +532,9 @@ def _extremes(jobs: list[dict]) -> list[dict]:
 def _previous(out: Path, spec: dict, resume: bool) -> list[dict]:
     """The rows an interrupted sweep in ``out`` kept (``--resume``), after checking that it
     is the same sweep; without ``--resume`` an old ``runs.csv`` is removed."""
+    from .files import output_file
+    for name in ("runs.csv", "sweep.json"):         # a FIFO or a folder here would hang or break the sweep
+        output_file(out / name, "--out")
     if not resume:
         (out / "runs.csv").unlink(missing_ok=True)
         return []
@@ -489,6 +579,9 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
                               workers=workers, scheduler=scheduler,
                               time_limit=time_limit or scn.config.sweep.time_limit, progress=progress)
     except KeyboardInterrupt:
+        kept = len(read_rows(out / "runs.csv"))
+        write_text(out / "sweep.json", json.dumps({"spec": spec, "interrupted": True, "finished_runs": kept,
+                                                   "runs": runs}, indent=2))
         raise Interrupted(out / "runs.csv") from None
     rows.sort(key=lambda r: r["run"])
     summary = summarize(rows, str(scenario_path), spec)
