@@ -22,8 +22,10 @@ import numpy as np
 import sympy as sp
 
 from .arithmetic import BallArithmetic, Tree, exact, rational
+from .expressions import expanded_terms
 
 BUDGET = 6000          # boxes split at most, per bound
+MAX_EXPANDED_TERMS = 5000   # a term of the model is expanded (to find its state factors) up to this size
 REL_TOL = 2e-3
 _MEMO: dict = {}       # bounds that depend on the model and chi only (ChiConstants._memo)
 
@@ -233,12 +235,15 @@ def abs_upper_list(values) -> list:
 def factor_states(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]) -> list | None:
     """Exact factors ``e = sum_k x_k h_k(x)`` of each expression, as the flat list
     ``[h_k of e_0 for k..., h_k of e_1 ...]`` (row-major, the state index last), or None when
-    a term has no state as a factor (``sin(x1)``, a constant). Each term of the sum is
-    assigned to the first state that divides it (after expanding that term if it must)."""
+    a term has no state as a factor (``sin(x1)``, a constant) or would expand to more than
+    :data:`MAX_EXPANDED_TERMS` terms. Each term of the sum is assigned to the first state
+    that divides it (after expanding that term if it must)."""
     out = []
     for e in exprs:
         h = [sp.Integer(0)] * len(symbols)
         for term in sp.Add.make_args(e):
+            if not _divides_any(term, symbols) and expanded_terms(term, MAX_EXPANDED_TERMS) > MAX_EXPANDED_TERMS:
+                return None                    # expanding it would take SymPy minutes: no factors, as above
             for t in (sp.Add.make_args(sp.expand(term)) if not _divides_any(term, symbols) else (term,)):
                 if t == 0:
                     continue

@@ -29,6 +29,8 @@ MAX_LENGTH = 2000
 MAX_DEPTH = 40
 MAX_EXPONENT = 64
 MAX_MAGNITUDE = 300        # constants folded while parsing stay below 1e300
+MAX_NODES = 10_000         # tree nodes of one expression once definitions are substituted
+MAX_TOTAL_NODES = 50_000   # tree nodes of all the model's expressions of one scenario
 
 FUNCTIONS: dict[str, Callable] = {f.name: f.sympy for f in functions.TABLE}
 CONSTANTS: dict[str, sp.Expr] = {k.name: k.sympy for k in functions.CONSTANTS_TABLE}
@@ -38,13 +40,98 @@ _BINOPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
            ast.Pow: lambda a, b: a ** b}
 
 
+_NOT_FINITE = (sp.zoo, sp.nan, sp.oo, -sp.oo)
+
+
+class Size:
+    """The size of expressions as trees once every definition is substituted (a definition
+    used twice counts twice: what ``diff``, ``subs`` and ``cse`` walk), counted over the
+    shared nodes once each, so that counting costs what building them did.
+
+    Each node the walker builds is checked as it is built (:meth:`check`), so a chain of
+    short definitions that doubles at every step (``d2 = d1*d1 + d1``, ...) is refused at
+    the first one past :data:`MAX_NODES`, before SymPy walks any of it; the same pass
+    refuses a constant that is not finite and a power whose exponent, after SymPy combined
+    powers (``(x^64)^64``, ``x*x*...*x``), is beyond :data:`MAX_EXPONENT`.
+    """
+
+    def __init__(self) -> None:
+        self.memo: dict[sp.Basic, int] = {}
+
+    def nodes(self, expr: sp.Basic, walker: _Walker | None = None) -> int:
+        """The tree size of ``expr``; with ``walker``, its limits are enforced as it goes."""
+        memo, stack = self.memo, [expr]
+        while stack:
+            e = stack[-1]
+            if e in memo:
+                stack.pop()
+                continue
+            todo = [a for a in e.args if a not in memo]
+            if todo:
+                stack.extend(todo)
+                continue
+            stack.pop()
+            if walker is not None:
+                _node_limits(e, walker)
+            memo[e] = 1 + sum(memo[a] for a in e.args)
+        return memo[expr]
+
+    def check(self, expr: sp.Expr, walker: _Walker) -> sp.Expr:
+        """``expr``, refused (naming the walker's file and key) when it is too large."""
+        n = self.nodes(expr, walker)
+        if n > MAX_NODES:
+            raise walker.bad(f"the expression, with its definitions substituted, has {n} tree nodes, more than "
+                             f"the limit of {MAX_NODES}")
+        return expr
+
+
+def _node_limits(e: sp.Basic, walker: _Walker) -> None:
+    """The limits on one node: finite constants, exponents up to :data:`MAX_EXPONENT`."""
+    if e in _NOT_FINITE or e.is_Number and not e.is_finite:
+        raise walker.bad("a constant that is not finite (a division by zero?)")
+    if e.is_Pow and e.exp.is_Number and abs(e.exp) > MAX_EXPONENT:
+        raise walker.bad(f"a power of exponent {e.exp} once powers and products are combined, larger than "
+                         f"{MAX_EXPONENT} in magnitude")
+
+
+def expanded_terms(expr: sp.Basic, cap: int) -> int:
+    """An upper bound of the number of terms ``sp.expand(expr)`` has (and of those of any
+    function argument it expands on the way), counted without expanding; stops at ``cap``
+    (returns a number above it). A product multiplies its factors' counts, a power
+    ``b**k`` of a positive integer ``k`` has at most ``C(t + k - 1, k)`` terms for a ``b``
+    of ``t`` terms."""
+    memo: dict[sp.Basic, int] = {}
+
+    def terms(e: sp.Basic) -> int:
+        if e in memo:
+            return memo[e]
+        if not e.args:
+            n = 1
+        elif e.is_Add:
+            n = sum(terms(a) for a in e.args)
+        elif e.is_Mul:
+            n = 1
+            for a in e.args:
+                n = min(n * terms(a), cap + 1)
+        elif e.is_Pow and e.exp.is_Integer and e.exp > 0:
+            t = terms(e.base)
+            n = math.comb(t + int(e.exp) - 1, int(e.exp)) if t <= cap else cap + 1
+        else:                                  # a function or another power: its arguments expand inside
+            n = 1 if max((terms(a) for a in e.args), default=1) <= cap else cap + 1
+        memo[e] = n = min(n, cap + 1)
+        return n
+    return terms(expr)
+
+
 class _Walker:
     """Rebuilds a whitelisted :mod:`ast` tree as a SymPy expression, one method per node kind.
     With ``source`` (the text :func:`ast.parse` read), a decimal literal is the exact rational
     it is written as (``0.1`` is 1/10), not the nearest double."""
 
-    def __init__(self, text: str, names: dict[str, sp.Expr], file, key, source: str | None = None):
+    def __init__(self, text: str, names: dict[str, sp.Expr], file, key, source: str | None = None,
+                 size: Size | None = None):
         self.text, self.names, self.file, self.key, self.source = text, names, file, key, source
+        self.size = size if size is not None else Size()
 
     def bad(self, msg: str) -> InputError:
         return InputError(f"{msg} in expression {self.text[:80]!r}", file=self.file, key=self.key)
@@ -93,16 +180,13 @@ class _Walker:
                     else math.log10(max(a, 1e-300)) + math.log10(max(abs(b), 1e-300)))
             if size > MAX_MAGNITUDE:
                 raise self.bad(f"a constant larger than 1e{MAX_MAGNITUDE}")
-        out = _BINOPS[type(node.op)](left, right)
-        if out.is_Number and not out.is_finite or out.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
-            raise self.bad("a constant that is not finite (a division by zero?)")
-        return out
+        return self.size.check(_BINOPS[type(node.op)](left, right), self)
 
     def _UnaryOp(self, node, depth):
         if not isinstance(node.op, (ast.USub, ast.UAdd)):
             raise self.bad(f"{type(node.op).__name__} is not allowed")
         v = self.walk(node.operand, depth + 1)
-        return -v if isinstance(node.op, ast.USub) else v
+        return self.size.check(-v, self) if isinstance(node.op, ast.USub) else v
 
     def _Call(self, node, depth):
         if not isinstance(node.func, ast.Name):
@@ -114,7 +198,7 @@ class _Walker:
             raise self.bad(f"unknown function {node.func.id!r}{hint}")
         if node.keywords or len(node.args) != 1:
             raise self.bad(f"{node.func.id}() takes exactly one positional argument")
-        return fn(self.walk(node.args[0], depth + 1))
+        return self.size.check(fn(self.walk(node.args[0], depth + 1)), self)
 
 
 def decimal_rational(literal: str) -> sp.Rational:
@@ -124,7 +208,7 @@ def decimal_rational(literal: str) -> sp.Rational:
 
 
 def parse(text: str | float | int, names: dict[str, sp.Expr], file: str | None = None,
-          key: str | None = None, exact: bool = False) -> sp.Expr:
+          key: str | None = None, exact: bool = False, size: Size | None = None) -> sp.Expr:
     """Parse one expression over ``names`` (symbol name -> SymPy expression).
 
     Raises :class:`InputError` naming ``file`` and ``key`` for anything outside the
@@ -136,6 +220,10 @@ def parse(text: str | float | int, names: dict[str, sp.Expr], file: str | None =
     same checks, they are the rationals written (that expression is 0; a number given
     as a float, not as text, is the shortest decimal of its double), for proofs about the
     expression as written.
+
+    The result, with the definitions in ``names`` substituted, has at most :data:`MAX_NODES`
+    tree nodes (counted as it is built, :class:`Size`; pass one ``size`` to the calls over
+    the same names, so that their shared nodes are counted once).
     """
     if isinstance(text, (int, float)) and not isinstance(text, bool):
         if isinstance(text, int):
@@ -144,7 +232,7 @@ def parse(text: str | float | int, names: dict[str, sp.Expr], file: str | None =
     if not isinstance(text, str):
         raise InputError(f"expected an expression (string or number), got {type(text).__name__}",
                          file=file, key=key)
-    w = _Walker(text, names, file, key)
+    w = _Walker(text, names, file, key, size=size)
     if len(text) > MAX_LENGTH:
         raise w.bad(f"expression longer than {MAX_LENGTH} characters")
     try:
@@ -157,23 +245,39 @@ def parse(text: str | float | int, names: dict[str, sp.Expr], file: str | None =
     try:
         out = w.walk(tree)
         if exact:
-            out = _Walker(text, names, file, key, source=text.strip().replace("^", "**")).walk(tree)
+            out = _Walker(text, names, file, key, source=text.strip().replace("^", "**"), size=w.size).walk(tree)
         return out
     except RecursionError:
         raise w.bad("nesting too deep") from None
 
 
 def parse_definitions(defs: dict[str, str | float | int], symbols: dict[str, sp.Symbol], file=None,
-                      key="system.definitions", exact: bool = False) -> dict[str, sp.Expr]:
+                      key="system.definitions", exact: bool = False, size: Size | None = None
+                      ) -> dict[str, sp.Expr]:
     """Parse named intermediate expressions, each over the symbols and earlier definitions
-    (``exact`` as in :func:`parse`)."""
+    (``exact`` and ``size`` as in :func:`parse`: each definition, with the earlier ones
+    substituted, is within :data:`MAX_NODES`)."""
     names: dict[str, sp.Expr] = dict(symbols)
+    size = size if size is not None else Size()
     out = {}
     for name, text in defs.items():
         if not name.isidentifier() or name in FUNCTIONS or name in CONSTANTS or name in symbols:
             raise InputError(f"{name!r} cannot be used as a definition name", file=file, key=f"{key}.{name}")
-        out[name] = names[name] = parse(text, names, file, f"{key}.{name}", exact)
+        out[name] = names[name] = parse(text, names, file, f"{key}.{name}", exact, size)
     return out
+
+
+def check_total(exprs: Sequence[tuple[str, sp.Expr]], size: Size, file: str | None = None) -> None:
+    """Refuse a scenario whose expressions (``(key, expr)`` pairs, with their definitions
+    substituted) have more than :data:`MAX_TOTAL_NODES` tree nodes together, naming the
+    key at which the sum passes the limit."""
+    total = 0
+    for key, expr in exprs:
+        total += size.nodes(expr)
+        if total > MAX_TOTAL_NODES:
+            raise InputError(f"the scenario's expressions, with their definitions substituted, have more than "
+                             f"{MAX_TOTAL_NODES} tree nodes together (this one brings them to {total})",
+                             file=file, key=key)
 
 
 # ---- evaluation -------------------------------------------------------------

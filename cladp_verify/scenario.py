@@ -26,7 +26,7 @@ from pydantic import BaseModel, ValidationError
 from . import extrapolation
 from .controller import Gains
 from .errors import InputError
-from .expressions import parse, parse_definitions
+from .expressions import Size, check_total, parse, parse_definitions
 from .model import ControlAffineModel
 from .schema import CandidatesConfig, Expr, ScenarioConfig
 
@@ -268,19 +268,24 @@ def _expressions(cfg: ScenarioConfig, file: str
     """The symbols, definitions and SymPy matrices of the system's expressions."""
     s = cfg.system
     symbols = {name: sp.Symbol(name, real=True) for name in s.states}
-    defs = parse_definitions(s.definitions, symbols, file)
+    size = Size()                       # every expression's tree size, definitions substituted
+    defs = parse_definitions(s.definitions, symbols, file, size=size)
     scope = {**symbols, **defs}
+    parsed: list[tuple[str, sp.Expr]] = []
+
+    def one(v: Expr, key: str) -> sp.Expr:
+        parsed.append((key, parse(v, scope, file, key, size=size)))
+        return parsed[-1][1]
 
     def mat(rows: list[list[Expr]], key: str) -> sp.Matrix:
-        return sp.Matrix([[parse(v, scope, file, f"{key}.{i}.{j}") for j, v in enumerate(r)]
-                          for i, r in enumerate(rows)])
+        return sp.Matrix([[one(v, f"{key}.{i}.{j}") for j, v in enumerate(r)] for i, r in enumerate(rows)])
 
     def vec(items: list[Expr], key: str) -> sp.Matrix:
-        return sp.Matrix([parse(v, scope, file, f"{key}.{i}") for i, v in enumerate(items)])
+        return sp.Matrix([one(v, f"{key}.{i}") for i, v in enumerate(items)])
     f0 = sp.zeros(len(s.states), 1) if s.f0 is None else vec(s.f0, "system.f0")
-    model = ControlAffineModel(list(symbols.values()), f0, mat(s.Y, "system.Y"), mat(s.g, "system.g"),
-                               vec(s.basis, "system.basis"))
-    return symbols, defs, model
+    Y, g, basis = mat(s.Y, "system.Y"), mat(s.g, "system.g"), vec(s.basis, "system.basis")
+    check_total(parsed, size, file)     # before the model differentiates any of them
+    return symbols, defs, ControlAffineModel(list(symbols.values()), f0, Y, g, basis)
 
 
 def _basis_warnings(model: ControlAffineModel, file: str) -> list[str]:

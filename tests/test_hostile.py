@@ -683,3 +683,76 @@ def test_fmu_build_onto_a_folder_is_refused(tmp_path, capsys):
     _refused(main(["fmu", "build", str(FMUS / "two_state.fmu"), "-o", str(target)]), capsys.readouterr().err, target,
              "existing folder")
     assert target.is_dir() and not any(target.iterdir()) and not list(tmp_path.glob(".built.fmu.*"))
+
+
+# ---- expanded expression size (issue 26, hostile inputs round 2) ----------------------------------
+
+def _chain(n: int, last: str = "d{n}*d{n} + d{n}") -> str:
+    """Definitions ``d1 = x1*x1 + x1``, ``d_i = d_(i-1)*d_(i-1) + d_(i-1)``: each short, each
+    doubling the tree the one before it stands for (d12 has 14334 nodes, d40 about 1.5e13)."""
+    defs = ['d1 = "x1*x1 + x1"'] + [f'd{i} = "d{i - 1}*d{i - 1} + d{i - 1}"' for i in range(2, n + 1)]
+    return 'definitions = { c = "cos(2*x1) + 2", ' + ", ".join(defs) + " }"
+
+
+EXPANSION = [
+    ("definitions-chain-40", sub(DEF, _chain(40)), [], "system.definitions.d12", "more than the limit of 10000"),
+    ("definitions-chain-used-in-basis", lambda t: sub('basis = ["x1^2", "x1*x2", "x2^2"]',
+                                                      'basis = ["x1^2", "x1*x2", "x2^2*d30"]')(sub(DEF, _chain(30))(t)),
+     [], "system.definitions.d12", "tree nodes"),
+    ("definitions-chain-by-set", None, ["system.definitions.d1=\"x1*x1 + x1\""] + [
+        f'system.definitions.d{i}="d{i - 1}*d{i - 1} + d{i - 1}"' for i in range(2, 30)],
+     "system.definitions.d12", "tree nodes"),
+    # each definition within the limit, the expression using them past it
+    ("deep-product-in-basis", lambda t: sub('basis = ["x1^2", "x1*x2", "x2^2"]',
+                                            'basis = ["x1^2", "x1*x2", "d11*x1 + d11*x2"]')(sub(DEF, _chain(11))(t)),
+     [], "system.basis.2", "tree nodes"),
+    ("deep-product-in-Y", lambda t: sub('"x2*(1 - c^2)"', '"x2*(1 - c^2) + d11*x1 + d11*x2"')(sub(DEF, _chain(11))(t)),
+     [], "system.Y.1.3", "tree nodes"),
+    ("deep-product-in-reference-value", sub(DEF, _chain(11)), ['reference.value="d11*x1 + d11*x2 + x1^2"'],
+     "reference.value", "tree nodes"),
+    # within the limit one by one, past the scenario's total together
+    ("many-large-basis-terms", lambda t: sub('basis = ["x1^2", "x1*x2", "x2^2"]', "basis = [" + ", ".join(
+        [f'"x1^2*d11 + x2*{k}"' for k in range(8)]) + "]")(sub(DEF, _chain(11))(t)),
+     ["initial.Wc=" + str([1] * 8), "initial.Wa=" + str([1] * 8)], "system.basis.6", "together"),
+    # SymPy combines powers and repeated factors: the exponent limit holds after it does
+    ("power-of-power", sub(DEF, 'definitions = { c = "(cos(2*x1)^64)^64 + 2" }'), [], "system.definitions.c",
+     "exponent 4096"),
+    ("repeated-factor", sub(DEF, 'definitions = { c = "(x1*x1*x1*x1*x1*x1*x1*x1)^16 + 2" }'), [],
+     "system.definitions.c", "exponent 128"),
+    ("power-through-definitions", sub(DEF, 'definitions = { b = "x1^32", c = "b^32 + 2" }'), [],
+     "system.definitions.c", "exponent 1024"),
+]
+
+
+@pytest.mark.parametrize("case", EXPANSION, ids=[c[0] for c in EXPANSION])
+def test_expressions_that_expand_past_the_size_limit_are_refused_at_load(case, tmp_path, capsys, monkeypatch):
+    test_hostile_scenarios_are_refused_at_load(case, tmp_path, capsys, monkeypatch)
+
+
+def test_the_expression_size_limit_is_far_above_the_shipped_scenarios():
+    """Every shipped scenario loads with its largest expression (definitions substituted)
+    far below the limits: a few dozen nodes against 10 000."""
+    from cladp_verify import expressions
+    from cladp_verify.scenario import load
+    for path in sorted(SCENARIOS.glob("*.toml")):
+        scn = load(path)
+        size = expressions.Size()
+        m = scn.model
+        largest = max(size.nodes(e) for M in (m.f0, m.Y, m.g, m.basis, *scn.definitions.values()) for e in
+                      (M if isinstance(M, type(m.Y)) else [M]))
+        assert largest < expressions.MAX_NODES / 100, (path.name, largest)
+
+
+def test_the_factors_of_a_term_that_would_expand_to_millions_are_not_sought():
+    """(x1+x2+x3+x4+1)^64 has 814 385 terms expanded (SymPy takes minutes): the verification
+    bounds do without its factors instead of expanding it."""
+    import sympy as sp
+
+    from cladp_verify.bounds import factor_states
+    from cladp_verify.expressions import expanded_terms
+    x = sp.symbols("x1:5", real=True)
+    big = (sum(x) + 1) ** 64 - 1
+    assert expanded_terms(big, 5000) > 5000 and factor_states([big], x) is None
+    small = (x[0] + x[1]) * (x[0] + 1) * (x[2] + 2)
+    assert expanded_terms(small, 5000) >= len(sp.Add.make_args(sp.expand(small)))
+    assert factor_states([small], x) is not None
