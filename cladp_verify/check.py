@@ -489,11 +489,15 @@ def check(doc: dict) -> Verdict:
 def check_file(path: Path) -> Verdict:
     """Re-check the certificate at ``path`` (a file, or a results folder holding
     ``verification/region_of_attraction.json``)."""
+    from .errors import InputError
+    from .files import read_input
     path = Path(path)
     if path.is_dir():
         path = path / "verification" / "region_of_attraction.json"
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise CertificateError(f"{path}: cannot be read as JSON: {e}") from e
+        doc = json.loads(read_input(path, what="certificate"))
+    except InputError as e:                      # a FIFO, a folder or a device: never opened to read
+        raise CertificateError(e.message) from None
+    except ValueError as e:
+        raise CertificateError(f"cannot be read as JSON: {e}") from e
     return check(doc)

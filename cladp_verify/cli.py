@@ -652,12 +652,12 @@ def _cmd_check(args) -> int:
     path = Path(args.results)
     from .results import CERTIFICATE_FILE
     file = path / CERTIFICATE_FILE if path.is_dir() else path
-    if not file.is_file():
+    if not file.exists():                           # a FIFO or a folder there: refused by check_file, unread
         raise InputError(f"{file}: no region-of-attraction certificate here (run with verification enabled and a "
                          "certified level)", key="results")
     start = time.perf_counter()
     try:
-        verdict = check.check_file(file)
+        verdict = check.check_file(path)
     except check.CertificateError as e:
         raise InputError(f"{file}: {e}", key="results") from None
     took = time.perf_counter() - start

@@ -1,4 +1,11 @@
-"""What the toolkit may write where, and how: nothing of a user's is ever replaced.
+"""What the toolkit may read and write where, and how: nothing of a user's is ever replaced,
+and nothing it reads can hang it.
+
+Every file a user names (a scenario, an SSV parameter file, an FMU, a results folder's
+files) is read through :func:`read_input` or checked by :func:`input_file` /
+:func:`input_tree` first: a folder, a FIFO, a device or a socket where a file is expected
+is refused in one line, as is a file larger than the limit of its kind, before a byte is
+read (a FIFO is opened without blocking, so it cannot hang the check).
 
 Every file is written beside its target and renamed into place (:func:`atomic_path`), so a
 killed process never leaves half a file; a target that is a folder, a FIFO or a device is
@@ -16,6 +23,113 @@ import shutil
 import tempfile
 import uuid
 from pathlib import Path
+
+
+MAX_INPUT_BYTES = 100 * 2 ** 20     # a text or JSON file a user gives (a scenario, an SSV file, a certificate)
+
+
+def special_kind(mode: int) -> str | None:
+    """What a file that is not a regular file is (``a folder``, ``a FIFO``, ...), or None."""
+    import stat
+    for test, name in ((stat.S_ISREG, None), (stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _not_regular(path: Path, kind: str, what: str, key: str | None, error: type[Exception] | None):
+    from .errors import InputError
+    return (error or InputError)(f"{what} is {kind}, not a regular file", file=str(path), key=key)
+
+
+def input_file(path: str | Path, key: str | None = None, what: str = "file", limit: int | None = None,
+               error: type[Exception] | None = None) -> Path:
+    """``path`` (made absolute) when it is an existing regular file (a symbolic link is
+    followed) of at most ``limit`` bytes, for a library that opens it itself; a folder, a
+    FIFO, a device or a socket is refused, as is a missing file (an :class:`InputError`, or
+    ``error``, naming ``path`` and ``key``)."""
+    from .errors import InputError
+    path = Path(path).absolute()
+    err = error or InputError
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise err(f"{what} not found", file=str(path), key=key) from None
+    except OSError as e:
+        raise err(f"{what} cannot be read ({e.strerror})", file=str(path), key=key) from None
+    kind = special_kind(st.st_mode)
+    if kind is not None:
+        raise _not_regular(path, kind, what, key, error)
+    if limit is not None and st.st_size > limit:
+        raise err(f"{what} has {st.st_size} bytes, more than the limit of {limit}", file=str(path), key=key)
+    return path
+
+
+def read_input(path: str | Path, key: str | None = None, what: str = "file", limit: int = MAX_INPUT_BYTES,
+               error: type[Exception] | None = None) -> bytes:
+    """The bytes of the regular file ``path``, refused as :func:`input_file` refuses. The
+    file is opened without blocking and checked on the open descriptor, so a FIFO (or a
+    file swapped for one) cannot hang the read, and no more than ``limit`` bytes are read."""
+    from .errors import InputError
+    path = Path(path).absolute()
+    err = error or InputError
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+    except FileNotFoundError:
+        raise err(f"{what} not found", file=str(path), key=key) from None
+    except OSError as e:                           # a socket cannot be opened; a folder on some systems
+        input_file(path, key, what, error=error)   # says what it is
+        raise err(f"{what} cannot be read ({e.strerror})", file=str(path), key=key) from None
+    st = os.fstat(fd)
+    kind = special_kind(st.st_mode)
+    if kind is not None:
+        os.close(fd)
+        raise _not_regular(path, kind, what, key, error)
+    with os.fdopen(fd, "rb") as f:
+        if st.st_size > limit:
+            raise err(f"{what} has {st.st_size} bytes, more than the limit of {limit}", file=str(path), key=key)
+        try:
+            data = f.read(limit + 1)
+        except OSError as e:
+            raise err(f"{what} cannot be read ({e.strerror})", file=str(path), key=key) from None
+    if len(data) > limit:                          # it grew while it was read
+        raise err(f"{what} has more than the limit of {limit} bytes", file=str(path), key=key)
+    return data
+
+
+def input_tree(folder: str | Path, key: str | None = None, what: str = "folder", limit: int | None = None,
+               error: type[Exception] | None = None) -> list[Path]:
+    """The regular files under ``folder`` (sorted), when it holds nothing else: a symbolic
+    link, a FIFO, a device or a socket anywhere in it is refused (it would be followed,
+    block or be read without end when the folder is copied or hashed), as are files of
+    more than ``limit`` bytes together."""
+    from .errors import InputError
+    folder = Path(folder).absolute()
+    err = error or InputError
+    files, total = [], 0
+
+    def unreadable(e: OSError) -> None:
+        raise err(f"{what} cannot be read ({e.strerror})", file=str(folder), key=key)
+    for root, dirs, names in os.walk(folder, onerror=unreadable):
+        for name in sorted(dirs) + sorted(names):
+            p = Path(root) / name
+            st = p.lstat()
+            if os.path.islink(p):
+                raise err(f"{what} contains a symbolic link ({p.relative_to(folder)}); copy the files themselves",
+                          file=str(folder), key=key)
+            kind = special_kind(st.st_mode)
+            if kind == "a folder":
+                continue
+            if kind is not None:
+                raise err(f"{what} contains {kind} ({p.relative_to(folder)}); it holds only files and folders",
+                          file=str(folder), key=key)
+            files.append(p)
+            total += st.st_size
+            if limit is not None and total > limit:
+                raise err(f"{what} holds more than the limit of {limit} bytes", file=str(folder), key=key)
+    return sorted(files)
 
 
 @contextlib.contextmanager
@@ -62,12 +176,15 @@ def mark(folder: str | Path, kind: str) -> None:
 def _ours(folder: Path) -> bool:
     """Whether ``folder`` was written by cladp-verify: its marker, or (an older folder) a
     ``results.json`` or ``sweep.json`` with the toolkit's keys."""
-    if (folder / MARKER).is_file():
+    if (folder / MARKER).is_file():            # is_file: a FIFO named so is not a marker
         return True
+    from .errors import InputError
     for name, keys in (("results.json", ("scenario", "status", "settings")), ("sweep.json", ("spec",))):
+        if not (folder / name).exists():
+            continue
         try:
-            d = json.loads((folder / name).read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            d = json.loads(read_input(folder / name))
+        except (InputError, ValueError):       # a FIFO or a folder of that name is not the toolkit's
             continue
         if isinstance(d, dict) and all(k in d for k in keys):
             return True
@@ -101,7 +218,7 @@ def claim_file(path: str | Path, key: str) -> Path:
     results folders): absent, or a file the toolkit wrote (it starts as the toolkit's do).
     A file of the user's there is an :class:`InputError`, and nothing is touched."""
     from .errors import InputError
-    path = output_file(path, key)
+    path = output_file(path, key)               # a folder, a FIFO or a device there is refused
     if path.exists():
         try:
             with path.open("rb") as f:

@@ -87,9 +87,10 @@ def append_history(root: Path, run_dirs: list[Path]) -> None:
 def _history(root: Path) -> dict[str, list[dict]]:
     import json
     out: dict[str, list[dict]] = {}
+    from .files import read_input
     path = Path(root) / HISTORY
     if path.exists():
-        for line in path.read_text(encoding="utf-8").splitlines():
+        for line in read_input(path, what=HISTORY, limit=2 ** 30).decode("utf-8", "replace").splitlines():
             try:
                 h = json.loads(line)
             except ValueError:

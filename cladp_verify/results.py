@@ -258,16 +258,22 @@ def load(out: str | Path) -> Results:
     written, and ``maps.npz`` when present) back into :class:`Results`."""
     from . import timeseries as ts
     from .errors import InputError
+    from .files import input_file, read_input
     out = Path(out)
     try:
-        summary = json.loads((out / "results.json").read_text())
+        summary = json.loads(read_input(out / "results.json", limit=2 ** 30))
         if not isinstance(summary, dict) or "scenario" not in summary or "status" not in summary:
             raise ValueError("not the results of a run")
-    except (OSError, ValueError) as e:
+    except InputError as e:
+        raise InputError(f"results.json cannot be read ({e.message})", file=str(out / "results.json")) from None
+    except ValueError as e:
         raise InputError(f"results.json cannot be read ({e})", file=str(out / "results.json")) from None
     names = from_json(Names, summary.get("names") or {})
     npz, csv_file, pq_file, maps_file = (out / f for f in ("timeseries.npz", "timeseries.csv", "timeseries.parquet",
                                                            "maps.npz"))
+    for f in (npz, csv_file, pq_file, maps_file):
+        if f.exists() or f.is_symlink():
+            input_file(f)                            # a FIFO or a folder of that name is refused, never opened
     if npz.exists():
         series = dict(np.load(npz))
     elif csv_file.exists():

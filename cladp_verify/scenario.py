@@ -143,6 +143,7 @@ def _validation_error(e: ValidationError, file: str, text: str) -> InputError:
 
 MAX_DEPTH = 32             # tables and arrays nested in a scenario (the schema needs 4)
 MAX_INT_BITS = 1000        # about 300 digits: beyond what any key of the schema can mean
+MAX_SCENARIO_BYTES = 10 * 2 ** 20   # a scenario file (the shipped ones have 2 to 4 kB)
 
 
 def _toml(text: str, key: str | None = None) -> dict[str, Any]:
@@ -223,12 +224,11 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     """Read, validate and build the scenario at ``path`` (with ``--set`` overrides)."""
     path = Path(path)
     file = str(path)
+    from .files import read_input
     try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError("scenario file not found", file=file) from None
-    except OSError as e:
-        raise InputError(f"cannot read the scenario ({e.strerror})", file=file) from None
+        raw = read_input(path, what="scenario file", limit=MAX_SCENARIO_BYTES)
+    except InputError as e:
+        raise InputError(e.message, file=file) from None
     try:
         text = raw.decode("utf-8")
         data = _toml(text)
@@ -310,9 +310,11 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
     fmu_path = (path.parent / cfg.plant.fmu).resolve() if not Path(cfg.plant.fmu).is_absolute() else Path(cfg.plant.fmu)
     if not fmu_path.exists():
         raise InputError(f"FMU not found: {fmu_path}", key="plant.fmu")
-    if not (fmu_path.is_file() or fmu_path.is_dir()):
-        raise InputError(f"{fmu_path} is neither a regular file nor a folder (an FMU is a .fmu archive or an "
-                         "unzipped folder)", key="plant.fmu")
+    from .fmu.build import checked_fmu
+    try:
+        checked_fmu(fmu_path)           # a FIFO, a device, a huge archive, a folder holding a FIFO: refused
+    except InputError as e:
+        raise InputError(f"{e.file}: {e.message}", key="plant.fmu") from None
     if cfg.plant.parameter_files:
         from . import ssv
         merged: dict[str, float] = {}

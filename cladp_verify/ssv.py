@@ -3,23 +3,25 @@
 as FMU parameters of the true plant."""
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from .errors import InputError
+from .files import read_input
 
 NS = "{http://ssp-standard.org/SSP1/SystemStructureParameterValues}"
 MAX_BYTES = 10_000_000
 
 
 def read(path: Path, key: str) -> dict[str, float]:
-    """``{name: value}`` of the ``Real`` and ``Integer`` parameters in the SSV file."""
+    """``{name: value}`` of the ``Real`` and ``Integer`` parameters in the SSV file. The
+    file must be a regular file (a FIFO, a folder or a device is refused before it is
+    read) of at most :data:`MAX_BYTES`; every value must be a finite number (``inf``,
+    ``nan`` and ``1e999`` are refused, as everywhere else)."""
+    data = read_input(path, key, what="SSV parameter file", limit=MAX_BYTES)
     try:
-        if path.stat().st_size > MAX_BYTES:
-            raise InputError(f"the SSV file is larger than {MAX_BYTES} bytes", file=str(path), key=key)
-        root = ET.parse(path).getroot()
-    except FileNotFoundError:
-        raise InputError("SSV parameter file not found", file=str(path), key=key) from None
+        root = ET.fromstring(data)
     except ET.ParseError as e:
         raise InputError(f"not a valid SSV file ({e})", file=str(path), key=key) from None
     if root.tag != f"{NS}ParameterSet":
@@ -30,8 +32,17 @@ def read(path: Path, key: str) -> dict[str, float]:
         for kind in ("Real", "Integer"):
             v = p.find(f"{NS}{kind}")
             if v is not None and name:
-                try:
-                    out[name] = float(v.get("value", ""))    # no value: a ValueError
-                except (TypeError, ValueError):
-                    raise InputError(f"parameter {name!r} has no numeric value", file=str(path), key=key) from None
+                out[name] = _value(v.get("value", ""), name, path, key)
     return out
+
+
+def _value(text: str, name: str, path: Path, key: str) -> float:
+    """The finite number ``text`` is, or an :class:`InputError` naming the parameter."""
+    try:
+        value = float(text)                     # no value: a ValueError
+    except (TypeError, ValueError):
+        raise InputError(f"parameter {name!r} has no numeric value", file=str(path), key=key) from None
+    if not math.isfinite(value):
+        raise InputError(f"parameter {name!r} has the value {text.strip()!r}, which is not a finite number "
+                         "(inf and nan are refused everywhere)", file=str(path), key=key)
+    return value

@@ -136,19 +136,22 @@ class Bundle:
         import io
         import zipfile
 
-        from .fmu.build import content_hash
+        from .files import read_input
+        from .fmu.build import MAX_ARCHIVE, FMUError, checked_fmu, content_hash
         path = scn.fmu_path
-        if path.is_dir():                 # an unzipped FMU travels as an archive
+        listed = checked_fmu(path)        # nothing but files in a folder; an archive within the limits
+        if listed is not None:            # an unzipped FMU travels as an archive
             buf = io.BytesIO()
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-                for f in sorted(p for p in path.rglob("*") if p.is_file()):
-                    z.write(f, f.relative_to(path).as_posix())
+                for f in listed:
+                    z.write(f, f.relative_to(path.absolute()).as_posix())
             data, name = buf.getvalue(), path.name + ".fmu"
         else:
-            data, name = path.read_bytes(), path.name
-        files = tuple((i, Path(f).name, (scn.path.parent / f).read_bytes())
+            data, name = read_input(path, what="FMU archive", limit=MAX_ARCHIVE, error=FMUError), path.name
+        files = tuple((i, Path(f).name, read_input(scn.path.parent / f, f"plant.parameter_files.{i}",
+                                                   "SSV parameter file"))
                       for i, f in enumerate(scn.config.plant.parameter_files))
-        return cls(scn.path.name, scn.path.read_bytes(), content_hash(path), name, data, files)
+        return cls(scn.path.name, read_input(scn.path, what="scenario file"), content_hash(path), name, data, files)
 
     def materialize(self) -> tuple[Path, list[str]]:
         """The scenario and its files on this worker (written once, in the worker's cache,
@@ -218,10 +221,14 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
 def read_rows(path: Path) -> list[dict]:
     """The rows of a ``runs.csv`` written by :func:`execute`; a row cut short by a kill is
     left out (its run is run again on ``--resume``) and said so on stderr."""
+    import io
     import sys
+
+    from .files import read_input
     if not path.exists():
         return []
-    with path.open(newline="") as f:
+    with io.StringIO(read_input(path, "--resume", "runs.csv", limit=2 ** 30).decode("utf-8", "replace"),
+                     newline="") as f:
         rows = []
         for line, r in enumerate(csv.DictReader(f), start=2):
             try:
@@ -445,13 +452,18 @@ def _extremes(jobs: list[dict]) -> list[dict]:
 def _previous(out: Path, spec: dict, resume: bool) -> list[dict]:
     """The rows an interrupted sweep in ``out`` kept (``--resume``), after checking that it
     is the same sweep; without ``--resume`` an old ``runs.csv`` is removed."""
+    from .files import read_input
     if not resume:
         (out / "runs.csv").unlink(missing_ok=True)
         return []
     old = out / "sweep.json"
     if not old.exists():
         raise InputError("nothing to resume: no sweep.json", file=str(out), key="--resume")
-    if json.loads(old.read_text())["spec"] != spec:
+    try:
+        previous = json.loads(read_input(old, "--resume", "sweep.json"))["spec"]
+    except (ValueError, TypeError, KeyError):
+        raise InputError("nothing to resume: sweep.json is not a sweep's", file=str(old), key="--resume") from None
+    if previous != spec:
         raise InputError("--resume needs the same scenario and FMU (content), toolkit version, runs, seed, "
                          "variations and --set as the interrupted sweep", file=str(old), key="--resume")
     return read_rows(out / "runs.csv")
@@ -475,7 +487,9 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     out = claim(out or Path("reports") / f"sweep_{folder_name(scn.name)}")     # new, empty or a sweep's: refused else
     from . import __version__
     from .fmu.build import content_hash
-    spec = {"scenario": str(scenario_path), "sha256": hashlib.sha256(Path(scenario_path).read_bytes()).hexdigest(),
+    from .files import read_input
+    spec = {"scenario": str(scenario_path), "sha256": hashlib.sha256(read_input(scenario_path,
+                                                                                what="scenario file")).hexdigest(),
             "fmu_sha256": content_hash(scn.fmu_path), "toolkit_version": __version__,
             "runs": runs, "seed": seed, "vary": specs, "set": list(sets)}
     done = _previous(out, spec, resume)

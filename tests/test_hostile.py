@@ -756,3 +756,156 @@ def test_the_factors_of_a_term_that_would_expand_to_millions_are_not_sought():
     small = (x[0] + x[1]) * (x[0] + 1) * (x[2] + 2)
     assert expanded_terms(small, 5000) >= len(sp.Add.make_args(sp.expand(small)))
     assert factor_states([small], x) is not None
+
+
+# ---- special files where a file is read, and sizes checked before reading (issue 26) ---------------
+
+def _ssv(values: dict) -> str:
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n<ssv:ParameterSet version="1.0" name="p" '
+            'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"><ssv:Parameters>'
+            + "".join(f'<ssv:Parameter name="{k}"><ssv:{kind} value="{v}"/></ssv:Parameter>'
+                      for k, (kind, v) in values.items()) + "</ssv:Parameters></ssv:ParameterSet>")
+
+
+def _with_ssv(tmp_path: Path, name: str = "p.ssv") -> Path:
+    path = tmp_path / "scenario.toml"
+    path.write_text(BASE.replace('kind = "ME"\n', f'kind = "ME"\nparameter_files = ["{name}"]\n', 1))
+    return path
+
+
+def _cli(args: list[str], cwd: Path, timeout: float = 30) -> subprocess.CompletedProcess:
+    """The CLI in a child process, so that a hang (a FIFO read) fails the test instead of hanging it."""
+    import cladp_verify
+    env = {**os.environ, "PYTHONPATH": str(Path(cladp_verify.__file__).resolve().parents[1])}
+    return subprocess.run([sys.executable, "-m", "cladp_verify.cli", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+def _one_line(proc: subprocess.CompletedProcess, *words: str) -> None:
+    err = proc.stderr.strip()
+    assert proc.returncode == 2, err
+    assert len(err.splitlines()) == 1 and err.startswith("cladp-verify: error: "), err
+    assert "Traceback" not in err and all(w in err for w in words), err
+
+
+@pytest.mark.parametrize("value", ["inf", "-inf", "nan", "NaN", "1e999", "-1e999", "9" * 400])
+@pytest.mark.parametrize("kind", ["Real", "Integer"])
+def test_ssv_values_that_are_not_finite_are_refused(value, kind, tmp_path, capsys):
+    path = _with_ssv(tmp_path)
+    (tmp_path / "p.ssv").write_text(_ssv({"theta1": (kind, value)}))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "[plant.parameter_files.0]" in err and "not a finite number" in err, err
+    assert "'theta1'" in err and str(tmp_path / "p.ssv") in err and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("special", ["fifo", "folder", "dev-zero", "socket"])
+def test_an_ssv_file_that_is_not_a_regular_file_is_refused_without_reading_it(special, tmp_path):
+    import socket
+    target = tmp_path / "p.ssv"
+    holder = None
+    if special == "fifo":
+        os.mkfifo(target)
+    elif special == "folder":
+        target.mkdir()
+    elif special == "dev-zero":
+        target.symlink_to("/dev/zero")                 # a device: read without end
+    else:
+        holder = socket.socket(socket.AF_UNIX)
+        holder.bind(str(target))
+    try:
+        proc = _cli(["run", str(_with_ssv(tmp_path)), "--out", str(tmp_path / "out")], tmp_path)
+    finally:
+        if holder is not None:
+            holder.close()
+    _one_line(proc, "[plant.parameter_files.0]", "not a regular file", str(target))
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("special", ["fifo", "folder", "dev-zero"])
+def test_a_scenario_file_that_is_not_a_regular_file_is_refused(special, tmp_path):
+    target = tmp_path / "s.toml"
+    if special == "fifo":
+        os.mkfifo(target)
+    elif special == "folder":
+        target.mkdir()
+    else:
+        target.symlink_to("/dev/zero")
+    commands = [["run", str(target), "--out", str(tmp_path / "out")]]
+    if special != "folder":                           # export reads a folder as a run's results
+        commands.append(["export", str(target), "--learning", "-o", str(tmp_path / "x.fmu")])
+    for command in commands:
+        _one_line(_cli(command, tmp_path), "not a regular file", str(target))
+    assert not (tmp_path / "out").exists() and not (tmp_path / "x.fmu").exists()
+
+
+def _fmu_folder(tmp_path: Path) -> Path:
+    folder = tmp_path / "two_state_folder"
+    with zipfile.ZipFile(FMUS / "two_state.fmu") as z:
+        z.extractall(folder)
+    return folder
+
+
+@pytest.mark.parametrize("where", ["resources/pipe", "pipe", "sources/sub/pipe"])
+def test_an_fmu_folder_holding_a_fifo_is_refused(where, tmp_path):
+    folder = _fmu_folder(tmp_path)
+    (folder / where).parent.mkdir(parents=True, exist_ok=True)
+    os.mkfifo(folder / where)
+    _one_line(_cli(["fmu", "inspect", str(folder)], tmp_path), "contains a FIFO", where)
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', f'fmu = "{folder}"'))
+    _one_line(_cli(["run", str(path), "--out", str(tmp_path / "out")], tmp_path), "[plant.fmu]", "contains a FIFO")
+    _one_line(_cli(["init", str(folder), "-o", str(tmp_path / "new.toml")], tmp_path), "contains a FIFO")
+    assert not (tmp_path / "out").exists() and not (tmp_path / "new.toml").exists()
+
+
+def test_a_huge_sparse_fmu_is_refused_by_its_size_before_it_is_read(tmp_path, capsys):
+    """A valid archive behind 1 GiB of holes (zip readers allow a prefix): the old code
+    read it whole to hash it. Now its size is checked first."""
+    big = tmp_path / "big.fmu"
+    with big.open("wb") as f:
+        f.truncate(2 ** 30 + 1)
+        f.seek(2 ** 30 + 1)
+        f.write((FMUS / "two_state.fmu").read_bytes())
+    with zipfile.ZipFile(big) as z:
+        assert "modelDescription.xml" in z.namelist()       # still a readable archive
+    for command in (["fmu", "inspect", str(big)], ["init", str(big), "-o", str(tmp_path / "n.toml")]):
+        assert main(command) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "more than the limit of 1073741824" in err, err
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', f'fmu = "{big}"'))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "[plant.fmu]" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_an_archive_whose_model_description_declares_a_huge_size_is_refused_before_reading(tmp_path, capsys):
+    """70 MB of blanks compress to 70 kB: the entry's declared size is checked, nothing is inflated."""
+    fmu = tmp_path / "bomb.fmu"
+    with zipfile.ZipFile(FMUS / "two_state.fmu") as src, zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "modelDescription.xml":
+                data = data.replace(b"?>", b"?>" + b" " * 70_000_000, 1)
+            z.writestr(info.filename, data)
+    assert fmu.stat().st_size < 2_000_000
+    assert main(["fmu", "inspect", str(fmu)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "modelDescription.xml unpacks to" in err and "more than the limit" in err
+
+
+@pytest.mark.parametrize("special", ["fifo", "folder"])
+def test_check_and_report_refuse_special_files_in_a_results_folder(special, saved_run, tmp_path):
+    import shutil
+    run = tmp_path / "run"
+    shutil.copytree(saved_run, run)
+    cert = run / "verification" / "region_of_attraction.json"
+    cert.parent.mkdir(exist_ok=True)
+    for target in (cert, run / "timeseries.npz"):
+        target.unlink(missing_ok=True)
+        os.mkfifo(target) if special == "fifo" else target.mkdir()
+    for where in (cert, run) if special == "fifo" else (run,):   # the certificate named, or its results folder
+        _one_line(_cli(["check", str(where)], tmp_path), "is " + ("a FIFO" if special == "fifo" else "a folder"),
+                  "not a regular file")
+    _one_line(_cli(["report", str(run)], tmp_path), "not a regular file", "timeseries.npz")
+

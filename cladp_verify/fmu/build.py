@@ -27,7 +27,9 @@ from ..errors import BuildError, FMUError
 
 HEADERS = Path(fmpy.__file__).parent / "c-code"
 MAX_ENTRIES = 20_000          # members of an FMU archive
-MAX_UNPACKED = 2 ** 30        # bytes an FMU archive may unpack to
+MAX_UNPACKED = 2 ** 30        # bytes an FMU archive may unpack to (or an FMU folder may hold)
+MAX_ARCHIVE = 2 ** 30         # bytes of a .fmu archive
+MAX_DESCRIPTION = 64 * 2 ** 20  # bytes of a modelDescription.xml
 _SUFFIX = {"linux": ".so", "darwin": ".dylib", "windows": ".dll"}[fmpy.system]
 
 
@@ -37,15 +39,66 @@ def cache_root() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "cladp-verify"
 
 
+def checked_fmu(path: str | Path) -> list[Path] | None:
+    """Refuse an FMU that cannot be read safely, before a byte of it is read whole: a
+    ``.fmu`` that is not a regular file of at most :data:`MAX_ARCHIVE` bytes, an archive
+    whose entries declare more than :data:`MAX_ENTRIES` members or :data:`MAX_UNPACKED`
+    bytes (or a model description over :data:`MAX_DESCRIPTION`), a folder holding a
+    symbolic link, a FIFO, a device or a socket, or more than :data:`MAX_UNPACKED` bytes.
+    Returns the folder's files (None for an archive)."""
+    from ..files import input_file, input_tree, special_kind
+    path = Path(path)
+    try:
+        kind = special_kind(path.stat().st_mode)
+    except FileNotFoundError:
+        raise FMUError("FMU file not found", file=str(path)) from None
+    except OSError as e:
+        raise FMUError(f"the FMU cannot be read ({e.strerror})", file=str(path)) from None
+    if kind == "a folder":
+        files = input_tree(path, what="the FMU folder", limit=MAX_UNPACKED, error=FMUError)
+        md = path / "modelDescription.xml"
+        if md.is_file() and md.stat().st_size > MAX_DESCRIPTION:
+            raise FMUError(f"modelDescription.xml has {md.stat().st_size} bytes, more than the limit of "
+                           f"{MAX_DESCRIPTION}", file=str(path))
+        return files
+    if kind is not None:
+        raise FMUError(f"the FMU is {kind}, neither a regular file nor a folder (an FMU is a .fmu archive or an "
+                       "unzipped folder)", file=str(path))
+    input_file(path, what="FMU archive", limit=MAX_ARCHIVE, error=FMUError)
+    try:
+        with zipfile.ZipFile(path) as z:
+            _check_members(z.infolist(), path)
+    except (zipfile.BadZipFile, OSError) as e:
+        raise FMUError(f"not a valid FMU archive ({e})", file=str(path)) from None
+    return None
+
+
+def _check_members(members: list[zipfile.ZipInfo], archive: Path) -> None:
+    """The limits on an archive's entries, from the sizes they declare."""
+    if len(members) > MAX_ENTRIES:
+        raise FMUError(f"the archive has {len(members)} entries, more than the limit of {MAX_ENTRIES}",
+                       file=str(archive))
+    total = sum(m.file_size for m in members)
+    if total > MAX_UNPACKED:
+        raise FMUError(f"the archive unpacks to {total / 2**30:.2f} GiB, more than the limit of "
+                       f"{MAX_UNPACKED / 2**30:.0f} GiB", file=str(archive))
+    for m in members:
+        if m.filename == "modelDescription.xml" and m.file_size > MAX_DESCRIPTION:
+            raise FMUError(f"modelDescription.xml unpacks to {m.file_size} bytes, more than the limit of "
+                           f"{MAX_DESCRIPTION}", file=str(archive))
+
+
 def content_hash(path: Path) -> str:
-    """SHA-256 over an FMU archive's bytes, or over a folder's relative paths and bytes."""
+    """SHA-256 over an FMU archive's bytes, or over a folder's relative paths and bytes
+    (checked first, :func:`checked_fmu`; read in blocks, never whole)."""
     h = hashlib.sha256()
-    if path.is_dir():
-        for f in sorted(p for p in path.rglob("*") if p.is_file()):
-            h.update(f.relative_to(path).as_posix().encode() + b"\0")
-            h.update(f.read_bytes())
-    else:
-        h.update(path.read_bytes())
+    files = checked_fmu(path)
+    for f in files if files is not None else [Path(path)]:
+        if files is not None:
+            h.update(f.relative_to(Path(path).absolute()).as_posix().encode() + b"\0")
+        with f.open("rb") as fh:
+            for block in iter(lambda: fh.read(2 ** 20), b""):
+                h.update(block)
     return h.hexdigest()
 
 
@@ -55,13 +108,7 @@ def safe_extract(archive: Path, target: Path) -> None:
         with zipfile.ZipFile(archive) as z:
             root = target.resolve()
             members = z.infolist()
-            if len(members) > MAX_ENTRIES:
-                raise FMUError(f"the archive has {len(members)} entries, more than the limit of {MAX_ENTRIES}",
-                               file=str(archive))
-            total = sum(m.file_size for m in members)
-            if total > MAX_UNPACKED:
-                raise FMUError(f"the archive unpacks to {total / 2**30:.2f} GiB, more than the limit of "
-                               f"{MAX_UNPACKED / 2**30:.0f} GiB", file=str(archive))
+            _check_members(members, archive)
             for member in members:
                 dest = (target / member.filename).resolve()
                 if not dest.is_relative_to(root):
@@ -264,15 +311,7 @@ def prepare(path: str | Path) -> tuple[Path, bool]:
     are compiled there. Returns ``(folder, compiled_now)``.
     """
     path = Path(path)
-    if not path.exists():
-        raise FMUError("FMU file not found", file=str(path))
-    if not (path.is_file() or path.is_dir()):
-        raise FMUError("not a regular file or folder", file=str(path))
-    if path.is_dir():
-        links = [p for p in path.rglob("*") if p.is_symlink()]
-        if links:
-            raise FMUError(f"the FMU folder contains a symbolic link ({links[0].relative_to(path)}); copy the files "
-                           "themselves", file=str(path))
+    checked_fmu(path)                   # before it is hashed, copied or extracted
     key = build_key(path)
     target = cache_root() / "fmus" / key
     _clean_stale(target.parent)
@@ -355,7 +394,13 @@ def read_model_description_checked(fmu: Path, origin: Path):
     if fmu.is_dir():
         if not (fmu / "modelDescription.xml").is_file():
             raise FMUError("no modelDescription.xml in the FMU", file=str(origin))
+        from ..files import input_file
+        input_file(fmu / "modelDescription.xml", what="modelDescription.xml", limit=MAX_DESCRIPTION, error=FMUError)
     else:
+        try:
+            checked_fmu(fmu)
+        except FMUError as e:
+            raise FMUError(e.message, file=str(origin), key=e.key) from None
         try:
             with zipfile.ZipFile(fmu) as z:
                 if "modelDescription.xml" not in z.namelist():
