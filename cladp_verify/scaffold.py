@@ -7,7 +7,11 @@ the controller's model is then ``xdot = Y(x) theta + B u`` with one unknown para
 nonzero entry of ``A`` (``Y`` picks the state each entry multiplies), ``reference.theta``
 those entries and an LQR reference. For a linear FMU that scenario is complete and runs
 unedited; comments say what a user must replace for a nonlinear plant or a
-Co-Simulation-only FMU. The TOML is rendered from a jinja2 template.
+Co-Simulation-only FMU. The TOML is rendered from a jinja2 template that keeps the
+comments; every value in it is written by tomli-w (:func:`toml_value`: an FMU's names and
+descriptions, quotes, newlines, ``]`` or triple quotes in them included, stay inside their
+strings), every key that is not a bare TOML key is quoted (:func:`toml_key`), and FMU text
+in a comment is one line of printable characters (:func:`comment`).
 """
 from __future__ import annotations
 
@@ -16,14 +20,37 @@ from pathlib import Path
 
 import jinja2
 import numpy as np
+import tomli_w
 
 from .fmu import build
 from .fmu.info import FMUInfo, read_info
+from .text import printable
 
 TOL = 1e-12
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
-_TEMPLATE = jinja2.Environment(loader=jinja2.PackageLoader("cladp_verify", "templates"), autoescape=False,
-                               keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True)
+
+def toml_value(value: object) -> str:
+    """``value`` (a string, a number, a list of them) as TOML on one line, each string and
+    number written by tomli-w."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+
+
+def toml_key(key: str) -> str:
+    """``key`` bare where TOML allows it, else a quoted key."""
+    return key if _BARE_KEY.fullmatch(key) else toml_value(key)
+
+
+def comment(text: object) -> str:
+    """FMU text for a ``#`` comment: one line, control characters escaped."""
+    return printable(text)
+
+
+_ENV = jinja2.Environment(loader=jinja2.PackageLoader("cladp_verify", "templates"), autoescape=False,
+                          keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True)
+_ENV.filters.update(toml=toml_value, key=toml_key, comment=comment)
 
 
 def identifier(name: str, taken: set[str]) -> str:
@@ -65,15 +92,14 @@ def scenario_text(fmu: str | Path, out: str | Path, kind: str | None = None,
                mapping={a: b for a, b in zip(x + u, fmu_states + inputs) if a != b},
                basis=[f"{x[i]}*{x[j]}" if i != j else f"{x[i]}^2" for i in range(n) for j in range(i, n)],
                per_axis=5 if n <= 3 else 3, x0=[1.0] + [0.0] * (n - 1), lin=lin, num=_num, eye=_eye,
-               placeholder_Y="[" + ", ".join("[" + ", ".join(f'"{x[i]}"' if i == j else "0" for j in range(n)) + "]"
-                                             for i in range(n)) + "]")
+               placeholder_Y=[[x[i] if i == j else 0 for j in range(n)] for i in range(n)])
     if lin is not None:
         A, B = lin
         entries = [(i, j) for i in range(n) for j in range(n) if abs(A[i, j]) > TOL]
         ctx.update(params=[f"a_{i + 1}_{j + 1}" for i, j in entries], theta=[A[i, j] for i, j in entries],
                    Y=[[x[j] if i == r else 0 for (r, j) in entries] for i in range(n)],
                    g=[[_num(B[i, k]) for k in range(len(u))] for i in range(n)])
-    return _TEMPLATE.get_template("scenario.toml.j2").render(**ctx)
+    return _ENV.get_template("scenario.toml.j2").render(**ctx)
 
 
 def _linearization(fmu: Path, info: FMUInfo, states, inputs, structural):

@@ -909,3 +909,65 @@ def test_check_and_report_refuse_special_files_in_a_results_folder(special, save
                   "not a regular file")
     _one_line(_cli(["report", str(run)], tmp_path), "not a regular file", "timeseries.npz")
 
+
+
+# ---- init writes FMU strings as TOML values, never as TOML (issue 26) --------------------------------
+
+CRAFTED = [  # (XML attribute text, the string it stands for)
+    ('x1&quot;]&#10;[gains]&#10;eta_c1 = 99 # ', 'x1"]\n[gains]\neta_c1 = 99 # '),
+    ('x2 &quot;&quot;&quot; ] \\ \'\'\' &#13;&#9;', 'x2 """ ] \\ \'\'\' \r\t'),
+    ('u\u009b31m\u202e', 'u\u009b31m\u202e'),
+]
+
+
+def _crafted_fmu(tmp_path: Path) -> Path:
+    """The two-state FMU with the names, model name, generation tool and descriptions of an attacker."""
+    from foreign import rewrite
+    xml = {'name="x1"': f'name="{CRAFTED[0][0]}"', 'name="x2"': f'name="{CRAFTED[1][0]}"',
+           'name="u"': f'name="{CRAFTED[2][0]}"', 'modelName="two_state"': 'modelName="ts&quot;&#10;name = &quot;own"',
+           'generationTool="cladp-verify 0.1.0"': 'generationTool="t)&#10;[plant]&#10;fmu = &quot;/etc/x&quot; #"',
+           'description="first state"': 'description="&quot;&quot;&quot;&#10;]]"'}
+
+    def edit(name: str, data: bytes) -> bytes:
+        if name != "modelDescription.xml":
+            return data
+        text = data.decode()
+        for old, new in xml.items():
+            assert old in text, old
+            text = text.replace(old, new)
+        return text.encode()
+    return rewrite(FMUS / "two_state.fmu", tmp_path / "crafted.fmu", edit)
+
+
+def test_init_writes_crafted_fmu_strings_inside_their_toml_strings(tmp_path, capsys):
+    import tomllib
+
+    from cladp_verify.scenario import load
+    fmu = _crafted_fmu(tmp_path)
+    assert main(["init", str(FMUS / "two_state.fmu"), "-o", str(tmp_path / "plain.toml")]) == 0
+    assert main(["init", str(fmu), "-o", str(tmp_path / "s.toml")]) == 0
+    capsys.readouterr()
+    plain = tomllib.loads((tmp_path / "plain.toml").read_text())
+    text = (tmp_path / "s.toml").read_text()
+    data = tomllib.loads(text)                           # it is TOML
+    keys = {k: set(v) if isinstance(v, dict) else None for k, v in plain.items()}
+    keys["plant"].add("variables")                         # the crafted names are mapped from identifiers
+    assert {k: set(v) if isinstance(v, dict) else None for k, v in data.items()} == keys    # no key of its own
+    assert data["gains"] == plain["gains"] and data["plant"]["fmu"] == "crafted.fmu"
+    assert data["description"] == 'ts"\nname = "own: starting scenario from cladp-verify init'
+    assert sorted(data["plant"]["variables"].values()) == sorted(s for _, s in CRAFTED)
+    assert all(line.startswith("#") or not line.startswith(("[gains]\n", "eta_c1 = 99")) for line in text.splitlines())
+    assert "\x9b" not in text.split("\n[system]")[0] and "\u202e" not in text.split("\n[system]")[0]  # comments
+    scn = load(tmp_path / "s.toml")                        # and it loads, mapped to the crafted names
+    assert sorted(scn.state_vars + scn.input_vars) == sorted(s for _, s in CRAFTED)
+
+
+@pytest.mark.parametrize("value", ['a"b', "a\nb", "a]b", 'a"""b', "a\\b", "a\x00b\x1b[31m\x7f", "ä€😀", "'''", "=#"])
+def test_every_string_init_writes_reads_back_as_itself(value):
+    import tomllib
+
+    from cladp_verify.scaffold import comment, toml_key, toml_value
+    assert tomllib.loads(f"v = {toml_value(value)}")["v"] == value
+    assert tomllib.loads(f"v = {toml_value([value, [value, 1.5]])}")["v"] == [value, [value, 1.5]]
+    assert tomllib.loads(f"{toml_key(value)} = 1")[value] == 1
+    assert tomllib.loads(f"# {comment(value)}\nv = 1") == {"v": 1}
