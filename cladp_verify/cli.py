@@ -205,7 +205,10 @@ def progress_bar(label: str):
                 said.append(True)
         return estimate, lambda: None
     from tqdm import tqdm
-    bar = tqdm(total=None, desc=label, unit="step", file=sys.stderr, leave=False, mininterval=0.5)
+
+    from .text import printable, raw_stream
+    bar = tqdm(total=None, desc=printable(label), unit="step", file=raw_stream(sys.stderr), leave=False,
+               mininterval=0.5)
 
     def progress(k, n):
         if bar.total is None:
@@ -236,8 +239,9 @@ def _fmt(v) -> str:
         return "n/a"
     if isinstance(v, float):
         return f"{v:.4g}"
-    if isinstance(v, list):
-        return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+    if isinstance(v, list):                          # non-finite values are stored as strings ("nan")
+        return "[" + ", ".join(_fmt(float(x)) if isinstance(x, (int, float)) and not isinstance(x, bool) else _fmt(x)
+                               for x in v) + "]"
     return str(v)
 
 
@@ -679,7 +683,8 @@ def _cmd_fmu(args) -> int:
     if args.json:
         print(json.dumps(d, indent=2))
         return EXIT_OK
-    print("\n".join(facts.describe()))
+    from .text import printable
+    print("\n".join(printable(line) for line in facts.describe()))     # a name with a newline stays on its line
     return EXIT_OK
 
 
@@ -739,8 +744,19 @@ def main(argv: list[str] | None = None) -> int:
     commands = {"run": _cmd_run, "gate": _cmd_gate, "report": _cmd_report, "sweep": _cmd_sweep,
                 "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init,
                 "export": _cmd_export, "check": _cmd_check}
+    from .text import PrintableStream
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = PrintableStream(sys.stdout), PrintableStream(sys.stderr)   # no control characters
     try:
-        return commands[args.command](args)
+        return _command(commands[args.command], args)
+    finally:
+        sys.stdout, sys.stderr = streams
+
+
+def _command(command, args) -> int:
+    """Run one command; an error is one line on stderr and its exit code."""
+    try:
+        return command(args)
     except KeyboardInterrupt:
         if args.debug:
             raise
@@ -749,7 +765,10 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as e:
         if args.debug:
             raise
-        print(f"cladp-verify: error: {e.one_line()}", file=sys.stderr)
+        from .errors import BuildError
+        from .text import printable             # one line, whatever names from an FMU it quotes
+        print(f"cladp-verify: error: {printable(e.one_line(), keep_newlines=isinstance(e, BuildError))}",
+              file=sys.stderr)
         return EXIT_INPUT
     except CladpError as e:
         if args.debug:

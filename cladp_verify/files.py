@@ -24,7 +24,6 @@ import tempfile
 import uuid
 from pathlib import Path
 
-
 MAX_INPUT_BYTES = 100 * 2 ** 20     # a text or JSON file a user gives (a scenario, an SSV file, a certificate)
 
 

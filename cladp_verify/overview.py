@@ -15,6 +15,7 @@ import numpy as np
 from . import results as results_mod
 from .files import write_text
 from .report import PLOTLY_FILE, _env, _finite, _layout, plotly_js, render_report, versions
+from .text import printable
 
 
 def write_plotly(folder: Path) -> Path:
@@ -121,9 +122,10 @@ def write_index(run_dirs: list[Path], out: str | Path) -> Path:
 
 
 def _md(text) -> str:
-    """Text safe in a Markdown table cell: one line, no HTML, pipes escaped."""
+    """Text safe in a Markdown table cell: one line, no HTML, pipes escaped, no control
+    characters (:func:`printable`)."""
     import html
-    return html.escape(" ".join(str(text).split())).replace("|", "\\|")
+    return html.escape(printable(" ".join(str(text).split()))).replace("|", "\\|")
 
 
 def markdown_summary(run_dirs: list[Path]) -> str:

@@ -5,8 +5,8 @@ about how runs are made or stored, so :class:`~cladp_verify.results.Results` can
 itself through it. The folder-level pages (a results folder's ``report.html``, the index of
 several runs, the Markdown summary, the sweep page) are :mod:`cladp_verify.overview`. Plots are Plotly figures
 (zoom, hover); plotly.js from the plotly package is inlined so the page works offline.
-Every string from a user file goes through jinja2's autoescaping, and the figure data is
-embedded with ``tojson``.
+Every string from a user file or an FMU has its control characters escaped and goes
+through jinja2's autoescaping, and the figure data is embedded with ``tojson``.
 """
 from __future__ import annotations
 
@@ -15,15 +15,26 @@ from pathlib import Path
 
 import jinja2
 import numpy as np
+from markupsafe import Markup
 
 from .findings import describe
 from .gatekinds import REGISTRY
 from .records import from_json
+from .text import printable
 from .timeseries import Names, label
 
 MAX_POINTS = 1500          # display decimation per series; results are not changed
+
+
+def _shown(value):
+    """Every ``{{ }}`` of the HTML pages: a string has its control characters escaped
+    (:func:`printable`) before jinja2 escapes it for HTML; markup the templates build
+    (``tojson``, whose JSON escapes them itself) is left as it is."""
+    return printable(value, keep_newlines=True) if isinstance(value, str) and not isinstance(value, Markup) else value
+
+
 _env = jinja2.Environment(loader=jinja2.PackageLoader("cladp_verify", "templates"),
-                          autoescape=True, trim_blocks=True, lstrip_blocks=True)
+                          autoescape=True, trim_blocks=True, lstrip_blocks=True, finalize=_shown)
 _env.filters["num"] = lambda v: ("n/a" if v is None else f"{v:.4g}" if isinstance(v, (int, float)) and not isinstance(v, bool)
                                  else ("[" + ", ".join(f"{x:.4g}" for x in v) + "]" if isinstance(v, list)
                                        and all(isinstance(x, (int, float)) for x in v) else str(v)))

@@ -329,7 +329,10 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
         futures = {client.submit(run_one, scenario_path, job["overrides"], time_limit, pure=False,
                                  key=f"cladp-run-{job['run']}-{time.time_ns()}"): job for job in jobs}
         failures = 0
-        bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="sweep")
+        import sys
+
+        from .text import raw_stream
+        bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="sweep", file=raw_stream(sys.stderr))
         for fut in as_completed(futures):
             job = futures[fut]
             try:
@@ -486,8 +489,8 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     from .pipeline import folder_name
     out = claim(out or Path("reports") / f"sweep_{folder_name(scn.name)}")     # new, empty or a sweep's: refused else
     from . import __version__
-    from .fmu.build import content_hash
     from .files import read_input
+    from .fmu.build import content_hash
     spec = {"scenario": str(scenario_path), "sha256": hashlib.sha256(read_input(scenario_path,
                                                                                 what="scenario file")).hexdigest(),
             "fmu_sha256": content_hash(scn.fmu_path), "toolkit_version": __version__,

@@ -28,3 +28,30 @@ def printable(text: object, keep_newlines: bool = False) -> str:
     if keep_newlines:
         return "\n".join(_UNSAFE.sub(_escape, line) for line in s.split("\n"))
     return _UNSAFE.sub(_escape, s)
+
+
+class PrintableStream:
+    """A text stream that writes through :func:`printable` (newlines and tabs kept) to
+    ``raw``: the CLI's stdout and stderr while a command runs, so that no FMU name or
+    message it prints reaches the terminal as a control sequence. Everything else
+    (``fileno``, ``isatty``, ``encoding``, ...) is ``raw``'s; ``raw`` is for output of the
+    toolkit's own that needs control characters (a progress bar's carriage returns)."""
+
+    def __init__(self, raw):
+        self.raw = raw
+
+    def write(self, s: str) -> int:
+        self.raw.write(printable(s, keep_newlines=True).replace("\\x09", "\t"))
+        return len(s)
+
+    def writelines(self, lines) -> None:
+        for line in lines:
+            self.write(line)
+
+    def __getattr__(self, name: str):
+        return getattr(self.raw, name)
+
+
+def raw_stream(stream):
+    """The stream under a :class:`PrintableStream` (or ``stream`` itself)."""
+    return getattr(stream, "raw", stream) if isinstance(stream, PrintableStream) else stream

@@ -971,3 +971,60 @@ def test_every_string_init_writes_reads_back_as_itself(value):
     assert tomllib.loads(f"v = {toml_value([value, [value, 1.5]])}")["v"] == [value, [value, 1.5]]
     assert tomllib.loads(f"{toml_key(value)} = 1")[value] == 1
     assert tomllib.loads(f"# {comment(value)}\nv = 1") == {"v": 1}
+
+
+# ---- control characters from FMUs and scenarios never reach an output raw (issue 26) -----------------
+
+CONTROL = "\x1b[2J\x1b]0;owned\x07\r\b\x00\x7f\x9b31m\u202e"
+
+
+def _raw_controls(text: str) -> set[str]:
+    """The control characters in ``text`` other than newline and tab."""
+    import re
+    return set(re.findall("[\x00-\x08\x0b-\x1f\x7f-\x9f\u202a-\u202e\u2066-\u2069]", text))
+
+
+def test_control_characters_in_a_scenario_reach_no_output_raw(tmp_path, capsys):
+    """ESC, BEL, CR, backspace, NUL, DEL, C1 CSI and a bidi override in a scenario's name and
+    description (TOML escapes them): stdout, stderr, report.html, index.html and summary.md
+    show them escaped; results.json keeps them, JSON-escaped."""
+    esc = json.dumps(CONTROL)[1:-1]                       # \u001b... : TOML reads the same escapes
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace('name = "paper_two_state"', f'name = "evil{esc}"').replace(
+        'description = "Two-state', f'description = "{esc} Two-state'))
+    root = tmp_path / "r"
+    code = main(["gate", str(path), "--out-root", str(root), "--no-isolate", "--set", "duration=0.2"])
+    out = capsys.readouterr()
+    assert code in (0, 1) and "evil" in out.out
+    run = next(p for p in root.iterdir() if p.is_dir())
+    for name, text in (("stdout", out.out), ("stderr", out.err), ("report.html", (run / "report.html").read_text()),
+                       ("index.html", (root / "index.html").read_text()),
+                       ("summary.md", (root / "summary.md").read_text())):
+        assert not _raw_controls(text), (name, _raw_controls(text))
+    assert "\\x1b" in (run / "report.html").read_text() and "\\x1b" in (root / "summary.md").read_text()
+    assert json.loads((run / "results.json").read_text())["scenario"]["name"] == "evil" + CONTROL
+
+
+def test_fmu_names_with_control_characters_stay_on_their_line_when_printed(tmp_path, capsys):
+    fmu = _crafted_fmu(tmp_path)
+    assert main(["fmu", "inspect", str(FMUS / "two_state.fmu")]) == 0
+    plain = capsys.readouterr().out
+    assert main(["fmu", "inspect", str(fmu)]) == 0
+    out = capsys.readouterr().out
+    assert not _raw_controls(out) and len(out.splitlines()) == len(plain.splitlines()), out
+    assert "\\x9b" in out and "\\x0d" in out and "\\u202e" in out
+    # an error line that quotes the FMU's names (its did-you-mean list) is one line
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', f'fmu = "{fmu}"'))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and not _raw_controls(err) and "[plant.variables" in err, err
+
+
+def test_fmu_log_messages_are_kept_with_their_control_characters_escaped():
+    from cladp_verify.fmu.plant import _Fmi2, _Fmi3
+    for cls in (_Fmi2, _Fmi3):
+        adapter = object.__new__(cls)
+        adapter._log(("step failed" + CONTROL + "\nsecond line").encode())
+        assert not _raw_controls(adapter.last_message) and "\n" not in adapter.last_message
+        assert adapter.last_message.startswith("step failed\\x1b[2J\\x1b]0;owned\\x07\\x0d")

@@ -20,6 +20,7 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 
 from ..errors import FMUCallError, FMUError, InputError
+from ..text import printable
 from . import build
 from .info import FMUInfo, read_info
 
@@ -320,8 +321,11 @@ class _Adapter:
         self._instantiated = False
 
     def _log(self, message: bytes | None) -> None:
+        """Keep the FMU's message, its control characters escaped (:func:`printable`): it
+        reaches the terminal, the reports and ``results.json`` as text, never as a control
+        sequence."""
         if message:
-            self.last_message = message.decode("utf-8", "replace")
+            self.last_message = printable(message.decode("utf-8", "replace"))
 
     def _instantiate(self) -> None:
         """The version's instantiate call with its callbacks."""
