@@ -345,6 +345,7 @@ def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars: list[str],
     if cfg.plant.kind not in info.kinds:
         kinds = " and ".join("Model Exchange" if k == "ME" else "Co-Simulation" for k in info.kinds)
         raise InputError(f"the FMU offers only {kinds}; set plant.kind = \"{info.kinds[0]}\"", key="plant.kind")
+    _check_distinct(cfg, info, state_vars, input_vars)
     for ctrl_name, var in zip(cfg.system.states, state_vars):
         v = _resolve(info, var, f"plant.variables.{ctrl_name}")
         if var not in info.states and v.causality != "output":
@@ -365,6 +366,47 @@ def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars: list[str],
             raise InputError(f"{name!r} cannot be set before initialization (causality {par.causality}, variability "
                              f"{par.variability}, initial {par.initial}); plant.parameters takes parameters, inputs "
                              "and variables with a start value", key=f"plant.parameters.{name}")
+
+
+def _check_distinct(cfg: ScenarioConfig, info: FMUInfo, state_vars: list[str], input_vars: list[str]) -> None:
+    """Every mapped state and input is its own FMU variable: two of them on one value
+    reference (the same name, or aliases in the model description) would read one value
+    as two states, or write two inputs into one. A parameter of ``plant.parameters`` may
+    not share one with a mapped state when ``plant.x0`` sets that state, nor with another
+    parameter given a different value."""
+    claimed: dict[tuple[int, int | None], tuple[str, str]] = {}      # (vr, element) -> (role, name)
+
+    def claim(name: str, role: str, key: str) -> None:
+        var, element = _resolve(info, name, key), info.resolve(name)[1]
+        ref = (var.vr, element)
+        if ref in claimed:
+            other_role, other = claimed[ref]
+            same = "is" if other == name else f"and {other!r} (aliases in the FMU) are"
+            raise InputError(f"{name!r} {same} one FMU variable (value reference {var.vr}"
+                             f"{'' if element is None else f', element {element}'}), mapped to {other_role} and to "
+                             f"{role}; each state and input needs its own variable", key=key)
+        claimed[ref] = (role, name)
+    for ctrl_name, var in zip(cfg.system.states, state_vars):
+        claim(var, f"the state {ctrl_name}", f"plant.variables.{ctrl_name}")
+    for ctrl_name, var in zip(cfg.system.inputs, input_vars):
+        claim(var, f"the input {ctrl_name}", f"plant.variables.{ctrl_name}")
+    _check_parameter_aliases(cfg, info, {ref: name for ref, (role, name) in claimed.items() if "state" in role})
+
+
+def _check_parameter_aliases(cfg: ScenarioConfig, info: FMUInfo, states: dict[tuple[int, int | None], str]) -> None:
+    """Parameters on one value reference with different values, or on a state ``plant.x0`` sets."""
+    given: dict[tuple[int, int | None], tuple[str, float]] = {}
+    for name, value in cfg.plant.parameters.items():
+        key = f"plant.parameters.{name}"
+        var, element = _resolve(info, name, key), info.resolve(name)[1]
+        ref = (var.vr, element)
+        if cfg.plant.x0 is not None and ref in states:
+            raise InputError(f"{name!r} is the FMU variable of the state mapped to {states[ref]!r} (value reference "
+                             f"{var.vr}), which plant.x0 sets too; leave one of them out", key=key)
+        if ref in given and given[ref][1] != value:
+            raise InputError(f"{name!r} and {given[ref][0]!r} are one FMU variable (value reference {var.vr}, aliases "
+                             f"in the FMU) given two values, {value!r} and {given[ref][1]!r}", key=key)
+        given[ref] = (name, value)
 
 
 def _resolve(info: FMUInfo, name: str, key: str) -> VariableInfo:

@@ -1028,3 +1028,79 @@ def test_fmu_log_messages_are_kept_with_their_control_characters_escaped():
         adapter._log(("step failed" + CONTROL + "\nsecond line").encode())
         assert not _raw_controls(adapter.last_message) and "\n" not in adapter.last_message
         assert adapter.last_message.startswith("step failed\\x1b[2J\\x1b]0;owned\\x07\\x0d")
+
+
+# ---- two mapped variables on one value reference (issue 26) ---------------------------------------------
+
+ROBOT = (SCENARIOS / "two_link_robot.toml").read_text().replace(
+    'fmu = "../fmus/two_link_robot.fmu"', f'fmu = "{FMUS / "two_link_robot.fmu"}"')
+
+
+def _aliased(tmp_path: Path, base: str, extra: str, outputs: tuple[str, str] = ("", "")) -> Path:
+    """A copy of a shipped FMU with the variables ``extra`` appended (aliases: the value
+    references of existing ones) and ``outputs`` (old, new) edited in its ModelStructure."""
+    from foreign import rewrite
+
+    def edit(name: str, data: bytes) -> bytes:
+        if name != "modelDescription.xml":
+            return data
+        text = data.decode().replace("  </ModelVariables>", extra + "\n  </ModelVariables>")
+        return text.replace(*outputs).encode() if outputs[0] else text.encode()
+    return rewrite(FMUS / f"{base}.fmu", tmp_path / f"{base}_aliased.fmu", edit)
+
+
+TWO_STATE_ALIASES = (
+    '<ScalarVariable name="x1_out" valueReference="1" causality="output" variability="continuous" initial="exact">'
+    '<Real start="-1.0"/></ScalarVariable>'
+    '<ScalarVariable name="u_out" valueReference="5" causality="output" variability="continuous"><Real/></ScalarVariable>'
+    '<ScalarVariable name="theta1b" valueReference="6" causality="parameter" variability="fixed" initial="exact">'
+    '<Real start="-1.0"/></ScalarVariable>')
+TWO_STATE_OUTPUTS = ('<Outputs><Unknown index="1"/><Unknown index="2"/></Outputs>',
+                     '<Outputs><Unknown index="1"/><Unknown index="2"/><Unknown index="10"/><Unknown index="11"/>'
+                     '</Outputs>')
+ROBOT_ALIAS = ('<ScalarVariable name="u1b" valueReference="9" causality="input" variability="continuous">'
+               '<Real start="0.0"/></ScalarVariable>')
+
+
+@pytest.mark.parametrize("case", [
+    # (FMU, scenario edit, --set, key, words)
+    ("robot", None, ['plant.variables.x2="q1"'], "plant.variables.x2", "'q1' is one FMU variable"),
+    ("robot", None, ['plant.variables.u2="u1"'], "plant.variables.u2", "the input u1 and to the input u2"),
+    ("robot", None, ['plant.variables.u1="q1"'], "plant.variables.u1", "the state x1 and to the input u1"),
+    ("robot-alias", None, ['plant.variables.u2="u1b"'], "plant.variables.u2", "'u1b' and 'u1' (aliases in the FMU)"),
+    ("two-state-alias", None, ['plant.variables.x2="x1_out"'], "plant.variables.x2", "value reference 1"),
+    ("two-state-alias", None, ['plant.variables.x2="u_out"'], "plant.variables.u",
+     "mapped to the state x2 and to the input u"),
+    ("two-state-alias", None, ["plant.parameters.theta1=-1.0", "plant.parameters.theta1b=2.0"],
+     "plant.parameters.theta1b", "given two values"),
+    ("two-state", None, ["plant.parameters.x1=0.5"], "plant.parameters.x1", "plant.x0 sets too"),
+], ids=["robot-two-states", "robot-two-inputs", "robot-state-and-input", "robot-input-alias", "state-alias",
+        "state-on-an-input-alias", "parameter-aliases-two-values", "parameter-on-a-state-with-x0"])
+def test_two_mapped_variables_on_one_value_reference_are_refused(case, tmp_path, capsys):
+    fmu, edit, sets, key, words = case
+    if fmu.startswith("robot"):
+        text = ROBOT
+        if fmu == "robot-alias":
+            text = text.replace(str(FMUS / "two_link_robot.fmu"), str(_aliased(tmp_path, "two_link_robot", ROBOT_ALIAS)))
+    else:
+        text = BASE
+        if fmu == "two-state-alias":
+            text = text.replace(str(FMUS / "two_state.fmu"), str(_aliased(tmp_path, "two_state", TWO_STATE_ALIASES,
+                                                                          TWO_STATE_OUTPUTS)))
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    code = main(["run", str(path), "--out", str(tmp_path / "out"), *[a for s in sets for a in ("--set", s)]])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and str(path) in err, err
+    assert f"[{key}]" in err and words in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_aliases_that_agree_and_distinct_variables_still_load(tmp_path):
+    from cladp_verify.scenario import load
+    fmu = _aliased(tmp_path, "two_state", TWO_STATE_ALIASES, TWO_STATE_OUTPUTS)
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace(str(FMUS / "two_state.fmu"), str(fmu)))
+    scn = load(path, ["plant.parameters.theta1=-1.0", "plant.parameters.theta1b=-1.0", 'plant.variables.x1="x1_out"'])
+    assert scn.state_vars == ["x1_out", "x2"]
+    assert load(SCENARIOS / "two_link_robot.toml").input_vars == ["u1", "u2"]
