@@ -766,7 +766,7 @@ def _command(command, args) -> int:
         if args.debug:
             raise
         from .errors import BuildError
-        from .text import printable             # one line, whatever names from an FMU it quotes
+        from .text import printable  # one line, whatever names from an FMU it quotes
         print(f"cladp-verify: error: {printable(e.one_line(), keep_newlines=isinstance(e, BuildError))}",
               file=sys.stderr)
         return EXIT_INPUT

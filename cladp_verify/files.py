@@ -23,6 +23,10 @@ import shutil
 import tempfile
 import uuid
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .errors import InputError
 
 MAX_INPUT_BYTES = 100 * 2 ** 20     # a text or JSON file a user gives (a scenario, an SSV file, a certificate)
 
@@ -38,13 +42,13 @@ def special_kind(mode: int) -> str | None:
     return "not a regular file"
 
 
-def _not_regular(path: Path, kind: str, what: str, key: str | None, error: type[Exception] | None):
+def _not_regular(path: Path, kind: str, what: str, key: str | None, error: type[InputError] | None):
     from .errors import InputError
     return (error or InputError)(f"{what} is {kind}, not a regular file", file=str(path), key=key)
 
 
 def input_file(path: str | Path, key: str | None = None, what: str = "file", limit: int | None = None,
-               error: type[Exception] | None = None) -> Path:
+               error: type[InputError] | None = None) -> Path:
     """``path`` (made absolute) when it is an existing regular file (a symbolic link is
     followed) of at most ``limit`` bytes, for a library that opens it itself; a folder, a
     FIFO, a device or a socket is refused, as is a missing file (an :class:`InputError`, or
@@ -67,7 +71,7 @@ def input_file(path: str | Path, key: str | None = None, what: str = "file", lim
 
 
 def read_input(path: str | Path, key: str | None = None, what: str = "file", limit: int = MAX_INPUT_BYTES,
-               error: type[Exception] | None = None) -> bytes:
+               error: type[InputError] | None = None) -> bytes:
     """The bytes of the regular file ``path``, refused as :func:`input_file` refuses. The
     file is opened without blocking and checked on the open descriptor, so a FIFO (or a
     file swapped for one) cannot hang the read, and no more than ``limit`` bytes are read."""
@@ -99,7 +103,7 @@ def read_input(path: str | Path, key: str | None = None, what: str = "file", lim
 
 
 def input_tree(folder: str | Path, key: str | None = None, what: str = "folder", limit: int | None = None,
-               error: type[Exception] | None = None) -> list[Path]:
+               error: type[InputError] | None = None) -> list[Path]:
     """The regular files under ``folder`` (sorted), when it holds nothing else: a symbolic
     link, a FIFO, a device or a socket anywhere in it is refused (it would be followed,
     block or be read without end when the folder is copied or hashed), as are files of
