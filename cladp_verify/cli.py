@@ -630,21 +630,24 @@ def write_junit(path: str, suites) -> None:
     from junit_xml import TestCase, TestSuite, to_xml_report_string
 
     from .files import write_text
+    from .text import printable
     out = []
     for name, res, wall in suites:
+        name = printable(name)                         # XML holds no ESC; C1 and CR are escaped alike
         run = TestCase("run", classname=name, elapsed_sec=wall, status=res.status)
         if res.status != "completed":
-            run.add_error_info(message=f"the run failed ({res.failure.reason})", output=res.failure.message)
+            run.add_error_info(message=f"the run failed ({res.failure.reason})",
+                               output=printable(res.failure.message, keep_newlines=True))
         cases = [run]
         for g in res.gates:
             if g.kind == "completed":
                 continue
-            case = TestCase(g.name, classname=name, elapsed_sec=0.0)
+            case = TestCase(printable(g.name), classname=name, elapsed_sec=0.0)
             if not g.evaluated:
-                case.add_skipped_info(message=g.detail)
+                case.add_skipped_info(message=printable(g.detail))
             elif not g.passed:
                 case.add_failure_info(message=f"value {_fmt(g.value)}, limit {g.relation} {_fmt(g.limit)}",
-                                      output=g.detail)
+                                      output=printable(g.detail, keep_newlines=True))
             cases.append(case)
         out.append(TestSuite(name, cases, package="cladp-verify", timestamp=None))
     write_text(path, to_xml_report_string(out, prettyprint=True, encoding="utf-8"))

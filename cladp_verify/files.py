@@ -103,11 +103,11 @@ def read_input(path: str | Path, key: str | None = None, what: str = "file", lim
 
 
 def input_tree(folder: str | Path, key: str | None = None, what: str = "folder", limit: int | None = None,
-               error: type[InputError] | None = None) -> list[Path]:
+               error: type[InputError] | None = None, max_entries: int | None = None) -> list[Path]:
     """The regular files under ``folder`` (sorted), when it holds nothing else: a symbolic
     link, a FIFO, a device or a socket anywhere in it is refused (it would be followed,
     block or be read without end when the folder is copied or hashed), as are files of
-    more than ``limit`` bytes together."""
+    more than ``limit`` bytes together and more than ``max_entries`` files and folders."""
     from .errors import InputError
     folder = Path(folder).absolute()
     err = error or InputError
@@ -115,7 +115,12 @@ def input_tree(folder: str | Path, key: str | None = None, what: str = "folder",
 
     def unreadable(e: OSError) -> None:
         raise err(f"{what} cannot be read ({e.strerror})", file=str(folder), key=key)
+    entries = 0
     for root, dirs, names in os.walk(folder, onerror=unreadable):
+        entries += len(dirs) + len(names)
+        if max_entries is not None and entries > max_entries:
+            raise err(f"{what} holds more than the limit of {max_entries} files and folders", file=str(folder),
+                      key=key)
         for name in sorted(dirs) + sorted(names):
             p = Path(root) / name
             st = p.lstat()

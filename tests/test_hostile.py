@@ -859,6 +859,16 @@ def test_an_fmu_folder_holding_a_fifo_is_refused(where, tmp_path):
     assert not (tmp_path / "out").exists() and not (tmp_path / "new.toml").exists()
 
 
+def test_an_fmu_folder_of_too_many_entries_is_refused_before_it_is_hashed(tmp_path, capsys):
+    folder = _fmu_folder(tmp_path)
+    for k in range(20001):
+        (folder / "resources" / f"f{k}").parent.mkdir(exist_ok=True)
+        (folder / "resources" / f"f{k}").touch()
+    assert main(["fmu", "inspect", str(folder)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "more than the limit of 20000 files and folders" in err, err
+
+
 def test_a_huge_sparse_fmu_is_refused_by_its_size_before_it_is_read(tmp_path, capsys):
     """A valid archive behind 1 GiB of holes (zip readers allow a prefix): the old code
     read it whole to hash it. Now its size is checked first."""
@@ -993,13 +1003,14 @@ def test_control_characters_in_a_scenario_reach_no_output_raw(tmp_path, capsys):
     path.write_text(BASE.replace('name = "paper_two_state"', f'name = "evil{esc}"').replace(
         'description = "Two-state', f'description = "{esc} Two-state'))
     root = tmp_path / "r"
-    code = main(["gate", str(path), "--out-root", str(root), "--no-isolate", "--set", "duration=0.2"])
+    code = main(["gate", str(path), "--out-root", str(root), "--no-isolate", "--set", "duration=0.2", "--junit",
+                 str(tmp_path / "j.xml")])
     out = capsys.readouterr()
     assert code in (0, 1) and "evil" in out.out
     run = next(p for p in root.iterdir() if p.is_dir())
     for name, text in (("stdout", out.out), ("stderr", out.err), ("report.html", (run / "report.html").read_text()),
                        ("index.html", (root / "index.html").read_text()),
-                       ("summary.md", (root / "summary.md").read_text())):
+                       ("summary.md", (root / "summary.md").read_text()), ("junit", (tmp_path / "j.xml").read_text())):
         assert not _raw_controls(text), (name, _raw_controls(text))
     assert "\\x1b" in (run / "report.html").read_text() and "\\x1b" in (root / "summary.md").read_text()
     assert json.loads((run / "results.json").read_text())["scenario"]["name"] == "evil" + CONTROL

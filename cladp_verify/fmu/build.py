@@ -55,7 +55,7 @@ def checked_fmu(path: str | Path) -> list[Path] | None:
     except OSError as e:
         raise FMUError(f"the FMU cannot be read ({e.strerror})", file=str(path)) from None
     if kind == "a folder":
-        files = input_tree(path, what="the FMU folder", limit=MAX_UNPACKED, error=FMUError)
+        files = input_tree(path, what="the FMU folder", limit=MAX_UNPACKED, error=FMUError, max_entries=MAX_ENTRIES)
         md = path / "modelDescription.xml"
         if md.is_file() and md.stat().st_size > MAX_DESCRIPTION:
             raise FMUError(f"modelDescription.xml has {md.stat().st_size} bytes, more than the limit of "
