@@ -1100,7 +1100,8 @@ def test_two_mapped_variables_on_one_value_reference_are_refused(case, tmp_path,
                                                                           TWO_STATE_OUTPUTS)))
     path = tmp_path / "s.toml"
     path.write_text(text)
-    code = main(["run", str(path), "--out", str(tmp_path / "out"), *[a for s in sets for a in ("--set", s)]])
+    code = main(["run", str(path), "--out", str(tmp_path / "out"), *[a for s in sets + ["duration=0.05"]
+                                                                      for a in ("--set", s)]])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and str(path) in err, err
     assert f"[{key}]" in err and words in err, err
