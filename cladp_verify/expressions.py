@@ -31,6 +31,7 @@ MAX_EXPONENT = 64
 MAX_MAGNITUDE = 300        # constants folded while parsing stay below 1e300
 MAX_NODES = 10_000         # tree nodes of one expression once definitions are substituted
 MAX_TOTAL_NODES = 50_000   # tree nodes of all the model's expressions of one scenario
+MAX_TREE_DEPTH = 60        # levels of one expression once definitions are substituted (SymPy recurses)
 
 FUNCTIONS: dict[str, Callable] = {f.name: f.sympy for f in functions.TABLE}
 CONSTANTS: dict[str, sp.Expr] = {k.name: k.sympy for k in functions.CONSTANTS_TABLE}
@@ -50,16 +51,18 @@ class Size:
 
     Each node the walker builds is checked as it is built (:meth:`check`), so a chain of
     short definitions that doubles at every step (``d2 = d1*d1 + d1``, ...) is refused at
-    the first one past :data:`MAX_NODES`, before SymPy walks any of it; the same pass
+    the first one past :data:`MAX_NODES` (or :data:`MAX_TREE_DEPTH` levels deep, beyond
+    what SymPy's recursive ``diff`` survives), before SymPy walks any of it; the same pass
     refuses a constant that is not finite and a power whose exponent, after SymPy combined
     powers (``(x^64)^64``, ``x*x*...*x``), is beyond :data:`MAX_EXPONENT`.
     """
 
     def __init__(self) -> None:
-        self.memo: dict[sp.Basic, int] = {}
+        self.memo: dict[sp.Basic, tuple[int, int]] = {}      # node -> (tree nodes, depth)
 
-    def nodes(self, expr: sp.Basic, walker: _Walker | None = None) -> int:
-        """The tree size of ``expr``; with ``walker``, its limits are enforced as it goes."""
+    def measure(self, expr: sp.Basic, walker: _Walker | None = None) -> tuple[int, int]:
+        """The tree size and depth of ``expr``; with ``walker``, its limits on single nodes
+        are enforced as it goes."""
         memo, stack = self.memo, [expr]
         while stack:
             e = stack[-1]
@@ -73,15 +76,23 @@ class Size:
             stack.pop()
             if walker is not None:
                 _node_limits(e, walker)
-            memo[e] = 1 + sum(memo[a] for a in e.args)
+            below = [memo[a] for a in e.args]
+            memo[e] = 1 + sum(n for n, _ in below), 1 + max((d for _, d in below), default=0)
         return memo[expr]
 
+    def nodes(self, expr: sp.Basic) -> int:
+        """The tree size of ``expr``."""
+        return self.measure(expr)[0]
+
     def check(self, expr: sp.Expr, walker: _Walker) -> sp.Expr:
-        """``expr``, refused (naming the walker's file and key) when it is too large."""
-        n = self.nodes(expr, walker)
+        """``expr``, refused (naming the walker's file and key) when it is too large or too deep."""
+        n, depth = self.measure(expr, walker)
         if n > MAX_NODES:
             raise walker.bad(f"the expression, with its definitions substituted, has {n} tree nodes, more than "
                              f"the limit of {MAX_NODES}")
+        if depth > MAX_TREE_DEPTH:
+            raise walker.bad(f"the expression, with its definitions substituted, is nested {depth} levels deep, "
+                             f"more than the limit of {MAX_TREE_DEPTH}")
         return expr
 
 

@@ -714,6 +714,9 @@ EXPANSION = [
     ("many-large-basis-terms", lambda t: sub('basis = ["x1^2", "x1*x2", "x2^2"]', "basis = [" + ", ".join(
         [f'"x1^2*d11 + x2*{k}"' for k in range(8)]) + "]")(sub(DEF, _chain(11))(t)),
      ["initial.Wc=" + str([1] * 8), "initial.Wa=" + str([1] * 8)], "system.basis.6", "together"),
+    # small and deep: SymPy's diff recurses once per level (a RecursionError near 150 levels of sin)
+    ("definitions-nested-200-deep", sub(DEF, 'definitions = { c = "cos(2*x1) + 2", d1 = "sin(x1)", ' + ", ".join(
+        f'd{i} = "sin(d{i - 1})"' for i in range(2, 201)) + " }"), [], "system.definitions.d60", "61 levels deep"),
     # SymPy combines powers and repeated factors: the exponent limit holds after it does
     ("power-of-power", sub(DEF, 'definitions = { c = "(cos(2*x1)^64)^64 + 2" }'), [], "system.definitions.c",
      "exponent 4096"),
@@ -731,16 +734,17 @@ def test_expressions_that_expand_past_the_size_limit_are_refused_at_load(case, t
 
 def test_the_expression_size_limit_is_far_above_the_shipped_scenarios():
     """Every shipped scenario loads with its largest expression (definitions substituted)
-    far below the limits: a few dozen nodes against 10 000."""
+    far below the limits: at most 73 nodes against 10 000, 10 levels against 60."""
     from cladp_verify import expressions
     from cladp_verify.scenario import load
     for path in sorted(SCENARIOS.glob("*.toml")):
         scn = load(path)
         size = expressions.Size()
         m = scn.model
-        largest = max(size.nodes(e) for M in (m.f0, m.Y, m.g, m.basis, *scn.definitions.values()) for e in
-                      (M if isinstance(M, type(m.Y)) else [M]))
-        assert largest < expressions.MAX_NODES / 100, (path.name, largest)
+        sizes = [size.measure(e) for M in (m.f0, m.Y, m.g, m.basis, *scn.definitions.values()) for e in
+                 (M if isinstance(M, type(m.Y)) else [M])]
+        assert max(n for n, _ in sizes) < expressions.MAX_NODES / 100, (path.name, sizes)
+        assert max(d for _, d in sizes) < expressions.MAX_TREE_DEPTH / 4, (path.name, sizes)
 
 
 def test_the_factors_of_a_term_that_would_expand_to_millions_are_not_sought():
