@@ -15,6 +15,7 @@ in a comment is one line of printable characters (:func:`comment`).
 """
 from __future__ import annotations
 
+import keyword
 import re
 from pathlib import Path
 
@@ -22,6 +23,7 @@ import jinja2
 import numpy as np
 import tomli_w
 
+from .expressions import CONSTANTS, FUNCTIONS
 from .fmu import build
 from .fmu.info import FMUInfo, read_info
 from .text import printable
@@ -54,9 +56,13 @@ _ENV.filters.update(toml=toml_value, key=toml_key, comment=comment)
 
 
 def identifier(name: str, taken: set[str]) -> str:
-    """``x[1]`` -> ``x_1``, ``damper.s_rel`` -> ``damper_s_rel``; unique among ``taken``."""
+    """``x[1]`` -> ``x_1``, ``damper.s_rel`` -> ``damper_s_rel``; unique among ``taken``. A
+    Python keyword or a function or constant of the expressions (``lambda``, ``sin``, ``pi``)
+    gets a ``_``: the scenario's expressions could not use it as a name."""
     base = re.sub(r"\W+", "_", name).strip("_") or "v"
     base = base if not base[0].isdigit() else f"v_{base}"
+    if keyword.iskeyword(base) or base in FUNCTIONS or base in CONSTANTS:
+        base += "_"
     out, k = base, 2
     while out in taken:
         out, k = f"{base}_{k}", k + 1

@@ -1120,3 +1120,23 @@ def test_aliases_that_agree_and_distinct_variables_still_load(tmp_path):
     scn = load(path, ["plant.parameters.theta1=-1.0", "plant.parameters.theta1b=-1.0", 'plant.variables.x1="x1_out"'])
     assert scn.state_vars == ["x1_out", "x2"]
     assert load(SCENARIOS / "two_link_robot.toml").input_vars == ["u1", "u2"]
+
+
+def test_init_of_an_fmu_whose_names_are_keywords_or_functions_writes_a_scenario_that_loads(tmp_path, capsys):
+    """States named ``lambda`` and ``pi`` and an input named ``sin``: as expression names they
+    would not parse (or be the constant, the function), so init maps them from ``lambda_``..."""
+    from foreign import rewrite
+
+    from cladp_verify.scenario import load
+
+    def edit(name: str, data: bytes) -> bytes:
+        if name != "modelDescription.xml":
+            return data
+        return data.replace(b'name="x1"', b'name="lambda"').replace(b'name="x2"', b'name="pi"').replace(
+            b'name="u"', b'name="sin"')
+    fmu = rewrite(FMUS / "two_state.fmu", tmp_path / "names.fmu", edit)
+    assert main(["init", str(fmu), "-o", str(tmp_path / "s.toml")]) == 0
+    capsys.readouterr()
+    scn = load(tmp_path / "s.toml")
+    assert list(scn.symbols) == ["lambda_", "pi_"] and scn.state_vars == ["lambda", "pi"]
+    assert scn.input_vars == ["sin"]
