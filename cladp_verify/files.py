@@ -20,6 +20,7 @@ import contextlib
 import json
 import os
 import shutil
+import stat
 import tempfile
 import uuid
 from pathlib import Path
@@ -29,11 +30,12 @@ if TYPE_CHECKING:
     from .errors import InputError
 
 MAX_INPUT_BYTES = 100 * 2 ** 20     # a text or JSON file a user gives (a scenario, an SSV file, a certificate)
+# a FIFO opens without waiting for a writer, a terminal is not made the controlling one
+_READ_FLAGS = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_BINARY", 0)
 
 
 def special_kind(mode: int) -> str | None:
     """What a file that is not a regular file is (``a folder``, ``a FIFO``, ...), or None."""
-    import stat
     for test, name in ((stat.S_ISREG, None), (stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"),
                        (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
                        (stat.S_ISSOCK, "a socket")):
@@ -79,7 +81,7 @@ def read_input(path: str | Path, key: str | None = None, what: str = "file", lim
     path = Path(path).absolute()
     err = error or InputError
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+        fd = os.open(path, _READ_FLAGS)
     except FileNotFoundError:
         raise err(f"{what} not found", file=str(path), key=key) from None
     except OSError as e:                           # a socket cannot be opened; a folder on some systems
@@ -124,7 +126,7 @@ def input_tree(folder: str | Path, key: str | None = None, what: str = "folder",
         for name in sorted(dirs) + sorted(names):
             p = Path(root) / name
             st = p.lstat()
-            if os.path.islink(p):
+            if stat.S_ISLNK(st.st_mode):
                 raise err(f"{what} contains a symbolic link ({p.relative_to(folder)}); copy the files themselves",
                           file=str(folder), key=key)
             kind = special_kind(st.st_mode)
@@ -243,8 +245,6 @@ def output_file(path: str | Path, key: str | None = None) -> Path:
     """``path`` as an absolute path, when a file may be written there: a folder, a FIFO,
     a device or a socket is an :class:`InputError` (a FIFO is not replaced by a file, nor
     written into)."""
-    import stat
-
     from .errors import InputError
     path = Path(path).absolute()
     try:
