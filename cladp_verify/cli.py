@@ -209,7 +209,10 @@ def progress_bar(label: str):
                 said.append(True)
         return estimate, lambda: None
     from tqdm import tqdm
-    bar = tqdm(total=None, desc=label, unit="step", file=sys.stderr, leave=False, mininterval=0.5)
+
+    from .text import printable, raw_stream
+    bar = tqdm(total=None, desc=printable(label), unit="step", file=raw_stream(sys.stderr), leave=False,
+               mininterval=0.5)
 
     def progress(k, n):
         if bar.total is None:
@@ -246,8 +249,9 @@ def _fmt(v) -> str:
         return "n/a"
     if isinstance(v, float):
         return f"{v:.4g}"
-    if isinstance(v, list):
-        return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+    if isinstance(v, list):                          # non-finite values are stored as strings ("nan")
+        return "[" + ", ".join(_fmt(float(x)) if isinstance(x, (int, float)) and not isinstance(x, bool) else _fmt(x)
+                               for x in v) + "]"
     return str(v)
 
 
@@ -718,25 +722,28 @@ def write_junit(path: str, suites, bad=()) -> None:
     from junit_xml import TestCase, TestSuite, to_xml_report_string
 
     from .files import write_text
+    from .text import printable
     out = []
     for file, err in bad:
         case = TestCase("load", classname=Path(file).stem, elapsed_sec=0.0)
         case.add_error_info(message=f"{file}: the scenario could not be loaded (bad input)", output=err.one_line())
         out.append(TestSuite(Path(file).stem, [case], package="cladp-verify", timestamp=None))
     for name, res, wall in suites:
+        name = printable(name)                         # XML holds no ESC; C1 and CR are escaped alike
         run = TestCase("run", classname=name, elapsed_sec=wall, status=res.status)
         if res.status != "completed":
-            run.add_error_info(message=f"the run failed ({res.failure.reason})", output=res.failure.message)
+            run.add_error_info(message=f"the run failed ({res.failure.reason})",
+                               output=printable(res.failure.message, keep_newlines=True))
         cases = [run]
         for g in res.gates:
             if g.kind == "completed":
                 continue
-            case = TestCase(g.name, classname=name, elapsed_sec=0.0)
+            case = TestCase(printable(g.name), classname=name, elapsed_sec=0.0)
             if not g.evaluated:
-                case.add_skipped_info(message=g.detail)
+                case.add_skipped_info(message=printable(g.detail))
             elif not g.passed:
                 case.add_failure_info(message=f"value {_fmt(g.value)}, limit {g.relation} {_fmt(g.limit)}",
-                                      output=g.detail)
+                                      output=printable(g.detail, keep_newlines=True))
             cases.append(case)
         out.append(TestSuite(name, cases, package="cladp-verify", timestamp=None))
     write_text(path, to_xml_report_string(out, prettyprint=True, encoding="utf-8"))
@@ -748,12 +755,12 @@ def _cmd_check(args) -> int:
     path = Path(args.results)
     from .results import CERTIFICATE_FILE
     file = path / CERTIFICATE_FILE if path.is_dir() else path
-    if not file.is_file():
+    if not file.exists():                           # a FIFO or a folder there: refused by check_file, unread
         raise InputError(f"{file}: no region-of-attraction certificate here (run with verification enabled and a "
                          "certified level)", key="results")
     start = time.perf_counter()
     try:
-        verdict = check.check_file(file)
+        verdict = check.check_file(path)
     except check.CertificateError as e:
         raise InputError(f"{file}: {e}", key="results") from None
     took = time.perf_counter() - start
@@ -775,7 +782,8 @@ def _cmd_fmu(args) -> int:
     if args.json:
         print(json.dumps(d, indent=2))
         return EXIT_OK
-    print("\n".join(facts.describe()))
+    from .text import printable
+    print("\n".join(printable(line) for line in facts.describe()))     # a name with a newline stays on its line
     return EXIT_OK
 
 
@@ -904,8 +912,19 @@ def main(argv: list[str] | None = None) -> int:
     commands = {"run": _cmd_run, "gate": _cmd_gate, "report": _cmd_report, "sweep": _cmd_sweep,
                 "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init,
                 "export": _cmd_export, "check": _cmd_check}
+    from .text import PrintableStream
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = PrintableStream(sys.stdout), PrintableStream(sys.stderr)   # no control characters
     try:
-        code = commands[args.command](args)
+        return _command(commands[args.command], args)
+    finally:
+        sys.stdout, sys.stderr = streams
+
+
+def _command(command, args) -> int:
+    """Run one command; an error is one line on stderr and its exit code."""
+    try:
+        code = command(args)
         sys.stdout.flush()                         # a full disk or a closed stdout is said here, not at exit
         return code
     except KeyboardInterrupt:
@@ -917,7 +936,10 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as e:
         if args.debug:
             raise
-        print(f"cladp-verify: error: {e.one_line()}", file=sys.stderr)
+        from .errors import BuildError
+        from .text import printable  # one line, whatever names from an FMU it quotes
+        print(f"cladp-verify: error: {printable(e.one_line(), keep_newlines=isinstance(e, BuildError))}",
+              file=sys.stderr)
         return EXIT_INPUT
     except CladpError as e:
         if args.debug:

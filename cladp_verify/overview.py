@@ -16,6 +16,7 @@ from . import results as results_mod
 from .files import write_text
 from .gatekinds import verdict
 from .report import PLOTLY_FILE, _env, _finite, _layout, plotly_js, render_report, versions
+from .text import printable
 
 
 def write_plotly(folder: Path) -> Path:
@@ -88,9 +89,10 @@ def append_history(root: Path, run_dirs: list[Path]) -> None:
 def _history(root: Path) -> dict[str, list[dict]]:
     import json
     out: dict[str, list[dict]] = {}
+    from .files import read_input
     path = Path(root) / HISTORY
     if path.exists():
-        for line in path.read_text(encoding="utf-8").splitlines():
+        for line in read_input(path, what=HISTORY, limit=2 ** 30).decode("utf-8", "replace").splitlines():
             try:
                 h = json.loads(line)
             except ValueError:
@@ -121,9 +123,10 @@ def write_index(run_dirs: list[Path], out: str | Path) -> Path:
 
 
 def _md(text) -> str:
-    """Text safe in a Markdown table cell: one line, no HTML, pipes escaped."""
+    """Text safe in a Markdown table cell: one line, no HTML, pipes escaped, no control
+    characters (:func:`printable`)."""
     import html
-    return html.escape(" ".join(str(text).split())).replace("|", "\\|")
+    return html.escape(printable(" ".join(str(text).split()))).replace("|", "\\|")
 
 
 def markdown_summary(run_dirs: list[Path]) -> str:

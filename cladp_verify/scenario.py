@@ -26,7 +26,7 @@ from pydantic import BaseModel, ValidationError
 from . import extrapolation
 from .controller import Gains
 from .errors import InputError
-from .expressions import parse, parse_definitions
+from .expressions import Size, check_total, parse, parse_definitions
 from .model import ControlAffineModel
 from .schema import CandidatesConfig, Expr, ScenarioConfig
 
@@ -145,6 +145,7 @@ def _validation_error(e: ValidationError, file: str, text: str) -> InputError:
 
 MAX_DEPTH = 32             # tables and arrays nested in a scenario (the schema needs 4)
 MAX_INT_BITS = 1000        # about 300 digits: beyond what any key of the schema can mean
+MAX_SCENARIO_BYTES = 10 * 2 ** 20   # a scenario file (the shipped ones have 2 to 4 kB)
 
 
 def _toml(text: str, key: str | None = None) -> dict[str, Any]:
@@ -225,12 +226,11 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     """Read, validate and build the scenario at ``path`` (with ``--set`` overrides)."""
     path = Path(path)
     file = str(path)
+    from .files import read_input
     try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError("scenario file not found", file=file) from None
-    except OSError as e:
-        raise InputError(f"cannot read the scenario ({e.strerror})", file=file) from None
+        raw = read_input(path, what="scenario file", limit=MAX_SCENARIO_BYTES)
+    except InputError as e:
+        raise InputError(e.message, file=file) from None
     try:
         text = raw.decode("utf-8")
         data = _toml(text)
@@ -315,19 +315,24 @@ def _expressions(cfg: ScenarioConfig, file: str
     """The symbols, definitions and SymPy matrices of the system's expressions."""
     s = cfg.system
     symbols = {name: sp.Symbol(name, real=True) for name in s.states}
-    defs = parse_definitions(s.definitions, symbols, file)
+    size = Size()                       # every expression's tree size, definitions substituted
+    defs = parse_definitions(s.definitions, symbols, file, size=size)
     scope = {**symbols, **defs}
+    parsed: list[tuple[str, sp.Expr]] = []
+
+    def one(v: Expr, key: str) -> sp.Expr:
+        parsed.append((key, parse(v, scope, file, key, size=size)))
+        return parsed[-1][1]
 
     def mat(rows: list[list[Expr]], key: str) -> sp.Matrix:
-        return sp.Matrix([[parse(v, scope, file, f"{key}.{i}.{j}") for j, v in enumerate(r)]
-                          for i, r in enumerate(rows)])
+        return sp.Matrix([[one(v, f"{key}.{i}.{j}") for j, v in enumerate(r)] for i, r in enumerate(rows)])
 
     def vec(items: list[Expr], key: str) -> sp.Matrix:
-        return sp.Matrix([parse(v, scope, file, f"{key}.{i}") for i, v in enumerate(items)])
+        return sp.Matrix([one(v, f"{key}.{i}") for i, v in enumerate(items)])
     f0 = sp.zeros(len(s.states), 1) if s.f0 is None else vec(s.f0, "system.f0")
-    model = ControlAffineModel(list(symbols.values()), f0, mat(s.Y, "system.Y"), mat(s.g, "system.g"),
-                               vec(s.basis, "system.basis"))
-    return symbols, defs, model
+    Y, g, basis = mat(s.Y, "system.Y"), mat(s.g, "system.g"), vec(s.basis, "system.basis")
+    check_total(parsed, size, file)     # before the model differentiates any of them
+    return symbols, defs, ControlAffineModel(list(symbols.values()), f0, Y, g, basis)
 
 
 def _basis_warnings(model: ControlAffineModel, file: str) -> list[str]:
@@ -352,9 +357,11 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
     fmu_path = (path.parent / cfg.plant.fmu).resolve() if not Path(cfg.plant.fmu).is_absolute() else Path(cfg.plant.fmu)
     if not fmu_path.exists():
         raise InputError(f"FMU not found: {fmu_path}", key="plant.fmu")
-    if not (fmu_path.is_file() or fmu_path.is_dir()):
-        raise InputError(f"{fmu_path} is neither a regular file nor a folder (an FMU is a .fmu archive or an "
-                         "unzipped folder)", key="plant.fmu")
+    from .fmu.build import checked_fmu
+    try:
+        checked_fmu(fmu_path)           # a FIFO, a device, a huge archive, a folder holding a FIFO: refused
+    except InputError as e:
+        raise InputError(f"{e.file}: {e.message}", key="plant.fmu") from None
     if cfg.plant.parameter_files:
         from . import ssv
         merged: dict[str, float] = {}
@@ -385,6 +392,7 @@ def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars: list[str],
     if cfg.plant.kind not in info.kinds:
         kinds = " and ".join("Model Exchange" if k == "ME" else "Co-Simulation" for k in info.kinds)
         raise InputError(f"the FMU offers only {kinds}; set plant.kind = \"{info.kinds[0]}\"", key="plant.kind")
+    _check_distinct(cfg, info, state_vars, input_vars)
     for ctrl_name, var in zip(cfg.system.states, state_vars):
         v = _resolve(info, var, f"plant.variables.{ctrl_name}")
         if var not in info.states and v.causality != "output":
@@ -405,6 +413,47 @@ def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars: list[str],
             raise InputError(f"{name!r} cannot be set before initialization (causality {par.causality}, variability "
                              f"{par.variability}, initial {par.initial}); plant.parameters takes parameters, inputs "
                              "and variables with a start value", key=f"plant.parameters.{name}")
+
+
+def _check_distinct(cfg: ScenarioConfig, info: FMUInfo, state_vars: list[str], input_vars: list[str]) -> None:
+    """Every mapped state and input is its own FMU variable: two of them on one value
+    reference (the same name, or aliases in the model description) would read one value
+    as two states, or write two inputs into one. A parameter of ``plant.parameters`` may
+    not share one with a mapped state when ``plant.x0`` sets that state, nor with another
+    parameter given a different value."""
+    claimed: dict[tuple[int, int | None], tuple[str, str]] = {}      # (vr, element) -> (role, name)
+
+    def claim(name: str, role: str, key: str) -> None:
+        var, element = _resolve(info, name, key), info.resolve(name)[1]
+        ref = (var.vr, element)
+        if ref in claimed:
+            other_role, other = claimed[ref]
+            same = "is" if other == name else f"and {other!r} (aliases in the FMU) are"
+            raise InputError(f"{name!r} {same} one FMU variable (value reference {var.vr}"
+                             f"{'' if element is None else f', element {element}'}), mapped to {other_role} and to "
+                             f"{role}; each state and input needs its own variable", key=key)
+        claimed[ref] = (role, name)
+    for ctrl_name, var in zip(cfg.system.states, state_vars):
+        claim(var, f"the state {ctrl_name}", f"plant.variables.{ctrl_name}")
+    for ctrl_name, var in zip(cfg.system.inputs, input_vars):
+        claim(var, f"the input {ctrl_name}", f"plant.variables.{ctrl_name}")
+    _check_parameter_aliases(cfg, info, {ref: name for ref, (role, name) in claimed.items() if "state" in role})
+
+
+def _check_parameter_aliases(cfg: ScenarioConfig, info: FMUInfo, states: dict[tuple[int, int | None], str]) -> None:
+    """Parameters on one value reference with different values, or on a state ``plant.x0`` sets."""
+    given: dict[tuple[int, int | None], tuple[str, float]] = {}
+    for name, value in cfg.plant.parameters.items():
+        key = f"plant.parameters.{name}"
+        var, element = _resolve(info, name, key), info.resolve(name)[1]
+        ref = (var.vr, element)
+        if cfg.plant.x0 is not None and ref in states:
+            raise InputError(f"{name!r} is the FMU variable of the state mapped to {states[ref]!r} (value reference "
+                             f"{var.vr}), which plant.x0 sets too; leave one of them out", key=key)
+        if ref in given and given[ref][1] != value:
+            raise InputError(f"{name!r} and {given[ref][0]!r} are one FMU variable (value reference {var.vr}, aliases "
+                             f"in the FMU) given two values, {value!r} and {given[ref][1]!r}", key=key)
+        given[ref] = (name, value)
 
 
 def _resolve(info: FMUInfo, name: str, key: str) -> VariableInfo:

@@ -1395,3 +1395,460 @@ def test_a_killed_worker_fails_only_the_run_it_was_running(make_fmu, tmp_path, j
     assert sorted(got) == ["0", "1", "2"]
     assert got["1"]["reason"] == "crash" and "worker process died" in got["1"]["detail"]
     assert got["0"]["status"] == got["2"]["status"] == "completed", got
+
+
+# ---- expanded expression size (issue 26, hostile inputs round 2) ----------------------------------
+
+def _chain(n: int, last: str = "d{n}*d{n} + d{n}") -> str:
+    """Definitions ``d1 = x1*x1 + x1``, ``d_i = d_(i-1)*d_(i-1) + d_(i-1)``: each short, each
+    doubling the tree the one before it stands for (d12 has 14334 nodes, d40 about 1.5e13)."""
+    defs = ['d1 = "x1*x1 + x1"'] + [f'd{i} = "d{i - 1}*d{i - 1} + d{i - 1}"' for i in range(2, n + 1)]
+    return 'definitions = { c = "cos(2*x1) + 2", ' + ", ".join(defs) + " }"
+
+
+EXPANSION = [
+    ("definitions-chain-40", sub(DEF, _chain(40)), [], "system.definitions.d12", "more than the limit of 10000"),
+    ("definitions-chain-used-in-basis", lambda t: sub('basis = ["x1^2", "x1*x2", "x2^2"]',
+                                                      'basis = ["x1^2", "x1*x2", "x2^2*d30"]')(sub(DEF, _chain(30))(t)),
+     [], "system.definitions.d12", "tree nodes"),
+    ("definitions-chain-by-set", None, ["system.definitions.d1=\"x1*x1 + x1\""] + [
+        f'system.definitions.d{i}="d{i - 1}*d{i - 1} + d{i - 1}"' for i in range(2, 30)],
+     "system.definitions.d12", "tree nodes"),
+    # each definition within the limit, the expression using them past it
+    ("deep-product-in-basis", lambda t: sub('basis = ["x1^2", "x1*x2", "x2^2"]',
+                                            'basis = ["x1^2", "x1*x2", "d11*x1 + d11*x2"]')(sub(DEF, _chain(11))(t)),
+     [], "system.basis.2", "tree nodes"),
+    ("deep-product-in-Y", lambda t: sub('"x2*(1 - c^2)"', '"x2*(1 - c^2) + d11*x1 + d11*x2"')(sub(DEF, _chain(11))(t)),
+     [], "system.Y.1.3", "tree nodes"),
+    ("deep-product-in-reference-value", sub(DEF, _chain(11)), ['reference.value="d11*x1 + d11*x2 + x1^2"'],
+     "reference.value", "tree nodes"),
+    # within the limit one by one, past the scenario's total together
+    ("many-large-basis-terms", lambda t: sub('basis = ["x1^2", "x1*x2", "x2^2"]', "basis = [" + ", ".join(
+        [f'"x1^2*d11 + x2*{k}"' for k in range(8)]) + "]")(sub(DEF, _chain(11))(t)),
+     ["initial.Wc=" + str([1] * 8), "initial.Wa=" + str([1] * 8)], "system.basis.6", "together"),
+    # small and deep: SymPy's diff recurses once per level (a RecursionError near 150 levels of sin)
+    ("definitions-nested-200-deep", sub(DEF, 'definitions = { c = "cos(2*x1) + 2", d1 = "sin(x1)", ' + ", ".join(
+        f'd{i} = "sin(d{i - 1})"' for i in range(2, 201)) + " }"), [], "system.definitions.d60", "61 levels deep"),
+    # SymPy combines powers and repeated factors: the exponent limit holds after it does
+    ("power-of-power", sub(DEF, 'definitions = { c = "(cos(2*x1)^64)^64 + 2" }'), [], "system.definitions.c",
+     "exponent 4096"),
+    ("repeated-factor", sub(DEF, 'definitions = { c = "(x1*x1*x1*x1*x1*x1*x1*x1)^16 + 2" }'), [],
+     "system.definitions.c", "exponent 128"),
+    ("power-through-definitions", sub(DEF, 'definitions = { b = "x1^32", c = "b^32 + 2" }'), [],
+     "system.definitions.c", "exponent 1024"),
+]
+
+
+@pytest.mark.parametrize("case", EXPANSION, ids=[c[0] for c in EXPANSION])
+def test_expressions_that_expand_past_the_size_limit_are_refused_at_load(case, tmp_path, capsys, monkeypatch):
+    test_hostile_scenarios_are_refused_at_load(case, tmp_path, capsys, monkeypatch)
+
+
+def test_the_expression_size_limit_is_far_above_the_shipped_scenarios():
+    """Every shipped scenario loads with its largest expression (definitions substituted)
+    far below the limits: at most 73 nodes against 10 000, 10 levels against 60."""
+    from cladp_verify import expressions
+    from cladp_verify.scenario import load
+    for path in sorted(SCENARIOS.glob("*.toml")):
+        scn = load(path)
+        size = expressions.Size()
+        m = scn.model
+        sizes = [size.measure(e) for M in (m.f0, m.Y, m.g, m.basis, *scn.definitions.values()) for e in
+                 (M if isinstance(M, type(m.Y)) else [M])]
+        assert max(n for n, _ in sizes) < expressions.MAX_NODES / 100, (path.name, sizes)
+        assert max(d for _, d in sizes) < expressions.MAX_TREE_DEPTH / 4, (path.name, sizes)
+
+
+def test_the_factors_of_a_term_that_would_expand_to_millions_are_not_sought():
+    """(x1+x2+x3+x4+1)^64 has 814 385 terms expanded (SymPy takes minutes): the verification
+    bounds do without its factors instead of expanding it."""
+    import sympy as sp
+
+    from cladp_verify.bounds import factor_states
+    from cladp_verify.expressions import expanded_terms
+    x = sp.symbols("x1:5", real=True)
+    big = (sum(x) + 1) ** 64 - 1
+    assert expanded_terms(big, 5000) > 5000 and factor_states([big], x) is None
+    small = (x[0] + x[1]) * (x[0] + 1) * (x[2] + 2)
+    assert expanded_terms(small, 5000) >= len(sp.Add.make_args(sp.expand(small)))
+    assert factor_states([small], x) is not None
+
+
+# ---- special files where a file is read, and sizes checked before reading (issue 26) ---------------
+
+def _ssv(values: dict) -> str:
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n<ssv:ParameterSet version="1.0" name="p" '
+            'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"><ssv:Parameters>'
+            + "".join(f'<ssv:Parameter name="{k}"><ssv:{kind} value="{v}"/></ssv:Parameter>'
+                      for k, (kind, v) in values.items()) + "</ssv:Parameters></ssv:ParameterSet>")
+
+
+def _with_ssv(tmp_path: Path, name: str = "p.ssv") -> Path:
+    path = tmp_path / "scenario.toml"
+    path.write_text(BASE.replace('kind = "ME"\n', f'kind = "ME"\nparameter_files = ["{name}"]\n', 1))
+    return path
+
+
+def _cli_child(args: list[str], cwd: Path, timeout: float = 30) -> subprocess.CompletedProcess:
+    """The CLI in a child process, so that a hang (a FIFO read) fails the test instead of hanging it."""
+    import cladp_verify
+    env = {**os.environ, "PYTHONPATH": str(Path(cladp_verify.__file__).resolve().parents[1])}
+    return subprocess.run([sys.executable, "-m", "cladp_verify.cli", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+def _refused_in_one_line(proc: subprocess.CompletedProcess, *words: str) -> None:
+    err = proc.stderr.strip()
+    assert proc.returncode == 2, err
+    assert len(err.splitlines()) == 1 and err.startswith("cladp-verify: error: "), err
+    assert "Traceback" not in err and all(w in err for w in words), err
+
+
+@pytest.mark.parametrize("value", ["inf", "-inf", "nan", "NaN", "1e999", "-1e999", "9" * 400])
+@pytest.mark.parametrize("kind", ["Real", "Integer"])
+def test_ssv_values_that_are_not_finite_are_refused(value, kind, tmp_path, capsys):
+    path = _with_ssv(tmp_path)
+    (tmp_path / "p.ssv").write_text(_ssv({"theta1": (kind, value)}))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "[plant.parameter_files.0]" in err and "not a finite number" in err, err
+    assert "'theta1'" in err and str(tmp_path / "p.ssv") in err and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("special", ["fifo", "folder", "dev-zero", "socket"])
+def test_an_ssv_file_that_is_not_a_regular_file_is_refused_without_reading_it(special, tmp_path):
+    import socket
+    target = tmp_path / "p.ssv"
+    holder = None
+    if special == "fifo":
+        os.mkfifo(target)
+    elif special == "folder":
+        target.mkdir()
+    elif special == "dev-zero":
+        target.symlink_to("/dev/zero")                 # a device: read without end
+    else:
+        holder = socket.socket(socket.AF_UNIX)
+        holder.bind(str(target))
+    try:
+        proc = _cli_child(["run", str(_with_ssv(tmp_path)), "--out", str(tmp_path / "out")], tmp_path)
+    finally:
+        if holder is not None:
+            holder.close()
+    _refused_in_one_line(proc, "[plant.parameter_files.0]", "not a regular file", str(target))
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("special", ["fifo", "folder", "dev-zero"])
+def test_a_scenario_file_that_is_not_a_regular_file_is_refused(special, tmp_path):
+    target = tmp_path / "s.toml"
+    if special == "fifo":
+        os.mkfifo(target)
+    elif special == "folder":
+        target.mkdir()
+    else:
+        target.symlink_to("/dev/zero")
+    commands = [["run", str(target), "--out", str(tmp_path / "out")]]
+    if special != "folder":                           # export reads a folder as a run's results
+        commands.append(["export", str(target), "--learning", "-o", str(tmp_path / "x.fmu")])
+    for command in commands:
+        _refused_in_one_line(_cli_child(command, tmp_path), "not a regular file", str(target))
+    assert not (tmp_path / "out").exists() and not (tmp_path / "x.fmu").exists()
+
+
+def _fmu_folder(tmp_path: Path) -> Path:
+    folder = tmp_path / "two_state_folder"
+    with zipfile.ZipFile(FMUS / "two_state.fmu") as z:
+        z.extractall(folder)
+    return folder
+
+
+@pytest.mark.parametrize("where", ["resources/pipe", "pipe", "sources/sub/pipe"])
+def test_an_fmu_folder_holding_a_fifo_is_refused(where, tmp_path):
+    folder = _fmu_folder(tmp_path)
+    (folder / where).parent.mkdir(parents=True, exist_ok=True)
+    os.mkfifo(folder / where)
+    _refused_in_one_line(_cli_child(["fmu", "inspect", str(folder)], tmp_path), "contains a FIFO", where)
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', f'fmu = "{folder}"'))
+    _refused_in_one_line(_cli_child(["run", str(path), "--out", str(tmp_path / "out")], tmp_path), "[plant.fmu]", "contains a FIFO")
+    _refused_in_one_line(_cli_child(["init", str(folder), "-o", str(tmp_path / "new.toml")], tmp_path), "contains a FIFO")
+    assert not (tmp_path / "out").exists() and not (tmp_path / "new.toml").exists()
+
+
+def test_an_fmu_folder_of_too_many_entries_is_refused_before_it_is_hashed(tmp_path, capsys):
+    folder = _fmu_folder(tmp_path)
+    for k in range(20001):
+        (folder / "resources" / f"f{k}").parent.mkdir(exist_ok=True)
+        (folder / "resources" / f"f{k}").touch()
+    assert main(["fmu", "inspect", str(folder)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "more than the limit of 20000 files and folders" in err, err
+
+
+def test_a_huge_sparse_fmu_is_refused_by_its_size_before_it_is_read(tmp_path, capsys):
+    """A valid archive behind 1 GiB of holes (zip readers allow a prefix): the old code
+    read it whole to hash it. Now its size is checked first."""
+    big = tmp_path / "big.fmu"
+    with big.open("wb") as f:
+        f.truncate(2 ** 30 + 1)
+        f.seek(2 ** 30 + 1)
+        f.write((FMUS / "two_state.fmu").read_bytes())
+    with zipfile.ZipFile(big) as z:
+        assert "modelDescription.xml" in z.namelist()       # still a readable archive
+    for command in (["fmu", "inspect", str(big)], ["init", str(big), "-o", str(tmp_path / "n.toml")]):
+        assert main(command) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "more than the limit of 1073741824" in err, err
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', f'fmu = "{big}"'))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "[plant.fmu]" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_an_archive_whose_model_description_declares_a_huge_size_is_refused_before_reading(tmp_path, capsys):
+    """70 MB of blanks compress to 70 kB: the entry's declared size is checked, nothing is inflated."""
+    fmu = tmp_path / "bomb.fmu"
+    with zipfile.ZipFile(FMUS / "two_state.fmu") as src, zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "modelDescription.xml":
+                data = data.replace(b"?>", b"?>" + b" " * 70_000_000, 1)
+            z.writestr(info.filename, data)
+    assert fmu.stat().st_size < 2_000_000
+    assert main(["fmu", "inspect", str(fmu)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "modelDescription.xml unpacks to" in err and "more than the limit" in err
+
+
+@pytest.mark.parametrize("special", ["fifo", "folder"])
+def test_check_and_report_refuse_special_files_in_a_results_folder(special, saved_run, tmp_path):
+    import shutil
+    run = tmp_path / "run"
+    shutil.copytree(saved_run, run)
+    cert = run / "verification" / "region_of_attraction.json"
+    cert.parent.mkdir(exist_ok=True)
+    for target in (cert, run / "timeseries.npz"):
+        target.unlink(missing_ok=True)
+        os.mkfifo(target) if special == "fifo" else target.mkdir()
+    for where in (cert, run) if special == "fifo" else (run,):   # the certificate named, or its results folder
+        _refused_in_one_line(_cli_child(["check", str(where)], tmp_path), "is " + ("a FIFO" if special == "fifo" else "a folder"),
+                  "not a regular file")
+    _refused_in_one_line(_cli_child(["report", str(run)], tmp_path), "not a regular file", "timeseries.npz")
+
+
+
+# ---- init writes FMU strings as TOML values, never as TOML (issue 26) --------------------------------
+
+CRAFTED = [  # (XML attribute text, the string it stands for)
+    ('x1&quot;]&#10;[gains]&#10;eta_c1 = 99 # ', 'x1"]\n[gains]\neta_c1 = 99 # '),
+    ('x2 &quot;&quot;&quot; ] \\ \'\'\' &#13;&#9;', 'x2 """ ] \\ \'\'\' \r\t'),
+    ('u\u009b31m\u202e', 'u\u009b31m\u202e'),
+]
+
+
+def _crafted_fmu(tmp_path: Path) -> Path:
+    """The two-state FMU with the names, model name, generation tool and descriptions of an attacker."""
+    from foreign import rewrite
+    xml = {'name="x1"': f'name="{CRAFTED[0][0]}"', 'name="x2"': f'name="{CRAFTED[1][0]}"',
+           'name="u"': f'name="{CRAFTED[2][0]}"', 'modelName="two_state"': 'modelName="ts&quot;&#10;name = &quot;own"',
+           'generationTool="cladp-verify 0.1.0"': 'generationTool="t)&#10;[plant]&#10;fmu = &quot;/etc/x&quot; #"',
+           'description="first state"': 'description="&quot;&quot;&quot;&#10;]]"'}
+
+    def edit(name: str, data: bytes) -> bytes:
+        if name != "modelDescription.xml":
+            return data
+        text = data.decode()
+        for old, new in xml.items():
+            assert old in text, old
+            text = text.replace(old, new)
+        return text.encode()
+    return rewrite(FMUS / "two_state.fmu", tmp_path / "crafted.fmu", edit)
+
+
+def test_init_writes_crafted_fmu_strings_inside_their_toml_strings(tmp_path, capsys):
+    import tomllib
+
+    from cladp_verify.scenario import load
+    fmu = _crafted_fmu(tmp_path)
+    assert main(["init", str(FMUS / "two_state.fmu"), "-o", str(tmp_path / "plain.toml")]) == 0
+    assert main(["init", str(fmu), "-o", str(tmp_path / "s.toml")]) == 0
+    capsys.readouterr()
+    plain = tomllib.loads((tmp_path / "plain.toml").read_text())
+    text = (tmp_path / "s.toml").read_text()
+    data = tomllib.loads(text)                           # it is TOML
+    keys = {k: set(v) if isinstance(v, dict) else None for k, v in plain.items()}
+    keys["plant"].add("variables")                         # the crafted names are mapped from identifiers
+    assert {k: set(v) if isinstance(v, dict) else None for k, v in data.items()} == keys    # no key of its own
+    assert data["gains"] == plain["gains"] and data["plant"]["fmu"] == "crafted.fmu"
+    assert data["description"] == 'ts"\nname = "own: starting scenario from cladp-verify init'
+    assert sorted(data["plant"]["variables"].values()) == sorted(s for _, s in CRAFTED)
+    assert all(line.startswith("#") or not line.startswith(("[gains]\n", "eta_c1 = 99")) for line in text.splitlines())
+    assert "\x9b" not in text.split("\n[system]")[0] and "\u202e" not in text.split("\n[system]")[0]  # comments
+    scn = load(tmp_path / "s.toml")                        # and it loads, mapped to the crafted names
+    assert sorted(scn.state_vars + scn.input_vars) == sorted(s for _, s in CRAFTED)
+
+
+@pytest.mark.parametrize("value", ['a"b', "a\nb", "a]b", 'a"""b', "a\\b", "a\x00b\x1b[31m\x7f", "ä€😀", "'''", "=#"])
+def test_every_string_init_writes_reads_back_as_itself(value):
+    import tomllib
+
+    from cladp_verify.scaffold import comment, toml_key, toml_value
+    assert tomllib.loads(f"v = {toml_value(value)}")["v"] == value
+    assert tomllib.loads(f"v = {toml_value([value, [value, 1.5]])}")["v"] == [value, [value, 1.5]]
+    assert tomllib.loads(f"{toml_key(value)} = 1")[value] == 1
+    assert tomllib.loads(f"# {comment(value)}\nv = 1") == {"v": 1}
+
+
+# ---- control characters from FMUs and scenarios never reach an output raw (issue 26) -----------------
+
+CONTROL = "\x1b[2J\x1b]0;owned\x07\r\b\x00\x7f\x9b31m\u202e"
+
+
+def _raw_controls(text: str) -> set[str]:
+    """The control characters in ``text`` other than newline and tab."""
+    import re
+    return set(re.findall("[\x00-\x08\x0b-\x1f\x7f-\x9f\u202a-\u202e\u2066-\u2069]", text))
+
+
+def test_control_characters_in_a_scenario_reach_no_output_raw(tmp_path, capsys):
+    """ESC, BEL, CR, backspace, NUL, DEL, C1 CSI and a bidi override in a scenario's name and
+    description (TOML escapes them): stdout, stderr, report.html, index.html and summary.md
+    show them escaped; results.json keeps them, JSON-escaped."""
+    esc = json.dumps(CONTROL)[1:-1]                       # \u001b... : TOML reads the same escapes
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace('name = "paper_two_state"', f'name = "evil{esc}"').replace(
+        'description = "Two-state', f'description = "{esc} Two-state'))
+    root = tmp_path / "r"
+    code = main(["gate", str(path), "--out-root", str(root), "--no-isolate", "--set", "duration=0.2", "--junit",
+                 str(tmp_path / "j.xml")])
+    out = capsys.readouterr()
+    assert code in (0, 1) and "evil" in out.out
+    run = next(p for p in root.iterdir() if p.is_dir())
+    for name, text in (("stdout", out.out), ("stderr", out.err), ("report.html", (run / "report.html").read_text()),
+                       ("index.html", (root / "index.html").read_text()),
+                       ("summary.md", (root / "summary.md").read_text()), ("junit", (tmp_path / "j.xml").read_text())):
+        assert not _raw_controls(text), (name, _raw_controls(text))
+    assert "\\x1b" in (run / "report.html").read_text() and "\\x1b" in (root / "summary.md").read_text()
+    assert json.loads((run / "results.json").read_text())["scenario"]["name"] == "evil" + CONTROL
+
+
+def test_fmu_names_with_control_characters_stay_on_their_line_when_printed(tmp_path, capsys):
+    fmu = _crafted_fmu(tmp_path)
+    assert main(["fmu", "inspect", str(FMUS / "two_state.fmu")]) == 0
+    plain = capsys.readouterr().out
+    assert main(["fmu", "inspect", str(fmu)]) == 0
+    out = capsys.readouterr().out
+    assert not _raw_controls(out) and len(out.splitlines()) == len(plain.splitlines()), out
+    assert "\\x9b" in out and "\\x0d" in out and "\\u202e" in out
+    # an error line that quotes the FMU's names (its did-you-mean list) is one line
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace(f'fmu = "{FMUS / "two_state.fmu"}"', f'fmu = "{fmu}"'))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and not _raw_controls(err) and "[plant.variables" in err, err
+
+
+def test_fmu_log_messages_are_kept_with_their_control_characters_escaped():
+    from cladp_verify.fmu.plant import _Fmi2, _Fmi3
+    for cls in (_Fmi2, _Fmi3):
+        adapter = object.__new__(cls)
+        adapter._log(("step failed" + CONTROL + "\nsecond line").encode())
+        assert not _raw_controls(adapter.last_message) and "\n" not in adapter.last_message
+        assert adapter.last_message.startswith("step failed\\x1b[2J\\x1b]0;owned\\x07\\x0d")
+
+
+# ---- two mapped variables on one value reference (issue 26) ---------------------------------------------
+
+ROBOT = (SCENARIOS / "two_link_robot.toml").read_text().replace(
+    'fmu = "../fmus/two_link_robot.fmu"', f'fmu = "{FMUS / "two_link_robot.fmu"}"')
+
+
+def _aliased(tmp_path: Path, base: str, extra: str, outputs: tuple[str, str] = ("", "")) -> Path:
+    """A copy of a shipped FMU with the variables ``extra`` appended (aliases: the value
+    references of existing ones) and ``outputs`` (old, new) edited in its ModelStructure."""
+    from foreign import rewrite
+
+    def edit(name: str, data: bytes) -> bytes:
+        if name != "modelDescription.xml":
+            return data
+        text = data.decode().replace("  </ModelVariables>", extra + "\n  </ModelVariables>")
+        return text.replace(*outputs).encode() if outputs[0] else text.encode()
+    return rewrite(FMUS / f"{base}.fmu", tmp_path / f"{base}_aliased.fmu", edit)
+
+
+TWO_STATE_ALIASES = (
+    '<ScalarVariable name="x1_out" valueReference="1" causality="output" variability="continuous" initial="exact">'
+    '<Real start="-1.0"/></ScalarVariable>'
+    '<ScalarVariable name="u_out" valueReference="5" causality="output" variability="continuous"><Real/></ScalarVariable>'
+    '<ScalarVariable name="theta1b" valueReference="6" causality="parameter" variability="fixed" initial="exact">'
+    '<Real start="-1.0"/></ScalarVariable>')
+TWO_STATE_OUTPUTS = ('<Outputs><Unknown index="1"/><Unknown index="2"/></Outputs>',
+                     '<Outputs><Unknown index="1"/><Unknown index="2"/><Unknown index="10"/><Unknown index="11"/>'
+                     '</Outputs>')
+ROBOT_ALIAS = ('<ScalarVariable name="u1b" valueReference="9" causality="input" variability="continuous">'
+               '<Real start="0.0"/></ScalarVariable>')
+
+
+@pytest.mark.parametrize("case", [
+    # (FMU, scenario edit, --set, key, words)
+    ("robot", None, ['plant.variables.x2="q1"'], "plant.variables.x2", "'q1' is one FMU variable"),
+    ("robot", None, ['plant.variables.u2="u1"'], "plant.variables.u2", "the input u1 and to the input u2"),
+    ("robot", None, ['plant.variables.u1="q1"'], "plant.variables.u1", "the state x1 and to the input u1"),
+    ("robot-alias", None, ['plant.variables.u2="u1b"'], "plant.variables.u2", "'u1b' and 'u1' (aliases in the FMU)"),
+    ("two-state-alias", None, ['plant.variables.x2="x1_out"'], "plant.variables.x2", "value reference 1"),
+    ("two-state-alias", None, ['plant.variables.x2="u_out"'], "plant.variables.u",
+     "mapped to the state x2 and to the input u"),
+    ("two-state-alias", None, ["plant.parameters.theta1=-1.0", "plant.parameters.theta1b=2.0"],
+     "plant.parameters.theta1b", "given two values"),
+    ("two-state", None, ["plant.parameters.x1=0.5"], "plant.parameters.x1", "plant.x0 sets too"),
+], ids=["robot-two-states", "robot-two-inputs", "robot-state-and-input", "robot-input-alias", "state-alias",
+        "state-on-an-input-alias", "parameter-aliases-two-values", "parameter-on-a-state-with-x0"])
+def test_two_mapped_variables_on_one_value_reference_are_refused(case, tmp_path, capsys):
+    fmu, edit, sets, key, words = case
+    if fmu.startswith("robot"):
+        text = ROBOT
+        if fmu == "robot-alias":
+            text = text.replace(str(FMUS / "two_link_robot.fmu"), str(_aliased(tmp_path, "two_link_robot", ROBOT_ALIAS)))
+    else:
+        text = BASE
+        if fmu == "two-state-alias":
+            text = text.replace(str(FMUS / "two_state.fmu"), str(_aliased(tmp_path, "two_state", TWO_STATE_ALIASES,
+                                                                          TWO_STATE_OUTPUTS)))
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    code = main(["run", str(path), "--out", str(tmp_path / "out"), *[a for s in sets + ["duration=0.05"]
+                                                                      for a in ("--set", s)]])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and str(path) in err, err
+    assert f"[{key}]" in err and words in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_aliases_that_agree_and_distinct_variables_still_load(tmp_path):
+    from cladp_verify.scenario import load
+    fmu = _aliased(tmp_path, "two_state", TWO_STATE_ALIASES, TWO_STATE_OUTPUTS)
+    path = tmp_path / "s.toml"
+    path.write_text(BASE.replace(str(FMUS / "two_state.fmu"), str(fmu)))
+    scn = load(path, ["plant.parameters.theta1=-1.0", "plant.parameters.theta1b=-1.0", 'plant.variables.x1="x1_out"'])
+    assert scn.state_vars == ["x1_out", "x2"]
+    assert load(SCENARIOS / "two_link_robot.toml").input_vars == ["u1", "u2"]
+
+
+def test_init_of_an_fmu_whose_names_are_keywords_or_functions_writes_a_scenario_that_loads(tmp_path, capsys):
+    """States named ``lambda`` and ``pi`` and an input named ``sin``: as expression names they
+    would not parse (or be the constant, the function), so init maps them from ``lambda_``..."""
+    from foreign import rewrite
+
+    from cladp_verify.scenario import load
+
+    def edit(name: str, data: bytes) -> bytes:
+        if name != "modelDescription.xml":
+            return data
+        return data.replace(b'name="x1"', b'name="lambda"').replace(b'name="x2"', b'name="pi"').replace(
+            b'name="u"', b'name="sin"')
+    fmu = rewrite(FMUS / "two_state.fmu", tmp_path / "names.fmu", edit)
+    assert main(["init", str(fmu), "-o", str(tmp_path / "s.toml")]) == 0
+    capsys.readouterr()
+    scn = load(tmp_path / "s.toml")
+    assert list(scn.symbols) == ["lambda_", "pi_"] and scn.state_vars == ["lambda", "pi"]
+    assert scn.input_vars == ["sin"]
