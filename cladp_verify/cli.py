@@ -357,8 +357,10 @@ def _save_failed(scn, overrides, out: Path, fmt, reason: str, why: str, standalo
     """The truthful results folder of a supervised run that could not save its own: a
     failed run with ``reason``; returns ``(Results, out)``."""
     from . import pipeline, results
+    from .simulation import requested_settings
     res = results.Results(scenario=results.ScenarioInfo(**scn.describe()), status="failed", series={},
-                          final=results.Final(), settings=results.Settings(isolated=True, overrides=list(overrides)),
+                          final=results.Final(), settings=requested_settings(scn, isolated=True,
+                                                                             overrides=list(overrides)),
                           fmu={"path": str(scn.fmu_path)}, failure=results.Failure(reason, why),
                           warnings=list(scn.warnings))
     return res, pipeline.save(res, out, fmt or scn.config.output.format, standalone=standalone, shared=shared)

@@ -324,15 +324,22 @@ def _final(series: dict, stack: Stack) -> Final:
                  history_stack=HistoryStackSummary(stack.count, stack.size, stack.replacements, stack.lambda_min))
 
 
-def _settings(scn: Scenario, run: _Run) -> Settings:
+def requested_settings(scn: Scenario, **run) -> Settings:
+    """The settings a run of ``scn`` is made with, as the scenario asks for them; ``run``
+    adds what only a run knows (steps, recording). A run that ended before it could say
+    (a supervised child that crashed) records these."""
     cfg = scn.config
     name = cfg.plant.integrator
-    return Settings(dt=cfg.dt, duration=cfg.duration, steps=run.n_steps, record_every=run.stepper.rec.every,
-                    kind=cfg.plant.kind,
+    return Settings(dt=cfg.dt, duration=cfg.duration, kind=cfg.plant.kind,
                     integrator=name if cfg.plant.kind == "ME" else f"fmu internal + controller {name}",
                     laws=cfg.controller.laws, actor=cfg.controller.actor, derivatives=cfg.controller.derivatives,
                     learning=cfg.controller.learning, algorithm=cfg.controller.algorithm,
-                    extrapolation_points=len(scn.points), point_design=scn.design, toolkit_version=__version__)
+                    extrapolation_points=len(scn.points), point_design=scn.design, toolkit_version=__version__,
+                    **run)
+
+
+def _settings(scn: Scenario, run: _Run) -> Settings:
+    return requested_settings(scn, steps=run.n_steps, record_every=run.stepper.rec.every)
 
 
 def _last(rec: Recorder, key: str):

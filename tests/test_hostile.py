@@ -1091,6 +1091,10 @@ def test_a_crash_under_plain_run_is_a_failed_run_with_its_results(fault, command
     res = json.loads((out / "results.json").read_text())
     assert res["status"] == "failed" and res["failure"]["reason"] == "crash" and not res["passed"]
     assert "the plant process ended" in done.stdout and (out / "report.html").exists()
+    # the settings it was run with are the scenario's, not blanks ("None, None" in the report)
+    assert res["settings"]["kind"] == "ME" and res["settings"]["integrator"] and res["settings"]["dt"] > 0
+    assert res["settings"]["duration"] == pytest.approx(0.3)
+    assert "None, None" not in (out / "report.html").read_text()
 
 
 @pytest.mark.parametrize("command", ["run", "gate"])
