@@ -1166,6 +1166,19 @@ def _send(proc: subprocess.Popen, how: str) -> None:
 EXPECTED = {"ctrl-c": 130, "sigint": 130, "sigint-to-a-background-job": 130, "sigterm": 143, "sigkill": -9}
 
 
+def _signal_once_running(proc: subprocess.Popen, how: str, command: str) -> tuple[int, str, str]:
+    """Wait until ``command`` (``proc``) has started its supervised child, let it run for a
+    second, send ``how`` and wait for the end: the child's pid, stdout and stderr, after
+    checking the exit code that ``how`` calls for."""
+    _until(lambda: _children(proc.pid), f"{command} starts its supervised child")
+    child = _children(proc.pid)[0]
+    time.sleep(1.0)
+    _send(proc, how)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == EXPECTED[how], err
+    return child, out, err
+
+
 def _one_line(err: str, words: str) -> None:
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and words in lines[0], err
@@ -1180,12 +1193,7 @@ def test_a_signal_to_gate_ends_its_supervised_child_and_marks_what_ran(how, make
     path = _scenario_of(_plant(make_fmu, "hangs_in_c", HANG), tmp_path)
     root = tmp_path / "r"
     proc = job("gate", str(path), "--set", "plant.parameters.theta1=0.5", "--out-root", str(root), "-q")
-    _until(lambda: _children(proc.pid), "gate starts its supervised child")
-    child = _children(proc.pid)[0]
-    time.sleep(1.0)
-    _send(proc, how)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == EXPECTED[how], err
+    child, _, err = _signal_once_running(proc, how, "gate")
     _until(lambda: not _alive(child), "the supervised child ends", 10)
     if how != "sigkill":
         _one_line(err, "stopped (SIGTERM)" if how == "sigterm" else "interrupted (Ctrl-C)")
@@ -1207,12 +1215,7 @@ def test_an_interrupted_run_exits_130_with_one_line_and_a_truthful_results_folde
     theta1 = "-1" if plant == "healthy" else "0.5"
     proc = job("run", str(path), "--set", f"plant.parameters.theta1={theta1}", "--set", "duration=100000",
                   "--out", str(out), "-q")
-    _until(lambda: _children(proc.pid), "run starts its supervised child")
-    child = _children(proc.pid)[0]
-    time.sleep(1.0)
-    _send(proc, how)
-    outs, err = proc.communicate(timeout=60)
-    assert proc.returncode == EXPECTED[how], err
+    child, outs, err = _signal_once_running(proc, how, "run")
     _one_line(err, "stopped (SIGTERM)" if how == "sigterm" else "interrupted (Ctrl-C)")
     assert not _alive(child)
     res = json.loads((out / "results.json").read_text())
