@@ -86,7 +86,9 @@ def _child(conn, parent: int, func: Callable[..., Any], args: tuple, interruptib
         signal.set_wakeup_fd(-1)                 # a forked event loop's wakeup pipe is the parent's
     except (ValueError, OSError):
         pass
-    handler = _interrupt_once if interruptible else signal.SIG_IGN
+    import faulthandler
+    faulthandler.disable()   # a crash of the FMU here is the parent's to report (as "crash"), not a dump of
+    handler = _interrupt_once if interruptible else signal.SIG_IGN   # the Python stacks (pytest enables it)
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
     try:
