@@ -555,3 +555,23 @@ def test_export_learning_refuses_a_law_without_a_compiled_kernel(tmp_path, capsy
         assert "[controller.algorithm]" in err and f"{law!r} has no compiled kernel" in err
         assert "Traceback" not in err and len(err.strip().splitlines()) == 1
         assert not (tmp_path / "c.fmu").exists()
+
+
+def test_export_works_from_another_folder_than_the_run_s(tmp_path, monkeypatch, capsys):
+    """Issue 27: a run made with a relative scenario path and a relative --out, exported
+    from another working folder, used to fail with 'the run's scenario file is not there
+    any more'. Paths are resolved once at start, so the results folder names them whole."""
+    project = tmp_path / "project"
+    shutil.copytree(SCENARIOS, project / "scenarios")
+    shutil.copytree(FMUS, project / "fmus", ignore=shutil.ignore_patterns("src"))
+    monkeypatch.chdir(project)
+    assert main(["run", "scenarios/paper_two_state.toml", "--set", "duration=1", "--set", "verification.enabled=false",
+                 "--set", "gates=[]", "--out", "runs/flagship", "-q"]) == 0
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    capsys.readouterr()
+    assert main(["export", str(project / "runs" / "flagship"), "-o", "policy.fmu"]) == 0, capsys.readouterr().err
+    md = read_model_description(str(elsewhere / "policy.fmu"))
+    Wa = [float(v.start) for v in md.modelVariables if v.name.startswith("Wa_")]
+    assert Wa == results.load(project / "runs" / "flagship").final.actor_weights.tolist()
