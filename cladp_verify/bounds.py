@@ -342,20 +342,23 @@ class ChiConstants:
             value))
 
     def sup_G(self, chi: Chi) -> Bound:
-        """``||g R^-1 g'|| <= ||R^-1|| ||g||^2`` (equal for one input), rounded upward."""
-        from .expressions import Program
-        n, m = self.n, self.model.m
-        g_box = IntervalProgram(_vec(exact(self.model.g)), self.syms)
-        g_at = Program(_vec(self.model.g), self.syms)
+        """``||g R^-1 g'|| <= ||R^-1|| ||g||^2`` (equal for one input), rounded upward. The
+        programs are compiled only when the bound is not memoized (a sweep's later runs)."""
+        def compute() -> Bound:
+            from .expressions import Program
+            n, m = self.n, self.model.m
+            g_box = IntervalProgram(_vec(exact(self.model.g)), self.syms)
+            g_at = Program(_vec(self.model.g), self.syms)
 
-        def value(x):
-            g = g_at.scalar(x).reshape(n, m)
-            return spectral_norm(g @ self.Rinv @ g.T)
+            def value(x):
+                g = g_at.scalar(x).reshape(n, m)
+                return spectral_norm(g @ self.Rinv @ g.T)
 
-        def upper(lo, hi):
-            norm = matrix_norm_upper(abs_upper(g_box(to_box(lo, hi))).reshape(n, m))
-            return float(np.nextafter(self.R_norm * norm * norm * (1 + 1e-15), math.inf))
-        return self._memo("sup_G", (self.model.g, self.Rinv.tobytes()), chi, lambda: sup(chi, upper, value))
+            def upper(lo, hi):
+                norm = matrix_norm_upper(abs_upper(g_box(to_box(lo, hi))).reshape(n, m))
+                return float(np.nextafter(self.R_norm * norm * norm * (1 + 1e-15), math.inf))
+            return sup(chi, upper, value)
+        return self._memo("sup_G", (self.model.g, self.Rinv.tobytes()), chi, compute)
 
     def _lipschitz(self, chi: Chi, prog, dprog, rows: int, cols: int, zero: bool, at, fprog=None) -> Bound:
         """``sup ||F(x)|| / ||x||`` for ``F(0) = 0``. The mean-value bound holds on any box

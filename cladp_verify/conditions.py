@@ -81,7 +81,8 @@ def constants(scn: Scenario, series: dict, ref: Reference, theta_star: np.ndarra
     G_sigma = g_sigma(sigma_g(t), Rinv)
     sup_dsigma = float(np.max(_spec(t.dsigma)))
     sup_G_sigma = float(np.max(_spec(G_sigma)))
-    sup_G = float(np.max(_spec(np.einsum("inm,mk,ijk->inj", t.g, Rinv, t.g))))         # g R^-1 g
+    G = np.einsum("inm,mk,ijk->inj", t.g, Rinv, t.g)                                  # g R^-1 g'
+    sup_G = float(np.max(_spec(G)))
     # reconstruction error eps = V* - W*'sigma and its gradient
     V, dV = reference_mod.value(scn, ref, X)
     if ref.source != "analytic":
@@ -105,7 +106,7 @@ def constants(scn: Scenario, series: dict, ref: Reference, theta_star: np.ndarra
     c.run_infima = {"c_lower": float(np.nanmin(s["excitation"])), "y_lower": float(np.nanmin(s["history_lambda_min"])),
                     "Gamma_lower": float(np.nanmin(s["gamma_min"])) if "gamma_min" in s else float("nan")}
     _kinds(c, scn, ref, theta_star, chi)
-    extra = {"Z": Z, "eps_grad": eps_grad, "G_sigma": G_sigma, "terms": t}
+    extra = {"Z": Z, "eps_grad": eps_grad, "G_sigma": G_sigma, "G": G, "terms": t}
     return c, extra
 
 
@@ -128,12 +129,7 @@ def _kinds(c: Constants, scn: Scenario, ref: Reference, theta_star: np.ndarray, 
     from . import bounds
     region = (bounds.Chi.ball(scn.model.n, chi["radius"]) if chi["kind"] == "ball"
               else bounds.Chi.box(chi["lower"], chi["upper"]))
-    v_star = None
-    if ref.source == "analytic":
-        from .expressions import parse
-        value = scn.config.reference.value
-        assert value is not None                # the schema requires it for source = "analytic"
-        v_star = parse(value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
+    v_star = analytic_value(scn) if ref.source == "analytic" else None
     cc = bounds.ChiConstants(scn.model, np.linalg.inv(scn.R), theta_star, v_star, ref.critic_weights)
     for k in sampled:
         b = getattr(cc, k)(region)
@@ -166,7 +162,7 @@ def varthetas(scn: Scenario, c: Constants, W_star: np.ndarray, extra: dict) -> V
     v2 = float(np.sum(k.eta_c2 * sig_Y * c.W_bar / (4 * N * root)))
     v3 = c.L_Y * k.eta_c1 * c.W_bar * c.sup_dsigma / (4 * root)
     t = extra["terms"]
-    G = np.einsum("inm,mk,ijk->inj", t.g, Rinv, t.g)                       # g R^-1 g'
+    G = extra["G"]                                                          # g R^-1 g' at the samples
     eg = extra["eps_grad"]
     G_eps = np.einsum("in,inj,ij->i", eg, G, eg)
     v7 = k.eta_c1 * c.sup_G_sigma / (8 * root) + float(np.sum(k.eta_c2 * G_i / (8 * N * root)))
@@ -413,6 +409,14 @@ def self_consistent_equilibrium(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: 
             "note": "the self-consistent equilibrium of the linearization (G_sigma terms left out)"}
 
 
+def analytic_value(scn: Scenario):
+    """The scenario's analytic ``V*`` (``reference.value``) as a SymPy expression."""
+    from .expressions import parse
+    value = scn.config.reference.value
+    assert value is not None                # the schema requires it for source = "analytic"
+    return parse(value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
+
+
 def quadratic_form(scn: Scenario, ref: Reference):
     """``P`` (exact rationals, ``fractions.Fraction``) with ``V*(x) = x'Px`` when the
     reference's value function is a quadratic form (an analytic ``reference.value``, or the
@@ -423,11 +427,8 @@ def quadratic_form(scn: Scenario, ref: Reference):
 
     from .arithmetic import exact, rational
     syms = list(scn.model.symbols)
-    value = scn.config.reference.value
-    if ref.source == "analytic" and value is not None:
-        from .expressions import parse
-        V = exact(parse(value, {**scn.symbols, **scn.definitions}, str(scn.path),
-                        "reference.value"))
+    if ref.source == "analytic":
+        V = exact(analytic_value(scn))
     else:
         V = sum((rational(w) * b for w, b in zip(ref.critic_weights, exact(scn.model.basis))), sp.Integer(0))
     try:
