@@ -1497,11 +1497,8 @@ def _with_ssv(tmp_path: Path, name: str = "p.ssv") -> Path:
 
 
 def _cli_child(args: list[str], cwd: Path, timeout: float = 30) -> subprocess.CompletedProcess:
-    """The CLI in a child process, so that a hang (a FIFO read) fails the test instead of hanging it."""
-    import cladp_verify
-    env = {**os.environ, "PYTHONPATH": str(Path(cladp_verify.__file__).resolve().parents[1])}
-    return subprocess.run([sys.executable, "-m", "cladp_verify.cli", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout, env=env)
+    """:func:`_cli` in ``cwd``, so that a hang (a FIFO read) fails the test instead of hanging it."""
+    return _cli(*args, cwd=cwd, timeout=timeout)
 
 
 def _refused_in_one_line(proc: subprocess.CompletedProcess, *words: str) -> None:
