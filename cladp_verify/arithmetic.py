@@ -4,13 +4,14 @@
 slot of an environment list after the inputs; :meth:`Tree.compile` turns every node into a
 closure over that environment, asking an :class:`Arithmetic` how to compute constants,
 sums, products, powers and the functions of :data:`cladp_verify.functions.TABLE`. Two
-arithmetics are defined here:
+arithmetics are in use:
 
 - :class:`FloatArithmetic`, floats (``math``) or NumPy arrays: what a run computes
   (:class:`cladp_verify.expressions.Program`); its evaluation order is fixed (runs are
   bit-identical from one version to the next, and the compiled kernel is compared with it);
-- :class:`BallArithmetic`, python-flint's arb balls: every result encloses the true range
-  on a box, for the proofs of :mod:`cladp_verify.bounds`.
+- :class:`cladp_verify.intervals.ArrayArithmetic` (in its own module), intervals on arrays
+  of boxes rounded outward: every result encloses the true range, for the proofs of
+  :mod:`cladp_verify.bounds`.
 
 Another arithmetic (exact rationals, say: ``tests/test_expressions.py`` runs one over
 Fractions) is a class with the five methods of :class:`Arithmetic`; nothing else changes.
@@ -199,63 +200,16 @@ def exact(expr: Any) -> Any:
     return expr.xreplace({f: rational(f) for f in floats}) if floats else expr
 
 
-# ---- arb balls: the proofs ----------------------------------------------------------------------
-
-class BallArithmetic:
-    """python-flint's arb balls (``arb`` the ball type): each result encloses every value
-    its arguments' balls allow. A rational constant is enclosed by a ball (exact for the
-    rational of a double, :func:`exact`), a float constant is the ball of that double;
-    integer powers are repeated products (even powers of the magnitude,
-    so that they stay nonnegative); any other power is ``exp(p log v)``."""
-
-    def __init__(self, arb: Any):
-        self.arb = arb
-
-    def constant(self, expr: sp.Expr) -> Any:
-        arb = self.arb
-        if expr in functions.CONSTANT_BY_SYMPY:
-            return functions.CONSTANT_BY_SYMPY[expr].ball(arb)
-        if expr.is_Integer:
-            return arb(int(expr))
-        if expr.is_Rational:
-            return arb(int(expr.p)) / arb(int(expr.q))
-        return arb(float(expr))                  # a Float of 53 bits: its double, exactly
-
-    def add(self, terms: Sequence[Closure]) -> Closure:
-        return left_sum(terms)
-
-    def mul(self, factors: Sequence[Closure]) -> Closure:
-        return left_product(factors)
-
-    def power(self, base: Closure, exponent: sp.Expr, exponent_value: Closure) -> Closure:
-        if exponent.is_Integer:
-            n, pow_int = int(exponent), self.pow_int
-            return lambda env: pow_int(base(env), n)
-        if exponent == sp.Rational(1, 2):
-            sqrt = functions.SQRT.ball
-            return lambda env: sqrt(base(env))
-        return lambda env: (exponent_value(env) * base(env).log()).exp()
-
-    def function(self, fn: Function, arg: Closure) -> Closure:
-        f = fn.ball
-        return lambda env: f(arg(env))
-
-    def pow_int(self, v: Any, n: int) -> Any:
-        """``v ** n`` for an integer ``n`` (the library's real power is undefined below 0)."""
-        arb = self.arb
-        if n == 0:
-            return arb(1)
-        if n < 0:
-            return 1 / self.pow_int(v, -n)
-        if n % 2 == 0:
-            a = abs(v)
-            lo = a.abs_lower()
-            a = arb(lo).union(arb(a.abs_upper())) if lo < a.abs_upper() else a
-            out = a
-            for _ in range(n - 1):
-                out = out * a
-            return out.nonnegative_part()
-        out = v
-        for _ in range(n - 1):
-            out = out * v
-        return out
+def positive_definite_exactly(M) -> bool:
+    """Whether the symmetric matrix ``M`` of exact rationals (``fractions.Fraction``) is
+    positive definite: every pivot of its LDL' factorization, computed exactly, is > 0."""
+    M = [list(row) for row in M]
+    n = len(M)
+    for k in range(n):
+        if M[k][k] <= 0:
+            return False
+        for i in range(k + 1, n):
+            f = M[i][k] / M[k][k]
+            for j in range(k + 1, n):
+                M[i][j] -= f * M[k][j]
+    return True

@@ -11,7 +11,6 @@ chi is a ball (the boxes are those of its bounding box that meet it) or a box.
 """
 from __future__ import annotations
 
-import heapq
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -21,18 +20,14 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
-from .arithmetic import BallArithmetic, Tree, exact, rational
+from .arithmetic import exact, rational
 from .expressions import expanded_terms
+from .intervals import BoxProgram, Iv, down, power_int, up
 
-BUDGET = 6000          # boxes split at most, per bound
+BUDGET = 40000         # boxes split at most, per bound
 MAX_EXPANDED_TERMS = 5000   # a term of the model is expanded (to find its state factors) up to this size
 REL_TOL = 2e-3
 _MEMO: dict = {}       # bounds that depend on the model and chi only (ChiConstants._memo)
-
-
-def _flint():
-    from flint import arb
-    return arb
 
 
 @dataclass(frozen=True)
@@ -50,77 +45,40 @@ class Bound:
                 "gap": (self.upper / self.lower if self.lower > 0 else math.inf)}
 
 
-# ---- interval evaluation of SymPy trees ----------------------------------------------------
-
-class IntervalProgram:
-    """Many expressions of the same symbols evaluated on a box in ball arithmetic
-    (:class:`cladp_verify.arithmetic.BallArithmetic`), common subexpressions shared (the
-    compiler of :class:`cladp_verify.expressions.Program`, over arb balls). Every Float of
-    the trees is taken as the exact rational of its double (:func:`~cladp_verify.arithmetic.exact`)."""
-
-    def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
-        tree = Tree([exact(e) for e in exprs], symbols, "_iv")
-        self.n_in, self.n_env = tree.n_in, tree.n_env
-        self._steps = tree.compile(BallArithmetic(_flint()))
-
-    def __call__(self, box: list) -> list:
-        env = self._steps.fill(list(box) + [None] * (self.n_env - self.n_in))
-        return [f(env) for f in self._steps.outs]
-
-
 # ---- norms of interval matrices, rigorous upper bounds ---------------------------------------
 
-def abs_upper(values) -> np.ndarray:
-    """Upper bounds of ``|v|`` (inf where the enclosure is not finite), one ulp up: the
-    conversion to float rounds to nearest."""
-    return np.array([math.nextafter(float(v.abs_upper()), math.inf) if v.is_finite() else math.inf for v in values],
-                    dtype=float)
+def magnitudes(values: Sequence[Iv], shape: tuple[int, ...]) -> np.ndarray:
+    """``max |v|`` of each enclosure (exact: no arithmetic), as an array ``(boxes, *shape)``
+    from the row-major list of enclosures of a matrix (inf where one is not finite)."""
+    out = np.stack([v.magnitude() for v in values], axis=1)
+    return np.where(np.isfinite(out), out, math.inf).reshape((-1, *shape))
 
 
-def _spectral_small(flat: list, rows: int, cols: int) -> float | None:
-    """``||A||_2`` of the ``rows x cols`` matrix given row-major, in plain floats, for one
-    or two rows or columns: the Euclidean norm for a row or a column, the closed form
-    ``sqrt(lambda_max)`` of the 2 x 2 Gram matrix for two (a relative error of a few ulps,
-    no cancellation: every term is nonnegative); None for larger matrices. A branch and
-    bound asks for tens of thousands of these, where NumPy's per-call cost would dominate."""
-    if rows == 1 or cols == 1:
-        return math.sqrt(math.fsum(v * v for v in flat))
-    if rows == 2:
-        u, v = flat[:cols], flat[cols:]
-    elif cols == 2:
-        u, v = flat[0::2], flat[1::2]
-    else:
-        return None
-    a, d, b = math.fsum(x * x for x in u), math.fsum(y * y for y in v), math.fsum(x * y for x, y in zip(u, v))
-    return math.sqrt((a + d) / 2 + math.sqrt(((a - d) / 2) ** 2 + b * b))
+def spectral_norms(A: np.ndarray) -> np.ndarray:
+    """``||A_b||_2`` of each matrix of the stack ``A`` ``(boxes, rows, cols)``, in floats."""
+    if A.shape[1] == 1 or A.shape[2] == 1:
+        return np.sqrt(np.einsum("bij,bij->b", A, A))
+    return np.linalg.norm(A, 2, axis=(1, 2))
 
 
-def spectral_norm(A: np.ndarray) -> float:
-    """``||A||_2`` of a small matrix (:func:`_spectral_small`, else an SVD)."""
-    A = np.atleast_2d(A)
-    small = _spectral_small(A.ravel().tolist(), *A.shape)
-    return small if small is not None else float(np.linalg.norm(A, 2))
+def norm_upper(A: np.ndarray) -> np.ndarray:
+    """An upper bound of the spectral norm of every ``M`` with ``|M_ij| <= A_ij``, for each
+    nonnegative matrix ``A`` of the stack ``(boxes, rows, cols)``: ``||M|| <= || |M| || <=
+    ||A||`` (the spectral norm is monotone on nonnegative matrices). ``||A||`` is the
+    smaller of the Frobenius norm inflated by 1e-12 (its rounding error is below ``(rows
+    cols + 2) 2^-53`` relative) and the singular value inflated by 1e-10 (LAPACK's backward
+    error is a few ulps times the norm for these small matrices), then moved up once more."""
+    out = np.full(len(A), math.inf)
+    ok = np.all(np.isfinite(A), axis=(1, 2))
+    if np.any(ok):
+        fro = np.sqrt(np.einsum("bij,bij->b", A[ok], A[ok]))
+        out[ok] = up(np.minimum(fro * (1 + 1e-12), spectral_norms(A[ok]) * (1 + 1e-10)))
+    return out
 
 
-def norm_upper_flat(flat: list, rows: int, cols: int) -> float:
-    """An upper bound of the spectral norm of every matrix ``M`` with ``|M_ij| <= A_ij``,
-    ``A`` the ``rows x cols`` matrix given row-major as a list of nonnegative floats:
-    ``||M|| <= || |M| || <= ||A||`` (the spectral norm is monotone on nonnegative
-    matrices), with ``||A||`` inflated by 1e-10 (its error is about 1e-16 relative), and
-    never above the Frobenius norm of ``A``."""
-    if not all(math.isfinite(v) for v in flat):
-        return math.inf
-    fro = math.sqrt(math.fsum(v * v for v in flat))
-    spec = _spectral_small(flat, rows, cols)
-    if spec is None:
-        spec = float(np.linalg.norm(np.array(flat).reshape(rows, cols), 2))
-    return math.nextafter(min(fro * (1 + 1e-12), spec * (1 + 1e-10)), math.inf)
-
-
-def matrix_norm_upper(absM: np.ndarray) -> float:
-    """:func:`norm_upper_flat` of a (small) array of nonnegative entries."""
-    A = np.atleast_2d(absM)
-    return norm_upper_flat(A.ravel().tolist(), *A.shape)
+def times_upper(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
+    """``a b`` rounded up, for nonnegative ``a`` and ``b``."""
+    return up(np.multiply(a, b))
 
 
 # ---- the set chi and branch and bound ------------------------------------------------------------
@@ -140,6 +98,17 @@ def within(point, radius: float) -> bool:
     return sum((Fraction(v) ** 2 for v in point), Fraction(0)) <= Fraction(radius) ** 2
 
 
+def within_many(P: np.ndarray, radius: float) -> np.ndarray:
+    """:func:`within` for each row of ``P``: decided in floats where the sum of squares is
+    clear of ``radius^2``, in exact rationals where it is not."""
+    s, r2 = np.einsum("ij,ij->i", P, P), radius * radius
+    out = s * (1 + _FSUM_SLACK) < r2 * (1 - _FSUM_SLACK)
+    unclear = ~out & ~(s * (1 - _FSUM_SLACK) > r2 * (1 + _FSUM_SLACK))
+    for i in np.flatnonzero(unclear):
+        out[i] = within(P[i].tolist(), radius)
+    return out
+
+
 @dataclass(frozen=True)
 class Chi:
     """A ball of ``radius`` about the origin, or the box ``[lower, upper]``."""
@@ -156,80 +125,80 @@ class Chi:
     def box(cls, lower, upper) -> Chi:
         return cls(np.asarray(lower, float), np.asarray(upper, float), None)
 
-    def meets(self, lo, hi) -> bool:
-        """Whether the box ``[lo, hi]`` meets chi."""
+    def meets(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Whether each box ``[lo, hi]`` (rows) meets chi."""
         if self.radius is None:
-            return True
-        return within([min(max(0.0, a), b) for a, b in zip(lo, hi)], self.radius)
+            return np.ones(len(lo), dtype=bool)
+        return within_many(np.clip(0.0, lo, hi), self.radius)
 
-    def contains(self, x) -> bool:
+    def contains(self, X: np.ndarray) -> np.ndarray:
+        """Whether each row of ``X`` lies in chi."""
         if self.radius is None:
-            return all(a <= v <= b for v, a, b in zip(x, self.lower.tolist(), self.upper.tolist()))
-        return math.hypot(*x) <= self.radius
+            return np.all((X >= self.lower) & (X <= self.upper), axis=1)
+        return within_many(X, self.radius)
 
 
-def to_box(lo, hi) -> list:
-    """The box ``[lo, hi]`` as arb balls, each the union of its two (exact, binary)
-    endpoints, so that it encloses the interval however narrow it is."""
-    arb = _flint()
-    return [arb(float(a)).union(arb(float(b))) for a, b in zip(lo, hi)]
-
-
-def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, rel_tol: float = REL_TOL) -> Bound:
+def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, rel_tol: float = REL_TOL,
+        batch: int = 64, floor: float = 0.0) -> Bound:
     """A proven upper bound of ``sup_{x in chi} q(x)`` for a quantity ``q >= 0``.
 
-    ``upper_on(lo, hi)`` bounds ``q`` from above on the box ``[lo, hi]`` (rigorously);
-    ``value_at(x)`` is ``q`` at a point (boxes and points are tuples of floats). Boxes that
-    miss chi are dropped; the box with the largest bound (the first made, among equal
-    bounds) is split along its widest side until the bound is within ``rel_tol`` of the
-    best value at a centre inside chi (a centre outside a ball chi is pulled onto its
-    sphere, where suprema often lie), or ``budget`` splits are done.
+    ``upper_on(lo, hi)`` bounds ``q`` from above on each box ``[lo, hi]`` (rows of two
+    arrays ``(boxes, n)``, rigorously); ``value_at(X)`` is ``q`` at the rows of ``X``. Boxes
+    that miss chi are dropped; the ``batch`` boxes with the largest bounds (the first made
+    among equal bounds) are split along their widest sides, their halves bounded in one
+    call, until the largest bound is within ``rel_tol`` of the best value at a centre
+    inside chi (a centre outside a ball chi is pulled onto its sphere, where suprema often
+    lie), or ``budget`` splits are done. ``floor`` is a value of ``q`` known otherwise (a
+    limit the supremum is at least), the search's first lower bound.
     """
-    best = 0.0
-    heap: list = []
-    made = 0
     R = chi.radius
+    LO, HI, U = np.empty((0, len(chi.lower))), np.empty((0, len(chi.lower))), np.empty(0)
+    best = float(floor)
 
-    def push(lo, hi):
-        nonlocal best, made
-        if not chi.meets(lo, hi):
+    def add(lo: np.ndarray, hi: np.ndarray) -> None:
+        nonlocal LO, HI, U, best
+        keep = chi.meets(lo, hi)
+        lo, hi = lo[keep], hi[keep]
+        if not len(lo):
             return
-        c = tuple((a + b) / 2 for a, b in zip(lo, hi))
-        if R is not None:
-            r = math.hypot(*c)
-            if r > R:                                         # the centre pulled onto the ball
-                c = tuple(v * (R * (1 - 1e-12) / r) for v in c)
-        if chi.contains(c):
-            best = max(best, float(value_at(c)))
-        u = float(upper_on(lo, hi))
-        made += 1
-        heapq.heappush(heap, (-(u if math.isfinite(u) else math.inf), made, lo, hi))
+        c = (lo + hi) / 2
+        if R is not None:                                    # centres pulled onto the ball
+            r = np.sqrt(np.einsum("ij,ij->i", c, c))
+            c = np.where((r > R)[:, None], c * (R * (1 - 1e-12) / np.maximum(r, 1e-300))[:, None], c)
+        inside = chi.contains(c)
+        if np.any(inside):
+            best = max(best, float(np.max(value_at(c[inside]))))
+        u = np.asarray(upper_on(lo, hi), float)
+        LO, HI, U = np.vstack([LO, lo]), np.vstack([HI, hi]), np.concatenate([U, np.where(np.isnan(u), math.inf, u)])
 
-    push(tuple(chi.lower.tolist()), tuple(chi.upper.tolist()))
+    add(chi.lower[None].astype(float), chi.upper[None].astype(float))
     splits = 0
-    while heap and splits < budget:
-        u = -heap[0][0]
-        if u <= best * (1 + rel_tol) + 1e-300:
+    while len(U) and splits < budget:
+        open_ = np.flatnonzero(U > best * (1 + rel_tol) + 1e-300)
+        if not len(open_):
             break
-        _, _, lo, hi = heapq.heappop(heap)
-        widths = [b - a for a, b in zip(lo, hi)]
-        k = widths.index(max(widths))
-        mid = (lo[k] + hi[k]) / 2
-        push(lo, hi[:k] + (mid,) + hi[k + 1:])
-        push(lo[:k] + (mid,) + lo[k + 1:], hi)
-        splits += 1
-    upper = -heap[0][0] if heap else 0.0
-    return Bound(upper=float(upper), lower=best, boxes=len(heap), converged=upper <= best * (1 + rel_tol) + 1e-300)
+        take = min(batch, len(open_), budget - splits)
+        pick = open_[np.argsort(-U[open_], kind="stable")[:take]]
+        lo, hi = LO[pick], HI[pick]
+        rest = np.ones(len(U), dtype=bool)
+        rest[pick] = False
+        LO, HI, U = LO[rest], HI[rest], U[rest]
+        rows = np.arange(len(lo))
+        k = np.argmax(hi - lo, axis=1)
+        mid = (lo[rows, k] + hi[rows, k]) / 2
+        lower_hi, upper_lo = hi.copy(), lo.copy()
+        lower_hi[rows, k] = mid
+        upper_lo[rows, k] = mid
+        add(np.vstack([lo, upper_lo]), np.vstack([lower_hi, hi]))
+        splits += take
+    upper = float(np.max(U)) if len(U) else 0.0
+    return Bound(upper=upper, lower=best, boxes=len(U), converged=upper <= best * (1 + rel_tol) + 1e-300)
 
 
-def min_norm(lo, hi) -> float:
-    """The smallest ``||x||`` over the box (a lower bound, rounded down)."""
-    return math.nextafter(math.hypot(*(min(max(0.0, a), b) for a, b in zip(lo, hi))) * (1 - 1e-12), 0.0)
-
-
-def abs_upper_list(values) -> list:
-    """:func:`abs_upper` as a list of floats."""
-    return [math.nextafter(float(v.abs_upper()), math.inf) if v.is_finite() else math.inf for v in values]
+def min_norm(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The smallest ``||x||`` over each box (a lower bound, rounded down)."""
+    near = np.clip(0.0, lo, hi)
+    return np.maximum(down(np.sqrt(np.einsum("ij,ij->i", near, near)) * (1 - 1e-12)), 0.0)
 
 
 def factor_states(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]) -> list | None:
@@ -268,7 +237,7 @@ def _divides_any(term: sp.Expr, symbols) -> int | None:
 def _factored(exprs, symbols):
     """The interval program of :func:`factor_states`, or None."""
     h = factor_states(exprs, symbols)
-    return IntervalProgram(h, symbols) if h is not None else None
+    return BoxProgram(h, symbols) if h is not None else None
 
 
 # ---- the constants of the analysis on chi -----------------------------------------------------
@@ -285,8 +254,9 @@ class ChiConstants:
 
     def __init__(self, model, Rinv: np.ndarray, theta: np.ndarray, v_star: sp.Expr | None = None,
                  W_star: np.ndarray | None = None):
+        from .expressions import Program
         self.model, self.syms = model, list(model.symbols)
-        n = model.n
+        self.n = model.n
         self.Rinv = np.asarray(Rinv, float)
         self.R_norm = float(np.nextafter(np.linalg.norm(Rinv, 2) * (1 + 1e-9), math.inf))
         # the values at points come from the trees in floats, as the run folds them; the
@@ -300,12 +270,11 @@ class ChiConstants:
         self.f_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.f_exact)
         self.Y_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.Y_exact)
         self.Bg = model.dsigma * model.g                                   # L x m
-        self._dsigma = IntervalProgram(_vec(model.dsigma), self.syms)
-        self._Bg = IntervalProgram(_vec(exact(model.dsigma) * exact(model.g)), self.syms)
-        self._Y = IntervalProgram(_vec(self.Y_exact), self.syms)
-        self._dY = IntervalProgram([sp.diff(e, s) for e in self.Y_exact for s in self.syms], self.syms)
+        self._dsigma = BoxProgram(_vec(model.dsigma), self.syms)
+        self._Bg = BoxProgram(_vec(exact(model.dsigma) * exact(model.g)), self.syms)
+        self._Y = BoxProgram(_vec(self.Y_exact), self.syms)
+        self._dY = BoxProgram([sp.diff(e, s) for e in self.Y_exact for s in self.syms], self.syms)
         self.theta = np.asarray(theta, float)
-        from .expressions import Program
         self._points = Program(_vec(model.dsigma) + _vec(self.Bg) + _vec(model.Y) + _vec(self.f), self.syms)
         self._cuts = np.cumsum([len(model.dsigma), len(self.Bg), len(model.Y)])
         self.eps = None
@@ -314,32 +283,37 @@ class ChiConstants:
             e = v_star - (W.T * model.basis)[0]
             grad = [sp.diff(e, s) for s in self.syms]
             e_exact = exact(v_star) - (sp.Matrix([rational(w) for w in W_star]).T * exact(model.basis))[0]
-            self._eps = IntervalProgram([e_exact], self.syms)
-            self._deps = IntervalProgram([sp.diff(e_exact, s) for s in self.syms], self.syms)
+            self._eps = BoxProgram([e_exact], self.syms)
+            self._deps = BoxProgram([sp.diff(e_exact, s) for s in self.syms], self.syms)
             self._eps_pts = Program([e] + grad, self.syms)
             self.eps = True
-        self.n = n
 
-    def _at(self, x):
-        v = self._points.scalar(x)
+    def _at(self, X: np.ndarray):
+        """``sigma'``, ``sigma' g``, ``Y`` and ``f`` at the rows of ``X``, as stacks of matrices."""
+        v = np.asarray(self._points.vector(X)).reshape(len(X), -1)
         m, (a, b, c) = self.model, self._cuts
-        return v[:a].reshape(m.L, m.n), v[a:b].reshape(m.L, m.m), v[b:c].reshape(m.n, m.p), v[c:]
+        N = len(X)
+        return (v[:, :a].reshape(N, m.L, m.n), v[:, a:b].reshape(N, m.L, m.m), v[:, b:c].reshape(N, m.n, m.p),
+                v[:, c:])
 
     def sup_dsigma(self, chi: Chi) -> Bound:
         L, n = self.model.L, self.n
         return self._memo("sup_dsigma", (self.model.dsigma,), chi, lambda: sup(
-            chi, lambda lo, hi: matrix_norm_upper(abs_upper(self._dsigma(to_box(lo, hi))).reshape(L, n)),
-            lambda x: spectral_norm(self._at(x)[0])))
+            chi, lambda lo, hi: norm_upper(magnitudes(self._dsigma(lo, hi), (L, n))),
+            lambda X: spectral_norms(self._at(X)[0])))
 
     def sup_G_sigma(self, chi: Chi) -> Bound:
-        """``||G_sigma|| <= ||R^-1|| ||sigma' g||^2`` (equal for one input)."""
+        """``||G_sigma|| <= ||R^-1|| ||sigma' g||^2`` (equal for one input), rounded upward."""
         L, m = self.model.L, self.model.m
-        def value(x):
-            Bg = self._at(x)[1]
-            return spectral_norm(Bg @ self.Rinv @ Bg.T)
-        return self._memo("sup_G_sigma", (self.Bg, self.Rinv.tobytes()), chi, lambda: sup(
-            chi, lambda lo, hi: self.R_norm * matrix_norm_upper(abs_upper(self._Bg(to_box(lo, hi))).reshape(L, m)) ** 2,
-            value))
+
+        def value(X):
+            Bg = self._at(X)[1]
+            return spectral_norms(Bg @ self.Rinv @ np.transpose(Bg, (0, 2, 1)))
+
+        def upper(lo, hi):
+            norm = norm_upper(magnitudes(self._Bg(lo, hi), (L, m)))
+            return times_upper(self.R_norm, times_upper(norm, norm))
+        return self._memo("sup_G_sigma", (self.Bg, self.Rinv.tobytes()), chi, lambda: sup(chi, upper, value))
 
     def sup_G(self, chi: Chi) -> Bound:
         """``||g R^-1 g'|| <= ||R^-1|| ||g||^2`` (equal for one input), rounded upward. The
@@ -347,16 +321,16 @@ class ChiConstants:
         def compute() -> Bound:
             from .expressions import Program
             n, m = self.n, self.model.m
-            g_box = IntervalProgram(_vec(exact(self.model.g)), self.syms)
+            g_box = BoxProgram(_vec(exact(self.model.g)), self.syms)
             g_at = Program(_vec(self.model.g), self.syms)
 
-            def value(x):
-                g = g_at.scalar(x).reshape(n, m)
-                return spectral_norm(g @ self.Rinv @ g.T)
+            def value(X):
+                g = np.asarray(g_at.vector(X)).reshape(len(X), n, m)
+                return spectral_norms(g @ self.Rinv @ np.transpose(g, (0, 2, 1)))
 
             def upper(lo, hi):
-                norm = matrix_norm_upper(abs_upper(g_box(to_box(lo, hi))).reshape(n, m))
-                return float(np.nextafter(self.R_norm * norm * norm * (1 + 1e-15), math.inf))
+                norm = norm_upper(magnitudes(g_box(lo, hi), (n, m)))
+                return times_upper(self.R_norm, times_upper(norm, norm))
             return sup(chi, upper, value)
         return self._memo("sup_G", (self.model.g, self.Rinv.tobytes()), chi, compute)
 
@@ -379,29 +353,57 @@ class ChiConstants:
 
         def mean_value(lo, hi, program=dprog):
             # sum_k x_k A_k = [A_1 ... A_n] (x (x) I) = (x' (x) I) [A_1; ...; A_n] with |A_k| <= d_k
-            d = abs_upper_list(program(to_box(lo, hi)))            # (rows, cols, n) row-major
-            if cols == 1:                                          # [A_1 ... A_n] is d as rows x n
-                return min(norm_upper_flat(d, rows, n), norm_upper_flat(d, rows * n, 1))
-            blocks = [np.array(d).reshape(rows, cols, n)[:, :, k] for k in range(n)]
-            return min(matrix_norm_upper(np.hstack(blocks)), matrix_norm_upper(np.vstack(blocks)))
+            d = magnitudes(program(lo, hi), (rows, cols, n))
+            wide = np.concatenate([d[:, :, :, k] for k in range(n)], axis=2)     # [A_1 ... A_n]
+            tall = np.concatenate([d[:, :, :, k] for k in range(n)], axis=1)     # [A_1; ...; A_n]
+            return np.minimum(norm_upper(wide), norm_upper(tall))
 
         def upper(lo, hi):
             r = min_norm(lo, hi)
-            factored = mean_value(lo, hi, fprog) if fprog is not None else math.inf
-            if r <= 0:
-                return min(factored, mean_value(lo, hi))
-            hull = mean_value(tuple(min(a, 0.0) for a in lo), tuple(max(b, 0.0) for b in hi))
-            return min(factored, hull, norm_upper_flat(abs_upper_list(prog(to_box(lo, hi))), rows, cols) / r)
+            out = mean_value(np.minimum(lo, 0.0), np.maximum(hi, 0.0))         # on the hull with the origin
+            if fprog is not None:
+                out = np.minimum(out, mean_value(lo, hi, fprog))
+            far = r > 0
+            if np.any(far):
+                direct = up(norm_upper(magnitudes(prog(lo[far], hi[far]), (rows, cols))) / r[far])
+                out[far] = np.minimum(out[far], direct)
+            return out
 
-        def value(x):
-            nx = math.hypot(*x)
-            return spectral_norm(np.atleast_2d(at(x))) / nx if nx > 1e-12 else 0.0
-        return sup(chi, upper, value)
+        def value(X):
+            nx = np.sqrt(np.einsum("ij,ij->i", X, X))
+            return np.where(nx > 1e-12, spectral_norms(at(X)) / np.maximum(nx, 1e-300), 0.0)
+
+        # the limit at the origin along unit directions d, ||sum_k d_k dF/dx_k(0)|| (the
+        # supremum is at least this; near the origin the centres only approach it)
+        # (for a column F, the spectral norm of its Jacobian at 0; else the largest over
+        # 4096 seeded directions)
+        origin = np.zeros((1, n))
+        A = np.array([(v.lo + v.hi) / 2 for v in dprog(origin, origin)]).reshape(rows, cols, n)
+        if cols == 1:
+            limit = spectral_norms(A.reshape(1, rows, n))
+        else:
+            d = np.vstack([np.eye(n), np.random.default_rng(0).normal(size=(4096, n))])
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            limit = spectral_norms(np.einsum("rck,bk->brc", A, d))
+        floor = float(np.max(limit)) if np.all(np.isfinite(limit)) else 0.0
+        # chi is convex and holds the origin, so the mean-value bound on chi's boxes
+        # themselves bounds every ||F(x)|| / ||x|| (the segment from 0 to x lies in chi):
+        # its supremum is the first bound, and where it is within rel_tol of the limit at
+        # the origin, that is the answer (a Lipschitz constant attained at the origin)
+        def derivative_norm(X):
+            d = np.stack([(v.lo + v.hi) / 2 for v in dprog(X, X)], axis=1).reshape(len(X), rows, cols, n)
+            return np.minimum(spectral_norms(np.concatenate([d[:, :, :, k] for k in range(n)], axis=2)),
+                              spectral_norms(np.concatenate([d[:, :, :, k] for k in range(n)], axis=1)))
+        whole = sup(chi, mean_value, derivative_norm)
+        if math.isfinite(whole.upper) and whole.upper <= floor * (1 + REL_TOL) + 1e-300:
+            return Bound(upper=whole.upper, lower=floor, boxes=whole.boxes, converged=True)
+        cap = whole.upper if math.isfinite(whole.upper) else math.inf
+        return sup(chi, lambda lo, hi: np.minimum(upper(lo, hi), cap), value, floor=floor)
 
     def L_Y(self, chi: Chi) -> Bound:
         m = self.model
         return self._memo("L_Y", (m.Y,), chi, lambda: self._lipschitz(
-            chi, self._Y, self._dY, m.n, m.p, self.Y_zero, lambda x: self._at(x)[2],
+            chi, self._Y, self._dY, m.n, m.p, self.Y_zero, lambda X: self._at(X)[2],
             _factored(list(self.Y_exact), self.syms)))
 
     def _memo(self, name: str, parts: tuple, chi: Chi, compute: Callable[[], Bound]) -> Bound:
@@ -443,24 +445,24 @@ class ChiConstants:
         values at points of ``F`` (floats), enclosures of ``F_exact`` (the same column with
         exact constants)."""
         from .expressions import Program
-        prog = IntervalProgram(_vec(F_exact), self.syms)
-        dprog = IntervalProgram([sp.diff(e, s) for e in F_exact for s in self.syms], self.syms)
+        prog = BoxProgram(_vec(F_exact), self.syms)
+        dprog = BoxProgram([sp.diff(e, s) for e in F_exact for s in self.syms], self.syms)
         at = Program(_vec(F), self.syms)
-        return self._lipschitz(chi, prog, dprog, self.n, 1, True, lambda x: at.scalar(x).reshape(-1, 1),
+        return self._lipschitz(chi, prog, dprog, self.n, 1, True,
+                               lambda X: np.asarray(at.vector(X)).reshape(len(X), -1, 1),
                                _factored(_vec(F_exact), self.syms))
 
     def eps_bar(self, chi: Chi) -> Bound | None:
         if not self.eps:
             return None
-        return sup(chi, lambda lo, hi: float(abs_upper(self._eps(to_box(lo, hi)))[0]),
-                   lambda x: abs(self._eps_pts.scalar(x)[0]))
+        return sup(chi, lambda lo, hi: magnitudes(self._eps(lo, hi), (1,))[:, 0],
+                   lambda X: np.abs(np.asarray(self._eps_pts.vector(X)).reshape(len(X), -1)[:, 0]))
 
     def eps_prime(self, chi: Chi) -> Bound | None:
         if not self.eps:
             return None
-        return sup(chi, lambda lo, hi: float(np.nextafter(np.linalg.norm(abs_upper(self._deps(to_box(lo, hi)))),
-                                                          math.inf)),
-                   lambda x: np.linalg.norm(self._eps_pts.scalar(x)[1:]))
+        return sup(chi, lambda lo, hi: norm_upper(magnitudes(self._deps(lo, hi), (self.n, 1))),
+                   lambda X: np.linalg.norm(np.asarray(self._eps_pts.vector(X)).reshape(len(X), -1)[:, 1:], axis=1))
 
 
 # ---- the region of attraction as a certificate -------------------------------------------------
@@ -477,160 +479,494 @@ class LevelCertificate:
     boxes: int
     timed_out: bool = False
     cover: list = field(default_factory=list, compare=False, repr=False)   # the tokens, when recorded
+    reason: str = field(default="", compare=False)                         # why the search stopped short
+    core: Core | None = field(default=None, compare=False, repr=False)     # the Hessian core, if any
 
 
 
 
-class LevelProgram:
-    """``[V, dV/dt]`` on a box for :func:`certify_level`: each the intersection of the
-    natural interval extension and the mean-value (centred) form ``q(c) + grad q(box) .
-    (box - c)`` about the box's centre ``c``, whose overestimate shrinks with the square
-    of the width (the natural form's only with the width), so that in three or four
-    dimensions the boxes near the excluded ball need not be tiny. :meth:`point` gives
-    the values at a point, which the search uses to refute a level at once."""
+class LevelForms:
+    """``[V, dV/dt]`` enclosed on many boxes at once (:class:`cladp_verify.intervals.BoxProgram`)
+    for :func:`certify_level`: each the intersection of the natural interval extension,
+    the mean-value (centred) form ``q(c) + grad q(box) . (box - c)`` about the box's centre
+    ``c``, whose overestimate shrinks with the square of the width (the natural form's only
+    with the width), and, with ``hessian`` (a :class:`HessianCore` of ``dV/dt``), the
+    second-order Taylor form ``q(c) + grad q(c) . d + d' H(box) d / 2``, ``d = box - c``,
+    whose linear part is the exact gradient at the centre: near the origin, where ``dV/dt``
+    is close to a negative definite quadratic form, it keeps its sign on boxes whose width
+    is a fair fraction of their distance to the origin, where the first-order form needs
+    boxes ever smaller than that. ``V``'s second-order form is exact for a quadratic ``V``.
+    The enclosures at the centres are returned too: the search uses them to refute a level."""
 
-    def __init__(self, V: sp.Expr, Vdot: sp.Expr, symbols: Sequence[sp.Symbol]):
+    def __init__(self, V: sp.Expr, Vdot: sp.Expr, symbols: Sequence[sp.Symbol], hessian: HessianCore | None = None):
         syms = list(symbols)
-        self.natural = IntervalProgram([V, Vdot], syms)
-        self.gradient = IntervalProgram([sp.diff(q, x) for q in (V, Vdot) for x in syms], syms)
+        self.natural = BoxProgram([V, Vdot], syms)
+        self.value = BoxProgram([V], syms)
+        self.gradient = BoxProgram([sp.diff(q, x) for q in (V, Vdot) for x in syms], syms)
+        self.value_gradient = BoxProgram([sp.diff(V, x) for x in syms], syms)
         self.n = len(syms)
+        self.hessian = hessian
+        self.value_hessian = (BoxProgram([sp.diff(V, syms[j], syms[k]) for j in range(self.n)
+                                          for k in range(j, self.n)], syms) if hessian is not None else None)
 
-    def point(self, c: Sequence[float]) -> list:
-        arb = _flint()
-        return self.natural([arb(float(v)) for v in c])
+    def _deviations(self, lo, hi, c) -> list[Iv]:
+        return [Iv(down(lo[:, i] - c[:, i]), up(hi[:, i] - c[:, i])) for i in range(self.n)]
 
-    centre: list | None = None      # [V, dV/dt] at the centre of the box last enclosed
+    def _first_order(self, at_centre: Iv, gradient: Sequence[Iv], dev: Sequence[Iv]) -> Iv:
+        form = at_centre
+        for g, d in zip(gradient, dev):
+            form = form + g * d
+        return form
 
-    def __call__(self, box: list) -> list:
-        arb = _flint()
-        natural = self.natural(box)
-        mid = [b.mid() for b in box]
-        at_mid = self.centre = self.natural(mid)
-        g = self.gradient(box)
-        dev = [b - m for b, m in zip(box, mid)]
-        out = []
-        for j, (nat, c) in enumerate(zip(natural, at_mid)):
-            centred = c + sum((g[j * self.n + i] * dev[i] for i in range(self.n)), arb(0))
-            out.append(_meet(nat, centred))
+    def _second_order(self, at_centre: Iv, gradient: Sequence[Iv], Hlo, Hhi, dev: Sequence[Iv]) -> Iv:
+        """``q(c) + g . d + d' H d / 2`` with ``g`` the enclosure at the centre, ``H`` on the box."""
+        form = self._first_order(at_centre, gradient, dev)
+        n = self.n
+        for j in range(n):
+            form = form + Iv(Hlo[:, j, j], Hhi[:, j, j]).scale(0.5) * power_int(dev[j], 2)
+            for k in range(j + 1, n):
+                form = form + Iv(Hlo[:, j, k], Hhi[:, j, k]) * (dev[j] * dev[k])
+        return form
+
+    def __call__(self, lo: np.ndarray, hi: np.ndarray) -> tuple[list, list]:
+        """The enclosures ``[V, dV/dt]`` on the boxes and at their centres."""
+        c = (lo + hi) / 2
+        n = self.n
+        at_centre = self.natural(c, c)
+        natural, gradient, dev = self.natural(lo, hi), self.gradient(lo, hi), self._deviations(lo, hi, c)
+        out = [nat.meet(self._first_order(at, gradient[j * n:(j + 1) * n], dev))
+               for j, (nat, at) in enumerate(zip(natural, at_centre))]
+        if self.hessian is not None:
+            grad_c = self.gradient(c, c)
+            HVlo, HVhi = self._value_hessian(lo, hi)
+            out[0] = out[0].meet(self._second_order(at_centre[0], grad_c[:n], HVlo, HVhi, dev))
+            Hlo, Hhi = self.hessian(lo, hi)
+            out[1] = out[1].meet(self._second_order(at_centre[1], grad_c[n:], Hlo, Hhi, dev))
+        return out, at_centre
+
+    def _value_hessian(self, lo, hi):
+        assert self.value_hessian is not None
+        return _symmetric(self.value_hessian(lo, hi), self.n, len(lo))
+
+    def V(self, lo: np.ndarray, hi: np.ndarray):
+        """The enclosure of ``V`` on the boxes (natural and centred forms), and at their centres."""
+        c = (lo + hi) / 2
+        at_centre = self.value(c, c)[0]
+        dev = self._deviations(lo, hi, c)
+        out = self.value(lo, hi)[0].meet(self._first_order(at_centre, self.value_gradient(lo, hi), dev))
+        if self.value_hessian is not None:
+            HVlo, HVhi = self._value_hessian(lo, hi)
+            out = out.meet(self._second_order(at_centre, self.value_gradient(c, c), HVlo, HVhi, dev))
+        return out, at_centre
+
+
+def _symmetric(entries: Sequence[Iv], n: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The upper triangle's enclosures (row by row) as full symmetric arrays ``(boxes, n, n)``."""
+    lo, hi = np.empty((count, n, n)), np.empty((count, n, n))
+    e = 0
+    for j in range(n):
+        for k in range(j, n):
+            lo[:, j, k] = lo[:, k, j] = entries[e].lo
+            hi[:, j, k] = hi[:, k, j] = entries[e].hi
+            e += 1
+    return lo, hi
+
+
+class HessianCore:
+    """A box ``K`` about the origin on which ``dV/dt < 0`` except at the origin, proven from
+    the Hessian of ``dV/dt`` (second-order Taylor form with integral remainder): when
+    ``F(0) = 0`` and ``grad V(0) = 0``, ``dV/dt`` and its gradient vanish at the origin, so
+    ``dV/dt(x) = int_0^1 (1 - t) x' H(t x) x dt`` with ``H`` the Hessian of ``dV/dt``; ``K``
+    is convex and holds 0, so ``t x`` lies in ``K`` and a negative definite ``H`` on every box
+    of a cover of ``K`` makes ``dV/dt(x) < 0`` for every ``x != 0`` in ``K``. Near the origin,
+    where ``dV/dt`` vanishes to second order and no first-order form can show its sign, this
+    replaces the excluded ball of the plain search by a proof.
+
+    ``V`` must be a polynomial (the independent checker differentiates it exactly) and ``F``
+    twice differentiable (no ``abs`` or ``sign``); :meth:`unavailable` says why not."""
+
+    def __init__(self, V: sp.Expr, F: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
+        from .intervals import BoxProgram
+        xs, n = list(symbols), len(symbols)
+        gV = [sp.diff(V, x) for x in xs]
+        HV = [[sp.diff(g, x) for x in xs] for g in gV]
+        dF = [[sp.diff(f, x) for x in xs] for f in F]
+        entries = []
+        for j in range(n):                                  # H_jk = d2/dx_j dx_k sum_i V_i F_i, j <= k
+            for k in range(j, n):
+                entries.append(sum((sp.diff(HV[i][j], xs[k]) * F[i] + HV[i][j] * dF[i][k] + HV[i][k] * dF[i][j]
+                                    + gV[i] * sp.diff(dF[i][j], xs[k]) for i in range(n)), sp.Integer(0)))
+        self.n = n
+        self.program = BoxProgram(entries, xs)
+
+    @staticmethod
+    def unavailable(V: sp.Expr, F: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]) -> str | None:
+        """Why the Hessian form does not apply to this ``V`` and ``F`` (None when it does)."""
+        xs = list(symbols)
+        origin = {x: 0 for x in xs}
+        if not V.is_polynomial(*xs):
+            return "V_hat is not a polynomial"
+        if any(f.has(sp.Abs, sp.sign) for f in F):
+            return "the closed loop is not twice differentiable (abs or sign)"
+        if any(sp.diff(V, x).subs(origin) != 0 for x in xs):
+            return "grad V_hat(0) is not 0"
+        if any(sp.simplify(exact(f).subs(origin)) != 0 for f in F):
+            return "the origin is not an equilibrium of the closed loop"
+        return None
+
+    def __call__(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Enclosures of the Hessian on the boxes, as arrays ``(boxes, n, n)`` of lower and upper bounds."""
+        return _symmetric(self.program(lo, hi), self.n, lo.shape[0])
+
+
+def negative_definite(Hlo: np.ndarray, Hhi: np.ndarray) -> np.ndarray:
+    """Whether every symmetric matrix between ``Hlo`` and ``Hhi`` (arrays ``(boxes, n, n)``) is
+    negative definite, by Rohn's condition ``lambda_max(M) + rho(D) < 0`` (``M`` the midpoint,
+    ``D`` the radius matrix, ``rho(D)`` at most its largest row sum): screened in floats,
+    then every box the screen passes proven in exact rationals (``-(M + s I)`` positive
+    definite by exact LDL' pivots, ``s`` the largest row sum of ``D``)."""
+    from fractions import Fraction
+
+    from .arithmetic import positive_definite_exactly
+    finite = np.all(np.isfinite(Hlo) & np.isfinite(Hhi), axis=(1, 2))
+    out = np.zeros(len(Hlo), dtype=bool)
+    if not np.any(finite):
+        return out
+    M, D = (Hlo + Hhi) / 2, (Hhi - Hlo) / 2
+    lam = np.full(len(Hlo), np.inf)
+    lam[finite] = np.linalg.eigvalsh(M[finite])[:, -1]
+    s = np.where(finite, D.sum(axis=2).max(axis=1), np.inf)
+    scale = np.where(finite, np.abs(M).max(axis=(1, 2)), 1.0)
+    for b in np.flatnonzero(lam + s < -1e-9 * (1 + scale)):
+        lo = [[Fraction(v) for v in row] for row in Hlo[b].tolist()]
+        hi = [[Fraction(v) for v in row] for row in Hhi[b].tolist()]
+        n = len(lo)
+        mid = [[(lo[i][j] + hi[i][j]) / 2 for j in range(n)] for i in range(n)]
+        row = max(sum((hi[i][j] - lo[i][j]) / 2 for j in range(n)) for i in range(n))
+        out[b] = positive_definite_exactly([[-mid[i][j] - (row if i == j else 0) for j in range(n)] for i in range(n)])
+    return out
+
+
+def core_box(chi: Chi, depth: int) -> tuple[np.ndarray, np.ndarray]:
+    """The box about the origin whose faces are split points of chi's bisection at ``depth``
+    (halving from chi's own bounds, as :func:`certify_level` splits), with 0 inside it: the
+    level search's boxes then fall inside it exactly."""
+    lower, upper = [], []
+    for a, b in zip(chi.lower.tolist(), chi.upper.tolist()):
+        for _ in range(depth):
+            m = (a + b) / 2
+            if m > 0:
+                b = m
+            elif m < 0:
+                a = m
+            else:                                   # 0 is a split point: the cells on both sides
+                a, b = a / 2, b / 2
+        lower.append(a)
+        upper.append(b)
+    return np.array(lower), np.array(upper)
+
+
+def certify_core(hessian: HessianCore, lower: np.ndarray, upper: np.ndarray, budget: int = 200_000,
+                 deadline: float = math.inf) -> list | None:
+    """The cover of the box ``[lower, upper]`` by boxes on which the Hessian of ``dV/dt`` is
+    negative definite (:func:`negative_definite`), as the certificate file's tokens (the
+    leaf ``"hessian"``), or None when the search fails: a box centre where the Hessian is
+    not negative definite, a box narrower than 1e-4 of the core's width, the budget or the
+    deadline."""
+    lo, hi = lower[None].astype(float), upper[None].astype(float)
+    min_width = 1e-4 * float(np.max(upper - lower))
+    cover, nodes, seen = _Cover(), np.zeros(1, dtype=np.int64), 0
+    while len(lo):
+        seen += len(lo)
+        if seen > budget or time.monotonic() > deadline:
+            return None
+        c = (lo + hi) / 2
+        Clo, Chi_ = hessian(c, c)
+        if np.any(np.linalg.eigvalsh((Clo + Chi_) / 2)[:, -1] >= 0):
+            return None                                  # not negative definite at a point of the box
+        nd = negative_definite(*hessian(lo, hi))
+        _leaves(cover, nodes[nd], "hessian")
+        lo, hi, nodes = lo[~nd], hi[~nd], nodes[~nd]
+        if not len(lo):
+            break
+        lo, hi, nodes = _bisect_widest(cover, lo, hi, nodes, np.ones(lo.shape, dtype=bool), min_width)
+        if lo is None:
+            return None
+    return cover.tokens()
+
+
+def _bisect_widest(cover: _Cover, L: np.ndarray, H: np.ndarray, nodes: np.ndarray, allowed: np.ndarray,
+                   min_width: float):
+    """Each box split at its middle along its widest allowed axis (the first among equal
+    widths), the splits recorded in ``cover``: the halves and their nodes, or ``(None,) * 3``
+    when a box is narrower than ``min_width``."""
+    widths = H - L
+    rows = np.arange(len(L))
+    k = np.argmax(np.where(allowed, widths, -1.0), axis=1)
+    if np.any(widths[rows, k] < min_width):
+        return None, None, None
+    mid = (L[rows, k] + H[rows, k]) / 2
+    lower_hi, upper_lo = H.copy(), L.copy()
+    lower_hi[rows, k] = mid
+    upper_lo[rows, k] = mid
+    kid = np.array([cover.split(int(node), int(a), float(m)) for node, a, m in zip(nodes, k, mid)],
+                   dtype=np.int64).reshape(-1, 2)
+    return np.vstack([L, upper_lo]), np.vstack([lower_hi, H]), np.concatenate([kid[:, 0], kid[:, 1]])
+
+
+class _Cover:
+    """The cover a search builds, as a tree: each node a leaf token or a split with its two
+    halves; :meth:`tokens` writes it in the checker's order (depth first, the upper half of
+    each split first, as a stack pops it)."""
+
+    def __init__(self):
+        self.token: list = [None]
+        self.kids: dict[int, tuple[int, int]] = {}
+
+    def split(self, node: int, axis: int, mid: float) -> tuple[int, int]:
+        self.token[node] = ("s", axis, mid)
+        a = len(self.token)
+        self.token += [None, None]
+        self.kids[node] = (a, a + 1)
+        return a, a + 1
+
+    def tokens(self) -> list:
+        out, stack = [], [0]
+        while stack:
+            node = stack.pop()
+            out.append(self.token[node])
+            if node in self.kids:
+                stack += list(self.kids[node])
         return out
 
 
-def _meet(a, b):
-    """The intersection of two enclosures of the same range (either may be non-finite)."""
-    if not b.is_finite():
-        return a
-    if not a.is_finite():
-        return b
-    return a.intersection(b)
+def _boundary_faces(chi: Chi, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, int, np.ndarray]]:
+    """The faces of the boxes that lie on a box chi's boundary, as ``(boxes, axis, value)``:
+    for each box index in ``boxes``, the box with ``x[axis] = value`` is part of chi's boundary."""
+    if chi.radius is None and len(lo):
+        faces = []
+        for k in range(lo.shape[1]):
+            for side, bound in ((lo, chi.lower[k]), (hi, chi.upper[k])):
+                on = np.flatnonzero(side[:, k] == bound)
+                if len(on):
+                    faces.append((on, k, side[on, k]))
+        return faces
+    return []
 
 
-def _boundary_faces(chi: Chi, lo: tuple, hi: tuple) -> list[tuple[int, float]]:
-    """The faces of the box ``[lo, hi]`` that lie on a box chi's boundary, as ``(axis,
-    value)``: the box ``[lo, hi]`` with ``x[axis] = value`` is part of chi's boundary."""
-    if chi.radius is not None:
-        return []
-    faces = []
-    for k, (a, b, cl, cu) in enumerate(zip(lo, hi, chi.lower.tolist(), chi.upper.tolist())):
-        faces += [(k, a)] if a == cl else []
-        faces += [(k, b)] if b == cu else []
-    return faces
-
-
-def _face(lo: tuple, hi: tuple, axis: int, value: float) -> tuple[tuple, tuple]:
-    return lo[:axis] + (value,) + lo[axis + 1:], hi[:axis] + (value,) + hi[axis + 1:]
-
-
-def certify_level(chi: Chi, prog: IntervalProgram | LevelProgram, level: float, r_min: float, budget: int = 40000,
+def certify_level(chi: Chi, forms: LevelForms, level: float, r_min: float, budget: int = 2_000_000,
                   min_width: float | None = None, record: list | None = None,
-                  deadline: float = math.inf) -> LevelCertificate:
-    """Prove the level set property of :class:`LevelCertificate` by branch and bound;
-    ``prog(box)`` returns the enclosures ``[V, dV/dt]`` on a box.
+                  deadline: float = math.inf, core: tuple[np.ndarray, np.ndarray] | None = None) -> LevelCertificate:
+    """Prove the level set property of :class:`LevelCertificate` by branch and bound, one
+    generation of boxes at a time (every box of a generation enclosed in one call of
+    ``forms``, a :class:`LevelForms`).
 
     A box is discharged when ``V > level`` on it, when it lies in the excluded ball, or
     when it lies in chi with ``dV/dt < 0`` on it and, where it touches the boundary of a
     box chi, ``V > level`` on each such face (for a ball chi a box that leaves the ball
-    must have ``V > level`` on the whole box). Every comparison is made on arb balls
-    (true only when it holds for every point of the enclosure). A box that is not
-    discharged is split along its widest axis, or, when only a face fails, along the
-    widest axis of that face. With ``record``, the cover is appended to it as the
-    certificate file's tokens (:mod:`cladp_verify.certificate_format`), in visiting order."""
-    note = record.append if record is not None else (lambda token: None)
-    point = getattr(prog, "point", None)
+    must have ``V > level`` on the whole box). Every comparison is made on rigorous
+    enclosures (true only when it holds for every point of the enclosure). A box that is
+    not discharged is split at its middle along its widest axis, or, when only a face
+    fails, along the widest axis of that face. A point of chi outside the excluded ball
+    where ``V < level`` and ``dV/dt >= 0`` (or, on a box chi's boundary, ``V < level``)
+    refutes the level at once. With ``record``, the cover is appended to it as the
+    certificate file's tokens (:mod:`cladp_verify.certificate_format`). With ``core``, a box
+    ``[lower, upper]`` about the origin where :func:`certify_core` proved ``dV/dt < 0``
+    (but at the origin), a box inside it is discharged too (a ``core`` leaf)."""
+    n = len(chi.lower)
 
-    def refuted(lo, hi, faces) -> bool:
-        """A point of chi, outside the excluded ball, where ``V < level`` and ``dV/dt >= 0``
-        (or, on a box chi's boundary, ``V < level``): the level is false, stop at once. The
-        centre's values are those ``prog`` just computed for the box's centred form."""
-        if point is None:
-            return False
-        c = [(a + b) / 2 for a, b in zip(lo, hi)]
-        if not chi.contains(c) or within(c, r_min):
-            return False
-        Vc, Vdc = getattr(prog, "centre", None) or point(c)
-        if Vc < level and Vdc >= 0:
-            return True
-        return any(point(c[:k] + [v] + c[k + 1:])[0] < level for k, v in faces)
+    def in_core(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        far = np.maximum(np.abs(lo), np.abs(hi))
+        out = within_many(far, r_min) if r_min > 0 else np.zeros(len(lo), dtype=bool)
+        if core is not None:
+            out |= np.all((lo >= core[0]) & (hi <= core[1]), axis=1)
+        return out
 
-    lo0, hi0 = tuple(chi.lower.tolist()), tuple(chi.upper.tolist())
-    min_width = min_width if min_width is not None else 1e-4 * max(b - a for a, b in zip(lo0, hi0))
-    stack, seen = [(lo0, hi0)], 0
-    while stack:
-        lo, hi = stack.pop()
-        seen += 1
+    lo, hi = chi.lower[None].astype(float), chi.upper[None].astype(float)
+    min_width = min_width if min_width is not None else 1e-4 * float(np.max(chi.upper - chi.lower))
+    cover, nodes, seen = _Cover(), np.zeros(1, dtype=np.int64), 0
+
+    def fail(reason: str, timed_out: bool = False) -> LevelCertificate:
+        return LevelCertificate(level, r_min, False, seen, timed_out=timed_out, reason=reason)
+
+    while len(lo):
+        seen += len(lo)
         if seen > budget:
-            return LevelCertificate(level, r_min, False, seen)
-        if seen % 256 == 0 and time.monotonic() > deadline:
-            return LevelCertificate(level, r_min, False, seen, timed_out=True)
-        if not chi.meets(lo, hi):
-            note("off")
-            continue
-        far = [max(abs(a), abs(b)) for a, b in zip(lo, hi)]        # the farthest corner
-        if within(far, r_min):
-            note("core")
-            continue                                          # inside the excluded ball
-        V, Vdot = prog(to_box(lo, hi))
-        if V > level:
-            note("above")
-            continue                                          # outside the sublevel set
-        faces = _boundary_faces(chi, lo, hi)
-        if refuted(lo, hi, faces):
-            return LevelCertificate(level, r_min, False, seen)
-        inside = chi.radius is None or within(far, chi.radius)
-        decreasing = inside and Vdot < 0
-        failed = [(k, v) for k, v in faces if not prog(to_box(*_face(lo, hi, k, v)))[0] > level]
-        if decreasing and not failed:
-            note("decreasing")
-            continue                                          # V decreases here, and is above level on chi's faces
-        widths = [b - a for a, b in zip(lo, hi)]
-        axes = range(len(lo)) if not decreasing else sorted({j for k, _ in failed for j in range(len(lo)) if j != k})
-        if not axes:
-            return LevelCertificate(level, r_min, False, seen)   # a corner of chi (or a 1-D chi's end) with V <= level
-        k = max(axes, key=lambda j: (widths[j], -j))
-        if widths[k] < min_width:
-            return LevelCertificate(level, r_min, False, seen)
-        mid = (lo[k] + hi[k]) / 2
-        note(("s", k, mid))
-        stack += [(lo, hi[:k] + (mid,) + hi[k + 1:]), (lo[:k] + (mid,) + lo[k + 1:], hi)]
+            return fail(f"more than {budget} boxes")
+        if time.monotonic() > deadline:
+            return fail("out of time", timed_out=True)
+        todo = np.ones(len(lo), dtype=bool)
+        if chi.radius is not None:                              # boxes that miss a ball chi
+            off = ~within_many(np.clip(0.0, lo, hi), chi.radius)
+            _leaves(cover, nodes[off], "off")
+            todo &= ~off
+        far = np.maximum(np.abs(lo), np.abs(hi))
+        inner = todo & in_core(lo, hi)
+        _leaves(cover, nodes[inner], "core")
+        todo &= ~inner
+        idx = np.flatnonzero(todo)
+        (V, Vdot), (Vc, Vdc) = forms(lo[idx], hi[idx])
+        above = V.lo > level
+        _leaves(cover, nodes[idx[above]], "above")
+        keep = ~above
+        idx, V, Vdot, Vc, Vdc = idx[keep], V[keep], Vdot[keep], Vc[keep], Vdc[keep]
+        L, H = lo[idx], hi[idx]
+        c = (L + H) / 2
+        in_chi = (np.all((c >= chi.lower) & (c <= chi.upper), axis=1) if chi.radius is None
+                  else within_many(c, chi.radius))
+        refuting = in_chi & ~in_core(c, c) & (Vc.hi < level) & (Vdc.lo >= 0)
+        if np.any(refuting):
+            return fail(f"dV/dt >= 0 at {c[np.argmax(refuting)].tolist()}, where V < level")
+        inside = np.ones(len(idx), dtype=bool) if chi.radius is None else within_many(far[idx], chi.radius)
+        decreasing = inside & (Vdot.hi < 0)
+        failed_axes = np.zeros((len(idx), n), dtype=bool)      # axes of the faces where V > level is not shown
+        face_failed = np.zeros(len(idx), dtype=bool)
+        for on, k, value in _boundary_faces(chi, L, H):
+            flo, fhi = L[on].copy(), H[on].copy()
+            flo[:, k] = fhi[:, k] = value
+            Vf, Vfc = forms.V(flo, fhi)
+            below = Vfc.hi < level
+            if np.any(below):
+                x = (flo[below][0] + fhi[below][0]) / 2
+                return fail(f"V < level at {x.tolist()} on chi's boundary")
+            bad = ~(Vf.lo > level)
+            face_failed[on[bad]] = True
+            failed_axes[on[bad]] |= np.arange(n) != k
+        done = decreasing & ~face_failed
+        _leaves(cover, nodes[idx[done]], "decreasing")
+        split = ~done
+        L, H, idx = L[split], H[split], idx[split]
+        # the widest axis; for a decreasing box whose only failure is on faces, the widest
+        # axis that lies in one of those faces
+        allowed = np.where((decreasing[split])[:, None], failed_axes[split], True)
+        if np.any(~allowed.any(axis=1)):
+            return fail("V <= level is not excluded at a corner of chi")
+        lo, hi, nodes = _bisect_widest(cover, L, H, nodes[idx], allowed, min_width)
+        if lo is None:
+            return fail(f"a box narrower than {min_width:.3g} is not discharged")
+    if record is not None:
+        record.extend(cover.tokens())
     return LevelCertificate(level, r_min, True, seen)
 
 
-def region_of_attraction(chi: Chi, V: sp.Expr, Vdot: sp.Expr, symbols, estimate: float, r_min: float,
+def _leaves(cover: _Cover, nodes: np.ndarray, token: str) -> None:
+    for node in nodes.tolist():
+        cover.token[node] = token
+
+
+@dataclass(frozen=True)
+class Core:
+    """The box ``[lower, upper]`` about the origin where ``dV/dt < 0`` but at the origin is
+    proven by :func:`certify_core`, with its cover (the certificate file's tokens)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    cover: list = field(repr=False)
+
+
+def find_core(chi: Chi, V: sp.Expr, F: Sequence[sp.Expr], symbols, deadline: float = math.inf,
+              depths: Sequence[int] = range(8, 0, -1), budget: int = 512
+              ) -> tuple[HessianCore | None, Core | None, str]:
+    """The Hessian of ``dV/dt`` (None where :meth:`HessianCore.unavailable`) and the largest
+    box :func:`core_box` of chi on which :func:`certify_core` proves ``dV/dt < 0`` but at
+    the origin within ``budget`` boxes, growing from chi / 2^8 while it does (the second-order
+    forms of :class:`LevelForms` take over outside it), and why there is none."""
+    reason = HessianCore.unavailable(V, F, symbols)
+    if reason is not None:
+        return None, None, reason
+    hessian = HessianCore(V, F, symbols)
+    core = None
+    for depth in depths:
+        lower, upper = core_box(chi, depth)
+        tokens = certify_core(hessian, lower, upper, budget=budget, deadline=deadline)
+        if tokens is None:
+            break
+        core = Core(lower, upper, tokens)
+    if core is None:
+        return hessian, None, (f"the Hessian of dV_hat/dt is not proven negative definite on the box chi / "
+                               f"2^{depths[0]} about the origin")
+    return hessian, core, ""
+
+
+def boundary_minimum(chi: Chi, V: sp.Expr, symbols, starts: int = 8, seed: int = 0) -> float:
+    """The smallest value of ``V`` found on chi's boundary by local minimization (L-BFGS-B
+    on each face of a box chi, on the sphere of a ball chi, from each face's centre and
+    ``starts`` seeded points): a value at a point of the boundary, so no level at or above
+    it can be certified. Sampled estimates of the level in several dimensions lie far
+    above it (the sampled boundary misses the minimum), and each level the search refutes
+    costs a generation of boxes."""
+    from scipy.optimize import minimize
+
+    from .expressions import Program
+    xs = list(symbols)
+    n = len(xs)
+    prog = Program([V] + [sp.diff(V, x) for x in xs], xs)
+    rng = np.random.default_rng(seed)
+    best = math.inf
+
+    def run(fun, x0, bounds=None):
+        nonlocal best
+        r = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 200})
+        if np.isfinite(r.fun):
+            best = min(best, float(r.fun))
+
+    if chi.radius is None:
+        for k in range(n):
+            for side in (chi.lower[k], chi.upper[k]):
+                others = [j for j in range(n) if j != k]
+
+                def fun(y, k=k, side=side, others=others):
+                    x = np.empty(n)
+                    x[k], x[others] = side, y
+                    v = prog.scalar(x)
+                    return v[0], v[1:][others]
+                lo, hi = chi.lower[others], chi.upper[others]
+                for y0 in [(lo + hi) / 2] + [rng.uniform(lo, hi) for _ in range(starts)]:
+                    run(fun, y0, list(zip(lo, hi)))
+    else:
+        R = chi.radius
+
+        def on_sphere(y):
+            r = float(np.linalg.norm(y))
+            x = R * y / r
+            v = prog.scalar(x)
+            g = v[1:]
+            return v[0], R * (g - x * (g @ x) / (R * R)) / r           # the gradient along the sphere
+        for y0 in rng.normal(size=(starts + 2 * n, n)):
+            run(on_sphere, y0)
+    return best
+
+
+def region_of_attraction(chi: Chi, V: sp.Expr, F: Sequence[sp.Expr], symbols, estimate: float, r_min: float,
                          steps: int = 12, time_limit: float = math.inf) -> LevelCertificate:
     """The largest level below ``estimate`` (the sampled level) that :func:`certify_level`
-    proves, to ``2^-steps`` of the estimate; level 0 with ``certified = False`` when none
-    is. The proven level is usually just below the sampled one, so the levels
-    ``estimate (1 - 2^-k)`` are tried from ``k = steps`` down first, and the bisection
-    runs between the last two of them. Past ``time_limit`` seconds the search stops: the
-    result is the largest level proven by then (``timed_out`` set), or level 0. A certified
-    result carries its cover (the certificate file's tokens)."""
-    prog = LevelProgram(V, Vdot, symbols)
+    proves for ``dV/dt = grad V . F``, to ``2^-steps`` of the estimate; level 0 with
+    ``certified = False`` when none is; the estimate is first lowered below the smallest
+    ``V`` found on chi's boundary (:func:`boundary_minimum`). Near the origin the search first looks for a
+    Hessian core (:func:`find_core`): where there is one, ``dV/dt < 0`` is proven on the
+    whole sublevel set but the origin (``r_min`` 0); else the ball of radius ``r_min`` is
+    left out of the claim. The proven level is usually just below the sampled one, so the
+    levels ``estimate (1 - 2^-k)`` are tried from ``k = steps`` down first, and the
+    bisection runs between the last two of them. Past ``time_limit`` seconds the search
+    stops: the result is the largest level proven by then (``timed_out`` set), or level 0.
+    A certified result carries its cover (the certificate file's tokens) and its core."""
+    symbols = list(symbols)
+    Vdot = (sp.Matrix([V]).jacobian(symbols) * sp.Matrix(list(F)))[0]
     deadline = time.monotonic() + time_limit
+    edge = boundary_minimum(chi, V, symbols)
+    if math.isfinite(edge) and 0 < edge < estimate:
+        estimate = edge * (1 - 2.0 ** -steps)          # levels at or above it are false
+    hessian, core, why = find_core(chi, V, F, symbols, deadline)
+    prog = LevelForms(V, Vdot, symbols, hessian)
+    if core is not None:
+        r_min = 0.0
     best: LevelCertificate | None = None
 
     def certify(level: float) -> LevelCertificate:
         nonlocal best
         cover: list = []
-        cert = certify_level(chi, prog, level, r_min, deadline=deadline, record=cover)
+        cert = certify_level(chi, prog, level, r_min, deadline=deadline, record=cover,
+                             core=None if core is None else (core.lower, core.upper))
         cert.cover.extend(cover)
         if cert.timed_out:
             raise _OutOfTime
@@ -638,22 +974,27 @@ def region_of_attraction(chi: Chi, V: sp.Expr, Vdot: sp.Expr, symbols, estimate:
             best = cert
         return cert
 
+    def result(cert: LevelCertificate | None, timed_out: bool = False) -> LevelCertificate:
+        if cert is None:
+            return LevelCertificate(0.0, r_min, False, 0, timed_out=timed_out, reason=why, core=core)
+        return LevelCertificate(cert.level, r_min, cert.certified, cert.boxes, timed_out=timed_out,
+                                cover=cert.cover, reason=cert.reason, core=core)
+
     try:
         first = certify(estimate)
         if first.certified:
-            return first
+            return result(first)
         hi = estimate
         for k in range(steps, 0, -1):                  # galloping down from the estimate
             level = estimate * (1 - 2.0 ** -k)
             if certify(level).certified:
-                return _bisect(certify, level, hi, best, max(0, steps - k - 1))
+                return result(_bisect(certify, level, hi, best, max(0, steps - k - 1)))
             hi = level
         found = _bisect(certify, 0.0, hi, None, steps)
-        return found if found is not None else LevelCertificate(0.0, r_min, False, first.boxes)
+        return result(found) if found is not None else LevelCertificate(0.0, r_min, False, first.boxes,
+                                                                      reason=first.reason, core=core)
     except _OutOfTime:
-        if best is not None:
-            return LevelCertificate(best.level, r_min, True, best.boxes, timed_out=True, cover=best.cover)
-        return LevelCertificate(0.0, r_min, False, 0, timed_out=True)
+        return result(best, timed_out=True)
 
 
 class _OutOfTime(Exception):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import actor
+from .arithmetic import positive_definite_exactly
 from .model import sigma_g
 
 BISECTION_STEPS = 40
@@ -66,21 +67,6 @@ def decay_rate(A: np.ndarray, tol: float = 1e-4) -> dict:
         else:
             hi = mid
     return {"alpha": lo, "certified": True, "P": P.tolist(), "eigenvalue_bound": eig_bound}
-
-
-def positive_definite_exactly(M) -> bool:
-    """Whether the symmetric matrix ``M`` of exact rationals (``fractions.Fraction``) is
-    positive definite: every pivot of its LDL' factorization, computed exactly, is > 0."""
-    M = [list(row) for row in M]
-    n = len(M)
-    for k in range(n):
-        if M[k][k] <= 0:
-            return False
-        for i in range(k + 1, n):
-            f = M[i][k] / M[k][k]
-            for j in range(k + 1, n):
-                M[i][j] -= f * M[k][j]
-    return True
 
 
 def prove_decay(A_exact, P: np.ndarray, alpha: float) -> bool:

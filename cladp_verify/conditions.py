@@ -456,7 +456,7 @@ def eigenvalue_bracket(P) -> tuple[float, float] | None:
     ``P - lo I`` and ``hi I - P`` are positive definite by exact LDL' pivots."""
     from fractions import Fraction
 
-    from .certificates import positive_definite_exactly
+    from .arithmetic import positive_definite_exactly
     n = len(P)
     lam = np.linalg.eigvalsh(np.array([[float(v) for v in row] for row in P]))
     scale = max(abs(float(lam[0])), abs(float(lam[-1])), 1e-300)

@@ -8,6 +8,8 @@ improved by single swaps while any swap raises the objective.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from . import actor, critic
@@ -33,7 +35,7 @@ def e_optimal(M: np.ndarray, count: int, max_swaps: int = 200) -> dict:
     if count > C:
         raise ValueError("more points requested than candidates")
     lam = cp.Variable(C)
-    S = sum(lam[i] * M[i] for i in range(C)) if C <= 400 else cp.reshape(M.reshape(C, L * L).T @ lam, (L, L), order="C")
+    S: Any = sum(lam[i] * M[i] for i in range(C)) if C <= 400 else cp.reshape(M.reshape(C, L * L).T @ lam, (L, L), order="C")
     prob = cp.Problem(cp.Maximize(cp.lambda_min((S + S.T) / 2)), [lam >= 0, lam <= 1, cp.sum(lam) == count])
     prob.solve(solver=cp.CLARABEL)
     bound = float(prob.value)

@@ -155,34 +155,43 @@ def _chi_check(chi: dict, series: dict, points: np.ndarray, Z_bar: float) -> dic
 def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: float, V0: float, x0
                       ) -> tuple[dict, dict | None]:
     """The region of attraction as a certificate: ``dV_hat/dt < 0`` on ``{V_hat <= level}``
-    in chi, minus a small ball about the origin, proven by interval branch and bound on the
-    scenario's true model ``f0 + Y theta* + g u`` under the learned policy (`eq:Vu`)."""
-    import sympy as sp
-
+    in chi but at the origin (where a Hessian core is proven; else minus a small ball
+    about the origin), proven by interval branch and bound on the scenario's true model
+    ``f0 + Y theta* + g u`` under the learned policy (`eq:Vu`)."""
     from . import bounds, certificate_format
     model = scn.model
     if not np.isfinite(estimate) or estimate <= 0:
         return {"certified": False, "level": 0.0, "note": "no sampled level to certify"}, None
     V, F = certificate_format.closed_loop(model, np.linalg.inv(scn.R), Wc, Wa, theta_star)
-    Vdot = (sp.Matrix([V]).jacobian(model.symbols) * sp.Matrix(F))[0]
     region = (bounds.Chi.ball(model.n, chi["radius"]) if chi["kind"] == "ball"
               else bounds.Chi.box(chi["lower"], chi["upper"]))
     r_min = 0.01 * float(np.min(region.upper - region.lower)) / 2
     limit = scn.config.verification.time_limit
-    cert = bounds.region_of_attraction(region, V, Vdot, model.symbols, estimate, r_min, time_limit=limit)
+    cert = bounds.region_of_attraction(region, V, F, model.symbols, estimate, r_min, time_limit=limit)
+    core = cert.core
+    if core is not None:
+        where = ("dV_hat/dt < 0 on the sublevel set in chi but at the origin: outside the core box by first-order "
+                 "interval forms, inside it (|x_i| <= " + ", ".join(f"{v:.3g}" for v in core.upper.tolist())
+                 + ") by the Hessian of dV_hat/dt, proven negative definite on every box of its cover, with "
+                   "F(0) = 0 and grad V_hat(0) = 0")
+    else:
+        where = (f"dV_hat/dt < 0 on the sublevel set in chi minus the ball of radius r_min = {cert.r_min:.3g} (no Hessian "
+                 f"core: {cert.reason or 'not found'})")
     out = {"certified": cert.certified, "kind": "certified" if cert.certified else "not certified",
-           "level": cert.level, "r_min": r_min, "boxes": cert.boxes,
+           "level": cert.level, "r_min": cert.r_min, "boxes": cert.boxes,
            "x0_inside": bool(cert.certified and V0 < cert.level), "dynamics": "the scenario's model with the true "
-           "parameters", "how": "proven by interval branch and bound in arb ball arithmetic (53-bit midpoints, "
-           "rigorous radii, every constant the exact rational of its double): dV_hat/dt < 0 on the sublevel set in chi "
-           "minus the ball of radius r_min, and V_hat > level on chi's boundary; the cover is in "
-           "verification/region_of_attraction.json for cladp-verify check", "time_limit": limit}
+           "parameters", "how": "proven by interval branch and bound (NumPy interval arithmetic rounded outward, "
+           "elementary functions from arb balls, every constant the exact rational of its double): " + where
+           + ", and V_hat > level on chi's boundary; the cover is in verification/region_of_attraction.json, "
+             "re-checked in arb ball arithmetic by cladp-verify check", "time_limit": limit}
     if cert.timed_out:
         out["note"] = (f"not certified within {limit:g} s (verification.time_limit): the search stopped; "
                        + (f"the largest level proven by then is {cert.level:.6g}" if cert.certified else
                           "no level was proven by then"))
-    document = (certificate_format.document(region, V, F, list(model.symbols), cert.level, r_min, cert.cover,
-                                            x0=[float(v) for v in x0]) if cert.certified else None)
+    elif not cert.certified and cert.reason:
+        out["note"] = f"not certified: {cert.reason}"
+    document = (certificate_format.document(region, V, F, list(model.symbols), cert.level, cert.r_min, cert.cover,
+                                            x0=[float(v) for v in x0], core=core) if cert.certified else None)
     return out, document
 
 

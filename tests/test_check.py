@@ -16,7 +16,7 @@ from cladp_verify import bounds, certificate_format, check, scenario
 def _certified(chi, V, F, xs, level, r_min):
     Vdot = sum(sp.diff(V, x) * f for x, f in zip(xs, F))
     cover: list = []
-    cert = bounds.certify_level(chi, bounds.IntervalProgram([V, Vdot], xs), level, r_min, record=cover)
+    cert = bounds.certify_level(chi, bounds.LevelForms(V, Vdot, xs), level, r_min, record=cover)
     assert cert.certified
     return certificate_format.document(chi, V, F, list(xs), level, r_min, cover)
 
@@ -49,7 +49,7 @@ def _flagship_document():
     V, F = certificate_format.closed_loop(model, np.linalg.inv(scn.R), W, W, ref.theta)
     chi = bounds.Chi.ball(2, 2.0)
     Vdot = (sp.Matrix([V]).jacobian(model.symbols) * sp.Matrix(F))[0]
-    prog = bounds.IntervalProgram([V, Vdot], model.symbols)
+    prog = bounds.LevelForms(V, Vdot, model.symbols)
     cover: list = []
     level = 1.9                      # V* = 0.5 x1^2 + x2^2 on the ball of radius 2: min on the sphere is 2
     assert bounds.certify_level(chi, prog, level, 0.02, record=cover).certified

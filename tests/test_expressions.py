@@ -15,10 +15,11 @@ import sympy as sp
 from flint import arb
 from shipped import ROOT
 
-from cladp_verify import arithmetic, bounds, functions, kernel
-from cladp_verify.bounds import ChiConstants, IntervalProgram, to_box
+from cladp_verify import arithmetic, functions, kernel
+from cladp_verify.bounds import ChiConstants
 from cladp_verify.errors import InputError
 from cladp_verify.expressions import Program, parse
+from cladp_verify.intervals import BoxProgram
 from cladp_verify.model import ControlAffineModel
 
 X1, X2 = sp.Symbol("x1", real=True), sp.Symbol("x2", real=True)
@@ -172,7 +173,7 @@ def test_the_compiler_runs_an_arithmetic_defined_outside_the_package():
 
 
 def test_a_node_outside_the_table_is_refused_by_every_arithmetic():
-    for make in (lambda: Program([sp.gamma(X1)], [X1]), lambda: bounds.IntervalProgram([sp.floor(X1)], [X1])):
+    for make in (lambda: Program([sp.gamma(X1)], [X1]), lambda: BoxProgram([sp.floor(X1)], [X1])):
         with pytest.raises(InputError, match="not a function of the expression table"):
             make()
 
@@ -180,11 +181,13 @@ def test_a_node_outside_the_table_is_refused_by_every_arithmetic():
 # ---- exact constants for the proofs (issue 25, point 3) ----------------------------------------
 
 def _ball_at(exprs, x):
-    return IntervalProgram(exprs, [X1, X2])(to_box(x, x))
+    """The enclosures (``intervals.Iv``, one box) of ``exprs`` at the point ``x``."""
+    point = np.array([x], dtype=float)
+    return [v[0] for v in BoxProgram(exprs, [X1, X2])(point, point)]
 
 
-def _holds(ball, q: Fraction) -> bool:
-    return ball.contains(arb(q.numerator) / arb(q.denominator))
+def _holds(iv, q: Fraction) -> bool:
+    return np.isfinite(iv.lo) and np.isfinite(iv.hi) and Fraction(float(iv.lo)) <= q <= Fraction(float(iv.hi))
 
 
 def test_literals_written_as_decimals_are_exact_in_an_exact_parse():
@@ -199,8 +202,8 @@ def test_literals_written_as_decimals_are_exact_in_an_exact_parse():
         sp.Rational(2001, 2) * X1 + sp.Rational(1, 400) + X1 ** 2 / 100
     assert parse(0.1, NAMES, exact=True) == sp.Rational(1, 10)                     # a TOML float: its shortest decimal
     zero = _ball_at([parse(text, NAMES, exact=True)], [1.5, 0.0])[0]
-    assert zero.is_exact() and zero == 0
-    assert not _ball_at([folded], [1.5, 0.0])[0].contains(0)
+    assert zero.lo <= 0 <= zero.hi and zero.hi - zero.lo < 1e-300
+    assert not _holds(_ball_at([folded], [1.5, 0.0])[0], Fraction(0))
 
 
 def test_proofs_combine_theta_with_the_model_in_exact_arithmetic():
@@ -221,4 +224,4 @@ def test_proofs_combine_theta_with_the_model_in_exact_arithmetic():
     # every Float reaching an interval program is taken as its double's exact rational:
     # x1^2.0 is the square, enclosed below zero too (exp(2.0 log x1) is not finite there)
     square = _ball_at([parse("x1^2.0", NAMES)], [-1.5, 0.0])[0]
-    assert square.is_finite() and square.contains(arb(2.25))
+    assert _holds(square, Fraction(9, 4))

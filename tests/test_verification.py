@@ -31,7 +31,8 @@ def test_exact_decay_proof_holds_below_the_rate_and_refuses_it_at_the_rate():
     floating-point eigenvalue check sits on the boundary); an indefinite P is refused."""
     from fractions import Fraction
 
-    from cladp_verify.certificates import positive_definite_exactly, prove_decay
+    from cladp_verify.arithmetic import positive_definite_exactly
+    from cladp_verify.certificates import prove_decay
     A = [[Fraction(-1), Fraction(0)], [Fraction(0), Fraction(-2)]]
     assert prove_decay(A, np.eye(2), 0.999) and prove_decay(A, np.eye(2), float(np.nextafter(1.0, 0.0)))
     assert not prove_decay(A, np.eye(2), 1.0)
@@ -212,12 +213,13 @@ def test_region_of_attraction_certificate_on_a_linear_plant_is_the_lqr_ellipsoid
     u = -sp.Rational(1, 2) * model.g.T * model.dsigma.T * W
     f = model.f0 + model.Y * sp.Matrix(ref.theta.tolist())
     V = (W.T * model.basis)[0]
-    Vdot = ((model.dsigma.T * W).T * (f + model.g * u))[0]
+    F = list(f + model.g * u)
+    Vdot = ((model.dsigma.T * W).T * sp.Matrix(F))[0]
     chi = bounds.Chi.ball(2, r)
-    cert = bounds.region_of_attraction(chi, V, Vdot, model.symbols, 1.2 * exact, r_min=0.01, steps=14)
+    cert = bounds.region_of_attraction(chi, V, F, model.symbols, 1.2 * exact, r_min=0.01, steps=14)
     assert cert.certified and 0.99 * exact <= cert.level <= exact * (1 + 1e-9)
-    assert not bounds.certify_level(chi, bounds.IntervalProgram([V, Vdot], model.symbols), 1.01 * exact,
-                                    0.01).certified
+    assert cert.core is not None and cert.r_min == 0.0          # dV/dt's Hessian is -2(Q + K'RK) < 0
+    assert not bounds.certify_level(chi, bounds.LevelForms(V, Vdot, model.symbols), 1.01 * exact, 0.01).certified
 
 
 def _boundary_min_of_quadratic(W, lower, upper):
@@ -267,7 +269,7 @@ def test_certify_level_refuses_a_level_whose_sublevel_set_leaves_a_box_chi(chi_b
     from cladp_verify import bounds
     xs = sp.symbols(f"x1:{len(chi_box[0]) + 1}", real=True)
     V = sum(x * x for x in xs)
-    prog = bounds.IntervalProgram([V, -V], xs)
+    prog = bounds.LevelForms(V, -V, xs)
     chi = bounds.Chi.box(*chi_box)
     assert bounds.certify_level(chi, prog, 0.9 * floor, r_min=1e-3).certified
     assert not bounds.certify_level(chi, prog, 1.1 * floor, r_min=1e-3).certified
@@ -287,7 +289,7 @@ def test_certificate_search_stops_at_its_time_limit_and_says_so(tmp_path):
     xs = sp.symbols("x1:4", real=True)
     V = sum(x * x for x in xs)
     t = time.monotonic()
-    cert = bounds.region_of_attraction(bounds.Chi.ball(3, 1.0), V, -V, xs, 0.9, 1e-3, time_limit=0.0)
+    cert = bounds.region_of_attraction(bounds.Chi.ball(3, 1.0), V, [-x for x in xs], xs, 0.9, 1e-3, time_limit=0.0)
     assert cert.timed_out and not cert.certified and cert.level == 0.0 and time.monotonic() - t < 5
     out = tmp_path / "limit"
     main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out), "-q",

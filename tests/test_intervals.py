@@ -1,0 +1,109 @@
+"""The proofs' array interval arithmetic (``cladp_verify.intervals``) against independent
+oracles: SymPy's 40-digit values at points of each interval, exact rationals for the
+rounding of sums and products, and extrema and domains worked out by hand."""
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from cladp_verify import functions, intervals
+from cladp_verify.intervals import BoxProgram, Iv
+
+X = sp.Symbol("x", real=True)
+DOMAIN = {"asin": (-0.95, 0.95), "acos": (-0.95, 0.95), "log": (0.05, 4.0), "sqrt": (0.0, 4.0), "tan": (-1.4, 1.4)}
+
+
+def _contains(iv: Iv, value: sp.Expr) -> bool:
+    """Whether the exact (40-digit) ``value`` lies in ``[lo, hi]``, compared as rationals."""
+    q = sp.Rational(sp.N(value, 40))
+    return Fraction(float(iv.lo)) <= Fraction(int(q.p), int(q.q)) <= Fraction(float(iv.hi))
+
+
+@pytest.mark.parametrize("fn", functions.TABLE, ids=[f.name for f in functions.TABLE])
+def test_each_function_encloses_its_range_on_many_intervals(fn):
+    """200 random intervals in the function's domain (some a few ulps wide, some points):
+    each enclosure holds the 40-digit value at 9 points of its interval, ends included."""
+    a, b = DOMAIN.get(fn.name, (-4.0, 4.0))
+    rng = np.random.default_rng(11)
+    lo = rng.uniform(a, b, 200)
+    width = np.where(rng.random(200) < 0.3, 0.0, rng.uniform(0, b - a, 200) * rng.choice([1e-14, 1e-3, 1.0], 200))
+    hi = np.minimum(lo + width, b)
+    prog = BoxProgram([fn.sympy(X)], [X])
+    out = prog(lo[:, None], hi[:, None])[0]
+    for i in range(200):
+        for t in np.linspace(0.0, 1.0, 9):
+            x = min(max(float(lo[i] + t * (hi[i] - lo[i])), float(lo[i])), float(hi[i]))
+            assert _contains(out[i], fn.sympy(sp.Float(x, 40))), (fn.name, lo[i], hi[i], x)
+
+
+def test_extrema_and_domains_as_worked_out_by_hand():
+    """sin on [1, 2] reaches 1 at pi/2; cos on [3, 3.5] reaches -1 at pi; cosh on [-1, 2]
+    has its minimum 1 at 0; tan on [1.5, 1.7] meets its pole, 1/x on [-1, 1] and log on
+    [0, 1] are unbounded, asin on [0.5, 1.5] leaves its domain: not finite; sqrt on
+    [-1, 4] is taken on [0, 4]; |x| on [-3, 2] is [0, 3] and sign on [-1, 2] is [-1, 1]."""
+    def on(expr, a, b):
+        return BoxProgram([expr], [X])(np.array([[a]]), np.array([[b]]))[0][0]
+    assert on(sp.sin(X), 1.0, 2.0).hi == 1.0 and on(sp.sin(X), 1.0, 2.0).lo < math.sin(1.0)
+    assert on(sp.cos(X), 3.0, 3.5).lo == -1.0
+    assert on(sp.cos(X), -1e7, 1e7).lo == -1.0 and on(sp.cos(X), -1e7, 1e7).hi == 1.0
+    assert on(sp.cosh(X), -1.0, 2.0).lo == 1.0 and on(sp.cosh(X), -1.0, 2.0).hi >= math.cosh(2.0)
+    for expr, a, b in ((sp.tan(X), 1.5, 1.7), (1 / X, -1.0, 1.0), (sp.asin(X), 0.5, 1.5)):
+        v = on(expr, a, b)
+        assert v.lo == -math.inf and v.hi == math.inf, expr
+    assert on(sp.log(X), 0.0, 1.0).lo == -math.inf and on(sp.log(X), 0.0, 1.0).hi >= 0.0
+    s = on(sp.sqrt(X), -1.0, 4.0)
+    assert s.lo == 0.0 and 2.0 <= s.hi < 2.0 + 1e-15
+    assert (on(sp.Abs(X), -3.0, 2.0).lo, on(sp.Abs(X), -3.0, 2.0).hi) == (0.0, 3.0)
+    assert (on(sp.sign(X), -1.0, 2.0).lo, on(sp.sign(X), -1.0, 2.0).hi) == (-1.0, 1.0)
+
+
+def test_outward_rounding_encloses_the_exact_sums_and_products():
+    """For random doubles a, b (normal, tiny and subnormal), the exact rational a + b and
+    a b lie in the enclosure of the point intervals' sum and product; a rational that is
+    no double (1/10) is enclosed by the doubles on either side of it."""
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=2000) * 10.0 ** rng.integers(-320, 300, 2000)
+    b = rng.normal(size=2000) * 10.0 ** rng.integers(-320, 300, 2000)
+    A, B = intervals.point(a), intervals.point(b)
+    s, p = A + B, A * B
+    for i in range(2000):
+        fa, fb = Fraction(float(a[i])), Fraction(float(b[i]))
+        if math.isfinite(s.hi[i]) and math.isfinite(s.lo[i]):
+            assert Fraction(float(s.lo[i])) <= fa + fb <= Fraction(float(s.hi[i]))
+        if math.isfinite(p.hi[i]) and math.isfinite(p.lo[i]):
+            assert Fraction(float(p.lo[i])) <= fa * fb <= Fraction(float(p.hi[i]))
+    tenth = intervals.constant(Fraction(1, 10))
+    assert Fraction(tenth.lo) < Fraction(1, 10) < Fraction(tenth.hi)
+    assert math.nextafter(tenth.lo, math.inf) == tenth.hi
+    half = intervals.constant(Fraction(1, 2))
+    assert half.lo == half.hi == 0.5
+
+
+def test_even_powers_stay_nonnegative_and_undefined_results_are_unbounded():
+    """x^2 on [-2, 1] is [0, 4] (not the product's [-2, 4]); inf - inf is the whole line."""
+    sq = intervals.power_int(Iv(np.array([-2.0]), np.array([1.0])), 2)
+    assert sq.lo[0] == 0.0 and 4.0 <= sq.hi[0] < 4.0 + 1e-14
+    inf = Iv(np.array([math.inf]), np.array([math.inf]))
+    d = inf + (-inf)
+    assert d.lo[0] == -math.inf and d.hi[0] == math.inf
+
+
+def test_a_program_on_many_boxes_holds_its_values_at_sampled_points():
+    """A two-state expression with every kind of node, on 500 random boxes: the enclosure
+    holds its float value at 20 points of each box (to the floats' own rounding)."""
+    x1, x2 = sp.symbols("x1 x2", real=True)
+    expr = sp.tanh(x1) * x2 ** 3 - sp.Rational(3, 10) * sp.cos(2 * x1 + x2) / (2 + x1 ** 2) + sp.exp(-x2 ** 2)
+    prog = BoxProgram([expr], [x1, x2])
+    f = sp.lambdify([x1, x2], expr, "numpy")
+    rng = np.random.default_rng(2)
+    c, w = rng.uniform(-2, 2, (500, 2)), rng.uniform(0, 0.5, (500, 2))
+    out = prog(c - w, c + w)[0]
+    for _ in range(20):
+        P = c + w * rng.uniform(-1, 1, (500, 2))
+        v = f(P[:, 0], P[:, 1])
+        slack = 1e-13 * (1 + np.abs(v))
+        assert np.all(out.lo <= v + slack) and np.all(v - slack <= out.hi)
