@@ -19,7 +19,7 @@ from .baseline import Probing
 from .controller import Controller, ControllerState
 from .errors import BuildError, InputError
 from .extrapolation import PointTerms
-from .identifier import HistoryStack, SavitzkyGolay
+from .identifier import HistoryStack, Hold, SavitzkyGolay, Window, integral_coeffs, window
 from .scenario import Scenario
 
 
@@ -42,6 +42,42 @@ def build(scn: Scenario, controller_class: type[Controller] | None = None, notes
     if ctrl is None:
         ctrl = (controller_class or implementation(law, str(scn.path)))(*args, **options)
     return ctrl, initial_state(scn)
+
+
+def hold(kind: str, integrator: str) -> Hold:
+    """What the loops of :mod:`cladp_verify.simulation` hold over a master step
+    (:data:`~cladp_verify.identifier.Hold`): in Co-Simulation the input (the FMU integrates
+    itself with ``u`` held); in Model Exchange with ``euler`` or ``imex`` the plant's whole
+    rate (its states take explicit Euler steps); with another integrator nothing (its
+    stages evaluate the controller inside the step)."""
+    if kind == "CS":
+        return "input"
+    return "rate" if integrator in ("euler", "imex") else "none"
+
+
+def integral_steps(scn: Scenario) -> int:
+    """The integral identifier's window ``history.integral_window`` in master steps."""
+    cfg = scn.config
+    return max(1, int(round(cfg.history.integral_window / cfg.dt)))
+
+
+def sample_window(scn: Scenario) -> Window | None:
+    """How the history stack's samples of ``scn`` are made (:func:`~cladp_verify.identifier.window`):
+    None with the FMU's exact derivatives; the integral form with ``controller.identifier =
+    "integral"``; else the Savitzky-Golay derivative, paired with the state and input of its
+    instant as the loop applies them (:func:`hold`), or at the window's centre where that is
+    the same instant (a multi-stage Model Exchange integrator) or the laws' variant says so
+    (the published code's)."""
+    cfg = scn.config
+    dt, kind = cfg.dt, cfg.plant.kind
+    held = hold(kind, cfg.plant.integrator)
+    if cfg.controller.identifier == "integral":
+        return window(integral_coeffs(integral_steps(scn), dt), dt, held)
+    if cfg.controller.derivatives == "exact":
+        return None
+    h = cfg.history
+    c = SavitzkyGolay(h.savgol_window, h.savgol_order, dt, scn.model.n).coeffs
+    return window(c, dt, held, centred=held == "none" or laws.VARIANTS["laws"][cfg.controller.laws].centred)
 
 
 def probe(scn: Scenario) -> Probing | None:
@@ -90,12 +126,9 @@ def _compiled(scn: Scenario, law: laws.Law, args: tuple, options: dict[str, Any]
     if not kernel.available():
         notes.append('controller.kernel = "c" but no C compiler was found (set CC); the NumPy controller ran')
         return None
-    h = cfg.history
-    coeffs = None if cfg.controller.derivatives == "exact" else \
-        SavitzkyGolay(h.savgol_window, h.savgol_order, cfg.dt, scn.model.n).coeffs
     try:
         return kernel.CompiledController(*args, limits=(cfg.plant.divergence_limit, cfg.controller.divergence_limit),
-                                         sg_coeffs=coeffs, sample_from=h.start, **options)
+                                         window=sample_window(scn), sample_from=cfg.history.start, **options)
     except (BuildError, OSError) as e:          # OSError: the kernel's C file or the cache cannot be read or written
         notes.append(f"the compiled controller kernel could not be built; the NumPy controller ran ({e})")
         return None

@@ -2,12 +2,15 @@
 
 The update laws are pure functions on arrays. The history stack keeps the recorded
 samples ``(Y_j, xdot_j - f0_j - g_j u_j)`` and their sums; the Savitzky-Golay
-differentiator supplies ``xdot_j`` from sampled states.
+differentiator supplies ``xdot_j`` from sampled states, and :class:`Window` says how a
+sample is made from a window of sampled states and inputs: the derivative estimate with
+the model terms filtered as the plant saw them (:func:`window`), or the integral form of
+Parikh, Kamalapurkar and Dixon (:func:`integral_coeffs`).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 
@@ -157,3 +160,84 @@ class SavitzkyGolay:
         if self.count < self.window:
             return None
         return self.coeffs @ self.buf
+
+
+def integral_coeffs(steps: int, dt: float) -> np.ndarray:
+    """The weights on the ``steps + 1`` sampled states of a window ``Delta = steps dt`` long
+    that give ``(x(t) - x(t - Delta)) / Delta`` (oldest sample first): integral concurrent
+    learning (Parikh, Kamalapurkar and Dixon, "Integral concurrent learning: adaptive control
+    with parameter convergence using finite excitation", 2019, their eq. for the
+    integrated dynamics ``x(t) - x(t - Delta) = int f0 + (int Y) theta + int g u``), divided
+    by ``Delta`` so that a sample is a window mean and the gains keep their meaning."""
+    if steps < 1:
+        raise ValueError("the integral window must be at least one step long")
+    c = np.zeros(steps + 1)
+    c[0], c[-1] = -1.0 / (steps * dt), 1.0 / (steps * dt)
+    return c
+
+
+#: How the master holds what the plant integrates over a step (:func:`window`): ``rate``
+#: the plant's whole rate (a Model Exchange plant stepped by explicit Euler), ``input`` the
+#: input only (Co-Simulation: the FMU integrates itself with ``u`` held), ``none`` nothing
+#: (a multi-stage integrator evaluates the input inside the step).
+Hold = Literal["rate", "input", "none"]
+HOLDS: tuple[str, ...] = ("rate", "input", "none")
+
+
+@dataclass(frozen=True)
+class Window:
+    """How one sample ``(Y_c, d_c)`` of the history stack (`eq:RankCond`) is made from the
+    last ``W`` sampled states ``x_k``, inputs ``u_k`` and model terms ``f0_k``, ``Y_k``,
+    ``g_k`` (oldest first):
+
+    ``Y_c = sum_k b_k Y_k``, ``d_c = sum_k c_k x_k - sum_k b_k f0_k - sum_k g_k (now_k u_k + prev_k u_(k-1))``.
+
+    ``centred``: the published code's pairing instead, ``Y_c = Y(x_m)``,
+    ``d_c = sum_k c_k x_k - f0(x_m) - g(x_m) u_m`` at the window's centre ``m``.
+    """
+
+    c: np.ndarray
+    b: np.ndarray
+    now: np.ndarray
+    prev: np.ndarray
+    centred: bool = False
+
+    @property
+    def size(self) -> int:
+        return len(self.c)
+
+
+def window(c: np.ndarray, dt: float, hold: Hold, centred: bool = False) -> Window:
+    """The :class:`Window` of the weights ``c`` on sampled states (``sum_k c_k x_k``
+    estimates a state derivative or, for :func:`integral_coeffs`, a window mean of it).
+
+    Pairing each derivative estimate with the same instant (`eq:ThetaUpdate`'s
+    ``xdot_j - f0_j - g_j u_j = Y_j theta``): since ``sum_k c_k = 0``,
+    ``sum_k c_k x_k = sum_i a_i (1/dt) int_(t_i)^(t_(i+1)) xdot`` with ``a_i = dt sum_(j>i) c_j``,
+    so ``sum_k c_k x_k = sum_i a_i (mean over step i of f0 + Y theta + g u)`` exactly, and
+    every model term is filtered by those ``a_i`` over what the plant integrated in each
+    step. With ``hold = "rate"`` (explicit Euler: the rate at ``t_i`` is the step's rate) the
+    step means are the values at ``t_i`` and the sample is exact; with ``"input"`` (``u_i``
+    held, the state continuous) the means of ``f0``, ``Y`` and ``g`` are trapezoids and ``u``
+    is ``u_i``; with ``"none"`` every mean is a trapezoid. The trapezoids err by O(dt^2).
+    Pairing the centred estimate with ``u`` at the centre instead errs by
+    ``g (u_m - u_(m-1)) / 2``, O(dt) (:attr:`Window.centred`, the published code's); with
+    ``hold = "none"`` and a Savitzky-Golay ``c`` it is exact to the filter's order, and the
+    caller chooses it."""
+    c = np.asarray(c, float)
+    W = len(c)
+    if centred:
+        e = np.zeros(W)
+        e[(W - 1) // 2] = 1.0
+        return Window(c, e, e, np.zeros(W), True)
+    a = np.zeros(W)
+    a[:-1] = dt * np.cumsum(c[::-1])[::-1][1:]          # a_i = dt sum_(j>i) c_j; a_(W-1) = 0
+    before = np.concatenate([[0.0], a[:-1]])            # a_(k-1), a_(-1) = 0
+    if hold == "rate":
+        return Window(c, a, a, np.zeros(W))
+    trapezoid = 0.5 * (a + before)
+    if hold == "input":
+        return Window(c, trapezoid, 0.5 * a, 0.5 * before)
+    if hold == "none":
+        return Window(c, trapezoid, trapezoid, np.zeros(W))
+    raise ValueError(f"unknown hold {hold!r}; the holds are {', '.join(HOLDS)}")

@@ -28,7 +28,7 @@ from sympy.printing.c import C99CodePrinter
 from . import functions, laws, layout
 from .controller import Controller, Diagnostics, Evaluation, Point
 from .errors import BuildError
-from .identifier import HistoryStack
+from .identifier import HistoryStack, Window
 from .model import ControlAffineModel
 
 KINDS = ("c", "numpy")
@@ -195,25 +195,28 @@ class CompiledController(Controller):
 
     kernel = "c"
 
-    def __init__(self, *args, limits=(np.inf, np.inf), sg_coeffs=None, sample_from=0.0, **kwargs):
+    def __init__(self, *args, limits=(np.inf, np.inf), window: Window | None = None, sample_from=0.0, **kwargs):
         super().__init__(*args, **kwargs)
         model, k, P, H = self.model, self.gains, self.points, self.history
         assert isinstance(H, HistoryStack)                  # the NumPy stack given, until the kernel's replaces it
         self.lib = load(model)
         n, p, m, L = model.n, model.p, model.m, model.L
         c = lambda a: np.ascontiguousarray(a, dtype=float)
-        W = len(sg_coeffs) if sg_coeffs is not None else 0            # 0: exact derivatives, no window
+        W = window.size if window is not None else 0            # 0: exact derivatives, no window
+        self.centred = window is None or window.centred
+        weights = {"w_" + name: c(getattr(window, attr) if window is not None else np.zeros(1))
+                   for name, attr in (("x", "c"), ("b", "b"), ("now", "now"), ("prev", "prev"))}
         self._keep = keep = {
             "k_x": c(k.k_x), "Gamma_theta": c(k.Gamma_theta), "Q": c(self.Q), "R": c(self.R), "Rinv": c(self.Rinv),
             "Pc": c(P.c), "PA": c(P.A), "PBg": c(P.Bg), "PxQx": c(P.xQx),
             "Hvec": np.zeros((p, p)), "Hval": np.zeros(p), "Hint": np.zeros(len(layout.Counter), np.int64), "Hlam": np.zeros(1),
-            "sg_coeffs": c(sg_coeffs if W else np.zeros(1)),
+            **weights, "T_buf": np.zeros((max(W, 1), n + n * p + n * m + L * n)),
             "x_buf": np.zeros((max(W, 1), n)), "u_buf": np.zeros((max(W, 1), m)),
             "sg_count": np.zeros(1, np.int64), "imex": np.eye(p), "imex_version": np.full(1, -1, np.int64)}
         H.S, H.b = np.zeros((p, p)), np.zeros(p)            # written in place by the kernel
         for name in ("Y", "d", "_YtY"):
             setattr(H, name, c(getattr(H, name)))
-        ctx = Context(N=len(P), M=H.size, W=W,
+        ctx = Context(N=len(P), M=H.size, W=W, centred=int(self.centred),
                       **laws.kernel_flags(self.laws, self.actor_law), learning=int(self.learning),
                       eta_c1=k.eta_c1, eta_c2=k.eta_c2, eta_a1=k.eta_a1, eta_a2=k.eta_a2, beta=k.beta, nu=k.nu,
                       Gamma_bar=k.Gamma_bar, k_theta=k.k_theta, x_limit=limits[0], w_limit=limits[1],
@@ -283,7 +286,9 @@ class CompiledController(Controller):
         return status
 
     def raise_at_sample(self, x, windowed: bool):
-        at = self._keep["x_buf"][(len(self._keep["x_buf"]) - 1) // 2] if windowed else x
+        """Raise the error of the model's terms at the state ``cv_sample`` offered: the
+        window's centre (``windowed`` and :attr:`centred`), else ``x``."""
+        at = self._keep["x_buf"][(len(self._keep["x_buf"]) - 1) // 2] if windowed and self.centred else x
         self.model.terms(at)                       # raises ArithmeticError naming the term
         raise ArithmeticError(f"the model's terms are not finite at x = {np.round(at, 6).tolist()}")
 

@@ -72,12 +72,16 @@ class Law:
 @dataclass(frozen=True)
 class Variant:
     """One value of ``controller.laws`` or ``controller.actor``: its equations and the
-    value ``flag`` it gives the kernel's ``cv_ctx`` field (:data:`KERNEL_FLAGS`)."""
+    value ``flag`` it gives the kernel's ``cv_ctx`` field (:data:`KERNEL_FLAGS`).
+    ``centred``: the history stack pairs the Savitzky-Golay derivative with the state and
+    input at the window's centre, as the published code's identifier does (its SysID block),
+    instead of filtering the input as the loop held it (:func:`cladp_verify.identifier.window`)."""
 
     name: str
     summary: str
     equations: tuple[str, ...]
     flag: int
+    centred: bool = False
 
 
 BUILTIN: dict[str, Law] = {law.name: law for law in (
@@ -98,7 +102,8 @@ VARIANTS: dict[str, dict[str, Variant]] = {
     "laws": {v.name: v for v in (
         Variant("paper", "the paper's identifier and gain laws", ("eq:ThetaUpdate", "eq:criticupdate"), 1),
         Variant("published-code", "the published code's variants (theta's sum divided by M, the Gamma law "
-                "normalized by rho^2)", ("eq:ThetaUpdate", "eq:criticupdate"), 0))},
+                "normalized by rho^2, the Savitzky-Golay derivative paired with the state and input at the window's "
+                "centre)", ("eq:ThetaUpdate", "eq:criticupdate"), 0, centred=True))},
     "actor": {v.name: v for v in (
         Variant("full", "eq:actorupdate", ("eq:actorupdate",), 1),
         Variant("reduced", "the reduced Wa_dot = eta_a1 (Wc - Wa) of the published robot code", (), 0))}}

@@ -27,6 +27,7 @@ Matrixish = float | list[float] | list[list[float]]
 MAX_STEPS = 100_000_000        # duration / dt
 MAX_POINTS = 100_000           # extrapolation points and candidates
 MAX_HISTORY = 10_000           # history.size
+MAX_INTEGRAL_STEPS = 10_000    # history.integral_window / dt
 MAX_MESH_STEPS = 2_000_000     # optimal_control: horizon / mesh * 2^refinements
 
 
@@ -153,6 +154,12 @@ class ControllerConfig(_Strict):
         "full", description="the actor law: " + _variants("actor"))
     derivatives: Literal["savitzky-golay", "exact"] = Field("savitzky-golay", description="state derivatives "
                                                             "for the history stack: filtered, or the FMU's (ME only)")
+    identifier: Literal["derivative", "integral"] = Field(
+        "derivative", description="what the history stack of eq:ThetaUpdate stores: `derivative`, samples "
+        "xdot - f0 - g u = Y theta with xdot from controller.derivatives (a Savitzky-Golay estimate is paired with "
+        "f0, Y and g u filtered as the loop held them over each step, the published-code laws excepted); "
+        "`integral`, integral concurrent learning (Parikh, Kamalapurkar and Dixon, 2019): means over "
+        "history.integral_window of Y, f0 and g u and (x(t) - x(t - Delta)) / Delta, no state derivatives")
     divergence_limit: float = Field(1e6, gt=0, description="a run stops as diverged when a weight or parameter "
                                     "estimate exceeds this in magnitude")
     learning: bool = Field(True, description="false: a frozen policy, u = the policy of eq:Vu with initial.Wa (plus "
@@ -220,6 +227,9 @@ class HistoryConfig(_Strict):
     size: int = Field(30, gt=0, le=MAX_HISTORY, description="number of stored samples M")
     savgol_window: int = Field(9, gt=2, description="Savitzky-Golay window (odd)")
     savgol_order: int = Field(5, gt=0, description="Savitzky-Golay polynomial order")
+    integral_window: float = Field(0.1, gt=0, description="controller.identifier = \"integral\": the window "
+                                   "Delta (s), whole master steps (rounded, at least one, at most "
+                                   f"{MAX_INTEGRAL_STEPS} samples)")
     start: float = Field(0.0, ge=0, description="the stack takes samples from this time on (s); the "
                          "Savitzky-Golay window fills from then, so that measurements before it (a settling "
                          "sensor, the zero input an FMI master gives before its first exchange) never reach "
@@ -489,6 +499,14 @@ class ScenarioConfig(_Strict):
         if self.controller.derivatives == "exact" and self.plant.kind != "ME":
             raise InputError('exact derivatives come from the FMU\'s Model Exchange derivatives; use plant.kind = "ME"',
                              key="controller.derivatives")
+        if self.controller.identifier == "integral":
+            if self.controller.derivatives == "exact":
+                raise InputError('the integral identifier uses no state derivatives; remove controller.derivatives = '
+                                 '"exact" or use controller.identifier = "derivative"', key="controller.derivatives")
+            steps = self.history.integral_window / self.dt
+            if not 0.5 <= steps <= MAX_INTEGRAL_STEPS:
+                raise InputError(f"is {steps:.4g} master steps (dt = {self.dt:g}); it must be between one step and "
+                                 f"{MAX_INTEGRAL_STEPS}", key="history.integral_window")
         if self.optimal_control.enabled and self.reference.theta is None:
             raise InputError("the optimal-control reference needs reference.theta (the true parameters)",
                              key="reference.theta")

@@ -28,6 +28,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .controller import Controller, ControllerState, Diagnostics
+from .controllers import sample_window
 from .fmu.plant import Exchange
 from .identifier import SavitzkyGolay, Stack
 from .integrators import Integrator, Stiff
@@ -129,18 +130,25 @@ class Stepper:
 
 
 class Sampler:
-    """Feeds the NumPy history stack: Savitzky-Golay derivatives of the sampled states
-    (available ``delay`` samples after the recorded instant), or the plant's exact derivative."""
+    """Feeds the NumPy history stack: the plant's exact derivative, or a sample made from a
+    window of sampled states and inputs by the scenario's
+    :class:`~cladp_verify.identifier.Window` (:func:`~cladp_verify.controllers.sample_window`):
+    a Savitzky-Golay derivative or the integral form, available once the window is full."""
 
     def __init__(self, scn: Scenario, stack: Stack, dt: float):
         h = scn.config.history
         self.model, self.stack = scn.model, stack
-        self.exact = scn.config.controller.derivatives == "exact"
+        self.window = sample_window(scn)
+        self.exact = self.window is None
         self.start = h.start
-        n, m = scn.model.n, scn.model.m
-        self.sg = None if self.exact else SavitzkyGolay(h.savgol_window, h.savgol_order, dt, n)
-        self.u_buf = np.zeros((h.savgol_window, m))
-        self.x_buf = np.zeros((h.savgol_window, n))
+        n, m, p = scn.model.n, scn.model.m, scn.model.p
+        W = self.window.size if self.window is not None else 1
+        self.sg = None if self.window is None or not self.window.centred else \
+            SavitzkyGolay(h.savgol_window, h.savgol_order, dt, n)
+        self.u_buf = np.zeros((W, m))
+        self.x_buf = np.zeros((W, n))
+        self.f0_buf, self.Y_buf, self.g_buf = np.zeros((W, n)), np.zeros((W, n, p)), np.zeros((W, n, m))
+        self.count = 0
 
     def sample(self, x: np.ndarray, u: np.ndarray, xdot: np.ndarray | None = None, t: float = np.inf) -> None:
         """Offer the measurement at time ``t`` (nothing before ``history.start``)."""
@@ -151,15 +159,34 @@ class Sampler:
             return
         self.x_buf[:-1], self.u_buf[:-1] = self.x_buf[1:], self.u_buf[1:]
         self.x_buf[-1], self.u_buf[-1] = x, u
-        assert self.sg is not None
-        d = self.sg.push(x)
-        if d is not None:
-            c = self.sg.delay
-            self._offer(self.x_buf[-1 - c], self.u_buf[-1 - c], d)
+        if self.sg is not None:                     # the published code's pairing
+            d = self.sg.push(x)
+            if d is not None:
+                c = self.sg.delay
+                self._offer(self.x_buf[-1 - c], self.u_buf[-1 - c], d)
+            return
+        self._filtered(x)
 
     def _offer(self, x, u, xdot):
         t = self.model.terms(x)
         self.stack.offer(t.Y, xdot - t.f0 - t.g @ u)
+
+    def _filtered(self, x: np.ndarray) -> None:
+        """:class:`~cladp_verify.identifier.Window`'s sample: the model terms at each sample
+        once, when it arrives; the sample once the window is full."""
+        terms = self.model.terms(x)
+        for buf, value in ((self.f0_buf, terms.f0), (self.Y_buf, terms.Y), (self.g_buf, terms.g)):
+            buf[:-1] = buf[1:]
+            buf[-1] = value
+        self.count += 1
+        w = self.window
+        assert w is not None
+        if self.count < w.size:
+            return
+        v = w.now[:, None] * self.u_buf
+        v[1:] += w.prev[1:, None] * self.u_buf[:-1]
+        Yc = np.einsum("k,knp->np", w.b, self.Y_buf)
+        self.stack.offer(Yc, (w.c @ self.x_buf - w.b @ self.f0_buf) - np.einsum("knm,km->n", self.g_buf, v))
 
 
 class _Controlled(Stepper):

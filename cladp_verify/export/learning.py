@@ -2,8 +2,8 @@
 (``cladp-verify export SCENARIO -o controller.fmu --learning``).
 
 The FMU holds the whole controller of `eq:observer`, `eq:ThetaUpdate` (with the history
-stack of `eq:RankCond` and its Savitzky-Golay sampler), `eq:criticupdate`, `eq:actorupdate`
-and `eq:Vu`: ``x_hat``, ``theta_hat``, ``Wc``, ``Wa`` and ``Gamma`` are its state, and it
+stack of `eq:RankCond` and its sampler, a Savitzky-Golay derivative or the integral form),
+`eq:criticupdate`, `eq:actorupdate` and `eq:Vu`: ``x_hat``, ``theta_hat``, ``Wc``, ``Wa`` and ``Gamma`` are its state, and it
 learns online inside any FMI master. Its C is the controller kernel's
 (``templates/kernel.c`` over the generated ``cv_terms``, with ``templates/controller.c``)
 under the exported FMUs' FMI layer (``templates/layer.c`` with ``fmi2.c`` or ``fmi3.c``), stepped as the toolkit's loops step the kernel, so a
@@ -13,8 +13,8 @@ plant in ME stepped by explicit Euler the ME run with ``euler`` or ``imex``
 (tests/test_export.py).
 
 What the scenario fixes is compiled in: the model, the cost ``Q``, ``R``, the terms at the
-extrapolation points, the history stack's size, the Savitzky-Golay filter for the
-scenario's ``dt`` (the FMU's fixed communication step), the probe, the divergence limits
+extrapolation points, the history stack's size, the sampler's window for the scenario's
+``dt`` (the FMU's fixed communication step; :func:`~cladp_verify.controllers.sample_window`), the probe, the divergence limits
 and the integrator. The gains, ``history.start``, ``k_x``, ``Gamma_theta`` and the initial ``x_hat``,
 ``theta``, ``Wc``, ``Wa`` and ``Gamma`` are parameters, with the scenario's values as start
 values.
@@ -27,7 +27,6 @@ import numpy as np
 
 from .. import controllers, kernel, laws
 from ..errors import InputError
-from ..identifier import SavitzkyGolay
 from ..layout import CONTROLLER_STATE, Counter, Field, Table
 from .archive import Variable, build_fmu, c_array, c_double, fmu_files, guid, overrides_annotation, overrides_note
 
@@ -125,7 +124,8 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     cfg, model = scn.config, scn.model
     ctrl, z0 = controllers.build(scn, compiled=False)
     P, h = ctrl.points, cfg.history
-    sg = SavitzkyGolay(h.savgol_window, h.savgol_order, cfg.dt, model.n).coeffs
+    win = controllers.sample_window(scn)
+    assert win is not None                     # _check refused exact derivatives
     probe = cfg.probing
     amps = list(probe.amplitudes) if probe else []
     phases = list(probe.phases or [0.0] * len(amps)) if probe else []
@@ -134,7 +134,7 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
     starts = [v.start for v in rows if v.causality == "parameter"]
     gid = guid("learning", scn.sha256, scn.config.model_dump_json(), *(["fmi3"] if fmi == 3 else []))
     head = [kernel.terms_source(model),
-            f"#define CV_POINTS {len(P.xQx)}", f"#define CV_HISTORY {h.size}", f"#define CV_WINDOW {len(sg)}",
+            f"#define CV_POINTS {len(P.xQx)}", f"#define CV_HISTORY {h.size}", f"#define CV_WINDOW {win.size}", f"#define CV_CENTRED {int(win.centred)}",
             *PARAMETERS.at(n=model.n, p=model.p, z=len(z0)).c_defines(),
             "static const int cv_int_outputs[] = {" + ", ".join(f"CV_HINT_{c.name}" for _, c, _ in INT_OUTPUTS) + "};",
             "#define CV_SET_KERNEL_FLAGS(k) (" + ", ".join(f"(k)->{f} = {v}" for f, v in flags.items()) + ")",
@@ -149,7 +149,8 @@ def _files(scn, fmi: int) -> dict[str, bytes]:
             f"#define CV_PROBE_OFF {c_double(probe.off_time) if probe and probe.off_time is not None else '-1.0'}",
             c_array("cv_Q", ctrl.Q.ravel()), c_array("cv_R", ctrl.R.ravel()), c_array("cv_Rinv", ctrl.Rinv.ravel()),
             c_array("cv_Pc", P.c.ravel()), c_array("cv_PA", P.A.ravel()), c_array("cv_PBg", P.Bg.ravel()),
-            c_array("cv_PxQx", P.xQx.ravel()), c_array("cv_sg", sg),
+            c_array("cv_PxQx", P.xQx.ravel()), c_array("cv_wx", win.c), c_array("cv_wb", win.b),
+            c_array("cv_wnow", win.now), c_array("cv_wprev", win.prev),
             c_array("cv_probe_a", amps), c_array("cv_probe_w", list(probe.frequencies) if probe else []),
             c_array("cv_probe_p", phases),
             c_array("cv_start", starts)]

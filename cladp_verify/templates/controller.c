@@ -7,8 +7,8 @@
  * Co-Simulation loop steps it (simulation._run_cs over stepper.KernelStepper, kernel.c's
  * cv_step_cs): at each communication point the master
  * sets the measured state x and reads the control u = policy + probe, computed by cv_rates
- * at (t, x, z); the step then offers the sample to the history stack (cv_sample,
- * Savitzky-Golay derivative) and advances z with the scenario's integrator, x held over
+ * at (t, x, z); the step then offers the sample to the history stack (cv_sample, the
+ * scenario's window: a Savitzky-Golay derivative or the integral form) and advances z with the scenario's integrator, x held over
  * the step. Everything else is kernel.c, the same file the toolkit compiles.
  *
  * Above this file the export writes: the value references (generated from the model
@@ -19,8 +19,8 @@
  * parameter vector's CV_PAR_* offsets (export.learning.PARAMETERS), the run's constants
  * (CV_* sizes; CV_SET_KERNEL_FLAGS, the law's variants in cv_ctx from laws.kernel_flags;
  * CV_INTEGRATOR, one of CV_EULER, CV_IMEX, CV_RK4; the point terms cv_Pc, cv_PA, cv_PBg,
- * cv_PxQx, the cost cv_Q, cv_R, cv_Rinv, the Savitzky-Golay coefficients cv_sg, the
- * probe), the parameters' start values cv_start and the Integer outputs' counters
+ * cv_PxQx, the cost cv_Q, cv_R, cv_Rinv, the sampler's window CV_CENTRED, cv_wx, cv_wb,
+ * cv_wnow, cv_wprev (identifier.Window), the probe), the parameters' start values cv_start and the Integer outputs' counters
  * cv_int_outputs, and inverse.c and kernel.c. No offset or code here is written by hand.
  *
  * Float value references: 0 time; then the blocks VR_X (x, the inputs), VR_U (u,
@@ -52,7 +52,7 @@ typedef struct {
     double HY[HM * n * p], Hd[HM * n], HYtY[HM * p * p], HS[p * p], Hb[p], Hvec[p * p], Hval[p];
     int64_t Hint[CV_HINT_SIZE];
     double Hlam[1];
-    double x_buf[WN * n], u_buf[WN * m];
+    double x_buf[WN * n], u_buf[WN * m], T_buf[WN * NT];
     int64_t sg_count[1];
     double imex[p * p];
     int64_t imex_version[1];
@@ -106,7 +106,8 @@ static void cl_bind(Model *c)
     k->Q = cv_Q; k->R = cv_R; k->Rinv = cv_Rinv;
     k->Pc = cv_Pc; k->PA = cv_PA; k->PBg = cv_PBg; k->PxQx = cv_PxQx;
     k->HY = s->HY; k->Hd = s->Hd; k->HYtY = s->HYtY; k->HS = s->HS; k->Hb = s->Hb; k->Hvec = s->Hvec; k->Hval = s->Hval;
-    k->Hint = s->Hint; k->Hlam = s->Hlam; k->sg_coeffs = cv_sg; k->x_buf = s->x_buf; k->u_buf = s->u_buf;
+    k->Hint = s->Hint; k->Hlam = s->Hlam; k->x_buf = s->x_buf; k->u_buf = s->u_buf; k->T_buf = s->T_buf;
+    k->centred = CV_CENTRED; k->w_x = cv_wx; k->w_b = cv_wb; k->w_now = cv_wnow; k->w_prev = cv_wprev;
     k->sg_count = s->sg_count; k->imex = s->imex; k->imex_version = s->imex_version;
 }
 
@@ -119,7 +120,8 @@ static void cl_start(Model *c)
     memset(s->HS, 0, sizeof s->HS); memset(s->Hb, 0, sizeof s->Hb);
     memset(s->Hvec, 0, sizeof s->Hvec); memset(s->Hval, 0, sizeof s->Hval);
     memset(s->Hint, 0, sizeof s->Hint); s->Hlam[0] = 0.0;
-    memset(s->x_buf, 0, sizeof s->x_buf); memset(s->u_buf, 0, sizeof s->u_buf); s->sg_count[0] = 0;
+    memset(s->x_buf, 0, sizeof s->x_buf); memset(s->u_buf, 0, sizeof s->u_buf); memset(s->T_buf, 0, sizeof s->T_buf);
+    s->sg_count[0] = 0;
     memset(s->imex, 0, sizeof s->imex);
     for (int a = 0; a < p; a++) s->imex[a * p + a] = 1.0;
     s->imex_version[0] = -1;

@@ -348,11 +348,46 @@ int cv_offer(cv_ctx *c, const double *Yc, const double *dc)
     return 1;
 }
 
+/* stepper.Sampler._filtered: the terms at the newest sample x_buf[W-1] into T_buf; once
+ * the window is full the sample of identifier.Window,
+ *     Y_c = sum_k b_k Y_k,  d_c = sum_k c_k x_k - sum_k b_k f0_k - sum_k g_k (now_k u_k + prev_k u_(k-1)),
+ * is offered. Returns as cv_sample. */
+static int cv_window_sample(cv_ctx *c)
+{
+    const int64_t W = c->W;
+    memmove(c->T_buf, c->T_buf + NT, sizeof(double) * (W - 1) * NT);
+    double *Tw = c->T_buf + (W - 1) * NT;
+    cv_terms(c->x_buf + (W - 1) * n, Tw);
+    if (!cv_finite(NT, Tw)) return -1;
+    if (++*c->sg_count < W) return 0;
+    double Yc[n * p], dx[n], f[n], gu[n], dc[n];
+    memset(Yc, 0, sizeof Yc); memset(dx, 0, sizeof dx); memset(f, 0, sizeof f); memset(gu, 0, sizeof gu);
+    for (int64_t k = 0; k < W; k++) {
+        const double *T = c->T_buf + k * NT, *f0 = T, *Y = T + n, *g = T + n + n * p;
+        const double *xk = c->x_buf + k * n, *uk = c->u_buf + k * m, *up = k ? uk - m : uk;
+        const double wc = c->w_x[k], wb = c->w_b[k], wn = c->w_now[k], wp = k ? c->w_prev[k] : 0.0;
+        double v[m];
+        for (int j = 0; j < m; j++) v[j] = wn * uk[j] + wp * up[j];
+        for (int r = 0; r < n; r++) {
+            double s = 0.0;
+            for (int j = 0; j < m; j++) s += g[r * m + j] * v[j];
+            gu[r] += s;
+            dx[r] += wc * xk[r];
+            f[r] += wb * f0[r];
+            for (int q = 0; q < p; q++) Yc[r * p + q] += wb * Y[r * p + q];
+        }
+    }
+    for (int r = 0; r < n; r++) dc[r] = (dx[r] - f[r]) - gu[r];
+    return cv_offer(c, Yc, dc);
+}
+
 /* simulation.Sampler.sample at time t: nothing before sample_from (history.start); then,
- * with `xdot` NULL, push (x, u) into the Savitzky-Golay window and offer the sample at its
- * centre once the window is full; else offer (x, u, xdot).
+ * with `xdot` NULL, push (x, u) into the window and, once it is full, offer its sample:
+ * with `centred` the Savitzky-Golay derivative at the centre with the centre's (x, u),
+ * else cv_window_sample's; with `xdot` given offer (x, u, xdot).
  * Returns 1 stored, 0 not stored or not yet offered, -1 when the model terms at the
- * offered state are not finite (Python then names the culprit). */
+ * offered state (filtered window: the newest state) are not finite (Python then names the
+ * culprit). */
 int cv_sample(cv_ctx *c, double t, const double *x, const double *u, const double *xdot)
 {
     const double *xs = x, *us = u;
@@ -364,10 +399,11 @@ int cv_sample(cv_ctx *c, double t, const double *x, const double *u, const doubl
         memmove(c->u_buf, c->u_buf + m, sizeof(double) * (W - 1) * m);
         memcpy(c->x_buf + (W - 1) * n, x, sizeof(double) * n);
         memcpy(c->u_buf + (W - 1) * m, u, sizeof(double) * m);
+        if (!c->centred) return cv_window_sample(c);
         if (++*c->sg_count < W) return 0;
         for (int k = 0; k < n; k++) {
             double s = 0.0;
-            for (int64_t w = 0; w < W; w++) s += c->sg_coeffs[w] * c->x_buf[w * n + k];
+            for (int64_t w = 0; w < W; w++) s += c->w_x[w] * c->x_buf[w * n + k];
             d[k] = s;
         }
         const int64_t centre = (W - 1) / 2;
