@@ -80,6 +80,20 @@ def sample_window(scn: Scenario) -> Window | None:
     return window(c, dt, held, centred=held == "none" or laws.VARIANTS["laws"][cfg.controller.laws].centred)
 
 
+def sampling(scn: Scenario) -> dict[str, Any]:
+    """How the history stack's samples of ``scn`` are made, for the run's settings:
+    ``source`` (``exact``: the FMU's derivatives; ``savitzky-golay``; ``integral``), and for
+    a window its ``samples``, the ``hold`` of :func:`hold` and the ``pairing``
+    (``centre``: the estimate with x and u at the window's centre; ``filtered``: with the
+    model terms filtered by :func:`~cladp_verify.identifier.window`)."""
+    cfg, win = scn.config, sample_window(scn)
+    if win is None:
+        return {"source": "exact"}
+    return {"source": "integral" if cfg.controller.identifier == "integral" else "savitzky-golay",
+            "samples": win.size, "hold": hold(cfg.plant.kind, cfg.plant.integrator),
+            "pairing": "centre" if win.centred else "filtered"}
+
+
 def probe(scn: Scenario) -> Probing | None:
     """The probing signal of ``[probing]``, or None."""
     p = scn.config.probing

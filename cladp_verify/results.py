@@ -84,6 +84,8 @@ class Settings:
     laws: str | None = None
     actor: str | None = None
     derivatives: str | None = None
+    identifier: str | None = None     # controller.identifier: "derivative" or "integral"
+    sampling: dict[str, Any] | None = None      # how the history stack's samples were made (stepper.Sampler)
     extrapolation_points: int | None = None
     point_design: dict[str, Any] | None = None
     toolkit_version: str | None = None

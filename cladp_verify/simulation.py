@@ -333,6 +333,7 @@ def requested_settings(scn: Scenario, **run) -> Settings:
     return Settings(dt=cfg.dt, duration=cfg.duration, kind=cfg.plant.kind,
                     integrator=name if cfg.plant.kind == "ME" else f"fmu internal + controller {name}",
                     laws=cfg.controller.laws, actor=cfg.controller.actor, derivatives=cfg.controller.derivatives,
+                    identifier=cfg.controller.identifier, sampling=controllers.sampling(scn),
                     learning=cfg.controller.learning, algorithm=cfg.controller.algorithm,
                     extrapolation_points=len(scn.points), point_design=scn.design, toolkit_version=__version__,
                     **run)
