@@ -166,9 +166,10 @@ def integral_coeffs(steps: int, dt: float) -> np.ndarray:
     """The weights on the ``steps + 1`` sampled states of a window ``Delta = steps dt`` long
     that give ``(x(t) - x(t - Delta)) / Delta`` (oldest sample first): integral concurrent
     learning (Parikh, Kamalapurkar and Dixon, "Integral concurrent learning: adaptive control
-    with parameter convergence using finite excitation", 2019, their eq. for the
-    integrated dynamics ``x(t) - x(t - Delta) = int f0 + (int Y) theta + int g u``), divided
-    by ``Delta`` so that a sample is a window mean and the gains keep their meaning."""
+    with parameter convergence using finite excitation", 2019: the dynamics integrated over
+    the window, ``x(t) - x(t - Delta) = int f0 + (int Y) theta + int g u``, in place of
+    `eq:ThetaUpdate`'s ``xdot_j``), divided by ``Delta`` so that a sample is a window mean
+    and the gains keep their meaning (their ``k_CL`` is ``k_theta / Delta^2``)."""
     if steps < 1:
         raise ValueError("the integral window must be at least one step long")
     c = np.zeros(steps + 1)
