@@ -92,7 +92,8 @@ class Settings:
     overrides: list[str] = field(default_factory=list)
     isolated: bool = False
     run_id: str | None = None         # ties results.json, the series, the maps and the report to one run
-    x0_written: dict[str, Any] | None = None    # which x0 entries went in as start values, which as states
+    x0_written: dict[str, Any] | None = None    # which x0 entries took effect as start values, which as states,
+                                                # and which start values the FMU ignored (then set as states)
     kernel: str | None = None         # "c" (compiled) or "numpy", the one the run used
     fast_loop: bool | None = None     # whether the master loop ran its allocation-free path (raw FMI calls)
     learning: bool | None = None      # False: a frozen policy (controller.learning = false)

@@ -23,7 +23,7 @@ import numpy as np
 
 from . import __version__, controllers, integrators, layout
 from .controller import Controller
-from .errors import FMUCallError, Terminated
+from .errors import FMUCallError, InputError, Terminated
 from .fmu.plant import Plant, Selection
 from .identifier import Stack
 from .integrators import Stiff
@@ -224,6 +224,7 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
                cfg.controller.derivatives == "exact", progress)
     compiled = isinstance(ctrl, CompiledController)
     failure = None
+    ignored: list[str] = []
     wall = _time.perf_counter()
     plant = Plant(scn.fmu_path, cfg.plant.kind, structural=cfg.plant.structural)
     try:
@@ -234,6 +235,7 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
             x[list(later)] = list(later.values())
             plant.set_states(x)
         xsel, usel = plant.select(scn.state_vars, "plant.variables"), plant.select(scn.input_vars, "plant.variables")
+        ignored = _settle_x0(scn, plant, xsel)
         run.fast = run.stepper.in_place and (plant.kind == "CS" or plant.info.event_indicators == 0)
         _LOOPS[cfg.plant.kind](run, plant, xsel, usel)
     except FMUCallError as err:
@@ -255,8 +257,9 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     wall = _time.perf_counter() - wall
     settings = _settings(scn, run)
     modes = _x0_modes(scn, plant)
-    settings.x0_written = {"start_values": [v for v, ok in modes if ok],
-                           "continuous_states": [v for v, ok in modes if not ok]}
+    settings.x0_written = {"start_values": [v for v, ok in modes if ok and v not in ignored],
+                           "continuous_states": [v for v, ok in modes if not ok or v in ignored],
+                           "start_values_ignored": ignored}
     settings.kernel, settings.fast_loop = ("c" if compiled else "numpy"), run.fast
     final = _final(series := rec.series(), ctrl.history)
     final.events = plant.events
@@ -300,6 +303,46 @@ def _x0_modes(scn: Scenario, plant: Plant) -> list[tuple[str, bool]]:
     if scn.config.plant.x0 is None:
         return []
     return [(v, plant.info.resolve(v)[0].accepts_start) for v in scn.state_vars]
+
+
+def _settle_x0(scn: Scenario, plant: Plant, xsel: Selection) -> list[str]:
+    """After initialization, the state variables read back against ``plant.x0`` (a start
+    value the FMU ignored: issue 27). In Model Exchange a continuous state that did not
+    take it is set with SetContinuousStates and read again; in Co-Simulation, or where
+    that does not take either, :class:`InputError` on ``plant.x0`` names the variable, its
+    ``causality`` and ``initial``, the value it started at and the parameters that look like
+    start values. Returns the variables whose start value was ignored (and then set)."""
+    x0 = scn.config.plant.x0
+    if x0 is None:
+        return []
+    want = np.asarray(x0, float)
+    off = lambda got: [i for i in range(len(want)) if not abs(got[i] - want[i]) <= 1e-12 * max(1.0, abs(want[i]))]
+    got = plant.get(xsel)
+    bad = off(got)
+    if not bad:
+        return []
+    states = list(plant.info.states)
+    names = [scn.state_vars[i] for i in bad]
+    if plant.kind == "ME" and all(v in states for v in names):
+        x = plant.get_states()
+        for i in bad:
+            x[states.index(scn.state_vars[i])] = want[i]
+        plant.set_states(x)
+        got = plant.get(xsel)
+        if not off(got):
+            return names
+        bad = off(got)
+    i = bad[0]
+    var = scn.state_vars[i]
+    v = plant.info.element(var)
+    like = plant.info.start_like_parameters(var)
+    hint = (f"; the FMU's parameters {', '.join(like)} look like start values: set them in plant.parameters instead"
+            if like else "")
+    how = ("and a Co-Simulation FMU's states cannot be set" if plant.kind == "CS" else
+           "and SetContinuousStates did not set it either" if var in states else "and it is not a continuous state")
+    raise InputError(f"the FMU ignored plant.x0 for {var!r} (causality = {v.causality}, initial = "
+                     f"{v.initial or 'unspecified'}): it starts at {got[i]:.10g} after initialization, not at "
+                     f"{want[i]:.10g}, {how}{hint}; or leave plant.x0 out", file=str(scn.path), key="plant.x0")
 
 
 def _initial_values(scn: Scenario, plant: Plant) -> tuple[dict, dict]:
