@@ -203,6 +203,8 @@ LEARNING_CASES = [
     ("paper_two_state", [], "ME", 3),                         # the same controller as an FMI 3.0 FMU
     ("mass_spring_damper_lqr", [], "CS", 3),
     ("paper_two_state", ["duration=2", 'plant.integrator="rk4"'], "CS", 3),
+    ("paper_two_state", ["duration=2", 'controller.identifier="integral"'], "ME", 2),   # the integral form
+    ("paper_two_state", ["duration=2", 'controller.identifier="integral"', "history.integral_window=0.05"], "CS", 2),
 ]
 
 
