@@ -316,7 +316,8 @@ def _settle_x0(scn: Scenario, plant: Plant, xsel: Selection) -> list[str]:
     if x0 is None:
         return []
     want = np.asarray(x0, float)
-    off = lambda got: [i for i in range(len(want)) if not abs(got[i] - want[i]) <= 1e-12 * max(1.0, abs(want[i]))]
+    # 1e-6: a Float32 variable of FMI 3.0 reads back rounded; a start value that was ignored is off by far more
+    off = lambda got: [i for i in range(len(want)) if not abs(got[i] - want[i]) <= 1e-6 * max(1.0, abs(want[i]))]
     got = plant.get(xsel)
     bad = off(got)
     if not bad:
