@@ -266,6 +266,8 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
     kernel = f", {st['kernel']} kernel" if st.get("kernel") else ""
     if st.get("learning") is False:
         kernel += ", frozen policy (nothing learns)"
+    if st.get("identifier") == "integral":
+        kernel += ", integral identifier"
     print(f"scenario  {s['scenario']['name']}  ({s['status']}, {wall}, "
           f"{st.get('kind', '?')}, {st.get('laws', '?')} laws{kernel})")
     if s.get("failure"):
