@@ -159,7 +159,7 @@ class Sampler:
             return
         self.x_buf[:-1], self.u_buf[:-1] = self.x_buf[1:], self.u_buf[1:]
         self.x_buf[-1], self.u_buf[-1] = x, u
-        if self.sg is not None:                     # the published code's pairing
+        if self.sg is not None:                     # at the centre: the published code, or a multi-stage ME integrator
             d = self.sg.push(x)
             if d is not None:
                 c = self.sg.delay
