@@ -63,7 +63,8 @@ def test_a_law_registered_by_a_package_runs_end_to_end_and_its_critic_reaches_w_
     assert np.max(np.abs(res.final.critic_weights - W_STAR)) < 0.02
     assert np.max(np.abs(res.final.actor_weights - W_STAR)) < 0.02
     paper = simulation.simulate(scenario.load(FLAGSHIP))
-    assert np.max(np.abs(paper.final.critic_weights - res.final.critic_weights)) > 1e-5   # really another law
+    # really another law: both end within 1e-4 of W* (their final weights differ by 4e-6), on other paths
+    assert np.max(np.abs(paper.series["Wc"] - res.series["Wc"])) > 1e-2
     assert res.verification is not None and not res.verification.skipped
     assert any("'cl-spectral'" in n for n in verify.law_notes(scn))        # conditions derived for cl only
     assert res.gates and all(g.passed for g in res.gates), [(g.kind, g.value) for g in res.gates]
