@@ -15,32 +15,22 @@ import numpy as np
 from . import results as results_mod
 from .files import write_text
 from .gatekinds import verdict
-from .report import PLOTLY_FILE, _env, _finite, _layout, plotly_js, render_report, versions
+from .report import PLOTLY_FILE as PLOTLY_FILE  # the file older versions shared; cli still claims it as the toolkit's
+from .report import _env, _finite, _layout, page_scripts, render_report, versions
 from .text import printable
-
-
-def write_plotly(folder: Path) -> Path:
-    """``plotly.min.js`` in ``folder``, written once (the reports there share it)."""
-    target = Path(folder) / PLOTLY_FILE
-    if not target.exists() or target.stat().st_size != len(plotly_js().encode()):
-        write_text(target, plotly_js())
-    return target
 
 
 def write_report(out_dir: str | Path, standalone: bool = False, shared: str | Path | None = None,
                  res=None) -> Path:
-    """Write ``report.html`` for the results folder ``out_dir``: self-contained with
-    ``standalone``, else loading ``plotly.min.js`` from ``shared`` (a folder, default
-    ``out_dir``), where it is written once. ``res`` is the Results just saved there
+    """Write ``report.html`` for the results folder ``out_dir``, one self-contained file (plotly.js and the
+    figures inlined, packed: :func:`~cladp_verify.report.page_scripts`; plain with ``standalone``). ``shared``
+    is accepted for the callers of versions that wrote one ``plotly.min.js`` beside several reports; nothing
+    is shared now, so a report moved alone keeps its plots. ``res`` is the Results just saved there
     (default: read from the folder)."""
+    del shared
     out_dir = Path(out_dir)
     res = res if res is not None else results_mod.load(out_dir)
-    src = PLOTLY_FILE
-    if not standalone:
-        folder = Path(shared) if shared is not None else out_dir
-        write_plotly(folder)
-        src = os.path.relpath(folder / PLOTLY_FILE, out_dir)
-    return write_text(out_dir / "report.html", render_report(res, standalone, src))
+    return write_text(out_dir / "report.html", render_report(res, standalone))
 
 
 HISTORY = "history.jsonl"
@@ -177,6 +167,5 @@ def write_sweep_report(out_dir: Path, summary: dict, rows: list[dict], state_nam
     outcome = _outcome_by_initial_state(rows, state_names)
     if outcome is not None:
         figs.append(outcome)
-    html = _env.get_template("sweep.html.j2").render(s=summary, rows=rows, figures=figs, versions=versions(),
-                                                     plotly_js=plotly_js())
+    html = _env.get_template("sweep.html.j2").render(s=summary, rows=rows, versions=versions(), **page_scripts(figs))
     return write_text(Path(out_dir) / "sweep.html", html)

@@ -135,12 +135,12 @@ def default_out(scn: Scenario) -> Path:
 def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = False,
          shared: str | Path | None = None) -> Path:
     """Write the results folder ``out`` (``results.json``, series, maps) and its
-    ``report.html`` (self-contained with ``standalone``, else sharing ``plotly.min.js``
-    in the folder ``shared``, default ``out``); returns ``out``."""
+    ``report.html``, self-contained (plotly.js packed into it, plain with ``standalone``;
+    ``shared`` is ignored: see :func:`~cladp_verify.overview.write_report`); returns ``out``."""
     from .files import fresh_folder
     from .overview import write_report
     out = Path(out)
-    with fresh_folder(out) as tmp:            # tmp sits beside out: relative links to a shared plotly.js hold
+    with fresh_folder(out) as tmp:            # written beside out, renamed into place
         res.save(tmp, fmt)                    # gives res its run id, so the report matches the folder
         write_report(tmp, standalone=standalone, shared=shared if shared is not None else tmp, res=res)
     return out

@@ -4,13 +4,21 @@ Renders a run's records (:meth:`Results.as_dict`), series and maps; it imports n
 about how runs are made or stored, so :class:`~cladp_verify.results.Results` can present
 itself through it. The folder-level pages (a results folder's ``report.html``, the index of
 several runs, the Markdown summary, the sweep page) are :mod:`cladp_verify.overview`. Plots are Plotly figures
-(zoom, hover); plotly.js from the plotly package is inlined so the page works offline.
+(zoom, hover) drawn by plotly.js's cartesian bundle (``vendor/plotly-cartesian.min.js``: the traces the pages use,
+scatter, contour, heatmap and histogram, in 1.5 MB instead of the full bundle's 4.8 MB). Every page carries the
+script and its figures gzip-compressed and base64-encoded, unpacked by the browser (``DecompressionStream``), so
+a report is one self-contained file of under 1 MB that works offline and keeps its plots when moved alone.
 Every string from a user file or an FMU has its control characters escaped and goes
 through jinja2's autoescaping, and the figure data is embedded with ``tojson``.
 """
 from __future__ import annotations
 
+import base64
+import functools
+import gzip
 import importlib.metadata as md
+import json
+import re
 from pathlib import Path
 
 import jinja2
@@ -42,18 +50,46 @@ _env.filters["num"] = lambda v: ("n/a" if v is None else f"{v:.4g}" if isinstanc
                                        and all(isinstance(x, (int, float)) for x in v) else str(v)))
 
 
+PLOTLY_BUNDLE = Path(__file__).parent / "vendor" / "plotly-cartesian.min.js"
+
+
+@functools.cache
 def plotly_js() -> str:
-    import plotly
-    return (Path(plotly.__file__).parent / "package_data" / "plotly.min.js").read_text(encoding="utf-8")
+    """The vendored plotly.js cartesian bundle (npm ``plotly.js-cartesian-dist-min``; MIT, its licence beside it)."""
+    return PLOTLY_BUNDLE.read_text(encoding="utf-8")
+
+
+def plotly_version() -> str:
+    """The bundle's version, from its licence header (``plotly.js (cartesian - minified) v4.1.1``)."""
+    found = re.search(r"plotly\.js \(cartesian[^)]*\) v(\S+)", plotly_js()[:300])
+    return found.group(1) if found else "unknown"
+
+
+def packed(text: str) -> str:
+    """``text`` as the pages carry it: gzip (level 9, no timestamp, so equal inputs give equal pages), then
+    base64; the page's ``unpack`` reverses it."""
+    return base64.b64encode(gzip.compress(text.encode("utf-8"), compresslevel=9, mtime=0)).decode("ascii")
+
+
+@functools.cache
+def plotly_packed() -> str:
+    """:func:`plotly_js` :func:`packed` (about 0.66 MB), computed once per process."""
+    return packed(plotly_js())
+
+
+def packed_figures(figs: list[dict]) -> str:
+    """The figure dicts as JSON, :func:`packed` (the page parses what it unpacks)."""
+    return packed(json.dumps(figs, separators=(",", ":"), allow_nan=False))
 
 
 def versions() -> dict[str, str]:
     out = {}
-    for pkg in ("cladp-verify", "fmpy", "control", "numpy", "scipy", "sympy", "cvxpy", "pydantic", "jinja2", "plotly"):
+    for pkg in ("cladp-verify", "fmpy", "control", "numpy", "scipy", "sympy", "cvxpy", "pydantic", "jinja2"):
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
             out[pkg] = "not installed"
+    out["plotly.js"] = plotly_version()
     return out
 
 
@@ -182,7 +218,7 @@ def figures(summary: dict, series: dict, maps: dict | None) -> list[dict]:
     return figs
 
 
-PLOTLY_FILE = "plotly.min.js"
+PLOTLY_FILE = "plotly.min.js"   # the shared script versions before 0.2 wrote beside reports; still the toolkit's file
 
 # the update laws the report shows, rendered to MathML (no script, works offline)
 FORMULAS = [
@@ -207,13 +243,22 @@ def formulas() -> list[tuple[str, str]]:
     return [(title, convert(tex)) for title, tex in FORMULAS]
 
 
-def render_report(res, standalone: bool = True, plotly_src: str = PLOTLY_FILE) -> str:
-    """The HTML report of ``res``: plotly.js inlined (``standalone``) or loaded from
-    ``plotly_src``, a file beside it."""
+def page_scripts(figs: list[dict], standalone: bool = False) -> dict:
+    """What a page's template needs to draw ``figs`` (``_plots.html.j2``): plotly.js and the figures packed
+    (:func:`packed`), or with ``standalone`` as plain script and JSON (1.5 MB more, for a browser without
+    ``DecompressionStream``: Chrome before 80, Firefox before 113, Safari before 16.4)."""
+    if standalone:
+        return {"figures": figs, "standalone": True, "plotly_js": plotly_js()}
+    return {"figures": figs, "standalone": False, "figures_packed": packed_figures(figs), "plotly_packed": plotly_packed()}
+
+
+def render_report(res, standalone: bool = False) -> str:
+    """The HTML report of ``res``, one self-contained file: plotly.js and the figures inlined, packed
+    (:func:`page_scripts`; plain script with ``standalone``)."""
     summary = res.as_dict()
     return _env.get_template("report.html.j2").render(
-        s=summary, figures=figures(summary, res.series, res.maps), versions=versions(),
-        plotly_js=plotly_js() if standalone else None, plotly_src=plotly_src, formulas=formulas(),
+        s=summary, versions=versions(), **page_scripts(figures(summary, res.series, res.maps), standalone),
+        formulas=formulas(),
         gate_kinds={k: g.description for k, g in REGISTRY.items()}, verification=describe(res.verification))
 
 

@@ -201,9 +201,9 @@ class Results:
         return plot_results(self, keys)
 
     def report(self, path: str | Path) -> Path:
-        """Write this run's HTML report to ``path`` (one self-contained file)."""
+        """Write this run's HTML report to ``path`` (one self-contained file, plots packed)."""
         from .report import render_report
-        return write_text(path, render_report(self, standalone=True))
+        return write_text(path, render_report(self))
 
     def _repr_html_(self) -> str:
         from .report import summary_html

@@ -182,14 +182,14 @@ def test_junit_has_errors_for_failed_runs_skips_and_real_times(tmp_path):
 
 
 @pytest.mark.slow
-def test_reports_share_one_plotly_per_output_folder(tmp_path):
+def test_gate_reports_are_self_contained_and_share_no_script(tmp_path):
     root = tmp_path / "g"
     main(["gate", str(SCENARIOS / "paper_two_state.toml"), str(SCENARIOS / "mass_spring_damper_lqr.toml"),
           "--set", "duration=0.5", "--out-root", str(root), "-q"])
-    assert (root / "plotly.min.js").exists()
+    assert not (root / "plotly.min.js").exists()
     for name in ("paper_two_state", "mass_spring_damper_lqr"):
         html = (root / name / "report.html").read_text()
-        assert '<script src="../plotly.min.js">' in html and len(html.encode()) < 1_500_000
+        assert "<script src=" not in html and 'id="plotly-packed"' in html and len(html.encode()) < 1_000_000
     index = (root / "index.html").read_text()
     assert index.count('class="spark"') >= 2 and "runs passed" in index
     history = [json.loads(line) for line in (root / "history.jsonl").read_text().splitlines()]

@@ -2,6 +2,8 @@
 (issue: HTML verification reports and CI outputs)."""
 from __future__ import annotations
 
+import base64
+import gzip
 import json
 import shutil
 import xml.etree.ElementTree as ET
@@ -10,7 +12,7 @@ import pytest
 from shipped import ROOT, SCENARIOS
 
 from cladp_verify.cli import main
-from cladp_verify.report import plotly_js
+from cladp_verify.report import PLOTLY_FILE, packed, plotly_js, plotly_packed, plotly_version
 
 pytestmark = pytest.mark.slow          # every test here runs scenarios first
 
@@ -39,21 +41,33 @@ def runs(tmp_path_factory):
 
 
 def test_report_files_are_written_and_work_offline(runs, tmp_path):
-    """Reports load plotly.js from one shared file beside them (the gate's root, or the run's
-    folder), never from the network; --standalone inlines it for a report to share alone."""
+    """Every report is one self-contained file: plotly.js and the figures packed inside it (gzip, base64),
+    nothing loaded from beside it or from the network, no shared script written; --standalone inlines
+    the plain script instead."""
     _, root = runs
-    for name, src in (("paper_two_state", "../plotly.min.js"), ("hostile", "../plotly.min.js"),
-                      ("failed", "plotly.min.js")):
+    assert not list(root.rglob(PLOTLY_FILE))
+    for name in ("paper_two_state", "hostile", "failed"):
         html = (root / name / "report.html").read_text()
         assert html.startswith("<!DOCTYPE html>")
-        assert f'<script src="{src}"></script>' in html and (root / name / src).read_text() == plotly_js()
+        assert "<script src=" not in html and plotly_packed() in html and plotly_js()[:200] not in html
         for remote in ('src="http', "src='http", 'href="http', "<link", "@import", "url(http"):
             assert remote not in html, remote
-        assert len(html.encode()) < 2 * 1024 * 1024
+        assert len(html.encode()) < 1024 * 1024
     assert main(["report", str(root / "failed"), "--standalone"]) == 0
-    assert plotly_js() in (root / "failed" / "report.html").read_text()
+    html = (root / "failed" / "report.html").read_text()
+    assert plotly_js() in html and plotly_packed() not in html and 'id="figure-data"' in html
     html = (root / "hostile" / "report.html").read_text()
     assert "<script>alert(1)</script>" not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html
+
+
+def test_packed_text_unpacks_to_the_text():
+    """The pages' packing is gzip then base64 (the browser reverses it), deterministic; the vendored
+    bundle has the traces the pages draw."""
+    text = '{"figures": [1.5, null, "</script>"]}'
+    assert gzip.decompress(base64.b64decode(packed(text))).decode() == text and packed(text) == packed(text)
+    assert plotly_version() == "4.1.1"
+    for trace in ("scatter", "contour", "heatmap", "histogram"):
+        assert f'moduleType:"trace",name:"{trace}"' in plotly_js(), trace
 
 
 def test_index_junit_and_markdown_summary(runs, tmp_path, monkeypatch):
@@ -129,6 +143,30 @@ def test_report_renders_in_chromium_without_errors(runs, name):
         assert page.locator("#gates tr").count() >= 2
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+        assert problems == []
+    finally:
+        browser.close()
+        pw.stop()
+
+
+@pytest.mark.browser
+def test_flagship_run_folder_is_small_and_its_report_moved_alone_keeps_its_plots(tmp_path):
+    """One run folder of the flagship is at most 1.5 MB (it was 6.0 MB with plotly.js copied into it), and its
+    report.html copied alone to another folder still draws every plot offline."""
+    out = tmp_path / "flagship"
+    assert main(["run", str(SCENARIOS / "paper_two_state.toml"), "--out", str(out)]) == 0
+    size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    assert size <= 1_500_000, size
+    alone = tmp_path / "elsewhere" / "report.html"
+    alone.parent.mkdir()
+    shutil.copy(out / "report.html", alone)
+    pw, browser = _browser()
+    try:
+        page, problems = _watched_page(browser)
+        page.goto(alone.as_uri())
+        for plot in PLOTS:
+            page.wait_for_selector(f"#plot-{plot} .main-svg", timeout=20000)
+            assert page.evaluate(f"document.getElementById('plot-{plot}')._fullData.length") > 0, plot
         assert problems == []
     finally:
         browser.close()
