@@ -82,6 +82,16 @@ def packed_figures(figs: list[dict]) -> str:
     return packed(json.dumps(figs, separators=(",", ":"), allow_nan=False))
 
 
+def page_figures(html: str) -> list[dict]:
+    """The figure dicts a page written by this module draws, unpacked as its browser does (packed or
+    plain ``standalone``); for reading a report's plotted data back."""
+    found = re.search(r'<script type="text/plain" id="figure-packed">([^<]*)</script>', html)
+    if found:
+        return json.loads(gzip.decompress(base64.b64decode(found.group(1))))
+    found = re.search(r'<script type="application/json" id="figure-data">(.*?)</script>', html, re.S)
+    return json.loads(found.group(1)) if found else []
+
+
 def versions() -> dict[str, str]:
     out = {}
     for pkg in ("cladp-verify", "fmpy", "control", "numpy", "scipy", "sympy", "cvxpy", "pydantic", "jinja2"):

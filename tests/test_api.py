@@ -14,6 +14,7 @@ from shipped import FMUS, ROOT, SCENARIOS
 import cladp_verify as cv
 from cladp_verify import results
 from cladp_verify.cli import main
+from cladp_verify.report import page_figures
 
 DC = SCENARIOS / "dc_motor_lqr.toml"
 
@@ -64,7 +65,8 @@ def test_save_report_and_load_back(dc_run, tmp_path):
     page = dc_run.report(tmp_path / "one.html")
     html = page.read_text()
     assert html.startswith("<!DOCTYPE html>") and "Plotly.newPlot" in html and "src=\"plotly.min.js\"" not in html
-    assert "x1 (angle) [rad]" in html and "<math" in html                   # legends with units; MathML
+    names = [t.get("name") for f in page_figures(html) for t in f["data"]]
+    assert "x1 (angle) [rad]" in names and "<math" in html                  # legends with units; MathML
 
 
 @pytest.mark.parametrize("fmt", ["csv", "parquet"])
@@ -77,7 +79,8 @@ def test_csv_and_parquet_read_back_and_report_with_plots(dc_run, tmp_path, fmt):
     for key in ("t", "x", "Wc", "theta", "gamma_norm"):
         assert np.allclose(back.series[key], dc_run.series[key], rtol=1e-15, atol=0), key
     html = (out / "report.html").read_text()
-    assert "plot-states" in html and '"x1 (angle) [rad]"' in html         # the plots are there
+    names = [t.get("name") for f in page_figures(html) for t in f["data"]]
+    assert "plot-states" in html and "x1 (angle) [rad]" in names           # the plots are there
 
 
 def test_csv_is_what_fmpys_tools_read(dc_run, tmp_path):

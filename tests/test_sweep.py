@@ -12,6 +12,7 @@ from shipped import FMUS, SCENARIOS
 from cladp_verify import scenario, sweep
 from cladp_verify.cli import main
 from cladp_verify.errors import InputError
+from cladp_verify.report import page_figures
 
 
 def test_variation_specs():
@@ -124,8 +125,9 @@ def test_resume_runs_only_what_is_missing(tmp_path):
     # same draws as the first sweep for the re-run rows
     first = {int(r["run"]): r for r in rows}
     assert by_run[1]["overrides"] == first[1]["overrides"] and by_run[1]["critic_error"] == first[1]["critic_error"]
-    html = (out / "sweep.html").read_text()
-    assert "Outcome by initial state" in html and html.count('"initial x1"') == 1     # the x0 map, axes by state name
+    figs = {f["id"]: f for f in page_figures((out / "sweep.html").read_text())}
+    outcome = figs["outcome_by_x0"]["layout"]                                           # the x0 map, axes by state name
+    assert outcome["title"]["text"] == "Outcome by initial state" and outcome["xaxis"]["title"]["text"] == "initial x1"
     bad = args[:]
     bad[bad.index("4")] = "5"
     assert main(bad + ["--resume"]) == 2
