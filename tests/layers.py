@@ -36,7 +36,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("gates", ("gates",)),
     ("folders and exports", ("overview", "export")),
     ("pipeline", ("pipeline", "sweep", "tuning")),
-    ("interface", ("cli", "__init__", "__main__")),
+    ("interface", ("cli", "__init__", "__main__", "pytest_plugin")),
 ]
 
 

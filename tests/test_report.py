@@ -12,7 +12,7 @@ import pytest
 from shipped import ROOT, SCENARIOS
 
 from cladp_verify.cli import main
-from cladp_verify.report import PLOTLY_FILE, packed, plotly_js, plotly_packed, plotly_version
+from cladp_verify.report import PLOTLY_FILE, packed, page_figures, plotly_js, plotly_packed, plotly_version
 
 pytestmark = pytest.mark.slow          # every test here runs scenarios first
 
@@ -237,7 +237,8 @@ def test_sweep_page_renders_in_chromium(tmp_path):
     pw, browser = _browser()
     try:
         page, problems = _watched_page(browser)
-        assert "initial x1" in (out / "sweep.html").read_text()        # the scenario's state names
+        figs = {f["id"]: f for f in page_figures((out / "sweep.html").read_text())}
+        assert figs["outcome_by_x0"]["layout"]["xaxis"]["title"]["text"] == "initial x1"   # the scenario's state names
         page.goto((out / "sweep.html").as_uri())
         page.wait_for_load_state("load")
         for plot in ("critic_error", "parameter_error", "convergence_time", "outcome_by_x0"):
