@@ -91,7 +91,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--strict", action="store_true", help="exit 1 when a gate fails (default: only a failed run)")
     run.add_argument("--time-limit", type=float, metavar="S",
                      help="stop the run after S seconds of wall time (the supervising process kills it)")
-    run.add_argument("--standalone", action="store_true", help="inline plotly.js in report.html (for sharing one file)")
+    run.add_argument("--standalone", action="store_true", help="plotly.js and the figures plain, not packed (1.5 MB more; for a browser without DecompressionStream)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario key, e.g. gains.eta_c2=2.0 (repeatable)")
     run.add_argument("--format", choices=("npz", "csv", "parquet"), help="time-series format (default: scenario's)")
@@ -105,7 +105,7 @@ def _parser() -> argparse.ArgumentParser:
     gate = sub.add_parser("gate", help="run scenarios and exit 0 when every gate passes, 1 otherwise")
     gate.add_argument("scenarios", nargs="+", help="scenario files")
     gate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="applied to every scenario")
-    gate.add_argument("--standalone", action="store_true", help="inline plotly.js in each report")
+    gate.add_argument("--standalone", action="store_true", help="plotly.js and the figures plain, not packed (1.5 MB more; for a browser without DecompressionStream)")
     gate.add_argument("--time-limit", type=float, metavar="S", help="per scenario, seconds of wall time")
     gate.add_argument("--no-isolate", action="store_true",
                       help="run the scenarios in this process (by default each runs supervised in a child "
@@ -147,7 +147,7 @@ def _parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="rebuild HTML reports (and an index) from saved results")
     rep.add_argument("results", nargs="+", help="results folders written by run or gate")
     rep.add_argument("--index", help="also write an index page here")
-    rep.add_argument("--standalone", action="store_true", help="inline plotly.js in each report")
+    rep.add_argument("--standalone", action="store_true", help="plotly.js and the figures plain, not packed (1.5 MB more; for a browser without DecompressionStream)")
 
     chk = sub.add_parser("check", help="re-check a results folder's region-of-attraction certificate with an "
                          "independent checker (arb balls, exact rationals; no code shared with the prover)")
