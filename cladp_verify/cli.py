@@ -51,6 +51,10 @@ exit codes: 0 the certificate holds, 1 it is refused, 2 not a certificate""",
   cladp-verify tune scenarios/first_order_conditions.toml""",
     "init": """examples:
   cladp-verify init plant.fmu -o plant.toml && cladp-verify run plant.toml""",
+    "simulate": """examples:
+  cladp-verify simulate fmus/two_state.fmu --stop-time 5 --step-size 1e-3 --start x1=0.5 --output-file out.csv
+  cladp-verify simulate fmus/mass_spring_damper.fmu --fmi-type ME --solver euler --input-file u.csv
+(the input CSV is fmpy's: a "time" column, then one column per FMU input)""",
     "report": """examples:
   cladp-verify report reports/paper_two_state --index reports/index.html""",
     "export": """examples:
@@ -184,7 +188,31 @@ def _parser() -> argparse.ArgumentParser:
     bld = fsub.add_parser("build", help="compile a source FMU into a .fmu with a binary")
     bld.add_argument("path", help="the source FMU")
     bld.add_argument("-o", "--output", help="the FMU to write (default: <name>.binary.fmu beside it)")
+    _add_simulate(sub)
     return p
+
+
+def _add_simulate(sub) -> None:
+    """``simulate``: the FMU alone, with the options of ``fmpy simulate`` where they overlap."""
+    from .openloop import INTEGRATORS
+    sim = sub.add_parser("simulate", help="simulate an FMU alone (open loop), as `fmpy simulate` does")
+    sim.add_argument("fmu", help="the FMU (.fmu archive or unzipped folder)")
+    sim.add_argument("--fmi-type", choices=("ME", "CS", "ModelExchange", "CoSimulation"),
+                     help="the FMU's kind to run (default: CS where the FMU has it, as fmpy)")
+    sim.add_argument("--stop-time", type=float, metavar="T", help="end time (default: the FMU's default experiment, or 1)")
+    sim.add_argument("--step-size", type=float, metavar="H",
+                     help="master step: the CS communication step, the ME integrator's step (default: the output "
+                          "interval, else the default experiment's step)")
+    sim.add_argument("--output-interval", type=float, metavar="DT",
+                     help="time between output rows, a multiple of the step (default: the step)")
+    sim.add_argument("--solver", choices=INTEGRATORS, default="rk4",
+                     help="ME integrator (default rk4; euler is fmpy's Euler when the step is the output interval)")
+    sim.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
+                     help="start value of a variable, set before initialization (repeatable)")
+    sim.add_argument("--input-file", metavar="CSV", help="inputs over time in fmpy's CSV format (linear between rows)")
+    sim.add_argument("--output-variables", nargs="+", metavar="NAME",
+                     help="variables to record (default: the FMU's outputs, else its states)")
+    sim.add_argument("--output-file", metavar="CSV", help="write the result as fmpy writes it (time, then the variables)")
 
 
 OPTIONS = {"quiet": False, "verbose": False}       # the common flags of the command being run
@@ -789,6 +817,27 @@ def _cmd_fmu(args) -> int:
     return EXIT_OK
 
 
+def _cmd_simulate(args) -> int:
+    from .openloop import Request, simulate, start_values, write_csv
+    kind = {"ModelExchange": "ME", "CoSimulation": "CS"}.get(args.fmi_type, args.fmi_type)
+    absolute = lambda p: Path(p).absolute() if p is not None else None
+    out = absolute(args.output_file)
+    if out is not None:
+        from .files import output_file
+        output_file(out, "--output-file")            # refused before the run: a folder, a FIFO, a device
+    req = Request(fmu=Path(args.fmu), kind=kind, stop_time=args.stop_time, step_size=args.step_size,
+                  output_interval=args.output_interval, start=start_values(args.start), inputs=absolute(args.input_file),
+                  outputs=args.output_variables, integrator=args.solver)
+    result = simulate(req)
+    if out is not None:
+        write_csv(result, out)
+    names = list(result.dtype.names or ())[1:]
+    print(f"{len(result)} rows, t = {result['time'][0]:g} .. {result['time'][-1]:g} s" + (f"; wrote {out}" if out else ""))
+    for n in names:
+        print(f"  {n:<24} final {_fmt(float(result[n][-1]))}")
+    return EXIT_OK
+
+
 def _cmd_init(args) -> int:
     from . import scaffold
     from .files import write_text
@@ -913,7 +962,7 @@ def main(argv: list[str] | None = None) -> int:
     OPTIONS.update(quiet=args.quiet, verbose=args.verbose)
     commands = {"run": _cmd_run, "gate": _cmd_gate, "report": _cmd_report, "sweep": _cmd_sweep,
                 "verify": _cmd_verify, "tune": _cmd_tune, "fmu": _cmd_fmu, "init": _cmd_init,
-                "export": _cmd_export, "check": _cmd_check}
+                "export": _cmd_export, "check": _cmd_check, "simulate": _cmd_simulate}
     from .text import PrintableStream
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = PrintableStream(sys.stdout), PrintableStream(sys.stderr)   # no control characters

@@ -373,12 +373,16 @@ def _check(x, z, t, lay, names, limits):
 
 def open_loop(path, kind: str, duration: float, dt: float, parameters: dict | None = None,
               structural: dict | None = None, inputs: dict | None = None, integrator: str = "rk4",
-              record: list[str] | None = None) -> dict[str, np.ndarray | int]:
-    """The FMU alone, with constant ``inputs``: the same plant contract and the same loops
-    as a closed-loop run (:func:`_run_me`, :func:`_run_cs`), with a stepper that has no
-    state (:class:`~cladp_verify.stepper.OpenLoop`). Returns ``t``, the recorded variables
-    (default: the continuous states in ME, the outputs in CS) at every master step, and
-    ``events``, the number of events handled."""
+              record: list[str] | None = None, signal: Callable[[float], np.ndarray] | None = None,
+              every: int = 1) -> dict[str, np.ndarray | int]:
+    """The FMU alone, with constant ``inputs`` (``name -> value``) or, when ``signal`` is given,
+    the inputs named by ``inputs``'s keys set to ``signal(t)`` at every step (and every stage
+    of the ME integrator): the same plant contract and the same loops as a closed-loop run
+    (:func:`_run_me`, :func:`_run_cs`), with a stepper that has no state
+    (:class:`~cladp_verify.stepper.OpenLoop`). ``parameters`` are start values set before
+    initialization. Returns ``t``, the recorded variables (default: the continuous states in
+    ME, the outputs in CS) at every ``every``-th master step and the last, and ``events``,
+    the number of events handled."""
     plant = Plant(path, kind, instance_name="open-loop", structural=structural)
     n_steps = int(round(duration / dt))
     with plant:
@@ -387,10 +391,9 @@ def open_loop(path, kind: str, duration: float, dt: float, parameters: dict | No
         sel, usel = plant.select(names), plant.select(list(inputs or {}))
         rows = layout.Table("OPEN", (layout.Field("t", (), "time"), layout.Field("x", ("k",), "recorded"))).at(
             k=len(names))
-        rec = Recorder(rows, n_steps, 1)
+        rec = Recorder(rows, n_steps, every)
         u = np.array(list((inputs or {}).values()), float)
-        run = _Run(OpenLoop(integrators.make(integrator), rec, u), dt, n_steps, names)
+        run = _Run(OpenLoop(integrators.make(integrator), rec, u, signal), dt, n_steps, names)
         _LOOPS[kind](run, plant, sel, usel)
-        out = rec.columns()["x"]
-        return {"t": np.arange(n_steps + 1) * dt, **{n: out[:, j] for j, n in enumerate(names)},
-                "events": plant.events}
+        cols = rec.columns()
+        return {"t": cols["t"], **{n: cols["x"][:, j] for j, n in enumerate(names)}, "events": plant.events}

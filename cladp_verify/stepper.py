@@ -328,23 +328,27 @@ class KernelStepper(_Controlled):
 
 
 class OpenLoop(Stepper):
-    """No controller (no state): the inputs held at ``u0``, the measured variables recorded
-    as the columns ``t`` and ``x``."""
+    """No controller (no state): the inputs held at ``u0``, or ``signal(t)`` when given (the
+    input at the step's time, written before the FMU's step or derivatives, and at each stage
+    of an ME integrator); the measured variables recorded as the columns ``t`` and ``x``."""
 
-    def __init__(self, integrator: Integrator, rec: Recorder, u0: np.ndarray):
+    def __init__(self, integrator: Integrator, rec: Recorder, u0: np.ndarray,
+                 signal: Callable[[float], np.ndarray] | None = None):
         super().__init__(integrator, rec, np.zeros(0))
-        self.u0 = u0
+        self.u0, self.signal = u0, signal
 
     def bind(self, x, u, y, dy, offset):
         super().bind(x, u, y, dy, offset)
-        u[:] = self.u0
+        u[:] = self.u0 if self.signal is None else self.signal(0.0)
 
     def rates(self, t, row):
+        if self.signal is not None:
+            self.u[:] = self.signal(t)
         if row:
             self.rec.write({"t": t, "x": self.x})
 
     def stage(self, t, x, z):
-        return np.zeros(0), self.u.copy()
+        return np.zeros(0), (self.u.copy() if self.signal is None else self.signal(t))
 
     def sample(self, t, xdot):
         pass

@@ -30,7 +30,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("reference", ("reference",)),
     ("views of a run", ("findings", "timeseries", "plots", "report")),
     ("results", ("results",)),
-    ("simulation", ("controllers", "stepper", "recorder", "simulation")),
+    ("simulation", ("controllers", "stepper", "recorder", "simulation", "openloop")),
     ("verification", ("maps", "bounds", "certificate_format", "check", "conditions", "certificates", "optimal",
                       "verify")),
     ("gates", ("gates",)),
