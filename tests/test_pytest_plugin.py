@@ -13,6 +13,7 @@ import pytest
 from shipped import FMUS, ROOT, SCENARIOS
 
 import cladp_verify as cv
+from cladp_verify import results
 from cladp_verify.pytest_plugin import is_scenario
 
 pytest_plugins = ["pytester"]
@@ -83,9 +84,14 @@ def test_k_x_and_junitxml(scenarios):
     assert cases["history_rank"].find("skipped") is not None and cases["run"].find("failure") is None
 
 
-def test_a_passing_run_passes_every_item(scenarios):
-    result = _run(scenarios, "--cladp-set", "duration=1")
+def test_a_passing_run_passes_every_item_and_is_saved_with_cladp_out(scenarios):
+    out = scenarios.path / "saved"
+    result = _run(scenarios, "--cladp-set", "duration=1", f"--cladp-out={out}")
     result.assert_outcomes(passed=5, skipped=1)                         # decay_rate: no verification in 1 s
+    saved = results.load(out / "first_order_conditions")
+    assert saved.passed is False and saved.settings.duration == 1.0      # decay_rate not evaluated: no pass
+    assert [g.name for g in saved.gates if g.evaluated and not g.passed] == []
+    assert (out / "first_order_conditions" / "report.html").is_file()
 
 
 def test_a_scenario_that_does_not_load_is_a_collection_error_with_its_one_line(scenarios):
