@@ -28,12 +28,25 @@ def _loaded() -> list[str]:
     return [] if "cladp_verify.pytest_plugin" in names else ["-p", "cladp_verify.pytest_plugin"]
 
 
+TEXT = SOURCE.read_text().replace('fmu = "../fmus/first_order.fmu"', f'fmu = "{FMUS / "first_order.fmu"}"')
+FAILING = ["duration=1", "initial.Wa=[-50]"]      # the actor far off: the run diverges
+
+
+@pytest.fixture(scope="module")
+def api_runs(tmp_path_factory):
+    """The runs the items are compared with, made through the Python API. Module-scoped, so that they
+    (and the modules they import, fmpy's FMI classes among them) come before pytester's per-test
+    snapshot of ``sys.modules``, which would drop modules first imported inside a test."""
+    path = tmp_path_factory.mktemp("api") / "first_order.toml"
+    path.write_text(TEXT)
+    return {"short": cv.run(cv.load(path, ["duration=0.2"])), "failed": cv.run(cv.load(path, FAILING))}
+
+
 @pytest.fixture
-def scenarios(pytester):
+def scenarios(api_runs, pytester):
     """A folder with the scenario (its FMU by absolute path), a TOML file that is no scenario, and a
     conftest that counts the runs."""
-    text = SOURCE.read_text().replace('fmu = "../fmus/first_order.fmu"', f'fmu = "{FMUS / "first_order.fmu"}"')
-    pytester.makefile(".toml", first_order=text, settings='[tool.other]\nvalue = 1\n')
+    pytester.makefile(".toml", first_order=TEXT, settings='[tool.other]\nvalue = 1\n')
     pytester.makeconftest('''
 import cladp_verify.pipeline as pipeline
 RUNS = []
@@ -52,9 +65,9 @@ def _run(pytester, *args):
     return pytester.runpytest_subprocess(*_loaded(), "-p", "no:cacheprovider", *args)
 
 
-def test_each_gate_is_an_item_run_once_per_file_with_value_and_limit_in_the_failure(scenarios):
+def test_each_gate_is_an_item_run_once_per_file_with_value_and_limit_in_the_failure(scenarios, api_runs):
     result = _run(scenarios, *SHORT, "-rA")
-    expected = cv.run(cv.load(scenarios.path / "first_order.toml", ["duration=0.2"]))
+    expected = api_runs["short"]
     gates = {g.name: g for g in expected.gates}
     assert {"critic_weights", "parameters"} <= {n for n, g in gates.items() if g.evaluated and not g.passed}
     result.assert_outcomes(passed=1, failed=2, skipped=3)                 # run; 2 failed; 2 ranks, decay rate
@@ -92,6 +105,16 @@ def test_a_passing_run_passes_every_item_and_is_saved_with_cladp_out(scenarios):
     assert saved.passed is False and saved.settings.duration == 1.0      # decay_rate not evaluated: no pass
     assert [g.name for g in saved.gates if g.evaluated and not g.passed] == []
     assert (out / "first_order_conditions" / "report.html").is_file()
+
+
+def test_a_run_that_fails_fails_its_run_item_and_skips_its_gates(scenarios, api_runs):
+    """A diverging run (the actor's weights far off): the ``run`` item fails with the reason, as the
+    results record it; the gates could not be judged and are skipped, as gate's JUnit has them."""
+    expected = api_runs["failed"]
+    assert expected.status == "failed" and expected.failure.reason == "diverged", expected.failure
+    result = _run(scenarios, *[a for o in FAILING for a in ("--cladp-set", o)])
+    result.assert_outcomes(failed=1, skipped=5)
+    assert f"the run did not complete (diverged): {expected.failure.message}" in result.stdout.str()
 
 
 def test_a_scenario_that_does_not_load_is_a_collection_error_with_its_one_line(scenarios):
