@@ -30,13 +30,13 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("reference", ("reference",)),
     ("views of a run", ("findings", "timeseries", "plots", "report")),
     ("results", ("results",)),
-    ("simulation", ("controllers", "stepper", "recorder", "simulation")),
+    ("simulation", ("controllers", "stepper", "recorder", "simulation", "openloop")),
     ("verification", ("maps", "bounds", "certificate_format", "check", "conditions", "certificates", "optimal",
                       "verify")),
     ("gates", ("gates",)),
     ("folders and exports", ("overview", "export")),
     ("pipeline", ("pipeline", "sweep", "tuning")),
-    ("interface", ("cli", "__init__", "__main__")),
+    ("interface", ("cli", "__init__", "__main__", "pytest_plugin")),
 ]
 
 

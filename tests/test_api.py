@@ -14,6 +14,7 @@ from shipped import FMUS, ROOT, SCENARIOS
 import cladp_verify as cv
 from cladp_verify import results
 from cladp_verify.cli import main
+from cladp_verify.report import page_figures
 
 DC = SCENARIOS / "dc_motor_lqr.toml"
 
@@ -64,7 +65,8 @@ def test_save_report_and_load_back(dc_run, tmp_path):
     page = dc_run.report(tmp_path / "one.html")
     html = page.read_text()
     assert html.startswith("<!DOCTYPE html>") and "Plotly.newPlot" in html and "src=\"plotly.min.js\"" not in html
-    assert "x1 (angle) [rad]" in html and "<math" in html                   # legends with units; MathML
+    names = [t.get("name") for f in page_figures(html) for t in f["data"]]
+    assert "x1 (angle) [rad]" in names and "<math" in html                  # legends with units; MathML
 
 
 @pytest.mark.parametrize("fmt", ["csv", "parquet"])
@@ -77,7 +79,8 @@ def test_csv_and_parquet_read_back_and_report_with_plots(dc_run, tmp_path, fmt):
     for key in ("t", "x", "Wc", "theta", "gamma_norm"):
         assert np.allclose(back.series[key], dc_run.series[key], rtol=1e-15, atol=0), key
     html = (out / "report.html").read_text()
-    assert "plot-states" in html and '"x1 (angle) [rad]"' in html         # the plots are there
+    names = [t.get("name") for f in page_figures(html) for t in f["data"]]
+    assert "plot-states" in html and "x1 (angle) [rad]" in names           # the plots are there
 
 
 def test_csv_is_what_fmpys_tools_read(dc_run, tmp_path):
@@ -182,14 +185,14 @@ def test_junit_has_errors_for_failed_runs_skips_and_real_times(tmp_path):
 
 
 @pytest.mark.slow
-def test_reports_share_one_plotly_per_output_folder(tmp_path):
+def test_gate_reports_are_self_contained_and_share_no_script(tmp_path):
     root = tmp_path / "g"
     main(["gate", str(SCENARIOS / "paper_two_state.toml"), str(SCENARIOS / "mass_spring_damper_lqr.toml"),
           "--set", "duration=0.5", "--out-root", str(root), "-q"])
-    assert (root / "plotly.min.js").exists()
+    assert not (root / "plotly.min.js").exists()
     for name in ("paper_two_state", "mass_spring_damper_lqr"):
         html = (root / name / "report.html").read_text()
-        assert '<script src="../plotly.min.js">' in html and len(html.encode()) < 1_500_000
+        assert "<script src=" not in html and 'id="plotly-packed"' in html and len(html.encode()) < 1_000_000
     index = (root / "index.html").read_text()
     assert index.count('class="spark"') >= 2 and "runs passed" in index
     history = [json.loads(line) for line in (root / "history.jsonl").read_text().splitlines()]
