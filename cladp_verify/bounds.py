@@ -61,18 +61,41 @@ def spectral_norms(A: np.ndarray) -> np.ndarray:
     return np.linalg.norm(A, 2, axis=(1, 2))
 
 
+_U = 2.0 ** -53          # the unit roundoff
+
+
+def _sum_bound(count: int) -> float:
+    """``1 + gamma`` with ``gamma >= count u / (1 - count u)``: a floating-point sum of
+    ``count`` nonnegative products (each rounded) is at most its exact value times this."""
+    return 1 + 2.0 * (count + 1) * _U
+
+
 def norm_upper(A: np.ndarray) -> np.ndarray:
-    """An upper bound of the spectral norm of every ``M`` with ``|M_ij| <= A_ij``, for each
-    nonnegative matrix ``A`` of the stack ``(boxes, rows, cols)``: ``||M|| <= || |M| || <=
-    ||A||`` (the spectral norm is monotone on nonnegative matrices). ``||A||`` is the
-    smaller of the Frobenius norm inflated by 1e-12 (its rounding error is below ``(rows
-    cols + 2) 2^-53`` relative) and the singular value inflated by 1e-10 (LAPACK's backward
-    error is a few ulps times the norm for these small matrices), then moved up once more."""
+    """A rigorous upper bound of the spectral norm of every ``M`` with ``|M_ij| <= A_ij``,
+    for each nonnegative matrix ``A`` of the stack ``(boxes, rows, cols)``: ``||M|| <= || |M| ||
+    <= ||A||`` (the spectral norm is monotone on nonnegative matrices), and ``||A||^2 =
+    rho(A'A)`` is at most ``max_i (A'A v)_i / v_i`` for any positive ``v`` (Collatz and
+    Wielandt's bound for a nonnegative matrix), with ``v`` the floating-point Perron vector
+    of ``A'A`` (its rounding changes how tight the bound is, never whether it holds).
+    ``A'A`` and ``A'A v`` are sums of nonnegative products, enlarged by the bound of their
+    rounding error (:func:`_sum_bound`); every further step is rounded up. The Frobenius
+    norm, bounded alike, caps it."""
     out = np.full(len(A), math.inf)
     ok = np.all(np.isfinite(A), axis=(1, 2))
-    if np.any(ok):
-        fro = np.sqrt(np.einsum("bij,bij->b", A[ok], A[ok]))
-        out[ok] = up(np.minimum(fro * (1 + 1e-12), spectral_norms(A[ok]) * (1 + 1e-10)))
+    if not np.any(ok):
+        return out
+    A = A[ok]
+    rows, cols = A.shape[1], A.shape[2]
+    fro = up(np.sqrt(up(np.einsum("bij,bij->b", A, A) * _sum_bound(rows * cols))))
+    if rows == 1 or cols == 1:
+        out[ok] = fro
+        return out
+    G = up(np.einsum("bki,bkj->bij", A, A) * _sum_bound(rows))          # >= A'A entrywise
+    v = np.abs(np.linalg.eigh((G + np.transpose(G, (0, 2, 1))) / 2)[1][:, :, -1])
+    v = np.maximum(v, 1e-8 * np.max(v, axis=1, keepdims=True) + 1e-300)    # positive
+    Gv = up(np.einsum("bij,bj->bi", G, v) * _sum_bound(cols))
+    rho = np.max(up(Gv / v), axis=1)
+    out[ok] = np.minimum(fro, up(np.sqrt(rho)))
     return out
 
 

@@ -438,8 +438,8 @@ def _certificates(d: DecayRate | None, roa: RegionOfAttraction | None, o: Optima
                         ok=roa.x0_inside))
         cert = roa.certificate
         if cert is not None:
-            value = (f"V_hat <= {num(cert.level)} minus the ball ||x|| < {num(cert.r_min)}" if cert.certified
-                     else "not certified")
+            value = ("not certified" if not cert.certified else f"V_hat <= {num(cert.level)}, but the origin"
+                     if not cert.r_min else f"V_hat <= {num(cert.level)} minus the ball ||x|| < {num(cert.r_min)}")
             note = (f"x(0) {'inside' if cert.x0_inside else 'OUTSIDE'}; {cert.how}" + (f"; {cert.note}" if cert.note
                                                                                       else "")
                     if cert.certified else cert.note or "the branch and bound did not close")

@@ -153,3 +153,82 @@ def test_a_malformed_expression_is_a_certificate_error(where, bad):
         doc["F"] = [bad, doc["F"][1]]
     with pytest.raises(check.CertificateError):
         check.check(doc)
+
+
+@pytest.mark.slow
+def test_checker_re_checks_the_two_link_robots_certificate_and_refuses_tampered_copies():
+    """The robot (4 states, trigonometric and rational dynamics, the paper's second example)
+    under its LQR reference weights on the box chi [-1.2, 1.2]^4: the prover certifies a
+    level (with a Hessian core and second-order forms), at or below V_hat's minimum on chi's
+    boundary (the local minimizer the prover found; the sampled boundary gives an upper
+    bound of it too), and the checker, sharing no code with it, accepts the file. Raised to
+    twice the level, or with one leaf near the origin marked as lying in the core when it
+    does not, the copy is refused."""
+    from cladp_verify import reference
+    scn = scenario.load(SCENARIOS / "two_link_robot.toml")
+    ref = reference.resolve(scn)
+    W = ref.critic_weights
+    V, F = certificate_format.closed_loop(scn.model, np.linalg.inv(scn.R), W, W, ref.theta)
+    xs = list(scn.model.symbols)
+    chi = bounds.Chi.box([-1.2] * 4, [1.2] * 4)
+    edge = bounds.boundary_minimum(chi, V, xs)
+    cert = bounds.region_of_attraction(chi, V, F, xs, 10 * edge, 0.012, time_limit=120)
+    assert cert.certified and cert.core is not None and 0 < cert.level < edge, cert
+    rng = np.random.default_rng(3)                      # V_hat on sampled boundary points is above the level
+    B = rng.uniform(-1.2, 1.2, (20000, 4))
+    B[np.arange(20000), rng.integers(0, 4, 20000)] = rng.choice([-1.2, 1.2], 20000)
+    v_at = sp.lambdify(xs, V, "numpy")
+    assert cert.level < float(np.min(v_at(*B.T)))
+    doc = certificate_format.document(chi, V, F, xs, cert.level, cert.r_min, cert.cover, core=cert.core)
+    verdict = check.check(doc)
+    assert verdict.accepted, verdict
+    raised = copy.deepcopy(doc)
+    raised["level"] = certificate_format.rational(2 * cert.level)
+    assert not check.check(raised).accepted
+    moved = copy.deepcopy(doc)
+    decreasing = [i for i, t in enumerate(moved["cover"]) if t == "decreasing"]
+    moved["cover"][decreasing[0]] = "core"
+    assert not check.check(moved).accepted
+
+
+def test_a_hessian_core_is_refused_where_its_premises_fail():
+    """The core's Taylor argument needs F(0) = 0 and grad V(0) = 0, and a Hessian of dV/dt
+    that is negative definite on every box of the core's cover: a copy of the flagship's
+    certificate whose F is shifted by a constant, whose core box is halved (the main
+    cover's core leaves then lie outside it, and its own splits outside it), or whose
+    first core leaf is dropped, is refused."""
+    from cladp_verify import reference
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml")
+    ref = reference.resolve(scn)
+    W = ref.critic_weights
+    V, F = certificate_format.closed_loop(scn.model, np.linalg.inv(scn.R), W, W, ref.theta)
+    chi = bounds.Chi.ball(2, 2.0)
+    cert = bounds.region_of_attraction(chi, V, F, scn.model.symbols, 1.9, 0.02)
+    assert cert.certified and cert.core is not None and cert.r_min == 0.0
+    doc = certificate_format.document(chi, V, F, list(scn.model.symbols), cert.level, 0.0, cert.cover, core=cert.core)
+    assert check.check(doc).accepted
+    shifted = copy.deepcopy(doc)
+    shifted["F"][0] = ["+", shifted["F"][0], ["q", "1/1000000"]]
+    with pytest.raises(check.CertificateError, match="F\\(0\\)"):
+        check.check(shifted)
+    halved = copy.deepcopy(doc)
+    for side in ("lower", "upper"):
+        halved["core"][side] = [certificate_format.rational(float(cert.core.lower[0] if side == "lower" else
+                                                                    cert.core.upper[0]) / 2)] * 2
+    assert not check.check(halved).accepted
+    dropped = copy.deepcopy(doc)
+    dropped["core"]["cover"] = dropped["core"]["cover"][1:]
+    assert not check.check(dropped).accepted
+
+
+def test_without_a_hessian_core_the_excluded_ball_stays():
+    """V = x^2, F = -x^3: dV/dt = -2 x^4 < 0 but at 0, and its Hessian -24 x^2 vanishes at
+    the origin, so no box about it has a negative definite Hessian: the search keeps the
+    excluded ball of radius r_min (r_min > 0, no core) and the checker accepts that claim."""
+    x = sp.Symbol("x", real=True)
+    chi = bounds.Chi.box([-1.0], [1.0])
+    cert = bounds.region_of_attraction(chi, x * x, [-x ** 3], [x], 0.9, 0.05)
+    assert cert.certified and cert.core is None and cert.r_min == 0.05, cert
+    assert "not proven negative definite" in cert.reason or cert.reason == ""
+    doc = certificate_format.document(chi, x * x, [-x ** 3], [x], cert.level, cert.r_min, cert.cover)
+    assert "outside the ball" in doc["claim"] and check.check(doc).accepted

@@ -69,7 +69,8 @@ def test_outward_rounding_encloses_the_exact_sums_and_products():
     a = rng.normal(size=2000) * 10.0 ** rng.integers(-320, 300, 2000)
     b = rng.normal(size=2000) * 10.0 ** rng.integers(-320, 300, 2000)
     A, B = intervals.point(a), intervals.point(b)
-    s, p = A + B, A * B
+    with np.errstate(over="ignore", invalid="ignore"):             # overflows are infinite endpoints
+        s, p = A + B, A * B
     for i in range(2000):
         fa, fb = Fraction(float(a[i])), Fraction(float(b[i]))
         if math.isfinite(s.hi[i]) and math.isfinite(s.lo[i]):
@@ -88,7 +89,8 @@ def test_even_powers_stay_nonnegative_and_undefined_results_are_unbounded():
     sq = intervals.power_int(Iv(np.array([-2.0]), np.array([1.0])), 2)
     assert sq.lo[0] == 0.0 and 4.0 <= sq.hi[0] < 4.0 + 1e-14
     inf = Iv(np.array([math.inf]), np.array([math.inf]))
-    d = inf + (-inf)
+    with np.errstate(invalid="ignore"):
+        d = inf + (-inf)
     assert d.lo[0] == -math.inf and d.hi[0] == math.inf
 
 
