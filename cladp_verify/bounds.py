@@ -55,10 +55,16 @@ def magnitudes(values: Sequence[Iv], shape: tuple[int, ...]) -> np.ndarray:
 
 
 def spectral_norms(A: np.ndarray) -> np.ndarray:
-    """``||A_b||_2`` of each matrix of the stack ``A`` ``(boxes, rows, cols)``, in floats."""
+    """``||A_b||_2`` of each matrix of the stack ``A`` ``(boxes, rows, cols)``, in floats (the
+    values at points, not bounds): the largest eigenvalue of the smaller Gram matrix, in
+    closed form for two columns or rows (a stack of SVDs costs ten times more)."""
     if A.shape[1] == 1 or A.shape[2] == 1:
         return np.sqrt(np.einsum("bij,bij->b", A, A))
-    return np.linalg.norm(A, 2, axis=(1, 2))
+    G = np.einsum("bki,bkj->bij", A, A) if A.shape[2] <= A.shape[1] else np.einsum("bik,bjk->bij", A, A)
+    if G.shape[1] == 2:
+        a, d, b = G[:, 0, 0], G[:, 1, 1], G[:, 0, 1]
+        return np.sqrt((a + d) / 2 + np.sqrt(((a - d) / 2) ** 2 + b * b))
+    return np.sqrt(np.maximum(np.linalg.eigvalsh(G)[:, -1], 0.0))
 
 
 _U = 2.0 ** -53          # the unit roundoff
@@ -417,6 +423,9 @@ class ChiConstants:
             d = np.stack([(v.lo + v.hi) / 2 for v in dprog(X, X)], axis=1).reshape(len(X), rows, cols, n)
             return np.minimum(spectral_norms(np.concatenate([d[:, :, :, k] for k in range(n)], axis=2)),
                               spectral_norms(np.concatenate([d[:, :, :, k] for k in range(n)], axis=1)))
+        first = sup(chi, upper, value, floor=floor, budget=0)          # often closed on chi's box itself
+        if first.converged:
+            return first
         whole = sup(chi, mean_value, derivative_norm)
         if math.isfinite(whole.upper) and whole.upper <= floor * (1 + REL_TOL) + 1e-300:
             return Bound(upper=whole.upper, lower=floor, boxes=whole.boxes, converged=True)
@@ -551,20 +560,30 @@ class LevelForms:
                 form = form + Iv(Hlo[:, j, k], Hhi[:, j, k]) * (dev[j] * dev[k])
         return form
 
-    def __call__(self, lo: np.ndarray, hi: np.ndarray) -> tuple[list, list]:
-        """The enclosures ``[V, dV/dt]`` on the boxes and at their centres."""
+    def __call__(self, lo: np.ndarray, hi: np.ndarray, level: float | None = None) -> tuple[list, list]:
+        """The enclosures ``[V, dV/dt]`` on the boxes and at their centres. With ``level``,
+        the second-order forms are computed only for the boxes the first-order ones leave
+        undecided (neither ``V > level`` nor ``dV/dt < 0`` shown)."""
         c = (lo + hi) / 2
         n = self.n
         at_centre = self.natural(c, c)
         natural, gradient, dev = self.natural(lo, hi), self.gradient(lo, hi), self._deviations(lo, hi, c)
         out = [nat.meet(self._first_order(at, gradient[j * n:(j + 1) * n], dev))
                for j, (nat, at) in enumerate(zip(natural, at_centre))]
-        if self.hessian is not None:
-            grad_c = self.gradient(c, c)
-            HVlo, HVhi = self._value_hessian(lo, hi)
-            out[0] = out[0].meet(self._second_order(at_centre[0], grad_c[:n], HVlo, HVhi, dev))
-            Hlo, Hhi = self.hessian(lo, hi)
-            out[1] = out[1].meet(self._second_order(at_centre[1], grad_c[n:], Hlo, Hhi, dev))
+        if self.hessian is None:
+            return out, at_centre
+        todo = np.ones(len(lo), dtype=bool) if level is None else ~((out[0].lo > level) | (out[1].hi < 0))
+        if not np.any(todo):
+            return out, at_centre
+        L, H, C = lo[todo], hi[todo], c[todo]
+        grad_c, d = self.gradient(C, C), [v[todo] for v in dev]
+        HVlo, HVhi = self._value_hessian(L, H)
+        Hlo, Hhi = self.hessian(L, H)
+        for j, (Hl, Hh) in enumerate(((HVlo, HVhi), (Hlo, Hhi))):
+            form = out[j][todo].meet(self._second_order(at_centre[j][todo], grad_c[j * n:(j + 1) * n], Hl, Hh, d))
+            lo_, hi_ = np.array(out[j].lo, copy=True), np.array(out[j].hi, copy=True)
+            lo_[todo], hi_[todo] = form.lo, form.hi
+            out[j] = Iv(lo_, hi_)
         return out, at_centre
 
     def _value_hessian(self, lo, hi):
@@ -828,7 +847,7 @@ def certify_level(chi: Chi, forms: LevelForms, level: float, r_min: float, budge
         _leaves(cover, nodes[inner], "core")
         todo &= ~inner
         idx = np.flatnonzero(todo)
-        (V, Vdot), (Vc, Vdc) = forms(lo[idx], hi[idx])
+        (V, Vdot), (Vc, Vdc) = forms(lo[idx], hi[idx], level)
         above = V.lo > level
         _leaves(cover, nodes[idx[above]], "above")
         keep = ~above
