@@ -962,6 +962,9 @@ def boundary_minimum(chi: Chi, V: sp.Expr, symbols, starts: int = 8, seed: int =
                     x[k], x[others] = side, y
                     v = prog.scalar(x)
                     return v[0], v[1:][others]
+                if not others:                                  # a 1-D chi: its ends are the boundary
+                    best = min(best, float(prog.scalar([side])[0]))
+                    continue
                 lo, hi = chi.lower[others], chi.upper[others]
                 for y0 in [(lo + hi) / 2] + [rng.uniform(lo, hi) for _ in range(starts)]:
                     run(fun, y0, list(zip(lo, hi)))

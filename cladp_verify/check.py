@@ -763,6 +763,8 @@ def _walk_cover(tokens, lower, upper, leaves, holds, refine, what: str, workers:
     processes (forked: each holds the same claim) when there are many leaves."""
     global _WORK
     found, broken = _leaves_of(tokens, lower, upper, leaves, what)
+    if broken:                                       # no cover: refused whatever its leaves say
+        return Verdict(False, broken, len(found), 0)
     _WORK = (holds, refine)
     size = max(1, -(-len(found) // (4 * workers)))
     chunks = [found[i:i + size] for i in range(0, len(found), size)]
@@ -786,8 +788,6 @@ def _walk_cover(tokens, lower, upper, leaves, holds, refine, what: str, workers:
             return Verdict(False, f"the box {' x '.join(box)} of the {what} is not {tok!r}: the claim fails there or "
                                   f"this checker cannot confirm it in {REFINE_DEPTH} halvings",
                            sum(len(c) for c in chunks[:start]) + bad + 1, checked)
-    if broken:
-        return Verdict(False, broken, len(found), checked)
     return Verdict(True, "", len(found), checked)
 
 

@@ -162,8 +162,8 @@ def test_checker_re_checks_the_two_link_robots_certificate_and_refuses_tampered_
     level (with a Hessian core and second-order forms), at or below V_hat's minimum on chi's
     boundary (the local minimizer the prover found; the sampled boundary gives an upper
     bound of it too), and the checker, sharing no code with it, accepts the file. Raised to
-    twice the level, or with one leaf near the origin marked as lying in the core when it
-    does not, the copy is refused."""
+    twice the level, with one split moved outside its box, or with one box left out, the
+    copy is refused."""
     from cladp_verify import reference
     scn = scenario.load(SCENARIOS / "two_link_robot.toml")
     ref = reference.resolve(scn)
@@ -185,10 +185,13 @@ def test_checker_re_checks_the_two_link_robots_certificate_and_refuses_tampered_
     raised = copy.deepcopy(doc)
     raised["level"] = certificate_format.rational(2 * cert.level)
     assert not check.check(raised).accepted
-    moved = copy.deepcopy(doc)
-    decreasing = [i for i, t in enumerate(moved["cover"]) if t == "decreasing"]
-    moved["cover"][decreasing[0]] = "core"
+    splits = [i for i, t in enumerate(doc["cover"]) if isinstance(t, list)]
+    moved = copy.deepcopy(doc)                          # one box's split moved outside it
+    moved["cover"][splits[len(splits) // 2]][2] = "3/1"
     assert not check.check(moved).accepted
+    dropped = copy.deepcopy(doc)                        # one box of the cover left out
+    del dropped["cover"][[i for i, t in enumerate(doc["cover"]) if t == "decreasing"][0]]
+    assert not check.check(dropped).accepted
 
 
 def test_a_hessian_core_is_refused_where_its_premises_fail():
