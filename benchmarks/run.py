@@ -259,7 +259,7 @@ print(json.dumps({{"rss_mb": hwm / 1024,
     report("6 final weights, record every 1 vs every 97 steps", d, "== 0", d == 0.0, "max diff")
 
 
-FLAGSHIP_LEVEL = 3.1232791398245983     # the region-of-attraction level the flagship certified (commit 4ea0175)
+FLAGSHIP_LEVEL = 3.124267492419994      # the level the flagship certifies since the history stack's pairing fix
 VERIFY_TARGETS = [("9 verification, flagship (2 states)", FLAGSHIP, 0.5),
                   ("9 verification, DC motor (3 states)", ROOT / "scenarios" / "dc_motor_lqr.toml", 30.0),
                   ("9 verification, two-link robot (4 states)", ROBOT, 120.0)]
@@ -282,8 +282,7 @@ t0 = time.perf_counter()
 v = verify.verify(scn, res, res.reference)
 wall = time.perf_counter() - t0
 kinds = v.constants.kinds if v.constants else {{}}
-sups = {{k: (kinds[k].bound or {{}}).get("converged", False) for k in ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma")
-        if k in kinds}}
+sups = {{k: kinds[k].bound.get("converged", False) for k in kinds if getattr(kinds[k], "bound", None)}}
 cert = v.region_of_attraction.certificate if v.region_of_attraction else None
 print(json.dumps({{"wall": wall, "sups": sups, "level": cert.level if cert and cert.certified else 0.0,
                    "kind": cert.kind if cert else "none"}}))

@@ -168,7 +168,7 @@ class Chi:
 
 
 def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, rel_tol: float = REL_TOL,
-        batch: int = 64, floor: float = 0.0) -> Bound:
+        batch: int = 64, floor: float = 0.0, depends: Sequence[bool] | None = None) -> Bound:
     """A proven upper bound of ``sup_{x in chi} q(x)`` for a quantity ``q >= 0``.
 
     ``upper_on(lo, hi)`` bounds ``q`` from above on each box ``[lo, hi]`` (rows of two
@@ -178,7 +178,9 @@ def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, 
     call, until the largest bound is within ``rel_tol`` of the best value at a centre
     inside chi (a centre outside a ball chi is pulled onto its sphere, where suprema often
     lie), or ``budget`` splits are done. ``floor`` is a value of ``q`` known otherwise (a
-    limit the supremum is at least), the search's first lower bound.
+    limit the supremum is at least), the search's first lower bound. ``depends`` marks the
+    variables ``q`` depends on: boxes are split only along those (splitting along the others
+    cannot tighten a bound; on a ball chi they still shape the boxes that meet it).
     """
     R = chi.radius
     LO, HI, U = np.empty((0, len(chi.lower))), np.empty((0, len(chi.lower))), np.empty(0)
@@ -200,6 +202,9 @@ def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, 
         u = np.asarray(upper_on(lo, hi), float)
         LO, HI, U = np.vstack([LO, lo]), np.vstack([HI, hi]), np.concatenate([U, np.where(np.isnan(u), math.inf, u)])
 
+    axes = np.ones(len(chi.lower), dtype=bool)
+    if depends is not None and any(depends) and R is None:
+        axes = np.asarray(depends, dtype=bool)
     add(chi.lower[None].astype(float), chi.upper[None].astype(float))
     splits = 0
     while len(U) and splits < budget:
@@ -213,7 +218,7 @@ def sup(chi: Chi, upper_on: Callable, value_at: Callable, budget: int = BUDGET, 
         rest[pick] = False
         LO, HI, U = LO[rest], HI[rest], U[rest]
         rows = np.arange(len(lo))
-        k = np.argmax(hi - lo, axis=1)
+        k = np.argmax(np.where(axes, hi - lo, -1.0), axis=1)
         mid = (lo[rows, k] + hi[rows, k]) / 2
         lower_hi, upper_lo = hi.copy(), lo.copy()
         lower_hi[rows, k] = mid
@@ -312,10 +317,17 @@ class ChiConstants:
             e = v_star - (W.T * model.basis)[0]
             grad = [sp.diff(e, s) for s in self.syms]
             e_exact = exact(v_star) - (sp.Matrix([rational(w) for w in W_star]).T * exact(model.basis))[0]
-            self._eps = BoxProgram([e_exact], self.syms)
-            self._deps = BoxProgram([sp.diff(e_exact, s) for s in self.syms], self.syms)
+            self._eps_expr = [e_exact]
+            self._deps_exprs = [sp.diff(e_exact, s) for s in self.syms]
+            self._eps = BoxProgram(self._eps_expr, self.syms)
+            self._deps = BoxProgram(self._deps_exprs, self.syms)
             self._eps_pts = Program([e] + grad, self.syms)
             self.eps = True
+
+    def _depends(self, exprs) -> list[bool]:
+        """Which states the expressions hold (the search splits along those only)."""
+        free = set().union(*(sp.sympify(e).free_symbols for e in exprs)) if len(exprs) else set()
+        return [s in free for s in self.syms]
 
     def _at(self, X: np.ndarray):
         """``sigma'``, ``sigma' g``, ``Y`` and ``f`` at the rows of ``X``, as stacks of matrices."""
@@ -329,7 +341,7 @@ class ChiConstants:
         L, n = self.model.L, self.n
         return self._memo("sup_dsigma", (self.model.dsigma,), chi, lambda: sup(
             chi, lambda lo, hi: norm_upper(magnitudes(self._dsigma(lo, hi), (L, n))),
-            lambda X: spectral_norms(self._at(X)[0])))
+            lambda X: spectral_norms(self._at(X)[0]), depends=self._depends(self.model.dsigma)))
 
     def sup_G_sigma(self, chi: Chi) -> Bound:
         """``||G_sigma|| <= ||R^-1|| ||sigma' g||^2`` (equal for one input), rounded upward."""
@@ -342,7 +354,8 @@ class ChiConstants:
         def upper(lo, hi):
             norm = norm_upper(magnitudes(self._Bg(lo, hi), (L, m)))
             return times_upper(self.R_norm, times_upper(norm, norm))
-        return self._memo("sup_G_sigma", (self.Bg, self.Rinv.tobytes()), chi, lambda: sup(chi, upper, value))
+        return self._memo("sup_G_sigma", (self.Bg, self.Rinv.tobytes()), chi,
+                          lambda: sup(chi, upper, value, depends=self._depends(self.Bg)))
 
     def sup_G(self, chi: Chi) -> Bound:
         """``||g R^-1 g'|| <= ||R^-1|| ||g||^2`` (equal for one input), rounded upward. The
@@ -360,7 +373,7 @@ class ChiConstants:
             def upper(lo, hi):
                 norm = norm_upper(magnitudes(g_box(lo, hi), (n, m)))
                 return times_upper(self.R_norm, times_upper(norm, norm))
-            return sup(chi, upper, value)
+            return sup(chi, upper, value, depends=self._depends(self.model.g))
         return self._memo("sup_G", (self.model.g, self.Rinv.tobytes()), chi, compute)
 
     def _lipschitz(self, chi: Chi, prog, dprog, rows: int, cols: int, zero: bool, at, fprog=None) -> Bound:
@@ -488,13 +501,15 @@ class ChiConstants:
         if not self.eps:
             return None
         return sup(chi, lambda lo, hi: magnitudes(self._eps(lo, hi), (1,))[:, 0],
-                   lambda X: np.abs(np.asarray(self._eps_pts.vector(X)).reshape(len(X), -1)[:, 0]))
+                   lambda X: np.abs(np.asarray(self._eps_pts.vector(X)).reshape(len(X), -1)[:, 0]),
+                   depends=self._depends(self._eps_expr))
 
     def eps_prime(self, chi: Chi) -> Bound | None:
         if not self.eps:
             return None
         return sup(chi, lambda lo, hi: norm_upper(magnitudes(self._deps(lo, hi), (self.n, 1))),
-                   lambda X: np.linalg.norm(np.asarray(self._eps_pts.vector(X)).reshape(len(X), -1)[:, 1:], axis=1))
+                   lambda X: np.linalg.norm(np.asarray(self._eps_pts.vector(X)).reshape(len(X), -1)[:, 1:], axis=1),
+                   depends=self._depends(self._deps_exprs))
 
 
 # ---- the region of attraction as a certificate -------------------------------------------------
