@@ -532,6 +532,27 @@ class LevelCertificate:
 
 
 
+class ClosedLoop:
+    """``V``, the field ``F`` and the derivatives the forms need, each differentiated once:
+    ``grad V``, ``hess V``, the Jacobian of ``F``, ``dV/dt = grad V . F`` and its gradient
+    ``sum_i V_ij F_i + V_i dF_i/dx_j`` (by the product rule, not by differentiating
+    ``dV/dt``: SymPy's derivatives are the costliest step of a small proof)."""
+
+    def __init__(self, V: sp.Expr, F: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
+        xs = self.symbols = list(symbols)
+        n = len(xs)
+        self.V, self.F = V, list(F)
+        self.gV = [sp.diff(V, x) for x in xs]
+        self.HV = [[sp.diff(self.gV[i], xs[j]) if j >= i else None for j in range(n)] for i in range(n)]
+        for i in range(n):
+            for j in range(i):
+                self.HV[i][j] = self.HV[j][i]
+        self.dF = [[sp.diff(f, x) for x in xs] for f in self.F]
+        self.Vdot = sp.Add(*[g * f for g, f in zip(self.gV, self.F)])
+        self.grad_Vdot = [sp.Add(*[self.HV[i][j] * self.F[i] + self.gV[i] * self.dF[i][j] for i in range(n)])
+                          for j in range(n)]
+
+
 class LevelForms:
     """``[V, dV/dt]`` enclosed on many boxes at once (:class:`cladp_verify.intervals.BoxProgram`)
     for :func:`certify_level`: each the intersection of the natural interval extension,
@@ -545,16 +566,20 @@ class LevelForms:
     boxes ever smaller than that. ``V``'s second-order form is exact for a quadratic ``V``.
     The enclosures at the centres are returned too: the search uses them to refute a level."""
 
-    def __init__(self, V: sp.Expr, Vdot: sp.Expr, symbols: Sequence[sp.Symbol], hessian: HessianCore | None = None):
+    def __init__(self, V: sp.Expr, Vdot: sp.Expr, symbols: Sequence[sp.Symbol], hessian: HessianCore | None = None,
+                 loop: ClosedLoop | None = None):
         syms = list(symbols)
+        n = self.n = len(syms)
+        gV = loop.gV if loop is not None else [sp.diff(V, x) for x in syms]
+        gVdot = loop.grad_Vdot if loop is not None else [sp.diff(Vdot, x) for x in syms]
         self.natural = BoxProgram([V, Vdot], syms)
         self.value = BoxProgram([V], syms)
-        self.gradient = BoxProgram([sp.diff(q, x) for q in (V, Vdot) for x in syms], syms)
-        self.value_gradient = BoxProgram([sp.diff(V, x) for x in syms], syms)
-        self.n = len(syms)
+        self.gradient = BoxProgram(gV + gVdot, syms)
+        self.value_gradient = BoxProgram(gV, syms)
         self.hessian = hessian
-        self.value_hessian = (BoxProgram([sp.diff(V, syms[j], syms[k]) for j in range(self.n)
-                                          for k in range(j, self.n)], syms) if hessian is not None else None)
+        HV = loop.HV if loop is not None else [[sp.diff(g, x) for x in syms] for g in gV]
+        self.value_hessian = (BoxProgram([HV[j][k] for j in range(n) for k in range(j, n)], syms)
+                              if hessian is not None else None)
 
     def _deviations(self, lo, hi, c) -> list[Iv]:
         return [Iv(down(lo[:, i] - c[:, i]), up(hi[:, i] - c[:, i])) for i in range(self.n)]
@@ -642,12 +667,10 @@ class HessianCore:
     ``V`` must be a polynomial (the independent checker differentiates it exactly) and ``F``
     twice differentiable (no ``abs`` or ``sign``); :meth:`unavailable` says why not."""
 
-    def __init__(self, V: sp.Expr, F: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
-        from .intervals import BoxProgram
+    def __init__(self, V: sp.Expr, F: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], loop: ClosedLoop | None = None):
         xs, n = list(symbols), len(symbols)
-        gV = [sp.diff(V, x) for x in xs]
-        HV = [[sp.diff(g, x) for x in xs] for g in gV]
-        dF = [[sp.diff(f, x) for x in xs] for f in F]
+        loop = loop if loop is not None else ClosedLoop(V, F, xs)
+        gV, HV, dF = loop.gV, loop.HV, loop.dF
         entries = []
         for j in range(n):                                  # H_jk = d2/dx_j dx_k sum_i V_i F_i, j <= k
             for k in range(j, n):
@@ -922,7 +945,7 @@ class Core:
 
 
 def find_core(chi: Chi, V: sp.Expr, F: Sequence[sp.Expr], symbols, deadline: float = math.inf,
-              depths: Sequence[int] = range(8, 0, -1), budget: int = 512
+              depths: Sequence[int] = range(8, 0, -1), budget: int = 512, loop: ClosedLoop | None = None
               ) -> tuple[HessianCore | None, Core | None, str]:
     """The Hessian of ``dV/dt`` (None where :meth:`HessianCore.unavailable`) and the largest
     box :func:`core_box` of chi on which :func:`certify_core` proves ``dV/dt < 0`` but at
@@ -931,7 +954,7 @@ def find_core(chi: Chi, V: sp.Expr, F: Sequence[sp.Expr], symbols, deadline: flo
     reason = HessianCore.unavailable(V, F, symbols)
     if reason is not None:
         return None, None, reason
-    hessian = HessianCore(V, F, symbols)
+    hessian = HessianCore(V, F, symbols, loop)
     core = None
     for depth in depths:
         lower, upper = core_box(chi, depth)
@@ -1011,13 +1034,13 @@ def region_of_attraction(chi: Chi, V: sp.Expr, F: Sequence[sp.Expr], symbols, es
     stops: the result is the largest level proven by then (``timed_out`` set), or level 0.
     A certified result carries its cover (the certificate file's tokens) and its core."""
     symbols = list(symbols)
-    Vdot = (sp.Matrix([V]).jacobian(symbols) * sp.Matrix(list(F)))[0]
+    loop = ClosedLoop(V, F, symbols)
     deadline = time.monotonic() + time_limit
     edge = boundary_minimum(chi, V, symbols)
     if math.isfinite(edge) and 0 < edge < estimate:
         estimate = edge * (1 - 2.0 ** -steps)          # levels at or above it are false
-    hessian, core, why = find_core(chi, V, F, symbols, deadline)
-    prog = LevelForms(V, Vdot, symbols, hessian)
+    hessian, core, why = find_core(chi, V, F, symbols, deadline, loop=loop)
+    prog = LevelForms(V, loop.Vdot, symbols, hessian, loop)
     if core is not None:
         r_min = 0.0
     best: LevelCertificate | None = None
