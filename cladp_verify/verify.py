@@ -170,8 +170,9 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
     cert = bounds.region_of_attraction(region, V, F, model.symbols, estimate, r_min, time_limit=limit)
     core = cert.core
     if core is not None:
-        where = ("dV_hat/dt < 0 on the sublevel set in chi but at the origin: outside the core box by first-order "
-                 "interval forms, inside it (|x_i| <= " + ", ".join(f"{v:.3g}" for v in core.upper.tolist())
+        where = ("dV_hat/dt < 0 on the sublevel set in chi but at the origin: outside the core box by interval "
+                 "forms (natural, mean-value, second-order Taylor), inside it (|x_i| <= "
+                 + ", ".join(f"{v:.3g}" for v in core.upper.tolist())
                  + ") by the Hessian of dV_hat/dt, proven negative definite on every box of its cover, with "
                    "F(0) = 0 and grad V_hat(0) = 0")
     else:
