@@ -171,8 +171,8 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
     core = cert.core
     if core is not None:
         where = ("dV_hat/dt < 0 on the sublevel set in chi but at the origin: outside the core box by interval "
-                 "forms (natural, mean-value, second-order Taylor), inside it (|x_i| <= "
-                 + ", ".join(f"{v:.3g}" for v in core.upper.tolist())
+                 "forms (natural, mean-value, second-order Taylor), inside it (the box "
+                 + " x ".join(f"[{a:.3g}, {b:.3g}]" for a, b in zip(core.lower.tolist(), core.upper.tolist()))
                  + ") by the Hessian of dV_hat/dt, proven negative definite on every box of its cover, with "
                    "F(0) = 0 and grad V_hat(0) = 0")
     else:
