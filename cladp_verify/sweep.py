@@ -449,15 +449,14 @@ def _require_dask() -> None:
         raise InputError("sweeps run on Dask, which is not installed: pip install 'cladp-verify[sweep]'", key="sweep")
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a success rate k/n (95 % by default)."""
+def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a success rate ``k / n`` (95 % by default), from
+    scipy's ``binomtest(k, n).proportion_ci(method="wilson")``; nan for no runs."""
     if n == 0:
         return (float("nan"), float("nan"))
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (c - h, c + h)
+    from scipy.stats import binomtest
+    ci = binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return (float(ci.low), float(ci.high))
 
 
 def summarize(rows: list[dict], scenario_path: str, spec: dict) -> dict:
@@ -480,8 +479,8 @@ def summarize(rows: list[dict], scenario_path: str, spec: dict) -> dict:
         reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
 
     def rerun(r):
-        sets = " ".join(f"--set '{s}'" for s in r["overrides"])
-        return f"cladp-verify run {scenario_path} {sets}".strip()
+        import shlex
+        return shlex.join(["cladp-verify", "run", scenario_path, *[a for s in r["overrides"] for a in ("--set", s)]])
     ranked = sorted(rows, key=lambda r: (r["status"] == "completed", -(r.get("critic_error") or math.inf)))
     worst = [{"run": r["run"], "status": r["status"], "reason": r.get("reason"), "critic_error": r.get("critic_error"),
               "detail": r.get("detail"), "command": rerun(r)} for r in ranked[:10]]
