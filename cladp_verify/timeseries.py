@@ -94,11 +94,11 @@ def to_pandas(series: dict[str, np.ndarray], names: Names):
 def write_csv(path: Path, series: dict[str, np.ndarray], names: Names) -> None:
     """CSV with a ``time`` column first and the named columns (fmpy's ``read_csv`` and
     plotting read it)."""
+    import csv
     cols = columns(series, names)
-    header = ",".join(f'"{c}"' if "," in c else c for c, _, _ in cols)
     data = np.column_stack([v for _, v, _ in cols]) if cols else np.zeros((0, 0))
     with path.open("w", newline="") as f:
-        f.write(header + "\n")
+        csv.writer(f, lineterminator="\n").writerow([c for c, _, _ in cols])    # quotes a name with , or "
         np.savetxt(f, data, delimiter=",", fmt="%.17g")
 
 
