@@ -29,19 +29,70 @@ __all__ = ["load", "run", "export_policy", "export_controller", "Results", "__ve
 
 
 def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
-    """Read and validate a scenario file (``overrides``: ``--set`` items such as
-    ``"gains.eta_c2=2.0"``); returns a :class:`cladp_verify.scenario.Scenario`."""
+    """Read and validate a scenario file.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The scenario file (TOML).
+    overrides : list of str, optional
+        ``--set`` items applied after reading, each ``"KEY=VALUE"`` with a dotted key and a
+        TOML value, such as ``"gains.eta_c2=2.0"`` or ``"x0=[1, -1]"``.
+
+    Returns
+    -------
+    cladp_verify.scenario.Scenario
+        The validated scenario: its settings (``scn.config``), the plant's and the
+        controller's names, its file's hash and the overrides it was loaded with.
+
+    Raises
+    ------
+    cladp_verify.errors.InputError
+        The file cannot be read, is not TOML, or a key or an override is unknown or out of
+        range; the message is one line naming the file and the key.
+    """
     from .scenario import load as _load
     return _load(path, overrides)
 
 
 def run(scenario: Scenario | str | Path, overrides: list[str] | None = None, verification: bool | None = None,
         progress: Callable[[int, int], object] | None = None) -> Results:
-    """Run a scenario (a :class:`Scenario` or a path, with ``overrides`` applied either
-    way; ``results.settings.overrides`` lists every override the run's scenario had) and judge it: the reference, the
-    simulation, the verification engine (when enabled, or ``verification=True``), the
-    optimal-control reference, every gate. Returns :class:`Results`; nothing is written.
-    ``progress(k, n_steps)`` is called every 1000 steps (it may raise to stop the run)."""
+    """Run a scenario and judge it; nothing is written.
+
+    The run is the one ``cladp-verify run`` makes: the reference (LQR or the scenario's),
+    the closed-loop simulation, the verification engine (when enabled), the
+    optimal-control reference and every gate. A failure of the FMU or of the numerics
+    during the run does not raise: it ends the run, and the results say so
+    (``res.status == "failed"``, ``res.failure``).
+
+    Parameters
+    ----------
+    scenario : cladp_verify.scenario.Scenario or str or pathlib.Path
+        A scenario returned by :func:`load`, or the path of a scenario file.
+    overrides : list of str, optional
+        ``--set`` items (``"duration=1"``) applied either way; a loaded scenario's file is
+        read again with its own overrides and these. ``res.settings.overrides`` lists
+        every override the run's scenario had.
+    verification : bool, optional
+        True runs the verification engine, False skips it; None (the default) does what
+        the scenario's ``[verification] enabled`` says.
+    progress : callable, optional
+        ``progress(k, n_steps)``, called every 1000 simulation steps with the steps done
+        and the steps in all, e.g. to drive a progress bar. Raising ``KeyboardInterrupt``
+        from it stops the run: the results then hold the series so far, with
+        ``res.failure.reason == "interrupted"``.
+
+    Returns
+    -------
+    Results
+        The run's records, series and gate verdicts (``res.passed``).
+
+    Raises
+    ------
+    cladp_verify.errors.InputError
+        Bad scenario input, an FMU that cannot be used (:class:`~cladp_verify.errors.FMUError`),
+        or a loaded scenario whose file changed since :func:`load`.
+    """
     from . import pipeline
     return pipeline.run(_scenario(scenario, overrides), verification=verification, progress=progress)
 
@@ -55,9 +106,35 @@ def _scenario(scenario: Scenario | str | Path, overrides: list[str] | None) -> S
 
 
 def export_policy(results_dir: str | Path, out: str | Path, fmi: int = 2, ssp: str | Path | None = None) -> Path:
-    """The learned policy of the run saved in ``results_dir`` as the FMU ``out`` (FMI 2.0,
-    or 3.0 with ``fmi=3``; Model Exchange and Co-Simulation), and with ``ssp`` the closed
-    loop with the plant as that SSP file. Returns the FMU's path."""
+    """Export the learned policy of a saved run as an FMU with a binary.
+
+    The FMU computes the policy ``u = -1/2 R^-1 g' sigma'' Wa`` (`eq:Vu`) with the run's
+    final actor weights ``Wa``, for Model Exchange and Co-Simulation.
+
+    Parameters
+    ----------
+    results_dir : str or pathlib.Path
+        A results folder written by :meth:`Results.save`, ``cladp-verify run`` or ``gate``.
+    out : str or pathlib.Path
+        The ``.fmu`` file to write.
+    fmi : {2, 3}, default 2
+        The FMI version of the FMU.
+    ssp : str or pathlib.Path, optional
+        Also write the closed loop (the plant FMU and this policy, wired) as this SSP
+        file; its policy is always an FMI 2.0 FMU.
+
+    Returns
+    -------
+    pathlib.Path
+        The path of the FMU written.
+
+    Raises
+    ------
+    cladp_verify.errors.InputError
+        ``results_dir`` is not a results folder, or its run has no finite final actor
+        weights, or ``out`` or ``ssp`` cannot be written; :class:`~cladp_verify.errors.BuildError` when the
+        FMU's binary does not compile.
+    """
     from . import export
     loaded = export.run(results_dir)
     res, scn, Wa = loaded
@@ -69,15 +146,48 @@ def export_policy(results_dir: str | Path, out: str | Path, fmi: int = 2, ssp: s
 
 def export_controller(scenario: Scenario | str | Path, out: str | Path, fmi: int = 2, ssp: str | Path | None = None,
                       overrides: list[str] | None = None) -> Path:
-    """The learning controller of a scenario (a :class:`Scenario` or a path, with
-    ``overrides``) as the Co-Simulation FMU ``out`` (FMI 2.0, or 3.0 with ``fmi=3``), and
-    with ``ssp`` the closed loop with the plant as that SSP file. Returns the FMU's path."""
+    """Export the learning controller of a scenario as a Co-Simulation FMU.
+
+    The FMU holds the whole learning controller (observer, identifier, critic and actor
+    with their update laws), to run beside the plant in another tool.
+
+    Parameters
+    ----------
+    scenario : cladp_verify.scenario.Scenario or str or pathlib.Path
+        A scenario returned by :func:`load`, or the path of a scenario file.
+    out : str or pathlib.Path
+        The ``.fmu`` file to write.
+    fmi : {2, 3}, default 2
+        The FMI version of the FMU.
+    ssp : str or pathlib.Path, optional
+        Also write the closed loop (the plant FMU and this controller, wired) as this SSP
+        file; its controller is always an FMI 2.0 FMU.
+    overrides : list of str, optional
+        ``--set`` items applied to the scenario, as in :func:`run`.
+
+    Returns
+    -------
+    pathlib.Path
+        The path of the FMU written.
+
+    Raises
+    ------
+    cladp_verify.errors.InputError
+        Bad scenario input, or ``out`` or ``ssp`` cannot be written;
+        :class:`~cladp_verify.errors.BuildError` when the FMU's binary does not compile.
+    """
     from . import export
     scenario = _scenario(scenario, overrides)
     path = export.learning_fmu(scenario, out, fmi=fmi)
     if ssp is not None:
         export.learning_ssp(scenario, ssp, controller=path if fmi == 2 else None)
     return path
+
+
+def __dir__() -> list[str]:
+    """The public names (``__all__``, ``Results`` too although it is imported lazily) and
+    the module's own dunder and private names; not the helpers it imports for its hints."""
+    return sorted(set(__all__) | {name for name in globals() if name.startswith("_")})
 
 
 def __getattr__(name: str) -> Any:

@@ -92,3 +92,28 @@ def verdict(gate: Any) -> str:
     ``after``): such a gate does not pass, but it was not measured failing either."""
     get = gate.get if isinstance(gate, dict) else lambda k, d=None: getattr(gate, k, d)
     return "pass" if get("passed") else ("FAIL" if get("evaluated", True) else NOT_EVALUATED)
+
+
+def tally(gates: Any) -> dict[str, int]:
+    """How many of ``gates`` (results or their dicts) have each :func:`verdict`:
+    ``{"pass": p, "FAIL": f, "not evaluated": n}``."""
+    counts = {"pass": 0, "FAIL": 0, NOT_EVALUATED: 0}
+    for g in gates:
+        counts[verdict(g)] += 1
+    return counts
+
+
+def overall(status: str, gates: Any) -> str:
+    """A run's overall verdict in one phrase: ``PASS (7 of 7 gates passed)``, ``FAIL (2 of 7
+    gates failed)`` (with how many could not be judged), or ``FAIL (the run failed; ...)``.
+    It passes when it completed and every gate passed, as ``Results.passed``."""
+    gates = list(gates)
+    c, n = tally(gates), len(gates)
+    of = f"of {n} gate{'' if n == 1 else 's'}"
+    if status != "completed":
+        return f"FAIL (the run {status}; {c['pass']} {of} passed)"
+    if c["FAIL"] or c[NOT_EVALUATED]:
+        parts = [f"{c['FAIL']} {of} failed"] if c["FAIL"] else []
+        parts += [f"{c[NOT_EVALUATED]} {'' if parts else of + ' '}not evaluated"] if c[NOT_EVALUATED] else []
+        return f"FAIL ({', '.join(parts)})"
+    return f"PASS ({n} {of} passed)" if n else "PASS (completed, no gates)"

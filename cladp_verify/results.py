@@ -133,9 +133,49 @@ class ScenarioInfo:
     description: str = ""
 
 
-@dataclass
+@dataclass(repr=False)
 class Results:
-    """A run: its summary records, the recorded time series and the maps."""
+    """A run: its summary records, the recorded time series and the maps.
+
+    Returned by :func:`cladp_verify.run` and read back by :func:`load`; its ``repr`` is
+    one line (name, status, simulated and wall time, final critic weights, gate verdicts),
+    its ``_repr_html_`` the summary table a notebook shows.
+
+    Attributes
+    ----------
+    scenario : ScenarioInfo
+        The scenario's name, file, hash and description.
+    status : {"completed", "failed"}
+        Whether the run reached its duration.
+    series : dict of str to numpy.ndarray
+        The recorded time series by key (``t``, ``x``, ``u``, ``Wc``, ... of
+        :data:`SERIES`), one row per recorded step; :attr:`timeseries` and
+        :meth:`to_pandas` name their columns.
+    final : Final
+        The last recorded values (state, weights, estimates, history stack).
+    settings : Settings
+        How the run was made (step, duration, integrator, laws, overrides, ...).
+    fmu : dict
+        The plant FMU's facts (model name, FMI version, kind used, ...).
+    failure : Failure or None
+        Why the run did not complete; None when it did.
+    wall_time : float
+        Wall-clock seconds of the simulation.
+    warnings : list of str
+        What the scenario or the run warned about.
+    reference : Reference or None
+        The reference the gates compare with (the LQR or the scenario's optimum).
+    gates : list of GateResult
+        Each gate's value, limit and verdict.
+    verification : Verification or None
+        The verification engine's findings, when it ran.
+    optimal_control : OptimalControl or None
+        The optimal-control reference, when enabled.
+    maps : dict of str to numpy.ndarray or None
+        The value and policy maps over the state grid.
+    names : Names
+        The names and units of the recorded columns.
+    """
 
     scenario: ScenarioInfo
     status: str                       # "completed" | "failed"
@@ -155,10 +195,29 @@ class Results:
 
     @property
     def passed(self) -> bool:
+        """True when the run completed and every gate passed (a gate that could not be
+        judged does not pass)."""
         return self.status == "completed" and all(g.passed for g in self.gates)
 
+    def __repr__(self) -> str:
+        from .gatekinds import NOT_EVALUATED, overall, tally
+        f, st = self.final, self.settings
+        reached = "?" if f.time is None else f"{f.time:.4g}"
+        of = f" of {st.duration:.4g}" if st.duration is not None else ""
+        c = tally(self.gates)
+        gates = f"gates {c['pass']} pass, {c['FAIL']} FAIL, {c[NOT_EVALUATED]} not evaluated" if self.gates else "no gates"
+        return (f"<Results {self.scenario.name!r}: {self.status}, t = {reached}{of} s, {self.wall_time:.3g} s wall; "
+                f"final Wc {_brief(f.critic_weights)}; {gates}; {overall(self.status, self.gates).split(' ')[0]}>")
+
     def as_dict(self) -> dict[str, Any]:
-        """The content of ``results.json``."""
+        """The content of ``results.json``.
+
+        Returns
+        -------
+        dict
+            JSON-ready records (arrays as lists, non-finite values as strings); the series
+            and maps are saved apart and only named here.
+        """
         return cast("dict[str, Any]", to_json({
             "scenario": self.scenario, "status": self.status, "passed": self.passed,
             "failure": self.failure, "final": self.final,
@@ -171,7 +230,21 @@ class Results:
     @classmethod
     def from_dict(cls, d: dict[str, Any], series: dict[str, np.ndarray] | None = None,
                   maps: dict[str, np.ndarray] | None = None) -> Results:
-        """The inverse of :meth:`as_dict` (with the series and maps read separately)."""
+        """The inverse of :meth:`as_dict`.
+
+        Parameters
+        ----------
+        d : dict
+            The content of ``results.json``.
+        series : dict of str to numpy.ndarray, optional
+            The time series, read separately.
+        maps : dict of str to numpy.ndarray, optional
+            The value and policy maps, read separately.
+
+        Returns
+        -------
+        Results
+        """
         return cls(scenario=from_json(ScenarioInfo, d["scenario"]), status=d["status"], series=series or {},
                    final=from_json(Final, d.get("final") or {}), settings=from_json(Settings, d.get("settings") or {}),
                    fmu=d.get("fmu") or {}, failure=from_json(Failure, d.get("failure")),
@@ -192,19 +265,63 @@ class Results:
         return structured(self.series, self.names)
 
     def to_pandas(self) -> Any:
-        """The recorded series as a pandas DataFrame with the same columns;
-        ``df.attrs["units"]`` has the FMU's units of the state and input columns."""
+        """The recorded series as a pandas DataFrame.
+
+        Returns
+        -------
+        pandas.DataFrame
+            The columns of :attr:`timeseries`; ``df.attrs["units"]`` maps the state and
+            input columns to the FMU's units.
+
+        Raises
+        ------
+        ImportError
+            pandas is not installed (``pip install 'cladp-verify[frames]'``).
+        """
         from .timeseries import to_pandas
         return to_pandas(self.series, self.names)
 
-    def plot(self, keys: Sequence[str] = ("x", "u", "Wc", "theta")) -> Figure:
-        """A matplotlib figure with one axis per series key, legends and axis labels with
-        the scenario's names and the FMU's units."""
+    def plot(self, keys: Sequence[str] | str | None = None) -> Figure:
+        """A matplotlib figure of the time series, one axis per quantity.
+
+        Legends carry the scenario's names and the FMU's units; each axis label the units
+        of its columns in their order; weights and parameters have their reference values
+        dashed.
+
+        Parameters
+        ----------
+        keys : sequence of str or str, optional
+            The quantities to plot, each a recorded series key (``"x"``, ``"u"``,
+            ``"Wc"``, ``"theta"``, ``"bellman_error"``, ...) or one column of
+            :attr:`timeseries` (``"x.x1"``). Default: those of ``x``, ``u``, ``Wc`` and
+            ``theta`` the run recorded.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+
+        Raises
+        ------
+        ValueError
+            A key names nothing this run recorded (the message lists what it did), no key
+            is given, or the run recorded no time series.
+        """
         from .plots import plot_results
         return plot_results(self, keys)
 
     def report(self, path: str | Path) -> Path:
-        """Write this run's HTML report to ``path`` (one self-contained file, plots packed)."""
+        """Write this run's HTML report as one self-contained file (plots packed).
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The HTML file to write.
+
+        Returns
+        -------
+        pathlib.Path
+            The path written.
+        """
         from .report import render_report
         return write_text(path, render_report(self))
 
@@ -213,17 +330,41 @@ class Results:
         return summary_html(self)
 
     def save(self, out: str | Path, fmt: str = "npz") -> Path:
-        """Write ``results.json``, the time series in ``fmt`` (``npz``, ``csv`` or
-        ``parquet``) and ``maps.npz`` into folder ``out``; files of the other series
+        """Write the run into a results folder, which :func:`load` reads back.
+
+        The folder gets ``results.json``, the time series, ``maps.npz`` and the
+        certificate when the verification certified a level; files of the other series
         formats, or maps of an earlier run, are removed so that the folder describes this
-        run only. ``out`` must be absent, empty or a folder the toolkit wrote
-        (:func:`claim`): the user's files are never overwritten or removed."""
+        run only.
+
+        Parameters
+        ----------
+        out : str or pathlib.Path
+            The folder: absent, empty or one the toolkit wrote (the user's files are never
+            overwritten or removed).
+        fmt : {"npz", "csv", "parquet"}, default "npz"
+            The format of the time series (``parquet`` needs pyarrow).
+
+        Returns
+        -------
+        pathlib.Path
+            The path of ``results.json``.
+
+        Raises
+        ------
+        ValueError
+            ``fmt`` is none of the three.
+        cladp_verify.errors.InputError
+            ``out`` is a file, or a folder with files the toolkit did not write.
+        """
         from . import timeseries as ts
+        files = {"npz": "timeseries.npz", "csv": "timeseries.csv", "parquet": "timeseries.parquet"}
+        if fmt not in files:
+            raise ValueError(f"save: unknown series format {fmt!r}; known: {', '.join(files)}")
         out = claim(out)
         out.mkdir(parents=True, exist_ok=True)
         mark(out, "results")
         self.settings.run_id = self.settings.run_id or uuid.uuid4().hex
-        files = {"npz": "timeseries.npz", "csv": "timeseries.csv", "parquet": "timeseries.parquet"}
         with atomic_path(out / files[fmt]) as tmp:
             if fmt == "csv":
                 ts.write_csv(tmp, self.series, self.names)
@@ -250,6 +391,18 @@ class Results:
             path.unlink(missing_ok=True)
             return
         write_text(path, json.dumps(doc, separators=(",", ":")))
+
+
+def _brief(a: np.ndarray | None, shown: int = 6) -> str:
+    """A vector in a few numbers: all of them up to ``shown``, else the first and the last
+    few with the count."""
+    if a is None:
+        return "n/a"
+    v = np.asarray(a, float).ravel()
+    text = [f"{x:.4g}" for x in v]
+    if len(v) <= shown:
+        return "[" + ", ".join(text) + "]"
+    return "[" + ", ".join(text[:shown // 2]) + ", ..., " + ", ".join(text[-(shown // 2):]) + f"] ({len(v)} weights)"
 
 
 CERTIFICATE_FILE = "verification/region_of_attraction.json"
