@@ -47,9 +47,54 @@ def test_named_columns_with_the_fmus_units(dc_run):
 
 def test_plot_has_names_and_units(dc_run):
     fig = dc_run.plot(("x", "u"))
-    assert fig.axes[0].get_ylabel() == "states [A, rad, rad/s]" and fig.axes[1].get_ylabel() == "control inputs [V]"
+    # the axis's units in the order of the states (x1 angle, x2 speed, x3 current), not sorted
+    assert fig.axes[0].get_ylabel() == "states [rad, rad/s, A]" and fig.axes[1].get_ylabel() == "control inputs [V]"
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert labels == ["x1 (angle) [rad]", "x2 (speed) [rad/s]", "x3 (current) [A]"]
+    one = dc_run.plot(("x.x2", "Wc"))                         # a column, named as in the quantity's legend
+    assert one.axes[0].get_ylabel() == "states [rad/s]"
+    assert [t.get_text() for t in one.axes[0].get_legend().get_texts()] == ["x2 (speed) [rad/s]"]
+    assert [a.get_ylabel() for a in dc_run.plot().axes] == ["states [rad, rad/s, A]", "control inputs [V]",
+                                                            "critic weights", "parameter estimates"]
+    assert len(dc_run.plot("Wc").axes) == 1                   # a string is one key, not its letters
+
+
+@pytest.mark.parametrize("keys, named", [(("nope",), "unknown quantity 'nope'"),
+                                         (("x", "nope", "Wc2"), "unknown quantities 'nope', 'Wc2'"),
+                                         ((), "no quantity given")])
+def test_plot_names_an_unknown_quantity_and_the_known_ones(dc_run, keys, named):
+    with pytest.raises(ValueError) as e:
+        dc_run.plot(keys)
+    message = str(e.value)
+    assert "\n" not in message and named in message
+    recorded = message.split("this run recorded ")[1].split(" (")[0].split(", ")
+    assert recorded == [k for k in results.SERIES if k in dc_run.series and k != "t"]
+    assert {"x", "u", "Wc", "theta", "bellman_error"} <= set(recorded)
+
+
+def test_repr_is_one_short_line_and_results_is_in_dir(dc_run):
+    text = repr(dc_run)
+    assert "\n" not in text and len(text) < 300, text           # not the arrays (23575 characters before)
+    assert text.startswith("<Results 'dc_motor_lqr': completed, t = 2 of 2 s, ")
+    passed = sum(g.passed for g in dc_run.gates)
+    failed = sum(g.evaluated and not g.passed for g in dc_run.gates)
+    skipped = sum(not g.evaluated for g in dc_run.gates)
+    assert f"gates {passed} pass, {failed} FAIL, {skipped} not evaluated" in text
+    assert text.endswith("PASS>" if dc_run.passed else "FAIL>")
+    Wc = dc_run.final.critic_weights
+    assert "final Wc [" + ", ".join(f"{w:.4g}" for w in Wc) + "]" in text and len(Wc) == 6
+    assert "Results" in dir(cv) and "Path" not in dir(cv)     # the lazily imported class, not the hints' helpers
+    many = results.Results(scenario=results.ScenarioInfo("big"), status="failed", series={},
+                           final=results.Final(time=0.5, critic_weights=np.arange(40.0)),
+                           settings=results.Settings(duration=3.0), fmu={})
+    assert repr(many) == ("<Results 'big': failed, t = 0.5 of 3 s, 0 s wall; final Wc [0, 1, 2, ..., 37, 38, 39] "
+                          "(40 weights); no gates; FAIL>")
+
+
+def test_save_refuses_an_unknown_format(dc_run, tmp_path):
+    with pytest.raises(ValueError, match="unknown series format 'xlsx'; known: npz, csv, parquet"):
+        dc_run.save(tmp_path / "r", fmt="xlsx")
+    assert not (tmp_path / "r").exists()
 
 
 def test_repr_html_shows_the_verdict_and_gates(dc_run):
