@@ -55,6 +55,16 @@ exit codes: 0 the certificate holds, 1 it is refused, 2 not a certificate""",
   cladp-verify simulate fmus/two_state.fmu --stop-time 5 --step-size 1e-3 --start x1=0.5 --output-file out.csv
   cladp-verify simulate fmus/mass_spring_damper.fmu --fmi-type ME --solver euler --input-file u.csv
 (the input CSV is fmpy's: a "time" column, then one column per FMU input)""",
+    "fmu": """examples:
+  cladp-verify fmu inspect fmus/dc_motor.fmu                   # variables, units, kinds, platforms
+  cladp-verify fmu build fmus/dc_motor.fmu -o dc_motor.binary.fmu""",
+    "fmu inspect": """examples:
+  cladp-verify fmu inspect fmus/dc_motor.fmu
+  cladp-verify fmu inspect fmus/dc_motor.fmu --json
+  cladp-verify fmu inspect plant3.fmu --structural n=2       # FMI 3.0: array sizes for that structural parameter""",
+    "fmu build": """examples:
+  cladp-verify fmu build fmus/dc_motor.fmu                     # writes fmus/dc_motor.binary.fmu
+  cladp-verify fmu build fmus/dc_motor.fmu -o dc_motor.binary.fmu""",
     "report": """examples:
   cladp-verify report reports/paper_two_state --index reports/index.html""",
     "export": """examples:
@@ -83,11 +93,7 @@ def _parser() -> argparse.ArgumentParser:
                 parents=[_common()])
     p.add_argument("--version", action="version", version=f"cladp-verify {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    _add = sub.add_parser
-
-    def add_parser(name: str, **kw: Any) -> _Parser:
-        return _add(name, parents=[_common()], epilog=EXAMPLES.get(name), formatter_class=fmt, **kw)
-    sub.add_parser = add_parser  # type: ignore[method-assign]  # every command gets the common flags, its examples
+    _commands(sub)
 
     run = sub.add_parser("run", help="run one scenario, print a summary, write results")
     run.add_argument("scenario", help="the scenario file (TOML)")
@@ -179,7 +185,7 @@ def _parser() -> argparse.ArgumentParser:
     ini.add_argument("--force", action="store_true", help="overwrite an existing scenario file")
 
     fmu = sub.add_parser("fmu", help="inspect or build FMUs")
-    fsub = fmu.add_subparsers(dest="fmu_command", required=True, parser_class=_Parser)
+    fsub = _commands(fmu.add_subparsers(dest="fmu_command", required=True, parser_class=_Parser), "fmu ")
     ins = fsub.add_parser("inspect", help="print an FMU's facts")
     ins.add_argument("path", help="the FMU (.fmu archive or unzipped folder)")
     ins.add_argument("--json", action="store_true", help="print JSON")
@@ -190,6 +196,18 @@ def _parser() -> argparse.ArgumentParser:
     bld.add_argument("-o", "--output", help="the FMU to write (default: <name>.binary.fmu beside it)")
     _add_simulate(sub)
     return p
+
+
+def _commands(sub: Any, prefix: str = "") -> Any:
+    """``sub`` (subparsers) whose every command gets the common flags and its examples
+    (``EXAMPLES[prefix + name]``), the nested ``fmu inspect`` as the top-level ones."""
+    add = sub.add_parser
+
+    def add_parser(name: str, **kw: Any) -> _Parser:
+        fmt = argparse.RawDescriptionHelpFormatter
+        return add(name, parents=[_common()], epilog=EXAMPLES.get(prefix + name), formatter_class=fmt, **kw)
+    sub.add_parser = add_parser
+    return sub
 
 
 def _add_simulate(sub) -> None:
@@ -283,10 +301,12 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
+def print_summary(s: dict, out_dir, command_wall: float | None = None, strict: bool | None = None) -> None:
     """The summary table of one run, from its ``results.json`` content; ``command_wall``
-    is the whole command's wall time (loading, reference, verification and writing too)."""
-    from .gatekinds import verdict
+    is the whole command's wall time (loading, reference, verification and writing too).
+    It ends with the overall verdict (:func:`gatekinds.overall`); ``strict`` False (``run``
+    without ``--strict``) says there that a failed gate of a completed run exits 0."""
+    from .gatekinds import overall, verdict
     f = s["final"]
     st = s["settings"]
     wall = (f"{command_wall:.1f} s wall, of which simulation {s['wall_time']:.1f} s" if command_wall is not None
@@ -315,6 +335,10 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None) -> None:
             print(f"  {g['name']:<22}{_fmt(g['value']):>12}{limit:>15}  {verdict(g)}")
     print(f"  results   {Path(out_dir) / 'results.json'}")
     print(f"  report    {Path(out_dir) / 'report.html'}")
+    line = overall(s["status"], s["gates"])
+    if strict is False and s["status"] == "completed" and line.startswith("FAIL"):
+        line += "; exit code 0 without --strict"
+    print(f"verdict: {line}")
 
 
 def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False, verification=None):
@@ -413,7 +437,7 @@ def _cmd_run(args) -> int:
     else:
         res, out = run_isolated(args.scenario, args.set, args.out, args.format, limit, standalone=args.standalone,
                                 scn=scn)
-    print_summary(res.as_dict(), out, time.perf_counter() - started)
+    print_summary(res.as_dict(), out, time.perf_counter() - started, strict=args.strict)
     if res.failure is not None and res.failure.reason == "interrupted":
         return _interrupted()
     ok = res.passed if args.strict else res.status == "completed"

@@ -178,6 +178,78 @@ def test_global_flags_after_the_command_and_help_with_examples(tmp_path, capsys)
     assert "examples:" in capsys.readouterr().out
 
 
+def _verdict_and_gates(out: str, folder: Path) -> tuple[str, list]:
+    lines = out.rstrip("\n").splitlines()
+    return lines[-1], json.loads((folder / "results.json").read_text())["gates"]
+
+
+def test_run_ends_its_summary_with_the_overall_verdict(tmp_path, capsys):
+    # the counts checked against the gates of results.json
+    fail = tmp_path / "fail"                                      # 1 s: the critic has not converged
+    assert main(["run", str(DC), "--set", "duration=1", "--out", str(fail)]) == 0
+    line, gates = _verdict_and_gates(capsys.readouterr().out, fail)
+    failed = sum(not g["passed"] and g["evaluated"] for g in gates)
+    assert failed >= 1 and all(g["evaluated"] for g in gates)
+    assert line == f"verdict: FAIL ({failed} of {len(gates)} gates failed); exit code 0 without --strict"
+    assert main(["run", str(DC), "--set", "duration=1", "--out", str(fail), "--strict", "--no-isolate"]) == 1
+    line, _ = _verdict_and_gates(capsys.readouterr().out, fail)
+    assert line == f"verdict: FAIL ({failed} of {len(gates)} gates failed)"
+    ok = tmp_path / "ok"                                          # its 10 s: every gate passes
+    assert main(["run", str(SCENARIOS / "first_order_conditions.toml"), "--out", str(ok), "--no-isolate"]) == 0
+    line, gates = _verdict_and_gates(capsys.readouterr().out, ok)
+    assert all(g["passed"] for g in gates) and line == f"verdict: PASS ({len(gates)} of {len(gates)} gates passed)"
+    short = tmp_path / "short"                                    # 1 s: too short for a gate's `after`
+    assert main(["run", str(SCENARIOS / "first_order_conditions.toml"), "--set", "duration=1", "--out", str(short),
+                 "--no-isolate"]) == 0
+    line, gates = _verdict_and_gates(capsys.readouterr().out, short)
+    skipped = sum(not g["evaluated"] for g in gates)
+    assert skipped >= 1 and not any(g["evaluated"] and not g["passed"] for g in gates)
+    assert line == f"verdict: FAIL ({skipped} of {len(gates)} gates not evaluated); exit code 0 without --strict"
+
+
+def test_the_overall_verdict_of_a_failed_run_and_of_no_gates():
+    from cladp_verify.gatekinds import overall
+    gates = [{"passed": True}, {"passed": False, "evaluated": True}, {"passed": False, "evaluated": False}]
+    assert overall("failed", gates) == "FAIL (the run failed; 1 of 3 gates passed)"
+    assert overall("completed", gates) == "FAIL (1 of 3 gates failed, 1 not evaluated)"
+    assert overall("completed", gates[:1]) == "PASS (1 of 1 gate passed)"
+    assert overall("completed", []) == "PASS (completed, no gates)"
+
+
+def _commands(parser, prefix=()):
+    """Every command of the parser, the nested ``fmu inspect`` too, as argument lists."""
+    import argparse
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield (*prefix, name)
+                yield from _commands(sub, (*prefix, name))
+
+
+def test_every_command_takes_the_global_flags_and_has_examples(capsys):
+    from cladp_verify.cli import _parser
+    commands = list(_commands(_parser()))
+    assert {("run",), ("gate",), ("fmu",), ("fmu", "inspect"), ("fmu", "build"), ("simulate",)} <= set(commands)
+    for command in commands:
+        with pytest.raises(SystemExit) as e:
+            main([*command, "--help"])
+        out = capsys.readouterr().out
+        assert e.value.code == 0 and "\nexamples:\n  cladp-verify " in out, command
+        assert "cladp-verify " + " ".join(command) + " " in out.split("\nexamples:\n")[1], command
+        assert all(flag in out for flag in ("--debug", "--quiet", "--verbose")), command
+
+
+def test_fmu_inspect_takes_the_global_flags(capsys):
+    from cladp_verify.errors import InputError
+    assert main(["fmu", "inspect", str(FMUS / "dc_motor.fmu"), "--debug", "-v"]) == 0
+    assert main(["fmu", "--debug", "inspect", str(FMUS / "dc_motor.fmu"), "-q"]) == 0
+    assert "dc_motor" in capsys.readouterr().out
+    with pytest.raises(InputError):                           # --debug there shows the traceback
+        main(["fmu", "inspect", str(FMUS / "missing.fmu"), "--debug"])
+    assert main(["fmu", "inspect", str(FMUS / "missing.fmu")]) == 2
+    assert "missing.fmu" in capsys.readouterr().err
+
+
 def test_debug_after_the_subcommand_shows_the_traceback(tmp_path):
     from cladp_verify.errors import InputError
     with pytest.raises(InputError):
