@@ -3,12 +3,16 @@ one axis per series, legends with the scenario's names, axis labels with the FMU
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from .timeseries import columns, label
+import numpy as np
+
+from .timeseries import Names, columns, label
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
+
+Columns = list[tuple[str, np.ndarray, str | None]]     # timeseries.columns: name, values, unit
 
 TITLES = {"x": "states", "u": "control inputs", "x_hat": "observer states", "theta": "parameter estimates",
           "Wc": "critic weights", "Wa": "actor weights", "gamma_norm": "||Gamma||",
@@ -19,11 +23,12 @@ TITLES = {"x": "states", "u": "control inputs", "x_hat": "observer states", "the
 DEFAULT_KEYS = ("x", "u", "Wc", "theta")
 
 
-def plot_results(res, keys: Sequence[str] | str | None = None) -> Figure:
+def plot_results(res: Any, keys: Sequence[str] | str | None = None) -> Figure:
     """The figure: for each key, its columns against time, the reference dashed where
-    there is one (weights, parameters). ``keys`` None: those of :data:`DEFAULT_KEYS` the
-    run recorded; otherwise each must be a recorded quantity or one of its columns
-    (:func:`plot_keys`)."""
+    there is one (weights, parameters). ``res`` is a :class:`~cladp_verify.results.Results`
+    (of the layer above, so not imported here); ``keys`` None: those of
+    :data:`DEFAULT_KEYS` the run recorded; otherwise each must be a recorded quantity or
+    one of its columns (:func:`plot_keys`)."""
     import matplotlib.pyplot as plt
     cols = columns(res.series, res.names)
     keys = plot_keys(cols, keys)
@@ -47,7 +52,7 @@ def plot_results(res, keys: Sequence[str] | str | None = None) -> Figure:
     return fig
 
 
-def plot_keys(cols: list, keys: Sequence[str] | str | None) -> list[str]:
+def plot_keys(cols: Columns, keys: Sequence[str] | str | None) -> list[str]:
     """The quantities to plot: ``keys`` checked against the recorded columns ``cols``
     (a quantity such as ``x`` or ``Wc``, or one column such as ``x.x1``; a single string
     is one key), or with ``keys`` None those of :data:`DEFAULT_KEYS` that were recorded.
@@ -68,7 +73,7 @@ def plot_keys(cols: list, keys: Sequence[str] | str | None) -> list[str]:
     return keys
 
 
-def _shown(names, cols: list, key: str, mine: list) -> list[str]:
+def _shown(names: Names, cols: Columns, key: str, mine: Columns) -> list[str]:
     """The legend names of ``mine``, the columns of ``key``: the scenario's names of a
     quantity's elements, or of the one element a column key (``x.x1``) names."""
     if "." not in key:
@@ -78,7 +83,7 @@ def _shown(names, cols: list, key: str, mine: list) -> list[str]:
     return [names.display(base, len(every))[every.index(key)]]
 
 
-def _reference(res, key):
+def _reference(res: Any, key: str) -> list[float] | None:
     if res.reference is None:
         return None
     if key in ("Wc", "Wa"):
