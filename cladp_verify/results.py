@@ -410,8 +410,26 @@ json_safe = to_json
 
 
 def load(out: str | Path) -> Results:
-    """Read a results folder (``results.json``, the series in whichever format was
-    written, and ``maps.npz`` when present) back into :class:`Results`."""
+    """Read a results folder back into :class:`Results` (``cv.results.load``).
+
+    Parameters
+    ----------
+    out : str or pathlib.Path
+        A folder written by :meth:`Results.save`, ``cladp-verify run`` or ``gate``: its
+        ``results.json``, the series in whichever format was written, and ``maps.npz``
+        when present.
+
+    Returns
+    -------
+    Results
+        The same typed records, series and maps as were saved.
+
+    Raises
+    ------
+    cladp_verify.errors.InputError
+        ``results.json`` is missing, unreadable or not the results of a run, or a series
+        file is not an ordinary file.
+    """
     from . import timeseries as ts
     from .errors import InputError
     from .files import input_file, read_input

@@ -127,13 +127,16 @@ def public() -> list:
                     out.append((f"cv.{name}.{member}", fn, "Parameters", False))
                 elif isinstance(raw, property):
                     out.append((f"cv.{name}.{member}", raw.fget, "Parameters", True))
+    from cladp_verify import results
+    out.append(("cv.results.load", results.load, "Parameters", False))    # in the user guide's API
     return out
 
 
 def test_the_public_api_is_what_is_checked():
     names = {n for n, *_ in public()}
     assert {"cv.load", "cv.run", "cv.export_policy", "cv.export_controller", "cv.Results", "cv.Results.plot",
-            "cv.Results.save", "cv.Results.to_pandas", "cv.Results.passed", "cv.Results.from_dict"} <= names
+            "cv.Results.save", "cv.Results.to_pandas", "cv.Results.passed", "cv.Results.from_dict",
+            "cv.results.load"} <= names
     assert set(cv.__all__) - {"__version__"} <= {n.split(".")[1] for n in names}
 
 
