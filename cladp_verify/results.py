@@ -206,7 +206,8 @@ class Results:
         of = f" of {st.duration:.4g}" if st.duration is not None else ""
         c = tally(self.gates)
         gates = f"gates {c['pass']} pass, {c['FAIL']} FAIL, {c[NOT_EVALUATED]} not evaluated" if self.gates else "no gates"
-        return (f"<Results {self.scenario.name!r}: {self.status}, t = {reached}{of} s, {self.wall_time:.3g} s wall; "
+        status = f"{self.status} ({self.failure.reason})" if self.failure is not None else self.status
+        return (f"<Results {self.scenario.name!r}: {status}, t = {reached}{of} s, {self.wall_time:.3g} s wall; "
                 f"final Wc {_brief(f.critic_weights)}; {gates}; {overall(self.status, self.gates).split(' ')[0]}>")
 
     def as_dict(self) -> dict[str, Any]:

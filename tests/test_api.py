@@ -86,9 +86,10 @@ def test_repr_is_one_short_line_and_results_is_in_dir(dc_run):
     assert "Results" in dir(cv) and "Path" not in dir(cv)     # the lazily imported class, not the hints' helpers
     many = results.Results(scenario=results.ScenarioInfo("big"), status="failed", series={},
                            final=results.Final(time=0.5, critic_weights=np.arange(40.0)),
-                           settings=results.Settings(duration=3.0), fmu={})
-    assert repr(many) == ("<Results 'big': failed, t = 0.5 of 3 s, 0 s wall; final Wc [0, 1, 2, ..., 37, 38, 39] "
-                          "(40 weights); no gates; FAIL>")
+                           settings=results.Settings(duration=3.0), fmu={},
+                           failure=results.Failure("diverged", "|x| > 1e6", 0.5))
+    assert repr(many) == ("<Results 'big': failed (diverged), t = 0.5 of 3 s, 0 s wall; final Wc [0, 1, 2, ..., 37, "
+                          "38, 39] (40 weights); no gates; FAIL>")
 
 
 def test_save_refuses_an_unknown_format(dc_run, tmp_path):
