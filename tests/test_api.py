@@ -47,9 +47,55 @@ def test_named_columns_with_the_fmus_units(dc_run):
 
 def test_plot_has_names_and_units(dc_run):
     fig = dc_run.plot(("x", "u"))
-    assert fig.axes[0].get_ylabel() == "states [A, rad, rad/s]" and fig.axes[1].get_ylabel() == "control inputs [V]"
+    # the axis's units in the order of the states (x1 angle, x2 speed, x3 current), not sorted
+    assert fig.axes[0].get_ylabel() == "states [rad, rad/s, A]" and fig.axes[1].get_ylabel() == "control inputs [V]"
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert labels == ["x1 (angle) [rad]", "x2 (speed) [rad/s]", "x3 (current) [A]"]
+    one = dc_run.plot(("x.x2", "Wc"))                         # a column, named as in the quantity's legend
+    assert one.axes[0].get_ylabel() == "states [rad/s]"
+    assert [t.get_text() for t in one.axes[0].get_legend().get_texts()] == ["x2 (speed) [rad/s]"]
+    assert [a.get_ylabel() for a in dc_run.plot().axes] == ["states [rad, rad/s, A]", "control inputs [V]",
+                                                            "critic weights", "parameter estimates"]
+    assert len(dc_run.plot("Wc").axes) == 1                   # a string is one key, not its letters
+
+
+@pytest.mark.parametrize("keys, named", [(("nope",), "unknown quantity 'nope'"),
+                                         (("x", "nope", "Wc2"), "unknown quantities 'nope', 'Wc2'"),
+                                         ((), "no quantity given")])
+def test_plot_names_an_unknown_quantity_and_the_known_ones(dc_run, keys, named):
+    with pytest.raises(ValueError) as e:
+        dc_run.plot(keys)
+    message = str(e.value)
+    assert "\n" not in message and named in message
+    recorded = message.split("this run recorded ")[1].split(" (")[0].split(", ")
+    assert recorded == [k for k in results.SERIES if k in dc_run.series and k != "t"]
+    assert {"x", "u", "Wc", "theta", "bellman_error"} <= set(recorded)
+
+
+def test_repr_is_one_short_line_and_results_is_in_dir(dc_run):
+    text = repr(dc_run)
+    assert "\n" not in text and len(text) < 300, text           # not the arrays (23575 characters before)
+    assert text.startswith("<Results 'dc_motor_lqr': completed, t = 2 of 2 s, ")
+    passed = sum(g.passed for g in dc_run.gates)
+    failed = sum(g.evaluated and not g.passed for g in dc_run.gates)
+    skipped = sum(not g.evaluated for g in dc_run.gates)
+    assert f"gates {passed} pass, {failed} FAIL, {skipped} not evaluated" in text
+    assert text.endswith("PASS>" if dc_run.passed else "FAIL>")
+    Wc = dc_run.final.critic_weights
+    assert "final Wc [" + ", ".join(f"{w:.4g}" for w in Wc) + "]" in text and len(Wc) == 6
+    assert "Results" in dir(cv) and "Path" not in dir(cv)     # the lazily imported class, not the hints' helpers
+    many = results.Results(scenario=results.ScenarioInfo("big"), status="failed", series={},
+                           final=results.Final(time=0.5, critic_weights=np.arange(40.0)),
+                           settings=results.Settings(duration=3.0), fmu={},
+                           failure=results.Failure("diverged", "|x| > 1e6", 0.5))
+    assert repr(many) == ("<Results 'big': failed (diverged), t = 0.5 of 3 s, 0 s wall; final Wc [0, 1, 2, ..., 37, "
+                          "38, 39] (40 weights); no gates; FAIL>")
+
+
+def test_save_refuses_an_unknown_format(dc_run, tmp_path):
+    with pytest.raises(ValueError, match="unknown series format 'xlsx'; known: npz, csv, parquet"):
+        dc_run.save(tmp_path / "r", fmt="xlsx")
+    assert not (tmp_path / "r").exists()
 
 
 def test_repr_html_shows_the_verdict_and_gates(dc_run):
@@ -131,6 +177,78 @@ def test_global_flags_after_the_command_and_help_with_examples(tmp_path, capsys)
     with pytest.raises(SystemExit):
         main(["run", "--help"])
     assert "examples:" in capsys.readouterr().out
+
+
+def _verdict_and_gates(out: str, folder: Path) -> tuple[str, list]:
+    lines = out.rstrip("\n").splitlines()
+    return lines[-1], json.loads((folder / "results.json").read_text())["gates"]
+
+
+def test_run_ends_its_summary_with_the_overall_verdict(tmp_path, capsys):
+    # the counts checked against the gates of results.json
+    fail = tmp_path / "fail"                                      # 1 s: the critic has not converged
+    assert main(["run", str(DC), "--set", "duration=1", "--out", str(fail)]) == 0
+    line, gates = _verdict_and_gates(capsys.readouterr().out, fail)
+    failed = sum(not g["passed"] and g["evaluated"] for g in gates)
+    assert failed >= 1 and all(g["evaluated"] for g in gates)
+    assert line == f"verdict: FAIL ({failed} of {len(gates)} gates failed); exit code 0 without --strict"
+    assert main(["run", str(DC), "--set", "duration=1", "--out", str(fail), "--strict", "--no-isolate"]) == 1
+    line, _ = _verdict_and_gates(capsys.readouterr().out, fail)
+    assert line == f"verdict: FAIL ({failed} of {len(gates)} gates failed)"
+    ok = tmp_path / "ok"                                          # its 10 s: every gate passes
+    assert main(["run", str(SCENARIOS / "first_order_conditions.toml"), "--out", str(ok), "--no-isolate"]) == 0
+    line, gates = _verdict_and_gates(capsys.readouterr().out, ok)
+    assert all(g["passed"] for g in gates) and line == f"verdict: PASS ({len(gates)} of {len(gates)} gates passed)"
+    short = tmp_path / "short"                                    # 1 s: too short for a gate's `after`
+    assert main(["run", str(SCENARIOS / "first_order_conditions.toml"), "--set", "duration=1", "--out", str(short),
+                 "--no-isolate"]) == 0
+    line, gates = _verdict_and_gates(capsys.readouterr().out, short)
+    skipped = sum(not g["evaluated"] for g in gates)
+    assert skipped >= 1 and not any(g["evaluated"] and not g["passed"] for g in gates)
+    assert line == f"verdict: FAIL ({skipped} of {len(gates)} gates not evaluated); exit code 0 without --strict"
+
+
+def test_the_overall_verdict_of_a_failed_run_and_of_no_gates():
+    from cladp_verify.gatekinds import overall
+    gates = [{"passed": True}, {"passed": False, "evaluated": True}, {"passed": False, "evaluated": False}]
+    assert overall("failed", gates) == "FAIL (the run failed; 1 of 3 gates passed)"
+    assert overall("completed", gates) == "FAIL (1 of 3 gates failed, 1 not evaluated)"
+    assert overall("completed", gates[:1]) == "PASS (1 of 1 gate passed)"
+    assert overall("completed", []) == "PASS (completed, no gates)"
+
+
+def _commands(parser, prefix=()):
+    """Every command of the parser, the nested ``fmu inspect`` too, as argument lists."""
+    import argparse
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield (*prefix, name)
+                yield from _commands(sub, (*prefix, name))
+
+
+def test_every_command_takes_the_global_flags_and_has_examples(capsys):
+    from cladp_verify.cli import _parser
+    commands = list(_commands(_parser()))
+    assert {("run",), ("gate",), ("fmu",), ("fmu", "inspect"), ("fmu", "build"), ("simulate",)} <= set(commands)
+    for command in commands:
+        with pytest.raises(SystemExit) as e:
+            main([*command, "--help"])
+        out = capsys.readouterr().out
+        assert e.value.code == 0 and "\nexamples:\n  cladp-verify " in out, command
+        assert "cladp-verify " + " ".join(command) + " " in out.split("\nexamples:\n")[1], command
+        assert all(flag in out for flag in ("--debug", "--quiet", "--verbose")), command
+
+
+def test_fmu_inspect_takes_the_global_flags(capsys):
+    from cladp_verify.errors import InputError
+    assert main(["fmu", "inspect", str(FMUS / "dc_motor.fmu"), "--debug", "-v"]) == 0
+    assert main(["fmu", "--debug", "inspect", str(FMUS / "dc_motor.fmu"), "-q"]) == 0
+    assert "dc_motor" in capsys.readouterr().out
+    with pytest.raises(InputError):                           # --debug there shows the traceback
+        main(["fmu", "inspect", str(FMUS / "missing.fmu"), "--debug"])
+    assert main(["fmu", "inspect", str(FMUS / "missing.fmu")]) == 2
+    assert "missing.fmu" in capsys.readouterr().err
 
 
 def test_debug_after_the_subcommand_shows_the_traceback(tmp_path):
