@@ -176,6 +176,9 @@ def _parser() -> argparse.ArgumentParser:
     ini.add_argument("--kind", choices=("ME", "CS"), help="plant.kind (default: ME where the FMU has it)")
     ini.add_argument("--structural", action="append", default=[], metavar="NAME=VALUE",
                      help="FMI 3.0 structural parameter for plant.structural (repeatable)")
+    ini.add_argument("--control", action="append", default=[], metavar="INPUT",
+                     help="an FMU input that is the control (repeatable; default: the inputs that start at 0, the "
+                     "others held at their start values)")
     ini.add_argument("--force", action="store_true", help="overwrite an existing scenario file")
 
     fmu = sub.add_parser("fmu", help="inspect or build FMUs")
@@ -853,7 +856,7 @@ def _cmd_init(args) -> int:
     output_file(out, "--output")                     # a folder or a FIFO is refused, even with --force
     if out.exists() and not args.force:
         raise InputError("the scenario file exists; use --force to overwrite it", file=str(out), key="--output")
-    text = scaffold.scenario_text(args.fmu, out, args.kind, structural)
+    text = scaffold.scenario_text(args.fmu, out, args.kind, structural, args.control)
     write_text(out, text)
     from .placeholders import MARKER, find
     left = find(text)

@@ -23,6 +23,7 @@ import jinja2
 import numpy as np
 import tomli_w
 
+from .errors import InputError
 from .expressions import CONSTANTS, FUNCTIONS
 from .fmu import build
 from .fmu.info import FMUInfo, read_info
@@ -79,38 +80,131 @@ def _num(v: float) -> str:
 
 
 def scenario_text(fmu: str | Path, out: str | Path, kind: str | None = None,
-                  structural: dict[str, int] | None = None) -> str:
+                  structural: dict[str, int] | None = None, control: list[str] | None = None) -> str:
     """The TOML of a starting scenario for ``fmu``, to be written at ``out`` (paths in it
-    are relative to ``out``'s folder)."""
+    are relative to ``out``'s folder). ``control``: the FMU inputs that are the control
+    (default: the inputs that start at 0, :func:`split_inputs`); the other inputs are held
+    at their start values (``plant.parameters``) and the FMU is linearized there. An FMU
+    with no input, or no state (none listed, and no output to take as one on a
+    Co-Simulation-only FMU), is refused (:class:`InputError`, one line)."""
     fmu, out = Path(fmu), Path(out)
     folder, _ = build.prepare(fmu)
     info = read_info(folder, fmu, structural)
     kind = kind or ("ME" if "ME" in info.kinds else "CS")
+    _refuse_without_input_or_state(info, fmu)
     fmu_states = list(info.states) if info.states else info.expanded(info.outputs)
-    inputs = info.expanded(info.inputs)
+    inputs, held = split_inputs(info, fmu, control)
     taken: set[str] = set()
     x = [identifier(s, taken) for s in fmu_states]
     u = [identifier(s, taken) for s in inputs]
-    lin = _linearization(fmu, info, fmu_states, inputs, structural)
+    lin = _linearization(fmu, info, fmu_states, inputs, structural, held)
     n = len(x)
+    basis = [f"{x[i]}*{x[j]}" if i != j else f"{x[i]}^2" for i in range(n) for j in range(i, n)]
     ctx = dict(name=identifier(info.model_name, set()).lower(), info=info, kind=kind, structural=structural or {},
                fmu=_relative(fmu, out), states=x, inputs=u, fmu_states=fmu_states, fmu_inputs=inputs,
-               mapping={a: b for a, b in zip(x + u, fmu_states + inputs) if a != b},
-               basis=[f"{x[i]}*{x[j]}" if i != j else f"{x[i]}^2" for i in range(n) for j in range(i, n)],
-               per_axis=5 if n <= 3 else 3, x0=[1.0] + [0.0] * (n - 1), lin=lin, num=_num, eye=_eye,
-               placeholder_Y=[[x[i] if i == j else 0 for j in range(n)] for i in range(n)])
+               mapping={a: b for a, b in zip(x + u, fmu_states + inputs) if a != b}, held=held,
+               basis=basis, design=point_design(n, len(basis)), x0=[1.0] + [0.0] * (n - 1), lin=lin, num=_num,
+               eye=_eye, placeholder_Y=[[x[i] if i == j else 0 for j in range(n)] for i in range(n)],
+               unreferenced=None)
     unusable = _degenerate(lin[0], lin[1], structural) if lin is not None else None
     if unusable:                                # placeholders marked FILL IN, as without a linearization
         lin = ctx["lin"] = None
     ctx["why"] = unusable or ("the FMU has no Model Exchange side" if "ME" not in info.kinds else
                               "the FMU has no continuous states") + ", so init cannot linearize it"
     if lin is not None:
-        A, B = lin
+        A, B, f0 = lin
         entries = [(i, j) for i in range(n) for j in range(n) if abs(A[i, j]) > TOL]
         ctx.update(params=[f"a_{i + 1}_{j + 1}" for i, j in entries], theta=[A[i, j] for i, j in entries],
                    Y=[[x[j] if i == r else 0 for (r, j) in entries] for i in range(n)],
-                   g=[[_num(B[i, k]) for k in range(len(u))] for i in range(n)])
+                   g=[[_num(B[i, k]) for k in range(len(u))] for i in range(n)],
+                   f0=[_num(v) for v in f0] if _off_equilibrium(A, f0) else None,
+                   unreferenced=_off_equilibrium(A, f0) or _no_lqr_reference(A, B))
     return _ENV.get_template("scenario.toml.j2").render(**ctx)
+
+
+GRID_STATES = 4     # up to this many states the extrapolation points are a grid (5 per axis to 3, 3 at 4)
+
+
+def point_design(n: int, p: int) -> dict[str, object]:
+    """The extrapolation points init writes for ``n`` states and ``p`` basis terms, within
+    :data:`~cladp_verify.schema.MAX_POINTS`: a grid up to :data:`GRID_STATES` states (125 or
+    81 points), beyond that ``max(4 p, 100)`` seeded uniform samples of the box [-1, 1]^n
+    (a full 3^n grid is 531 441 points at n = 12; Assumption ass:ADPLearnCond needs the
+    points' sigma sigma' sum to have rank p, which a few times p random points give)."""
+    from .schema import MAX_POINTS
+    if n <= GRID_STATES:
+        return {"kind": "grid", "per_axis": 5 if n <= 3 else 3}
+    return {"kind": "box", "count": min(MAX_POINTS, max(4 * p, 100)), "seed": 0}
+
+
+def _start(info: FMUInfo, name: str) -> list[float]:
+    """The start values of input ``name`` (one per element; 0 where it has none)."""
+    var = info.variables[name]
+    words = (var.start or "").replace(",", " ").split()
+    values = [float(w) for w in words] if words else [0.0]
+    return values if len(values) == var.size else [values[0]] * var.size
+
+
+def split_inputs(info: FMUInfo, fmu: Path, control: list[str] | None) -> tuple[list[str], dict[str, float]]:
+    """The control (the FMU input elements, ``system.inputs``) and the inputs held at their
+    start values (name -> value, for ``plant.parameters``). Without ``control``, the
+    control is every input that starts at 0: OpenModelica exports a model's parameters
+    (a mass ``m1 = 1``) as inputs, and setting those to 0 to linearize divides by zero."""
+    starts = {e: v for name in info.inputs for e, v in zip(info.expanded([name]), _start(info, name))}
+    if control:
+        unknown = [c for c in control if c not in starts and c not in info.inputs]
+        if unknown:
+            raise InputError(f"{', '.join(unknown)} is not an input of the FMU (inputs: {', '.join(info.inputs)})",
+                             file=str(fmu), key="--control")
+        chosen = info.expanded([c for c in control if c in info.inputs]) + [c for c in control if c not in info.inputs]
+    else:
+        chosen = [e for e, v in starts.items() if v == 0.0]
+    if not chosen:
+        looks = ", ".join(f"{e} = {v:g}" for e, v in starts.items())
+        raise InputError(comment(f"no input of the FMU starts at 0 to be taken as the control ({looks}: parameters "
+                                 "exported as inputs look so); name the control with --control"), file=str(fmu))
+    return chosen, {e: v for e, v in starts.items() if e not in chosen}
+
+
+def _refuse_without_input_or_state(info: FMUInfo, fmu: Path) -> None:
+    """An FMU with no input has nothing for a controller to drive; one with no state
+    (a Model Exchange side with none, or a Co-Simulation-only FMU without states or outputs)
+    nothing for it to regulate."""
+    if not info.inputs:
+        raise InputError("the FMU has no input: a controller has nothing to drive (init needs at least one input "
+                         "for system.inputs)", file=str(fmu))
+    if not info.states and ("ME" in info.kinds or not info.outputs):
+        raise InputError("the FMU has no continuous state" + (" (its Model Exchange side lists none)" if "ME" in
+                         info.kinds else " and no output to take as one") + ": a controller has nothing to regulate",
+                         file=str(fmu))
+
+
+def _off_equilibrium(A: np.ndarray, f0: np.ndarray) -> str | None:
+    """Why the origin is not the plant's equilibrium (its derivatives there are not 0, the
+    control at 0): regulating to it, and the LQR of the linearization, then describe
+    another problem. None at an equilibrium."""
+    if not np.any(np.abs(f0) > 1e-9 * max(1.0, float(np.abs(A).max(initial=0.0)))):
+        return None
+    return (f"the origin is not an equilibrium of the FMU (its derivatives there are "
+            f"{toml_value([float(_num(v)) for v in f0])} with the control at 0), so regulating to it has no "
+            "optimal cost; write states whose origin is one, or the reference")
+
+
+def _no_lqr_reference(A: np.ndarray, B: np.ndarray) -> str | None:
+    """Why the LQR of the linearization (Q = I, R = I, as init writes) is no reference,
+    or None (:func:`cladp_verify.lqr.refusal`: not stabilizable, no stabilizing solution,
+    P indefinite, a large ARE residual)."""
+    from . import lqr
+    n, m = B.shape
+    Q, R = np.eye(n), np.eye(m)
+    if lqr.unstabilizable_modes(A, B):
+        return comment(lqr.refusal(A, B, Q, R, None))
+    try:
+        solution = lqr.lqr(A, B, Q, R)
+    except Exception:                       # python-control raises on a pair it cannot solve
+        solution = None
+    why = lqr.refusal(A, B, Q, R, solution)
+    return comment(why) if why else None
 
 
 def _degenerate(A: np.ndarray, B: np.ndarray, structural: dict[str, int] | None) -> str | None:
@@ -126,13 +220,14 @@ def _degenerate(A: np.ndarray, B: np.ndarray, structural: dict[str, int] | None)
     return re.sub(r"[\x00-\x1f\x7f]", "?", why)      # one comment line: no name can start a TOML line
 
 
-def _linearization(fmu: Path, info: FMUInfo, states, inputs, structural):
-    """``(A, B)`` from the FMU's derivatives at the origin, or None without Model Exchange."""
+def _linearization(fmu: Path, info: FMUInfo, states, inputs, structural, held: dict[str, float]):
+    """``(A, B, f0)`` from the FMU's derivatives at the origin (the control at 0, the other
+    inputs at their start values ``held``), or None without Model Exchange."""
     if "ME" not in info.kinds or not info.states:
         return None
     from .fmu.linearize import linearize
-    lin = linearize(fmu, inputs, states=states, structural=structural)
-    return lin.A, lin.B
+    lin = linearize(fmu, inputs, values=held, states=states, structural=structural)
+    return lin.A, lin.B, lin.f0
 
 
 def _relative(fmu: Path, out: Path) -> str:

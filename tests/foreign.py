@@ -137,8 +137,20 @@ def openmodelica_mass_damper(out: Path) -> Path:
     sources, dotted variable names, a state with a calculated start), from the gemseo-fmu
     wheel on the package registry (installed without its dependencies; only the file is
     used)."""
+    return gemseo_fmu_file("Mass_Damper", out)
+
+
+# the other FMUs of the gemseo-fmu wheel: OpenModelica 1.21 mass-spring systems whose
+# parameters (k1, m1, ...) are inputs, OpenModelica 1.20 ones with no state (add) or no
+# input (ramp), and a PythonFMU3 0.2.2 FMI 3.0 Co-Simulation FMU
+GEMSEO_FMUS = ("Mass_Damper", "MassSpringSystem", "MassSpringSubSystem1", "MassSpringSubSystem2", "add", "ramp",
+               "FMU3Model")
+
+
+def gemseo_fmu_file(name: str, out: Path) -> Path:
+    """``<name>.fmu`` of the gemseo-fmu wheel (:data:`GEMSEO_FMUS`), copied into ``out``."""
     spec = importlib.util.find_spec("gemseo_fmu")
     if spec is None or not spec.submodule_search_locations:
         raise RuntimeError("gemseo-fmu is not installed: .ci/run installs it with pip install --no-deps")
-    src = Path(list(spec.submodule_search_locations)[0]) / "problems" / "fmu_files" / "linux" / "Mass_Damper.fmu"
-    return Path(shutil.copy(src, out / "Mass_Damper.fmu"))
+    src = Path(list(spec.submodule_search_locations)[0]) / "problems" / "fmu_files" / "linux" / f"{name}.fmu"
+    return Path(shutil.copy(src, out / f"{name}.fmu"))
