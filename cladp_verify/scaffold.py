@@ -161,8 +161,9 @@ def split_inputs(info: FMUInfo, fmu: Path, control: list[str] | None) -> tuple[l
         chosen = [e for e, v in starts.items() if v == 0.0]
     if not chosen:
         looks = ", ".join(f"{e} = {v:g}" for e, v in starts.items())
-        raise InputError(comment(f"no input of the FMU starts at 0 to be taken as the control ({looks}: parameters "
-                                 "exported as inputs look so); name the control with --control"), file=str(fmu))
+        raise InputError(comment(f"every input of the FMU has a nonzero start value ({looks}), as the parameters "
+                                 "OpenModelica exports as inputs have, and init takes as the control only inputs "
+                                 "that start at 0; name the control with --control INPUT"), file=str(fmu))
     return chosen, {e: v for e, v in starts.items() if e not in chosen}
 
 

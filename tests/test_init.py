@@ -37,8 +37,8 @@ CASES = [
     ("qfmu", [], "passes", ['source = "lqr"']),                                     # qfmu 0.2.9, linear ME
     ("MassSpringSubSystem2", [], "passes", ["k2 = 1.0", "m2 = 1.0"]),                # OM 1.21: control x1 (start 0)
     ("MassSpringSubSystem1", ["--control", "x2"], "passes", ["m1 = 1.0"]),          # OM 1.21: x2 named the control
-    ("MassSpringSubSystem1", [], "init refuses", ["no input of the FMU starts at 0", "x2 = 1", "--control"]),
-    ("MassSpringSystem", [], "init refuses", ["no input of the FMU starts at 0", "m1 = 1"]),  # all are parameters
+    ("MassSpringSubSystem1", [], "init refuses", ["every input of the FMU has a nonzero start value", "x2 = 1", "--control"]),
+    ("MassSpringSystem", [], "init refuses", ["every input of the FMU has a nonzero start value", "m1 = 1"]),  # all are parameters
     ("add", [], "init refuses", ["no continuous state"]),                           # OM 1.20, an algebraic block
     ("ramp", [], "init refuses", ["no input"]),                                     # OM 1.20, a source block
     ("Mass_Damper", [], "run refuses", ["reference.source (line"]),                 # OM 1.19: origin off equilibrium
