@@ -7,6 +7,7 @@ naming each FILL IN that is left (issue 27)."""
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 
 import numpy as np
@@ -72,6 +73,12 @@ def test_init_on_a_foreign_fmu_passes_its_gates_unedited_or_is_refused_naming_wh
     _one_line_refusal(main(["run", str(path), "--out", str(out)]), capsys.readouterr().err, str(path), "FILL IN",
                       *words)
     assert not out.exists()
+    if "system.Y (line" in words:            # the placeholders unmarked: their LQR reference is refused too
+        bare = tmp_path / "unmarked.toml"
+        bare.write_text(re.sub(r"#\s*FILL IN.*$", "", text, flags=re.M))
+        _one_line_refusal(main(["run", str(bare), "--out", str(out), "--set", "duration=0.1"]),
+                          capsys.readouterr().err, "reference.source", "not stabilizable")
+        assert not out.exists()
 
 
 def test_the_held_inputs_are_where_init_linearized_the_plant(made, tmp_path):
