@@ -48,8 +48,9 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("fmu, extra, outcome, words", CASES, ids=[f"{c[0]}{'-' + c[1][1] if c[1] else ''}"
-                                                                  for c in CASES])
+@pytest.mark.parametrize("fmu, extra, outcome, words", [
+    pytest.param(*c, id=f"{c[0]}{'-' + c[1][1] if c[1] else ''}",
+                 marks=[pytest.mark.slow] if c[2] == "passes" else []) for c in CASES])   # slow: a whole run
 def test_init_on_a_foreign_fmu_passes_its_gates_unedited_or_is_refused_naming_what_to_fill_in(made, fmu, extra,
                                                                                             outcome, words,
                                                                                             tmp_path, capsys):
