@@ -113,12 +113,12 @@ def strip_sources(fmu: Path, target: Path) -> Path:
     return rewrite(fmu, target, lambda name, data: None if name.startswith("sources/") else data)
 
 
-def qfmu_statespace(out: Path) -> Path:
+def qfmu_statespace(out: Path, A=QFMU_A, B=QFMU_B, name: str = "qfmu_msd") -> Path:
     """qfmu's state-space FMU (FMI 2.0 ME and CS; states x1, x2 with calculated start,
-    start parameters x1_start, x2_start; qfmu compiles it with gcc)."""
+    start parameters x1_start, x2_start; qfmu compiles it with gcc) of ``x' = A x + B u``."""
     import json
-    target = out / "qfmu_msd.fmu"
-    subprocess.run([sys.executable, "-m", "qfmu", "ss", "--A", json.dumps(QFMU_A), "--B", json.dumps(QFMU_B),
+    target = out / f"{name}.fmu"
+    subprocess.run([sys.executable, "-m", "qfmu", "ss", "--A", json.dumps(A), "--B", json.dumps(B),
                     "--x0", "[1, 0]", "--output", str(target)], check=True, capture_output=True, cwd=out)
     return target
 

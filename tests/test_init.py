@@ -21,7 +21,11 @@ from cladp_verify.cli import main
 @pytest.fixture(scope="module")
 def made(tmp_path_factory):
     out = tmp_path_factory.mktemp("init-foreign")
-    return {"qfmu": lambda: qfmu_statespace(out), "pythonfmu": lambda: pythonfmu_oscillator(out),
+    return {"qfmu": lambda: qfmu_statespace(out),
+            # x1' = x1 with no input acting on it: its linearization has no LQR reference
+            "qfmu_unstabilizable": lambda: qfmu_statespace(out, [[1.0, 0.0], [0.0, -1.0]], [[0.0], [1.0]],
+                                                           "qfmu_unstabilizable"),
+            "pythonfmu": lambda: pythonfmu_oscillator(out),
             **{n: (lambda n=n: gemseo_fmu_file(n, out)) for n in ("Mass_Damper", "MassSpringSystem",
                                                                   "MassSpringSubSystem1", "MassSpringSubSystem2",
                                                                   "add", "ramp", "FMU3Model")}}
@@ -42,6 +46,7 @@ CASES = [
     ("MassSpringSystem", [], "init refuses", ["every input of the FMU has a nonzero start value", "m1 = 1"]),  # all are parameters
     ("add", [], "init refuses", ["no continuous state"]),                           # OM 1.20, an algebraic block
     ("ramp", [], "init refuses", ["no input"]),                                     # OM 1.20, a source block
+    ("qfmu_unstabilizable", [], "run refuses", ["reference.source (line"]),        # qfmu: x1' = x1, no input
     ("Mass_Damper", [], "run refuses", ["reference.source (line"]),                 # OM 1.19: origin off equilibrium
     ("FMU3Model", [], "run refuses", ["system.parameters (line", "system.Y (line", "reference.theta (line"]),
     ("pythonfmu", [], "run refuses", ["system.parameters (line", "system.Y (line", "reference.theta (line"]),
@@ -70,6 +75,8 @@ def test_init_on_a_foreign_fmu_passes_its_gates_unedited_or_is_refused_naming_wh
         assert res["passed"] and all(g["passed"] and g["evaluated"] for g in res["gates"]), res["gates"]
         return
     assert "still to fill in" in said.out and all(w in said.out for w in words), said.out
+    why = {"qfmu_unstabilizable": "not stabilizable", "Mass_Damper": "origin is not an equilibrium"}.get(fmu)
+    assert why is None or why in text, text
     out = tmp_path / "out"
     _one_line_refusal(main(["run", str(path), "--out", str(out)]), capsys.readouterr().err, str(path), "FILL IN",
                       *words)
