@@ -95,7 +95,7 @@ def scenario_text(fmu: str | Path, out: str | Path, kind: str | None = None,
     fmu_states = list(info.states) if info.states else info.expanded(info.outputs)
     inputs, held = split_inputs(info, fmu, control)
     taken: set[str] = set()
-    x = [identifier(s, taken) for s in fmu_states]
+    x = [identifier(state_name(s, info), taken) for s in fmu_states]
     u = [identifier(s, taken) for s in inputs]
     lin = _linearization(fmu, info, fmu_states, inputs, structural, held)
     n = len(x)
@@ -143,6 +143,17 @@ def _start(info: FMUInfo, name: str) -> list[float]:
     words = (var.start or "").replace(",", " ").split()
     values = [float(w) for w in words] if words else [0.0]
     return values if len(values) == var.size else [values[0]] * var.size
+
+
+_ALIAS = "_D_outputAlias_"      # OpenModelica's name for a state that is also an output
+
+
+def state_name(state: str, info: FMUInfo) -> str:
+    """The name a state gets in the scenario: OpenModelica's ``_D_outputAlias_v1``, a local
+    state whose value is the output ``v1``, is named ``v1`` (``plant.variables`` maps it
+    back to the state)."""
+    rest = state[len(_ALIAS):] if state.startswith(_ALIAS) else None
+    return rest if rest and rest in info.outputs else state
 
 
 def split_inputs(info: FMUInfo, fmu: Path, control: list[str] | None) -> tuple[list[str], dict[str, float]]:

@@ -94,6 +94,8 @@ def test_the_held_inputs_are_where_init_linearized_the_plant(made, tmp_path):
     text = scaffold.scenario_text(made["MassSpringSubSystem2"](), tmp_path / "s.toml")
     scn = tomllib.loads(text)
     assert scn["system"]["inputs"] == ["x1"] and scn["plant"]["parameters"] == {"k2": 1.0, "k3": 1.0, "m2": 1.0}
+    # OpenModelica's states _D_outputAlias_v2, _D_outputAlias_x2 take their outputs' names
+    assert scn["system"]["states"] == ["v2", "x2"] and scn["plant"]["variables"]["x2"] == "_D_outputAlias_x2"
     assert sorted(scn["reference"]["theta"]) == [-2.0, 1.0] and "origin is not an equilibrium" not in text
 
 
