@@ -137,11 +137,14 @@ def point_design(n: int, p: int) -> dict[str, object]:
     return {"kind": "box", "count": min(MAX_POINTS, max(4 * p, 100)), "seed": 0}
 
 
-def _start(info: FMUInfo, name: str) -> list[float]:
+def _start(info: FMUInfo, name: str, fmu: Path) -> list[float]:
     """The start values of input ``name`` (one per element; 0 where it has none)."""
     var = info.variables[name]
     words = (var.start or "").replace(",", " ").split()
-    values = [float(w) for w in words] if words else [0.0]
+    try:
+        values = [float(w) for w in words] if words else [0.0]
+    except ValueError:
+        raise InputError(comment(f"input {name}'s start value {var.start!r} is not a number"), file=str(fmu)) from None
     return values if len(values) == var.size else [values[0]] * var.size
 
 
@@ -161,7 +164,7 @@ def split_inputs(info: FMUInfo, fmu: Path, control: list[str] | None) -> tuple[l
     start values (name -> value, for ``plant.parameters``). Without ``control``, the
     control is every input that starts at 0: OpenModelica exports a model's parameters
     (a mass ``m1 = 1``) as inputs, and setting those to 0 to linearize divides by zero."""
-    starts = {e: v for name in info.inputs for e, v in zip(info.expanded([name]), _start(info, name))}
+    starts = {e: v for name in info.inputs for e, v in zip(info.expanded([name]), _start(info, name, fmu))}
     if control:
         unknown = [c for c in control if c not in starts and c not in info.inputs]
         if unknown:
