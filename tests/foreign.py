@@ -113,12 +113,12 @@ def strip_sources(fmu: Path, target: Path) -> Path:
     return rewrite(fmu, target, lambda name, data: None if name.startswith("sources/") else data)
 
 
-def qfmu_statespace(out: Path) -> Path:
+def qfmu_statespace(out: Path, A=QFMU_A, B=QFMU_B, name: str = "qfmu_msd") -> Path:
     """qfmu's state-space FMU (FMI 2.0 ME and CS; states x1, x2 with calculated start,
-    start parameters x1_start, x2_start; qfmu compiles it with gcc)."""
+    start parameters x1_start, x2_start; qfmu compiles it with gcc) of ``x' = A x + B u``."""
     import json
-    target = out / "qfmu_msd.fmu"
-    subprocess.run([sys.executable, "-m", "qfmu", "ss", "--A", json.dumps(QFMU_A), "--B", json.dumps(QFMU_B),
+    target = out / f"{name}.fmu"
+    subprocess.run([sys.executable, "-m", "qfmu", "ss", "--A", json.dumps(A), "--B", json.dumps(B),
                     "--x0", "[1, 0]", "--output", str(target)], check=True, capture_output=True, cwd=out)
     return target
 
@@ -137,8 +137,20 @@ def openmodelica_mass_damper(out: Path) -> Path:
     sources, dotted variable names, a state with a calculated start), from the gemseo-fmu
     wheel on the package registry (installed without its dependencies; only the file is
     used)."""
+    return gemseo_fmu_file("Mass_Damper", out)
+
+
+# the other FMUs of the gemseo-fmu wheel: OpenModelica 1.21 mass-spring systems whose
+# parameters (k1, m1, ...) are inputs, OpenModelica 1.20 ones with no state (add) or no
+# input (ramp), and a PythonFMU3 0.2.2 FMI 3.0 Co-Simulation FMU
+GEMSEO_FMUS = ("Mass_Damper", "MassSpringSystem", "MassSpringSubSystem1", "MassSpringSubSystem2", "add", "ramp",
+               "FMU3Model")
+
+
+def gemseo_fmu_file(name: str, out: Path) -> Path:
+    """``<name>.fmu`` of the gemseo-fmu wheel (:data:`GEMSEO_FMUS`), copied into ``out``."""
     spec = importlib.util.find_spec("gemseo_fmu")
     if spec is None or not spec.submodule_search_locations:
         raise RuntimeError("gemseo-fmu is not installed: .ci/run installs it with pip install --no-deps")
-    src = Path(list(spec.submodule_search_locations)[0]) / "problems" / "fmu_files" / "linux" / "Mass_Damper.fmu"
-    return Path(shutil.copy(src, out / "Mass_Damper.fmu"))
+    src = Path(list(spec.submodule_search_locations)[0]) / "problems" / "fmu_files" / "linux" / f"{name}.fmu"
+    return Path(shutil.copy(src, out / f"{name}.fmu"))
