@@ -11,6 +11,7 @@ chi is a ball (the boxes are those of its bounding box that meet it) or a box.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -288,41 +289,73 @@ class ChiConstants:
 
     def __init__(self, model, Rinv: np.ndarray, theta: np.ndarray, v_star: sp.Expr | None = None,
                  W_star: np.ndarray | None = None):
-        from .expressions import Program
         self.model, self.syms = model, list(model.symbols)
         self.n = model.n
         self.Rinv = np.asarray(Rinv, float)
         self.R_norm = float(np.nextafter(np.linalg.norm(Rinv, 2) * (1 + 1e-9), math.inf))
         # the values at points come from the trees in floats, as the run folds them; the
         # enclosures from the same trees with exact constants (arithmetic.exact), combined
-        # with the exact rationals of theta and the weights, so that SymPy rounds nothing
+        # with the exact rationals of theta and the weights, so that SymPy rounds nothing.
+        # The programs are compiled when a bound is computed, not when it is memoized (the
+        # later runs of a sweep read every bound that depends on the model and chi only)
         th = sp.Matrix([sp.Float(float(t)) for t in theta])
         self.f = model.f0 + model.Y * th
         self.Y_exact = exact(model.Y)
         self.f_exact = exact(model.f0) + self.Y_exact * sp.Matrix([rational(t) for t in theta])
-        origin = {s: 0 for s in self.syms}
-        self.f_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.f_exact)
-        self.Y_zero = all(sp.simplify(e.subs(origin)) == 0 for e in self.Y_exact)
         self.Bg = model.dsigma * model.g                                   # L x m
-        self._dsigma = BoxProgram(_vec(model.dsigma), self.syms)
-        self._Bg = BoxProgram(_vec(exact(model.dsigma) * exact(model.g)), self.syms)
-        self._Y = BoxProgram(_vec(self.Y_exact), self.syms)
-        self._dY = BoxProgram([sp.diff(e, s) for e in self.Y_exact for s in self.syms], self.syms)
         self.theta = np.asarray(theta, float)
-        self._points = Program(_vec(model.dsigma) + _vec(self.Bg) + _vec(model.Y) + _vec(self.f), self.syms)
         self._cuts = np.cumsum([len(model.dsigma), len(self.Bg), len(model.Y)])
-        self.eps = None
-        if v_star is not None and W_star is not None:
-            W = sp.Matrix([sp.Float(float(w)) for w in W_star])
-            e = v_star - (W.T * model.basis)[0]
-            grad = [sp.diff(e, s) for s in self.syms]
-            e_exact = exact(v_star) - (sp.Matrix([rational(w) for w in W_star]).T * exact(model.basis))[0]
-            self._eps_expr = [e_exact]
-            self._deps_exprs = [sp.diff(e_exact, s) for s in self.syms]
-            self._eps = BoxProgram(self._eps_expr, self.syms)
-            self._deps = BoxProgram(self._deps_exprs, self.syms)
-            self._eps_pts = Program([e] + grad, self.syms)
-            self.eps = True
+        self.v_star, self.W_star = v_star, W_star
+        self.eps = v_star is not None and W_star is not None
+
+    @staticmethod
+    def _vanishes(exprs) -> bool:
+        """Whether every expression is 0 at the origin."""
+        return all((v if v == 0 else sp.simplify(v)) == 0 for v in exprs)
+
+    @functools.cached_property
+    def f_zero(self) -> bool:
+        return self._vanishes([e.subs({s: 0 for s in self.syms}) for e in self.f_exact])
+
+    @functools.cached_property
+    def Y_zero(self) -> bool:
+        return self._vanishes([e.subs({s: 0 for s in self.syms}) for e in self.Y_exact])
+
+    @functools.cached_property
+    def _dsigma(self) -> BoxProgram:
+        return BoxProgram(_vec(self.model.dsigma), self.syms)
+
+    @functools.cached_property
+    def _Bg(self) -> BoxProgram:
+        return BoxProgram(_vec(exact(self.model.dsigma) * exact(self.model.g)), self.syms)
+
+    @functools.cached_property
+    def _Y(self) -> BoxProgram:
+        return BoxProgram(_vec(self.Y_exact), self.syms)
+
+    @functools.cached_property
+    def _dY(self) -> BoxProgram:
+        return BoxProgram([sp.diff(e, s) for e in self.Y_exact for s in self.syms], self.syms)
+
+    @functools.cached_property
+    def _points(self):
+        from .expressions import Program
+        m = self.model
+        return Program(_vec(m.dsigma) + _vec(self.Bg) + _vec(m.Y) + _vec(self.f), self.syms)
+
+    @functools.cached_property
+    def _eps_parts(self):
+        """``e = V* - W*' sigma`` (exact) and its gradient, their programs, and the float
+        program of ``e`` and its gradient at points."""
+        from .expressions import Program
+        m, W_star = self.model, self.W_star
+        assert W_star is not None and self.v_star is not None           # self.eps
+        W = sp.Matrix([sp.Float(float(w)) for w in W_star])
+        e = self.v_star - (W.T * m.basis)[0]
+        e_exact = exact(self.v_star) - (sp.Matrix([rational(w) for w in W_star]).T * exact(m.basis))[0]
+        grad_exact = [sp.diff(e_exact, s) for s in self.syms]
+        return ([e_exact], grad_exact, BoxProgram([e_exact], self.syms), BoxProgram(grad_exact, self.syms),
+                Program([e] + [sp.diff(e, s) for s in self.syms], self.syms))
 
     def _depends(self, exprs) -> list[bool]:
         """Which states the expressions hold (the search splits along those only)."""
@@ -500,16 +533,26 @@ class ChiConstants:
     def eps_bar(self, chi: Chi) -> Bound | None:
         if not self.eps:
             return None
-        return sup(chi, lambda lo, hi: magnitudes(self._eps(lo, hi), (1,))[:, 0],
-                   lambda X: np.abs(np.asarray(self._eps_pts.vector(X)).reshape(len(X), -1)[:, 0]),
-                   depends=self._depends(self._eps_expr))
+
+        def compute() -> Bound:
+            exprs, _, prog, _, at = self._eps_parts
+            return sup(chi, lambda lo, hi: magnitudes(prog(lo, hi), (1,))[:, 0],
+                       lambda X: np.abs(np.asarray(at.vector(X)).reshape(len(X), -1)[:, 0]),
+                       depends=self._depends(exprs))
+        return self._memo("eps_bar", (self.model.basis, [self.v_star], np.asarray(self.W_star).tobytes()), chi,
+                          compute)
 
     def eps_prime(self, chi: Chi) -> Bound | None:
         if not self.eps:
             return None
-        return sup(chi, lambda lo, hi: norm_upper(magnitudes(self._deps(lo, hi), (self.n, 1))),
-                   lambda X: np.linalg.norm(np.asarray(self._eps_pts.vector(X)).reshape(len(X), -1)[:, 1:], axis=1),
-                   depends=self._depends(self._deps_exprs))
+
+        def compute() -> Bound:
+            _, grad, _, prog, at = self._eps_parts
+            return sup(chi, lambda lo, hi: norm_upper(magnitudes(prog(lo, hi), (self.n, 1))),
+                       lambda X: np.linalg.norm(np.asarray(at.vector(X)).reshape(len(X), -1)[:, 1:], axis=1),
+                       depends=self._depends(grad))
+        return self._memo("eps_prime", (self.model.basis, [self.v_star], np.asarray(self.W_star).tobytes()), chi,
+                          compute)
 
 
 # ---- the region of attraction as a certificate -------------------------------------------------
@@ -945,26 +988,39 @@ class Core:
 
 
 def find_core(chi: Chi, V: sp.Expr, F: Sequence[sp.Expr], symbols, deadline: float = math.inf,
-              depths: Sequence[int] = range(8, 0, -1), budget: int = 512, loop: ClosedLoop | None = None
+              deepest: int = 8, first: int = 4, budget: int = 512, loop: ClosedLoop | None = None
               ) -> tuple[HessianCore | None, Core | None, str]:
     """The Hessian of ``dV/dt`` (None where :meth:`HessianCore.unavailable`) and the largest
-    box :func:`core_box` of chi on which :func:`certify_core` proves ``dV/dt < 0`` but at
-    the origin within ``budget`` boxes, growing from chi / 2^8 while it does (the second-order
-    forms of :class:`LevelForms` take over outside it), and why there is none."""
+    box :func:`core_box` of chi, between chi / 2 and chi / 2^``deepest``, on which
+    :func:`certify_core` proves ``dV/dt < 0`` but at the origin within ``budget`` boxes (the
+    second-order forms of :class:`LevelForms` take over outside it), and why there is none.
+    The search starts at depth ``first`` and grows the box while it is proven, or shrinks
+    it until it is (two or three tries where a sweep from the deepest took eight)."""
     reason = HessianCore.unavailable(V, F, symbols)
     if reason is not None:
         return None, None, reason
     hessian = HessianCore(V, F, symbols, loop)
-    core = None
-    for depth in depths:
+
+    def attempt(depth: int) -> Core | None:
         lower, upper = core_box(chi, depth)
         tokens = certify_core(hessian, lower, upper, budget=budget, deadline=deadline)
-        if tokens is None:
-            break
-        core = Core(lower, upper, tokens)
+        return Core(lower, upper, tokens) if tokens is not None else None
+
+    core = attempt(first)
+    if core is not None:
+        for depth in range(first - 1, 0, -1):           # grow while it holds
+            bigger = attempt(depth)
+            if bigger is None:
+                break
+            core = bigger
+    else:
+        for depth in range(first + 1, deepest + 1):     # shrink until it holds
+            core = attempt(depth)
+            if core is not None:
+                break
     if core is None:
         return hessian, None, (f"the Hessian of dV_hat/dt is not proven negative definite on the box chi / "
-                               f"2^{depths[0]} about the origin")
+                               f"2^{deepest} about the origin")
     return hessian, core, ""
 
 
