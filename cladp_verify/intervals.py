@@ -84,9 +84,6 @@ class Iv:
     def __neg__(self) -> Iv:
         return Iv(-self.hi, -self.lo)
 
-    def __sub__(self, o: Iv) -> Iv:
-        return Iv.clean(down(self.lo - o.hi), up(self.hi - o.lo))
-
     def __mul__(self, o: Iv) -> Iv:
         a, b, c, d = self.lo * o.lo, self.lo * o.hi, self.hi * o.lo, self.hi * o.hi
         with np.errstate(invalid="ignore"):
@@ -99,9 +96,6 @@ class Iv:
         a, b = c * self.lo, c * self.hi
         lo, hi = (a, b) if c >= 0 else (b, a)
         return Iv.clean(down(lo), up(hi))
-
-    def finite(self) -> np.ndarray:
-        return np.isfinite(self.lo) & np.isfinite(self.hi)
 
     def meet(self, o: Iv) -> Iv:
         """The intersection of two enclosures of the same range."""
