@@ -615,14 +615,12 @@ class LevelForms:
         n = self.n = len(syms)
         gV = loop.gV if loop is not None else [sp.diff(V, x) for x in syms]
         gVdot = loop.grad_Vdot if loop is not None else [sp.diff(Vdot, x) for x in syms]
-        self.natural = BoxProgram([V, Vdot], syms)
-        self.value = BoxProgram([V], syms)
-        self.gradient = BoxProgram(gV + gVdot, syms)
-        self.value_gradient = BoxProgram(gV, syms)
+        # one program per order, each called once per generation on the boxes and their
+        # centres stacked (a generation's cost is the calls', not the boxes')
+        self.first = BoxProgram([V, Vdot] + gV + gVdot, syms)          # values, then gradients
+        self.value = BoxProgram([V] + gV, syms)
         self.hessian = hessian
-        HV = loop.HV if loop is not None else [[sp.diff(g, x) for x in syms] for g in gV]
-        self.value_hessian = (BoxProgram([HV[j][k] for j in range(n) for k in range(j, n)], syms)
-                              if hessian is not None else None)
+        self.value_hessian = BoxProgram(hessian.value_entries, syms) if hessian is not None else None
 
     def _deviations(self, lo, hi, c) -> list[Iv]:
         return [Iv(down(lo[:, i] - c[:, i]), up(hi[:, i] - c[:, i])) for i in range(self.n)]
@@ -643,14 +641,22 @@ class LevelForms:
                 form = form + Iv(Hlo[:, j, k], Hhi[:, j, k]) * (dev[j] * dev[k])
         return form
 
+    @staticmethod
+    def _stacked(prog: BoxProgram, lo: np.ndarray, hi: np.ndarray, c: np.ndarray) -> tuple[list[Iv], list[Iv]]:
+        """``prog`` on the boxes and at their centres, in one call."""
+        k = len(lo)
+        out = prog(np.concatenate([lo, c]), np.concatenate([hi, c]))
+        return [v[:k] for v in out], [v[k:] for v in out]
+
     def __call__(self, lo: np.ndarray, hi: np.ndarray, level: float | None = None) -> tuple[list, list]:
         """The enclosures ``[V, dV/dt]`` on the boxes and at their centres. With ``level``,
         the second-order forms are computed only for the boxes the first-order ones leave
         undecided (neither ``V > level`` nor ``dV/dt < 0`` shown)."""
         c = (lo + hi) / 2
         n = self.n
-        at_centre = self.natural(c, c)
-        natural, gradient, dev = self.natural(lo, hi), self.gradient(lo, hi), self._deviations(lo, hi, c)
+        on_box, on_centre = self._stacked(self.first, lo, hi, c)
+        natural, at_centre, gradient = on_box[:2], on_centre[:2], on_box[2:]
+        dev = self._deviations(lo, hi, c)
         out = [nat.meet(self._first_order(at, gradient[j * n:(j + 1) * n], dev))
                for j, (nat, at) in enumerate(zip(natural, at_centre))]
         if self.hessian is None:
@@ -658,30 +664,25 @@ class LevelForms:
         todo = np.ones(len(lo), dtype=bool) if level is None else ~((out[0].lo > level) | (out[1].hi < 0))
         if not np.any(todo):
             return out, at_centre
-        L, H, C = lo[todo], hi[todo], c[todo]
-        grad_c, d = self.gradient(C, C), [v[todo] for v in dev]
-        HVlo, HVhi = self._value_hessian(L, H)
-        Hlo, Hhi = self.hessian(L, H)
-        for j, (Hl, Hh) in enumerate(((HVlo, HVhi), (Hlo, Hhi))):
+        L, H = lo[todo], hi[todo]
+        grad_c, d = [g[todo] for g in on_centre[2:]], [v[todo] for v in dev]
+        for j, (Hl, Hh) in enumerate(self.hessian.both(L, H)):
             form = out[j][todo].meet(self._second_order(at_centre[j][todo], grad_c[j * n:(j + 1) * n], Hl, Hh, d))
             lo_, hi_ = np.array(out[j].lo, copy=True), np.array(out[j].hi, copy=True)
             lo_[todo], hi_[todo] = form.lo, form.hi
             out[j] = Iv(lo_, hi_)
         return out, at_centre
 
-    def _value_hessian(self, lo, hi):
-        assert self.value_hessian is not None
-        return _symmetric(self.value_hessian(lo, hi), self.n, len(lo))
-
     def V(self, lo: np.ndarray, hi: np.ndarray):
         """The enclosure of ``V`` on the boxes (natural and centred forms), and at their centres."""
         c = (lo + hi) / 2
-        at_centre = self.value(c, c)[0]
+        on_box, on_centre = self._stacked(self.value, lo, hi, c)
         dev = self._deviations(lo, hi, c)
-        out = self.value(lo, hi)[0].meet(self._first_order(at_centre, self.value_gradient(lo, hi), dev))
+        at_centre = on_centre[0]
+        out = on_box[0].meet(self._first_order(at_centre, on_box[1:], dev))
         if self.value_hessian is not None:
-            HVlo, HVhi = self._value_hessian(lo, hi)
-            out = out.meet(self._second_order(at_centre, self.value_gradient(c, c), HVlo, HVhi, dev))
+            HVlo, HVhi = _symmetric(self.value_hessian(lo, hi), self.n, len(lo))
+            out = out.meet(self._second_order(at_centre, on_centre[1:], HVlo, HVhi, dev))
         return out, at_centre
 
 
@@ -720,7 +721,8 @@ class HessianCore:
                 entries.append(sum((sp.diff(HV[i][j], xs[k]) * F[i] + HV[i][j] * dF[i][k] + HV[i][k] * dF[i][j]
                                     + gV[i] * sp.diff(dF[i][j], xs[k]) for i in range(n)), sp.Integer(0)))
         self.n = n
-        self.program = BoxProgram(entries, xs)
+        self.value_entries = [HV[j][k] for j in range(n) for k in range(j, n)]    # V's Hessian, beside
+        self.program = BoxProgram(self.value_entries + entries, xs)          # one program for both
 
     @staticmethod
     def unavailable(V: sp.Expr, F: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]) -> str | None:
@@ -739,7 +741,12 @@ class HessianCore:
 
     def __call__(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Enclosures of the Hessian on the boxes, as arrays ``(boxes, n, n)`` of lower and upper bounds."""
-        return _symmetric(self.program(lo, hi), self.n, lo.shape[0])
+        return self.both(lo, hi)[1]
+
+    def both(self, lo: np.ndarray, hi: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """The Hessians of ``V`` and of ``dV/dt`` on the boxes (:meth:`__call__`'s arrays each)."""
+        out, m = self.program(lo, hi), len(self.value_entries)
+        return _symmetric(out[:m], self.n, lo.shape[0]), _symmetric(out[m:], self.n, lo.shape[0])
 
 
 def negative_definite(Hlo: np.ndarray, Hhi: np.ndarray) -> np.ndarray:
@@ -803,11 +810,12 @@ def certify_core(hessian: HessianCore, lower: np.ndarray, upper: np.ndarray, bud
         seen += len(lo)
         if seen > budget or time.monotonic() > deadline:
             return None
+        k = len(lo)
         c = (lo + hi) / 2
-        Clo, Chi_ = hessian(c, c)
-        if np.any(np.linalg.eigvalsh((Clo + Chi_) / 2)[:, -1] >= 0):
+        Hlo, Hhi = hessian(np.concatenate([lo, c]), np.concatenate([hi, c]))     # the boxes, then their centres
+        if np.any(np.linalg.eigvalsh((Hlo[k:] + Hhi[k:]) / 2)[:, -1] >= 0):
             return None                                  # not negative definite at a point of the box
-        nd = negative_definite(*hessian(lo, hi))
+        nd = negative_definite(Hlo[:k], Hhi[:k])
         _leaves(cover, nodes[nd], "hessian")
         lo, hi, nodes = lo[~nd], hi[~nd], nodes[~nd]
         if not len(lo):
@@ -879,7 +887,8 @@ def _boundary_faces(chi: Chi, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.n
 
 def certify_level(chi: Chi, forms: LevelForms, level: float, r_min: float, budget: int = 2_000_000,
                   min_width: float | None = None, record: list | None = None,
-                  deadline: float = math.inf, core: tuple[np.ndarray, np.ndarray] | None = None) -> LevelCertificate:
+                  deadline: float = math.inf, core: tuple[np.ndarray, np.ndarray] | None = None,
+                  presplit: int = 6) -> LevelCertificate:
     """Prove the level set property of :class:`LevelCertificate` by branch and bound, one
     generation of boxes at a time (every box of a generation enclosed in one call of
     ``forms``, a :class:`LevelForms`).
@@ -895,7 +904,10 @@ def certify_level(chi: Chi, forms: LevelForms, level: float, r_min: float, budge
     refutes the level at once. With ``record``, the cover is appended to it as the
     certificate file's tokens (:mod:`cladp_verify.certificate_format`). With ``core``, a box
     ``[lower, upper]`` about the origin where :func:`certify_core` proved ``dV/dt < 0``
-    (but at the origin), a box inside it is discharged too (a ``core`` leaf)."""
+    (but at the origin), a box inside it is discharged too (a ``core`` leaf). The first
+    ``presplit`` generations are split without being enclosed (chi itself and its first
+    halves are never discharged where a level is worth proving; each generation costs its
+    calls, not its boxes): the cover is the same tree with those splits at its top."""
     n = len(chi.lower)
 
     def in_core(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -908,6 +920,11 @@ def certify_level(chi: Chi, forms: LevelForms, level: float, r_min: float, budge
     lo, hi = chi.lower[None].astype(float), chi.upper[None].astype(float)
     min_width = min_width if min_width is not None else 1e-4 * float(np.max(chi.upper - chi.lower))
     cover, nodes, seen = _Cover(), np.zeros(1, dtype=np.int64), 0
+    for _ in range(presplit):
+        halves = _bisect_widest(cover, lo, hi, nodes, np.ones_like(lo, dtype=bool), min_width)
+        if halves[0] is None:
+            break
+        lo, hi, nodes = halves
 
     def fail(reason: str, timed_out: bool = False) -> LevelCertificate:
         return LevelCertificate(level, r_min, False, seen, timed_out=timed_out, reason=reason)
@@ -1077,7 +1094,8 @@ def boundary_minimum(chi: Chi, V: sp.Expr, symbols, starts: int = 8, seed: int =
 
 
 def region_of_attraction(chi: Chi, V: sp.Expr, F: Sequence[sp.Expr], symbols, estimate: float, r_min: float,
-                         steps: int = 12, time_limit: float = math.inf) -> LevelCertificate:
+                         steps: int = 12, time_limit: float = math.inf, loop: ClosedLoop | None = None
+                         ) -> LevelCertificate:
     """The largest level below ``estimate`` (the sampled level) that :func:`certify_level`
     proves for ``dV/dt = grad V . F``, to ``2^-steps`` of the estimate; level 0 with
     ``certified = False`` when none is; the estimate is first lowered below the smallest
@@ -1088,9 +1106,10 @@ def region_of_attraction(chi: Chi, V: sp.Expr, F: Sequence[sp.Expr], symbols, es
     levels ``estimate (1 - 2^-k)`` are tried from ``k = steps`` down first, and the
     bisection runs between the last two of them. Past ``time_limit`` seconds the search
     stops: the result is the largest level proven by then (``timed_out`` set), or level 0.
-    A certified result carries its cover (the certificate file's tokens) and its core."""
+    A certified result carries its cover (the certificate file's tokens) and its core.
+    ``loop`` is :class:`ClosedLoop` of ``V`` and ``F`` where the caller has it already."""
     symbols = list(symbols)
-    loop = ClosedLoop(V, F, symbols)
+    loop = loop if loop is not None else ClosedLoop(V, F, symbols)
     deadline = time.monotonic() + time_limit
     edge = boundary_minimum(chi, V, symbols)
     if math.isfinite(edge) and 0 < edge < estimate:

@@ -54,8 +54,31 @@ def sample_chi(kind: str, n: int, seed: int, count: int, radius=None, lower=None
 
 
 def _spec(M: np.ndarray) -> np.ndarray:
-    """Spectral norms of a stack of matrices (N, a, b)."""
-    return np.linalg.norm(M, ord=2, axis=(1, 2))
+    """Spectral norms of a stack of matrices (N, a, b): the square root of the largest
+    eigenvalue of the smaller Gram matrix (``M M'`` or ``M'M``), in closed form when that
+    is 1 x 1 or 2 x 2 (a batched SVD of 20 000 small matrices costs five times more)."""
+    M = np.asarray(M, float)
+    if M.ndim != 3 or 0 in M.shape:
+        return np.linalg.norm(M, ord=2, axis=(1, 2))
+    A = M if M.shape[1] <= M.shape[2] else np.swapaxes(M, 1, 2)      # (N, k, *) with k the smaller side
+    k = A.shape[1]
+    if k == 1:
+        return np.sqrt(np.einsum("nij,nij->n", A, A))
+    G = np.einsum("nij,nkj->nik", A, A)
+    if k == 2:
+        p, q, r = G[:, 0, 0], G[:, 0, 1], G[:, 1, 1]
+        top = (p + r) / 2 + np.hypot((p - r) / 2, q)
+    else:
+        top = np.linalg.eigvalsh(G)[:, -1]
+    return np.sqrt(np.maximum(top, 0.0))
+
+
+def _spec_gram(A: np.ndarray, Rinv: np.ndarray) -> np.ndarray:
+    """Spectral norms of ``A R^-1 A'`` for a stack ``A`` (N, a, m): ``||A R^-1/2||^2``, a
+    Gram matrix of the (usually few) inputs instead of an ``a x a`` one."""
+    w, Q = np.linalg.eigh(Rinv)
+    half = (Q * np.sqrt(np.maximum(w, 0.0))) @ Q.T
+    return _spec(np.einsum("nam,mk->nak", A, half)) ** 2
 
 
 PROVEN = "proven"        # an upper (or lower) bound with an argument behind it: interval branch and bound
@@ -78,11 +101,12 @@ def constants(scn: Scenario, series: dict, ref: Reference, theta_star: np.ndarra
     L_f = float(np.max(np.linalg.norm(f[keep], axis=1) / nx[keep]))
     L_Y = float(np.max(_spec(t.Y[keep]) / nx[keep]))
     Rinv = np.linalg.inv(scn.R)
-    G_sigma = g_sigma(sigma_g(t), Rinv)
+    Bg = sigma_g(t)
+    G_sigma = g_sigma(Bg, Rinv)
     sup_dsigma = float(np.max(_spec(t.dsigma)))
-    sup_G_sigma = float(np.max(_spec(G_sigma)))
+    sup_G_sigma = float(np.max(_spec_gram(Bg, Rinv)))
     G = np.einsum("inm,mk,ijk->inj", t.g, Rinv, t.g)                                  # g R^-1 g'
-    sup_G = float(np.max(_spec(G)))
+    sup_G = float(np.max(_spec_gram(t.g, Rinv)))
     # reconstruction error eps = V* - W*'sigma and its gradient
     V, dV = reference_mod.value(scn, ref, X)
     if ref.source != "analytic":

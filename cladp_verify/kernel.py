@@ -18,6 +18,7 @@ import ctypes
 import hashlib
 import shutil
 from ctypes import POINTER, c_double, c_int, c_int64, c_void_p
+from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
@@ -143,6 +144,9 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
         lib.cv_terms_at.argtypes = [c_void_p, c_void_p]
         lib.cv_terms_at.restype = None
         lib.cv_layout.argtypes, lib.cv_layout.restype = [c_void_p], None
+        lib.cv_rows_me.argtypes = [c_void_p, c_int64, c_void_p, c_void_p, c_void_p, c_void_p, c_int64, c_int64, c_int64,
+                                   c_int64, c_void_p, c_void_p, c_void_p, _PI, _PI]
+        lib.cv_rows_me.restype = c_int
         sizes = np.zeros(5, np.int64)
         lib.cv_sizes(sizes.ctypes.data_as(_PI))
         if tuple(sizes) != (model.n, model.p, model.m, model.L, model.n * (1 + model.p + model.m) + model.L * model.n):
@@ -152,6 +156,22 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
                              "kernel.PlantCalls")
         _LIBS[key] = lib
     return _LIBS[key]
+
+
+def rows_me(lib: ctypes.CDLL) -> Callable[[dict, np.ndarray, np.ndarray, np.ndarray], tuple[int, int, int]]:
+    """The loop of :meth:`cladp_verify.fmu.plant.Exchange.derivatives_many` in C
+    (``cv_rows_me`` of ``templates/master.c``, part of every kernel ``lib``): called with
+    the exchange's functions and buffers, the rows of states and inputs (C-contiguous) and
+    the rows of derivatives to fill; returns ``(failed, status, row)``, ``failed`` 0 or the
+    call that failed (1 set the states, 2 set the inputs, 3 get the derivatives)."""
+    def rows(native: dict, X: np.ndarray, U: np.ndarray, D: np.ndarray) -> tuple[int, int, int]:
+        status, row = np.zeros(1, np.int64), np.zeros(1, np.int64)
+        failed = lib.cv_rows_me(native["component"], native["fmi3"], native["set_states"], native["set"],
+                                native["derivatives"], native["uvr"], native["nuvr"], native["nu"], X.shape[0],
+                                X.shape[1], X.ctypes.data, U.ctypes.data, D.ctypes.data, status.ctypes.data_as(_PI),
+                                row.ctypes.data_as(_PI))
+        return int(failed), int(status[0]), int(row[0])
+    return rows
 
 
 _CTYPES: dict[str, Any] = {"int64": c_int64, "double": c_double, "const double *": _P, "double *": _P, "int64 *": _PI}

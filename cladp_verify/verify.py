@@ -6,7 +6,8 @@ and the optimality gaps (:mod:`certificates`) into one :class:`~cladp_verify.res
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from functools import cached_property
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -57,11 +58,19 @@ def chi_samples(scn: Scenario, series: dict) -> tuple[np.ndarray, np.ndarray, di
     return np.vstack([X, traj]), B, desc
 
 
-def _true_rates(scn: Scenario, X: np.ndarray, U: np.ndarray, theta_star: np.ndarray):
+def _true_rates(scn: Scenario, X: np.ndarray, U: np.ndarray, theta_star: np.ndarray, compiled: bool = False):
     """State derivatives of the true plant at (X, U): from the FMU's Model Exchange side
-    when every FMU state is a controller state, else from the model with theta*."""
+    when every FMU state is a controller state (with ``compiled``, the run's kernel makes
+    the FMI calls: :func:`cladp_verify.kernel.rows_me`), else from the model with theta*."""
     from .errors import CladpError
     from .fmu.plant import Plant
+    rows = None
+    if compiled:
+        from . import kernel
+        try:
+            rows = kernel.rows_me(kernel.load(scn.model))
+        except CladpError:
+            rows = None
     try:
         plant = Plant(scn.fmu_path, "ME", instance_name="verification", structural=scn.config.plant.structural)
     except CladpError:
@@ -72,7 +81,7 @@ def _true_rates(scn: Scenario, X: np.ndarray, U: np.ndarray, theta_star: np.ndar
             order = plant.state_order(scn.state_vars)
             if order is not None and len(order) == plant.n_states:
                 usel = plant.select(scn.input_vars)
-                return plant.rates_many(order, usel, X, U), "FMU (Model Exchange derivatives)"
+                return plant.rates_many(order, usel, X, U, rows), "FMU (Model Exchange derivatives)"
     t = scn.model.terms_at(X)
     return (t.f0 + np.einsum("inp,p->in", t.Y, theta_star) + np.einsum("inm,im->in", t.g, U),
             "the scenario's model with the true parameters")
@@ -92,6 +101,29 @@ def law_notes(scn: Scenario) -> list[str]:
         notes.append("the run uses the published code's laws (Gamma and theta updates differ from eq:criticupdate "
                      "and eq:ThetaUpdate); eq:conditions1 are derived for the paper's")
     return notes
+
+
+class LearnedLoop:
+    """The learned closed loop in exact form (:func:`certificate_format.closed_loop`: ``V_hat``
+    and the field of the scenario's model with ``theta`` under the policy of ``Wa``) and its
+    derivatives (:class:`bounds.ClosedLoop`), each built once for the decay proof and the
+    region-of-attraction certificate (SymPy's differentiation is the costliest step of a
+    small proof)."""
+
+    def __init__(self, scn: Scenario, Wc, Wa, theta):
+        self.scn, self.Wc, self.Wa, self.theta = scn, Wc, Wa, theta
+
+    @cached_property
+    def exact(self) -> tuple[Any, list]:
+        from . import certificate_format
+        return certificate_format.closed_loop(self.scn.model, np.linalg.inv(self.scn.R), self.Wc, self.Wa,
+                                              np.asarray(self.theta, float))
+
+    @cached_property
+    def derivatives(self):
+        from . import bounds
+        V, F = self.exact
+        return bounds.ClosedLoop(V, F, self.scn.model.symbols)
 
 
 def verify(scn: Scenario, res: Results, ref: Reference) -> Verification:
@@ -118,9 +150,11 @@ def verify(scn: Scenario, res: Results, ref: Reference) -> Verification:
     extra["X"] = X
     out.chi = _record(ChiSummary, {**chi, "samples": len(X), **_chi_check(chi, series, scn.points, c.Z_bar)})
     _gain_conditions(out, scn, ref, c, extra)
-    A, B_ = _linearization(out, scn, ref, res.final.actor_weights, ref.theta)
+    loop = LearnedLoop(scn, np.asarray(res.final.critic_weights, float), np.asarray(res.final.actor_weights, float),
+                       theta_star)
+    A, B_ = _linearization(out, scn, ref, res.final.actor_weights, ref.theta, loop)
     _attainability(out, scn, ref, c, extra, A, B_)
-    _region_and_optimality(out, scn, res, ref, X, B, theta_star, chi)
+    _region_and_optimality(out, scn, res, ref, X, B, theta_star, chi, loop)
     return out
 
 
@@ -152,7 +186,7 @@ def _chi_check(chi: dict, series: dict, points: np.ndarray, Z_bar: float) -> dic
     return res
 
 
-def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: float, V0: float, x0
+def _certified_region(scn: Scenario, chi: dict, loop: LearnedLoop, estimate: float, V0: float, x0
                       ) -> tuple[dict, dict | None]:
     """The region of attraction as a certificate: ``dV_hat/dt < 0`` on ``{V_hat <= level}``
     in chi but at the origin (where a Hessian core is proven; else minus a small ball
@@ -162,12 +196,13 @@ def _certified_region(scn: Scenario, chi: dict, Wc, Wa, theta_star, estimate: fl
     model = scn.model
     if not np.isfinite(estimate) or estimate <= 0:
         return {"certified": False, "level": 0.0, "note": "no sampled level to certify"}, None
-    V, F = certificate_format.closed_loop(model, np.linalg.inv(scn.R), Wc, Wa, theta_star)
+    V, F = loop.exact
     region = (bounds.Chi.ball(model.n, chi["radius"]) if chi["kind"] == "ball"
               else bounds.Chi.box(chi["lower"], chi["upper"]))
     r_min = 0.01 * float(np.min(region.upper - region.lower)) / 2
     limit = scn.config.verification.time_limit
-    cert = bounds.region_of_attraction(region, V, F, model.symbols, estimate, r_min, time_limit=limit)
+    cert = bounds.region_of_attraction(region, V, F, model.symbols, estimate, r_min, time_limit=limit,
+                                       loop=loop.derivatives)
     core = cert.core
     if core is not None:
         where = ("dV_hat/dt < 0 on the sublevel set in chi but at the origin: outside the core box by interval "
@@ -217,25 +252,24 @@ def _gain_conditions(out: Verification, scn: Scenario, ref: Reference, c, extra)
     out.observed_Z = ObservedZ(initial=float(Z[0]), max=float(np.max(Z)), tail_max=float(np.max(Z[int(0.9 * len(Z)):])))
 
 
-def _decay_proof(scn: Scenario, Wa, theta, learned: dict | None = None) -> dict:
+def _decay_proof(scn: Scenario, theta, loop: LearnedLoop, learned: dict | None = None) -> dict:
     """The learned policy's decay rate proven on the exact linearization at the origin of
     the scenario's model with the true parameters under the policy `eq:Vu` (the closed loop
     the region-of-attraction certificate is about): the symbolic Jacobian of that field at
     the origin in exact rationals, the LMI solved on it in floats, and its ``P`` re-checked
     in exact rational arithmetic (:func:`certificates.prove_decay`). The ``P`` of the
     ``learned`` certificate (on the FMU's linearization) is tried first: where the FMU is
-    the model, it is a proof already and no second LMI is solved."""
+    the model, it is a proof already and no second LMI is solved. ``loop`` is the learned
+    closed loop with the true parameters (its field depends on ``Wa`` and theta only)."""
     from fractions import Fraction
 
     import sympy as sp
 
-    from . import certificate_format
     if theta is None:
         return {"note": "not proven: the true parameters (reference.theta) are not given"}
-    _, F = certificate_format.closed_loop(scn.model, np.linalg.inv(scn.R), Wa, Wa, np.asarray(theta, float))
     origin = {s: 0 for s in scn.model.symbols}
     try:
-        J = sp.Matrix(F).jacobian(list(scn.model.symbols)).subs(origin)
+        J = sp.Matrix(loop.derivatives.dF).subs(origin)
     except (ArithmeticError, TypeError, ValueError) as e:     # a field SymPy cannot differentiate at 0
         return {"note": f"not proven: the closed loop's Jacobian at the origin: {type(e).__name__}: {e}"}
     if not all(e.is_Rational for e in J):
@@ -253,7 +287,7 @@ def _decay_proof(scn: Scenario, Wa, theta, learned: dict | None = None) -> dict:
                    "parameters under the learned policy, P and alpha the exact values of the LMI solution's doubles"}
 
 
-def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa, theta=None):
+def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa, theta, loop: LearnedLoop):
     """The local certificate `decay_rate`: the closed-loop linearization under the final
     policy, on the true plant (the LQR reference's linearization or the FMU's), and the
     learned policy's rate proven on the model's exact linearization (:func:`_decay_proof`)."""
@@ -281,7 +315,7 @@ def _linearization(out: Verification, scn: Scenario, ref: Reference, Wa, theta=N
                 else None,
                 "kind": "estimated: an interior-point LMI solve on the linearization at the origin (local; the "
                         "reference's or the FMU's finite-difference A and B), checked with floating-point eigenvalues",
-                "proof": _decay_proof(scn, Wa, theta, learned)}
+                "proof": _decay_proof(scn, theta, loop, learned)}
     out.decay_rate = _record(DecayRate, cert)
     return A, B
 
@@ -313,7 +347,7 @@ def _attainability(out: Verification, scn: Scenario, ref: Reference, c, extra, A
 
 
 def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: Reference, X, B, theta_star,
-                           chi: dict):
+                           chi: dict, loop: LearnedLoop):
     """The region-of-attraction estimate of the learned value function under the learned
     policy, and the policy and value errors against the reference; the reference policy is
     `eq:u*def`, ``u* = -1/2 R^-1 g' grad V*``, from the reference's gradient."""
@@ -322,7 +356,7 @@ def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: 
     t_X = model.terms_at(X)
     Bg = sigma_g(t_X)
     U = policy_at(Rinv, Bg, Wa)
-    F, source = _true_rates(scn, X, U, theta_star)
+    F, source = _true_rates(scn, X, U, theta_star, compiled=res.settings.kernel == "c")
     V = model.sigma_at(X) @ Wc
     Vdot = np.einsum("iln,l,in->i", t_X.dsigma, Wc, F)
     x0 = series["x"][0]
@@ -330,7 +364,7 @@ def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: 
     boundary = float(np.min(model.sigma_at(B) @ Wc))
     roa = {**certificates.region_of_attraction(V, Vdot, X, V0, boundary), "dynamics": source, "kind": "estimated",
            "how": "dV_hat/dt < 0 at the samples of the sublevel set"}
-    roa["certificate"], out.certificate_file = _certified_region(scn, chi, Wc, Wa, theta_star, roa["level"], V0, x0)
+    roa["certificate"], out.certificate_file = _certified_region(scn, chi, loop, roa["level"], V0, x0)
     out.region_of_attraction = _record(RegionOfAttraction, roa)
 
     V_ref, dV = reference_mod.value(scn, ref, X)

@@ -12,6 +12,7 @@ naming the FMU, the call and the simulation time.
 from __future__ import annotations
 
 from ctypes import POINTER, addressof, byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p, cast
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -227,21 +228,29 @@ class Plant:
         self.set(inputs, u)
         return self.derivatives()[order]
 
-    def rates_many(self, order: np.ndarray, inputs: Selection, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    def rates_many(self, order: np.ndarray, inputs: Selection, X: np.ndarray, U: np.ndarray,
+                   rows: Callable | None = None) -> np.ndarray:
         """:meth:`rates_at` at every row of ``X`` and ``U``, through an :class:`Exchange` (one
-        FMI call each for the states, the input and the derivatives)."""
+        FMI call each for the states, the input and the derivatives; ``rows`` makes that
+        loop in C, :meth:`Exchange.derivatives_many`)."""
         if len(order) != self.n_states:
             return np.array([self.rates_at(order, inputs, x, u) for x, u in zip(X, U)])
         y, dy, u = np.zeros(self.n_states), np.zeros(self.n_states), np.zeros(len(inputs))
         io = self.exchange(self.select([]), inputs, np.zeros(0), u, y, dy)
-        out = np.empty((len(X), self.n_states))
-        for i, (x, ui) in enumerate(zip(X, U)):
-            y[order] = x
-            u[:] = ui
+        if inputs.n_values == len(inputs) and np.array_equal(inputs.take, np.arange(len(inputs))):
+            full = np.empty((len(X), self.n_states))
+            full[:, order] = X
             io.set_states(self.time)
-            io.write_u()
-            io.derivatives()
-            out[i] = dy[order]
+            out = io.derivatives_many(full, np.asarray(U, float).reshape(len(X), -1), rows)[:, order]
+        else:                                         # array-element inputs: patched per row
+            out = np.empty((len(X), self.n_states))
+            for i, (x, ui) in enumerate(zip(X, U)):
+                y[order] = x
+                u[:] = ui
+                io.set_states(self.time)
+                io.write_u()
+                io.derivatives()
+                out[i] = dy[order]
         if not np.all(np.isfinite(out)):
             raise self.non_finite_derivatives()
         return out
@@ -604,6 +613,10 @@ class Exchange:
             self._set_time = lambda t: set_time(comp, t)
             self._set_states = lambda: set_states(comp, sp, nx)
             self._ders = lambda: get_ders(comp, dp, nx)
+            self._rows = (comp, set_states, get_ders, put, ua, un, unv, v3)
+            self._rows_native = {"component": self._native["component"], "fmi3": int(v3),
+                                 "set_states": cast(set_states, c_void_p).value, "set": cast(put, c_void_p).value,
+                                 "derivatives": cast(get_ders, c_void_p).value, "uvr": ua, "nuvr": un, "nu": unv}
             self._completed = lambda: completed(comp, 1, ep, tp)
         elif v3:
             do_step3 = raw("do_step", c_double, c_double, c_bool, c_void_p, c_void_p, c_void_p, c_void_p)
@@ -615,6 +628,41 @@ class Exchange:
             do_step2 = raw("do_step", c_double, c_double, c_int)
             self._do_step = lambda t, h: do_step2(comp, t, h, 1)
             self._native["do_step"] = cast(do_step2, c_void_p).value
+
+    def derivatives_many(self, states: np.ndarray, inputs: np.ndarray, rows: Callable | None = None) -> np.ndarray:
+        """Model Exchange: the derivatives at each row of ``states`` (every continuous
+        state, the FMU's order) with the input values of the same row of ``inputs``: three
+        FMI calls per row (set the states, set the inputs, get the derivatives), made at the
+        rows' own memory, so that a row costs no copy (the time stays as it is). The input
+        selection must be direct (no array elements: :meth:`write_u` patches those).
+        ``rows`` makes the same loop in C (:func:`cladp_verify.kernel.rows_me`): called with
+        the functions and buffers, the rows of states, inputs and derivatives, it returns
+        ``(failed, status, row)``, ``failed`` 0 or the call that failed (1, 2, 3 in the
+        order above)."""
+        comp, set_states, get_ders, put, ua, un, unv, v3 = self._rows
+        X = np.ascontiguousarray(states, dtype=float)
+        U = np.ascontiguousarray(inputs, dtype=float)
+        out = np.empty_like(X)
+        nx = X.shape[1]
+        if rows is not None and len(X):
+            failed, status, _ = rows(self._rows_native, X, U, out)
+            if failed:
+                self.fail(("set_states", "set", "derivatives")[failed - 1], status)
+            return out
+        xs, us, ds = X.ctypes.data, U.ctypes.data, out.ctypes.data
+        sx, su = X.strides[0] if len(X) > 1 else 0, U.strides[0] if len(U) > 1 and U.shape[1] else 0
+        for i in range(len(X)):
+            s = set_states(comp, xs + i * sx, nx)
+            if s > 1:
+                self.fail("set_states", s)
+            if un:
+                s = put(comp, ua, un, us + i * su, unv) if v3 else put(comp, ua, un, us + i * su)
+                if s > 1:
+                    self.fail("set", s)
+            s = get_ders(comp, ds + i * sx, nx)
+            if s > 1:
+                self.fail("derivatives", s)
+        return out
 
     def native(self) -> dict[str, int | None] | None:
         """Co-Simulation: the FMU's functions, instance and buffers of a step, for a step

@@ -37,3 +37,31 @@ int cv_master_cs(cv_ctx *c, cv_plant *P, double t, double dt, const double *prob
     if (s > 1) { P->status = s; return CV_FMI_DO_STEP; }
     return CV_OK;
 }
+
+/* Model Exchange: the FMU's state derivatives at each of the n_rows rows of X (every
+ * continuous state, the FMU's order) with the input values of the same row of U, into the
+ * rows of D: the verification's samples of the true plant, the loop of
+ * fmu.plant.Exchange.derivatives_many made here. Per row: set the continuous states, set
+ * the inputs (when there are any), get the derivatives, each status checked as Exchange
+ * checks it. Returns 0, or the call that failed (1 set the states, 2 set the inputs, 3 get
+ * the derivatives) with its status in *status and its row in *failed_row. */
+typedef int (*cv_fmi_vector)(void *, double *, size_t);
+
+int cv_rows_me(void *component, int64_t fmi3, void *set_states, void *set, void *get_ders, const unsigned *uvr,
+               int64_t nuvr, int64_t nu, int64_t n_rows, int64_t nx, const double *X, const double *U, double *D,
+               int64_t *status, int64_t *failed_row)
+{
+    for (int64_t i = 0; i < n_rows; i++) {
+        int s = ((cv_fmi_vector)set_states)(component, (double *)(X + i * nx), (size_t)nx);
+        if (s > 1) { *status = s; *failed_row = i; return 1; }
+        if (nuvr) {
+            double *u = (double *)(U + i * nu);
+            s = fmi3 ? ((cv_fmi3_io)set)(component, uvr, (size_t)nuvr, u, (size_t)nu)
+                     : ((cv_fmi2_io)set)(component, uvr, (size_t)nuvr, u);
+            if (s > 1) { *status = s; *failed_row = i; return 2; }
+        }
+        s = ((cv_fmi_vector)get_ders)(component, D + i * nx, (size_t)nx);
+        if (s > 1) { *status = s; *failed_row = i; return 3; }
+    }
+    return 0;
+}
