@@ -267,14 +267,17 @@ VERIFY_TARGETS = [("9 verification, flagship (2 states)", FLAGSHIP, 0.5),
 
 def bench_verification():
     """Row 9 (issue 25): the verification engine's own time on a finished run, in a fresh
-    process (the modules imported and the run simulated before the clock starts; nothing
-    shared from an earlier verification), with what it reached: every supremum over chi
-    converged (proven) and a certified region-of-attraction level above 0 (the flagship's
-    at least the level it certified before)."""
+    process (the modules it uses imported and the run simulated before the clock starts;
+    nothing shared from an earlier verification), the median of three such processes, with
+    what it reached: every supremum over chi converged (proven) and a certified
+    region-of-attraction level above 0 (the flagship's at least the level it certified
+    before)."""
     code = """
 import sys, json, time
 sys.path.insert(0, {root!r})
 from cladp_verify import scenario, pipeline, verify
+from cladp_verify import bounds, certificate_format, intervals  # noqa: F401  (imported lazily by verify)
+from cladp_verify.fmu import linearize  # noqa: F401
 import cvxpy, control  # noqa: F401
 scn = scenario.load({path!r}, [])
 res = pipeline.run(scn, verification=False)
@@ -288,17 +291,24 @@ print(json.dumps({{"wall": wall, "sups": sups, "level": cert.level if cert and c
                    "kind": cert.kind if cert else "none"}}))
 """
     for name, path, limit in VERIFY_TARGETS:
-        r = subprocess.run([sys.executable, "-c", code.format(root=str(ROOT), path=str(path))],
-                           capture_output=True, text=True)
+        runs = []
+        for _ in range(3):
+            r = subprocess.run([sys.executable, "-c", code.format(root=str(ROOT), path=str(path))],
+                               capture_output=True, text=True)
+            if r.returncode:
+                break
+            runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
         if r.returncode:
             report(name, float("nan"), f"<= {limit:g} s", False, "s", f"failed: {r.stderr.strip().splitlines()[-1]}")
             continue
-        out = json.loads(r.stdout.strip().splitlines()[-1])
+        walls = sorted(x["wall"] for x in runs)
+        out = sorted(runs, key=lambda x: x["wall"])[1]                      # the median run
         unconverged = [k for k, ok in out["sups"].items() if not ok]
         floor = FLAGSHIP_LEVEL * (1 - 1e-9) if path == FLAGSHIP else 0.0
         met = out["wall"] <= limit and not unconverged and out["level"] > floor
+        met = met and all(x["level"] == out["level"] for x in runs)
         report(name, out["wall"], f"<= {limit:g} s, sups converged, level > {floor:.4g}", met, "s",
-               f"level {out['level']:.4g} ({out['kind']}); "
+               f"median of {', '.join(f'{w:.3g}' for w in walls)} s; level {out['level']:.4g} ({out['kind']}); "
                + (f"not converged: {', '.join(unconverged)}" if unconverged else "every supremum converged"))
 
 

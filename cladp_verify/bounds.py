@@ -611,16 +611,23 @@ class LevelForms:
 
     def __init__(self, V: sp.Expr, Vdot: sp.Expr, symbols: Sequence[sp.Symbol], hessian: HessianCore | None = None,
                  loop: ClosedLoop | None = None):
-        syms = list(symbols)
-        n = self.n = len(syms)
+        syms = self._syms = list(symbols)
+        self.n = len(syms)
         gV = loop.gV if loop is not None else [sp.diff(V, x) for x in syms]
         gVdot = loop.grad_Vdot if loop is not None else [sp.diff(Vdot, x) for x in syms]
         # one program per order, each called once per generation on the boxes and their
         # centres stacked (a generation's cost is the calls', not the boxes')
         self.first = BoxProgram([V, Vdot] + gV + gVdot, syms)          # values, then gradients
-        self.value = BoxProgram([V] + gV, syms)
         self.hessian = hessian
-        self.value_hessian = BoxProgram(hessian.value_entries, syms) if hessian is not None else None
+        self._V_exprs = [V] + gV                                           # for a box chi's faces (:meth:`V`)
+
+    @functools.cached_property
+    def value(self) -> BoxProgram:
+        return BoxProgram(self._V_exprs, [*self._syms])
+
+    @functools.cached_property
+    def value_hessian(self) -> BoxProgram | None:
+        return BoxProgram(self.hessian.value_entries, [*self._syms]) if self.hessian is not None else None
 
     def _deviations(self, lo, hi, c) -> list[Iv]:
         return [Iv(down(lo[:, i] - c[:, i]), up(hi[:, i] - c[:, i])) for i in range(self.n)]
@@ -920,11 +927,7 @@ def certify_level(chi: Chi, forms: LevelForms, level: float, r_min: float, budge
     lo, hi = chi.lower[None].astype(float), chi.upper[None].astype(float)
     min_width = min_width if min_width is not None else 1e-4 * float(np.max(chi.upper - chi.lower))
     cover, nodes, seen = _Cover(), np.zeros(1, dtype=np.int64), 0
-    for _ in range(presplit):
-        halves = _bisect_widest(cover, lo, hi, nodes, np.ones_like(lo, dtype=bool), min_width)
-        if halves[0] is None:
-            break
-        lo, hi, nodes = halves
+    lo, hi, nodes = _presplit(cover, lo, hi, nodes, presplit, min_width)
 
     def fail(reason: str, timed_out: bool = False) -> LevelCertificate:
         return LevelCertificate(level, r_min, False, seen, timed_out=timed_out, reason=reason)
@@ -987,6 +990,16 @@ def certify_level(chi: Chi, forms: LevelForms, level: float, r_min: float, budge
     if record is not None:
         record.extend(cover.tokens())
     return LevelCertificate(level, r_min, True, seen)
+
+
+def _presplit(cover: _Cover, lo: np.ndarray, hi: np.ndarray, nodes: np.ndarray, generations: int, min_width: float):
+    """The boxes after ``generations`` splits of every box along its widest axis, recorded in ``cover``."""
+    for _ in range(generations):
+        halves = _bisect_widest(cover, lo, hi, nodes, np.ones_like(lo, dtype=bool), min_width)
+        if halves[0] is None:
+            break
+        lo, hi, nodes = halves
+    return lo, hi, nodes
 
 
 def _leaves(cover: _Cover, nodes: np.ndarray, token: str) -> None:

@@ -17,8 +17,8 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import shutil
-from ctypes import POINTER, c_double, c_int, c_int64, c_void_p
 from collections.abc import Callable
+from ctypes import POINTER, c_double, c_int, c_int64, c_void_p
 from importlib import resources
 from typing import Any
 

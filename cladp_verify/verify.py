@@ -154,7 +154,7 @@ def verify(scn: Scenario, res: Results, ref: Reference) -> Verification:
                        theta_star)
     A, B_ = _linearization(out, scn, ref, res.final.actor_weights, ref.theta, loop)
     _attainability(out, scn, ref, c, extra, A, B_)
-    _region_and_optimality(out, scn, res, ref, X, B, theta_star, chi, loop)
+    _region_and_optimality(out, scn, res, ref, X, B, theta_star, chi, loop, extra["terms"])
     return out
 
 
@@ -347,13 +347,14 @@ def _attainability(out: Verification, scn: Scenario, ref: Reference, c, extra, A
 
 
 def _region_and_optimality(out: Verification, scn: Scenario, res: Results, ref: Reference, X, B, theta_star,
-                           chi: dict, loop: LearnedLoop):
+                           chi: dict, loop: LearnedLoop, t_X=None):
     """The region-of-attraction estimate of the learned value function under the learned
     policy, and the policy and value errors against the reference; the reference policy is
-    `eq:u*def`, ``u* = -1/2 R^-1 g' grad V*``, from the reference's gradient."""
+    `eq:u*def`, ``u* = -1/2 R^-1 g' grad V*``, from the reference's gradient. ``t_X`` are
+    the model's terms at ``X`` where the caller has them."""
     model, Rinv, series = scn.model, np.linalg.inv(scn.R), res.series
     Wa, Wc = np.asarray(res.final.actor_weights, float), np.asarray(res.final.critic_weights, float)
-    t_X = model.terms_at(X)
+    t_X = t_X if t_X is not None else model.terms_at(X)
     Bg = sigma_g(t_X)
     U = policy_at(Rinv, Bg, Wa)
     F, source = _true_rates(scn, X, U, theta_star, compiled=res.settings.kernel == "c")

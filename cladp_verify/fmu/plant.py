@@ -11,8 +11,8 @@ naming the FMU, the call and the simulation time.
 """
 from __future__ import annotations
 
-from ctypes import POINTER, addressof, byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p, cast
 from collections.abc import Callable
+from ctypes import POINTER, addressof, byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p, cast
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
