@@ -228,3 +228,79 @@ def out_of_order(folder: str) -> None:
     free(fmu.component)
     print("freed twice", flush=True)
     refused("doStep on a freed instance", lambda: fmu.doStep(0.0, step))
+
+
+def jacobi_loop(plant_dir, ctrl_dir, start: dict, wires: list, record: list, observed: list, dt: float, steps: int):
+    """The schedule libcosim's fixed-step algorithm and ecos run an SSP with, as a plain
+    loop over fmpy's FMU2Slave: after initialization the connections are applied until
+    they settle (twice: the controller sees x(0), then the plant gets u(x(0))), then each step both FMUs step, all
+    connected outputs are read, then written to the inputs. ``wires`` are ``(from, to)``
+    pairs of ``("plant" | "ctrl", variable)``. Returns the plant's ``record`` at each
+    communication point (row 0 the start) and the controller's ``observed`` at the end."""
+    pmd, cmd = read_model_description(str(plant_dir)), read_model_description(str(ctrl_dir))
+    fmus = {"plant": (slave(plant_dir, pmd, "plant", start), pmd), "ctrl": (slave(ctrl_dir, cmd, "ctrl"), cmd)}
+    ref = lambda side, name: next(v.valueReference for v in fmus[side][1].modelVariables if v.name == name)
+    get = lambda side, name: fmus[side][0].getReal([ref(side, name)])[0]
+    trace = np.empty((steps + 1, len(record)))
+
+    def exchange():
+        values = [get(*a) for a, _ in wires]
+        for (_, b), value in zip(wires, values):
+            fmus[b[0]][0].setReal([ref(*b)], [value])
+    exchange()
+    exchange()                  # the plant's outputs reach the controller, then its u the plant
+    trace[0] = [get("plant", v) for v in record]
+    for k in range(steps):
+        for f, _ in fmus.values():
+            f.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+        exchange()
+        trace[k + 1] = [get("plant", v) for v in record]
+    final = np.array([get("ctrl", v) for v in observed])
+    for f, _ in fmus.values():
+        f.terminate()
+        f.freeInstance()
+    return trace, final
+
+
+def libcosim_run(ssp, dt: float, steps: int, record: list, observed: list, start: dict):
+    """The SSP ``ssp`` in libcosim (libcosimpy), fixed step ``dt``, with the plant's
+    ``start`` values set through libcosim's initial-value call (its SSP loader applies a
+    component's parameter binding to parameters and inputs only). Returns the plant's
+    ``record`` after each step and the controller's ``observed`` at the end."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_ssp_file(str(ssp), step_size=round(dt * 1e9))      # nanoseconds
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    index = {s.name.decode(): s.index for s in ex.slave_infos()}
+    refs = {k: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for k, i in index.items()}
+    ctrl = next(k for k in index if k != "plant")
+    for name, value in start.items():
+        assert ex.real_initial_value(index["plant"], refs["plant"][name], float(value))
+    trace = np.empty((steps, len(record)))
+    for k in range(steps):
+        assert ex.step(1)
+        trace[k] = obs.last_real_values(index["plant"], [refs["plant"][v] for v in record])
+    return trace, np.array(obs.last_real_values(index[ctrl], [refs[ctrl][v] for v in observed]))
+
+
+def ecos_run(ssp, dt: float, steps: int, record: list, observed: list, ctrl: str):
+    """The SSP ``ssp`` in ecos (ecospy), fixed step ``dt``, initialized with the parameter
+    set ``run`` (the plant component's binding). Returns the plant's ``record`` at each
+    communication point (row 0 the start) and the controller's (component ``ctrl``)
+    ``observed`` at the end."""
+    from ecospy import EcosSimulation
+    from ecospy.lib import EcosLib
+    EcosLib.set_log_level("err")
+    sim = EcosSimulation(ssp_path=str(ssp), step_size=dt)
+    assert sim.init(parameter_set="run")
+    trace = np.empty((steps + 1, len(record)))
+    trace[0] = [sim.get_real(f"plant::{v}") for v in record]
+    for k in range(steps):
+        sim.step()
+        trace[k + 1] = [sim.get_real(f"plant::{v}") for v in record]
+    final = np.array([sim.get_real(f"{ctrl}::{v}") for v in observed])
+    sim.terminate()
+    return trace, final

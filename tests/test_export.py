@@ -577,3 +577,94 @@ def test_export_works_from_another_folder_than_the_run_s(tmp_path, monkeypatch, 
     md = read_model_description(str(elsewhere / "policy.fmu"))
     Wa = [float(v.start) for v in md.modelVariables if v.name.startswith("Wa_")]
     assert Wa == results.load(project / "runs" / "flagship").final.actor_weights.tolist()
+
+
+# ---- the SSPs in libcosim and ecos (issue 27) -------------------------------------------
+
+X0 = [-1.2, -0.7]                     # not the FMU's start values (-1, -1): a master that ignores x0 fails
+
+
+def _ssp_parts(ssp, tmp_path):
+    """The plant and controller FMUs of an exported SSP, extracted; its plant start values
+    (resources/plant.ssv); its wires as (from, to) pairs of (component, variable)."""
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    from fmpy.ssp.ssd import read_ssv
+    folder = tmp_path / "ssp"
+    zipfile.ZipFile(ssp).extractall(folder)
+    ssd = ET.parse(folder / "SystemStructure.ssd").getroot()
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription"}
+    comp = lambda c: "plant" if c == "plant" else "ctrl"
+    wires = [((comp(c.get("startElement")), c.get("startConnector")), (comp(c.get("endElement")), c.get("endConnector")))
+             for c in ssd.iterfind(".//ssd:Connection", ns)]
+    ctrl = next(c.get("name") for c in ssd.iterfind(".//ssd:Component", ns) if c.get("name") != "plant")
+    dirs = {k: extract(str(folder / "resources" / f"{name}.fmu"), str(tmp_path / k))
+            for k, name in (("plant", "plant"), ("ctrl", ctrl))}
+    start = {p.name: float(p.value) for p in read_ssv(str(folder / "resources" / "plant.ssv")).parameters}
+    return dirs, start, wires, ctrl
+
+
+def _jacobi_policy(scn, Wa, x0, dt, steps):
+    """The oracle of the policy SSP in libcosim and ecos, no exported FMU in it: the
+    toolkit's Plant (CS) with actor.policy (`eq:Vu`) on the Jacobi schedule those masters
+    run: u(x(0)) set after initialization, then each step the plant steps and u(x) of the
+    state before the step is applied (the policy FMU's output is read before its input
+    is updated)."""
+    Rinv = np.linalg.inv(scn.R)
+    pol = lambda x: (lambda t: actor.policy(Rinv, t.g, t.dsigma, Wa))(scn.model.terms(np.asarray(x)))
+    xs = np.empty((steps + 1, len(x0)))
+    with Plant(scn.fmu_path, "CS") as p:
+        p.setup(dict(zip(scn.state_vars, x0)))
+        sx, su = p.select(scn.state_vars), p.select(scn.input_vars)
+        xs[0] = p.get(sx)
+        seen = xs[0]
+        p.set(su, pol(seen))
+        for k in range(steps):
+            p.advance(dt, k * dt)
+            xs[k + 1] = p.get(sx)
+            p.set(su, pol(seen))
+            seen = xs[k + 1]
+    return xs
+
+
+@pytest.fixture(scope="module")
+def policy_ssp_from_x0(tmp_path_factory):
+    """The flagship's policy SSP of a 3 s run from x(0) = X0 (the FMU starts at -1, -1)."""
+    tmp = tmp_path_factory.mktemp("x0")
+    res, out = pipeline.run_file(SCENARIOS / "paper_two_state.toml",
+                                 ["duration=3", f"plant.x0={X0}", "verification.enabled=false", "gates=[]"],
+                                 out=tmp / "run")
+    assert res.status == "completed"
+    assert main(["export", str(out), "-o", str(tmp / "p.fmu"), "--ssp", str(tmp / "loop.ssp")]) == 0
+    return out, tmp / "loop.ssp"
+
+
+@pytest.mark.parametrize("master", ["libcosim", "ecos"])
+def test_the_policy_ssp_runs_from_the_runs_x0_in_libcosim_and_ecos_as_the_jacobi_oracle(policy_ssp_from_x0, master,
+                                                                                         tmp_path):
+    """libcosim (libcosimpy) and ecos (ecospy) load the exported SSP, start the plant at
+    the run's x(0) (ecos from the plant component's parameter binding; libcosim, whose SSP
+    loader binds parameters and inputs only, through its initial-value call with the
+    values of resources/plant.ssv) and run the closed loop as the Jacobi oracle (the
+    toolkit's Plant and actor.policy, no exported FMU) and a plain fmpy loop over the
+    SSP's two FMUs on that schedule do, to 1e-9 over 3 s at 1 ms."""
+    pytest.importorskip("libcosimpy" if master == "libcosim" else "ecospy")
+    from masters import ecos_run, jacobi_loop, libcosim_run
+    out, ssp = policy_ssp_from_x0
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=3", f"plant.x0={X0}"])
+    Wa = results.load(out).final.actor_weights
+    dt, steps = 1e-3, 3000
+    dirs, start, wires, _ = _ssp_parts(ssp, tmp_path)
+    assert start == dict(zip(scn.state_vars, X0))
+    oracle = _jacobi_policy(scn, Wa, X0, dt, steps)
+    loop, _ = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, scn.state_vars, [], dt, steps)
+    assert np.max(np.abs(loop - oracle)) <= 1e-9
+    if master == "libcosim":
+        theirs, _ = libcosim_run(ssp, dt, steps, scn.state_vars, [], start)
+        theirs = np.vstack([X0, theirs])
+    else:
+        theirs, _ = ecos_run(ssp, dt, steps, scn.state_vars, [], "policy")
+    assert np.array_equal(theirs[0], X0)
+    assert np.max(np.abs(theirs - oracle)) <= 1e-9
+    assert np.linalg.norm(theirs[-1]) < 0.2 * np.linalg.norm(X0)             # the policy regulates
