@@ -668,3 +668,42 @@ def test_the_policy_ssp_runs_from_the_runs_x0_in_libcosim_and_ecos_as_the_jacobi
     assert np.array_equal(theirs[0], X0)
     assert np.max(np.abs(theirs - oracle)) <= 1e-9
     assert np.linalg.norm(theirs[-1]) < 0.2 * np.linalg.norm(X0)             # the policy regulates
+
+
+@pytest.fixture(scope="module")
+def learning_ssp_from_x0(tmp_path_factory):
+    """The flagship's learning-controller SSP (10 s at 1 ms) from x(0) = X0."""
+    tmp = tmp_path_factory.mktemp("learning-x0")
+    assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "-o", str(tmp / "c.fmu"),
+                 "--ssp", str(tmp / "learning.ssp"), "--set", f"plant.x0={X0}"]) == 0
+    return tmp / "learning.ssp"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("master", ["libcosim", "ecos"])
+def test_the_learning_ssp_runs_from_x0_in_libcosim_and_ecos_as_a_plain_jacobi_loop_does(learning_ssp_from_x0, master,
+                                                                                        tmp_path):
+    """The learning controller's SSP in libcosim and ecos: from the run's x(0), on their
+    Jacobi schedule (which initializes the connections, so the controller's first step
+    sees x(0), not 0), the critic's final Wc equals that of a plain fmpy loop over the
+    SSP's two FMUs on the same schedule to 1e-6 and the state to 1e-9; and the critic
+    learns the analytic optimum W* = [0.5, 0, 1] (V* = x1^2/2 + x2^2) to 2 %."""
+    pytest.importorskip("libcosimpy" if master == "libcosim" else "ecospy")
+    from masters import ecos_run, jacobi_loop, libcosim_run
+    ssp = learning_ssp_from_x0
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", [f"plant.x0={X0}"])
+    dt, steps = scn.config.dt, int(round(scn.config.duration / scn.config.dt))
+    dirs, start, wires, ctrl = _ssp_parts(ssp, tmp_path)
+    assert start == dict(zip(scn.state_vars, X0))
+    Wc = [f"Wc_{i + 1}" for i in range(scn.model.L)]
+    loop, loop_Wc = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, scn.state_vars, Wc, dt, steps)
+    if master == "libcosim":
+        theirs, their_Wc = libcosim_run(ssp, dt, steps, scn.state_vars, Wc, start)
+        theirs = np.vstack([X0, theirs])
+    else:
+        theirs, their_Wc = ecos_run(ssp, dt, steps, scn.state_vars, Wc, ctrl)
+    assert np.array_equal(theirs[0], X0)
+    assert np.max(np.abs(theirs - loop)) <= 1e-9
+    assert np.max(np.abs(their_Wc - loop_Wc)) <= 1e-6
+    W = np.array([0.5, 0.0, 1.0])
+    assert np.linalg.norm(their_Wc - W) <= 0.02 * np.linalg.norm(W)
