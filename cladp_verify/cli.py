@@ -728,6 +728,8 @@ def _cmd_export(args) -> int:
                              file=str(source), key="--set")
         loaded = export.run(source)                  # the run and its scenario, loaded and checked once
         res, _, Wa = loaded
+        if args.ssp:
+            export.plant_outputs(loaded[1])          # a state no output carries: refused before anything is written
         fmu = export.write_policy(*loaded, out, fmi=args.fmi)
         print(fmu)
         if args.ssp:
@@ -744,6 +746,8 @@ def _cmd_export(args) -> int:
     else:
         from .scenario import load
         scn = load(source, args.set)
+    if args.ssp:
+        export.plant_outputs(scn)
     fmu = export.learning_fmu(scn, out, fmi=args.fmi)
     print(fmu)
     if args.ssp:

@@ -660,12 +660,12 @@ def test_the_policy_ssp_runs_from_the_runs_x0_in_libcosim_and_ecos_as_the_jacobi
     oracle = _jacobi_policy(scn, Wa, X0, dt, steps)
     loop, _ = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, scn.state_vars, [], dt, steps)
     assert np.max(np.abs(loop - oracle)) <= 1e-9
-    if master == "libcosim":
+    if master == "libcosim":                     # its observer has no value before the first step
         theirs, _ = libcosim_run(ssp, dt, steps, scn.state_vars, [], start)
-        theirs = np.vstack([X0, theirs])
+        oracle = oracle[1:]
     else:
         theirs, _ = ecos_run(ssp, dt, steps, scn.state_vars, [], "policy")
-    assert np.array_equal(theirs[0], X0)
+        assert np.array_equal(theirs[0], X0)
     assert np.max(np.abs(theirs - oracle)) <= 1e-9
     assert np.linalg.norm(theirs[-1]) < 0.2 * np.linalg.norm(X0)             # the policy regulates
 
@@ -699,11 +699,67 @@ def test_the_learning_ssp_runs_from_x0_in_libcosim_and_ecos_as_a_plain_jacobi_lo
     loop, loop_Wc = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, scn.state_vars, Wc, dt, steps)
     if master == "libcosim":
         theirs, their_Wc = libcosim_run(ssp, dt, steps, scn.state_vars, Wc, start)
-        theirs = np.vstack([X0, theirs])
+        loop = loop[1:]
     else:
         theirs, their_Wc = ecos_run(ssp, dt, steps, scn.state_vars, Wc, ctrl)
-    assert np.array_equal(theirs[0], X0)
+        assert np.array_equal(theirs[0], X0)
     assert np.max(np.abs(theirs - loop)) <= 1e-9
     assert np.max(np.abs(their_Wc - loop_Wc)) <= 1e-6
     W = np.array([0.5, 0.0, 1.0])
     assert np.linalg.norm(their_Wc - W) <= 0.02 * np.linalg.norm(W)
+
+
+@pytest.mark.slow
+def test_an_ssp_with_an_openmodelica_plant_is_accepted_by_libcosim_and_starts_at_x0(tmp_path, capsys):
+    """An OpenModelica 1.21 plant (MassSpringSubSystem2 of the gemseo-fmu wheel) whose
+    states are local (_D_outputAlias_v2, _D_outputAlias_x2), each copied to an output
+    (v2, x2): libcosim refused the SSP that wired the local states ("Only variables with
+    causality 'output' ... may be used as source variables"). The SSP wires the outputs
+    now; libcosim loads it and runs the policy from the run's x(0), as a plain fmpy loop
+    over the SSP's FMUs on its schedule does (to 1e-9 over 1 s)."""
+    pytest.importorskip("libcosimpy")
+    from foreign import gemseo_fmu_file
+    from masters import jacobi_loop, libcosim_run
+
+    from cladp_verify.export.ssp import plant_outputs
+    fmu = gemseo_fmu_file("MassSpringSubSystem2", tmp_path)
+    path = tmp_path / "s.toml"
+    assert main(["init", str(fmu), "-o", str(path)]) == 0
+    x0 = [0.5, -0.4]
+    sets = ["duration=1", f"plant.x0={x0}", "verification.enabled=false", "gates=[]"]
+    res, out = pipeline.run_file(path, sets, out=tmp_path / "run")
+    assert res.status == "completed"
+    ssp = tmp_path / "loop.ssp"
+    capsys.readouterr()
+    assert main(["export", str(out), "-o", str(tmp_path / "p.fmu"), "--ssp", str(ssp)]) == 0
+    scn = scenario.load(path, sets)
+    outputs = plant_outputs(scn)
+    assert scn.state_vars == ["_D_outputAlias_v2", "_D_outputAlias_x2"] and outputs == ["v2", "x2"]
+    dirs, start, wires, _ = _ssp_parts(ssp, tmp_path)
+    assert {w[0][1] for w in wires if w[0][0] == "plant"} == {"v2", "x2"}
+    assert {k: start[k] for k in scn.state_vars} == dict(zip(scn.state_vars, x0))
+    dt, steps = scn.config.dt, 1000
+    loop, _ = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, outputs, [], dt, steps)
+    assert np.max(np.abs(loop[0] - x0)) <= 1e-12                         # the local states took x0
+    theirs, _ = libcosim_run(ssp, dt, steps, outputs, [], start)
+    assert np.max(np.abs(theirs - loop[1:])) <= 1e-9
+    assert np.max(np.abs(theirs[-1])) < np.max(np.abs(x0))                 # the policy regulates
+
+
+def test_export_ssp_refuses_a_plant_state_that_no_output_carries(tmp_path, capsys):
+    """The flagship's plant with x1 made a local variable (a continuous state, no output
+    of it): export --ssp says in one line, exit 2, that the SSP needs an output of it,
+    naming plant.variables.x1; neither the FMU nor the SSP is written."""
+    from foreign import edit_model_description
+    local = edit_model_description(FMUS / "two_state.fmu", tmp_path / "local.fmu",
+                                   b'name="x1" valueReference="1" description="first state" causality="output"',
+                                   b'name="x1" valueReference="1" description="first state" causality="local"')
+    local = edit_model_description(local, tmp_path / "local2.fmu", b'<Outputs><Unknown index="1"/><Unknown index="2"/>',
+                                   b'<Outputs><Unknown index="2"/>')
+    ssp = tmp_path / "l.ssp"
+    code = main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "-o", str(tmp_path / "c.fmu"),
+                 "--ssp", str(ssp), "--set", f'plant.fmu="{local}"', "--set", "history.start=0.001"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "plant.variables.x1" in err and "no output carries it" in err and "outputs: x2" in err, err
+    assert not ssp.exists() and not (tmp_path / "c.fmu").exists()

@@ -20,10 +20,10 @@ from pathlib import Path
 
 from .learning import learning_fmu
 from .policy import policy_fmu, run, scenario_of, write_policy
-from .ssp import closed_loop_ssp
+from .ssp import closed_loop_ssp, plant_outputs
 
-__all__ = ["learning_fmu", "policy_fmu", "policy_ssp", "learning_ssp", "closed_loop_ssp", "run", "scenario_of",
-           "write_policy"]
+__all__ = ["learning_fmu", "policy_fmu", "policy_ssp", "learning_ssp", "closed_loop_ssp", "plant_outputs", "run",
+           "scenario_of", "write_policy"]
 
 
 def policy_ssp(loaded: tuple, out: str | Path, policy: Path | None = None) -> Path:
