@@ -123,10 +123,26 @@ def qfmu_statespace(out: Path, A=QFMU_A, B=QFMU_B, name: str = "qfmu_msd") -> Pa
     return target
 
 
-def pythonfmu_oscillator(out: Path) -> Path:
-    """A Co-Simulation-only FMI 2.0 FMU made by pythonfmu (a binary that runs Python)."""
+# a pythonfmu oscillator that starts x1 from its parameter x1_start whatever x1 was set to
+# (as a Python model that initializes its state in exit_initialization_mode does)
+PYTHONFMU_IGNORING_SOURCE = PYTHONFMU_SOURCE.replace(
+    '        self.register_variable(Real("u", causality=Fmi2Causality.input))',
+    '        self.x1_start = 1.0\n'
+    '        self.register_variable(Real("x1_start", causality=Fmi2Causality.parameter, variability="fixed"))\n'
+    '        self.register_variable(Real("u", causality=Fmi2Causality.input))').replace(
+    "    def do_step(self, current_time, step_size):",
+    "    def exit_initialization_mode(self):\n        self.x1 = self.x1_start\n\n"
+    "    def do_step(self, current_time, step_size):").replace(
+    'Real("x1", causality=Fmi2Causality.output)', 'Real("x1", causality=Fmi2Causality.output, initial=Fmi2Initial.exact)').replace(
+    'Real("x2", causality=Fmi2Causality.output)', 'Real("x2", causality=Fmi2Causality.output, initial=Fmi2Initial.exact)').replace(
+    "import Fmi2Causality, Fmi2Slave, Real", "import Fmi2Causality, Fmi2Initial, Fmi2Slave, Real")
+
+
+def pythonfmu_oscillator(out: Path, source: str = PYTHONFMU_SOURCE) -> Path:
+    """A Co-Simulation-only FMI 2.0 FMU made by pythonfmu (a binary that runs Python) of
+    the Python model ``source`` (class ``Oscillator``)."""
     script = out / "oscillator.py"
-    script.write_text(PYTHONFMU_SOURCE)
+    script.write_text(source)
     subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d", str(out)],
                    check=True, capture_output=True, cwd=out)
     return out / "Oscillator.fmu"

@@ -108,3 +108,48 @@ def test_start_values_that_take_are_recorded_as_such(tmp_path):
     assert res.settings.x0_written == {"start_values": ["pos", "vel"], "continuous_states": [],
                                        "start_values_ignored": []}
     assert json.loads(json.dumps(res.settings.x0_written)) == res.settings.x0_written
+
+
+@pytest.fixture(scope="module")
+def pythonfmu_ignoring(tmp_path_factory) -> Path:
+    """A Co-Simulation FMU made by pythonfmu (a generator on the package registry) whose
+    Python model starts x1 from its parameter x1_start in exit_initialization_mode, so
+    that the start value of x1 (an output, initial = exact) is set and then ignored."""
+    from foreign import PYTHONFMU_IGNORING_SOURCE, pythonfmu_oscillator
+    return pythonfmu_oscillator(tmp_path_factory.mktemp("pythonfmu-ignores"), PYTHONFMU_IGNORING_SOURCE)
+
+
+def _oscillator_run(fmu: Path, *more: str) -> list[str]:
+    """The mass-spring-damper scenario (the same plant: k = 2, c = 0.5, m = 1) on the
+    pythonfmu FMU, in CS from x(0) = [0.3, 0.2], 0.5 s."""
+    return ["run", str(SCENARIOS / "mass_spring_damper_lqr.toml"), "--set", f'plant.fmu="{fmu}"',
+            "--set", 'plant.variables={x1="x1", x2="x2"}', "--set", "plant.x0=[0.3, 0.2]", "--set", "duration=0.5",
+            "--set", "verification.enabled=false", "--set", "gates=[]", *more]
+
+
+def test_a_pythonfmu_cs_fmu_that_ignores_a_start_value_is_refused_and_runs_once_told_where_it_starts(
+        pythonfmu_ignoring, tmp_path, capsys):
+    """The oracle: fmpy's simulate_fmu, given x1 = 0.3 as a start value, starts at 1.
+    The toolkit's run refuses it in one line, exit 2, naming x1, its causality and
+    initial, where it started and the parameter x1_start that looks like its start value;
+    no results are written. Told so (plant.parameters.x1_start = 0.3) the run starts at
+    x(0) = [0.3, 0.2] and records that the start values took."""
+    from fmpy import simulate_fmu
+    r = simulate_fmu(str(pythonfmu_ignoring), start_values={"x1": 0.3, "x2": 0.2}, stop_time=0.01,
+                     output=["x1", "x2"])
+    assert r["x1"][0] == 1.0 and r["x2"][0] == 0.2
+    out = tmp_path / "out"
+    assert main([*_oscillator_run(pythonfmu_ignoring), "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    for words in ("[plant.x0]", "'x1'", "causality = output", "initial = exact", "starts at 1 ", "not at 0.3",
+                  "x1_start", "plant.parameters"):
+        assert words in err, (words, err)
+    assert not (out / "results.json").exists()
+    assert main([*_oscillator_run(pythonfmu_ignoring, "--set", "plant.parameters={x1_start=0.3}"), "--out", str(out),
+                 "-q", "--no-isolate"]) == 0, capsys.readouterr().err
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "completed"
+    assert res["settings"]["x0_written"]["start_values_ignored"] == []
+    from cladp_verify import results
+    np.testing.assert_array_equal(results.load(out).series["x"][0], [0.3, 0.2])
