@@ -262,16 +262,21 @@ def jacobi_loop(plant_dir, ctrl_dir, start: dict, wires: list, record: list, obs
     return trace, final
 
 
-def libcosim_run(ssp, dt: float, steps: int, record: list, observed: list, start: dict):
+def libcosim_run(ssp, dt: float, steps: int, record: list, observed: list, start: dict, osp=None):
     """The SSP ``ssp`` in libcosim (libcosimpy), fixed step ``dt``, with the plant's
     ``start`` values set through libcosim's initial-value call (its SSP loader applies a
-    component's parameter binding to parameters and inputs only). Returns the plant's
-    ``record`` after each step and the controller's ``observed`` at the end."""
+    component's parameter binding to parameters and inputs only); or, with ``osp`` (the
+    unzipped SSP folder), its OspSystemStructure.xml loaded, start values and all, with no
+    call of the test's. Returns the plant's ``record`` after each step and the
+    controller's ``observed`` at the end."""
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
     log_output_level(CosimLogLevel.ERROR)
-    ex = CosimExecution.from_ssp_file(str(ssp), step_size=round(dt * 1e9))      # nanoseconds
+    if osp is not None:
+        ex, start = CosimExecution.from_osp_config_file(str(osp)), {}
+    else:
+        ex = CosimExecution.from_ssp_file(str(ssp), step_size=round(dt * 1e9))  # nanoseconds
     obs = CosimObserver.create_last_value()
     ex.add_observer(obs)
     index = {s.name.decode(): s.index for s in ex.slave_infos()}

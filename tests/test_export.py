@@ -640,16 +640,17 @@ def policy_ssp_from_x0(tmp_path_factory):
     return out, tmp / "loop.ssp"
 
 
-@pytest.mark.parametrize("master", ["libcosim", "ecos"])
+@pytest.mark.parametrize("master", ["libcosim", "libcosim-osp", "ecos"])
 def test_the_policy_ssp_runs_from_the_runs_x0_in_libcosim_and_ecos_as_the_jacobi_oracle(policy_ssp_from_x0, master,
                                                                                          tmp_path):
     """libcosim (libcosimpy) and ecos (ecospy) load the exported SSP, start the plant at
     the run's x(0) (ecos from the plant component's parameter binding; libcosim, whose SSP
     loader binds parameters and inputs only, through its initial-value call with the
-    values of resources/plant.ssv) and run the closed loop as the Jacobi oracle (the
+    values of resources/plant.ssv; or from the SSP's OspSystemStructure.xml, whose initial
+    values it applies to outputs too) and run the closed loop as the Jacobi oracle (the
     toolkit's Plant and actor.policy, no exported FMU) and a plain fmpy loop over the
     SSP's two FMUs on that schedule do, to 1e-9 over 3 s at 1 ms."""
-    pytest.importorskip("libcosimpy" if master == "libcosim" else "ecospy")
+    pytest.importorskip("ecospy" if master == "ecos" else "libcosimpy")
     from masters import ecos_run, jacobi_loop, libcosim_run
     out, ssp = policy_ssp_from_x0
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=3", f"plant.x0={X0}"])
@@ -660,8 +661,9 @@ def test_the_policy_ssp_runs_from_the_runs_x0_in_libcosim_and_ecos_as_the_jacobi
     oracle = _jacobi_policy(scn, Wa, X0, dt, steps)
     loop, _ = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, scn.state_vars, [], dt, steps)
     assert np.max(np.abs(loop - oracle)) <= 1e-9
-    if master == "libcosim":                     # its observer has no value before the first step
-        theirs, _ = libcosim_run(ssp, dt, steps, scn.state_vars, [], start)
+    if master.startswith("libcosim"):            # its observer has no value before the first step
+        osp = tmp_path / "ssp" if master == "libcosim-osp" else None
+        theirs, _ = libcosim_run(ssp, dt, steps, scn.state_vars, [], start, osp=osp)
         oracle = oracle[1:]
     else:
         theirs, _ = ecos_run(ssp, dt, steps, scn.state_vars, [], "policy")
@@ -680,7 +682,7 @@ def learning_ssp_from_x0(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("master", ["libcosim", "ecos"])
+@pytest.mark.parametrize("master", ["libcosim", "libcosim-osp", "ecos"])
 def test_the_learning_ssp_runs_from_x0_in_libcosim_and_ecos_as_a_plain_jacobi_loop_does(learning_ssp_from_x0, master,
                                                                                         tmp_path):
     """The learning controller's SSP in libcosim and ecos: from the run's x(0), on their
@@ -688,7 +690,7 @@ def test_the_learning_ssp_runs_from_x0_in_libcosim_and_ecos_as_a_plain_jacobi_lo
     sees x(0), not 0), the critic's final Wc equals that of a plain fmpy loop over the
     SSP's two FMUs on the same schedule to 1e-6 and the state to 1e-9; and the critic
     learns the analytic optimum W* = [0.5, 0, 1] (V* = x1^2/2 + x2^2) to 2 %."""
-    pytest.importorskip("libcosimpy" if master == "libcosim" else "ecospy")
+    pytest.importorskip("ecospy" if master == "ecos" else "libcosimpy")
     from masters import ecos_run, jacobi_loop, libcosim_run
     ssp = learning_ssp_from_x0
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", [f"plant.x0={X0}"])
@@ -697,8 +699,9 @@ def test_the_learning_ssp_runs_from_x0_in_libcosim_and_ecos_as_a_plain_jacobi_lo
     assert start == dict(zip(scn.state_vars, X0))
     Wc = [f"Wc_{i + 1}" for i in range(scn.model.L)]
     loop, loop_Wc = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, scn.state_vars, Wc, dt, steps)
-    if master == "libcosim":
-        theirs, their_Wc = libcosim_run(ssp, dt, steps, scn.state_vars, Wc, start)
+    if master.startswith("libcosim"):
+        osp = tmp_path / "ssp" if master == "libcosim-osp" else None
+        theirs, their_Wc = libcosim_run(ssp, dt, steps, scn.state_vars, Wc, start, osp=osp)
         loop = loop[1:]
     else:
         theirs, their_Wc = ecos_run(ssp, dt, steps, scn.state_vars, Wc, ctrl)

@@ -11,7 +11,9 @@ takes a parameter set the caller reads from ``resources/run.ssv`` (system level,
 ``run``; libcosim applies that component binding to parameters and inputs only (its SSP
 loader drops a start value of an output or local variable with a warning), so a state's
 start value goes to libcosim through its initial-value call
-(``cosim_execution_set_real_initial_value``). libcosim connects outputs only: each state
+(``cosim_execution_set_real_initial_value``), or through the archive's
+``OspSystemStructure.xml`` (libcosim's own format, :func:`osp_structure`), loaded from the
+unzipped folder. libcosim connects outputs only: each state
 is wired from the plant output that carries it (:func:`plant_outputs`)."""
 from __future__ import annotations
 
@@ -60,6 +62,27 @@ def parameter_set(values: dict, prefix: str = "") -> str:
                       "  </ssv:Parameters>", "</ssv:ParameterSet>", ""])
 
 
+def osp_structure(values: dict, wires: list, component: str, dt: float) -> str:
+    """``OspSystemStructure.xml`` (libcosim's OSP-IS format, fixed step ``dt``) of the
+    same two FMUs, wires and start values: its ``InitialValues`` reach a state that is an
+    output, which libcosim's SSP loader does not bind, so the unzipped SSP folder runs
+    from ``x0`` in libcosim (``CosimExecution.from_osp_config_file``)."""
+    side = lambda c: f"resources/{c}.fmu"
+    var = lambda c, v: f"<Variable simulator={quoteattr(c)} name={quoteattr(v)}/>"
+    return "\n".join([
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        '<OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">',
+        f"  <BaseStepSize>{dt!r}</BaseStepSize>", "  <Algorithm>fixedStep</Algorithm>", "  <Simulators>",
+        f'    <Simulator name="plant" source="{side("plant")}">',
+        *(["      <InitialValues>",
+           *[f'        <InitialValue variable={quoteattr(k)}><Real value="{float(v)!r}"/></InitialValue>'
+             for k, v in values.items()],
+           "      </InitialValues>"] if values else []), "    </Simulator>",
+        f'    <Simulator name="{component}" source="{side(component)}"/>', "  </Simulators>", "  <Connections>",
+        *[f"    <VariableConnection>{var(a, ac)}{var(b, bc)}</VariableConnection>" for (a, ac), (b, bc) in wires],
+        "  </Connections>", "</OspSystemStructure>", ""])
+
+
 def closed_loop_ssp(scn, controller: Path, what: str, out: str | Path, component: str = "policy",
                     observed: tuple = ()) -> Path:
     """The SSP file ``out`` of the plant of ``scn`` (its FMU, with a binary for this
@@ -69,8 +92,10 @@ def closed_loop_ssp(scn, controller: Path, what: str, out: str | Path, component
     to the plant's inputs, ``plant.x0`` and ``plant.parameters`` in ``resources/run.ssv``
     (bound at the system level, names ``plant.<variable>``) and in ``resources/plant.ssv``
     (bound to the plant component, names ``<variable>``), both sets named ``run``, the
-    duration in ``DefaultExperiment`` and the step in an annotation. ``observed`` names more outputs of the controller to declare as connectors
-    (not connected), so that a master records them (the learning controller's weights)."""
+    duration in ``DefaultExperiment`` and the step in an annotation; beside them the same
+    closed loop as libcosim's own format (:func:`osp_structure`). ``observed`` names more
+    outputs of the controller to declare as connectors (not connected), so that a master
+    records them (the learning controller's weights)."""
     from ..fmu import build
     cfg = scn.config
     outputs = plant_outputs(scn)
@@ -118,5 +143,6 @@ def closed_loop_ssp(scn, controller: Path, what: str, out: str | Path, component
             "  </ssd:DefaultExperiment>",
             "</ssd:SystemStructureDescription>", ""])
         return write_zip(out, [("SystemStructure.ssd", ssd), ("resources/run.ssv", parameter_set(values, "plant.")),
+                                ("OspSystemStructure.xml", osp_structure(values, wires, component, float(cfg.dt))),
                                 ("resources/plant.ssv", parameter_set(values)),
                                 ("resources/plant.fmu", plant), (f"resources/{component}.fmu", Path(controller))], "SSP")
