@@ -713,16 +713,18 @@ def test_the_learning_ssp_runs_from_x0_in_libcosim_and_ecos_as_a_plain_jacobi_lo
 
 
 @pytest.mark.slow
-def test_an_ssp_with_an_openmodelica_plant_is_accepted_by_libcosim_and_starts_at_x0(tmp_path, capsys):
+def test_an_ssp_with_an_openmodelica_plant_is_accepted_by_libcosim_and_ecos_and_starts_at_x0(tmp_path, capsys):
     """An OpenModelica 1.21 plant (MassSpringSubSystem2 of the gemseo-fmu wheel) whose
     states are local (_D_outputAlias_v2, _D_outputAlias_x2), each copied to an output
     (v2, x2): libcosim refused the SSP that wired the local states ("Only variables with
     causality 'output' ... may be used as source variables"). The SSP wires the outputs
-    now; libcosim loads it and runs the policy from the run's x(0), as a plain fmpy loop
-    over the SSP's FMUs on its schedule does (to 1e-9 over 1 s)."""
+    now; libcosim (both ways of giving it x0) and ecos load it and run the policy from the
+    run's x(0), as a plain fmpy loop over the SSP's FMUs on their schedule does (to 1e-9
+    over 1 s)."""
     pytest.importorskip("libcosimpy")
+    pytest.importorskip("ecospy")
     from foreign import gemseo_fmu_file
-    from masters import jacobi_loop, libcosim_run
+    from masters import ecos_run, jacobi_loop, libcosim_run
 
     from cladp_verify.export.ssp import plant_outputs
     fmu = gemseo_fmu_file("MassSpringSubSystem2", tmp_path)
@@ -744,9 +746,12 @@ def test_an_ssp_with_an_openmodelica_plant_is_accepted_by_libcosim_and_starts_at
     dt, steps = scn.config.dt, 1000
     loop, _ = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, outputs, [], dt, steps)
     assert np.max(np.abs(loop[0] - x0)) <= 1e-12                         # the local states took x0
-    theirs, _ = libcosim_run(ssp, dt, steps, outputs, [], start)
-    assert np.max(np.abs(theirs - loop[1:])) <= 1e-9
+    for osp in (None, tmp_path / "ssp"):        # x0 by libcosim's initial-value call, or from the OSP file
+        theirs, _ = libcosim_run(ssp, dt, steps, outputs, [], start, osp=osp)
+        assert np.max(np.abs(theirs - loop[1:])) <= 1e-9
     assert np.max(np.abs(theirs[-1])) < np.max(np.abs(x0))                 # the policy regulates
+    theirs, _ = ecos_run(ssp, dt, steps, outputs, [], "policy")
+    assert np.array_equal(theirs[0], x0) and np.max(np.abs(theirs - loop)) <= 1e-9
 
 
 def test_export_ssp_refuses_a_plant_state_that_no_output_carries(tmp_path, capsys):
