@@ -577,3 +577,197 @@ def test_export_works_from_another_folder_than_the_run_s(tmp_path, monkeypatch, 
     md = read_model_description(str(elsewhere / "policy.fmu"))
     Wa = [float(v.start) for v in md.modelVariables if v.name.startswith("Wa_")]
     assert Wa == results.load(project / "runs" / "flagship").final.actor_weights.tolist()
+
+
+# ---- the SSPs in libcosim and ecos (issue 27) -------------------------------------------
+
+X0 = [-1.2, -0.7]                     # not the FMU's start values (-1, -1): a master that ignores x0 fails
+
+
+def _ssp_parts(ssp, tmp_path):
+    """The plant and controller FMUs of an exported SSP, extracted; its plant start values
+    (resources/plant.ssv); its wires as (from, to) pairs of (component, variable)."""
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    from fmpy.ssp.ssd import read_ssv
+    folder = tmp_path / "ssp"
+    zipfile.ZipFile(ssp).extractall(folder)
+    ssd = ET.parse(folder / "SystemStructure.ssd").getroot()
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription"}
+    comp = lambda c: "plant" if c == "plant" else "ctrl"
+    wires = [((comp(c.get("startElement")), c.get("startConnector")), (comp(c.get("endElement")), c.get("endConnector")))
+             for c in ssd.iterfind(".//ssd:Connection", ns)]
+    ctrl = next(c.get("name") for c in ssd.iterfind(".//ssd:Component", ns) if c.get("name") != "plant")
+    dirs = {k: extract(str(folder / "resources" / f"{name}.fmu"), str(tmp_path / k))
+            for k, name in (("plant", "plant"), ("ctrl", ctrl))}
+    start = {p.name: float(p.value) for p in read_ssv(str(folder / "resources" / "plant.ssv")).parameters}
+    return dirs, start, wires, ctrl
+
+
+def _jacobi_policy(scn, Wa, x0, dt, steps):
+    """The oracle of the policy SSP in libcosim and ecos, no exported FMU in it: the
+    toolkit's Plant (CS) with actor.policy (`eq:Vu`) on the Jacobi schedule those masters
+    run: u(x(0)) set after initialization, then each step the plant steps and u(x) of the
+    state before the step is applied (the policy FMU's output is read before its input
+    is updated)."""
+    Rinv = np.linalg.inv(scn.R)
+    pol = lambda x: (lambda t: actor.policy(Rinv, t.g, t.dsigma, Wa))(scn.model.terms(np.asarray(x)))
+    xs = np.empty((steps + 1, len(x0)))
+    with Plant(scn.fmu_path, "CS") as p:
+        p.setup(dict(zip(scn.state_vars, x0)))
+        sx, su = p.select(scn.state_vars), p.select(scn.input_vars)
+        xs[0] = p.get(sx)
+        seen = xs[0]
+        p.set(su, pol(seen))
+        for k in range(steps):
+            p.advance(dt, k * dt)
+            xs[k + 1] = p.get(sx)
+            p.set(su, pol(seen))
+            seen = xs[k + 1]
+    return xs
+
+
+@pytest.fixture(scope="module")
+def policy_ssp_from_x0(tmp_path_factory):
+    """The flagship's policy SSP of a 3 s run from x(0) = X0 (the FMU starts at -1, -1)."""
+    tmp = tmp_path_factory.mktemp("x0")
+    res, out = pipeline.run_file(SCENARIOS / "paper_two_state.toml",
+                                 ["duration=3", f"plant.x0={X0}", "verification.enabled=false", "gates=[]"],
+                                 out=tmp / "run")
+    assert res.status == "completed"
+    assert main(["export", str(out), "-o", str(tmp / "p.fmu"), "--ssp", str(tmp / "loop.ssp")]) == 0
+    return out, tmp / "loop.ssp"
+
+
+@pytest.mark.parametrize("master", ["libcosim", "libcosim-osp", "ecos"])
+def test_the_policy_ssp_runs_from_the_runs_x0_in_libcosim_and_ecos_as_the_jacobi_oracle(policy_ssp_from_x0, master,
+                                                                                         tmp_path):
+    """libcosim (libcosimpy) and ecos (ecospy) load the exported SSP, start the plant at
+    the run's x(0) (ecos from the plant component's parameter binding; libcosim, whose SSP
+    loader binds parameters and inputs only, through its initial-value call with the
+    values of resources/plant.ssv; or from the SSP's OspSystemStructure.xml, whose initial
+    values it applies to outputs too) and run the closed loop as the Jacobi oracle (the
+    toolkit's Plant and actor.policy, no exported FMU) and a plain fmpy loop over the
+    SSP's two FMUs on that schedule do, to 1e-9 over 3 s at 1 ms."""
+    pytest.importorskip("ecospy" if master == "ecos" else "libcosimpy")
+    from masters import ecos_run, jacobi_loop, libcosim_run
+    out, ssp = policy_ssp_from_x0
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=3", f"plant.x0={X0}"])
+    Wa = results.load(out).final.actor_weights
+    dt, steps = 1e-3, 3000
+    dirs, start, wires, _ = _ssp_parts(ssp, tmp_path)
+    assert start == dict(zip(scn.state_vars, X0))
+    oracle = _jacobi_policy(scn, Wa, X0, dt, steps)
+    loop, _ = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, scn.state_vars, [], dt, steps)
+    assert np.max(np.abs(loop - oracle)) <= 1e-9
+    if master.startswith("libcosim"):            # its observer has no value before the first step
+        osp = tmp_path / "ssp" if master == "libcosim-osp" else None
+        theirs, _ = libcosim_run(ssp, dt, steps, scn.state_vars, [], start, osp=osp)
+        oracle = oracle[1:]
+    else:
+        theirs, _ = ecos_run(ssp, dt, steps, scn.state_vars, [], "policy")
+        assert np.array_equal(theirs[0], X0)
+    assert np.max(np.abs(theirs - oracle)) <= 1e-9
+    assert np.linalg.norm(theirs[-1]) < 0.2 * np.linalg.norm(X0)             # the policy regulates
+
+
+@pytest.fixture(scope="module")
+def learning_ssp_from_x0(tmp_path_factory):
+    """The flagship's learning-controller SSP (10 s at 1 ms) from x(0) = X0."""
+    tmp = tmp_path_factory.mktemp("learning-x0")
+    assert main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "-o", str(tmp / "c.fmu"),
+                 "--ssp", str(tmp / "learning.ssp"), "--set", f"plant.x0={X0}"]) == 0
+    return tmp / "learning.ssp"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("master", ["libcosim", "libcosim-osp", "ecos"])
+def test_the_learning_ssp_runs_from_x0_in_libcosim_and_ecos_as_a_plain_jacobi_loop_does(learning_ssp_from_x0, master,
+                                                                                        tmp_path):
+    """The learning controller's SSP in libcosim and ecos: from the run's x(0), on their
+    Jacobi schedule (which initializes the connections, so the controller's first step
+    sees x(0), not 0), the critic's final Wc equals that of a plain fmpy loop over the
+    SSP's two FMUs on the same schedule to 1e-6 and the state to 1e-9; and the critic
+    learns the analytic optimum W* = [0.5, 0, 1] (V* = x1^2/2 + x2^2) to 2 %."""
+    pytest.importorskip("ecospy" if master == "ecos" else "libcosimpy")
+    from masters import ecos_run, jacobi_loop, libcosim_run
+    ssp = learning_ssp_from_x0
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", [f"plant.x0={X0}"])
+    dt, steps = scn.config.dt, int(round(scn.config.duration / scn.config.dt))
+    dirs, start, wires, ctrl = _ssp_parts(ssp, tmp_path)
+    assert start == dict(zip(scn.state_vars, X0))
+    Wc = [f"Wc_{i + 1}" for i in range(scn.model.L)]
+    loop, loop_Wc = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, scn.state_vars, Wc, dt, steps)
+    if master.startswith("libcosim"):
+        osp = tmp_path / "ssp" if master == "libcosim-osp" else None
+        theirs, their_Wc = libcosim_run(ssp, dt, steps, scn.state_vars, Wc, start, osp=osp)
+        loop = loop[1:]
+    else:
+        theirs, their_Wc = ecos_run(ssp, dt, steps, scn.state_vars, Wc, ctrl)
+        assert np.array_equal(theirs[0], X0)
+    assert np.max(np.abs(theirs - loop)) <= 1e-9
+    assert np.max(np.abs(their_Wc - loop_Wc)) <= 1e-6
+    W = np.array([0.5, 0.0, 1.0])
+    assert np.linalg.norm(their_Wc - W) <= 0.02 * np.linalg.norm(W)
+
+
+@pytest.mark.slow
+def test_an_ssp_with_an_openmodelica_plant_is_accepted_by_libcosim_and_ecos_and_starts_at_x0(tmp_path, capsys):
+    """An OpenModelica 1.21 plant (MassSpringSubSystem2 of the gemseo-fmu wheel) whose
+    states are local (_D_outputAlias_v2, _D_outputAlias_x2), each copied to an output
+    (v2, x2): libcosim refused the SSP that wired the local states ("Only variables with
+    causality 'output' ... may be used as source variables"). The SSP wires the outputs
+    now; libcosim (both ways of giving it x0) and ecos load it and run the policy from the
+    run's x(0), as a plain fmpy loop over the SSP's FMUs on their schedule does (to 1e-9
+    over 1 s)."""
+    pytest.importorskip("libcosimpy")
+    pytest.importorskip("ecospy")
+    from foreign import gemseo_fmu_file
+    from masters import ecos_run, jacobi_loop, libcosim_run
+
+    from cladp_verify.export.ssp import plant_outputs
+    fmu = gemseo_fmu_file("MassSpringSubSystem2", tmp_path)
+    path = tmp_path / "s.toml"
+    assert main(["init", str(fmu), "-o", str(path)]) == 0
+    x0 = [0.5, -0.4]
+    sets = ["duration=1", f"plant.x0={x0}", "verification.enabled=false", "gates=[]"]
+    res, out = pipeline.run_file(path, sets, out=tmp_path / "run")
+    assert res.status == "completed"
+    ssp = tmp_path / "loop.ssp"
+    capsys.readouterr()
+    assert main(["export", str(out), "-o", str(tmp_path / "p.fmu"), "--ssp", str(ssp)]) == 0
+    scn = scenario.load(path, sets)
+    outputs = plant_outputs(scn)
+    assert scn.state_vars == ["_D_outputAlias_v2", "_D_outputAlias_x2"] and outputs == ["v2", "x2"]
+    dirs, start, wires, _ = _ssp_parts(ssp, tmp_path)
+    assert {w[0][1] for w in wires if w[0][0] == "plant"} == {"v2", "x2"}
+    assert {k: start[k] for k in scn.state_vars} == dict(zip(scn.state_vars, x0))
+    dt, steps = scn.config.dt, 1000
+    loop, _ = jacobi_loop(dirs["plant"], dirs["ctrl"], start, wires, outputs, [], dt, steps)
+    assert np.max(np.abs(loop[0] - x0)) <= 1e-12                         # the local states took x0
+    for osp in (None, tmp_path / "ssp"):        # x0 by libcosim's initial-value call, or from the OSP file
+        theirs, _ = libcosim_run(ssp, dt, steps, outputs, [], start, osp=osp)
+        assert np.max(np.abs(theirs - loop[1:])) <= 1e-9
+    assert np.max(np.abs(theirs[-1])) < np.max(np.abs(x0))                 # the policy regulates
+    theirs, _ = ecos_run(ssp, dt, steps, outputs, [], "policy")
+    assert np.array_equal(theirs[0], x0) and np.max(np.abs(theirs - loop)) <= 1e-9
+
+
+def test_export_ssp_refuses_a_plant_state_that_no_output_carries(tmp_path, capsys):
+    """The flagship's plant with x1 made a local variable (a continuous state, no output
+    of it): export --ssp says in one line, exit 2, that the SSP needs an output of it,
+    naming plant.variables.x1; neither the FMU nor the SSP is written."""
+    from foreign import edit_model_description
+    local = edit_model_description(FMUS / "two_state.fmu", tmp_path / "local.fmu",
+                                   b'name="x1" valueReference="1" description="first state" causality="output"',
+                                   b'name="x1" valueReference="1" description="first state" causality="local"')
+    local = edit_model_description(local, tmp_path / "local2.fmu", b'<Outputs><Unknown index="1"/><Unknown index="2"/>',
+                                   b'<Outputs><Unknown index="2"/>')
+    ssp = tmp_path / "l.ssp"
+    code = main(["export", str(SCENARIOS / "paper_two_state.toml"), "--learning", "-o", str(tmp_path / "c.fmu"),
+                 "--ssp", str(ssp), "--set", f'plant.fmu="{local}"', "--set", "history.start=0.001"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "plant.variables.x1" in err and "no output carries it" in err and "outputs: x2" in err, err
+    assert not ssp.exists() and not (tmp_path / "c.fmu").exists()
