@@ -176,6 +176,22 @@ def test_fast_input_plant_theta_within_0_005_of_the_truth(pendulum, dt):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("identifier", ["derivative", "integral"])
+def test_fast_input_plant_from_qfmu_theta_within_0_005_of_the_truth(pendulum, tmp_path, identifier):
+    """The same pendulum from a generator we did not write (qfmu's state-space FMU of
+    x' = [[0, 1], [4, -0.2]] x + [0, 2]' u, ME, Euler at dt = 1 ms): theta within 0.005 of
+    the truth with the default identifier and with the integral one."""
+    from foreign import qfmu_statespace
+    fmu = qfmu_statespace(tmp_path, [[0.0, 1.0], [4.0, -0.2]], [[0.0], [2.0]], name="qfmu_pendulum")
+    path = pendulum("ME", identifier=identifier)
+    data = tomllib.loads(path.read_text())
+    data["plant"].update(fmu=str(fmu), variables={"x1": "x1", "x2": "x2", "u": "u1"})
+    path.write_text(tomli_w.dumps(data))
+    theta = _theta(path)
+    assert np.abs(theta - TRUE).max() < 0.005, theta
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("kind, integrator", [("CS", "euler"), ("ME", "euler"), ("ME", "rk4")])
 def test_integral_identifier_theta_within_0_005_of_the_truth(pendulum, kind, integrator):
     """controller.identifier = "integral" on the pendulum at dt = 1 ms, no state derivative
