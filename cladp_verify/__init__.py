@@ -10,12 +10,15 @@ The Python API::
     res.plot()                        # matplotlib, names and units on the axes
     res.save("reports/flagship")      # results.json, series, maps, report.html
     res.report("flagship.html")       # one self-contained HTML report
+    scn2 = scn.replace(duration=1, gains={"eta_c2": 2.0})          # a changed copy, validated again
+    scn3 = cv.Scenario.from_dict({...}, base_dir="models")          # a scenario built in code, no TOML
+    scn3.to_toml("motor.toml")        # the file that loads as the same scenario
     cv.export_policy("reports/flagship", "policy.fmu")              # the learned policy as an FMU
     cv.export_controller(scn, "controller.fmu", ssp="loop.ssp")     # the learning controller
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,23 +28,27 @@ if TYPE_CHECKING:
 
 __version__ = "0.1.0"
 
-__all__ = ["load", "run", "export_policy", "export_controller", "Results", "__version__"]
+__all__ = ["load", "run", "export_policy", "export_controller", "Results", "Scenario", "__version__"]
+
+_Overrides = list[str] | Mapping[str, Any] | None
 
 
-def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
+def load(path: str | Path, overrides: _Overrides = None) -> Scenario:
     """Read and validate a scenario file.
 
     Parameters
     ----------
     path : str or pathlib.Path
         The scenario file (TOML).
-    overrides : list of str, optional
+    overrides : list of str or dict, optional
         ``--set`` items applied after reading, each ``"KEY=VALUE"`` with a dotted key and a
-        TOML value, such as ``"gains.eta_c2=2.0"`` or ``"x0=[1, -1]"``.
+        TOML value, such as ``"gains.eta_c2=2.0"`` or ``"plant.x0=[1, -1]"``; or a dict of
+        dotted keys and Python values, ``{"gains.eta_c2": 2.0, "plant.x0": [1, -1]}``
+        (recorded as the same ``--set`` items).
 
     Returns
     -------
-    cladp_verify.scenario.Scenario
+    Scenario
         The validated scenario: its settings (``scn.config``), the plant's and the
         controller's names, its file's hash and the overrides it was loaded with.
 
@@ -55,7 +62,7 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     return _load(path, overrides)
 
 
-def run(scenario: Scenario | str | Path, overrides: list[str] | None = None, verification: bool | None = None,
+def run(scenario: Scenario | str | Path, overrides: _Overrides = None, verification: bool | None = None,
         progress: Callable[[int, int], object] | None = None) -> Results:
     """Run a scenario and judge it; nothing is written.
 
@@ -67,11 +74,13 @@ def run(scenario: Scenario | str | Path, overrides: list[str] | None = None, ver
 
     Parameters
     ----------
-    scenario : cladp_verify.scenario.Scenario or str or pathlib.Path
-        A scenario returned by :func:`load`, or the path of a scenario file.
-    overrides : list of str, optional
-        ``--set`` items (``"duration=1"``) applied either way; a loaded scenario's file is
-        read again with its own overrides and these. ``res.settings.overrides`` lists
+    scenario : Scenario or str or pathlib.Path
+        A scenario returned by :func:`load` or built by :meth:`Scenario.from_dict`, or the
+        path of a scenario file.
+    overrides : list of str or dict, optional
+        ``--set`` items (``"duration=1"``) or a dict (``{"duration": 1}``) applied either
+        way; a loaded scenario's file is read again with its own overrides and these (a
+        scenario built in code has them applied to its data). ``res.settings.overrides`` lists
         every override the run's scenario had.
     verification : bool, optional
         True runs the verification engine, False skips it; None (the default) does what
@@ -97,7 +106,7 @@ def run(scenario: Scenario | str | Path, overrides: list[str] | None = None, ver
     return pipeline.run(_scenario(scenario, overrides), verification=verification, progress=progress)
 
 
-def _scenario(scenario: Scenario | str | Path, overrides: list[str] | None) -> Scenario:
+def _scenario(scenario: Scenario | str | Path, overrides: _Overrides) -> Scenario:
     """The scenario file at that path loaded with ``overrides``, or a loaded scenario with
     ``overrides`` applied (its file loaded again with its own overrides and these, checked
     against its hash: :func:`cladp_verify.scenario.with_overrides`)."""
@@ -145,7 +154,7 @@ def export_policy(results_dir: str | Path, out: str | Path, fmi: int = 2, ssp: s
 
 
 def export_controller(scenario: Scenario | str | Path, out: str | Path, fmi: int = 2, ssp: str | Path | None = None,
-                      overrides: list[str] | None = None) -> Path:
+                      overrides: _Overrides = None) -> Path:
     """Export the learning controller of a scenario as a Co-Simulation FMU.
 
     The FMU holds the whole learning controller (observer, identifier, critic and actor
@@ -153,8 +162,9 @@ def export_controller(scenario: Scenario | str | Path, out: str | Path, fmi: int
 
     Parameters
     ----------
-    scenario : cladp_verify.scenario.Scenario or str or pathlib.Path
-        A scenario returned by :func:`load`, or the path of a scenario file.
+    scenario : Scenario or str or pathlib.Path
+        A scenario returned by :func:`load` or :meth:`Scenario.from_dict`, or the path of
+        a scenario file.
     out : str or pathlib.Path
         The ``.fmu`` file to write.
     fmi : {2, 3}, default 2
@@ -162,7 +172,7 @@ def export_controller(scenario: Scenario | str | Path, out: str | Path, fmi: int
     ssp : str or pathlib.Path, optional
         Also write the closed loop (the plant FMU and this controller, wired) as this SSP
         file; its controller is always an FMI 2.0 FMU.
-    overrides : list of str, optional
+    overrides : list of str or dict, optional
         ``--set`` items applied to the scenario, as in :func:`run`.
 
     Returns
@@ -185,7 +195,7 @@ def export_controller(scenario: Scenario | str | Path, out: str | Path, fmi: int
 
 
 def __dir__() -> list[str]:
-    """The public names (``__all__``, ``Results`` too although it is imported lazily) and
+    """The public names (``__all__``, ``Results`` and ``Scenario`` too although they are imported lazily) and
     the module's own dunder and private names; not the helpers it imports for its hints."""
     return sorted(set(__all__) | {name for name in globals() if name.startswith("_")})
 
@@ -194,4 +204,7 @@ def __getattr__(name: str) -> Any:
     if name == "Results":
         from .results import Results
         return Results
+    if name == "Scenario":
+        from .scenario import Scenario
+        return Scenario
     raise AttributeError(f"module 'cladp_verify' has no attribute {name!r}")

@@ -40,7 +40,7 @@ def build(scn: Scenario, controller_class: type[Controller] | None = None, notes
     if controller_class is None and compiled and cfg.controller.kernel == "c":
         ctrl = _compiled(scn, law, args, options, notes if notes is not None else [])
     if ctrl is None:
-        ctrl = (controller_class or implementation(law, str(scn.path)))(*args, **options)
+        ctrl = (controller_class or implementation(law, scn.file))(*args, **options)
     return ctrl, initial_state(scn)
 
 

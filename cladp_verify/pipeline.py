@@ -77,7 +77,7 @@ def run(scn: Scenario, *, verification: bool | None = None, progress: Progress |
                                                f"{e}", 0.0), progress)
     res = simulation.simulate(scn, progress=progress)
     if ref.detail.get("equilibrium") is False:
-        res.warnings.append(f"{scn.path} [reference.source]: the plant's derivatives at the origin are "
+        res.warnings.append(f"{scn.file} [reference.source]: the plant's derivatives at the origin are "
                             f"{np.round(ref.detail['derivative_at_origin'], 6).tolist()}, not zero: the origin is not an "
                             "equilibrium, so the LQR reference (and regulation to the origin) describe another problem")
     res.settings.overrides = list(scn.overrides)

@@ -43,7 +43,7 @@ def analytic_program(scn: Scenario, gradient: bool = False) -> Program:
     """``V*`` of ``reference.value`` (and its gradient, as the next n outputs), compiled."""
     value = scn.config.reference.value
     assert value is not None                    # the schema requires it for source = "analytic"
-    expr = parse(value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")
+    expr = parse(value, {**scn.symbols, **scn.definitions}, scn.file, "reference.value")
     syms = list(scn.symbols.values())
     return Program([expr] + ([expr.diff(s) for s in syms] if gradient else []), syms)
 
@@ -84,7 +84,7 @@ def resolve(scn: Scenario) -> Reference:
     if why is not None or res is None:
         from .errors import InputError
         raise InputError(f"the LQR reference of the plant's linearization at the origin ({how}): {why}; "
-                         f"A = {np.round(A, 6).tolist()}, B = {np.round(B, 6).tolist()}", file=str(scn.path),
+                         f"A = {np.round(A, 6).tolist()}, B = {np.round(B, 6).tolist()}", file=scn.file,
                          key="reference.source")
     V = np.einsum("in,nk,ik->i", X, res.P, X)
     W, resid = lqr_mod.project(sig, V)
@@ -115,7 +115,7 @@ def _linearization(scn: Scenario):
     if "ME" not in read_info(scn.fmu_path, scn.fmu_path).kinds:
         if cfg.reference.theta is None:
             raise InputError("the FMU offers only Co-Simulation, so the LQR reference linearizes the scenario's "
-                             "model with the true parameters: give reference.theta", file=str(scn.path),
+                             "model with the true parameters: give reference.theta", file=scn.file,
                              key="reference.theta")
         A, B = model_linearization(scn.model, np.asarray(cfg.reference.theta, float))
         f0 = np.array(scn.model.f0.subs({s: 0 for s in scn.model.symbols}).evalf(), dtype=float).ravel()
@@ -127,7 +127,7 @@ def _linearization(scn: Scenario):
     except FMUError as e:
         raise InputError(f"the LQR reference linearizes the FMU itself: {e.message}; map every state in "
                          "plant.variables to a continuous state of the FMU, or use another reference.source",
-                         file=str(scn.path), key="reference.source") from None
+                         file=scn.file, key="reference.source") from None
     return lin.A, lin.B, FROM_FMU, lin.f0
 
 

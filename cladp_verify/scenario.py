@@ -10,17 +10,20 @@ asks for them, not while loading.
 """
 from __future__ import annotations
 
+import copy
 import difflib
 import functools
 import hashlib
 import re
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import sympy as sp
+import tomli_w
 from pydantic import BaseModel, ValidationError
 
 from . import extrapolation
@@ -34,9 +37,60 @@ if TYPE_CHECKING:
     from .fmu.info import FMUInfo, VariableInfo
 
 
+IN_CODE = "<scenario built in code>"     # the file named by the errors of a scenario built from a dict
+
+Overrides = list[str] | Mapping[str, Any] | None
+
+
 @dataclass
 class Scenario:
-    """A validated scenario with everything a run needs built once."""
+    """A validated scenario with everything a run needs built once.
+
+    Made by :func:`cladp_verify.load` from a TOML file, or in code by
+    :meth:`Scenario.from_dict` from the same keys as Python values; both go through the
+    same schema and give the same one-line errors. :meth:`replace` makes a changed copy,
+    :meth:`to_toml` the scenario file that loads as the same scenario.
+
+    Attributes
+    ----------
+    config : cladp_verify.schema.ScenarioConfig
+        The validated settings (the pydantic model of the scenario file).
+    path : pathlib.Path
+        The scenario file; for a scenario built in code, ``base_dir / "<name>.toml"``,
+        which need not exist (relative paths such as ``plant.fmu`` are resolved from its folder).
+    sha256 : str
+        The SHA-256 of the file's bytes; of :meth:`to_toml`'s text for a scenario built in code.
+    model : cladp_verify.model.ControlAffineModel
+        The controller's model built from ``system``'s expressions.
+    Q : numpy.ndarray
+        The state cost matrix.
+    R : numpy.ndarray
+        The input cost matrix.
+    gains : cladp_verify.controller.Gains
+        The update laws' gains.
+    Gamma0 : numpy.ndarray
+        The initial least-squares gain matrix.
+    fmu_path : pathlib.Path
+        The plant FMU, resolved.
+    state_vars : list of str
+        The FMU variables of the states, in state order.
+    input_vars : list of str
+        The FMU variables of the control inputs.
+    symbols : dict
+        The states' SymPy symbols by name.
+    definitions : dict
+        ``system.definitions`` as SymPy expressions.
+    warnings : list of str
+        What the scenario's checks warn about (the basis at the origin, too few points).
+    overrides : list of str
+        The ``--set`` items applied when loading, as a run records them.
+    loaded_config : str
+        ``config`` as loaded (JSON), to refuse a config changed in memory afterwards.
+    data : dict
+        The scenario's keys and values (the TOML's, overrides applied) it was validated from.
+    in_code : bool
+        True for a scenario built by :meth:`from_dict` or :meth:`replace` (no file to read again).
+    """
 
     config: ScenarioConfig
     path: Path
@@ -54,9 +108,100 @@ class Scenario:
     warnings: list[str] = field(default_factory=list)
     overrides: list[str] = field(default_factory=list)     # the ``--set`` items :func:`load` applied
     loaded_config: str = ""            # ``config`` as loaded (JSON): :func:`check_unchanged` compares
+    data: dict[str, Any] = field(default_factory=dict)
+    in_code: bool = False
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], base_dir: str | Path = ".") -> Scenario:
+        """Build and validate a scenario from Python values, without a file.
+
+        ``data`` holds the keys of a scenario file as nested dicts and lists (numbers,
+        strings, booleans; NumPy arrays and scalars are taken as lists and numbers). It is
+        validated by the schema that validates TOML files, with the same one-line errors,
+        which name ``<scenario built in code>`` and the dotted key.
+
+        Parameters
+        ----------
+        data : mapping
+            The scenario, e.g. ``{"name": "motor", "duration": 5, "dt": 0.001,
+            "system": {...}, "plant": {"fmu": "motor.fmu"}, ...}``.
+        base_dir : str or pathlib.Path, default "."
+            The folder that relative paths (``plant.fmu``, ``plant.parameter_files``) are
+            resolved from.
+
+        Returns
+        -------
+        Scenario
+            The validated scenario, ready for :func:`cladp_verify.run`.
+
+        Raises
+        ------
+        cladp_verify.errors.InputError
+            A key is unknown or out of range, a value has no TOML form (``None``, an
+            object), or the FMU does not have the variables named.
+        """
+        plain = _plain(data, "")
+        if not isinstance(plain, dict):
+            raise InputError(f"a scenario is a dict of its keys, got {type(data).__name__}", file=IN_CODE)
+        name = plain.get("name")
+        path = Path(base_dir).resolve() / f"{name if isinstance(name, str) and name else 'scenario'}.toml"
+        text = tomli_w.dumps(plain)
+        return _validated(plain, IN_CODE, path, hashlib.sha256(text.encode()).hexdigest(), "", [], in_code=True)
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with some keys changed, validated again.
+
+        A dict value is merged into the table of its key (``gains={"eta_c2": 2}`` changes
+        that gain only); any other value replaces the key's. The copy is a scenario built
+        in code (:meth:`from_dict`) with this scenario's folder as its ``base_dir``.
+
+        Parameters
+        ----------
+        **changes : Any
+            Top-level keys of the scenario and their new values, e.g. ``duration=1`` or
+            ``initial={"Wc": [1, 0, 1]}``.
+
+        Returns
+        -------
+        Scenario
+            The changed scenario; this one is left as it was.
+
+        Raises
+        ------
+        cladp_verify.errors.InputError
+            A key is unknown or a value out of range, as for :meth:`from_dict`.
+        """
+        return Scenario.from_dict(_merged(self.data, changes), self.path.parent)
+
+    def to_toml(self, path: str | Path | None = None) -> str:
+        """The scenario as a scenario file's TOML text.
+
+        Loading the text (from the scenario's folder, where its relative paths lead) gives
+        a scenario with the same config.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path, optional
+            Also write the text to this file.
+
+        Returns
+        -------
+        str
+            The TOML text.
+        """
+        text = tomli_w.dumps(self.data)
+        if path is not None:
+            Path(path).write_text(text, encoding="utf-8")
+        return text
+
+    @property
+    def file(self) -> str:
+        """The file that errors name: the scenario's path, or ``<scenario built in code>``."""
+        return IN_CODE if self.in_code else str(self.path)
 
     @property
     def name(self) -> str:
+        """The scenario's name (``name``)."""
         return self.config.name
 
     @functools.cached_property
@@ -77,8 +222,72 @@ class Scenario:
         return self._points_and_design[1]
 
     def describe(self) -> dict[str, Any]:
+        """The scenario as a run's results record it.
+
+        Returns
+        -------
+        dict
+            ``name``, ``path``, ``sha256`` and ``description``.
+        """
         return {"name": self.name, "path": str(self.path), "sha256": self.sha256,
                 "description": self.config.description}
+
+
+def _plain(value: Any, key: str) -> Any:
+    """``value`` as TOML's Python types (NumPy arrays as lists, NumPy scalars as numbers,
+    tuples as lists), or an :class:`InputError` naming the key of a value TOML cannot hold."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    elif isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise InputError(f"a key must be a string, got {k!r}", file=IN_CODE, key=key or None)
+            out[k] = _plain(v, f"{key}.{k}" if key else k)
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, f"{key}.{i}") for i, v in enumerate(value)]
+    if isinstance(value, (str, int, float, bool)):
+        return value
+    what = "None has no TOML form: leave the key out" if value is None else \
+        f"a {type(value).__name__} has no TOML form (numbers, strings, booleans, lists and dicts)"
+    raise InputError(what, file=IN_CODE, key=key or None)
+
+
+def _merged(data: Mapping[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
+    """``data`` with ``changes``: dicts merged key by key, other values replaced."""
+    out = copy.deepcopy(dict(data))
+    for k, v in changes.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _merged(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def override_items(overrides: Overrides) -> list[str]:
+    """``--set`` items from a list of them or a dict ``{"gains.eta_c2": 2.0}`` (dotted keys,
+    Python values written as TOML), so that a run records either as ``--set`` items."""
+    if overrides is None:
+        return []
+    if isinstance(overrides, Mapping):
+        return [f"{k}={_inline(_plain(v, str(k)))}" for k, v in overrides.items()]
+    if isinstance(overrides, str):
+        raise InputError(f"overrides are a list of 'KEY=VALUE' items or a dict, got the string {overrides!r}",
+                         key="--set")
+    return list(overrides)
+
+
+def _inline(value: Any) -> str:
+    """A plain value on one line of TOML (tables inline)."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_inline(k) if not re.fullmatch(r'[A-Za-z0-9_-]+', k) else k} = {_inline(v)}"
+                               for k, v in value.items()) + "}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_inline(v) for v in value) + "]"
+    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
 
 
 # ---- loading -----------------------------------------------------------------
@@ -222,8 +431,9 @@ def apply_override(data: dict[str, Any], key: str, value: Any) -> None:
         node = nxt
 
 
-def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
-    """Read, validate and build the scenario at ``path`` (with ``--set`` overrides)."""
+def load(path: str | Path, overrides: Overrides = None) -> Scenario:
+    """Read, validate and build the scenario at ``path`` (with ``--set`` overrides, a list
+    of ``"KEY=VALUE"`` items or a dict of dotted keys and values)."""
     path = Path(path)
     file = str(path)
     from .files import read_input
@@ -241,15 +451,33 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
         raise InputError(f"TOML syntax error: {e}", file=file, line=int(m.group(1)) if m else None) from None
     except InputError as e:
         raise InputError(e.message, file=file, key=e.key) from None
+    try:
+        items = override_items(overrides)
+    except InputError as e:
+        raise InputError(e.message, file=file, key=e.key) from None
+    set_keys = _apply(data, items, file)
+    _refuse_placeholders(text, set_keys, file)
+    return _validated(data, file, path, hashlib.sha256(raw).hexdigest(), text, items)
+
+
+def _apply(data: dict[str, Any], items: list[str], file: str) -> list[str]:
+    """Apply the ``--set`` items to ``data``; the keys they set."""
     set_keys = []
-    for item in overrides or []:
+    for item in items:
         try:
             key, value = parse_override(item)
             apply_override(data, key, value)
         except InputError as e:
             raise InputError(e.message, file=file, key=e.key) from None
         set_keys.append(key)
-    _refuse_placeholders(text, set_keys, file)
+    return set_keys
+
+
+def _validated(data: dict[str, Any], file: str, path: Path, sha256: str, text: str, items: list[str],
+               in_code: bool = False) -> Scenario:
+    """Validate the raw scenario ``data`` and build it; ``text`` (the TOML, or "" for a
+    scenario built in code) gives the errors their lines."""
+    kept = copy.deepcopy(data)
     try:
         check_limits(data)
     except InputError as e:
@@ -261,12 +489,12 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     except InputError as e:                     # a cross-field rule of the schema
         raise InputError(e.message, file=file, key=e.key, line=_line_of(text, e.key or "")) from None
     try:
-        scn = build(cfg, path, hashlib.sha256(raw).hexdigest())
+        scn = build(cfg, path, sha256, file)
     except InputError as e:
         if e.file is not None:
             raise
         raise InputError(e.message, file=file, key=e.key, line=_line_of(text, e.key or "")) from None
-    scn.overrides, scn.loaded_config = list(overrides or []), cfg.model_dump_json()
+    scn.overrides, scn.loaded_config, scn.data, scn.in_code = list(items), cfg.model_dump_json(), kept, in_code
     return scn
 
 
@@ -293,17 +521,25 @@ def check_unchanged(scn: Scenario) -> None:
                          "(cv.load(path, ['key=value']) or cv.run(scenario, ['key=value']))", file=str(scn.path))
 
 
-def with_overrides(scn: Scenario, overrides: list[str] | None) -> Scenario:
+def with_overrides(scn: Scenario, overrides: Overrides) -> Scenario:
     """``scn`` with further ``--set`` items applied: its file loaded again with its own
     overrides, then ``overrides``, through the same validation as ``--set``. Refused when
-    the file is gone or changed since ``scn`` was loaded (the run would not be ``scn``'s)."""
+    the file is gone or changed since ``scn`` was loaded (the run would not be ``scn``'s).
+    A scenario built in code has its data changed instead."""
     check_unchanged(scn)
-    if not overrides:
+    items = override_items(overrides)
+    if not items:
         return scn
+    if scn.in_code:
+        data = copy.deepcopy(scn.data)
+        _apply(data, items, IN_CODE)
+        new = Scenario.from_dict(data, scn.path.parent)
+        new.overrides = [*scn.overrides, *items]
+        return new
     if not scn.path.is_file():
         raise InputError("overrides need the loaded scenario's file, which is not there any more; load the scenario "
                          "again", file=str(scn.path))
-    new = load(scn.path, [*scn.overrides, *overrides])
+    new = load(scn.path, [*scn.overrides, *items])
     if new.sha256 != scn.sha256:
         raise InputError("the scenario file changed since it was loaded, so overrides cannot be applied to the loaded "
                          "scenario; load it again (cv.load) to run what the file says now", file=str(scn.path))
@@ -347,9 +583,10 @@ def _basis_warnings(model: ControlAffineModel, file: str) -> list[str]:
     return out
 
 
-def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
-    """Turn a validated config into a :class:`Scenario` (expressions, matrices, FMU names)."""
-    file = str(path)
+def build(cfg: ScenarioConfig, path: Path, sha256: str, file: str | None = None) -> Scenario:
+    """Turn a validated config into a :class:`Scenario` (expressions, matrices, FMU names);
+    ``file`` is what errors name (the path by default)."""
+    file = str(path) if file is None else file
     symbols, defs, model = _expressions(cfg, file)
     gc, M = cfg.gains, cfg.matrices
     gains = Gains(eta_c1=gc.eta_c1, eta_c2=gc.eta_c2, eta_a1=gc.eta_a1, eta_a2=gc.eta_a2, beta=gc.beta,

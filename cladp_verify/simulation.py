@@ -343,7 +343,7 @@ def _settle_x0(scn: Scenario, plant: Plant, xsel: Selection) -> list[str]:
            "and SetContinuousStates did not set it either" if var in states else "and it is not a continuous state")
     raise InputError(f"the FMU ignored plant.x0 for {var!r} (causality = {v.causality}, initial = "
                      f"{v.initial or 'unspecified'}): it starts at {got[i]:.10g} after initialization, not at "
-                     f"{want[i]:.10g}, {how}{hint}; or leave plant.x0 out", file=str(scn.path), key="plant.x0")
+                     f"{want[i]:.10g}, {how}{hint}; or leave plant.x0 out", file=scn.file, key="plant.x0")
 
 
 def _initial_values(scn: Scenario, plant: Plant) -> tuple[dict, dict]:

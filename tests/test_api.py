@@ -399,3 +399,106 @@ def test_a_users_type_checker_sees_the_typed_api(tmp_path, monkeypatch):
     assert "def (results_dir: str | pathlib.Path, out: str | pathlib.Path, fmi: int =" in out, out
     assert 'Argument 1 to "run" has incompatible type "int"; expected "Scenario | str | Path"' in out, out
     assert status == 1 and out.count("error:") == 1, out
+
+
+# ---- scenarios built in code (issue 29) ----------------------------------------
+
+def _dc_data() -> dict:
+    import tomllib
+    return tomllib.loads(DC.read_text())
+
+
+def test_a_scenario_built_in_code_is_the_file_scenario():
+    """The TOML's keys as a dict (NumPy arrays where the file has lists) validate to the same
+    config, the same model and the same run, bit for bit, as the file loaded by cv.load."""
+    data = _dc_data()
+    data["system"]["Q"] = np.eye(3)                           # NumPy arrays and scalars are taken as lists and numbers
+    data["gains"]["eta_c2"] = np.float64(2.0)
+    scn = cv.Scenario.from_dict(data, base_dir=DC.parent)
+    ref = cv.load(DC)
+    assert isinstance(scn, cv.Scenario) and scn.in_code and not ref.in_code
+    assert scn.config.model_dump_json() == ref.config.model_dump_json()
+    assert scn.fmu_path == ref.fmu_path and scn.state_vars == ref.state_vars and scn.model.Y == ref.model.Y
+    a, b = cv.run(scn, {"duration": 0.5}), cv.run(ref, ["duration=0.5"])
+    assert a.settings.overrides == b.settings.overrides == ["duration=0.5"]
+    for key in ("x", "u", "Wc", "Wa", "theta"):
+        assert np.array_equal(a.series[key], b.series[key]), key
+    assert [(g.name, g.value) for g in a.gates] == [(g.name, g.value) for g in b.gates]
+
+
+@pytest.mark.parametrize("key, value", [("gains.eta_c2", -1.0), ("duration", 0), ("gainz", {"eta": 1}),
+                                        ("system.basis", ["x1^2", "__import__('os')"]),
+                                        ("plant.fmu", "no_such.fmu"), ("system.Q", [[1, 0], [0, 1]]),
+                                        ("plant.kind", "XX")])
+def test_code_and_toml_give_the_same_one_line_error(key, value, tmp_path):
+    """The same bad value refused with the same message and key from a TOML file (written
+    by tomli-w) and from the dict; the dict's error names the scenario built in code
+    instead of the file, and no line."""
+    import tomli_w
+
+    from cladp_verify.errors import InputError
+    from cladp_verify.scenario import IN_CODE
+    data = _dc_data()
+    data["plant"]["fmu"] = str((DC.parent / data["plant"]["fmu"]).resolve())
+    node = data
+    *parents, last = key.split(".")
+    for p in parents:
+        node = node[p]
+    node[last] = value
+    (tmp_path / "bad.toml").write_text(tomli_w.dumps(data))
+    with pytest.raises(InputError) as in_code:
+        cv.Scenario.from_dict(data, base_dir=tmp_path)
+    with pytest.raises(InputError) as in_file:
+        cv.load(tmp_path / "bad.toml")
+    assert in_code.value.file == IN_CODE and in_file.value.file == str(tmp_path / "bad.toml")
+    assert in_code.value.key == in_file.value.key and in_code.value.message == in_file.value.message
+    assert in_code.value.line is None and "\n" not in str(in_code.value)
+    assert str(in_code.value).startswith(f"{IN_CODE} [{in_code.value.key}]: ")
+
+
+@pytest.mark.parametrize("value, said", [(None, "None has no TOML form"), (object(), "a object has no TOML form"),
+                                         ({1: 2}, "a key must be a string")])
+def test_values_toml_cannot_hold_are_refused_naming_the_key(value, said):
+    from cladp_verify.errors import InputError
+    data = _dc_data()
+    data["gains"]["beta"] = value
+    with pytest.raises(InputError) as e:
+        cv.Scenario.from_dict(data, base_dir=DC.parent)
+    assert e.value.key == "gains.beta" and said in e.value.message
+    with pytest.raises(InputError, match="a list of 'KEY=VALUE' items or a dict"):
+        cv.load(DC, "duration=1")                              # a string would be iterated as its letters
+
+
+def test_replace_merges_tables_validates_and_leaves_the_original():
+    from cladp_verify.errors import InputError
+    scn = cv.load(DC)
+    new = scn.replace(duration=1, gains={"eta_c2": 3}, initial={"theta": [1, 1, 1, 1]})
+    assert (new.config.duration, new.config.gains.eta_c2, new.config.gains.eta_c1) == (1.0, 3.0, 0.1)
+    assert new.config.initial.Wc == scn.config.initial.Wc and new.config.initial.theta == [1, 1, 1, 1]
+    assert (scn.config.duration, scn.config.gains.eta_c2) == (20.0, 2.0)   # unchanged
+    assert new.gains.eta_c2 == 3.0                              # built again, not only the config
+    with pytest.raises(InputError, match=r"\[gains.eta_c3\]: unknown key 'eta_c3' \(did you mean 'eta_c2'\?\)"):
+        scn.replace(gains={"eta_c3": 1})
+    assert cv.run(new, {"duration": 0.2}).settings.overrides == ["duration=0.2"]
+
+
+def test_dict_overrides_are_the_set_items():
+    """A dict of dotted keys is recorded as the --set items that give the same scenario."""
+    a = cv.load(DC, {"duration": 1, "gains.eta_c2": 2.5, "plant.x0": np.array([1.0, 0.0, 0.5]),
+                     "plant.parameters": {"p[1]": 0.02, "p[2]": 0.1, "p[3]": 0.01, "p[4]": 1.0, "p[5]": 0.5}})
+    assert a.overrides[:3] == ["duration=1", "gains.eta_c2=2.5", "plant.x0=[1.0, 0.0, 0.5]"]
+    b = cv.load(DC, a.overrides)
+    assert a.config.model_dump_json() == b.config.model_dump_json() and b.config.plant.parameters["p[1]"] == 0.02
+
+
+def test_to_toml_round_trips(tmp_path):
+    """A scenario built in code written by to_toml loads (cv.load) as the same config, and
+    its hash is the file's."""
+    data = _dc_data()
+    data["plant"]["fmu"] = str((DC.parent / data["plant"]["fmu"]).resolve())
+    scn = cv.Scenario.from_dict(data).replace(duration=3, gains={"nu": 0.004})
+    text = scn.to_toml(tmp_path / "s.toml")
+    back = cv.load(tmp_path / "s.toml")
+    assert back.config.model_dump_json() == scn.config.model_dump_json()
+    assert back.sha256 == scn.sha256 and (tmp_path / "s.toml").read_text() == text
+    assert cv.load(DC).to_toml() == cv.Scenario.from_dict(_dc_data(), DC.parent).to_toml()

@@ -136,7 +136,8 @@ def test_the_public_api_is_what_is_checked():
     names = {n for n, *_ in public()}
     assert {"cv.load", "cv.run", "cv.export_policy", "cv.export_controller", "cv.Results", "cv.Results.plot",
             "cv.Results.save", "cv.Results.to_pandas", "cv.Results.passed", "cv.Results.from_dict",
-            "cv.results.load"} <= names
+            "cv.results.load", "cv.Scenario", "cv.Scenario.from_dict", "cv.Scenario.replace", "cv.Scenario.to_toml"
+            } <= names
     assert set(cv.__all__) - {"__version__"} <= {n.split(".")[1] for n in names}
 
 

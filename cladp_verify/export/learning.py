@@ -59,7 +59,7 @@ def learning_fmu(scn, out, fmi: int = 2) -> Path:
 
 
 def _check(scn) -> None:
-    cfg, file = scn.config, str(scn.path)
+    cfg, file = scn.config, scn.file
     law = laws.get(cfg.controller.algorithm)
     if law.kernel is None:
         with_kernel = ", ".join(repr(name) for name, b in laws.BUILTIN.items() if b.kernel)
