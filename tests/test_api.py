@@ -326,20 +326,65 @@ def test_failure_banner_says_the_time_once_and_none_is_na(tmp_path):
     assert banner.count("at t =") == 1 and ">None<" not in html
 
 
-@pytest.mark.slow
-def test_example_notebook_runs_top_to_bottom_with_names_and_units():
-    """examples/quickstart.ipynb, executed in a Jupyter kernel: a plot image, and the axes
-    and legends with the FMU's names and units from the API alone."""
+def _executed(name: str):
+    """examples/NAME executed top to bottom in a Jupyter kernel (nbclient), from examples/."""
     import nbformat
     from nbclient import NotebookClient
-    nb = nbformat.read(ROOT / "examples" / "quickstart.ipynb", as_version=4)
+    nb = nbformat.read(ROOT / "examples" / name, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "examples")}}
                    ).execute()
+    return nb
+
+
+def _texts(nb) -> str:
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    return "".join(o.get("text", "") + o.get("data", {}).get("text/plain", "") for o in outputs)
+
+
+@pytest.mark.parametrize("name", ["quickstart.ipynb", "scenario_in_code.ipynb"])
+def test_example_notebooks_are_committed_with_their_passing_outputs(name):
+    """What GitHub shows of a notebook is its committed outputs: every code cell has run,
+    without an error, in order, and the run's verdict shown there is PASS."""
+    import nbformat
+    nb = nbformat.read(ROOT / "examples" / name, as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert [c.execution_count for c in code] == list(range(1, len(code) + 1))
+    assert not any(o.output_type == "error" for c in code for o in c.outputs)
+    assert "gates 4 pass, 0 FAIL, 0 not evaluated; PASS>" in _texts(nb)
+
+
+@pytest.mark.slow
+def test_example_notebook_runs_top_to_bottom_with_names_and_units():
+    """examples/quickstart.ipynb, executed in a Jupyter kernel: a plot image, the axes and
+    legends with the FMU's names and units from the API alone, and every gate passed (its
+    last cell asserts res.passed; the verdict is read here too)."""
+    nb = _executed("quickstart.ipynb")
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
     assert any("image/png" in o.get("data", {}) for o in outputs)
-    text = "".join(o.get("text", "") for o in outputs)
+    text = _texts(nb)
     assert "x1 (angle) [rad]" in text and "control inputs [V]" in text and "'x.x2': 'rad/s'" in text
     assert any("text/html" in o.get("data", {}) and "gate" in o["data"]["text/html"] for o in outputs)
+    assert "gates 4 pass, 0 FAIL, 0 not evaluated; PASS>" in text
+    assert "('critic_weights', True), ('parameters', True), ('history_rank', True), ('extrapolation_rank', True)" in text
+
+
+@pytest.mark.slow
+def test_the_notebook_builds_and_runs_a_scenario_without_toml():
+    """examples/scenario_in_code.ipynb builds the mass-spring-damper scenario from Python
+    values (no TOML file is read), runs it, and every gate passes: the critic weights
+    within 2 % of the LQR of the FMU's own linearization (the ARE solution), theta within
+    2 % of the true [k/m, c/m]. Its scenario is the shipped mass_spring_damper_lqr.toml's,
+    so the final critic weights are the file's run's."""
+    nb = _executed("scenario_in_code.ipynb")
+    text = _texts(nb)
+    assert "cv.load(" not in nb.cells[1].source and "toml" not in nb.cells[1].source.lower()
+    assert "<scenario built in code> [gains.eta_c2]: Input should be greater than 0 (got -2.0)" in text
+    for gate in ("critic_weights", "parameters", "history_rank", "extrapolation_rank"):
+        assert f"{gate:20s} pass" in text, text
+    assert "gates 4 pass, 0 FAIL, 0 not evaluated; PASS>" in text and "True True" in text
+    wc = [float(w) for w in text.split("final Wc [")[1].split("]")[0].split(", ")]
+    file_run = cv.run(SCENARIOS / "mass_spring_damper_lqr.toml", verification=False)
+    assert wc == [float(f"{w:.4g}") for w in file_run.final.critic_weights]
 
 
 def test_progress_bars_only_on_a_terminal_or_with_verbose(capsys, monkeypatch):
