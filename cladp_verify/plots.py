@@ -29,7 +29,10 @@ def plot_results(res: Any, keys: Sequence[str] | str | None = None) -> Figure:
     (of the layer above, so not imported here); ``keys`` None: those of
     :data:`DEFAULT_KEYS` the run recorded; otherwise each must be a recorded quantity or
     one of its columns (:func:`plot_keys`)."""
-    import matplotlib.pyplot as plt
+    try:
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("Results.plot needs matplotlib: pip install 'cladp-verify[plot]'") from None
     cols = columns(res.series, res.names)
     keys = plot_keys(cols, keys)
     t = next(v for c, v, _ in cols if c == "time")
