@@ -270,6 +270,21 @@ def progress_bar(label: str):
     return progress, bar.close
 
 
+def phase_printer(label: str):
+    """With ``--verbose`` (and not ``--quiet``): a ``phase(name, seconds)`` that prints
+    ``label: name 0.123 s`` on stderr as each phase of a run ends; else None."""
+    if OPTIONS["quiet"] or not OPTIONS["verbose"]:
+        return None
+
+    from tqdm import tqdm
+
+    from .text import printable, raw_stream
+
+    def phase(name: str, seconds: float) -> None:         # above the progress bar (on the stream it draws on)
+        tqdm.write(f"{printable(label)}: {name} {seconds:.3g} s", file=raw_stream(sys.stderr))
+    return phase
+
+
 def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None,
                  verification: bool | None = None, standalone: bool = False, shared=None, warn: bool = True):
     """Load, run, verify, gate and save one scenario (:func:`pipeline.run_file`), printing
@@ -278,7 +293,7 @@ def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | No
     progress, close = progress_bar(Path(path).stem)
     try:
         res, out_dir = pipeline.run_file(path, overrides, out, fmt, verification=verification, progress=progress,
-                                         standalone=standalone, shared=shared)
+                                         standalone=standalone, shared=shared, phase=phase_printer(Path(path).stem))
     finally:
         close()
     if warn:

@@ -7,7 +7,9 @@ writes the results folder and its report.
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Concatenate, ParamSpec
 
@@ -21,7 +23,19 @@ from .scenario import Scenario
 Progress = Callable[[int, int], object]
 """``progress(k, n_steps)``, called every 1000 steps; it may raise to stop the run."""
 
+Phase = Callable[[str, float], object]
+"""``phase(name, seconds)``, called as each phase of a run ends (``cladp-verify -v``)."""
+
 _P = ParamSpec("_P")
+
+
+@contextmanager
+def _timed(phase: Phase | None, name: str) -> Iterator[None]:
+    """Time the block and tell ``phase`` its name and seconds when it ends."""
+    start = time.perf_counter()
+    yield
+    if phase is not None:
+        phase(name, time.perf_counter() - start)
 
 
 def _keeps_cwd(func: Callable[Concatenate[Scenario, _P], Results]) -> Callable[Concatenate[Scenario, _P], Results]:
@@ -55,19 +69,22 @@ def _keeps_cwd(func: Callable[Concatenate[Scenario, _P], Results]) -> Callable[C
 
 
 @_keeps_cwd
-def run(scn: Scenario, *, verification: bool | None = None, progress: Progress | None = None) -> Results:
+def run(scn: Scenario, *, verification: bool | None = None, progress: Progress | None = None,
+        phase: Phase | None = None) -> Results:
     """Run ``scn`` and judge it: the reference, the simulation, the verification engine
     (when the scenario enables it, or ``verification``), the optimal-control reference
     (when enabled and the run completed), every gate, and the value and policy maps.
 
-    ``progress(k, n_steps)`` is called every 1000 steps (it may raise to stop the run).
+    ``progress(k, n_steps)`` is called every 1000 steps (it may raise to stop the run);
+    ``phase(name, seconds)`` as each phase ends.
     Nothing is written; see :func:`save`. The run records the overrides ``scn`` was
     loaded with; a scenario changed in memory after loading is refused
     (:func:`cladp_verify.scenario.check_unchanged`).
     """
     scenario.check_unchanged(scn)
     try:
-        ref = reference.resolve(scn)
+        with _timed(phase, "reference"):
+            ref = reference.resolve(scn)
     except FMUCallError as e:                   # the FMU fails while it is linearized: a failed run
         return _without_reference(scn, Failure("fmu_error", f"the LQR reference could not linearize the FMU: {e}",
                                                e.time, call=e.call), progress)
@@ -75,7 +92,8 @@ def run(scn: Scenario, *, verification: bool | None = None, progress: Progress |
         return _without_reference(scn, Failure("numerical", "the reference could not be computed (the basis or the "
                                                f"reference value is not finite on the fit box?): {type(e).__name__}: "
                                                f"{e}", 0.0), progress)
-    res = simulation.simulate(scn, progress=progress)
+    with _timed(phase, "simulation"):
+        res = simulation.simulate(scn, progress=progress)
     if ref.detail.get("equilibrium") is False:
         res.warnings.append(f"{scn.file} [reference.source]: the plant's derivatives at the origin are "
                             f"{np.round(ref.detail['derivative_at_origin'], 6).tolist()}, not zero: the origin is not an "
@@ -84,15 +102,19 @@ def run(scn: Scenario, *, verification: bool | None = None, progress: Progress |
     res.reference = ref
     if verification or (verification is None and scn.config.verification.enabled):
         from .verify import verify
-        res.verification = verify(scn, res, ref)
+        with _timed(phase, "verification"):
+            res.verification = verify(scn, res, ref)
     oc = scn.config.optimal_control
     if oc.enabled and res.status == "completed":
         from .optimal import reference_table
-        res.optimal_control = OptimalControl(**reference_table(
-            scn, res.final.critic_weights, res.final.actor_weights, ref.theta, oc.initial_states, oc.horizon,
-            oc.mesh, oc.refinements))
-    res.gates = gates.evaluate_all(scn.config.gates, res)
-    res.maps = _maps(scn, res)
+        with _timed(phase, "optimal control"):
+            res.optimal_control = OptimalControl(**reference_table(
+                scn, res.final.critic_weights, res.final.actor_weights, ref.theta, oc.initial_states, oc.horizon,
+                oc.mesh, oc.refinements))
+    with _timed(phase, "gates"):
+        res.gates = gates.evaluate_all(scn.config.gates, res)
+    with _timed(phase, "maps"):
+        res.maps = _maps(scn, res)
     return res
 
 
@@ -149,13 +171,16 @@ def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = Fal
 def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Path | None = None,
              fmt: str | None = None, verification: bool | None = None, progress: Progress | None = None,
              standalone: bool = False,
-             shared: str | Path | None = None) -> tuple[Results, Path]:
+             shared: str | Path | None = None, phase: Phase | None = None) -> tuple[Results, Path]:
     """Load the scenario at ``path`` (with ``--set`` overrides), :func:`run` it and
-    :func:`save` it into ``out`` (default ``reports/<name>``)."""
+    :func:`save` it into ``out`` (default ``reports/<name>``); ``phase`` as in :func:`run`,
+    with ``load`` and ``save`` too."""
     from .files import check_writable
-    scn = scenario.load(path, overrides)
+    with _timed(phase, "load"):
+        scn = scenario.load(path, overrides)
     out_dir = Path(out).absolute() if out is not None else default_out(scn)
     check_writable(out_dir)                   # refused before the run: a file, or a folder of the user's
-    res = run(scn, verification=verification, progress=progress)
-    save(res, out_dir, fmt or scn.config.output.format, standalone=standalone, shared=shared)
+    res = run(scn, verification=verification, progress=progress, phase=phase)
+    with _timed(phase, "save"):
+        save(res, out_dir, fmt or scn.config.output.format, standalone=standalone, shared=shared)
     return res, out_dir

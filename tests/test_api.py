@@ -547,3 +547,23 @@ def test_to_toml_round_trips(tmp_path):
     assert back.config.model_dump_json() == scn.config.model_dump_json()
     assert back.sha256 == scn.sha256 and (tmp_path / "s.toml").read_text() == text
     assert cv.load(DC).to_toml() == cv.Scenario.from_dict(_dc_data(), DC.parent).to_toml()
+
+
+def test_verbose_prints_each_phase_and_its_time(tmp_path, capsys, monkeypatch):
+    """run -v prints the phases of the run as they end, in the order the data flows, each
+    with its seconds (the simulation's at least the wall time the results record for it);
+    without -v, none."""
+    import re
+
+    from cladp_verify import cli
+    monkeypatch.setitem(cli.OPTIONS, "verbose", False)
+    main(["run", str(DC), "--set", "duration=0.5", "--out", str(tmp_path / "v"), "--no-isolate", "-v"])
+    err = capsys.readouterr().err
+    phases = re.findall(r"(?:^|\r)dc_motor_lqr: ([a-z ]+) ([0-9.e+-]+) s\n", err, flags=re.M)      # after the bar, cleared by \r
+    assert [p for p, _ in phases] == ["load", "reference", "simulation", "verification", "gates", "maps", "save"]
+    seconds = dict((p, float(s)) for p, s in phases)
+    saved = results.load(tmp_path / "v")
+    assert seconds["simulation"] >= saved.wall_time * 0.999 and all(s >= 0 for s in seconds.values())
+    main(["run", str(DC), "--set", "duration=0.5", "--set", "verification.enabled=false", "--out", str(tmp_path / "q"),
+          "--no-isolate"])
+    assert "dc_motor_lqr: simulation" not in capsys.readouterr().err
