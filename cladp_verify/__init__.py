@@ -207,4 +207,7 @@ def __getattr__(name: str) -> Any:
     if name == "Scenario":
         from .scenario import Scenario
         return Scenario
+    if name == "results":                       # cv.results.load(folder), as the user guide has it, in a fresh process
+        import importlib
+        return importlib.import_module(".results", __name__)
     raise AttributeError(f"module 'cladp_verify' has no attribute {name!r}")

@@ -567,3 +567,14 @@ def test_verbose_prints_each_phase_and_its_time(tmp_path, capsys, monkeypatch):
     main(["run", str(DC), "--set", "duration=0.5", "--set", "verification.enabled=false", "--out", str(tmp_path / "q"),
           "--no-isolate"])
     assert "dc_motor_lqr: simulation" not in capsys.readouterr().err
+
+
+def test_the_api_names_work_in_a_fresh_process():
+    """cv.Scenario, cv.Results and cv.results.load (the user guide's way back from a folder)
+    before anything else imported their modules."""
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-c", "import cladp_verify as cv; "
+                           "print(cv.results.load.__name__, cv.Scenario.__name__, cv.Results.__name__)"],
+                          capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.stdout.split() == ["load", "Scenario", "Results"], done.stderr
