@@ -525,16 +525,18 @@ def with_overrides(scn: Scenario, overrides: Overrides) -> Scenario:
     """``scn`` with further ``--set`` items applied: its file loaded again with its own
     overrides, then ``overrides``, through the same validation as ``--set``. Refused when
     the file is gone or changed since ``scn`` was loaded (the run would not be ``scn``'s).
-    A scenario built in code has its data changed instead."""
+    A scenario built in code has its data changed instead, and keeps its path and hash:
+    ``scn.to_toml(scn.path)`` writes the file that the run's record (path, hash,
+    overrides) then names, as :func:`cladp_verify.export_policy` needs."""
     check_unchanged(scn)
     items = override_items(overrides)
     if not items:
         return scn
-    if scn.in_code:
+    if scn.in_code:                 # its data changed; its path and hash still the scenario's, as a file's are
         data = copy.deepcopy(scn.data)
         _apply(data, items, IN_CODE)
         new = Scenario.from_dict(data, scn.path.parent)
-        new.overrides = [*scn.overrides, *items]
+        new.path, new.sha256, new.overrides = scn.path, scn.sha256, [*scn.overrides, *items]
         return new
     if not scn.path.is_file():
         raise InputError("overrides need the loaded scenario's file, which is not there any more; load the scenario "

@@ -578,3 +578,27 @@ def test_the_api_names_work_in_a_fresh_process():
                            "print(cv.results.load.__name__, cv.Scenario.__name__, cv.Results.__name__)"],
                           capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert done.stdout.split() == ["load", "Scenario", "Results"], done.stderr
+
+
+def test_a_run_of_a_scenario_built_in_code_exports_once_its_file_is_written(tmp_path):
+    """A run records a scenario built in code by its path (base_dir / "<name>.toml"), the
+    hash of its TOML and the run's overrides, as it records a file; export_policy loads that
+    file again, so it refuses until scn.to_toml(scn.path) writes it, then exports."""
+    import shutil
+    import tomllib
+
+    from fmpy.validation import validate_fmu
+
+    from cladp_verify.errors import InputError
+    shutil.copy(FMUS / "mass_spring_damper.fmu", tmp_path)
+    data = tomllib.loads((SCENARIOS / "mass_spring_damper_lqr.toml").read_text())
+    data["plant"]["fmu"], data["name"] = "mass_spring_damper.fmu", "msd_code"
+    scn = cv.Scenario.from_dict(data, base_dir=tmp_path)
+    res = cv.run(scn, {"duration": 2}, verification=False)
+    assert res.scenario.path == str(tmp_path / "msd_code.toml") and res.scenario.sha256 == scn.sha256
+    assert res.settings.overrides == ["duration=2"] and res.final.time == pytest.approx(2.0)
+    res.save(tmp_path / "run")
+    with pytest.raises(InputError, match="the run's scenario file is not there any more"):
+        cv.export_policy(tmp_path / "run", tmp_path / "p.fmu")
+    scn.to_toml(scn.path)
+    assert validate_fmu(str(cv.export_policy(tmp_path / "run", tmp_path / "p.fmu"))) == []
