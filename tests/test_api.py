@@ -326,20 +326,65 @@ def test_failure_banner_says_the_time_once_and_none_is_na(tmp_path):
     assert banner.count("at t =") == 1 and ">None<" not in html
 
 
-@pytest.mark.slow
-def test_example_notebook_runs_top_to_bottom_with_names_and_units():
-    """examples/quickstart.ipynb, executed in a Jupyter kernel: a plot image, and the axes
-    and legends with the FMU's names and units from the API alone."""
+def _executed(name: str):
+    """examples/NAME executed top to bottom in a Jupyter kernel (nbclient), from examples/."""
     import nbformat
     from nbclient import NotebookClient
-    nb = nbformat.read(ROOT / "examples" / "quickstart.ipynb", as_version=4)
+    nb = nbformat.read(ROOT / "examples" / name, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "examples")}}
                    ).execute()
+    return nb
+
+
+def _texts(nb) -> str:
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    return "".join(o.get("text", "") + o.get("data", {}).get("text/plain", "") for o in outputs)
+
+
+@pytest.mark.parametrize("name", ["quickstart.ipynb", "scenario_in_code.ipynb"])
+def test_example_notebooks_are_committed_with_their_passing_outputs(name):
+    """What GitHub shows of a notebook is its committed outputs: every code cell has run,
+    without an error, in order, and the run's verdict shown there is PASS."""
+    import nbformat
+    nb = nbformat.read(ROOT / "examples" / name, as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert [c.execution_count for c in code] == list(range(1, len(code) + 1))
+    assert not any(o.output_type == "error" for c in code for o in c.outputs)
+    assert "gates 4 pass, 0 FAIL, 0 not evaluated; PASS>" in _texts(nb)
+
+
+@pytest.mark.slow
+def test_example_notebook_runs_top_to_bottom_with_names_and_units():
+    """examples/quickstart.ipynb, executed in a Jupyter kernel: a plot image, the axes and
+    legends with the FMU's names and units from the API alone, and every gate passed (its
+    last cell asserts res.passed; the verdict is read here too)."""
+    nb = _executed("quickstart.ipynb")
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
     assert any("image/png" in o.get("data", {}) for o in outputs)
-    text = "".join(o.get("text", "") for o in outputs)
+    text = _texts(nb)
     assert "x1 (angle) [rad]" in text and "control inputs [V]" in text and "'x.x2': 'rad/s'" in text
     assert any("text/html" in o.get("data", {}) and "gate" in o["data"]["text/html"] for o in outputs)
+    assert "gates 4 pass, 0 FAIL, 0 not evaluated; PASS>" in text
+    assert "('critic_weights', True), ('parameters', True), ('history_rank', True), ('extrapolation_rank', True)" in text
+
+
+@pytest.mark.slow
+def test_the_notebook_builds_and_runs_a_scenario_without_toml():
+    """examples/scenario_in_code.ipynb builds the mass-spring-damper scenario from Python
+    values (no TOML file is read), runs it, and every gate passes: the critic weights
+    within 2 % of the LQR of the FMU's own linearization (the ARE solution), theta within
+    2 % of the true [k/m, c/m]. Its scenario is the shipped mass_spring_damper_lqr.toml's,
+    so the final critic weights are the file's run's."""
+    nb = _executed("scenario_in_code.ipynb")
+    text = _texts(nb)
+    assert "cv.load(" not in nb.cells[1].source and "toml" not in nb.cells[1].source.lower()
+    assert "<scenario built in code> [gains.eta_c2]: Input should be greater than 0 (got -2.0)" in text
+    for gate in ("critic_weights", "parameters", "history_rank", "extrapolation_rank"):
+        assert f"{gate:20s} pass" in text, text
+    assert "gates 4 pass, 0 FAIL, 0 not evaluated; PASS>" in text and "True True" in text
+    wc = [float(w) for w in text.split("final Wc [")[1].split("]")[0].split(", ")]
+    file_run = cv.run(SCENARIOS / "mass_spring_damper_lqr.toml", verification=False)
+    assert wc == [float(f"{w:.4g}") for w in file_run.final.critic_weights]
 
 
 def test_progress_bars_only_on_a_terminal_or_with_verbose(capsys, monkeypatch):
@@ -399,3 +444,169 @@ def test_a_users_type_checker_sees_the_typed_api(tmp_path, monkeypatch):
     assert "def (results_dir: str | pathlib.Path, out: str | pathlib.Path, fmi: int =" in out, out
     assert 'Argument 1 to "run" has incompatible type "int"; expected "Scenario | str | Path"' in out, out
     assert status == 1 and out.count("error:") == 1, out
+
+
+# ---- scenarios built in code (issue 29) ----------------------------------------
+
+def _dc_data() -> dict:
+    import tomllib
+    return tomllib.loads(DC.read_text())
+
+
+def test_a_scenario_built_in_code_is_the_file_scenario():
+    """The TOML's keys as a dict (NumPy arrays where the file has lists) validate to the same
+    config, the same model and the same run, bit for bit, as the file loaded by cv.load."""
+    data = _dc_data()
+    data["system"]["Q"] = np.eye(3)                           # NumPy arrays and scalars are taken as lists and numbers
+    data["gains"]["eta_c2"] = np.float64(2.0)
+    scn = cv.Scenario.from_dict(data, base_dir=DC.parent)
+    ref = cv.load(DC)
+    assert isinstance(scn, cv.Scenario) and scn.in_code and not ref.in_code
+    assert scn.config.model_dump_json() == ref.config.model_dump_json()
+    assert scn.fmu_path == ref.fmu_path and scn.state_vars == ref.state_vars and scn.model.Y == ref.model.Y
+    a, b = cv.run(scn, {"duration": 0.5}), cv.run(ref, ["duration=0.5"])
+    assert a.settings.overrides == b.settings.overrides == ["duration=0.5"]
+    for key in ("x", "u", "Wc", "Wa", "theta"):
+        assert np.array_equal(a.series[key], b.series[key]), key
+    assert [(g.name, g.value) for g in a.gates] == [(g.name, g.value) for g in b.gates]
+
+
+@pytest.mark.parametrize("key, value", [("gains.eta_c2", -1.0), ("duration", 0), ("gainz", {"eta": 1}),
+                                        ("system.basis", ["x1^2", "__import__('os')"]),
+                                        ("plant.fmu", "no_such.fmu"), ("system.Q", [[1, 0], [0, 1]]),
+                                        ("plant.kind", "XX")])
+def test_code_and_toml_give_the_same_one_line_error(key, value, tmp_path):
+    """The same bad value refused with the same message and key from a TOML file (written
+    by tomli-w) and from the dict; the dict's error names the scenario built in code
+    instead of the file, and no line."""
+    import tomli_w
+
+    from cladp_verify.errors import InputError
+    from cladp_verify.scenario import IN_CODE
+    data = _dc_data()
+    data["plant"]["fmu"] = str((DC.parent / data["plant"]["fmu"]).resolve())
+    node = data
+    *parents, last = key.split(".")
+    for p in parents:
+        node = node[p]
+    node[last] = value
+    (tmp_path / "bad.toml").write_text(tomli_w.dumps(data))
+    with pytest.raises(InputError) as in_code:
+        cv.Scenario.from_dict(data, base_dir=tmp_path)
+    with pytest.raises(InputError) as in_file:
+        cv.load(tmp_path / "bad.toml")
+    assert in_code.value.file == IN_CODE and in_file.value.file == str(tmp_path / "bad.toml")
+    assert in_code.value.key == in_file.value.key and in_code.value.message == in_file.value.message
+    assert in_code.value.line is None and "\n" not in str(in_code.value)
+    assert str(in_code.value).startswith(f"{IN_CODE} [{in_code.value.key}]: ")
+
+
+@pytest.mark.parametrize("value, said", [(None, "None has no TOML form"), (object(), "a object has no TOML form"),
+                                         ({1: 2}, "a key must be a string")])
+def test_values_toml_cannot_hold_are_refused_naming_the_key(value, said):
+    from cladp_verify.errors import InputError
+    data = _dc_data()
+    data["gains"]["beta"] = value
+    with pytest.raises(InputError) as e:
+        cv.Scenario.from_dict(data, base_dir=DC.parent)
+    assert e.value.key == "gains.beta" and said in e.value.message
+    with pytest.raises(InputError, match="a list of 'KEY=VALUE' items or a dict"):
+        cv.load(DC, "duration=1")                              # a string would be iterated as its letters
+
+
+def test_replace_merges_tables_validates_and_leaves_the_original():
+    from cladp_verify.errors import InputError
+    scn = cv.load(DC)
+    new = scn.replace(duration=1, gains={"eta_c2": 3}, initial={"theta": [1, 1, 1, 1]})
+    assert (new.config.duration, new.config.gains.eta_c2, new.config.gains.eta_c1) == (1.0, 3.0, 0.1)
+    assert new.config.initial.Wc == scn.config.initial.Wc and new.config.initial.theta == [1, 1, 1, 1]
+    assert (scn.config.duration, scn.config.gains.eta_c2) == (20.0, 2.0)   # unchanged
+    assert new.gains.eta_c2 == 3.0                              # built again, not only the config
+    with pytest.raises(InputError, match=r"\[gains.eta_c3\]: unknown key 'eta_c3' \(did you mean 'eta_c2'\?\)"):
+        scn.replace(gains={"eta_c3": 1})
+    assert cv.run(new, {"duration": 0.2}).settings.overrides == ["duration=0.2"]
+
+
+def test_dict_overrides_are_the_set_items():
+    """A dict of dotted keys is recorded as the --set items that give the same scenario."""
+    a = cv.load(DC, {"duration": 1, "gains.eta_c2": 2.5, "plant.x0": np.array([1.0, 0.0, 0.5]),
+                     "plant.parameters": {"p[1]": 0.02, "p[2]": 0.1, "p[3]": 0.01, "p[4]": 1.0, "p[5]": 0.5}})
+    assert a.overrides[:3] == ["duration=1", "gains.eta_c2=2.5", "plant.x0=[1.0, 0.0, 0.5]"]
+    b = cv.load(DC, a.overrides)
+    assert a.config.model_dump_json() == b.config.model_dump_json() and b.config.plant.parameters["p[1]"] == 0.02
+
+
+def test_to_toml_round_trips(tmp_path):
+    """A scenario built in code written by to_toml loads (cv.load) as the same config, and
+    its hash is the file's."""
+    data = _dc_data()
+    data["plant"]["fmu"] = str((DC.parent / data["plant"]["fmu"]).resolve())
+    scn = cv.Scenario.from_dict(data).replace(duration=3, gains={"nu": 0.004})
+    text = scn.to_toml(tmp_path / "s.toml")
+    back = cv.load(tmp_path / "s.toml")
+    assert back.config.model_dump_json() == scn.config.model_dump_json()
+    assert back.sha256 == scn.sha256 and (tmp_path / "s.toml").read_text() == text
+    assert cv.load(DC).to_toml() == cv.Scenario.from_dict(_dc_data(), DC.parent).to_toml()
+
+
+def test_verbose_prints_each_phase_and_its_time(tmp_path, capsys, monkeypatch):
+    """run -v prints the phases of the run as they end, in the order the data flows, each
+    with its seconds (the simulation's at least the wall time the results record for it);
+    without -v, none."""
+    import re
+
+    from cladp_verify import cli
+    monkeypatch.setitem(cli.OPTIONS, "verbose", False)
+    main(["run", str(DC), "--set", "duration=0.5", "--out", str(tmp_path / "v"), "--no-isolate", "-v"])
+    err = capsys.readouterr().err
+    phases = re.findall(r"(?:^|\r)dc_motor_lqr: ([a-z ]+) ([0-9.e+-]+) s\n", err, flags=re.M)      # after the bar, cleared by \r
+    assert [p for p, _ in phases] == ["load", "reference", "simulation", "verification", "gates", "maps", "save"]
+    seconds = dict((p, float(s)) for p, s in phases)
+    saved = results.load(tmp_path / "v")
+    assert seconds["simulation"] >= saved.wall_time * 0.999 and all(s >= 0 for s in seconds.values())
+    main(["run", str(DC), "--set", "duration=0.5", "--set", "verification.enabled=false", "--out", str(tmp_path / "q"),
+          "--no-isolate"])
+    assert "dc_motor_lqr: simulation" not in capsys.readouterr().err
+
+
+def test_the_api_names_work_in_a_fresh_process():
+    """cv.Scenario, cv.Results and cv.results.load (the user guide's way back from a folder)
+    before anything else imported their modules."""
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-c", "import cladp_verify as cv; "
+                           "print(cv.results.load.__name__, cv.Scenario.__name__, cv.Results.__name__)"],
+                          capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.stdout.split() == ["load", "Scenario", "Results"], done.stderr
+
+
+def test_a_run_of_a_scenario_built_in_code_exports_once_its_file_is_written(tmp_path):
+    """A run records a scenario built in code by its path (base_dir / "<name>.toml"), the
+    hash of its TOML and the run's overrides, as it records a file; export_policy loads that
+    file again, so it refuses until scn.to_toml(scn.path) writes it, then exports."""
+    import shutil
+    import tomllib
+
+    from fmpy.validation import validate_fmu
+
+    from cladp_verify.errors import InputError
+    shutil.copy(FMUS / "mass_spring_damper.fmu", tmp_path)
+    data = tomllib.loads((SCENARIOS / "mass_spring_damper_lqr.toml").read_text())
+    data["plant"]["fmu"], data["name"] = "mass_spring_damper.fmu", "msd_code"
+    scn = cv.Scenario.from_dict(data, base_dir=tmp_path)
+    res = cv.run(scn, {"duration": 2}, verification=False)
+    assert res.scenario.path == str(tmp_path / "msd_code.toml") and res.scenario.sha256 == scn.sha256
+    assert res.settings.overrides == ["duration=2"] and res.final.time == pytest.approx(2.0)
+    res.save(tmp_path / "run")
+    with pytest.raises(InputError, match="the run's scenario file is not there any more"):
+        cv.export_policy(tmp_path / "run", tmp_path / "p.fmu")
+    scn.to_toml(scn.path)
+    assert validate_fmu(str(cv.export_policy(tmp_path / "run", tmp_path / "p.fmu"))) == []
+
+
+def test_plot_without_matplotlib_names_the_extra(dc_run, monkeypatch):
+    """matplotlib is the [plot] extra: without it, Results.plot is one line naming it."""
+    import sys
+    monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)     # import matplotlib.pyplot raises ImportError
+    with pytest.raises(ImportError, match=r"^Results.plot needs matplotlib: pip install 'cladp-verify\[plot\]'$"):
+        dc_run.plot()
