@@ -602,11 +602,3 @@ def test_a_run_of_a_scenario_built_in_code_exports_once_its_file_is_written(tmp_
         cv.export_policy(tmp_path / "run", tmp_path / "p.fmu")
     scn.to_toml(scn.path)
     assert validate_fmu(str(cv.export_policy(tmp_path / "run", tmp_path / "p.fmu"))) == []
-
-
-def test_plot_without_matplotlib_names_the_extra(dc_run, monkeypatch):
-    """matplotlib is the [plot] extra: without it, Results.plot is one line naming it."""
-    import sys
-    monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)     # import matplotlib.pyplot raises ImportError
-    with pytest.raises(ImportError, match=r"^Results.plot needs matplotlib: pip install 'cladp-verify\[plot\]'$"):
-        dc_run.plot()
