@@ -22,15 +22,11 @@ class LQR:
 
 
 def lqr(A, B, Q, R) -> LQR:
-    """``K, P, poles`` of the LQR (``u = -K x``): ``P`` from SciPy's ARE solver, ``K = R^-1
-    B' P`` and the poles of ``A - B K``, as :func:`control.lqr` computes them without slycot
-    (the same calls, so the same bits; python-control is the tests' oracle, not a dependency).
-    Raises :class:`numpy.linalg.LinAlgError` when the ARE has no stabilizing solution."""
-    from scipy.linalg import solve_continuous_are
-    A, B, Q, R = (np.array(M, ndmin=2, dtype=float) for M in (A, B, Q, R))
-    P = solve_continuous_are(A, B, Q, R)
-    K = np.linalg.solve(R, B.T @ P)
-    return LQR(K, P, np.linalg.eig(A - B @ K)[0])
+    """``K, P, poles`` from :func:`control.lqr` (``u = -K x``)."""
+    import control
+    K, S, E = control.lqr(np.asarray(A, float), np.asarray(B, float), np.asarray(Q, float),
+                          np.asarray(R, float))
+    return LQR(np.asarray(K), np.asarray(S), np.asarray(E))
 
 
 RELATIVE_RESIDUAL = 1e-6     # an ARE solution whose residual is above this, relative to its terms, is refused
@@ -53,7 +49,7 @@ def unstabilizable_modes(A, B, tol: float = 1e-9) -> list[complex]:
 
 
 def refusal(A, B, Q, R, solution: LQR | None) -> str | None:
-    """Why ``solution`` (None: the ARE solver found none) is not the LQR ground truth of
+    """Why ``solution`` (None: python-control found none) is not the LQR ground truth of
     ``(A, B, Q, R)``, or None: B cannot stabilize a mode of A (PBH), no solution, P not
     positive semidefinite, a closed loop that is not stable, or an ARE residual above
     :data:`RELATIVE_RESIDUAL` relative to the equation's largest term."""

@@ -29,10 +29,7 @@ def plot_results(res: Any, keys: Sequence[str] | str | None = None) -> Figure:
     (of the layer above, so not imported here); ``keys`` None: those of
     :data:`DEFAULT_KEYS` the run recorded; otherwise each must be a recorded quantity or
     one of its columns (:func:`plot_keys`)."""
-    try:
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise ImportError("Results.plot needs matplotlib: pip install 'cladp-verify[plot]'") from None
+    import matplotlib.pyplot as plt
     cols = columns(res.series, res.names)
     keys = plot_keys(cols, keys)
     t = next(v for c, v, _ in cols if c == "time")

@@ -2,7 +2,7 @@
 parameters, from the scenario's ``[reference]`` table.
 
 ``lqr``: the FMU plant's own linearization at the origin (not the controller's model),
-its LQR (:func:`cladp_verify.lqr.lqr`), mapped onto the basis. ``analytic``: a V* expression projected onto the
+``control.lqr``, mapped onto the basis. ``analytic``: a V* expression projected onto the
 basis. ``weights``: given explicitly.
 """
 from __future__ import annotations

@@ -306,8 +306,6 @@ class Results:
         ValueError
             A key names nothing this run recorded (the message lists what it did), no key
             is given, or the run recorded no time series.
-        ImportError
-            matplotlib is not installed (``pip install 'cladp-verify[plot]'``).
         """
         from .plots import plot_results
         return plot_results(self, keys)

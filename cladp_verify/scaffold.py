@@ -216,7 +216,7 @@ def _no_lqr_reference(A: np.ndarray, B: np.ndarray) -> str | None:
         return comment(lqr.refusal(A, B, Q, R, None))
     try:
         solution = lqr.lqr(A, B, Q, R)
-    except Exception:                       # SciPy's ARE solver raises on a pair it cannot solve
+    except Exception:                       # python-control raises on a pair it cannot solve
         solution = None
     why = lqr.refusal(A, B, Q, R, solution)
     return comment(why) if why else None
