@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from cladp_verify import controller, controllers, kernel, scenario, simulation  # noqa: E402
 from cladp_verify.fmu import build  # noqa: E402
+from cladp_verify.supervisor import ONE_BLAS_THREAD  # noqa: E402
 
 FLAGSHIP = ROOT / "scenarios" / "paper_two_state.toml"
 ROBOT = ROOT / "scenarios" / "two_link_robot.toml"
@@ -259,6 +260,8 @@ print(json.dumps({{"rss_mb": hwm / 1024,
     report("6 final weights, record every 1 vs every 97 steps", d, "== 0", d == 0.0, "max diff")
 
 
+# a process as `cladp-verify` makes its own: one BLAS thread unless the caller set a count
+CLI_ENV = {**ONE_BLAS_THREAD, **os.environ}
 FLAGSHIP_LEVEL = 3.124267492419994      # the level the flagship certifies since the history stack's pairing fix
 VERIFY_TARGETS = [("9 verification, flagship (2 states)", FLAGSHIP, 0.5),
                   ("9 verification, DC motor (3 states)", ROOT / "scenarios" / "dc_motor_lqr.toml", 30.0),
@@ -294,7 +297,7 @@ print(json.dumps({{"wall": wall, "sups": sups, "level": cert.level if cert and c
         runs = []
         for _ in range(3):
             r = subprocess.run([sys.executable, "-c", code.format(root=str(ROOT), path=str(path))],
-                               capture_output=True, text=True)
+                               capture_output=True, text=True, env=CLI_ENV)
             if r.returncode:
                 break
             runs.append(json.loads(r.stdout.strip().splitlines()[-1]))

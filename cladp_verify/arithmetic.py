@@ -213,3 +213,43 @@ def positive_definite_exactly(M) -> bool:
             for j in range(k + 1, n):
                 M[i][j] -= f * M[k][j]
     return True
+
+
+# ---- exact derivatives: the proofs' gradients and Hessians -----------------------------------------
+
+# functions SymPy and SymEngine both differentiate by the same textbook rule, with no case
+# split (abs, sign and piecewise expressions stay with SymPy)
+_SYMENGINE_SAFE = frozenset({sp.sin, sp.cos, sp.tan, sp.exp, sp.log, sp.sinh, sp.cosh, sp.tanh, sp.asin, sp.acos,
+                             sp.atan})
+
+
+def _symengine_can(exprs: Sequence[sp.Expr]) -> bool:
+    for e in exprs:
+        if e.atoms(sp.Float):                       # the proofs' trees are exact; floats stay with SymPy's folding
+            return False
+        for f in e.atoms(sp.Function):
+            if f.func not in _SYMENGINE_SAFE:
+                return False
+    return True
+
+
+def jacobian(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]) -> list[list[sp.Expr]]:
+    """The exact partial derivatives ``d exprs[i] / d symbols[j]`` (rows: expressions) of
+    exact trees (rational constants, :func:`exact`). SymEngine (the SymPy project's C++
+    core) differentiates them where every function in them is one it differentiates by the
+    same rule (about ten times faster than SymPy, whose derivatives were the costliest step
+    of a small proof), and the results come back as SymPy trees of the same symbols; SymPy
+    differentiates the rest. Either way the derivative is exact, and the independent
+    checker (:mod:`cladp_verify.check`) differentiates on its own."""
+    exprs, symbols = [sp.sympify(e) for e in exprs], list(symbols)
+    try:
+        import symengine as se
+    except ImportError:                              # pragma: no cover - a dependency; SymPy then
+        se = None
+    free = set(symbols).union(*(e.free_symbols for e in exprs))
+    if se is None or not _symengine_can(exprs) or len({s.name for s in free}) != len(free):
+        return [[sp.diff(e, s) for s in symbols] for e in exprs]
+    xs = [se.Symbol(s.name) for s in symbols]
+    back = {sp.Symbol(s.name): s for s in free}          # SymEngine's symbols carry no assumptions
+    converted = [se.sympify(e) for e in exprs]
+    return [[sp.sympify(c.diff(x)).xreplace(back) for x in xs] for c in converted]

@@ -21,7 +21,7 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
-from .arithmetic import exact, rational
+from .arithmetic import exact, jacobian, rational
 from .expressions import expanded_terms
 from .intervals import BoxProgram, Iv, down, power_int, up
 
@@ -335,7 +335,7 @@ class ChiConstants:
 
     @functools.cached_property
     def _dY(self) -> BoxProgram:
-        return BoxProgram([sp.diff(e, s) for e in self.Y_exact for s in self.syms], self.syms)
+        return BoxProgram([d for row in jacobian(_vec(self.Y_exact), self.syms) for d in row], self.syms)
 
     @functools.cached_property
     def _points(self):
@@ -353,7 +353,7 @@ class ChiConstants:
         W = sp.Matrix([sp.Float(float(w)) for w in W_star])
         e = self.v_star - (W.T * m.basis)[0]
         e_exact = exact(self.v_star) - (sp.Matrix([rational(w) for w in W_star]).T * exact(m.basis))[0]
-        grad_exact = [sp.diff(e_exact, s) for s in self.syms]
+        grad_exact = jacobian([e_exact], self.syms)[0]
         return ([e_exact], grad_exact, BoxProgram([e_exact], self.syms), BoxProgram(grad_exact, self.syms),
                 Program([e] + [sp.diff(e, s) for s in self.syms], self.syms))
 
@@ -524,7 +524,7 @@ class ChiConstants:
         exact constants)."""
         from .expressions import Program
         prog = BoxProgram(_vec(F_exact), self.syms)
-        dprog = BoxProgram([sp.diff(e, s) for e in F_exact for s in self.syms], self.syms)
+        dprog = BoxProgram([d for row in jacobian(_vec(F_exact), self.syms) for d in row], self.syms)
         at = Program(_vec(F), self.syms)
         return self._lipschitz(chi, prog, dprog, self.n, 1, True,
                                lambda X: np.asarray(at.vector(X)).reshape(len(X), -1, 1),
@@ -585,12 +585,10 @@ class ClosedLoop:
         xs = self.symbols = list(symbols)
         n = len(xs)
         self.V, self.F = V, list(F)
-        self.gV = [sp.diff(V, x) for x in xs]
-        self.HV = [[sp.diff(self.gV[i], xs[j]) if j >= i else None for j in range(n)] for i in range(n)]
-        for i in range(n):
-            for j in range(i):
-                self.HV[i][j] = self.HV[j][i]
-        self.dF = [[sp.diff(f, x) for x in xs] for f in self.F]
+        self.gV = jacobian([V], xs)[0]
+        full = jacobian(self.gV, xs)
+        self.HV = [[full[min(i, j)][max(i, j)] for j in range(n)] for i in range(n)]     # symmetric by construction
+        self.dF = jacobian(self.F, xs)
         self.Vdot = sp.Add(*[g * f for g, f in zip(self.gV, self.F)])
         self.grad_Vdot = [sp.Add(*[self.HV[i][j] * self.F[i] + self.gV[i] * self.dF[i][j] for i in range(n)])
                           for j in range(n)]
@@ -722,11 +720,13 @@ class HessianCore:
         xs, n = list(symbols), len(symbols)
         loop = loop if loop is not None else ClosedLoop(V, F, xs)
         gV, HV, dF = loop.gV, loop.HV, loop.dF
+        d3V = jacobian([HV[i][j] for i in range(n) for j in range(n)], xs)       # d/dx_k V_ij, row i n + j
+        d2F = jacobian([dF[i][j] for i in range(n) for j in range(n)], xs)       # d/dx_k dF_i/dx_j, row i n + j
         entries = []
         for j in range(n):                                  # H_jk = d2/dx_j dx_k sum_i V_i F_i, j <= k
             for k in range(j, n):
-                entries.append(sum((sp.diff(HV[i][j], xs[k]) * F[i] + HV[i][j] * dF[i][k] + HV[i][k] * dF[i][j]
-                                    + gV[i] * sp.diff(dF[i][j], xs[k]) for i in range(n)), sp.Integer(0)))
+                entries.append(sum((d3V[i * n + j][k] * F[i] + HV[i][j] * dF[i][k] + HV[i][k] * dF[i][j]
+                                    + gV[i] * d2F[i * n + j][k] for i in range(n)), sp.Integer(0)))
         self.n = n
         self.value_entries = [HV[j][k] for j in range(n) for k in range(j, n)]    # V's Hessian, beside
         self.program = BoxProgram(self.value_entries + entries, xs)          # one program for both

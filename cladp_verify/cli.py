@@ -994,10 +994,23 @@ def _output_failed(e: OSError) -> str:
     return f"{where}{e.strerror or e}{hint}"
 
 
+def _single_threaded_blas() -> None:
+    """One BLAS thread (:data:`supervisor.ONE_BLAS_THREAD`) unless the user set a count,
+    before NumPy loads: on a loaded machine the threads' hand-offs cost several times the
+    work (the flagship's L-BFGS-B on chi's boundary: 0.1 s single-threaded against 0.5 to
+    0.9 s with two threads, measured while another process used both cores)."""
+    import os
+
+    from .supervisor import ONE_BLAS_THREAD
+    for key, value in ONE_BLAS_THREAD.items():
+        os.environ.setdefault(key, value)
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
     if argv is None:
         SIGNALS["own_process"] = True
+        _single_threaded_blas()
         _own_streams()
         if hasattr(signal, "SIGPIPE"):
             signal.signal(signal.SIGPIPE, signal.SIG_DFL)    # `cladp-verify ... | head` ends quietly

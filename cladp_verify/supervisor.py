@@ -30,6 +30,11 @@ from typing import Any
 
 from .errors import Terminated
 
+# the BLAS libraries' thread counts for a process of the toolkit (a command's own, a sweep's
+# workers), set before NumPy loads: the toolkit's matrices are small, so more threads gain
+# nothing, and on a loaded machine their hand-offs cost several times the work
+ONE_BLAS_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
 #: Seconds an interrupted parent waits for its child to stop and save before killing it.
 GRACE = 5.0
 

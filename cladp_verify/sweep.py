@@ -25,6 +25,7 @@ import numpy as np
 
 from . import gates
 from .errors import InputError
+from .supervisor import ONE_BLAS_THREAD
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _DIST = re.compile(rf"^(uniform|normal|loguniform|grid)\(\s*({_NUM})\s*,\s*({_NUM})\s*(?:,\s*(\d+)\s*)?\)$")
@@ -289,8 +290,6 @@ def _append(path: Path, row: dict) -> None:
 #: What every local worker imports once, in the fork server it is forked from.
 WORKER_PRELOAD = ("distributed", "numpy", "scipy.linalg", "cvxpy", "control", "cladp_verify.pipeline",
                   "cladp_verify.verify", "cladp_verify.bounds")
-#: Single-threaded BLAS in the fork server (its numpy picks its thread count at import).
-_ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 def start_worker_server() -> bool:
@@ -311,8 +310,8 @@ def start_worker_server() -> bool:
     from multiprocessing import forkserver
     if getattr(forkserver._forkserver, "_forkserver_pid", None) is None:
         ctx.set_forkserver_preload(list(WORKER_PRELOAD))
-        saved = {k: os.environ.get(k) for k in _ONE_THREAD}
-        os.environ.update(_ONE_THREAD)
+        saved = {k: os.environ.get(k) for k in ONE_BLAS_THREAD}
+        os.environ.update(ONE_BLAS_THREAD)
         try:
             forkserver.ensure_running()
         finally:

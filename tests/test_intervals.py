@@ -109,3 +109,23 @@ def test_a_program_on_many_boxes_holds_its_values_at_sampled_points():
         v = f(P[:, 0], P[:, 1])
         slack = 1e-13 * (1 + np.abs(v))
         assert np.all(out.lo <= v + slack) and np.all(v - slack <= out.hi)
+
+
+def test_jacobian_equals_sympys_derivatives():
+    """arithmetic.jacobian (SymEngine where it applies) against SymPy's own derivatives, at
+    rational points to 40 digits: every function of the expression table SymEngine takes,
+    exact rational constants, a symbol with assumptions; abs and floats fall back to SymPy
+    and come out the same too. The result holds the caller's symbols, not look-alikes."""
+    from cladp_verify.arithmetic import jacobian
+    x, y = sp.symbols("x1 x2", real=True)
+    c = sp.Rational(3602879701896397, 36028797018963968)
+    exprs = [c * x ** 2 * sp.cos(2 * x) * y - sp.exp(x * y) / 3 + sp.atan(x) * sp.sqrt(x ** 2 + 1),
+             (x - y) ** 3 / (1 + x ** 2) + sp.sin(x) * sp.tan(y / 4) + sp.asin(x / 3) * sp.acos(y / 5),
+             sp.tanh(x * y) ** 2 + sp.log(2 + sp.sin(y)) + sp.sinh(x) / sp.cosh(y), sp.Abs(x) * y, 0.1 * x * y]
+    J = jacobian(exprs, [x, y])
+    for row, e in zip(J, exprs):
+        for d, s in zip(row, (x, y)):
+            assert d.free_symbols <= {x, y}
+            for point in ({x: sp.Rational(1, 3), y: sp.Rational(-7, 5)}, {x: sp.Rational(2, 7), y: sp.Rational(1, 2)}):
+                want = sp.diff(e, s).subs(point).evalf(40)
+                assert abs(d.subs(point).evalf(40) - want) <= 1e-35 * (1 + abs(want)), (e, s)
