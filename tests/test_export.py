@@ -650,7 +650,6 @@ def test_the_policy_ssp_runs_from_the_runs_x0_in_libcosim_and_ecos_as_the_jacobi
     values it applies to outputs too) and run the closed loop as the Jacobi oracle (the
     toolkit's Plant and actor.policy, no exported FMU) and a plain fmpy loop over the
     SSP's two FMUs on that schedule do, to 1e-9 over 3 s at 1 ms."""
-    pytest.importorskip("ecospy" if master == "ecos" else "libcosimpy")
     from masters import ecos_run, jacobi_loop, libcosim_run
     out, ssp = policy_ssp_from_x0
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=3", f"plant.x0={X0}"])
@@ -690,7 +689,6 @@ def test_the_learning_ssp_runs_from_x0_in_libcosim_and_ecos_as_a_plain_jacobi_lo
     sees x(0), not 0), the critic's final Wc equals that of a plain fmpy loop over the
     SSP's two FMUs on the same schedule to 1e-6 and the state to 1e-9; and the critic
     learns the analytic optimum W* = [0.5, 0, 1] (V* = x1^2/2 + x2^2) to 2 %."""
-    pytest.importorskip("ecospy" if master == "ecos" else "libcosimpy")
     from masters import ecos_run, jacobi_loop, libcosim_run
     ssp = learning_ssp_from_x0
     scn = scenario.load(SCENARIOS / "paper_two_state.toml", [f"plant.x0={X0}"])
@@ -721,8 +719,6 @@ def test_an_ssp_with_an_openmodelica_plant_is_accepted_by_libcosim_and_ecos_and_
     now; libcosim (both ways of giving it x0) and ecos load it and run the policy from the
     run's x(0), as a plain fmpy loop over the SSP's FMUs on their schedule does (to 1e-9
     over 1 s)."""
-    pytest.importorskip("libcosimpy")
-    pytest.importorskip("ecospy")
     from foreign import gemseo_fmu_file
     from masters import ecos_run, jacobi_loop, libcosim_run
 

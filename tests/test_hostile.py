@@ -465,7 +465,6 @@ def test_junit_onto_a_fifo_or_a_folder_is_refused_before_anything_runs(kind, tmp
 
 
 def test_sweep_out_on_a_folder_of_the_users_files_is_refused(tmp_path, capsys):
-    pytest.importorskip("dask")
     out = _user_folder(tmp_path / "mine")
     code = main(["sweep", str(SCENARIOS / "paper_two_state.toml"), "--runs", "2", "--vary", "x0=uniform(-1,1)",
                  "--out", str(out), "--no-progress"])
@@ -1351,7 +1350,6 @@ def test_outputs_that_are_special_files_are_refused_before_anything_runs(case, t
 @pytest.mark.parametrize("name", ["runs.csv", "sweep.json"])
 def test_sweep_resume_with_a_fifo_for_its_rows_is_refused_without_hanging(name, tmp_path, capsys):
     """--resume reads sweep.json and runs.csv: a FIFO there used to block it forever."""
-    pytest.importorskip("dask")
     from cladp_verify.files import mark
     out = tmp_path / "sw"
     out.mkdir()
