@@ -22,11 +22,27 @@ class LQR:
 
 
 def lqr(A, B, Q, R) -> LQR:
-    """``K, P, poles`` from :func:`control.lqr` (``u = -K x``)."""
-    import control
-    K, S, E = control.lqr(np.asarray(A, float), np.asarray(B, float), np.asarray(Q, float),
-                          np.asarray(R, float))
-    return LQR(np.asarray(K), np.asarray(S), np.asarray(E))
+    """``K, P, poles`` of :func:`control.lqr` (``u = -K x``). Without Slycot python-control
+    solves the ARE with :func:`scipy.linalg.solve_continuous_are` and takes ``K = R^-1 B' P``
+    and the eigenvalues of ``A - B K``; this does the same steps itself, bit for bit, without
+    importing python-control (2 s of a command's start-up, most of it matplotlib). With
+    Slycot installed python-control's own solver is used, as before."""
+    A, B, Q, R = (np.array(a, ndmin=2, dtype=float) for a in (A, B, Q, R))
+    if _slycot():
+        import control
+        K, S, E = control.lqr(A, B, Q, R)
+        return LQR(np.asarray(K), np.asarray(S), np.asarray(E))
+    from scipy.linalg import solve_continuous_are
+    P = solve_continuous_are(A, B, Q, R)
+    K = np.linalg.solve(R, B.T @ P)
+    poles, _ = np.linalg.eig(A - B @ K)
+    return LQR(K, P, poles)
+
+
+def _slycot() -> bool:
+    """Whether Slycot is installed (python-control then solves the ARE with it)."""
+    from importlib.util import find_spec
+    return find_spec("slycot") is not None
 
 
 RELATIVE_RESIDUAL = 1e-6     # an ARE solution whose residual is above this, relative to its terms, is refused

@@ -6,6 +6,8 @@ events, Co-Simulation only, binary only) and FMUs made by generators on the pack
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -354,6 +356,28 @@ def test_lqr_refusal_accepts_the_closed_form_double_integrator_and_refuses_a_wro
     assert "ARE residual" in (lqr.refusal(A, B, Q, R, off) or "")
     unstable = lqr.LQR(sol.K, sol.P, np.array([0.5, -1.0]))
     assert "not stable" in (lqr.refusal(A, B, Q, R, unstable) or "")
+
+
+def test_lqr_is_python_controls_lqr_bit_for_bit_without_importing_it():
+    """Oracle: :func:`control.lqr` (SciPy's ARE solver underneath without Slycot) on seeded
+    random stabilizable systems, n = 1..4, m = 1..2: K, P and the poles identical; and a
+    fresh process that solves an LQR does not import python-control (issue 28: 2 s of
+    start-up, most of it matplotlib)."""
+    import control
+
+    from cladp_verify import lqr
+    rng = np.random.default_rng(28)
+    for n, m in ((1, 1), (2, 1), (3, 2), (4, 1), (4, 2)):
+        A, B = rng.normal(size=(n, n)), rng.normal(size=(n, m))
+        C = rng.normal(size=(n, n))
+        Q, R = C @ C.T + np.eye(n), np.diag(rng.uniform(0.5, 2.0, m))
+        K, S, E = control.lqr(A, B, Q, R)
+        ours = lqr.lqr(A, B, Q, R)
+        assert np.array_equal(ours.K, K) and np.array_equal(ours.P, S) and np.array_equal(ours.poles, E), (n, m)
+    code = ("import sys, numpy as np; from cladp_verify import lqr; "
+            "lqr.lqr(np.eye(2), np.eye(2), np.eye(2), np.eye(2)); print('control' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == ("True" if lqr._slycot() else "False")
 
 
 @pytest.mark.parametrize("b", ["0", "1e-12"])
