@@ -65,10 +65,14 @@ def open_loop_fmpy(scn, kind: str):
                                 start_values={**dict(cfg.plant.parameters), **x0}, **kw)
 
 
+FLAGSHIP_LOOP_TARGETS = {"ME": 0.6, "CS": 1.0}     # issue 28 (issue 16's were 2x for both)
+
+
 def bench_closed_loop():
     """Rows 1-2: the closed loop against fmpy's open loop of the same FMU and steps."""
-    for path, label, target in ((FLAGSHIP, "flagship", 2.0), (ROBOT, "two-link robot", 5.0)):
+    for path, label, limit in ((FLAGSHIP, "flagship", 2.0), (ROBOT, "two-link robot", 5.0)):
         for kind in (("ME", "CS") if path == FLAGSHIP else ("ME",)):
+            target = FLAGSHIP_LOOP_TARGETS[kind] if path == FLAGSHIP else limit
             scn = scenario.load(path, [f'plant.kind="{kind}"'])
             simulation.simulate(scenario.load(path, [f'plant.kind="{kind}"', "duration=0.2"]))   # warm caches
             res = simulation.simulate(scn)
@@ -343,7 +347,218 @@ def bench_sweep():
            f"{times[1]:.1f} s on 1 worker, {times[2]:.1f} s on 2 (start-up included)")
 
 
-BENCHES = {"closed_loop": bench_closed_loop, "naive": bench_naive, "points": bench_points, "compile": bench_compile,
+def _pyc(present: bool) -> dict:
+    """The environment of a whole-process timing with the toolkit's bytecode ``present``
+    (compiled with ``compileall``, as ``pip install`` leaves it) or absent (every module of
+    cladp_verify compiled from source in each process: an editable install run with
+    ``PYTHONDONTWRITEBYTECODE=1``). Either way nothing is written during the timing."""
+    import shutil
+    package = ROOT / "cladp_verify"
+    if present:
+        subprocess.run([sys.executable, "-m", "compileall", "-q", str(package)], check=True,
+                       env={k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"})
+    else:
+        for cache in package.rglob("__pycache__"):
+            shutil.rmtree(cache, ignore_errors=True)
+    return {**os.environ, "PYTHONDONTWRITEBYTECODE": "1", "PYTHONPATH": str(ROOT)}
+
+
+def _wall(cmd, env, cwd=ROOT) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, check=True)
+    return time.perf_counter() - t0
+
+
+def _fmpy_simulate_cmd(scn, csv: Path) -> list[str]:
+    """``fmpy simulate`` of the scenario's FMU as a user types it: ME, Euler at dt, output
+    every dt, the scenario's parameters and x0 as start values, CSV written; the FMU is
+    the one ``cladp-verify`` built from its sources (fmpy runs binaries only)."""
+    cfg = scn.config
+    folder, _ = build.prepare(scn.fmu_path)
+    start = {**dict(cfg.plant.parameters), **dict(zip(scn.state_vars, cfg.plant.x0 or []))}
+    fmpy = Path(sys.executable).with_name("fmpy")
+    return [str(fmpy), "simulate", str(folder), "--interface-type", "ModelExchange", "--solver", "Euler",
+            "--step-size", repr(cfg.dt), "--output-interval", repr(cfg.dt), "--stop-time", repr(cfg.duration),
+            "--output-file", str(csv), "--start-values", *[str(x) for kv in start.items() for x in kv]]
+
+
+def bench_command(pairs: int = 5):
+    """Issue 28: the flagship's whole ``cladp-verify run`` (load, reference, simulation,
+    verification, report; ``-q``) against ``fmpy simulate`` of the same FMU and steps, each
+    a whole process, run pair by pair (alternating), the median of the pairs' ratios; with
+    the toolkit's bytecode present (as installed by pip) and absent."""
+    scn = scenario.load(FLAGSHIP)
+    exe = Path(sys.executable).with_name("cladp-verify")
+    for present in (True, False):
+        env = _pyc(present)
+        ratios, ours, theirs = [], [], []
+        with tempfile.TemporaryDirectory() as d:
+            run_cmd = [str(exe), "run", str(FLAGSHIP), "--out", str(Path(d) / "run"), "-q"]
+            fmpy_cmd = _fmpy_simulate_cmd(scn, Path(d) / "fmpy.csv")
+            _wall(run_cmd, env), _wall(fmpy_cmd, env)                     # warm the FMU and kernel caches
+            for _ in range(pairs):
+                ours.append(_wall(run_cmd, env))
+                theirs.append(_wall(fmpy_cmd, env))
+                ratios.append(ours[-1] / theirs[-1])
+        r = statistics.median(ratios)
+        report(f"28 flagship `cladp-verify run` / `fmpy simulate`, whole processes (bytecode "
+               f"{'present' if present else 'absent'})", r, "<= 2x", r <= 2, "x",
+               f"median of {pairs} pairs; run {statistics.median(ours):.2f} s, fmpy {statistics.median(theirs):.2f} s "
+               f"(ME, Euler {scn.config.dt * 1e3:g} ms, {scn.config.duration:g} s, CSV)")
+    _pyc(True)
+
+
+RUN_MODULES = """
+import sys, json, tempfile
+sys.path.insert(0, {root!r})
+from cladp_verify.cli import main
+with tempfile.TemporaryDirectory() as d:
+    code = main(["run", {path!r}, "--out", d + "/run", "-q", "--no-isolate"])
+print(json.dumps(sorted(m for m in sys.modules if m != "__main__")))
+"""
+IMPORT_ALL = """
+import importlib, json, sys
+for name in json.load(open(sys.argv[1])):
+    try:
+        importlib.import_module(name)
+    except Exception:
+        pass
+"""
+
+
+def bench_imports(repeat: int = 5):
+    """Issue 28: importing every module a flagship ``run`` has imported by its end (listed
+    from ``sys.modules`` of a ``--no-isolate`` run), as a whole process, against ``python -c
+    "import numpy"``, medians of alternating runs, the toolkit's bytecode present;
+    ``-X importtime`` names the largest top-level imports."""
+    env = _pyc(True)
+    out = subprocess.run([sys.executable, "-c", RUN_MODULES.format(root=str(ROOT), path=str(FLAGSHIP))], env=env,
+                         capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    modules = json.loads(out.strip().splitlines()[-1])
+    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
+        json.dump(modules, f)
+    try:
+        cmd = [sys.executable, "-c", IMPORT_ALL, f.name]
+        numpy_cmd = [sys.executable, "-c", "import numpy"]
+        _wall(cmd, env), _wall(numpy_cmd, env)
+        ours, theirs = [], []
+        for _ in range(repeat):
+            ours.append(_wall(cmd, env))
+            theirs.append(_wall(numpy_cmd, env))
+        trace = subprocess.run([sys.executable, "-X", "importtime", "-c", IMPORT_ALL, f.name], env=env,
+                               capture_output=True, text=True, check=True).stderr
+    finally:
+        os.unlink(f.name)
+    top = []
+    for line in trace.splitlines():
+        parts = line.split("|")
+        if len(parts) == 3 and not parts[2].startswith("  ") and parts[1].strip().isdigit():
+            top.append((int(parts[1]), parts[2].strip()))
+    top.sort(reverse=True)
+    t_all, t_np = statistics.median(ours), statistics.median(theirs)
+    r = t_all / t_np
+    report("28 import of everything a flagship `run` needs / `python -c 'import numpy'`", r, "<= 3x", r <= 3, "x",
+           f"{t_all * 1e3:.0f} ms vs {t_np * 1e3:.0f} ms ({len(modules)} modules); largest (-X importtime, "
+           f"cumulative): " + ", ".join(f"{name} {us / 1e3:.0f} ms" for us, name in top[:6]))
+
+
+PHASES = """
+import sys, json, time
+sys.path.insert(0, {root!r})
+from cladp_verify import scenario, pipeline, reference, simulation, gates, verify
+import cvxpy, scipy.linalg, tempfile  # noqa: F401  (imports are issue 28's import row, not this one)
+scn = scenario.load({path!r}, {sets!r})
+out = {{}}
+t0 = time.perf_counter(); ref = reference.resolve(scn); out["reference"] = time.perf_counter() - t0
+t0 = time.perf_counter(); res = simulation.simulate(scn); out["simulation"] = time.perf_counter() - t0
+res.settings.overrides = list(scn.overrides); res.reference = ref
+t0 = time.perf_counter(); res.verification = verify.verify(scn, res, ref); out["verification"] = time.perf_counter() - t0
+t0 = time.perf_counter()
+res.gates = gates.evaluate_all(scn.config.gates, res)
+res.maps = pipeline._maps(scn, res)
+with tempfile.TemporaryDirectory() as d:
+    pipeline.save(res, d + "/run", scn.config.output.format)
+out["report"] = time.perf_counter() - t0
+print(json.dumps(out))
+"""
+
+
+def bench_phases(repeat: int = 3):
+    """Issue 28: the flagship's phases as a ``run`` pays them, each process fresh (its
+    imports done before the clock starts): the verification engine (its first call in the
+    process) and the report (gates, maps, results.json, report.html) against the
+    simulation of the same process; medians over ``repeat`` processes."""
+    env = _pyc(True)
+    code = PHASES.format(root=str(ROOT), path=str(FLAGSHIP), sets=[])
+    runs = [json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                      check=True).stdout.strip().splitlines()[-1]) for _ in range(repeat)]
+    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    v, rep = (statistics.median(r[k] / r["simulation"] for r in runs) for k in ("verification", "report"))
+    note = ", ".join(f"{k} {t:.3f} s" for k, t in med.items())
+    report("28 flagship verification / its simulation (same process)", v, "<= 5x", v <= 5, "x", note)
+    report("28 flagship report / its simulation (same process)", rep, "<= 2x", rep <= 2, "x",
+           "report = gates, maps, results.json and report.html")
+
+
+SWEEP_RUNS = 1000
+
+
+def bench_sweep_per_run(runs: int | None = None):
+    """Issue 28: the flagship ``imex`` sweep (row 8's variations) on 2 local workers,
+    verification as the scenario sets it: worker time per run (wall x workers / runs,
+    the cluster's start included) against one such run's simulation alone (median of 5 in
+    this process, after a warm-up)."""
+    from cladp_verify.cli import main as cli
+    runs = runs or SWEEP_RUNS
+    scn = scenario.load(FLAGSHIP, ['plant.integrator="imex"'])
+    simulation.simulate(scn)
+    sim = median_time(lambda: simulation.simulate(scn), 5)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        cli(["sweep", str(FLAGSHIP), "--runs", str(runs), *SWEEP, "--workers", "2", "--out", d, "--no-progress", "-q"])
+        wall = time.perf_counter() - t0
+        summary = json.loads((Path(d) / "sweep.json").read_text())
+    per = wall * 2 / runs
+    r = per / sim
+    report(f"28 flagship {runs}-run imex sweep, 2 workers: worker time per run / one simulation", r, "<= 3x", r <= 3,
+           "x", f"{wall:.1f} s wall, {per:.3f} s per run x worker; simulation alone {sim:.3f} s; "
+                f"{summary['runs'] - summary['failed']}/{summary['runs']} completed")
+
+
+PLAN_RUNS = 100_000
+PLAN_MEMORY = """
+import sys, json, resource, tempfile
+sys.path.insert(0, {root!r})
+from cladp_verify.cli import main
+with tempfile.TemporaryDirectory() as d:
+    main(["sweep", {path!r}, "--runs", "{runs}", "--vary", "x0=uniform(-2,2)", "--set", "duration=0.1",
+          "--workers", "2", "--out", d + "/sweep", "--no-progress", "-q"])
+    rows = sum(1 for _ in open(d + "/sweep/runs.csv")) - 1
+hwm = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM"))
+children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+print(json.dumps({{"parent_mb": hwm / 1024, "children_mb": children / 1024, "rows": rows}}))
+"""
+
+
+def bench_plan_memory(runs: int | None = None):
+    """Issue 28: the peak resident set (VmHWM) of the process that plans and collects a
+    sweep of ``runs`` flagship runs of 0.1 s on 2 local workers, and the largest of its
+    child processes (the workers, ``RUSAGE_CHILDREN``'s ``ru_maxrss``)."""
+    runs = runs or PLAN_RUNS
+    code = PLAN_MEMORY.format(root=str(ROOT), path=str(FLAGSHIP), runs=runs)
+    t0 = time.perf_counter()
+    out = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                                    cwd=ROOT).stdout.strip().splitlines()[-1])
+    wall = time.perf_counter() - t0
+    peak = max(out["parent_mb"], out["children_mb"])
+    report(f"28 peak memory of a {runs}-run plan (runs of 0.1 s), VmHWM", peak, "<= 500 MB", peak <= 500, "MB",
+           f"sweep process {out['parent_mb']:.0f} MB, largest child {out['children_mb']:.0f} MB; "
+           f"{out['rows']} rows; {wall:.0f} s")
+
+
+BENCHES = {"command": bench_command, "imports": bench_imports, "phases": bench_phases,
+           "sweep_per_run": bench_sweep_per_run, "plan_memory": bench_plan_memory,
+           "closed_loop": bench_closed_loop, "naive": bench_naive, "points": bench_points, "compile": bench_compile,
            "allocations": bench_allocations, "memory": None, "startup": bench_startup, "sweep": bench_sweep,
            "verification": bench_verification}
 
@@ -352,6 +567,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--long", type=float, default=1000.0, help="simulated seconds of the memory run")
     ap.add_argument("--only", nargs="+", choices=sorted(BENCHES), help="run only these (merged into results.json)")
+    ap.add_argument("--sweep-runs", type=int, default=SWEEP_RUNS, help="runs of the sweep_per_run row (issue 28: 1000)")
+    ap.add_argument("--plan-runs", type=int, default=PLAN_RUNS, help="runs of the plan_memory row (issue 28: 10^5)")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"numpy {np.__version__}, kernel compiler {os.environ.get('CC', 'cc')}")
@@ -359,6 +576,10 @@ def main():
     for name in args.only or BENCHES:
         if name == "memory":
             bench_memory(args.long)
+        elif name == "sweep_per_run":
+            bench_sweep_per_run(args.sweep_runs)
+        elif name == "plan_memory":
+            bench_plan_memory(args.plan_runs)
         else:
             BENCHES[name]()
     out = Path(__file__).parent / "results.json"
