@@ -414,7 +414,7 @@ sys.path.insert(0, {root!r})
 from cladp_verify.cli import main
 with tempfile.TemporaryDirectory() as d:
     code = main(["run", {path!r}, "--out", d + "/run", "-q", "--no-isolate"])
-print(json.dumps(sorted(m for m in sys.modules if m != "__main__")))
+print(json.dumps([m for m in sys.modules if m != "__main__"]))     # in import order
 """
 IMPORT_ALL = """
 import importlib, json, sys

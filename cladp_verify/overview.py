@@ -16,7 +16,7 @@ from . import results as results_mod
 from .files import write_text
 from .gatekinds import verdict
 from .report import PLOTLY_FILE as PLOTLY_FILE  # the file older versions shared; cli still claims it as the toolkit's
-from .report import _env, _finite, _layout, page_scripts, render_report, versions
+from .report import _env, _finite, _layout, _template, page_scripts, render_report, versions
 from .text import printable
 
 
@@ -108,7 +108,7 @@ def write_index(run_dirs: list[Path], out: str | Path) -> Path:
                      "gates": s["gates"], "failure": s.get("failure"), "spark": sparkline(critic_error(res)),
                      "trend": sparkline(trend) if len(trend) > 1 else "", "runs": len(past),
                      "passes": sum(bool(h.get("passed")) for h in past)})
-    return write_text(out, _env.get_template("index.html.j2").render(
+    return write_text(out, _template("index.html.j2").render(
         rows=rows, versions=versions(), spark_w=SPARK_W, spark_h=SPARK_H))
 
 
@@ -167,5 +167,5 @@ def write_sweep_report(out_dir: Path, summary: dict, rows: list[dict], state_nam
     outcome = _outcome_by_initial_state(rows, state_names)
     if outcome is not None:
         figs.append(outcome)
-    html = _env.get_template("sweep.html.j2").render(s=summary, rows=rows, versions=versions(), **page_scripts(figs))
+    html = _template("sweep.html.j2").render(s=summary, rows=rows, versions=versions(), **page_scripts(figs))
     return write_text(Path(out_dir) / "sweep.html", html)

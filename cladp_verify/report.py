@@ -16,6 +16,7 @@ from __future__ import annotations
 import base64
 import functools
 import gzip
+import hashlib
 import importlib.metadata as md
 import json
 import re
@@ -71,10 +72,45 @@ def packed(text: str) -> str:
     return base64.b64encode(gzip.compress(text.encode("utf-8"), compresslevel=9, mtime=0)).decode("ascii")
 
 
+def _cache_folder() -> Path:
+    """The toolkit's cache (``$CLADP_VERIFY_CACHE`` or ``~/.cache/cladp-verify``), ``report/``:
+    what every report draws the same (plotly.js packed, the formulas' MathML, the compiled
+    templates), made once per machine instead of once per process."""
+    from .fmu.build import cache_root
+    return cache_root() / "report"
+
+
+def _cached(name: str, key: str, make) -> str:
+    """``make()``, kept in :func:`_cache_folder` as ``name`` under the content ``key`` (a
+    hash of what it is made from): read back while the key matches and the text's own
+    SHA-256 (its first line) checks, else made and written atomically. A cache that cannot
+    be read or written is only slower."""
+    from .errors import InputError
+    from .files import atomic_path
+
+    def digest(text: str) -> str:
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+    path = _cache_folder() / f"{name}-{digest(key)[:32]}.txt"
+    try:
+        check, _, text = path.read_text("utf-8").partition("\n")
+        if check == digest(text):
+            return text
+    except (OSError, UnicodeDecodeError):
+        pass
+    text = make()
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_text(f"{digest(text)}\n{text}", "utf-8")
+    except (OSError, InputError):               # InputError: not a folder where the cache would be
+        pass
+    return text
+
+
 @functools.cache
 def plotly_packed() -> str:
-    """:func:`plotly_js` :func:`packed` (about 0.66 MB), computed once per process."""
-    return packed(plotly_js())
+    """:func:`plotly_js` :func:`packed` (about 0.66 MB): gzip at level 9 takes 60 ms, so
+    it is made once per machine (:func:`_cached`, keyed by the bundle's content)."""
+    return _cached("plotly-packed", plotly_js(), lambda: packed(plotly_js()))
 
 
 def packed_figures(figs: list[dict]) -> str:
@@ -114,9 +150,9 @@ def _decimate(t: np.ndarray) -> np.ndarray:
 def _lines(t, Y, names, dash=None, group=None, yaxis=None):
     Y = np.asarray(Y)
     Y = Y.reshape(len(Y), -1)
-    traces = []
+    traces, x = [], _finite(t)          # one list for every trace's x (json writes it out for each)
     for k in range(Y.shape[1]):
-        tr = {"type": "scatter", "mode": "lines", "x": _finite(t), "y": _finite(Y[:, k]), "name": names[k],
+        tr = {"type": "scatter", "mode": "lines", "x": x, "y": _finite(Y[:, k]), "name": names[k],
               "line": {"width": 1.5, **({"dash": dash} if dash else {})}}
         if group:
             tr["legendgroup"] = group
@@ -133,8 +169,10 @@ def _hlines(t, values, names):
 
 
 def _finite(a) -> list:
-    """Display values: 6 significant digits, non-finite as gaps."""
-    return [float(f"{v:.6g}") if np.isfinite(v) else None for v in np.asarray(a, float)]
+    """Display values: 6 significant digits, non-finite as gaps (Python floats formatted, the
+    finiteness tested once for the array: NumPy scalars one by one cost 5x more)."""
+    a = np.asarray(a, float)
+    return [float(f"{v:.6g}") if ok else None for v, ok in zip(a.tolist(), np.isfinite(a).tolist())]
 
 
 def _layout(title, xlabel, ylabel, log=False, **kw):
@@ -247,10 +285,42 @@ FORMULAS = [
 ]
 
 
+@functools.cache
 def formulas() -> list[tuple[str, str]]:
-    """``(title, MathML)`` of :data:`FORMULAS` (latex2mathml)."""
-    from latex2mathml.converter import convert
-    return [(title, convert(tex)) for title, tex in FORMULAS]
+    """``(title, MathML)`` of :data:`FORMULAS` (latex2mathml: 80 ms with its import, so
+    made once per machine, :func:`_cached`, keyed by the formulas and its version)."""
+    def make() -> str:
+        from latex2mathml.converter import convert
+        return json.dumps([(title, convert(tex)) for title, tex in FORMULAS])
+    try:
+        version = md.version("latex2mathml")
+    except md.PackageNotFoundError:
+        version = "unknown"
+    return [(title, mathml) for title, mathml in json.loads(_cached("formulas", json.dumps([version, FORMULAS]), make))]
+
+
+class _Bytecode(jinja2.FileSystemBytecodeCache):
+    """jinja2's bytecode cache, with a file it cannot read (truncated: jinja2 3.1 raises on
+    it) compiled anew instead."""
+
+    def load_bytecode(self, bucket) -> None:
+        try:
+            super().load_bytecode(bucket)
+        except Exception:  # noqa: BLE001 - any unreadable cache file: the template is compiled again
+            bucket.reset()
+
+
+def _template(name: str) -> jinja2.Template:
+    """The page template ``name``, its compiled code kept in :func:`_cache_folder` (jinja2's
+    bytecode cache, written atomically; compiling the pages takes 0.13 s per process)."""
+    if _env.bytecode_cache is None:
+        try:
+            folder = _cache_folder()
+            folder.mkdir(parents=True, exist_ok=True)
+            _env.bytecode_cache = _Bytecode(str(folder), f"jinja2-{jinja2.__version__}-%s.cache")
+        except OSError:
+            pass
+    return _env.get_template(name)
 
 
 def page_scripts(figs: list[dict], standalone: bool = False) -> dict:
@@ -266,7 +336,7 @@ def render_report(res, standalone: bool = False) -> str:
     """The HTML report of ``res``, one self-contained file: plotly.js and the figures inlined, packed
     (:func:`page_scripts`; plain script with ``standalone``)."""
     summary = res.as_dict()
-    return _env.get_template("report.html.j2").render(
+    return _template("report.html.j2").render(
         s=summary, versions=versions(), **page_scripts(figures(summary, res.series, res.maps), standalone),
         formulas=formulas(),
         gate_kinds={k: g.description for k, g in REGISTRY.items()}, verification=describe(res.verification))
@@ -274,4 +344,4 @@ def render_report(res, standalone: bool = False) -> str:
 
 def summary_html(res) -> str:
     """The verdict and gate table of a run, for a notebook's rich display."""
-    return _env.get_template("summary.html.j2").render(s=res.as_dict())
+    return _template("summary.html.j2").render(s=res.as_dict())

@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import gzip
 import json
+import os
 import shutil
 import xml.etree.ElementTree as ET
 
@@ -68,6 +69,34 @@ def test_packed_text_unpacks_to_the_text():
     assert plotly_version() == "4.1.1"
     for trace in ("scatter", "contour", "heatmap", "histogram"):
         assert f'moduleType:"trace",name:"{trace}"' in plotly_js(), trace
+
+
+def test_report_pieces_kept_in_the_cache_are_what_they_are_made_from(runs, tmp_path):
+    """Issue 28: plotly.js packed, the formulas' MathML and the compiled templates are kept in
+    the toolkit's cache. Oracle: the same report rendered in fresh processes with an empty
+    cache, from the cache, with a corrupted cache and with a cache that cannot be written
+    (a file where its folder would be), each making everything itself, is the same page."""
+    import subprocess
+    import sys
+    _, root = runs
+    code = ("import sys; from cladp_verify import report, results; "
+            "res = results.load(sys.argv[1]); sys.stdout.write(report.render_report(res))")
+
+    def page(cache):
+        env = {**os.environ, "CLADP_VERIFY_CACHE": str(cache)}
+        return subprocess.run([sys.executable, "-c", code, str(root / "paper_two_state")], env=env,
+                              capture_output=True, text=True, check=True).stdout
+    cache = tmp_path / "cache"
+    first, second = page(cache), page(cache)
+    kept = {p.name.split("-")[0] for p in (cache / "report").iterdir()}
+    assert kept == {"formulas", "jinja2", "plotly"}, kept
+    for p in (cache / "report").iterdir():
+        p.write_bytes(p.read_bytes()[:40] + b"\x00 torn")
+    corrupted = page(cache)
+    (tmp_path / "blocked").write_text("a file, not a folder")
+    unwritable = page(tmp_path / "blocked")
+    assert first == second == corrupted == unwritable and first.startswith("<!DOCTYPE html>")
+    assert "<math" in first and plotly_packed() in first
 
 
 def test_index_junit_and_markdown_summary(runs, tmp_path, monkeypatch):
