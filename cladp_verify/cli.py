@@ -271,14 +271,16 @@ def progress_bar(label: str):
 
 
 def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None,
-                 verification: bool | None = None, standalone: bool = False, shared=None, warn: bool = True):
-    """Load, run, verify, gate and save one scenario (:func:`pipeline.run_file`), printing
-    the scenario's warnings (with ``warn``); returns ``(Results, results folder)``."""
+                 verification: bool | None = None, standalone: bool = False, shared=None, warn: bool = True,
+                 scn=None):
+    """Load (unless ``scn`` is the scenario loaded already), run, verify, gate and save one
+    scenario (:func:`pipeline.run_file`), printing the scenario's warnings (with ``warn``);
+    returns ``(Results, results folder)``."""
     from . import pipeline
     progress, close = progress_bar(Path(path).stem)
     try:
         res, out_dir = pipeline.run_file(path, overrides, out, fmt, verification=verification, progress=progress,
-                                         standalone=standalone, shared=shared)
+                                         standalone=standalone, shared=shared, scn=scn)
     finally:
         close()
     if warn:
@@ -344,13 +346,14 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None, strict: b
     print(f"verdict: {line}")
 
 
-def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False, verification=None):
+def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False, verification=None, scn=None):
     """The work of a supervised run (:func:`run_isolated`), in the child: run and save;
-    the Results go back to the parent (None when they do not pickle: it reads the folder)."""
+    the Results go back to the parent (None when they do not pickle: it reads the folder).
+    ``scn`` is the parent's loaded scenario when the child is forked (not loaded twice)."""
     import pickle
     OPTIONS.update(options or {})
     res, _ = run_scenario(path, overrides, out, fmt, shared=shared, standalone=standalone, warn=False,
-                          verification=verification)                   # the parent warns
+                          verification=verification, scn=scn)          # the parent warns
     try:
         pickle.dumps(res)
     except Exception:  # noqa: BLE001 - any pickling failure: the parent loads results.json instead
@@ -375,7 +378,7 @@ def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: s
     started = time.time()
     try:
         outcome = supervisor.call(_child, (path, overrides, str(out), fmt, shared, dict(OPTIONS), standalone,
-                                           verification), time_limit)
+                                           verification, scn if supervisor.forks() else None), time_limit)
     except KeyboardInterrupt:
         if not _saved_since(out, started):         # the child was killed before it saved: say so in the folder
             how = "SIGTERM" if SIGNALS["terminated"] else "Ctrl-C"

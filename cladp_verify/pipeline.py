@@ -148,12 +148,13 @@ def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = Fal
 
 def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Path | None = None,
              fmt: str | None = None, verification: bool | None = None, progress: Progress | None = None,
-             standalone: bool = False,
-             shared: str | Path | None = None) -> tuple[Results, Path]:
-    """Load the scenario at ``path`` (with ``--set`` overrides), :func:`run` it and
-    :func:`save` it into ``out`` (default ``reports/<name>``)."""
+             standalone: bool = False, shared: str | Path | None = None,
+             scn: Scenario | None = None) -> tuple[Results, Path]:
+    """Load the scenario at ``path`` (with ``--set`` overrides; ``scn`` when the caller
+    loaded it so already), :func:`run` it and :func:`save` it into ``out`` (default
+    ``reports/<name>``)."""
     from .files import check_writable
-    scn = scenario.load(path, overrides)
+    scn = scn if scn is not None else scenario.load(path, overrides)
     out_dir = Path(out).absolute() if out is not None else default_out(scn)
     check_writable(out_dir)                   # refused before the run: a file, or a folder of the user's
     res = run(scn, verification=verification, progress=progress)

@@ -57,6 +57,12 @@ def _context():
     return multiprocessing.get_context("fork" if "fork" in methods and sys.platform.startswith("linux") else "spawn")
 
 
+def forks() -> bool:
+    """Whether :func:`call`'s child is forked (it then gets its arguments as they are in
+    memory, unpickled: a loaded scenario is not loaded again)."""
+    return _context().get_start_method() == "fork"
+
+
 def _die_with_parent(parent: int) -> None:
     """Linux: the kernel kills this process when its parent dies (any way, ``kill -9`` too)."""
     if not sys.platform.startswith("linux"):
