@@ -239,6 +239,21 @@ def _add_simulate(sub) -> None:
 OPTIONS = {"quiet": False, "verbose": False}       # the common flags of the command being run
 
 
+ESTIMATE_AFTER = 2.0       # seconds of stepping measured before the simulation's length is estimated
+ESTIMATE_ABOVE = 60.0      # off a terminal, the estimate is said only for a simulation longer than this
+
+
+def simulation_estimate(first: tuple[int, float], now: tuple[int, float], n: int) -> float | None:
+    """Seconds the whole simulation of ``n`` steps takes, from the rate measured between two
+    progress calls ``(step, perf_counter())``: the first call's time is the clock's start,
+    so the imports, the reference and the loop's set-up before it do not count as steps
+    (issue 28: they made a 4.7 s simulation "about 143 s"). None before a step was timed."""
+    (k0, t0), (k, t) = first, now
+    if k <= k0 or t <= t0:
+        return None
+    return (t - t0) / (k - k0) * n               # the steps before k0 taken to cost what later ones do
+
+
 def progress_bar(label: str):
     """A ``progress(k, n)`` callback drawing a tqdm bar on stderr when it is a terminal
     (or with ``--verbose``), silent otherwise or with ``--quiet``; and a closer."""
@@ -246,15 +261,19 @@ def progress_bar(label: str):
     if not show:
         if OPTIONS["quiet"]:
             return None, lambda: None
-        started = time.perf_counter()
+        first: list[tuple[int, float]] = []
         said: list[bool] = []
 
-        def estimate(k, n):             # no bar off a terminal: one line when the run will take long
-            elapsed = time.perf_counter() - started
-            if not said and k >= 2000 and elapsed > 2:
-                total = elapsed * n / k
-                if total > 60:
-                    print(f"{label}: this run will take about {total:.0f} s ({n} steps)", file=sys.stderr)
+        def estimate(k, n):             # no bar off a terminal: one line when the simulation will take long
+            now = time.perf_counter()
+            if not first:
+                first.append((k, now))
+                return
+            total = simulation_estimate(first[0], (k, now), n)
+            if not said and now - first[0][1] > ESTIMATE_AFTER and total is not None:
+                if total > ESTIMATE_ABOVE:
+                    print(f"{label}: the simulation will take about {total:.{0 if total >= 10 else 1}f} s "
+                          f"({n} steps)", file=sys.stderr)
                 said.append(True)
         return estimate, lambda: None
     from tqdm import tqdm

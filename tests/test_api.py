@@ -359,6 +359,49 @@ def test_progress_bars_only_on_a_terminal_or_with_verbose(capsys, monkeypatch):
     assert cli.progress_bar("x")[0] is None
 
 
+def test_the_simulation_estimate_off_a_terminal_is_within_2x_of_the_measured_length(capsys, monkeypatch):
+    """Issue 28: a flagship simulation of 40 s (40 000 steps, no verification) whose length
+    is measured here around the call: the estimate the progress callback prints off a
+    terminal (its clock started at its first call, after the imports and the loop's
+    set-up) is within 2x of it."""
+    import re
+    import time
+
+    from cladp_verify import cli, scenario, simulation
+    monkeypatch.setitem(cli.OPTIONS, "quiet", False)
+    monkeypatch.setitem(cli.OPTIONS, "verbose", False)
+    monkeypatch.setattr(cli, "ESTIMATE_AFTER", 0.05)
+    monkeypatch.setattr(cli, "ESTIMATE_ABOVE", 0.0)
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=40"])
+    simulation.simulate(scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=0.5"]))  # kernel, FMU built
+    progress, close = cli.progress_bar("flagship")
+    capsys.readouterr()
+    t0 = time.perf_counter()
+    res = simulation.simulate(scn, progress=progress)
+    truth = time.perf_counter() - t0
+    close()
+    err = capsys.readouterr().err
+    said = re.fullmatch(r"flagship: the simulation will take about ([0-9.]+) s \(40000 steps\)\n", err)
+    assert res.status == "completed" and said is not None, err
+    estimate = float(said.group(1))
+    assert max(estimate, 0.05) / truth <= 2 and truth / max(estimate, 0.05) <= 2, (estimate, truth)
+
+
+def test_a_run_off_a_terminal_prints_only_its_summary(tmp_path):
+    """Issue 28: `cladp-verify run` with stdout and stderr pipes (not a terminal): stdout is
+    the summary (its first line names the scenario, its last is the verdict) and stderr is
+    empty (no bar, no estimate for a short run, no warning for the flagship)."""
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "cladp_verify", "run", str(SCENARIOS / "paper_two_state.toml"),
+                        "--set", "duration=2", "--out", str(tmp_path / "r")],
+                       capture_output=True, text=True)
+    lines = r.stdout.splitlines()
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert lines[0].startswith("scenario  paper_two_state  (completed") and lines[-1].startswith("verdict: ")
+    assert not any("will take" in line or "step/s" in line for line in lines)
+
+
 def test_the_api_exports_the_policy_and_the_learning_controller(tmp_path):
     """cv.export_policy and cv.export_controller write what `cladp-verify export` writes:
     FMUs that fmpy validates, and SSP files that fmpy reads."""
