@@ -13,9 +13,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import lqr as lqr_mod
-from .expressions import Program, parse
 
 if TYPE_CHECKING:
+    from .expressions import Program
     from .scenario import Scenario
 
 
@@ -40,7 +40,10 @@ class Reference:
 
 
 def analytic_program(scn: Scenario, gradient: bool = False) -> Program:
-    """``V*`` of ``reference.value`` (and its gradient, as the next n outputs), compiled."""
+    """``V*`` of ``reference.value`` (and its gradient, as the next n outputs), compiled.
+    (SymPy, through :mod:`expressions`, is imported here: a saved run's report, which
+    reads a :class:`Reference`, does not need it.)"""
+    from .expressions import Program, parse
     value = scn.config.reference.value
     assert value is not None                    # the schema requires it for source = "analytic"
     expr = parse(value, {**scn.symbols, **scn.definitions}, str(scn.path), "reference.value")

@@ -99,6 +99,20 @@ def test_report_pieces_kept_in_the_cache_are_what_they_are_made_from(runs, tmp_p
     assert "<math" in first and plotly_packed() in first
 
 
+def test_a_saved_runs_report_imports_neither_sympy_nor_cvxpy_nor_python_control(runs):
+    """Issue 28: `cladp-verify report FOLDER` reads results and renders them; in a fresh
+    process that does so, SymPy (0.4 to 0.7 s), cvxpy (1.3 s) and python-control (2 s)
+    are never imported."""
+    import subprocess
+    import sys
+    _, root = runs
+    code = ("import sys; from cladp_verify.cli import main; main(['report', sys.argv[1], '-q']); "
+            "print(sorted(m for m in ('sympy', 'cvxpy', 'control', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code, str(root / "paper_two_state")], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]", out
+
+
 def test_index_junit_and_markdown_summary(runs, tmp_path, monkeypatch):
     code, root = runs
     assert code == 1      # the 4 s runs do not all meet the gates: exercised on purpose
