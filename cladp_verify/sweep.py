@@ -17,6 +17,7 @@ import csv
 import json
 import math
 import re
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -192,6 +193,7 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
     outcome = supervisor.call(_row, (scenario_path, overrides), time_limit, interruptible=False)
     wall = time.perf_counter() - t0
     if isinstance(outcome, dict):
+        _keep_shared(outcome.pop("shared_bounds", {}))
         return {**outcome, "wall_time": wall}
     if isinstance(outcome, supervisor.Raised):
         e = outcome.error
@@ -222,9 +224,27 @@ def _warm(scenario_path, overrides: list[str]) -> None:
         pass                                      # the run's child reports it
 
 
+def _shared_bounds() -> dict:
+    """The verification's bounds that depend only on the model and chi, memoized in this
+    process (``bounds._MEMO``, keyed by the expressions' exact form and chi)."""
+    from . import bounds
+    return bounds._MEMO
+
+
+def _keep_shared(found: dict) -> None:
+    """Keep in this worker the shared bounds a run's child computed (:func:`_row` sends
+    them back): the worker's next children are forked with them, as one process running
+    the runs one after the other would have them, instead of each child computing them
+    again and losing them when it exits."""
+    if found:
+        _shared_bounds().update(found)
+
+
 def _row(scenario_path, overrides: list[str]) -> dict:
-    """The work of :func:`run_one`, in its supervised child: load, run, and the row."""
+    """The work of :func:`run_one`, in its supervised child: load, run, and the row, with
+    the shared bounds this run computed (``shared_bounds``, for :func:`_keep_shared`)."""
     from . import pipeline, scenario
+    inherited = set(_shared_bounds()) if "cladp_verify.bounds" in sys.modules else set()
     scn = scenario.load(scenario_path, overrides)
     res = pipeline.run(scn)
     f, s, ref = res.final, res.series, res.reference
@@ -240,7 +260,25 @@ def _row(scenario_path, overrides: list[str]) -> dict:
             "critic_error": float(err[-1]) if len(err) else None,
             "parameter_error": par_err,
             "final_state_norm": float(np.linalg.norm(f.state)) if f.state is not None else None,
-            "convergence_time": conv, "gates": {g.name: bool(g.passed) for g in res.gates}}
+            "convergence_time": conv, "gates": {g.name: bool(g.passed) for g in res.gates},
+            "shared_bounds": _new_bounds(inherited)}
+
+
+def _new_bounds(inherited: set) -> dict:
+    """The shared bounds computed in this process since ``inherited`` (their keys), those
+    that pickle (one that does not stays here: the row must reach the worker)."""
+    import pickle
+    if "cladp_verify.bounds" not in sys.modules:
+        return {}
+    out = {}
+    for key, bound in _shared_bounds().items():
+        if key not in inherited:
+            try:
+                pickle.dumps(bound)
+            except Exception:  # noqa: BLE001 - any pickling failure: that bound is not sent
+                continue
+            out[key] = bound
+    return out
 
 
 def read_rows(path: Path) -> list[dict]:

@@ -51,6 +51,34 @@ def test_bad_vary_key_is_exit_2(capsys, tmp_path):
     assert not (tmp_path / "s" / "runs.csv").exists()
 
 
+def test_a_worker_keeps_the_shared_bounds_its_runs_computed_and_the_rows_do_not_change():
+    """Issue 28: each sweep run is a forked child, so the bounds that depend only on the
+    model and chi (bounds._MEMO) died with it and every run computed them again. The
+    child now sends them back with its row and the worker keeps them for its next
+    children. Oracle: the same two runs with the worker's memo cleared before each give
+    the same rows (wall times aside)."""
+    from cladp_verify import bounds
+    path = SCENARIOS / "paper_two_state.toml"
+    sets = [['plant.integrator="imex"', "plant.x0=[1.2, -0.7]"], ['plant.integrator="imex"', "plant.x0=[-0.4, 1.1]"]]
+    saved = dict(bounds._MEMO)
+    try:
+        bounds._MEMO.clear()
+        kept = [sweep.run_one(str(path), s, None) for s in sets]
+        held = dict(bounds._MEMO)
+        fresh = []
+        for s in sets:
+            bounds._MEMO.clear()
+            fresh.append(sweep.run_one(str(path), s, None))
+    finally:
+        bounds._MEMO.clear()
+        bounds._MEMO.update(saved)
+    assert held and all(name in {k[0] for k in held} for name in ("L_Y", "sup_dsigma")), sorted({k[0] for k in held})
+    for a, b in zip(kept, fresh):
+        assert a["status"] == "completed" and "shared_bounds" not in a
+        a.pop("wall_time"), b.pop("wall_time")
+        assert a == b
+
+
 def test_a_run_whose_reference_fails_is_a_failed_row(tmp_path):
     # the reference cannot fit x1^(4/3) (not finite for x1 < 0): the run fails before its first step and
     # the row says why, with no critic or parameter error (there is no reference to compare with)
