@@ -239,6 +239,21 @@ def _add_simulate(sub) -> None:
 OPTIONS = {"quiet": False, "verbose": False}       # the common flags of the command being run
 
 
+ESTIMATE_AFTER = 2.0       # seconds of stepping measured before the simulation's length is estimated
+ESTIMATE_ABOVE = 60.0      # off a terminal, the estimate is said only for a simulation longer than this
+
+
+def simulation_estimate(first: tuple[int, float], now: tuple[int, float], n: int) -> float | None:
+    """Seconds the whole simulation of ``n`` steps takes, from the rate measured between two
+    progress calls ``(step, perf_counter())``: the first call's time is the clock's start,
+    so the imports, the reference and the loop's set-up before it do not count as steps
+    (issue 28: they made a 4.7 s simulation "about 143 s"). None before a step was timed."""
+    (k0, t0), (k, t) = first, now
+    if k <= k0 or t <= t0:
+        return None
+    return (t - t0) / (k - k0) * n               # the steps before k0 taken to cost what later ones do
+
+
 def progress_bar(label: str):
     """A ``progress(k, n)`` callback drawing a tqdm bar on stderr when it is a terminal
     (or with ``--verbose``), silent otherwise or with ``--quiet``; and a closer."""
@@ -246,15 +261,19 @@ def progress_bar(label: str):
     if not show:
         if OPTIONS["quiet"]:
             return None, lambda: None
-        started = time.perf_counter()
+        first: list[tuple[int, float]] = []
         said: list[bool] = []
 
-        def estimate(k, n):             # no bar off a terminal: one line when the run will take long
-            elapsed = time.perf_counter() - started
-            if not said and k >= 2000 and elapsed > 2:
-                total = elapsed * n / k
-                if total > 60:
-                    print(f"{label}: this run will take about {total:.0f} s ({n} steps)", file=sys.stderr)
+        def estimate(k, n):             # no bar off a terminal: one line when the simulation will take long
+            now = time.perf_counter()
+            if not first:
+                first.append((k, now))
+                return
+            total = simulation_estimate(first[0], (k, now), n)
+            if not said and now - first[0][1] > ESTIMATE_AFTER and total is not None:
+                if total > ESTIMATE_ABOVE:
+                    print(f"{label}: the simulation will take about {total:.{0 if total >= 10 else 1}f} s "
+                          f"({n} steps)", file=sys.stderr)
                 said.append(True)
         return estimate, lambda: None
     from tqdm import tqdm
@@ -286,14 +305,17 @@ def phase_printer(label: str):
 
 
 def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | None = None,
-                 verification: bool | None = None, standalone: bool = False, shared=None, warn: bool = True):
-    """Load, run, verify, gate and save one scenario (:func:`pipeline.run_file`), printing
-    the scenario's warnings (with ``warn``); returns ``(Results, results folder)``."""
+                 verification: bool | None = None, standalone: bool = False, shared=None, warn: bool = True,
+                 scn=None):
+    """Load (unless ``scn`` is the scenario loaded already), run, verify, gate and save one
+    scenario (:func:`pipeline.run_file`), printing the scenario's warnings (with ``warn``);
+    returns ``(Results, results folder)``."""
     from . import pipeline
     progress, close = progress_bar(Path(path).stem)
     try:
         res, out_dir = pipeline.run_file(path, overrides, out, fmt, verification=verification, progress=progress,
-                                         standalone=standalone, shared=shared, phase=phase_printer(Path(path).stem))
+                                         standalone=standalone, shared=shared, phase=phase_printer(Path(path).stem),
+                                         scn=scn)
     finally:
         close()
     if warn:
@@ -359,13 +381,14 @@ def print_summary(s: dict, out_dir, command_wall: float | None = None, strict: b
     print(f"verdict: {line}")
 
 
-def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False, verification=None):
+def _child(path, overrides, out, fmt, shared=None, options=None, standalone=False, verification=None, scn=None):
     """The work of a supervised run (:func:`run_isolated`), in the child: run and save;
-    the Results go back to the parent (None when they do not pickle: it reads the folder)."""
+    the Results go back to the parent (None when they do not pickle: it reads the folder).
+    ``scn`` is the parent's loaded scenario when the child is forked (not loaded twice)."""
     import pickle
     OPTIONS.update(options or {})
     res, _ = run_scenario(path, overrides, out, fmt, shared=shared, standalone=standalone, warn=False,
-                          verification=verification)                   # the parent warns
+                          verification=verification, scn=scn)          # the parent warns
     try:
         pickle.dumps(res)
     except Exception:  # noqa: BLE001 - any pickling failure: the parent loads results.json instead
@@ -390,7 +413,7 @@ def run_isolated(path: str, overrides: list[str], out: str | Path | None, fmt: s
     started = time.time()
     try:
         outcome = supervisor.call(_child, (path, overrides, str(out), fmt, shared, dict(OPTIONS), standalone,
-                                           verification), time_limit)
+                                           verification, scn if supervisor.forks() else None), time_limit)
     except KeyboardInterrupt:
         if not _saved_since(out, started):         # the child was killed before it saved: say so in the folder
             how = "SIGTERM" if SIGNALS["terminated"] else "Ctrl-C"

@@ -170,14 +170,15 @@ def save(res: Results, out: str | Path, fmt: str = "npz", standalone: bool = Fal
 
 def run_file(path: str | Path, overrides: list[str] | None = None, out: str | Path | None = None,
              fmt: str | None = None, verification: bool | None = None, progress: Progress | None = None,
-             standalone: bool = False,
-             shared: str | Path | None = None, phase: Phase | None = None) -> tuple[Results, Path]:
-    """Load the scenario at ``path`` (with ``--set`` overrides), :func:`run` it and
-    :func:`save` it into ``out`` (default ``reports/<name>``); ``phase`` as in :func:`run`,
-    with ``load`` and ``save`` too."""
+             standalone: bool = False, shared: str | Path | None = None, phase: Phase | None = None,
+             scn: Scenario | None = None) -> tuple[Results, Path]:
+    """Load the scenario at ``path`` (with ``--set`` overrides; ``scn`` when the caller
+    loaded it so already), :func:`run` it and :func:`save` it into ``out`` (default
+    ``reports/<name>``); ``phase`` as in :func:`run`, with ``load`` and ``save`` too."""
     from .files import check_writable
-    with _timed(phase, "load"):
-        scn = scenario.load(path, overrides)
+    if scn is None:
+        with _timed(phase, "load"):
+            scn = scenario.load(path, overrides)
     out_dir = Path(out).absolute() if out is not None else default_out(scn)
     check_writable(out_dir)                   # refused before the run: a file, or a folder of the user's
     res = run(scn, verification=verification, progress=progress, phase=phase)

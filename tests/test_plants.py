@@ -6,6 +6,8 @@ events, Co-Simulation only, binary only) and FMUs made by generators on the pack
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -361,8 +363,6 @@ def test_run_refuses_an_lqr_reference_of_a_plant_its_input_cannot_stabilize(tmp_
     """der(x) = x + b u with b = 0 (or too small to move x): exit 2 naming reference.source,
     with A and B, and no results folder (before: a run judged against P = 2e18, ARE
     residual 3e14, or a diverged run)."""
-    import subprocess
-    import sys
     out = tmp_path / "out"
     p = subprocess.run([sys.executable, "-m", "cladp_verify", "run", str(SCENARIOS / "first_order_conditions.toml"),
                         "--set", 'reference.source="lqr"', "--set", "plant.parameters.a=1",
