@@ -25,6 +25,7 @@ from . import __version__, controllers, integrators, layout
 from .controller import Controller
 from .errors import FMUCallError, InputError, Terminated
 from .fmu.plant import Plant, Selection
+from .fmu.system import open_plant
 from .identifier import Stack
 from .integrators import Stiff
 from .kernel import CompiledController
@@ -226,7 +227,7 @@ def simulate(scn: Scenario, progress=None, controller_class=None) -> Results:
     failure = None
     ignored: list[str] = []
     wall = _time.perf_counter()
-    plant = Plant(scn.fmu_path, cfg.plant.kind, structural=cfg.plant.structural)
+    plant = open_plant(scn.plant_source, cfg.plant.kind, structural=cfg.plant.structural)
     try:
         start, later = _initial_values(scn, plant)
         plant.setup(start)
@@ -428,7 +429,7 @@ def open_loop(path, kind: str, duration: float, dt: float, parameters: dict | No
     initialization. Returns ``t``, the recorded variables (default: the continuous states in
     ME, the outputs in CS) at every ``every``-th master step and the last, and ``events``,
     the number of events handled."""
-    plant = Plant(path, kind, instance_name="open-loop", structural=structural)
+    plant = open_plant(path, kind, instance_name="open-loop", structural=structural)
     n_steps = int(round(duration / dt))
     with plant:
         plant.setup(dict(parameters or {}))
