@@ -112,7 +112,12 @@ def _linearization(scn: Scenario):
     from .errors import FMUError, InputError
     from .fmu.info import read_info
     cfg = scn.config
-    if "ME" not in read_info(scn.fmu_path, scn.fmu_path).kinds:
+    if scn.system is not None:
+        from .fmu.system import facts
+        kinds = facts(scn.system).info.kinds
+    else:
+        kinds = read_info(scn.fmu_path, scn.fmu_path).kinds
+    if "ME" not in kinds:
         if cfg.reference.theta is None:
             raise InputError("the FMU offers only Co-Simulation, so the LQR reference linearizes the scenario's "
                              "model with the true parameters: give reference.theta", file=str(scn.path),
@@ -122,7 +127,7 @@ def _linearization(scn: Scenario):
         return A, B, FROM_MODEL, f0
     from .fmu.linearize import linearize
     try:
-        lin = linearize(scn.fmu_path, scn.input_vars, cfg.plant.parameters, states=scn.state_vars,
+        lin = linearize(scn.plant_source, scn.input_vars, cfg.plant.parameters, states=scn.state_vars,
                         structural=cfg.plant.structural)
     except FMUError as e:
         raise InputError(f"the LQR reference linearizes the FMU itself: {e.message}; map every state in "

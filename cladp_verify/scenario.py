@@ -54,6 +54,12 @@ class Scenario:
     warnings: list[str] = field(default_factory=list)
     overrides: list[str] = field(default_factory=list)     # the ``--set`` items :func:`load` applied
     loaded_config: str = ""            # ``config`` as loaded (JSON): :func:`check_unchanged` compares
+    system: Any = None                 # a plant of several FMUs: its :class:`~cladp_verify.fmu.system.SystemSpec`
+
+    @property
+    def plant_source(self) -> Any:
+        """What the plant is opened from (:func:`cladp_verify.fmu.system.open_plant`)."""
+        return self.fmu_path if self.system is None else self.system
 
     @property
     def name(self) -> str:
@@ -354,14 +360,18 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
     gc, M = cfg.gains, cfg.matrices
     gains = Gains(eta_c1=gc.eta_c1, eta_c2=gc.eta_c2, eta_a1=gc.eta_a1, eta_a2=gc.eta_a2, beta=gc.beta,
                   nu=gc.nu, Gamma_bar=gc.Gamma_bar, k_theta=gc.k_theta, k_x=M["k_x"], Gamma_theta=M["Gamma_theta"])
-    fmu_path = (path.parent / cfg.plant.fmu).resolve() if not Path(cfg.plant.fmu).is_absolute() else Path(cfg.plant.fmu)
-    if not fmu_path.exists():
-        raise InputError(f"FMU not found: {fmu_path}", key="plant.fmu")
-    from .fmu.build import checked_fmu
-    try:
-        checked_fmu(fmu_path)           # a FIFO, a device, a huge archive, a folder holding a FIFO: refused
-    except InputError as e:
-        raise InputError(f"{e.file}: {e.message}", key="plant.fmu") from None
+    system = None
+    if cfg.plant.fmu is None:
+        fmu_path, system = _system(cfg, path)
+    else:
+        fmu_path = (path.parent / cfg.plant.fmu).resolve() if not Path(cfg.plant.fmu).is_absolute() else Path(cfg.plant.fmu)
+        if not fmu_path.exists():
+            raise InputError(f"FMU not found: {fmu_path}", key="plant.fmu")
+        from .fmu.build import checked_fmu
+        try:
+            checked_fmu(fmu_path)           # a FIFO, a device, a huge archive, a folder holding a FIFO: refused
+        except InputError as e:
+            raise InputError(f"{e.file}: {e.message}", key="plant.fmu") from None
     if cfg.plant.parameter_files:
         from . import ssv
         merged: dict[str, float] = {}
@@ -370,22 +380,48 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
         cfg.plant.parameters = {**merged, **cfg.plant.parameters}
     state_vars = [cfg.plant.variables.get(x, x) for x in cfg.system.states]
     input_vars = [cfg.plant.variables.get(u, u) for u in cfg.system.inputs]
-    _check_fmu_names(cfg, fmu_path, state_vars, input_vars)
+    _check_fmu_names(cfg, fmu_path, state_vars, input_vars, system)
     warnings = _basis_warnings(model, file)
     N = cfg.extrapolation.size()
     if N < model.L:
         warnings.append(f"{file} [extrapolation]: {N} points for {model.L} basis terms; the rank condition "
                         "eq:PEFreeCond cannot hold with fewer points than basis terms")
     return Scenario(cfg, path, sha256, model, np.asarray(cfg.system.Q, float), np.asarray(cfg.system.R, float),
-                    gains, M["Gamma0"], fmu_path, state_vars, input_vars, symbols, defs, warnings)
+                    gains, M["Gamma0"], fmu_path, state_vars, input_vars, symbols, defs, warnings, system=system)
 
 
-def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars: list[str], input_vars: list[str]) -> None:
+def _system(cfg: ScenarioConfig, path: Path):
+    """``(path, SystemSpec)`` of a plant made of several FMUs: the SSP file, or the
+    scenario's components and connections (path: the scenario file)."""
+    from .fmu import system
+    if cfg.plant.ssp is not None:
+        ssp = (path.parent / cfg.plant.ssp).resolve()
+        if not ssp.exists():
+            raise InputError(f"SSP not found: {ssp}", key="plant.ssp")
+        spec = system.read_ssp(ssp)
+        spec.schedule = cfg.plant.schedule
+        return ssp, spec
+    spec = system.from_scenario([(c.name, c.fmu) for c in cfg.plant.components], list(cfg.plant.connections),
+                                path.parent, cfg.plant.schedule)
+    spec.origin, spec.name = path, path.stem
+    return path, spec
+
+
+def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars: list[str], input_vars: list[str],
+                     system=None) -> None:
     """Every FMU variable the scenario names must exist and play the part the scenario
     gives it, checked from the model description alone (nothing is extracted or compiled):
-    structural parameters, the kind, states, inputs, the initial state and parameters."""
+    structural parameters, the kind, states, inputs, the initial state and parameters. A
+    system is checked as a whole first (:func:`cladp_verify.fmu.system.facts`) and then
+    as one FMU whose variables are ``component.variable``."""
     from .fmu.info import read_info
-    info = read_info(fmu_path, fmu_path)
+    if system is not None:
+        from .fmu.system import facts
+        system.parameters = {**system.parameters, **cfg.plant.parameters}
+        system.inputs = tuple(input_vars)
+        info = facts(system, cfg.plant.kind, tuple(input_vars)).info
+    else:
+        info = read_info(fmu_path, fmu_path)
     if cfg.plant.structural:
         _check_structural(cfg, info)
         info = read_info(fmu_path, fmu_path, cfg.plant.structural)

@@ -111,10 +111,30 @@ class SystemConfig(_Strict):
         return self
 
 
-class PlantConfig(_Strict):
-    """The plant: an FMU, how it is driven, and which of its variables are the system's."""
+class ComponentConfig(_Strict):
+    """One FMU of a plant made of several (``[[plant.components]]``)."""
 
-    fmu: str = Field(description="path of the .fmu (or unzipped folder), relative to the scenario file")
+    name: str = Field(description="the component's name, an identifier: its variables are `name.variable`")
+    fmu: str = Field(description="path of its .fmu (or unzipped folder), relative to the scenario file")
+
+
+class PlantConfig(_Strict):
+    """The plant: an FMU, or a system of FMUs (an SSP file, or components and connections), how it is driven,
+    and which of its variables are the system's."""
+
+    fmu: str | None = Field(None, description="path of the .fmu (or unzipped folder), relative to the scenario "
+                            "file; or give `ssp`, or `components` and `connections`")
+    ssp: str | None = Field(None, description="a system of FMUs: path of an SSP 1.0 file (its components, "
+                            "connections and parameter bindings), relative to the scenario file; variables are named "
+                            "`component.variable`")
+    components: list[ComponentConfig] = Field(default_factory=list, description="a system of FMUs given here: "
+                                              "each component's name and FMU")
+    connections: list[tuple[str, str]] = Field(default_factory=list, description="the components' connections, "
+                                               "each `[\"component.output\", \"component.input\"]`")
+    schedule: Literal["gauss-seidel", "jacobi"] = Field("gauss-seidel", description="a system in Co-Simulation: "
+                                                        "`gauss-seidel`, the components stepped in dependency order, "
+                                                        "each from its predecessors' outputs at the end of the step; "
+                                                        "`jacobi`, all from the outputs at its start")
     kind: Literal["ME", "CS"] = Field("ME", description="Model Exchange (the master integrates) or Co-Simulation "
                                       "(the FMU steps itself)")
     # the registry's names, a Literal pydantic builds at import; mypy takes no computed Literal
@@ -135,6 +155,18 @@ class PlantConfig(_Strict):
                                    "start values): written as start values, or for states without one (initial = "
                                    "calculated) with SetContinuousStates after initialization (Model Exchange)")
     divergence_limit: float = Field(1e6, gt=0, description="a run stops as diverged when ||x|| exceeds this")
+
+    @model_validator(mode="after")
+    def _one_plant(self):
+        given = [k for k, v in (("fmu", self.fmu), ("ssp", self.ssp), ("components", self.components)) if v]
+        if len(given) != 1:
+            raise InputError("give exactly one of plant.fmu, plant.ssp and plant.components" +
+                             (f", not {' and '.join(given)}" if given else ""), key=f"plant.{(given or ['fmu'])[-1]}")
+        if self.connections and not self.components:
+            raise InputError("connections wire plant.components; an SSP file has its own", key="plant.connections")
+        if self.structural and not self.fmu:
+            raise InputError("structural parameters are set on one FMU, not on a system", key="plant.structural")
+        return self
 
 
 def _variants(key: str) -> str:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FMUError
-from .plant import Plant
+from .system import SystemSpec, open_plant
 
 REL_STEP = 6e-6
 
@@ -31,15 +31,15 @@ class Linearization:
     f0: np.ndarray          # the derivatives at (x0, u0): zero at an equilibrium
 
 
-def linearize(path: str | Path, inputs: list[str], values: dict[str, float] | None = None,
+def linearize(path: str | Path | SystemSpec, inputs: list[str], values: dict[str, float] | None = None,
               x0=None, u0=None, states: list[str] | None = None,
               structural: dict[str, int] | None = None) -> Linearization:
     """Linearize the FMU at ``path`` about ``(x0, u0)`` (default: the origin).
 
     Parameters
     ----------
-    path : str or Path
-        The FMU. Its Model Exchange side is used whatever kind a run uses; a
+    path : str or Path or SystemSpec
+        The FMU, or a system of FMUs (:mod:`.system`). Its Model Exchange side is used whatever kind a run uses; a
         Co-Simulation-only FMU cannot be linearized and raises :class:`FMUError`.
     inputs : list of str
         Input variables, the columns of ``B``.
@@ -54,7 +54,7 @@ def linearize(path: str | Path, inputs: list[str], values: dict[str, float] | No
         FMI 3.0 structural parameters, set in Configuration Mode.
     """
     try:
-        plant = Plant(path, "ME", instance_name="linearization", structural=structural)
+        plant = open_plant(path, "ME", instance_name="linearization", structural=structural)
     except FMUError as e:
         if "but not ME" in e.message:
             raise FMUError("linearization needs Model Exchange derivatives; this FMU offers "

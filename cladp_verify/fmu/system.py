@@ -63,6 +63,7 @@ class SystemSpec:
     origin: Path = Path(".")
     key: str = "plant.components"
     schedule: str = "gauss-seidel"
+    inputs: tuple[str, ...] = ()             # the inputs the scenario drives (``component.variable``)
 
 
 # ---- reading -------------------------------------------------------------------------
@@ -205,6 +206,9 @@ def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str,
         if (a.unit or "") != (b.unit or ""):
             raise InputError(f"connection {c}: unit mismatch, {c.start}.{c.start_var} in {a.unit or 'no unit'} and "
                              f"{c.end}.{c.end_var} in {b.unit or 'no unit'}", file=file, key=spec.key)
+        if f"{c.end}.{c.end_var}" in scenario_inputs + spec.inputs:
+            raise InputError(f"input {c.end}.{c.end_var} is connected ({c}) and a control input of the scenario",
+                             file=file, key=spec.key)
         if (c.end, c.end_var) in wired:
             raise InputError(f"input {c.end}.{c.end_var} is connected twice ({wired[c.end, c.end_var]} and {c})",
                              file=file, key=spec.key)
@@ -212,12 +216,12 @@ def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str,
     for name, inf in infos.items():
         for v in inf.inputs:
             full = f"{name}.{v}"
-            if ((name, v) not in wired and full not in scenario_inputs and full not in spec.parameters
+            if ((name, v) not in wired and full not in scenario_inputs + spec.inputs and full not in spec.parameters
                     and inf.variables[v].start is None):
                 raise InputError(f"input {full} of component {name!r} is not connected and has no start value: "
                                  "connect it, set it in plant.parameters or make it a system input", file=file,
                                  key=spec.key)
-    order = _connection_order(spec, wired, file)
+    order = _connection_order(spec, infos, wired, file)
     return SystemFacts(spec, infos, _system_info(spec, infos), order, _schedule_order(spec))
 
 
@@ -230,15 +234,18 @@ def _variable(infos: dict[str, FMUInfo], spec: SystemSpec, comp: str, var: str) 
     return infos[comp].variables[var]
 
 
-def _connection_order(spec: SystemSpec, wired: dict[tuple[str, str], Connection], file: str) -> list[Connection]:
+def _connection_order(spec: SystemSpec, infos: dict[str, FMUInfo], wired: dict[tuple[str, str], Connection],
+                      file: str) -> list[Connection]:
     """The connections in dependency order: a connection from ``a.y`` comes after every
-    connection into an input of ``a`` that ``y`` depends on. A cycle is an algebraic loop,
-    refused with its variables named."""
+    connection into an input of ``a`` that ``y`` depends on (an output that is a continuous
+    state depends on none: the master sets it; one that declares no dependencies, on every
+    input, as FMI says). A cycle is an algebraic loop, refused with its variables named."""
     deps = {name: _dependencies(p) for name, p in spec.components.items()}
 
     def before(c: Connection) -> list[Connection]:
-        d = deps[c.start].get(c.start_var, [])
-        ins = [i for i in read_info(spec.components[c.start], spec.components[c.start]).inputs] if d is None else d
+        inf = infos[c.start]
+        d = [] if c.start_var in inf.states else deps[c.start].get(c.start_var, [])
+        ins = list(inf.inputs) if d is None else d
         return [wired[c.start, i] for i in ins if (c.start, i) in wired]
 
     done: list[Connection] = []
