@@ -429,7 +429,8 @@ def open_loop(path, kind: str, duration: float, dt: float, parameters: dict | No
     initialization. Returns ``t``, the recorded variables (default: the continuous states in
     ME, the outputs in CS) at every ``every``-th master step and the last, and ``events``,
     the number of events handled."""
-    plant = open_plant(path, kind, instance_name="open-loop", structural=structural)
+    plant = open_plant(path, kind, instance_name="open-loop", structural=structural,
+                       driven=(*(inputs or {}), *(parameters or {})))
     n_steps = int(round(duration / dt))
     with plant:
         plant.setup(dict(parameters or {}))

@@ -47,5 +47,22 @@ def write_ssp(target: Path, components: dict[str, Path], connections: list[tuple
     return target
 
 
-# the gemseo-fmu mass-spring subsystems wired as OpenModelica's MassSpringSystem is
+# the gemseo-fmu mass-spring subsystems wired as OpenModelica's MassSpringSystem is, and
+# values for the parameters they export as inputs (MassSpringSystem's names without the prefix)
 MASS_SPRING = [("sub1.x1", "sub2.x1"), ("sub2.x2", "sub1.x2")]
+MASS_SPRING_VALUES = {"sub1.k1": 1.0, "sub1.k2": 2.0, "sub1.m1": 1.0, "sub2.k2": 2.0, "sub2.k3": 1.5, "sub2.m2": 0.5}
+
+# the flagship's plant as two FMUs (tests/fmus/two_state_x1, two_state_x2) and its wiring
+SPLIT = [("a.x1", "b.x1"), ("b.x2", "a.x2")]
+SPLIT_VARIABLES = {"x1": "a.x1", "x2": "b.x2", "u": "b.u"}
+
+
+def split_scenario(base: dict, a: Path, b: Path, **plant) -> dict:
+    """The flagship scenario ``base`` (a TOML table) with its plant the two FMUs ``a``
+    and ``b`` connected (:data:`SPLIT`), the verification off (it opens one FMU)."""
+    data = {**base, "plant": {k: v for k, v in base["plant"].items() if k != "fmu"}}
+    data["plant"].update(components=[{"name": "a", "fmu": str(a)}, {"name": "b", "fmu": str(b)}],
+                         connections=[list(c) for c in SPLIT], variables=SPLIT_VARIABLES, **plant)
+    data["verification"] = {"enabled": False}
+    data["gates"] = [g for g in base["gates"] if g["kind"] in ("critic_weights", "parameters")]
+    return data

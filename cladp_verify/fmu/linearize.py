@@ -54,7 +54,8 @@ def linearize(path: str | Path | SystemSpec, inputs: list[str], values: dict[str
         FMI 3.0 structural parameters, set in Configuration Mode.
     """
     try:
-        plant = open_plant(path, "ME", instance_name="linearization", structural=structural)
+        plant = open_plant(path, "ME", instance_name="linearization", structural=structural,
+                           driven=(*inputs, *(values or {})))
     except FMUError as e:
         if "but not ME" in e.message:
             raise FMUError("linearization needs Model Exchange derivatives; this FMU offers "

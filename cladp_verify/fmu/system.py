@@ -183,10 +183,11 @@ class SystemFacts:
 
 def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str, ...] = ()) -> SystemFacts:
     """Read and check ``spec``: every connection joins an output to an input of the same
-    type and unit, no input is wired twice, no input is left unconnected without a start
-    value (unless the scenario drives it, ``scenario_inputs``, or a parameter sets it),
-    and no cycle of direct dependencies (an algebraic loop). Each refusal names the
-    component and the variable."""
+    type and unit, no input is wired twice, every input is driven (connected, a control
+    input of the scenario, ``scenario_inputs``, or given a value in ``spec.parameters``: an
+    input left at its start value would be a silent part of the system, as the parameters
+    OpenModelica exports as inputs are), and no cycle of direct dependencies (an algebraic
+    loop). Each refusal names the component and the variable."""
     file = str(spec.origin)
     infos = {name: read_info(p, p) for name, p in spec.components.items()}
     if kind is not None:
@@ -216,11 +217,10 @@ def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str,
     for name, inf in infos.items():
         for v in inf.inputs:
             full = f"{name}.{v}"
-            if ((name, v) not in wired and full not in scenario_inputs + spec.inputs and full not in spec.parameters
-                    and inf.variables[v].start is None):
-                raise InputError(f"input {full} of component {name!r} is not connected and has no start value: "
-                                 "connect it, set it in plant.parameters or make it a system input", file=file,
-                                 key=spec.key)
+            if (name, v) not in wired and full not in scenario_inputs + spec.inputs and full not in spec.parameters:
+                raise InputError(f"input {full} of component {name!r} is not connected, not a control input and not "
+                                 "given a value: connect it, set it in plant.parameters (or an SSP parameter binding), "
+                                 "or make it a control input", file=file, key=spec.key)
     order = _connection_order(spec, infos, wired, file)
     return SystemFacts(spec, infos, _system_info(spec, infos), order, _schedule_order(spec))
 
@@ -308,11 +308,12 @@ def load_facts(source: Path | SystemSpec) -> SystemFacts:
 
 
 def open_plant(source: str | Path | SystemSpec, kind: str = "ME", instance_name: str = "plant",
-               structural: dict[str, int] | None = None) -> Plant | System:
-    """A :class:`Plant` for an FMU, a :class:`System` for an SSP file or a :class:`SystemSpec`."""
+               structural: dict[str, int] | None = None, driven: tuple[str, ...] = ()) -> Plant | System:
+    """A :class:`Plant` for an FMU, a :class:`System` for an SSP file or a :class:`SystemSpec`
+    (``driven``: the inputs and parameters the caller sets, ``component.variable``)."""
     if isinstance(source, SystemSpec) or Path(source).suffix == ".ssp":
         spec = source if isinstance(source, SystemSpec) else read_ssp(source)
-        return System(spec, kind, instance_name)
+        return System(spec, kind, instance_name, driven)
     return Plant(source, kind, instance_name=instance_name, structural=structural)
 
 
