@@ -390,7 +390,7 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str) -> Scenario:
                     gains, M["Gamma0"], fmu_path, state_vars, input_vars, symbols, defs, warnings, system=system)
 
 
-def _system(cfg: ScenarioConfig, path: Path):
+def _system(cfg: ScenarioConfig, path: Path) -> tuple[Path, Any]:
     """``(path, SystemSpec)`` of a plant made of several FMUs: the SSP file, or the
     scenario's components and connections (path: the scenario file)."""
     from .fmu import system
@@ -408,7 +408,7 @@ def _system(cfg: ScenarioConfig, path: Path):
 
 
 def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars: list[str], input_vars: list[str],
-                     system=None) -> None:
+                     system: Any = None) -> None:
     """Every FMU variable the scenario names must exist and play the part the scenario
     gives it, checked from the model description alone (nothing is extracted or compiled):
     structural parameters, the kind, states, inputs, the initial state and parameters. A

@@ -128,7 +128,8 @@ class PlantConfig(_Strict):
                             "connections and parameter bindings), relative to the scenario file; variables are named "
                             "`component.variable`")
     components: list[ComponentConfig] = Field(default_factory=list, description="a system of FMUs given here: "
-                                              "each component's name and FMU")
+                                              "`[[plant.components]]` tables of `name` (an identifier; its variables "
+                                              "are `name.variable`) and `fmu` (relative to the scenario file)")
     connections: list[tuple[str, str]] = Field(default_factory=list, description="the components' connections, "
                                                "each `[\"component.output\", \"component.input\"]`")
     schedule: Literal["gauss-seidel", "jacobi"] = Field("gauss-seidel", description="a system in Co-Simulation: "

@@ -6,7 +6,6 @@ Gauss-Seidel master written here on fmpy's own FMU2Slave."""
 from __future__ import annotations
 
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -20,7 +20,7 @@ import tempfile
 import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 from xml.etree import ElementTree
 
 import numpy as np
@@ -308,12 +308,13 @@ def load_facts(source: Path | SystemSpec) -> SystemFacts:
 
 
 def open_plant(source: str | Path | SystemSpec, kind: str = "ME", instance_name: str = "plant",
-               structural: dict[str, int] | None = None, driven: tuple[str, ...] = ()) -> Plant | System:
+               structural: dict[str, int] | None = None, driven: tuple[str, ...] = ()) -> Plant:
     """A :class:`Plant` for an FMU, a :class:`System` for an SSP file or a :class:`SystemSpec`
-    (``driven``: the inputs and parameters the caller sets, ``component.variable``)."""
+    (``driven``: the inputs and parameters the caller sets, ``component.variable``). A
+    system has the plant's interface without being one (typed as a plant for its callers)."""
     if isinstance(source, SystemSpec) or Path(source).suffix == ".ssp":
         spec = source if isinstance(source, SystemSpec) else read_ssp(source)
-        return System(spec, kind, instance_name, driven)
+        return cast(Plant, System(spec, kind, instance_name, driven))
     return Plant(source, kind, instance_name=instance_name, structural=structural)
 
 
