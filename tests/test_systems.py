@@ -278,3 +278,20 @@ def test_the_parameters_exported_as_inputs_must_be_given(made, tmp_path, capsys)
     write_ssp(tmp_path / "cascade.ssp", {"sub1": made["MassSpringSubSystem1"], "sub2": made["MassSpringSubSystem2"]},
               MASS_SPRING[:1])
     assert "input sub2.m2 of component 'sub2'" in _refused(tmp_path, capsys, data)
+
+
+def test_events_of_any_component_are_handled_as_for_one_fmu(made):
+    """The bouncing ball (state events that reset its velocity) beside the events
+    mass-spring-damper (a state event and a time event every second) in one system: every
+    event of either is located and handled, the ball bounces as alone (its apex after the
+    first bounce at e^2 h(0)), the mass moves as alone."""
+    ball, msd = own("bouncing_ball", made["out"]), own("events_msd", made["out"])
+    spec = from_scenario([("ball", str(ball)), ("msd", str(msd))], [], made["out"])
+    both = simulation.open_loop(spec, "ME", 2.0, 1e-3, inputs={"ball.f": 0.0, "msd.u": 0.0},
+                                record=["ball.h", "msd.pos"])
+    alone = {n: simulation.open_loop(p, "ME", 2.0, 1e-3, inputs={u: 0.0}, record=[x])
+             for n, p, u, x in (("ball", ball, "f", "h"), ("msd", msd, "u", "pos"))}
+    assert both["events"] == alone["ball"]["events"] + alone["msd"]["events"]
+    assert alone["ball"]["events"] == 8 and alone["msd"]["events"] >= 3
+    assert np.max(np.abs(both["ball.h"] - alone["ball"]["h"])) < 1e-12
+    assert np.max(np.abs(both["msd.pos"] - alone["msd"]["pos"])) < 1e-12
