@@ -839,6 +839,17 @@ def _cmd_fmu(args) -> int:
         out = build.build_fmu(args.path, args.output)
         print(out)
         return EXIT_OK
+    if Path(args.path).suffix == ".ssp":                # a system of FMUs: its components and connections
+        from .fmu import system
+        sys_facts = system.load_facts(Path(args.path), driven=False)
+        if args.json:
+            print(json.dumps({**sys_facts.info.as_dict(), "components": {n: str(p) for n, p in
+                                                                         sys_facts.spec.components.items()},
+                              "connections": [str(c) for c in sys_facts.order]}, indent=2))
+        else:
+            from .text import printable
+            print("\n".join(printable(line) for line in system.describe(sys_facts)))
+        return EXIT_OK
     folder, _ = build.prepare(args.path)
     facts = info.read_info(folder, args.path, dict(_structural(item) for item in args.structural))
     d = facts.as_dict()

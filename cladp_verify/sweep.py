@@ -110,6 +110,8 @@ def plan(scn, variations: list[Variation], runs: int, seed: int) -> list[dict]:
 
 def _fmu_parameters(scn) -> dict:
     from .fmu.info import read_info
+    from .fmu.system import refuse_system
+    refuse_system(scn, "a sweep (it ships the plant FMU's bytes to its workers)")
     info = read_info(scn.fmu_path, scn.fmu_path)
     return {p: info.variables[p].start for p in info.parameters}
 
@@ -134,6 +136,8 @@ class Bundle:
 
         from .files import read_input
         from .fmu.build import MAX_ARCHIVE, FMUError, checked_fmu, content_hash
+        from .fmu.system import refuse_system
+        refuse_system(scn, "a sweep (it ships the plant FMU's bytes to its workers)")
         path = scn.fmu_path
         listed = checked_fmu(path)        # nothing but files in a folder; an archive within the limits
         if listed is not None:            # an unzipped FMU travels as an archive
@@ -573,6 +577,8 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     if scheduler is None:
         start_worker_server()                     # workers import while the sweep is planned
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
+    from .fmu.system import refuse_system
+    refuse_system(scn, "a sweep (it ships the plant FMU's bytes to its workers)")
     from .files import claim, mark
     from .pipeline import folder_name
     out = claim(out or Path("reports") / f"sweep_{folder_name(scn.name)}")     # new, empty or a sweep's: refused else

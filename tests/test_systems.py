@@ -295,3 +295,26 @@ def test_events_of_any_component_are_handled_as_for_one_fmu(made):
     assert alone["ball"]["events"] == 8 and alone["msd"]["events"] >= 3
     assert np.max(np.abs(both["ball.h"] - alone["ball"]["h"])) < 1e-12
     assert np.max(np.abs(both["msd.pos"] - alone["msd"]["pos"])) < 1e-12
+
+
+def test_fmu_inspect_on_an_ssp_lists_components_connections_and_the_inputs_to_drive(made, capsys):
+    assert main(["fmu", "inspect", str(made["cascade.ssp"])]) == 0
+    out = capsys.readouterr().out
+    assert "sub1: MassSpringSubSystem1 (FMI 2.0, ME, CS, 2 states)" in out and "  sub1.x1 -> sub2.x1" in out
+    assert "inputs to drive (a control input of the scenario, or a value in plant.parameters): sub1.k1" in out
+    assert "sub1._D_outputAlias_x1" in out                   # the system's states, as one FMU's
+
+
+@pytest.mark.parametrize("command", [["export", "RESULTS", "-o", "p.fmu", "--ssp", "loop.ssp"],
+                                     ["sweep", "SCENARIO", "--runs", "2", "--vary", "x0=uniform(-1,1)"]])
+def test_commands_that_take_one_plant_fmu_refuse_a_system_in_one_line(made, tmp_path, capsys, command):
+    path = tmp_path / "split.toml"
+    path.write_text(tomli_w.dumps(split_scenario(_flagship(), made["a"], made["b"], x0=[-1.0, -1.0])))
+    if command[0] == "export":
+        assert main(["run", str(path), "--out", str(tmp_path / "r"), "--set", "duration=0.1"]) == 0
+        capsys.readouterr()
+    args = [{"RESULTS": str(tmp_path / "r"), "SCENARIO": str(path)}.get(a, a) for a in command]
+    args = [str(tmp_path / a) if a.endswith((".fmu", ".ssp")) else a for a in args]
+    assert main(args + (["--out", str(tmp_path / "sw")] if command[0] == "sweep" else [])) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "[plant.components]" in err and "a plant made of several FMUs is not" in err

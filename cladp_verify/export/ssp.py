@@ -33,6 +33,8 @@ def plant_outputs(scn) -> list[str]:
     A state no output carries is refused (``plant.variables.<state>``): SSP masters such
     as libcosim take connections from outputs only."""
     from ..fmu.info import read_info
+    from ..fmu.system import refuse_system
+    refuse_system(scn, "export --ssp (the closed loop's SSP holds the plant FMU and the controller)")
     info = read_info(scn.fmu_path, scn.fmu_path)
     found = []
     for name, var in zip(scn.config.system.states, scn.state_vars):

@@ -181,13 +181,15 @@ class SystemFacts:
     components: list[str]
 
 
-def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str, ...] = ()) -> SystemFacts:
+def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str, ...] = (),
+          driven: bool = True) -> SystemFacts:
     """Read and check ``spec``: every connection joins an output to an input of the same
     type and unit, no input is wired twice, every input is driven (connected, a control
     input of the scenario, ``scenario_inputs``, or given a value in ``spec.parameters``: an
     input left at its start value would be a silent part of the system, as the parameters
     OpenModelica exports as inputs are), and no cycle of direct dependencies (an algebraic
-    loop). Each refusal names the component and the variable."""
+    loop; ``driven = False`` skips the inputs' check, for a description). Each refusal names
+    the component and the variable."""
     file = str(spec.origin)
     infos = {name: read_info(p, p) for name, p in spec.components.items()}
     if kind is not None:
@@ -217,7 +219,8 @@ def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str,
     for name, inf in infos.items():
         for v in inf.inputs:
             full = f"{name}.{v}"
-            if (name, v) not in wired and full not in scenario_inputs + spec.inputs and full not in spec.parameters:
+            if (driven and (name, v) not in wired and full not in scenario_inputs + spec.inputs
+                    and full not in spec.parameters):
                 raise InputError(f"input {full} of component {name!r} is not connected, not a control input and not "
                                  "given a value: connect it, set it in plant.parameters (or an SSP parameter binding), "
                                  "or make it a control input", file=file, key=spec.key)
@@ -303,8 +306,34 @@ def _system_info(spec: SystemSpec, infos: dict[str, FMUInfo]) -> FMUInfo:
                    has_sources=all(inf.has_sources for inf in infos.values()))
 
 
-def load_facts(source: Path | SystemSpec) -> SystemFacts:
-    return facts(source if isinstance(source, SystemSpec) else read_ssp(source))
+def load_facts(source: Path | SystemSpec, driven: bool = True) -> SystemFacts:
+    return facts(source if isinstance(source, SystemSpec) else read_ssp(source), driven=driven)
+
+
+def describe(f: SystemFacts) -> list[str]:
+    """The system's components, connections and schedule, above its variables as one FMU's
+    (``fmu inspect`` on an SSP)."""
+    lines = [f"system {f.spec.name} ({f.spec.origin})", "components:"]
+    lines += [f"  {n}: {inf.model_name} (FMI {inf.fmi_version}, {', '.join(inf.kinds)}, {inf.n_states} states)"
+              for n, inf in f.infos.items()]
+    lines += ["connections, in dependency order:"] + [f"  {c}" for c in f.order]
+    lines += ["Co-Simulation schedule (gauss-seidel): " + ", ".join(f.components)]
+    if f.spec.parameters:
+        lines += ["parameter bindings: " + ", ".join(f"{k} = {v:g}" for k, v in f.spec.parameters.items())]
+    wired = {f"{c.end}.{c.end_var}" for c in f.spec.connections}
+    free = [v for v in f.info.inputs if v not in wired and v not in f.spec.parameters]
+    lines += ["inputs to drive (a control input of the scenario, or a value in plant.parameters): "
+              + (", ".join(free) or "none")]
+    return lines + f.info.describe()
+
+
+def refuse_system(scn: Any, what: str) -> None:
+    """:class:`InputError` for a command that takes one plant FMU, on a scenario whose plant
+    is a system."""
+    if getattr(scn, "system", None) is not None:
+        key = "plant.ssp" if scn.config.plant.ssp else "plant.components"
+        raise InputError(f"{what} takes a plant of one FMU; a plant made of several FMUs is not supported there yet",
+                         file=str(scn.path), key=key)
 
 
 def open_plant(source: str | Path | SystemSpec, kind: str = "ME", instance_name: str = "plant",
