@@ -85,6 +85,36 @@ def bench_closed_loop():
                    f"{res.final.history_stack.replacements} stack replacements")
 
 
+def bench_system():
+    """Row 1s: the flagship's plant split into two FMUs (tests/fmus/two_state_x1, _x2,
+    connected), its closed loop (the compiled kernel's fast loop, ME) against fmpy's open
+    loop of the one FMU with the same steps (issue 30)."""
+    import tomli_w
+    sys.path.insert(0, str(ROOT / "tests"))
+    import tomllib
+
+    from foreign import own
+    from systems import split_scenario
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        a, b = own("two_state_x1", out), own("two_state_x2", out)
+        data = split_scenario(tomllib.loads(FLAGSHIP.read_text()), a, b)
+        path = out / "split.toml"
+        path.write_text(tomli_w.dumps(data))
+        scn = scenario.load(path)
+        simulation.simulate(scenario.load(path, ["duration=0.2"]))             # warm caches
+        res = simulation.simulate(scn)
+        closed = median_time(lambda: simulation.simulate(scn), 3)
+        fmpy_loop = open_loop_fmpy(scenario.load(FLAGSHIP), "ME")
+        fmpy_loop()
+        opened = median_time(fmpy_loop, 3)
+    ratio = closed / opened
+    report("1s flagship split in two FMUs, closed loop / fmpy open loop of the one FMU (ME, 10 s, 1 ms)", ratio,
+           "<= 2x", ratio <= 2 and res.status == "completed" and res.settings.fast_loop, "x",
+           f"closed {closed:.3f} s ({res.settings.kernel} kernel, fast loop {res.settings.fast_loop}), "
+           f"simulate_fmu {opened:.3f} s, {res.settings.steps} steps")
+
+
 def bench_naive():
     """Row 2: against the straightforward per-point Python port of the published code."""
     from naive import NaiveController
@@ -353,7 +383,7 @@ def bench_sweep():
            f"{times[1]:.1f} s on 1 worker, {times[2]:.1f} s on 2 (start-up included)")
 
 
-BENCHES = {"closed_loop": bench_closed_loop, "naive": bench_naive, "points": bench_points, "compile": bench_compile,
+BENCHES = {"closed_loop": bench_closed_loop, "system": bench_system, "naive": bench_naive, "points": bench_points, "compile": bench_compile,
            "allocations": bench_allocations, "memory": None, "startup": bench_startup, "sweep": bench_sweep,
            "verification": bench_verification}
 
