@@ -303,6 +303,8 @@ def test_fmu_inspect_on_an_ssp_lists_components_connections_and_the_inputs_to_dr
     assert "sub1: MassSpringSubSystem1 (FMI 2.0, ME, CS, 2 states)" in out and "  sub1.x1 -> sub2.x1" in out
     assert "inputs to drive (a control input of the scenario, or a value in plant.parameters): sub1.k1" in out
     assert "sub1._D_outputAlias_x1" in out                   # the system's states, as one FMU's
+    assert main(["init", str(made["cascade.ssp"]), "-o", str(made["out"] / "i.toml")]) == 2
+    assert "init writes a scenario for one FMU" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("command", [["export", "RESULTS", "-o", "p.fmu", "--ssp", "loop.ssp"],
