@@ -6,6 +6,7 @@ Gauss-Seidel master written here on fmpy's own FMU2Slave."""
 from __future__ import annotations
 
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -165,6 +166,8 @@ def test_the_flagship_split_in_two_fmus_is_the_same_run_in_model_exchange(made, 
     for key in ("x", "u", "Wc", "Wa", "theta"):
         assert np.max(np.abs(mono.series[key] - split.series[key])) <= 1e-12, key
     assert split.fmu["model_name"] == "split" and split.names.state_variables == ["a.x1", "b.x2"]
+    assert [c["model_name"] for c in split.fmu["components"]] == ["two_state_x1", "two_state_x2"]
+    assert split.fmu["connections"] == ["a.x1 -> b.x1", "b.x2 -> a.x2"] and split.fmu["schedule"] == "gauss-seidel: a, b"
 
 
 def _gauss_seidel_fmpy(made, dt: float, n: int, u, jacobi: bool = False) -> np.ndarray:
@@ -320,3 +323,40 @@ def test_commands_that_take_one_plant_fmu_refuse_a_system_in_one_line(made, tmp_
     assert main(args + (["--out", str(tmp_path / "sw")] if command[0] == "sweep" else [])) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "[plant.components]" in err and "a plant made of several FMUs is not" in err
+
+
+def _archive(path: Path, members: dict[str, bytes]) -> Path:
+    import zipfile
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return path
+
+
+BAD_SSPS = {
+    "no ssd": ({"resources/x.txt": b"x"}, "no SystemStructure.ssd in the SSP"),
+    "not xml": ({"SystemStructure.ssd": b"<ssd:"}, "SystemStructure.ssd is not XML"),
+    "a member outside": ({"../evil.ssd": b"x", "SystemStructure.ssd": b"x"}, "would be written outside"),
+    "a component outside": ({"SystemStructure.ssd": (
+        b'<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+        b'version="1.0" name="s"><ssd:System name="s"><ssd:Elements><ssd:Component name="a" source="../../etc/x.fmu"/>'
+        b'</ssd:Elements></ssd:System></ssd:SystemStructureDescription>')}, "is not an FMU inside the SSP"),
+}
+
+
+@pytest.mark.parametrize("case", BAD_SSPS)
+def test_a_broken_or_hostile_ssp_is_one_line(made, tmp_path, capsys, case):
+    members, words = BAD_SSPS[case]
+    data = tomllib.loads(CASCADE)
+    data["plant"]["ssp"] = str(_archive(tmp_path / "bad.ssp", members))
+    err = _refused(tmp_path, capsys, data)
+    assert words in err and "[plant.ssp]" in err, err
+    assert not (tmp_path.parent / "evil.ssd").exists()
+
+
+def test_a_connection_to_a_missing_variable_names_it(made, tmp_path, capsys):
+    data = split_scenario(_flagship(), made["a"], made["b"])
+    data["plant"]["connections"] = [["a.x1", "b.x1"], ["b.x2", "a.y"]]
+    assert "component 'a' has no real variable 'y'" in _refused(tmp_path, capsys, data)
+    data["plant"]["connections"] = [["a.x1", "b.x1"], ["a.x1", "a.x2"], ["b.x2", "a.x2"]]
+    assert "input a.x2 is connected twice" in _refused(tmp_path, capsys, data)

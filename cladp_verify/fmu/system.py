@@ -17,7 +17,6 @@ its inputs held, in a stated schedule (:data:`SCHEDULES`).
 from __future__ import annotations
 
 import tempfile
-import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, cast
@@ -25,7 +24,7 @@ from xml.etree import ElementTree
 
 import numpy as np
 
-from ..errors import FMUCallError, InputError
+from ..errors import FMUCallError, FMUError, InputError
 from .info import FMUInfo, VariableInfo, read_info
 from .plant import Exchange, Plant, Selection
 
@@ -133,18 +132,27 @@ def from_scenario(components: list[tuple[str, str]], connections: list[tuple[str
 
 
 def _unpacked(path: Path, key: str) -> Path:
-    """The SSP's folder: itself, or the archive extracted (members checked to stay inside)."""
-    if path.is_dir():
-        return path
-    if not zipfile.is_zipfile(path):
-        raise InputError("not an SSP (neither a zip archive nor a folder)", file=str(path), key=key)
-    target = Path(tempfile.mkdtemp(prefix="cladp-ssp-"))
-    with zipfile.ZipFile(path) as z:
-        for m in z.infolist():
-            dest = (target / m.filename).resolve()
-            if not dest.is_relative_to(target.resolve()):
-                raise InputError(f"archive member {m.filename!r} leaves the SSP", file=str(path), key=key)
-        z.extractall(target)
+    """The SSP's folder: itself, or the archive extracted once into the cache by content
+    hash (the limits and the member check of FMU archives, :mod:`.build`)."""
+    import os
+    import shutil
+
+    from . import build
+    try:
+        build.checked_fmu(path)
+        if path.is_dir():
+            return path
+        target = build.cache_root() / "ssp" / build.content_hash(path)
+        if not (target / "SystemStructure.ssd").is_file():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=".partial-"))
+            build.safe_extract(path, tmp)
+            try:
+                os.replace(tmp, target)
+            except OSError:                              # another process extracted it first
+                shutil.rmtree(tmp, ignore_errors=True)
+    except FMUError as e:
+        raise InputError(f"not a readable SSP: {e.message}", file=str(path), key=key) from None
     return target
 
 
@@ -225,7 +233,7 @@ def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str,
                                  "given a value: connect it, set it in plant.parameters (or an SSP parameter binding), "
                                  "or make it a control input", file=file, key=spec.key)
     order = _connection_order(spec, infos, wired, file)
-    return SystemFacts(spec, infos, _system_info(spec, infos), order, _schedule_order(spec))
+    return SystemFacts(spec, infos, _system_info(spec, infos, order), order, _schedule_order(spec))
 
 
 def _variable(infos: dict[str, FMUInfo], spec: SystemSpec, comp: str, var: str) -> VariableInfo:
@@ -286,7 +294,23 @@ def _schedule_order(spec: SystemSpec) -> list[str]:
     return order
 
 
-def _system_info(spec: SystemSpec, infos: dict[str, FMUInfo]) -> FMUInfo:
+@dataclass(frozen=True)
+class SystemInfo(FMUInfo):
+    """The facts of a system as one FMU's, with its components, connections (in dependency
+    order) and schedule, which :meth:`as_dict` records too (results, reports)."""
+
+    components: dict[str, FMUInfo] = field(default_factory=dict, repr=False)
+    connections: tuple[str, ...] = ()
+    schedule: str = ""
+
+    def as_dict(self) -> dict:
+        return {**super().as_dict(), "schedule": self.schedule, "connections": list(self.connections),
+                "components": [{"name": n, "model_name": inf.model_name, "path": str(inf.path),
+                                "fmi_version": inf.fmi_version, "generation_tool": inf.generation_tool,
+                                "guid": inf.guid} for n, inf in self.components.items()]}
+
+
+def _system_info(spec: SystemSpec, infos: dict[str, FMUInfo], order: list[Connection]) -> FMUInfo:
     """The system as one :class:`FMUInfo`: every variable named ``component.variable``
     with its value reference made unique (``index << 32 | vr``)."""
     variables: dict[str, VariableInfo] = {}
@@ -298,12 +322,14 @@ def _system_info(spec: SystemSpec, infos: dict[str, FMUInfo]) -> FMUInfo:
             lists[k] += [f"{name}.{v}" for v in getattr(inf, k)]
     kinds = tuple(k for k in ("ME", "CS") if all(k in inf.kinds for inf in infos.values()))
     first = next(iter(infos.values()))
-    return FMUInfo(path=spec.origin, model_name=spec.name, fmi_version=first.fmi_version, kinds=kinds,
+    return SystemInfo(path=spec.origin, model_name=spec.name, fmi_version=first.fmi_version, kinds=kinds,
                    model_identifier={}, generation_tool="system of " + ", ".join(infos), guid="", variables=variables,
                    states=tuple(lists["states"]), inputs=tuple(lists["inputs"]), outputs=tuple(lists["outputs"]),
                    parameters=tuple(lists["parameters"]),
                    event_indicators=sum(inf.event_indicators for inf in infos.values()),
-                   has_sources=all(inf.has_sources for inf in infos.values()))
+                   has_sources=all(inf.has_sources for inf in infos.values()), components=dict(infos),
+                   connections=tuple(str(c) for c in order),
+                   schedule=f"{spec.schedule}: {', '.join(_schedule_order(spec))}")
 
 
 def load_facts(source: Path | SystemSpec, driven: bool = True) -> SystemFacts:
