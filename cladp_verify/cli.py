@@ -887,13 +887,12 @@ def _cmd_init(args) -> int:
     from .files import write_text
     from .fmu.info import read_info
     structural = dict(_structural(item) for item in args.structural)
-    if Path(args.fmu).suffix == ".ssp":
-        raise InputError("init writes a scenario for one FMU; for a system write plant.ssp into a scenario, with "
-                         "`cladp-verify fmu inspect` listing its states and the inputs to drive", file=args.fmu,
-                         key="fmu")
     from .fmu.build import prepare
-    folder, _ = prepare(args.fmu)
-    name = scaffold.identifier(read_info(folder, args.fmu).model_name, set()).lower()
+    if Path(args.fmu).suffix == ".ssp":                 # a system of FMUs, named by its SSP
+        name = scaffold.identifier(Path(args.fmu).stem, set()).lower()
+    else:
+        folder, _ = prepare(args.fmu)
+        name = scaffold.identifier(read_info(folder, args.fmu).model_name, set()).lower()
     out = Path(args.output or f"{name}.toml").absolute()
     from .files import output_file
     output_file(out, "--output")                     # a folder or a FIFO is refused, even with --force

@@ -88,8 +88,11 @@ def scenario_text(fmu: str | Path, out: str | Path, kind: str | None = None,
     with no input, or no state (none listed, and no output to take as one on a
     Co-Simulation-only FMU), is refused (:class:`InputError`, one line)."""
     fmu, out = Path(fmu), Path(out)
-    folder, _ = build.prepare(fmu)
-    info = read_info(folder, fmu, structural)
+    if fmu.suffix == ".ssp":
+        info = _system_info(fmu)
+    else:
+        folder, _ = build.prepare(fmu)
+        info = read_info(folder, fmu, structural)
     kind = kind or ("ME" if "ME" in info.kinds else "CS")
     _refuse_without_input_or_state(info, fmu)
     fmu_states = list(info.states) if info.states else info.expanded(info.outputs)
@@ -105,7 +108,7 @@ def scenario_text(fmu: str | Path, out: str | Path, kind: str | None = None,
                mapping={a: b for a, b in zip(x + u, fmu_states + inputs) if a != b}, held=held,
                basis=basis, design=point_design(n, len(basis)), x0=[1.0] + [0.0] * (n - 1), lin=lin, num=_num,
                eye=_eye, placeholder_Y=[[x[i] if i == j else 0 for j in range(n)] for i in range(n)],
-               unreferenced=None)
+               unreferenced=None, system=fmu.suffix == ".ssp")
     unusable = _degenerate(lin[0], lin[1], structural) if lin is not None else None
     if unusable:                                # placeholders marked FILL IN, as without a linearization
         lin = ctx["lin"] = None
@@ -120,6 +123,17 @@ def scenario_text(fmu: str | Path, out: str | Path, kind: str | None = None,
                    f0=[_num(v) for v in f0] if _off_equilibrium(A, f0) else None,
                    unreferenced=_off_equilibrium(A, f0) or _no_lqr_reference(A, B))
     return _ENV.get_template("scenario.toml.j2").render(**ctx)
+
+
+def _system_info(ssp: Path) -> FMUInfo:
+    """An SSP system's facts as one FMU's (:mod:`cladp_verify.fmu.system`), its inputs the
+    components' inputs that no connection and no parameter binding drives."""
+    from dataclasses import replace
+
+    from .fmu import system
+    f = system.load_facts(ssp, driven=False)
+    wired = {f"{c.end}.{c.end_var}" for c in f.spec.connections}
+    return replace(f.info, inputs=tuple(v for v in f.info.inputs if v not in wired and v not in f.spec.parameters))
 
 
 GRID_STATES = 4     # up to this many states the extrapolation points are a grid (5 per axis to 3, 3 at 4)

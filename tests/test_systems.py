@@ -306,8 +306,6 @@ def test_fmu_inspect_on_an_ssp_lists_components_connections_and_the_inputs_to_dr
     assert "sub1: MassSpringSubSystem1 (FMI 2.0, ME, CS, 2 states)" in out and "  sub1.x1 -> sub2.x1" in out
     assert "inputs to drive (a control input of the scenario, or a value in plant.parameters): sub1.k1" in out
     assert "sub1._D_outputAlias_x1" in out                   # the system's states, as one FMU's
-    assert main(["init", str(made["cascade.ssp"]), "-o", str(made["out"] / "i.toml")]) == 2
-    assert "init writes a scenario for one FMU" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("command", [["export", "RESULTS", "-o", "p.fmu", "--ssp", "loop.ssp"],
@@ -360,3 +358,16 @@ def test_a_connection_to_a_missing_variable_names_it(made, tmp_path, capsys):
     assert "component 'a' has no real variable 'y'" in _refused(tmp_path, capsys, data)
     data["plant"]["connections"] = [["a.x1", "b.x1"], ["a.x1", "a.x2"], ["b.x2", "a.x2"]]
     assert "input a.x2 is connected twice" in _refused(tmp_path, capsys, data)
+
+
+@pytest.mark.slow
+def test_init_on_an_ssp_writes_a_scenario_that_passes_its_gates_unedited(made, tmp_path, capsys):
+    """`init` on the cascade's SSP with the control named: the inputs nobody drives but the
+    control held at their start values in plant.parameters (component.variable), the
+    composite linearized, `ssp = ...` in [plant]; `gate` passes on it as written."""
+    out = tmp_path / "cascade.toml"
+    assert main(["init", str(made["cascade.ssp"]), "-o", str(out), "--control", "sub1.x2"]) == 0
+    text = out.read_text()
+    assert 'ssp = "' in text and '"sub2.m2" = 1.0' in text and 'sub1_x2 = "sub1.x2"' in text
+    assert main(["gate", str(out), "--out-root", str(tmp_path / "reports")]) == 0
+    assert "critic_weights" in capsys.readouterr().out
