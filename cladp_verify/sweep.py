@@ -111,8 +111,12 @@ def plan(scn, variations: list[Variation], runs: int, seed: int) -> list[dict]:
 def _fmu_parameters(scn) -> dict:
     from .fmu.info import read_info
     from .fmu.system import refuse_system
-    refuse_system(scn, "a sweep (it ships the plant FMU's bytes to its workers)")
-    info = read_info(scn.fmu_path, scn.fmu_path)
+    refuse_system(scn, "a sweep (it ships the plant's file to its workers)", ssp=True)
+    if scn.system is not None:
+        from .fmu.system import facts
+        info = facts(scn.system).info
+    else:
+        info = read_info(scn.fmu_path, scn.fmu_path)
     return {p: info.variables[p].start for p in info.parameters}
 
 
@@ -137,8 +141,8 @@ class Bundle:
         from .files import read_input
         from .fmu.build import MAX_ARCHIVE, FMUError, checked_fmu, content_hash
         from .fmu.system import refuse_system
-        refuse_system(scn, "a sweep (it ships the plant FMU's bytes to its workers)")
-        path = scn.fmu_path
+        refuse_system(scn, "a sweep (it ships the plant's file to its workers)", ssp=True)
+        path = scn.fmu_path                # an FMU, or an SSP file with its components inside
         listed = checked_fmu(path)        # nothing but files in a folder; an archive within the limits
         if listed is not None:            # an unzipped FMU travels as an archive
             buf = io.BytesIO()
@@ -173,7 +177,8 @@ class Bundle:
             tmp = folder / f".{self.name}.{time.time_ns()}"
             tmp.write_bytes(self.scenario)
             tmp.replace(scenario)
-        sets = [f"plant.fmu={json_mod.dumps(str(folder / self.fmu_name))}"]
+        plant = "plant.ssp" if self.fmu_name.endswith(".ssp") else "plant.fmu"
+        sets = [f"{plant}={json_mod.dumps(str(folder / self.fmu_name))}"]
         if self.parameter_files:
             sets.append("plant.parameter_files=" + json_mod.dumps([str(folder / n) for _, n, _ in self.parameter_files]))
         return scenario, sets
@@ -578,7 +583,7 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
         start_worker_server()                     # workers import while the sweep is planned
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
     from .fmu.system import refuse_system
-    refuse_system(scn, "a sweep (it ships the plant FMU's bytes to its workers)")
+    refuse_system(scn, "a sweep (it ships the plant's file to its workers)", ssp=True)
     from .files import claim, mark
     from .pipeline import folder_name
     out = claim(out or Path("reports") / f"sweep_{folder_name(scn.name)}")     # new, empty or a sweep's: refused else

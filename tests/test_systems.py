@@ -320,7 +320,8 @@ def test_commands_that_take_one_plant_fmu_refuse_a_system_in_one_line(made, tmp_
     args = [str(tmp_path / a) if a.endswith((".fmu", ".ssp")) else a for a in args]
     assert main(args + (["--out", str(tmp_path / "sw")] if command[0] == "sweep" else [])) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "[plant.components]" in err and "a plant made of several FMUs is not" in err
+    assert err.count("\n") == 0 and "[plant.components]" in err and "a plant made of several FMUs" in err, err
+    assert "not supported there yet" in err
 
 
 def _archive(path: Path, members: dict[str, bytes]) -> Path:
@@ -371,3 +372,16 @@ def test_init_on_an_ssp_writes_a_scenario_that_passes_its_gates_unedited(made, t
     assert 'ssp = "' in text and '"sub2.m2" = 1.0' in text and 'sub1_x2 = "sub1.x2"' in text
     assert main(["gate", str(out), "--out-root", str(tmp_path / "reports")]) == 0
     assert "critic_weights" in capsys.readouterr().out
+
+
+def test_a_sweep_ships_an_ssp_plant_to_its_workers(made, tmp_path, capsys):
+    """The SSP is one file with its components inside: a sweep's workers get its bytes and
+    run the system from them (two short runs from drawn initial states)."""
+    import json
+    (tmp_path / "cascade.ssp").write_bytes(made["cascade.ssp"].read_bytes())
+    path = tmp_path / "cascade.toml"
+    path.write_text(CASCADE.replace("duration = 30.0", "duration = 1.0"))
+    assert main(["sweep", str(path), "--runs", "2", "--vary", "x0=uniform(-0.5,0.5)", "--workers", "1",
+                 "--out", str(tmp_path / "sw")]) in (0, 1)
+    summary = json.loads((tmp_path / "sw" / "sweep.json").read_text())
+    assert "2 runs, 0 failed" in capsys.readouterr().out, summary

@@ -353,13 +353,14 @@ def describe(f: SystemFacts) -> list[str]:
     return lines + f.info.describe()
 
 
-def refuse_system(scn: Any, what: str) -> None:
-    """:class:`InputError` for a command that takes one plant FMU, on a scenario whose plant
-    is a system."""
-    if getattr(scn, "system", None) is not None:
+def refuse_system(scn: Any, what: str, ssp: bool = False) -> None:
+    """:class:`InputError` for a command that takes one plant FMU (or, ``ssp``, an SSP
+    file too), on a scenario whose plant is a system (given as components)."""
+    if getattr(scn, "system", None) is not None and not (ssp and scn.config.plant.ssp):
         key = "plant.ssp" if scn.config.plant.ssp else "plant.components"
-        raise InputError(f"{what} takes a plant of one FMU; a plant made of several FMUs is not supported there yet",
-                         file=str(scn.path), key=key)
+        raise InputError(f"{what} takes a plant of one FMU{' or an SSP file' if ssp else ''}; a plant made of "
+                         f"several FMUs {'given as plant.components' if ssp else ''} is not supported there yet"
+                         .replace("  ", " "), file=str(scn.path), key=key)
 
 
 def open_plant(source: str | Path | SystemSpec, kind: str = "ME", instance_name: str = "plant",
