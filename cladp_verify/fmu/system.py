@@ -452,12 +452,16 @@ class System:
         """Resolve the connections in dependency order, when a state or an input changed."""
         if not self._dirty:
             return
-        if self._links is None:
-            self._links = [self._link(c) for c in self.facts.order]
-        for reader, writer, _ in self._links:
+        for reader, writer, _ in self._bound():
             reader.read_x()
             writer.write_u()
         self._dirty = False
+
+    def _bound(self) -> list[tuple[Exchange, Exchange, int]]:
+        """The connections bound to their calls, in dependency order (made once a set-up)."""
+        if self._links is None:
+            self._links = [self._link(c) for c in self.facts.order]
+        return self._links
 
     def _link(self, c: Connection) -> tuple[Exchange, Exchange, int]:
         """A connection as two bound calls sharing one buffer: get the output, set the input."""
@@ -582,10 +586,13 @@ class System:
             self.settle()
             for i in self._schedule:
                 step(i, t, h)
-        else:
+        else:                                 # each component's inputs from its sources' outputs as they are now
+            links = self._bound()
             for i in self._schedule:
-                self._dirty = True
-                self.settle()
+                for reader, writer, end in links:
+                    if end == i:
+                        reader.read_x()
+                        writer.write_u()
                 step(i, t, h)
         self._dirty = True
 
