@@ -166,15 +166,20 @@ def _inside(root: Path, source: str, path: Path, key: str) -> Path:
 # ---- the system's facts, and its validation ------------------------------------------
 
 
-def _dependencies(fmu: Path) -> dict[str, list[str] | None]:
-    """Each output's inputs it depends on (None: not declared, so every input)."""
+def _model_structure(fmu: Path) -> tuple[dict[str, list[str] | None], dict[str, str]]:
+    """Each output's inputs it depends on (None: not declared, so every input), and each
+    variable's unit, its own or its declared type's."""
     from fmpy import read_model_description
     md = read_model_description(str(fmu), validate=False)
     out: dict[str, list[str] | None] = {}
     for unknown in md.outputs:
         deps = unknown.dependencies
         out[unknown.variable.name] = None if deps is None else [d.name for d in deps if d.causality == "input"]
-    return out
+    units = {v.name: v.unit or getattr(v.declaredType, "unit", None) or "" for v in md.modelVariables}
+    return out, units
+
+
+_TYPE = {"Real": "Float64"}                  # FMI 2.0's Real is FMI 3.0's Float64
 
 
 @dataclass
@@ -205,18 +210,20 @@ def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str,
             if kind not in inf.kinds:
                 raise InputError(f"component {name!r} offers {', '.join(inf.kinds)}, not {kind}", file=file,
                                  key="plant.kind")
+    structure = {name: _model_structure(p) for name, p in spec.components.items()}
     wired: dict[tuple[str, str], Connection] = {}
     for c in spec.connections:
         a, b = _variable(infos, spec, c.start, c.start_var), _variable(infos, spec, c.end, c.end_var)
+        ua, ub = structure[c.start][1].get(c.start_var, ""), structure[c.end][1].get(c.end_var, "")
         if a.causality != "output" or b.causality != "input":
             raise InputError(f"connection {c}: {c.start}.{c.start_var} is {a.causality} and {c.end}.{c.end_var} is "
                              f"{b.causality}; a connection runs from an output to an input", file=file, key=spec.key)
-        if a.type != b.type or a.size != b.size:
+        if _TYPE.get(a.type, a.type) != _TYPE.get(b.type, b.type) or a.size != b.size:
             raise InputError(f"connection {c}: {c.start}.{c.start_var} is {a.type}[{a.size}], {c.end}.{c.end_var} "
                              f"is {b.type}[{b.size}]", file=file, key=spec.key)
-        if (a.unit or "") != (b.unit or ""):
-            raise InputError(f"connection {c}: unit mismatch, {c.start}.{c.start_var} in {a.unit or 'no unit'} and "
-                             f"{c.end}.{c.end_var} in {b.unit or 'no unit'}", file=file, key=spec.key)
+        if ua != ub:
+            raise InputError(f"connection {c}: unit mismatch, {c.start}.{c.start_var} in {ua or 'no unit'} and "
+                             f"{c.end}.{c.end_var} in {ub or 'no unit'}", file=file, key=spec.key)
         if f"{c.end}.{c.end_var}" in scenario_inputs + spec.inputs:
             raise InputError(f"input {c.end}.{c.end_var} is connected ({c}) and a control input of the scenario",
                              file=file, key=spec.key)
@@ -232,7 +239,7 @@ def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str,
                 raise InputError(f"input {full} of component {name!r} is not connected, not a control input and not "
                                  "given a value: connect it, set it in plant.parameters (or an SSP parameter binding), "
                                  "or make it a control input", file=file, key=spec.key)
-    order = _connection_order(spec, infos, wired, file)
+    order = _connection_order(spec, infos, {n: d for n, (d, _) in structure.items()}, wired, file)
     return SystemFacts(spec, infos, _system_info(spec, infos, order), order, _schedule_order(spec))
 
 
@@ -245,13 +252,12 @@ def _variable(infos: dict[str, FMUInfo], spec: SystemSpec, comp: str, var: str) 
     return infos[comp].variables[var]
 
 
-def _connection_order(spec: SystemSpec, infos: dict[str, FMUInfo], wired: dict[tuple[str, str], Connection],
-                      file: str) -> list[Connection]:
+def _connection_order(spec: SystemSpec, infos: dict[str, FMUInfo], deps: dict[str, dict[str, list[str] | None]],
+                      wired: dict[tuple[str, str], Connection], file: str) -> list[Connection]:
     """The connections in dependency order: a connection from ``a.y`` comes after every
     connection into an input of ``a`` that ``y`` depends on (an output that is a continuous
     state depends on none: the master sets it; one that declares no dependencies, on every
     input, as FMI says). A cycle is an algebraic loop, refused with its variables named."""
-    deps = {name: _dependencies(p) for name, p in spec.components.items()}
 
     def before(c: Connection) -> list[Connection]:
         inf = infos[c.start]
