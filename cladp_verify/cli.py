@@ -877,6 +877,17 @@ def _cmd_fmu(args) -> int:
         out = build.build_fmu(args.path, args.output)
         print(out)
         return EXIT_OK
+    if Path(args.path).suffix == ".ssp":                # a system of FMUs: its components and connections
+        from .fmu import system
+        sys_facts = system.load_facts(Path(args.path), driven=False)
+        if args.json:
+            print(json.dumps({**sys_facts.info.as_dict(), "components": {n: str(p) for n, p in
+                                                                         sys_facts.spec.components.items()},
+                              "connections": [str(c) for c in sys_facts.order]}, indent=2))
+        else:
+            from .text import printable
+            print("\n".join(printable(line) for line in system.describe(sys_facts)))
+        return EXIT_OK
     folder, _ = build.prepare(args.path)
     facts = info.read_info(folder, args.path, dict(_structural(item) for item in args.structural))
     d = facts.as_dict()
@@ -915,8 +926,11 @@ def _cmd_init(args) -> int:
     from .fmu.info import read_info
     structural = dict(_structural(item) for item in args.structural)
     from .fmu.build import prepare
-    folder, _ = prepare(args.fmu)
-    name = scaffold.identifier(read_info(folder, args.fmu).model_name, set()).lower()
+    if Path(args.fmu).suffix == ".ssp":                 # a system of FMUs, named by its SSP
+        name = scaffold.identifier(Path(args.fmu).stem, set()).lower()
+    else:
+        folder, _ = prepare(args.fmu)
+        name = scaffold.identifier(read_info(folder, args.fmu).model_name, set()).lower()
     out = Path(args.output or f"{name}.toml").absolute()
     from .files import output_file
     output_file(out, "--output")                     # a folder or a FIFO is refused, even with --force
