@@ -59,11 +59,11 @@ def chi_samples(scn: Scenario, series: dict) -> tuple[np.ndarray, np.ndarray, di
 
 
 def _true_rates(scn: Scenario, X: np.ndarray, U: np.ndarray, theta_star: np.ndarray, compiled: bool = False):
-    """State derivatives of the true plant at (X, U): from the FMU's Model Exchange side
-    when every FMU state is a controller state (with ``compiled``, the run's kernel makes
+    """State derivatives of the true plant at (X, U): from the FMU's (or the system's)
+    Model Exchange side when every FMU state is a controller state (with ``compiled``, the run's kernel makes
     the FMI calls: :func:`cladp_verify.kernel.rows_me`), else from the model with theta*."""
     from .errors import CladpError
-    from .fmu.plant import Plant
+    from .fmu.system import open_plant
     rows = None
     if compiled:
         from . import kernel
@@ -72,7 +72,7 @@ def _true_rates(scn: Scenario, X: np.ndarray, U: np.ndarray, theta_star: np.ndar
         except CladpError:
             rows = None
     try:
-        plant = Plant(scn.fmu_path, "ME", instance_name="verification", structural=scn.config.plant.structural)
+        plant = open_plant(scn.plant_source, "ME", instance_name="verification", structural=scn.config.plant.structural)
     except CladpError:
         plant = None
     if plant is not None:

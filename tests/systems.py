@@ -59,7 +59,7 @@ SPLIT_VARIABLES = {"x1": "a.x1", "x2": "b.x2", "u": "b.u"}
 
 def split_scenario(base: dict, a: Path, b: Path, **plant) -> dict:
     """The flagship scenario ``base`` (a TOML table) with its plant the two FMUs ``a``
-    and ``b`` connected (:data:`SPLIT`), the verification off (it opens one FMU)."""
+    and ``b`` connected (:data:`SPLIT`), the verification off (the tests that want it turn it on)."""
     data = {**base, "plant": {k: v for k, v in base["plant"].items() if k != "fmu"}}
     data["plant"].update(components=[{"name": "a", "fmu": str(a)}, {"name": "b", "fmu": str(b)}],
                          connections=[list(c) for c in SPLIT], variables=SPLIT_VARIABLES, **plant)

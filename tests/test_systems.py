@@ -385,3 +385,23 @@ def test_a_sweep_ships_an_ssp_plant_to_its_workers(made, tmp_path, capsys):
                  "--out", str(tmp_path / "sw")]) in (0, 1)
     summary = json.loads((tmp_path / "sw" / "sweep.json").read_text())
     assert "2 runs, 0 failed" in capsys.readouterr().out, summary
+
+
+def test_verification_of_the_split_flagship_samples_the_system_and_certifies_the_same_level(made, tmp_path):
+    """Verification on a system takes the true plant's derivatives from the system's own
+    Model Exchange side (not the scenario's model), and certifies the level the one FMU's
+    run certifies (the same learned weights, the same model)."""
+    base = _flagship()
+    base["plant"].update(kind="ME", fmu=str(FMUS / "two_state.fmu"))
+    mono_path, split_path = tmp_path / "mono.toml", tmp_path / "split.toml"
+    mono_path.write_text(tomli_w.dumps(base))
+    split = split_scenario(base, made["a"], made["b"])
+    split["verification"] = base["verification"]
+    split_path.write_text(tomli_w.dumps(split))
+    mono, split = (pipeline.run(scenario.load(p)) for p in (mono_path, split_path))
+    for res in (mono, split):
+        assert res.status == "completed", res.failure
+        assert res.verification.region_of_attraction.dynamics == "FMU (Model Exchange derivatives)"
+    a, b = mono.verification.region_of_attraction, split.verification.region_of_attraction
+    assert a.certificate.certified and a.certificate.level == b.certificate.level
+    assert a.level == b.level
