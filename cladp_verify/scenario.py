@@ -90,6 +90,8 @@ class Scenario:
         The scenario's keys and values (the TOML's, overrides applied) it was validated from.
     in_code : bool
         True for a scenario built by :meth:`from_dict` or :meth:`replace` (no file to read again).
+    system : cladp_verify.fmu.system.SystemSpec or None
+        The plant's system of FMUs (``plant.ssp`` or ``plant.components``); None for one FMU.
     """
 
     config: ScenarioConfig
