@@ -135,17 +135,20 @@ PYTHONFMU_IGNORING_SOURCE = PYTHONFMU_SOURCE.replace(
     "    def do_step(self, current_time, step_size):").replace(
     'Real("x1", causality=Fmi2Causality.output)', 'Real("x1", causality=Fmi2Causality.output, initial=Fmi2Initial.exact)').replace(
     'Real("x2", causality=Fmi2Causality.output)', 'Real("x2", causality=Fmi2Causality.output, initial=Fmi2Initial.exact)').replace(
-    "import Fmi2Causality, Fmi2Slave, Real", "import Fmi2Causality, Fmi2Initial, Fmi2Slave, Real")
+    "import Fmi2Causality, Fmi2Slave, Real", "import Fmi2Causality, Fmi2Initial, Fmi2Slave, Real").replace(
+    "class Oscillator(", "class IgnoringOscillator(")
 
 
-def pythonfmu_oscillator(out: Path, source: str = PYTHONFMU_SOURCE) -> Path:
+def pythonfmu_oscillator(out: Path, source: str = PYTHONFMU_SOURCE, model: str = "Oscillator") -> Path:
     """A Co-Simulation-only FMI 2.0 FMU made by pythonfmu (a binary that runs Python) of
-    the Python model ``source`` (class ``Oscillator``)."""
-    script = out / "oscillator.py"
+    the Python model ``source`` (class ``model``, in a module of its own name: pythonfmu's
+    FMUs import their module by name, so two models of one module name in one process
+    would share the first one's class)."""
+    script = out / f"{model.lower()}.py"
     script.write_text(source)
     subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d", str(out)],
                    check=True, capture_output=True, cwd=out)
-    return out / "Oscillator.fmu"
+    return out / f"{model}.fmu"
 
 
 def openmodelica_mass_damper(out: Path) -> Path:

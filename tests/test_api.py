@@ -405,19 +405,21 @@ def test_progress_bars_only_on_a_terminal_or_with_verbose(capsys, monkeypatch):
 
 
 def test_the_simulation_estimate_off_a_terminal_is_within_2x_of_the_measured_length(capsys, monkeypatch):
-    """Issue 28: a flagship simulation of 40 s (40 000 steps, no verification) whose length
-    is measured here around the call: the estimate the progress callback prints off a
-    terminal (its clock started at its first call, after the imports and the loop's
-    set-up) is within 2x of it."""
+    """Issue 28: a flagship simulation of 150 s (150 000 steps, no verification, about 2.5 s)
+    whose length is measured here around the call: the estimate the progress callback
+    prints off a terminal (its clock started at its first call, after the imports and the
+    loop's set-up; measured over 0.5 s of stepping instead of the 2 s a run waits) is
+    within 2x of it. (Measured over 0.05 s of a 0.6 s simulation, on a machine running the
+    suite on both cores, it was 2.04x off.)"""
     import re
     import time
 
     from cladp_verify import cli, scenario, simulation
     monkeypatch.setitem(cli.OPTIONS, "quiet", False)
     monkeypatch.setitem(cli.OPTIONS, "verbose", False)
-    monkeypatch.setattr(cli, "ESTIMATE_AFTER", 0.05)
+    monkeypatch.setattr(cli, "ESTIMATE_AFTER", 0.5)
     monkeypatch.setattr(cli, "ESTIMATE_ABOVE", 0.0)
-    scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=40"])
+    scn = scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=150"])
     simulation.simulate(scenario.load(SCENARIOS / "paper_two_state.toml", ["duration=0.5"]))  # kernel, FMU built
     progress, close = cli.progress_bar("flagship")
     capsys.readouterr()
@@ -426,7 +428,7 @@ def test_the_simulation_estimate_off_a_terminal_is_within_2x_of_the_measured_len
     truth = time.perf_counter() - t0
     close()
     err = capsys.readouterr().err
-    said = re.fullmatch(r"flagship: the simulation will take about ([0-9.]+) s \(40000 steps\)\n", err)
+    said = re.fullmatch(r"flagship: the simulation will take about ([0-9.]+) s \(150000 steps\)\n", err)
     assert res.status == "completed" and said is not None, err
     estimate = float(said.group(1))
     assert max(estimate, 0.05) / truth <= 2 and truth / max(estimate, 0.05) <= 2, (estimate, truth)

@@ -116,7 +116,8 @@ def pythonfmu_ignoring(tmp_path_factory) -> Path:
     Python model starts x1 from its parameter x1_start in exit_initialization_mode, so
     that the start value of x1 (an output, initial = exact) is set and then ignored."""
     from foreign import PYTHONFMU_IGNORING_SOURCE, pythonfmu_oscillator
-    return pythonfmu_oscillator(tmp_path_factory.mktemp("pythonfmu-ignores"), PYTHONFMU_IGNORING_SOURCE)
+    return pythonfmu_oscillator(tmp_path_factory.mktemp("pythonfmu-ignores"), PYTHONFMU_IGNORING_SOURCE,
+                                "IgnoringOscillator")
 
 
 def _oscillator_run(fmu: Path, *more: str) -> list[str]:
