@@ -621,11 +621,11 @@ class LevelForms:
 
     @functools.cached_property
     def value(self) -> BoxProgram:
-        return BoxProgram(self._V_exprs, [*self._syms])
+        return BoxProgram(self._V_exprs, self._syms)
 
     @functools.cached_property
     def value_hessian(self) -> BoxProgram | None:
-        return BoxProgram(self.hessian.value_entries, [*self._syms]) if self.hessian is not None else None
+        return BoxProgram(self.hessian.value_entries, self._syms) if self.hessian is not None else None
 
     def _deviations(self, lo, hi, c) -> list[Iv]:
         return [Iv(down(lo[:, i] - c[:, i]), up(hi[:, i] - c[:, i])) for i in range(self.n)]

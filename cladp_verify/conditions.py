@@ -54,23 +54,14 @@ def sample_chi(kind: str, n: int, seed: int, count: int, radius=None, lower=None
 
 
 def _spec(M: np.ndarray) -> np.ndarray:
-    """Spectral norms of a stack of matrices (N, a, b): the square root of the largest
-    eigenvalue of the smaller Gram matrix (``M M'`` or ``M'M``), in closed form when that
-    is 1 x 1 or 2 x 2 (a batched SVD of 20 000 small matrices costs five times more)."""
+    """Spectral norms of a stack of matrices (N, a, b) at samples
+    (:func:`cladp_verify.bounds.spectral_norms`: the smaller Gram matrix, in closed form
+    when it is 1 x 1 or 2 x 2)."""
+    from .bounds import spectral_norms
     M = np.asarray(M, float)
     if M.ndim != 3 or 0 in M.shape:
         return np.linalg.norm(M, ord=2, axis=(1, 2))
-    A = M if M.shape[1] <= M.shape[2] else np.swapaxes(M, 1, 2)      # (N, k, *) with k the smaller side
-    k = A.shape[1]
-    if k == 1:
-        return np.sqrt(np.einsum("nij,nij->n", A, A))
-    G = np.einsum("nij,nkj->nik", A, A)
-    if k == 2:
-        p, q, r = G[:, 0, 0], G[:, 0, 1], G[:, 1, 1]
-        top = (p + r) / 2 + np.hypot((p - r) / 2, q)
-    else:
-        top = np.linalg.eigvalsh(G)[:, -1]
-    return np.sqrt(np.maximum(top, 0.0))
+    return spectral_norms(M)
 
 
 def _spec_gram(A: np.ndarray, Rinv: np.ndarray) -> np.ndarray:

@@ -650,7 +650,7 @@ class Exchange:
                 self.fail(("set_states", "set", "derivatives")[failed - 1], status)
             return out
         xs, us, ds = X.ctypes.data, U.ctypes.data, out.ctypes.data
-        sx, su = X.strides[0] if len(X) > 1 else 0, U.strides[0] if len(U) > 1 and U.shape[1] else 0
+        sx, su = X.strides[0], U.strides[0]                # C-contiguous rows (out is laid out as X)
         for i in range(len(X)):
             s = set_states(comp, xs + i * sx, nx)
             if s > 1:
