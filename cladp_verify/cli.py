@@ -276,17 +276,42 @@ def progress_bar(label: str):
                           f"({n} steps)", file=sys.stderr)
                 said.append(True)
         return estimate, lambda: None
-    from tqdm import tqdm
+    bar = _Bar(label)
+    return bar, bar.close
 
-    from .text import printable, raw_stream
-    bar = tqdm(total=None, desc=printable(label), unit="step", file=raw_stream(sys.stderr), leave=False,
-               mininterval=0.5)
 
-    def progress(k, n):
-        if bar.total is None:
-            bar.total = n
-        bar.update(k - bar.n)
-    return progress, bar.close
+class _Bar:
+    """The run's progress bar on stderr: the simulation's steps, then the phase the command
+    is in (``label: verification``), so the bar never stands still at a step count while
+    the verification or the report takes its seconds. ``bar(k, n)`` is the simulation's
+    ``progress``; ``bar.phase`` is a :data:`cladp_verify.pipeline.Phase`."""
+
+    def __init__(self, label: str):
+        from tqdm import tqdm
+
+        from .text import printable, raw_stream
+        self.label = printable(label)
+        self.tqdm = tqdm(total=None, desc=self.label, unit="step", file=raw_stream(sys.stderr), leave=False,
+                         mininterval=0.5)
+
+    def __call__(self, k: int, n: int) -> None:
+        if self.tqdm.total is None:
+            self.tqdm.total = n
+        self.tqdm.update(k - self.tqdm.n)
+
+    def phase(self, name: str, seconds: float | None) -> None:
+        if seconds is None:                  # a phase starts: the bar says which
+            if name != "simulation":         # no step count or rate for a phase that takes no steps
+                self.tqdm.bar_format = "{desc} [{elapsed}]"
+            else:
+                self.tqdm.bar_format = None
+            self.tqdm.set_description_str(f"{self.label}: {name}", refresh=True)
+        elif name == "simulation" and self.tqdm.total is not None:
+            self.tqdm.update(self.tqdm.total - self.tqdm.n)     # the last steps after the last progress call
+            self.tqdm.refresh()
+
+    def close(self) -> None:
+        self.tqdm.close()
 
 
 def phase_printer(label: str):
@@ -299,8 +324,9 @@ def phase_printer(label: str):
 
     from .text import printable, raw_stream
 
-    def phase(name: str, seconds: float) -> None:         # above the progress bar (on the stream it draws on)
-        tqdm.write(f"{printable(label)}: {name} {seconds:.3g} s", file=raw_stream(sys.stderr))
+    def phase(name: str, seconds: float | None) -> None:         # above the progress bar (on its stream)
+        if seconds is not None:
+            tqdm.write(f"{printable(label)}: {name} {seconds:.3g} s", file=raw_stream(sys.stderr))
     return phase
 
 
@@ -312,9 +338,14 @@ def run_scenario(path: str, overrides: list[str], out: str | None, fmt: str | No
     returns ``(Results, results folder)``."""
     from . import pipeline
     progress, close = progress_bar(Path(path).stem)
+    phases = [p for p in (getattr(progress, "phase", None), phase_printer(Path(path).stem)) if p is not None]
+
+    def phase(name: str, seconds: float | None) -> None:
+        for p in phases:
+            p(name, seconds)
     try:
         res, out_dir = pipeline.run_file(path, overrides, out, fmt, verification=verification, progress=progress,
-                                         standalone=standalone, shared=shared, phase=phase_printer(Path(path).stem),
+                                         standalone=standalone, shared=shared, phase=phase if phases else None,
                                          scn=scn)
     finally:
         close()

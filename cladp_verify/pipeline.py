@@ -23,15 +23,18 @@ from .scenario import Scenario
 Progress = Callable[[int, int], object]
 """``progress(k, n_steps)``, called every 1000 steps; it may raise to stop the run."""
 
-Phase = Callable[[str, float], object]
-"""``phase(name, seconds)``, called as each phase of a run ends (``cladp-verify -v``)."""
+Phase = Callable[[str, float | None], object]
+"""``phase(name, None)`` as each phase of a run starts and ``phase(name, seconds)`` as it
+ends (the progress bar names the phase; ``cladp-verify -v`` prints each one's seconds)."""
 
 _P = ParamSpec("_P")
 
 
 @contextmanager
 def _timed(phase: Phase | None, name: str) -> Iterator[None]:
-    """Time the block and tell ``phase`` its name and seconds when it ends."""
+    """Time the block and tell ``phase`` its name as it starts and its seconds when it ends."""
+    if phase is not None:
+        phase(name, None)
     start = time.perf_counter()
     yield
     if phase is not None:

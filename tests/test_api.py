@@ -404,6 +404,27 @@ def test_progress_bars_only_on_a_terminal_or_with_verbose(capsys, monkeypatch):
     assert cli.progress_bar("x")[0] is None
 
 
+def test_the_bar_names_each_phase_and_ends_the_simulation_at_its_last_step(capsys, monkeypatch):
+    """Issue 28: the bar covers the whole command: after the simulation's steps (drawn up
+    to its last step, though progress is called every 1000) it names the phase the run is
+    in, without a step count or rate that would stand still meanwhile."""
+    from cladp_verify import cli
+    monkeypatch.setitem(cli.OPTIONS, "quiet", False)
+    monkeypatch.setitem(cli.OPTIONS, "verbose", True)
+    bar, close = cli.progress_bar("x")
+    bar.phase("simulation", None)
+    bar(0, 4500)
+    bar(4000, 4500)
+    bar.phase("simulation", 0.1)
+    assert bar.tqdm.n == 4500
+    bar.phase("verification", None)
+    bar.tqdm.refresh()
+    close()
+    err = capsys.readouterr().err
+    assert "x: simulation" in err and "4500/4500" in err
+    assert "x: verification [" in err and "step/s" not in err.rsplit("x: verification", 1)[1]
+
+
 def test_the_simulation_estimate_off_a_terminal_is_within_2x_of_the_measured_length(capsys, monkeypatch):
     """Issue 28: a flagship simulation of 150 s (150 000 steps, no verification, about 2.5 s)
     whose length is measured here around the call: the estimate the progress callback
