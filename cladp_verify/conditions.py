@@ -405,14 +405,16 @@ def self_consistent_equilibrium(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: 
     = 0`` with ``A_cl = A - alpha B R^-1 B' P``, which is the ARE with ``R / (2 alpha -
     alpha^2)``. By Lyapunov's theorem on that identity, ``A_cl`` is Hurwitz for every
     ``alpha`` in (0, 2) when the ARE has its stabilizing solution (the ``G_sigma`` terms of
-    `eq:actorupdate` are left out)."""
-    from .lqr import lqr
+    `eq:actorupdate` are left out). The ARE is solved by SciPy's ``solve_continuous_are``,
+    the routine python-control's ``lqr`` calls without slycot: ``alpha`` changes with every
+    run, so this is not a baseline to keep (:func:`cladp_verify.lqr.lqr`)."""
+    from scipy.linalg import solve_continuous_are
     if not 0 < alpha < 2:
         return {"alpha": alpha, "stabilizing": None, "note": "alpha outside (0, 2)"}
     # with s = 2 alpha - alpha^2, Pi = s P solves the ARE with (s Q, R): well scaled for small alpha
     s = 2 * alpha - alpha ** 2
     R = np.asarray(R, float)
-    Pi = lqr(A, B, s * np.asarray(Q, float), R).P
+    Pi = solve_continuous_are(np.asarray(A, float), np.asarray(B, float), s * np.asarray(Q, float), R)
     P = Pi / s
     A_cl = A - B @ np.linalg.solve(R, B.T @ Pi) / (2 - alpha)
     resid = A_cl.T @ Pi + Pi @ A_cl + s * Q + alpha ** 2 / s * Pi @ B @ np.linalg.solve(R, B.T) @ Pi

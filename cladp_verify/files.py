@@ -34,6 +34,13 @@ MAX_INPUT_BYTES = 100 * 2 ** 20     # a text or JSON file a user gives (a scenar
 _READ_FLAGS = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_BINARY", 0)
 
 
+def cache_root() -> Path:
+    """The toolkit's cache: ``$CLADP_VERIFY_CACHE`` or ``~/.cache/cladp-verify`` (compiled
+    FMUs and kernels, report parts, LQR solutions), each entry keyed by what it is made of."""
+    env = os.environ.get("CLADP_VERIFY_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "cladp-verify"
+
+
 def special_kind(mode: int) -> str | None:
     """What a file that is not a regular file is (``a folder``, ``a FIFO``, ...), or None."""
     for test, name in ((stat.S_ISREG, None), (stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"),

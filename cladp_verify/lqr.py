@@ -22,11 +22,69 @@ class LQR:
 
 
 def lqr(A, B, Q, R) -> LQR:
-    """``K, P, poles`` from :func:`control.lqr` (``u = -K x``)."""
+    """``K, P, poles`` from :func:`control.lqr` (``u = -K x``), solved once per machine for
+    the same ``A, B, Q, R``: kept in the toolkit's cache (``lqr/``) under a hash of the four
+    matrices' exact doubles and of python-control's, SciPy's and NumPy's versions, and read
+    back, bit for bit, while the entry's own SHA-256 checks (:func:`_cached`). A scenario's
+    baseline matrices do not change between its runs, and importing python-control (with
+    the matplotlib it imports) costs about 0.7 s of every command that verifies (issue 28)."""
+    arrays = [np.ascontiguousarray(np.asarray(M, float)) for M in (A, B, Q, R)]
+    return _cached(arrays, lambda: _solve(*arrays))
+
+
+def _solve(A, B, Q, R) -> LQR:
     import control
-    K, S, E = control.lqr(np.asarray(A, float), np.asarray(B, float), np.asarray(Q, float),
-                          np.asarray(R, float))
+    K, S, E = control.lqr(A, B, Q, R)
     return LQR(np.asarray(K), np.asarray(S), np.asarray(E))
+
+
+def _key(arrays: list[np.ndarray]) -> str:
+    import hashlib
+    from importlib.metadata import version
+    h = hashlib.sha256("\0".join(version(d) for d in ("control", "scipy", "numpy")).encode())
+    for M in arrays:
+        h.update(repr(M.shape).encode())
+        h.update(M.tobytes())
+    return h.hexdigest()
+
+
+_MEMO: dict[str, LQR] = {}
+
+
+def _cached(arrays: list[np.ndarray], solve) -> LQR:
+    """``solve()``, memoized in the process and kept in the cache folder as JSON (doubles
+    round-trip exactly through their shortest repr), first line its text's SHA-256; a
+    cache that cannot be read or written is only slower."""
+    import hashlib
+    import json
+
+    from .errors import InputError
+    from .files import atomic_path, cache_root
+    key = _key(arrays)
+    if key in _MEMO:
+        return _MEMO[key]
+    path = cache_root() / "lqr" / f"{key[:32]}.json"
+    try:
+        check, _, text = path.read_text("utf-8").partition("\n")
+        if check == hashlib.sha256(text.encode()).hexdigest():
+            d = json.loads(text)
+            poles = np.asarray(d["poles_re"]) + 1j * np.asarray(d["poles_im"]) if d["complex"] else \
+                np.asarray(d["poles_re"])
+            _MEMO[key] = out = LQR(np.asarray(d["K"]), np.asarray(d["P"]), poles)
+            return out
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        pass
+    out = solve()
+    _MEMO[key] = out
+    complex_poles = np.iscomplexobj(out.poles)
+    text = json.dumps({"K": out.K.tolist(), "P": out.P.tolist(), "poles_re": np.real(out.poles).tolist(),
+                       "poles_im": np.imag(out.poles).tolist(), "complex": bool(complex_poles)})
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_text(f"{hashlib.sha256(text.encode()).hexdigest()}\n{text}", "utf-8")
+    except (OSError, InputError):
+        pass
+    return out
 
 
 RELATIVE_RESIDUAL = 1e-6     # an ARE solution whose residual is above this, relative to its terms, is refused

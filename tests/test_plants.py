@@ -372,3 +372,49 @@ def test_run_refuses_an_lqr_reference_of_a_plant_its_input_cannot_stabilize(tmp_
     line, = p.stderr.strip().splitlines()
     assert "first_order_conditions.toml" in line and "[reference.source]" in line and "not stabilizable" in line
     assert "A = [[1.0]]" in line and not out.exists()
+
+
+def test_the_lqr_baseline_is_python_controls_solution_kept_bit_for_bit(tmp_path, monkeypatch):
+    """Issue 28: ``lqr.lqr`` returns what ``control.lqr`` returns, computed once and read
+    back from the cache bit for bit (complex poles too); an entry whose digest does not
+    check is solved again; the closed-form oracle is the scalar ARE of ``x' = a x + b u``:
+    ``p = (a + sqrt(a^2 + b^2 q / r)) r / b^2``."""
+    import control
+
+    from cladp_verify import lqr
+    monkeypatch.setenv("CLADP_VERIFY_CACHE", str(tmp_path))
+    monkeypatch.setattr(lqr, "_MEMO", {})
+    A, B, Q, R = np.array([[0.0, 1.0], [-2.0, -0.3]]), np.array([[0.0], [1.0]]), np.eye(2), np.eye(1)
+    first = lqr.lqr(A, B, Q, R)
+    K, S, E = control.lqr(A, B, Q, R)
+    entries = list((tmp_path / "lqr").glob("*.json"))
+    assert len(entries) == 1
+    lqr._MEMO.clear()
+    again = lqr.lqr(A, B, Q, R)                    # from the file
+    for got in (first, again):
+        assert np.array_equal(got.K, K) and np.array_equal(got.P, S) and np.array_equal(got.poles, E)
+        assert np.iscomplexobj(got.poles) and np.iscomplexobj(E)
+    lqr._MEMO.clear()
+    entries[0].write_text(entries[0].read_text().replace("[", "[9", 1))     # its digest no longer checks
+    assert np.array_equal(lqr.lqr(A, B, Q, R).P, S)
+    a, b, q, r = 0.7, 2.0, 3.0, 0.5
+    p = (a + np.sqrt(a * a + b * b * q / r)) * r / b ** 2
+    scalar = lqr.lqr([[a]], [[b]], [[q]], [[r]])
+    assert abs(scalar.P[0, 0] - p) < 1e-12 * p and abs(scalar.K[0, 0] - b * p / r) < 1e-12 * p
+
+
+def test_a_run_whose_lqr_baseline_is_cached_does_not_import_python_control(tmp_path):
+    """Issue 28: the flagship's second run on a machine reads its LQR baseline from the cache,
+    so the process never imports python-control or matplotlib (0.7 s of a 3 s command)."""
+    import os
+    import subprocess
+    import sys
+    code = ("import sys\nfrom cladp_verify.cli import main\n"
+            f"main(['run', {str(SCENARIOS / 'paper_two_state.toml')!r}, '--out', {str(tmp_path / 'r')!r}, '-q', "
+            "'--no-isolate'])\n"
+            "print(sorted(m for m in ('control', 'matplotlib') if m in sys.modules))")
+    env = {**os.environ, "CLADP_VERIFY_CACHE": str(tmp_path / "cache")}    # empty: the first run solves it
+    for expected in (["control", "matplotlib"], []):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                             env=env).stdout
+        assert out.strip().splitlines()[-1] == repr(expected), out

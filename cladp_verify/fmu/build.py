@@ -34,9 +34,9 @@ _SUFFIX = {"linux": ".so", "darwin": ".dylib", "windows": ".dll"}[fmpy.system]
 
 
 def cache_root() -> Path:
-    """Folder of compiled FMUs: ``$CLADP_VERIFY_CACHE`` or ``~/.cache/cladp-verify``."""
-    env = os.environ.get("CLADP_VERIFY_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "cladp-verify"
+    """Folder of compiled FMUs: the toolkit's cache (:func:`cladp_verify.files.cache_root`)."""
+    from ..files import cache_root
+    return cache_root()
 
 
 def checked_fmu(path: str | Path) -> list[Path] | None:
