@@ -296,7 +296,7 @@ print(json.dumps({{"rss_mb": hwm / 1024,
 
 # a process as `cladp-verify` makes its own: one BLAS thread unless the caller set a count
 CLI_ENV = {**ONE_BLAS_THREAD, **os.environ}
-FLAGSHIP_LEVEL = 3.124267492419994      # the level the flagship certifies since the history stack's pairing fix
+FLAGSHIP_LEVEL = 4.204014337800344      # the level the flagship certifies with chi the ball of radius 2.9
 VERIFY_TARGETS = [("9 verification, flagship (2 states)", FLAGSHIP, 0.5),
                   ("9 verification, DC motor (3 states)", ROOT / "scenarios" / "dc_motor_lqr.toml", 30.0),
                   ("9 verification, two-link robot (4 states)", ROBOT, 120.0)]

@@ -102,10 +102,10 @@ def test_flagship_verification(tmp_path):
     assert kinds["Z_bar"]["kind"] == "estimated" and kinds["c_lower"]["kind"] == "computed"
     assert all(kinds[k]["sampled"] <= v["constants"][k] for k in ("L_f", "L_Y", "sup_dsigma", "sup_G_sigma"))
     assert gc["verdict"]["kind"] == "estimated" and "Z_bar" in gc["verdict"]["estimated"]
-    assert not v["chi"]["contains_points"] and "chi is too small" in v["chi"]["verdict"]   # the grid's corners
+    assert v["chi"]["contains_points"] and v["chi"]["large_enough"]      # the grid's corners at 2.83 < 2.9
     cert = v["region_of_attraction"]["certificate"]
     assert cert["certified"] and cert["x0_inside"] and cert["level"] <= v["region_of_attraction"]["level"] * 1.001
-    for words in ("proven", "estimated", "computed", "chi is too small", "certified"):
+    for words in ("proven", "estimated", "computed", "certified"):
         assert words in html, words
 
 
@@ -478,3 +478,22 @@ def test_varthetas_4_to_6_from_proven_suprema_bound_their_sampled_values():
     assert (proven.v1, proven.v2, proven.v3, proven.v7) == (sampled.v1, sampled.v2, sampled.v3, sampled.v7)
     assert not any("sampled terms" in e for e in conditions.verdict({"feasible": False}, c)["estimated"])
     assert any("sampled terms" in e for e in conditions.verdict({"feasible": False}, sampled_c)["estimated"])
+
+
+def test_chi_that_misses_the_extrapolation_points_is_called_too_small():
+    """The theorem bounds the Bellman error at the extrapolation points by suprema over chi,
+    so chi must hold them: the flagship's 5 x 5 grid on [-2, 2]^2 has its corners at
+    2 sqrt(2) = 2.83, outside the ball of radius 2.5 and inside the one of 2.9 (the
+    flagship's); a box chi of [-2, 2]^2 holds them exactly, [-1.9, 1.9]^2 does not."""
+    from cladp_verify.verify import _chi_check
+    g = np.linspace(-2, 2, 5)
+    points = np.array([(a, b) for a in g for b in g])
+    series = {"x": np.array([[1.0, 1.0], [0.0, 0.0]])}
+    small = _chi_check({"kind": "ball", "radius": 2.5}, series, points, 1.0)
+    assert not small["contains_points"] and small["contains_trajectory"] and small["contains_Z_bar_ball"]
+    assert small["verdict"] == "chi is too small for the theorem: it must contain the extrapolation points"
+    assert _chi_check({"kind": "ball", "radius": 2.9}, series, points, 1.0)["large_enough"]
+    assert _chi_check({"kind": "box", "lower": [-2, -2], "upper": [2, 2]}, series, points, 1.0)["large_enough"]
+    narrow = _chi_check({"kind": "box", "lower": [-1.9, -1.9], "upper": [1.9, 1.9]}, series, points, 1.0)
+    assert not narrow["contains_points"] and "extrapolation points" in narrow["verdict"]
+    assert "ball of radius Z_bar" in _chi_check({"kind": "ball", "radius": 2.9}, series, points, 3.0)["verdict"]
