@@ -309,3 +309,107 @@ def ecos_run(ssp, dt: float, steps: int, record: list, observed: list, ctrl: str
     final = np.array([sim.get_real(f"{ctrl}::{v}") for v in observed])
     sim.terminate()
     return trace, final
+
+
+def system_loop(dirs: dict, start: dict, wires: list, controller: str, record: list, observed: list, dt: float,
+                steps: int, schedule: str = "master"):
+    """A plain loop over fmpy's FMU2Slave on the FMUs of an exported system SSP (``dirs``:
+    component -> extracted folder, the controller's named ``controller``; ``start``:
+    component -> start values set before initialization; ``wires``: ``(from, to)`` pairs of
+    ``(component, variable)``), in one of three schedules:
+
+    - ``"master"``, libcosim's fixed-step algorithm and ecos: after initialization every
+      connection applied twice (the plant's outputs reach the controller, then its u the
+      plant), then each step every FMU steps and all connected outputs are read, then
+      written (so the plant gets the controller's output of the state one step back);
+    - ``"fmpy"``, fmpy's ``simulate_ssp``: the same with every connected input at 0
+      before the first step, no exchange after initialization;
+    - ``"toolkit"``, ``cladp-verify run`` on the system in Co-Simulation with the
+      ``jacobi`` schedule: each step the states go to the controller, its u to the plant,
+      the system's own connections are applied from the outputs at the step's start, then
+      every FMU steps.
+
+    Returns ``record`` (``(component, variable)``) at each communication point (row 0 the
+    start) and the ``observed`` at the end (the last point's, as the toolkit's ``final``)."""
+    mds = {n: read_model_description(str(d)) for n, d in dirs.items()}
+    fmus = {n: slave(d, mds[n], n, start.get(n)) for n, d in dirs.items()}
+    vr = {n: {v.name: v.valueReference for v in md.modelVariables} for n, md in mds.items()}
+    get = lambda c, v: fmus[c].getReal([vr[c][v]])[0]
+
+    def exchange(ws):
+        values = [get(*a) for a, _ in ws]
+        for (_, (c, v)), value in zip(ws, values):
+            fmus[c].setReal([vr[c][v]], [value])
+    own = [w for w in wires if controller not in (w[0][0], w[1][0])]
+    to_ctrl = [w for w in wires if w[1][0] == controller]
+    from_ctrl = [w for w in wires if w[0][0] == controller]
+    if schedule == "master":
+        exchange(wires)
+        exchange(wires)
+    elif schedule == "fmpy":
+        for _, (c, v) in wires:
+            fmus[c].setReal([vr[c][v]], [0.0])
+    trace = np.empty((steps + 1, len(record)))
+    for k in range(steps + 1):
+        if schedule == "toolkit":
+            exchange(to_ctrl)
+            exchange(from_ctrl)
+        trace[k] = [get(*r) for r in record]
+        if k == steps:
+            break
+        if schedule == "toolkit":
+            exchange(own)
+        for f in fmus.values():
+            f.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+        if schedule != "toolkit":
+            exchange(wires)
+    final = np.array([get(controller, v) for v in observed])
+    for f in fmus.values():
+        f.terminate()
+        f.freeInstance()
+    return trace, final
+
+
+def system_libcosim_run(ssp, dt: float, steps: int, record: list, observed: list, controller: str, start: dict,
+                        osp=None):
+    """:func:`libcosim_run` on a system SSP: ``record`` and ``observed`` are ``(component,
+    variable)``, ``start`` component -> values set by libcosim's initial-value call (or,
+    with ``osp``, none: the OspSystemStructure.xml's)."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.ERROR)
+    if osp is not None:
+        ex, start = CosimExecution.from_osp_config_file(str(osp)), {}
+    else:
+        ex = CosimExecution.from_ssp_file(str(ssp), step_size=round(dt * 1e9))  # nanoseconds
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    index = {s.name.decode(): s.index for s in ex.slave_infos()}
+    refs = {k: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for k, i in index.items()}
+    for comp, values in start.items():
+        for name, value in values.items():
+            assert ex.real_initial_value(index[comp], refs[comp][name], float(value))
+    trace = np.empty((steps, len(record)))
+    for k in range(steps):
+        assert ex.step(1)
+        trace[k] = [obs.last_real_values(index[c], [refs[c][v]])[0] for c, v in record]
+    return trace, np.array([obs.last_real_values(index[controller], [refs[controller][v]])[0] for v in observed])
+
+
+def system_ecos_run(ssp, dt: float, steps: int, record: list, observed: list, controller: str):
+    """:func:`ecos_run` on a system SSP (``record``, ``observed``: ``(component, variable)``),
+    initialized with the parameter set ``run`` (every plant component's binding)."""
+    from ecospy import EcosSimulation
+    from ecospy.lib import EcosLib
+    EcosLib.set_log_level("err")
+    sim = EcosSimulation(ssp_path=str(ssp), step_size=dt)
+    assert sim.init(parameter_set="run")
+    trace = np.empty((steps + 1, len(record)))
+    trace[0] = [sim.get_real(f"{c}::{v}") for c, v in record]
+    for k in range(steps):
+        sim.step()
+        trace[k + 1] = [sim.get_real(f"{c}::{v}") for c, v in record]
+    final = np.array([sim.get_real(f"{controller}::{v}") for v in observed])
+    sim.terminate()
+    return trace, final

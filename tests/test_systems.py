@@ -308,17 +308,12 @@ def test_fmu_inspect_on_an_ssp_lists_components_connections_and_the_inputs_to_dr
     assert "sub1._D_outputAlias_x1" in out                   # the system's states, as one FMU's
 
 
-@pytest.mark.parametrize("command", [["export", "RESULTS", "-o", "p.fmu", "--ssp", "loop.ssp"],
-                                     ["sweep", "SCENARIO", "--runs", "2", "--vary", "x0=uniform(-1,1)"]])
-def test_commands_that_take_one_plant_fmu_refuse_a_system_in_one_line(made, tmp_path, capsys, command):
+def test_a_sweep_refuses_a_system_given_as_components_in_one_line(made, tmp_path, capsys):
+    """(`export --ssp` takes a system now: tests/test_system_export.py.)"""
     path = tmp_path / "split.toml"
     path.write_text(tomli_w.dumps(split_scenario(_flagship(), made["a"], made["b"], x0=[-1.0, -1.0])))
-    if command[0] == "export":
-        assert main(["run", str(path), "--out", str(tmp_path / "r"), "--set", "duration=0.1"]) == 0
-        capsys.readouterr()
-    args = [{"RESULTS": str(tmp_path / "r"), "SCENARIO": str(path)}.get(a, a) for a in command]
-    args = [str(tmp_path / a) if a.endswith((".fmu", ".ssp")) else a for a in args]
-    assert main(args + (["--out", str(tmp_path / "sw")] if command[0] == "sweep" else [])) == 2
+    args = ["sweep", str(path), "--runs", "2", "--vary", "x0=uniform(-1,1)", "--out", str(tmp_path / "sw")]
+    assert main(args) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "[plant.components]" in err and "a plant made of several FMUs" in err, err
     assert "not supported there yet" in err

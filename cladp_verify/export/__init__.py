@@ -6,7 +6,8 @@ from.
 - :func:`learning_fmu` (:mod:`.learning`): a scenario's learning controller (observer,
   identifier with its history stack, critic, actor) as an FMI 2.0 Co-Simulation FMU that
   learns online inside any master.
-- :func:`closed_loop_ssp` (:mod:`.ssp`): the plant FMU and either of them wired as an SSP.
+- :func:`closed_loop_ssp` (:mod:`.ssp`): the plant (its FMU, or every component FMU of a
+  plant made of several, with the system's connections) and either of them wired as an SSP.
 
 Each FMU carries its C sources and a binary for this platform (:mod:`.archive`): the
 controller kernel's generated ``cv_terms`` and the FMU's callbacks (``templates/policy.c`` or
