@@ -641,11 +641,13 @@ def _system(cfg: ScenarioConfig, path: Path) -> tuple[Path, Any]:
             raise InputError(f"SSP not found: {ssp}", key="plant.ssp")
         spec = system.read_ssp(ssp)
         spec.schedule = cfg.plant.schedule
-        return ssp, spec
+        return ssp, system.with_kinds(spec, cfg.plant, dict(cfg.plant.kinds), "plant.kinds.{}".format)
     spec = system.from_scenario([(c.name, c.fmu) for c in cfg.plant.components], list(cfg.plant.connections),
                                 path.parent, cfg.plant.schedule)
     spec.origin, spec.name = path, path.stem
-    return path, spec
+    keys = {c.name: f"plant.components.{i}.kind" for i, c in enumerate(cfg.plant.components)}
+    return path, system.with_kinds(spec, cfg.plant, {c.name: c.kind for c in cfg.plant.components if c.kind},
+                                   keys.get)
 
 
 def _check_fmu_names(cfg: ScenarioConfig, fmu_path: Path, state_vars: list[str], input_vars: list[str],

@@ -116,6 +116,9 @@ class ComponentConfig(_Strict):
 
     name: str = Field(description="the component's name, an identifier: its variables are `name.variable`")
     fmu: str = Field(description="path of its .fmu (or unzipped folder), relative to the scenario file")
+    kind: Literal["ME", "CS"] | None = Field(None, description="with plant.kind = \"CS\": `\"ME\"` integrates "
+                                             "this component's states inside each master step (a mixed system), "
+                                             "`\"CS\"` (the default) steps it")
 
 
 class PlantConfig(_Strict):
@@ -138,6 +141,9 @@ class PlantConfig(_Strict):
                                                         "`jacobi`, all from the outputs at its start")
     kind: Literal["ME", "CS"] = Field("ME", description="Model Exchange (the master integrates) or Co-Simulation "
                                       "(the FMU steps itself)")
+    kinds: dict[str, Literal["ME", "CS"]] = Field(default_factory=dict, description="an SSP's components that "
+                                                  "run in another kind than plant.kind, `{ name = \"ME\" }`: as "
+                                                  "`kind` of `[[plant.components]]`")
     # the registry's names, a Literal pydantic builds at import; mypy takes no computed Literal
     integrator: Literal[integrators.NAMES] = Field(  # type: ignore[valid-type]
         "euler", description="master integrator: " + "; ".join(
@@ -163,6 +169,9 @@ class PlantConfig(_Strict):
         if len(given) != 1:
             raise InputError("give exactly one of plant.fmu, plant.ssp and plant.components" +
                              (f", not {' and '.join(given)}" if given else ""), key=f"plant.{(given or ['fmu'])[-1]}")
+        if self.kinds and not self.ssp:
+            raise InputError("plant.kinds names an SSP's components; give each [[plant.components]] its kind",
+                             key="plant.kinds")
         if self.connections and not self.components:
             raise InputError("connections wire plant.components; an SSP file has its own", key="plant.connections")
         if self.structural and not self.fmu:

@@ -12,7 +12,11 @@ dependencies is an algebraic loop and is refused with the cycle named. Events fr
 component are handled as for one FMU: the system's event indicators are the components'
 concatenated, its next time event the earliest, and an event runs every component's event
 iteration in dependency order. In Co-Simulation a master step steps every component with
-its inputs held, in a stated schedule (:data:`SCHEDULES`).
+its inputs held, in a stated schedule (:data:`SCHEDULES`). A mixed system (Co-Simulation
+with some components in Model Exchange, :func:`with_kinds`) integrates those components'
+states together inside each master step with the plant's integrator, the connections
+between them resolved at every evaluation and their inputs from the stepped components
+held over the step; in the schedule they are one unit, at the place of the first of them.
 """
 from __future__ import annotations
 
@@ -63,6 +67,10 @@ class SystemSpec:
     key: str = "plant.components"
     schedule: str = "gauss-seidel"
     inputs: tuple[str, ...] = ()             # the inputs the scenario drives (``component.variable``)
+    kinds: dict[str, str] = field(default_factory=dict)   # a mixed system: component -> "ME" (or "CS")
+    integrator: str = "euler"                # a mixed system's Model Exchange components are integrated so
+    rtol: float = 1e-8
+    atol: float = 1e-10
 
 
 # ---- reading -------------------------------------------------------------------------
@@ -129,6 +137,24 @@ def from_scenario(components: list[tuple[str, str]], connections: list[tuple[str
                              key=f"plant.connections.{i}")
         conns.append(Connection(ends[0][0], ends[0][1], ends[1][0], ends[1][1]))
     return SystemSpec(base.name, comps, tuple(conns), {}, base, "plant.connections", schedule)
+
+
+def with_kinds(spec: SystemSpec, plant: Any, kinds: dict[str, str], key) -> SystemSpec:
+    """``spec`` with its components' own kinds (``kinds``, component -> ``"ME"`` or
+    ``"CS"``; ``key(component)`` the scenario key that gave it) and the plant's integrator
+    (``plant``: the scenario's ``[plant]``). A component in Model Exchange in a
+    Co-Simulation system makes it mixed; a component in Co-Simulation in a Model Exchange
+    system is refused (the master integrates every component's states there)."""
+    for name, k in kinds.items():
+        if name not in spec.components:
+            raise InputError(f"no component {name!r} (components: {', '.join(spec.components)})", key=key(name))
+        if k == "CS" and plant.kind == "ME":
+            raise InputError(f'component {name!r} runs in CS, in a system run in Model Exchange (plant.kind = "ME"), '
+                             'which integrates every component: set plant.kind = "CS" for a mixed system',
+                             key=key(name))
+    spec.kinds = {n: k for n, k in kinds.items() if k != plant.kind}
+    spec.integrator, spec.rtol, spec.atol = plant.integrator, plant.rtol, plant.atol
+    return spec
 
 
 def _unpacked(path: Path, key: str) -> Path:
@@ -207,9 +233,10 @@ def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str,
     infos = {name: read_info(p, p) for name, p in spec.components.items()}
     if kind is not None:
         for name, inf in infos.items():
-            if kind not in inf.kinds:
-                raise InputError(f"component {name!r} offers {', '.join(inf.kinds)}, not {kind}", file=file,
-                                 key="plant.kind")
+            want = component_kind(spec, name, kind)
+            if want not in inf.kinds:
+                raise InputError(f"component {name!r} offers {', '.join(inf.kinds)}, not {want}", file=file,
+                                 key="plant.kind" if want == kind else _kind_key(spec, name))
     structure = {name: _model_structure(p) for name, p in spec.components.items()}
     wired: dict[tuple[str, str], Connection] = {}
     for c in spec.connections:
@@ -241,6 +268,18 @@ def facts(spec: SystemSpec, kind: str | None = None, scenario_inputs: tuple[str,
                                  "or make it a control input", file=file, key=spec.key)
     order = _connection_order(spec, infos, {n: d for n, (d, _) in structure.items()}, wired, file)
     return SystemFacts(spec, infos, _system_info(spec, infos, order), order, _schedule_order(spec))
+
+
+def component_kind(spec: SystemSpec, name: str, kind: str) -> str:
+    """The kind component ``name`` runs in when the system runs in ``kind``: its own
+    (``spec.kinds``) in Co-Simulation, Model Exchange for all in Model Exchange."""
+    return spec.kinds.get(name, kind) if kind == "CS" else kind
+
+
+def _kind_key(spec: SystemSpec, name: str) -> str:
+    if spec.key == "plant.connections":
+        return f"plant.components.{list(spec.components).index(name)}.kind"
+    return f"plant.kinds.{name}"
 
 
 def _variable(infos: dict[str, FMUInfo], spec: SystemSpec, comp: str, var: str) -> VariableInfo:
@@ -326,7 +365,7 @@ def _system_info(spec: SystemSpec, infos: dict[str, FMUInfo], order: list[Connec
             variables[f"{name}.{v.name}"] = replace(v, name=f"{name}.{v.name}", vr=(i << _SHIFT) | v.vr)
         for k in lists:
             lists[k] += [f"{name}.{v}" for v in getattr(inf, k)]
-    kinds = tuple(k for k in ("ME", "CS") if all(k in inf.kinds for inf in infos.values()))
+    kinds = tuple(k for k in ("ME", "CS") if all(component_kind(spec, n, k) in inf.kinds for n, inf in infos.items()))
     first = next(iter(infos.values()))
     return SystemInfo(path=spec.origin, model_name=spec.name, fmi_version=first.fmi_version, kinds=kinds,
                    model_identifier={}, generation_tool="system of " + ", ".join(infos), guid="", variables=variables,
@@ -335,7 +374,9 @@ def _system_info(spec: SystemSpec, infos: dict[str, FMUInfo], order: list[Connec
                    event_indicators=sum(inf.event_indicators for inf in infos.values()),
                    has_sources=all(inf.has_sources for inf in infos.values()), components=dict(infos),
                    connections=tuple(str(c) for c in order),
-                   schedule=f"{spec.schedule}: {', '.join(_schedule_order(spec))}")
+                   schedule=f"{spec.schedule}: {', '.join(_schedule_order(spec))}" + (
+                       "; integrated in Model Exchange inside each step: " + ", ".join(me) if (me := [
+                           n for n in infos if spec.kinds.get(n) == "ME"]) else ""))
 
 
 def load_facts(source: Path | SystemSpec, driven: bool = True) -> SystemFacts:
@@ -350,6 +391,9 @@ def describe(f: SystemFacts) -> list[str]:
               for n, inf in f.infos.items()]
     lines += ["connections, in dependency order:"] + [f"  {c}" for c in f.order]
     lines += ["Co-Simulation schedule (gauss-seidel): " + ", ".join(f.components)]
+    if f.spec.kinds:
+        lines += ["in Model Exchange inside each Co-Simulation step: " + ", ".join(
+            n for n, k in f.spec.kinds.items() if k == "ME")]
     if f.spec.parameters:
         lines += ["parameter bindings: " + ", ".join(f"{k} = {v:g}" for k, v in f.spec.parameters.items())]
     wired = {f"{c.end}.{c.end_var}" for c in f.spec.connections}
@@ -404,7 +448,8 @@ class System:
     spec : SystemSpec
         Components, connections, parameter values.
     kind : {"ME", "CS"}
-        Every component is driven in this kind.
+        Every component is driven in this kind, but in ``"CS"`` those that ``spec.kinds``
+        puts in Model Exchange (a mixed system).
     """
 
     def __init__(self, spec: SystemSpec, kind: str = "ME", instance_name: str = "plant",
@@ -414,14 +459,33 @@ class System:
         self.info = self.facts.info
         self.path = spec.origin
         self.names = list(spec.components)
-        self.parts = [Plant(p, kind, instance_name=f"{instance_name}.{n}") for n, p in spec.components.items()]
+        self.kinds = [component_kind(spec, n, kind) for n in self.names]
+        self.parts = [Plant(p, k, instance_name=f"{instance_name}.{n}")
+                      for (n, p), k in zip(spec.components.items(), self.kinds)]
         self._index = {n: i for i, n in enumerate(self.names)}
         self._offsets = np.cumsum([0] + [p.n_states for p in self.parts])
         self._schedule = [self._index[n] for n in self.facts.components]
+        self._me = [i for i in self._schedule if self.kinds[i] == "ME"] if kind == "CS" else []
+        self._units: list[int | None] = []      # the schedule's units: a component, or None for the ME ones
+        for i in self._schedule:
+            unit = None if i in self._me else i
+            if unit is not None or None not in self._units:
+                self._units.append(unit)
+        if self._me:
+            for i in self._me:
+                if self.facts.infos[self.names[i]].event_indicators:
+                    raise InputError(f"component {self.names[i]!r} has event indicators; in a mixed system its "
+                                     "Model Exchange side is integrated inside the master step, where no event is "
+                                     "located: run it in CS, or the whole system in Model Exchange",
+                                     file=str(spec.origin), key=_kind_key(spec, self.names[i]))
+            from .. import integrators
+            name = "euler" if spec.integrator == "imex" else spec.integrator   # imex: Euler on a plant's states
+            self._integrator = integrators.make(name, spec.rtol, spec.atol)
         self.time = 0.0
         self.events = 0
         self._dirty = True
         self._links: list[tuple[Exchange, Exchange, int]] | None = None
+        self._feed_links: list[tuple[Exchange, Exchange, int | None]] | None = None
         self._initialized = False
 
     # ---- variables -------------------------------------------------------
@@ -469,11 +533,22 @@ class System:
             self._links = [self._link(c) for c in self.facts.order]
         return self._links
 
+    def _feeds(self) -> list[tuple[Exchange, Exchange, int | None]]:
+        """The connections a Gauss-Seidel step resolves before each unit of the schedule,
+        in dependency order, each with the unit it feeds (None: the Model Exchange
+        components of a mixed system, whose connections among themselves :meth:`integrate`
+        resolves)."""
+        if self._feed_links is None:
+            me = set(self._me)
+            self._feed_links = [(r, w, None if end in me else end) for (r, w, end), c in zip(self._bound(), self.facts.order)
+                                if not (end in me and self._index[c.start] in me)]
+        return self._feed_links
+
     def _link(self, c: Connection) -> tuple[Exchange, Exchange, int]:
         """A connection as two bound calls sharing one buffer: get the output, set the input."""
         a, b = self.parts[self._index[c.start]], self.parts[self._index[c.end]]
         buf, none = np.zeros(1), np.zeros(0)
-        me = lambda p: (np.zeros(p.n_states), np.zeros(p.n_states)) if self.kind == "ME" else (None, None)
+        me = lambda p: (np.zeros(p.n_states), np.zeros(p.n_states)) if p.kind == "ME" else (None, None)
         reader = a.exchange(a.select([c.start_var]), a.select([]), buf, none, *me(a))
         writer = b.exchange(b.select([]), b.select([c.end_var]), none, buf, *me(b))
         return reader, writer, self._index[c.end]
@@ -497,12 +572,12 @@ class System:
     def reset(self) -> None:
         for p in self.parts:
             p.reset()
-        self._links, self._initialized = None, False
+        self._links, self._feed_links, self._initialized = None, None, False
 
     def close(self) -> None:
         for p in self.parts:
             p.close()
-        self._links, self._initialized = None, False
+        self._links, self._feed_links, self._initialized = None, None, False
 
     def __enter__(self):
         return self
@@ -587,20 +662,61 @@ class System:
         self.time = t + h
 
     def step_components(self, t: float, h: float, step) -> None:
-        """One communication step of every component (``step(i, t, h)``) in the schedule."""
+        """One communication step of every component (``step(i, t, h)``) in the schedule;
+        a mixed system's Model Exchange components integrated together in their place
+        (:meth:`integrate`)."""
         if self.spec.schedule == "jacobi":
             self.settle()
-            for i in self._schedule:
-                step(i, t, h)
+            for i in self._units:
+                step(i, t, h) if i is not None else self.integrate(t, h)
         else:                                 # each component's inputs from its sources' outputs as they are now
-            links = self._bound()
-            for i in self._schedule:
-                for reader, writer, end in links:
-                    if end == i:
+            feeds = self._feeds()
+            for i in self._units:
+                for reader, writer, unit in feeds:
+                    if unit == i:
                         reader.read_x()
                         writer.write_u()
-                step(i, t, h)
+                step(i, t, h) if i is not None else self.integrate(t, h)
         self._dirty = True
+
+    def integrate(self, t: float, h: float) -> None:
+        """A mixed system's Model Exchange components from ``t`` to ``t + h``, as one ODE
+        of their states concatenated, with the plant's integrator (one step of it, as the
+        Model Exchange loop takes one per master step): at every evaluation the connections
+        between them are resolved in dependency order; their inputs from the stepped
+        components stay as they were set before the step. A step event
+        (``completedIntegratorStep``) runs their event iteration at ``t + h``; a time
+        event inside the step is an error (no event is located inside a mixed step)."""
+        parts = [self.parts[i] for i in self._me]
+        ends = np.cumsum([0] + [p.n_states for p in parts])
+        slices = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
+        inner = [link for link, c in zip(self._bound(), self.facts.order)
+                 if self._index[c.start] in self._me and self._index[c.end] in self._me]
+
+        def fun(tt: float, yy: np.ndarray) -> np.ndarray:
+            for p, sl in zip(parts, slices):
+                p.set_states(yy[sl], tt)
+            for reader, writer, _ in inner:
+                reader.read_x()
+                writer.write_u()
+            return np.concatenate([p.derivatives() for p in parts])
+
+        for p in parts:
+            te = p.next_event_time
+            if te is not None and te < t + h:
+                raise FMUCallError(p.info.file_name, "time event", t, f"a time event at {te:g} inside a master "
+                                   "step of a mixed system (its Model Exchange components are integrated over the "
+                                   "step without stopping): run the component in CS or the system in Model Exchange")
+        y = np.concatenate([p.get_states() for p in parts])
+        y1 = self._integrator.step(fun, t, y, h, fun(t, y))
+        for p, sl in zip(parts, slices):
+            p.set_states(y1[sl], t + h)
+        if any([p.completed_step() for p in parts]):
+            for reader, writer, _ in inner:
+                reader.read_x()
+                writer.write_u()
+            for p in parts:
+                p.handle_event()
 
 
 class SystemExchange:
@@ -621,7 +737,8 @@ class SystemExchange:
             xs, xpos = xparts.get(i, (p.select([]), np.zeros(0, int)))
             us, upos = uparts.get(i, (p.select([]), np.zeros(0, int)))
             xb, ub = np.zeros(len(xs)), np.zeros(len(us))
-            st = (states[sl], ders[sl]) if system.kind == "ME" and states is not None and ders is not None else (None, None)
+            st = ((states[sl], ders[sl]) if system.kind == "ME" and states is not None and ders is not None else
+                  (np.zeros(p.n_states), np.zeros(p.n_states)) if p.kind == "ME" else (None, None))
             self._parts.append(p.exchange(xs, us, xb, ub, *st))
             if len(xpos):
                 self._xs.append((xb, xpos))
