@@ -132,7 +132,9 @@ class PlantConfig(_Strict):
                             "`component.variable`")
     components: list[ComponentConfig] = Field(default_factory=list, description="a system of FMUs given here: "
                                               "`[[plant.components]]` tables of `name` (an identifier; its variables "
-                                              "are `name.variable`) and `fmu` (relative to the scenario file)")
+                                              "are `name.variable`), `fmu` (relative to the scenario file) and, "
+                                              "optionally, `kind`: `\"ME\"` in a system run in Co-Simulation "
+                                              "integrates that component inside each master step (a mixed system)")
     connections: list[tuple[str, str]] = Field(default_factory=list, description="the components' connections, "
                                                "each `[\"component.output\", \"component.input\"]`")
     schedule: Literal["gauss-seidel", "jacobi"] = Field("gauss-seidel", description="a system in Co-Simulation: "

@@ -21,6 +21,7 @@ from cladp_verify import pipeline, scenario, simulation
 from cladp_verify.cli import main
 from cladp_verify.fmu import build
 from cladp_verify.fmu.system import from_scenario
+from cladp_verify.reference import FROM_FMU
 
 
 @pytest.fixture(scope="module")
@@ -205,7 +206,7 @@ def test_a_component_with_event_indicators_is_refused_in_me_inside_a_mixed_syste
 def test_the_openmodelica_cascade_mixed_reaches_the_lqr_of_its_linearization(tmp_path):
     """OpenModelica's cascade (an SSP) with sub1 in ME inside the step (plant.kinds) and
     sub2 stepped by its own Co-Simulation solver: the critic within 2 % of the LQR of the
-    composite's linearization (relative norm)."""
+    composite's linearization (relative norm), which opens every component in ME."""
     subs = {n: gemseo_fmu_file(f, tmp_path) for n, f in (("sub1", "MassSpringSubSystem1"),
                                                          ("sub2", "MassSpringSubSystem2"))}
     write_ssp(tmp_path / "cascade.ssp", subs, MASS_SPRING[:1])
@@ -216,3 +217,4 @@ def test_the_openmodelica_cascade_mixed_reaches_the_lqr_of_its_linearization(tmp
     W = res.reference.critic_weights
     assert np.linalg.norm(res.final.critic_weights - W) / np.linalg.norm(W) < 0.02
     assert "inside each step: sub1" in res.fmu["schedule"]
+    assert res.reference.detail["linearization"] == FROM_FMU        # the composite, every component in ME
