@@ -236,3 +236,21 @@ def test_the_controller_takes_another_name_when_a_component_has_its_name(tmp_pat
     _, dirs, _, wires = _parts(ssp, tmp_path, "controller_")
     assert list(dirs) == ["controller", "b", "controller_"]
     assert (("controller", "x1"), ("controller_", "controller.x1")) in wires
+
+
+def test_export_ssp_refuses_a_component_without_co_simulation(tmp_path, capsys):
+    """events_msd offers Model Exchange only: in a mixed system it can run (in ME inside
+    the step), but the SSP's masters step every component in CS, so export --ssp refuses
+    it in one line naming the component, before anything is written."""
+    base = tomllib.loads((SCENARIOS / "paper_two_state.toml").read_text())
+    data = split_scenario(base, own("two_state_x1", tmp_path), own("two_state_x2", tmp_path), kind="CS")
+    data["plant"]["components"].append({"name": "m", "fmu": str(own("events_msd", tmp_path)), "kind": "ME"})
+    data["plant"]["parameters"] = {"m.u": 0.0}
+    path = tmp_path / "three.toml"
+    path.write_text(tomli_w.dumps(data))
+    ssp = tmp_path / "three.ssp"
+    code = main(["export", str(path), "--learning", "-o", str(tmp_path / "c.fmu"), "--ssp", str(ssp)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "Traceback" not in err, err
+    assert "component 'm' offers only Model Exchange" in err and "[plant.components.2.fmu]" in err, err
+    assert not ssp.exists() and not (tmp_path / "c.fmu").exists()

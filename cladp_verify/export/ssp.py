@@ -41,12 +41,23 @@ def plant_outputs(scn) -> list[str]:
     system = getattr(scn, "system", None)
     infos = ({n: read_info(p, p) for n, p in system.components.items()} if system is not None
              else {"": read_info(scn.fmu_path, scn.fmu_path)})
+    for comp, inf in infos.items():
+        if system is not None and "CS" not in inf.kinds:
+            raise InputError(f"component {comp!r} offers only Model Exchange; the SSP's masters (libcosim, ecos, "
+                             "fmpy) step every component in Co-Simulation, so export --ssp needs a Co-Simulation "
+                             "side of each", key=_component_key(scn, comp))
     found = []
     for name, full in zip(scn.config.system.states, scn.state_vars):
         comp, var = full.split(".", 1) if system is not None else ("", full)
         out = _carrier(infos[comp], var, name, "the plant FMU" if system is None else f"component {comp!r}")
         found.append(f"{comp}.{out}" if system is not None else out)
     return found
+
+
+def _component_key(scn, comp: str) -> str:
+    if scn.config.plant.ssp:
+        return "plant.ssp"
+    return f"plant.components.{[c.name for c in scn.config.plant.components].index(comp)}.fmu"
 
 
 def _carrier(info, var: str, name: str, what: str) -> str:
