@@ -174,7 +174,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="export the learning controller (observer, identifier, critic, actor), not a frozen policy")
     exp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="with --learning from a scenario file: override a scenario key")
-    exp.add_argument("--ssp", help="also write the closed loop (plant FMU + the exported FMU, wired) as this .ssp file")
+    exp.add_argument("--ssp", help="also write the closed loop (the plant FMU, or every component FMU of a plant made of several, with the exported FMU, wired) as this .ssp file")
 
     ini = sub.add_parser("init", help="write a starting scenario for an FMU (states, inputs, basis, points, LQR)")
     ini.add_argument("fmu", help="the FMU (.fmu archive or unzipped folder)")
