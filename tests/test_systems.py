@@ -228,6 +228,25 @@ def test_the_split_plants_closed_loop_in_co_simulation_is_within_its_coupling_er
     assert np.max(np.abs(split.final.critic_weights - [0.5, 0, 1])) < 0.02
 
 
+@pytest.mark.parametrize("schedule", ["gauss-seidel", "jacobi"])
+def test_the_split_plants_co_simulation_error_against_the_one_fmu_is_first_order_in_dt(made, schedule):
+    """Why the split plant's Co-Simulation cannot equal the one FMU's to 1e-12 (issue 30):
+    each FMU holds its inputs over the master step while the one FMU's RK4 substeps see
+    both states move, so the difference is the coupling error of a first-order method in
+    dt, whatever the schedule: halving dt halves it (ratio 2.00 measured, at 4, 2, 1 and
+    0.5 ms) and no schedule of black-box CS FMUs removes it. Open loop under u = sin(3 t)."""
+    spec = from_scenario([("a", str(made["a"])), ("b", str(made["b"]))], SPLIT, made["out"], schedule)
+    u = lambda t: np.array([np.sin(3 * t)])
+    errors = []
+    for dt in (2e-3, 1e-3):
+        split = simulation.open_loop(spec, "CS", 1.0, dt, inputs={"b.u": 0.0}, signal=u, record=["a.x1", "b.x2"])
+        one = simulation.open_loop(str(FMUS / "two_state.fmu"), "CS", 1.0, dt, inputs={"u": 0.0}, signal=u,
+                                   record=["x1", "x2"])
+        errors.append(np.max(np.abs(np.column_stack([split["a.x1"], split["b.x2"]])
+                                    - np.column_stack([one["x1"], one["x2"]]))))
+    assert errors[1] > 1e-5 and 1.9 < errors[0] / errors[1] < 2.1, errors
+
+
 # ---- 3. validation --------------------------------------------------------------------------------
 
 def _refused(tmp_path, capsys, data: dict) -> str:
