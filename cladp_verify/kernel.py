@@ -139,6 +139,9 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
         lib.cv_master_cs.argtypes = [c_void_p, c_void_p, c_double, c_double, c_void_p, c_void_p, c_void_p, c_void_p,
                                      c_int64, c_int64]
         lib.cv_master_cs.restype = c_int
+        lib.cv_run_cs.argtypes = [c_void_p, c_void_p, c_int64, c_int64, c_int64, c_double, c_int64, c_void_p, c_void_p,
+                                  c_int64, c_int64, c_void_p, c_void_p, c_void_p, c_int64, c_void_p]
+        lib.cv_run_cs.restype = c_int
         lib.cv_offer.argtypes = [c_void_p, c_void_p, c_void_p]
         lib.cv_offer.restype = c_int
         lib.cv_terms_at.argtypes = [c_void_p, c_void_p]

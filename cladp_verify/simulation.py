@@ -61,10 +61,11 @@ class _Run:
     fast: bool = False
 
     def tick(self, k: int) -> None:
-        if self.progress is not None and k % 1000 == 0:
+        if self.progress is not None and k % BLOCK == 0:
             self.progress(k, self.n_steps)
 
 
+BLOCK = 1000               # Co-Simulation steps per call into C (the progress is told every BLOCK steps)
 EVENT_TOL = 1e-10          # state events are located to this fraction of the master step
 MAX_EVENTS_PER_STEP = 100
 
@@ -190,16 +191,34 @@ def _run_me(run: _Run, plant: Plant, xsel: Selection, usel: Selection) -> None:
 def _run_cs(run: _Run, plant: Plant, xsel: Selection, usel: Selection) -> None:
     """Co-Simulation: the FMU steps itself. Each step (:meth:`Stepper.cs_step`): read the
     state, the controller's step (:meth:`Stepper.step`: check, rates, row, sample, update
-    with ``x`` held), write the input, the FMU's step; in one C call with the kernel."""
+    with ``x`` held), write the input, the FMU's step. With the kernel's fast loop the
+    steps are made in C, a block of :data:`BLOCK` steps per call (:class:`~cladp_verify.stepper.Blocks`;
+    between blocks the progress is told and an interrupt is seen), a step that stops a
+    block finished in Python; otherwise one call per step."""
     c, rec, dt, n_steps = run.stepper, run.stepper.rec, run.dt, run.n_steps
     z = np.array(c.z0, dtype=float)
     io = plant.exchange(xsel, usel, np.zeros(len(xsel)), np.zeros(len(usel)))
     c.bind(io.x, io.u, z, np.zeros_like(z), 0)
+    blocks = c.cs_blocks(io, dt, n_steps)
+    if blocks is not None:
+        k = 0
+        while k <= n_steps:
+            end = min(n_steps + 1, (k + BLOCK - 1) // BLOCK * BLOCK + 1)     # up to and with a step k % BLOCK == 0
+            run.t = k * dt
+            k, status = blocks.run(k, end)
+            if k < end:                                # the step k stopped the block: finished here
+                run.t = k * dt
+                blocks.finish(k, status)
+                k += 1
+            run.t = (k - 1) * dt
+            if k == end and (k - 1) % BLOCK == 0 and k - 1 < n_steps:
+                run.tick(k - 1)
+        return
     step, every = c.cs_step(io), rec.every
     for k in range(n_steps + 1):
         run.t = t = k * dt
         step(t, dt, k % every == 0 or k == n_steps, k == n_steps)
-        if k % 1000 == 0 and k < n_steps:
+        if k % BLOCK == 0 and k < n_steps:
             run.tick(k)
 
 

@@ -117,6 +117,11 @@ class Stepper:
                 do_step(t, dt)
         return cs
 
+    def cs_blocks(self, io: Exchange, dt: float, n_steps: int) -> Blocks | None:
+        """The Co-Simulation master loop made in C block by block (:class:`Blocks`), or None
+        where the steps are made one by one (:meth:`cs_step`)."""
+        return None
+
     def step(self, t: float, dt: float, row: bool, last: bool) -> None:
         """One Co-Simulation step of the controller: check and rates, the row, then (unless
         ``last``) the Jacobian, the sample and the update with ``x`` held."""
@@ -327,6 +332,14 @@ class KernelStepper(_Controlled):
                 plant.time = t + dt
         return cs
 
+    blocks = True           # cs_blocks makes the CS loop in C (False: one C call per step, cs_step)
+
+    def cs_blocks(self, io: Exchange, dt: float, n_steps: int) -> Blocks | None:
+        """With euler or imex and plain scalar variables (as :meth:`cs_step` makes a step in
+        one call), the whole master loop in C (``cv_run_cs``), block by block."""
+        calls = io.native() if self.in_place and self.blocks else None
+        return None if calls is None else Blocks(self, io, PlantCalls(**calls, status=0), dt, n_steps)
+
     def _after_master(self, io: Exchange, status: int, t: float, dt: float, row: bool, last: bool) -> None:
         """A failed FMI call raises (after the row, when the controller's step was done);
         a status of the controller's step is finished as in :meth:`stepping`, then the
@@ -352,6 +365,53 @@ class KernelStepper(_Controlled):
         self.prepare(dt)
         self.sample(t, None)
         self.advance(dt)
+
+
+class Blocks:
+    """The Co-Simulation master loop of :class:`KernelStepper` in C (``cv_run_cs`` of
+    ``templates/master.c``): :meth:`run` makes the steps ``k0 .. k1 - 1`` in one call, each
+    step the one C call of :meth:`KernelStepper.cs_step` (``cv_master_cs``) with the same
+    arguments, the recorder's rows written in place and counted, the plant's time and the
+    probing signal (evaluated here, step by step, before the block) as the step-by-step
+    loop has them. A step whose call returns a nonzero status is left to :meth:`finish`,
+    which completes it as :meth:`KernelStepper.cs_step` does: the same failures, at the
+    same step and time, with the same rows."""
+
+    def __init__(self, stepper: KernelStepper, io: Exchange, calls: PlantCalls, dt: float, n_steps: int):
+        self.stepper, self.io, self.calls, self.dt, self.n_steps = stepper, io, calls, dt, n_steps
+        stepper._calls = calls                               # kept alive for the run; its status read on failure
+        self._out = np.zeros(2, np.int64)                    # rows recorded, the step where a block stopped
+        self._probes = np.zeros((1000, len(stepper.u)))     # the probing signal of a block's steps (grown)
+
+    def run(self, k0: int, k1: int) -> tuple[int, int]:
+        """Steps ``k0 .. k1 - 1``; returns ``(stop, status)``: ``stop == k1`` when all were
+        made, else the step whose call returned ``status`` (its row written, not counted)."""
+        s, rec, dt, out = self.stepper, self.stepper.rec, self.dt, self._out
+        probes = None
+        if s.ctrl.probe is not None:
+            if len(self._probes) < k1 - k0:
+                self._probes = np.zeros((k1 - k0, len(s.u)))
+            for i, k in enumerate(range(k0, k1)):
+                self._probes[i] = s.ctrl.probe(k * dt, len(s.u))
+            probes = self._probes.ctypes.data
+        out[0] = before = rec.k
+        status = s.lib.cv_run_cs(s.cp, ctypes.addressof(self.calls), k0, k1, self.n_steps, dt, rec.every, probes,
+                                 rec.flat.ctypes.data, rec.width, len(rec.flat), out.ctypes.data, s.zp, s.zdp,
+                                 s.theta_at, out[1:].ctypes.data)
+        stop = int(out[1])
+        for _ in range(int(out[0]) - before):
+            rec.commit(True)
+        done = min(stop, self.n_steps) - 1                  # the last step that made the FMU's step
+        if done >= k0:
+            self.io.plant.time = done * dt + dt
+        return stop, status
+
+    def finish(self, k: int, status: int) -> None:
+        """Step ``k``, whose call returned ``status``, completed as the step-by-step loop
+        completes it (:meth:`KernelStepper._after_master`): raising when an FMI call failed
+        or the controller's reference diagnoses a failure."""
+        t, last = k * self.dt, k == self.n_steps
+        self.stepper._after_master(self.io, status, t, self.dt, self.stepper.rec.due(k), last)
 
 
 class OpenLoop(Stepper):

@@ -8,7 +8,8 @@
  * Returns cv_step_cs's status: CV_OK when the whole step is done, otherwise the step
  * stopped after the controller's part, for the master to finish in Python; or
  * CV_FMI_GET, CV_FMI_SET, CV_FMI_DO_STEP when that FMI call failed (its status in
- * P->status). With `last` only the state is read and the controller's part done. */
+ * P->status). With `last` only the state is read and the controller's part done.
+ * cv_run_cs makes a block of such steps in one call: the master loop itself. */
 #include <stdbool.h>
 
 typedef int (*cv_fmi2_io)(void *, const unsigned *, size_t, double *);
@@ -35,6 +36,32 @@ int cv_master_cs(cv_ctx *c, cv_plant *P, double t, double dt, const double *prob
     } else
         s = ((cv_fmi2_step)P->do_step)(P->component, t, dt, 1);
     if (s > 1) { P->status = s; return CV_FMI_DO_STEP; }
+    return CV_OK;
+}
+
+/* The Co-Simulation master loop over the steps k0 .. k1 - 1 of a run of n_steps (step k at
+ * t = k dt, the last one, k = n_steps, only read and recorded), each one cv_master_cs: the
+ * loop of simulation._run_cs with the compiled kernel, made here so that a block of steps
+ * costs one call from Python. Step k is recorded when k % every == 0 or it is the last:
+ * its row is written at rows + (*recorded) width while *recorded < capacity (the recorder's
+ * next free row, Recorder.address) and counted once the step is done (Recorder.commit).
+ * probes, when not NULL, holds the probing signal of each step of the block (m values
+ * from step k0 on). Returns CV_OK with *stopped = k1, or the first nonzero status of
+ * cv_master_cs with *stopped the step that returned it (that step's row written, not
+ * counted), for the master to finish that step in Python (stepper.KernelStepper). */
+int cv_run_cs(cv_ctx *c, cv_plant *P, int64_t k0, int64_t k1, int64_t n_steps, double dt, int64_t every,
+              const double *probes, double *rows, int64_t width, int64_t capacity, int64_t *recorded, double *z,
+              double *zdot, int64_t theta_at, int64_t *stopped)
+{
+    for (int64_t k = k0; k < k1; k++) {
+        const int64_t last = k == n_steps;
+        double *row = (k % every == 0 || last) && *recorded < capacity ? rows + *recorded * width : NULL;
+        int status = cv_master_cs(c, P, (double)k * dt, dt, probes ? probes + (k - k0) * m : NULL, z, zdot, row,
+                                  theta_at, last);
+        if (status != CV_OK) { *stopped = k; return status; }
+        if (row) *recorded += 1;
+    }
+    *stopped = k1;
     return CV_OK;
 }
 
