@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from shipped import FMUS, ROOT, SCENARIOS
 
-from cladp_verify import controllers, kernel, layout, scenario, simulation
+from cladp_verify import controllers, kernel, layout, scenario, simulation, stepper
 from cladp_verify.controller import ControllerState, Diagnostics
 from cladp_verify.results import SERIES
 
@@ -174,3 +174,120 @@ def test_the_fast_fmi_calls_live_in_the_plant_and_are_named():
         if path.name != "plant.py":
             assert ".dll[" not in text and "_fmi." not in text, path
     assert (ROOT / "cladp_verify" / "fmu" / "plant.py").read_text().count(".dll[") == 1
+
+
+# ---- the Co-Simulation loop in C (issue 28) ---------------------------------------------
+
+def _blocks_seen(monkeypatch) -> list[tuple[int, int]]:
+    """The ``(k0, k1)`` of every block the CS loop makes in C (``stepper.Blocks.run``)."""
+    seen: list[tuple[int, int]] = []
+    run = stepper.Blocks.run
+
+    def spied(self, k0, k1):
+        seen.append((k0, k1))
+        return run(self, k0, k1)
+    monkeypatch.setattr(stepper.Blocks, "run", spied)
+    return seen
+
+
+def _cs_both(path, sets, monkeypatch):
+    """The run with the CS loop in C, then with one C call per step (``cv_master_cs``, the
+    loop before issue 28's), each with the progress it told; and the blocks of the first."""
+    seen = _blocks_seen(monkeypatch)
+    runs, told = [], []
+    for blocks in (True, False):
+        monkeypatch.setattr(stepper.KernelStepper, "blocks", blocks)
+        progress: list[tuple[int, int]] = []
+        runs.append(simulation.simulate(scenario.load(path, ['plant.kind="CS"', *sets]),
+                                        progress=lambda k, n, progress=progress: progress.append((k, n))))
+        told.append(progress)
+        if blocks:
+            made = list(seen)
+    assert len(seen) == len(made)                        # the step-by-step run made no block
+    return runs, told, made
+
+
+def _assert_identical(a, b):
+    """Every recorded column, the final record, the history stack and the failure equal, to 0."""
+    assert a.series.keys() == b.series.keys()
+    for key, col in b.series.items():
+        np.testing.assert_array_equal(a.series[key], col, err_msg=key)
+    fa, fb = dataclasses.asdict(a.final), dataclasses.asdict(b.final)
+    assert fa.keys() == fb.keys()
+    for key in fb:
+        np.testing.assert_array_equal(np.asarray(fa[key], dtype=object), np.asarray(fb[key], dtype=object), err_msg=key)
+    assert a.status == b.status and a.failure == b.failure
+
+
+CS_LOOPS = {
+    "fmi2 euler, blocks cut by the step count and rows every 7": (
+        FLAGSHIP, ["duration=2.5", "dt=0.0007", "output.record_every=7"]),
+    "fmi2 imex": (FLAGSHIP, ['plant.integrator="imex"', "duration=2"]),
+    "fmi2 probing": (FLAGSHIP, ["probing.amplitudes=[0.2, 0.1]", "probing.frequencies=[7.0, 3.0]", "probing.decay=1.5",
+                                "duration=2"]),
+    "fmi3 dc motor": (SCENARIOS / "dc_motor_lqr.toml", ["duration=2"]),
+    "fmi2 mass-spring-damper (shipped CS)": (SCENARIOS / "mass_spring_damper_lqr.toml", ["duration=2"]),
+}
+
+
+@pytest.mark.parametrize("case", CS_LOOPS)
+def test_the_cs_loop_in_c_is_the_step_by_step_loop_bit_for_bit(case, monkeypatch):
+    """The CS master loop made in C (cv_run_cs, blocks of 1000 steps) against the loop of one
+    C call per step (cv_master_cs from Python): every column of every row, the final
+    state, weights and history stack identical to the last bit (each step is the same C
+    call with the same arguments), FMI 2.0 and 3.0, with euler, imex and a probing
+    signal; the progress told at the same steps; the blocks cover the steps once, in order."""
+    path, sets = CS_LOOPS[case]
+    (c, ref), told, made = _cs_both(path, sets, monkeypatch)
+    assert c.status == ref.status == "completed", (c.failure, ref.failure)
+    assert c.settings.fast_loop and ref.settings.fast_loop
+    _assert_identical(c, ref)
+    n = c.settings.steps
+    assert made[0] == (0, 1) and made[-1][1] == n + 1 and all(a[1] == b[0] for a, b in zip(made, made[1:]))
+    assert all(k1 - k0 <= simulation.BLOCK for k0, k1 in made)
+    assert told[0] == told[1] == [(k, n) for k in range(0, n, 1000)]
+    every = c.settings.record_every
+    assert len(c.series["t"]) == len(range(0, n + 1, every)) + (n % every != 0)     # k % every == 0, and the last
+
+
+def _nan_after_fmi3(tmp_path):
+    """The nan_after plant of conftest (its sources, which that fixture left in
+    ``tmp_path/src``) as an FMI 3.0 FMU."""
+    import shutil
+
+    from cladp_verify.fmu import source
+    d = tmp_path / "src" / "nan_after3"
+    shutil.copytree(tmp_path / "src" / "nan_after", d)
+    toml = d / "model.toml"
+    text = toml.read_text()
+    assert 'fmi_version = "2.0"' in text
+    toml.write_text(text.replace('fmi_version = "2.0"', 'fmi_version = "3.0"').replace(
+        'name = "nan_after"', 'name = "nan_after3"'))
+    return source.pack(d, tmp_path / "nan_after3.fmu")
+
+
+@pytest.mark.parametrize("version", ["2.0", "3.0"])
+def test_a_failing_do_step_in_the_cs_loop_in_c_fails_as_step_by_step(nan_after_fmu, tmp_path, version, monkeypatch):
+    """The plant's DoStep fails at t = 0.3 (its derivatives turn NaN) inside a block made in
+    C: the run fails naming fmi2DoStep / fmi3DoStep at the plant's time of that step, with
+    the rows up to it, exactly as the step-by-step loop and the NumPy controller's loop
+    (which makes every call from Python) report it."""
+    fmu = nan_after_fmu if version == "2.0" else _nan_after_fmi3(tmp_path)
+    path = tmp_path / "s.toml"
+    path.write_text(FLAGSHIP.read_text().replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{fmu}"'))
+    (c, ref), _, made = _cs_both(path, ["duration=1"], monkeypatch)
+    numpy = simulation.simulate(scenario.load(path, ['plant.kind="CS"', "duration=1", 'controller.kernel="numpy"']))
+    assert c.fmu["fmi_version"] == version
+    assert c.failure is not None and c.failure.reason == "fmu_error"
+    assert c.failure.call == ("fmi2DoStep" if version == "2.0" else "fmi3DoStep")
+    assert 0.29 < c.failure.time <= 0.3 and made[1][0] < c.failure.time / 1e-3 < made[1][1]
+    _assert_identical(c, ref)
+    assert _failure(c) == _failure(numpy)
+
+
+def test_a_diverging_run_in_the_cs_loop_in_c_fails_as_step_by_step(monkeypatch):
+    """Divergence found by the kernel's check inside a block: finished in Python at that
+    step, diagnosed as the step-by-step loop diagnoses it, the same rows."""
+    (c, ref), _, made = _cs_both(FLAGSHIP, ["gains.k_theta=200", "duration=2"], monkeypatch)
+    assert c.failure is not None and c.failure.reason == "diverged" and len(made) > 1
+    _assert_identical(c, ref)
