@@ -12,7 +12,8 @@ packed state is ``z = y[offset:]`` (:data:`~cladp_verify.layout.CONTROLLER_STATE
   its rates, recorder row, sampler and, with ``euler`` or ``imex``, its update run in the
   kernel on the fixed buffers (:attr:`Stepper.in_place`: nothing allocated per step), and
   a Co-Simulation master step is one C call (``cv_master_cs`` of ``templates/master.c``:
-  the FMU's own calls around the kernel's ``cv_step_cs``).
+  the FMU's own calls around the kernel's ``cv_step_cs``), the CS loop itself a C call per
+  block of steps (:class:`Blocks`, ``cv_run_cs``).
 - :class:`OpenLoop`: no controller: the inputs held, the measured variables recorded.
 
 A step's order is written once, in :meth:`Stepper.step` and :meth:`Stepper.cs_step`
