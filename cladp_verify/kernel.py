@@ -15,6 +15,7 @@ it, so that failures are diagnosed exactly as without the kernel.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import shutil
 from collections.abc import Callable
@@ -106,11 +107,19 @@ def terms_source(model: ControlAffineModel) -> str:
     return head
 
 
+@functools.cache
+def _fixed_key():
+    """The hash of what every kernel shares (the fixed C files, the layout tables, the
+    expression functions' C forms), made once per process: a run's set-up hashes only its
+    model on top."""
+    return hashlib.sha256((template("inverse.c") + template("kernel.c") + template("master.c") +
+                           layout.fingerprint() + functions.signature()).encode())
+
+
 def model_key(model: ControlAffineModel) -> str:
     """A hash of what the kernel depends on: the model's expressions, the fixed C files, the
     layout tables and the C forms of the expression functions."""
-    h = hashlib.sha256((template("inverse.c") + template("kernel.c") + template("master.c") +
-                        layout.fingerprint() + functions.signature()).encode())
+    h = _fixed_key().copy()
     h.update(sp.srepr([list(model.symbols), _flat(model)]).encode())
     return h.hexdigest()
 
