@@ -291,3 +291,19 @@ def test_a_diverging_run_in_the_cs_loop_in_c_fails_as_step_by_step(monkeypatch):
     (c, ref), _, made = _cs_both(FLAGSHIP, ["gains.k_theta=200", "duration=2"], monkeypatch)
     assert c.failure is not None and c.failure.reason == "diverged" and len(made) > 1
     _assert_identical(c, ref)
+
+
+def test_an_interrupt_between_blocks_of_the_cs_loop_in_c_keeps_what_step_by_step_keeps(monkeypatch):
+    """Ctrl-C seen when the progress is told (at step 2000, between two blocks): the run
+    is failed "interrupted" at the same time, with the same rows, as the step-by-step loop."""
+    def progress(k, n):
+        if k >= 2000:
+            raise KeyboardInterrupt
+    runs = []
+    for blocks in (True, False):
+        monkeypatch.setattr(stepper.KernelStepper, "blocks", blocks)
+        runs.append(simulation.simulate(scenario.load(FLAGSHIP, ['plant.kind="CS"', "duration=4"]), progress=progress))
+    c, ref = runs
+    assert c.failure is not None and c.failure.reason == "interrupted" and c.failure.time == 2.0
+    assert c.final.time == 2.0
+    _assert_identical(c, ref)
