@@ -239,6 +239,7 @@ class KernelStepper(_Controlled):
     error) replace the kernel's, so that failures read as without the kernel."""
 
     ctrl: CompiledController
+    blocks = True           # cs_blocks makes the CS loop in C (False: one C call per step, cs_step)
 
     def __init__(self, ctrl: CompiledController, integrator: Integrator, rec: Recorder, z0: np.ndarray,
                  check: Check):
@@ -333,8 +334,6 @@ class KernelStepper(_Controlled):
                 plant.time = t + dt
         return cs
 
-    blocks = True           # cs_blocks makes the CS loop in C (False: one C call per step, cs_step)
-
     def cs_blocks(self, io: Exchange, dt: float, n_steps: int) -> Blocks | None:
         """With euler or imex and plain scalar variables (as :meth:`cs_step` makes a step in
         one call), the whole master loop in C (``cv_run_cs``), block by block."""
@@ -382,7 +381,7 @@ class Blocks:
         self.stepper, self.io, self.calls, self.dt, self.n_steps = stepper, io, calls, dt, n_steps
         stepper._calls = calls                               # kept alive for the run; its status read on failure
         self._out = np.zeros(2, np.int64)                    # rows recorded, the step where a block stopped
-        self._probes = np.zeros((1000, len(stepper.u)))     # the probing signal of a block's steps (grown)
+        self._probes = np.zeros((0, len(stepper.u)))        # the probing signal of a block's steps (grown)
 
     def run(self, k0: int, k1: int) -> tuple[int, int]:
         """Steps ``k0 .. k1 - 1``; returns ``(stop, status)``: ``stop == k1`` when all were
