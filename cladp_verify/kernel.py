@@ -15,6 +15,7 @@ it, so that failures are diagnosed exactly as without the kernel.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import shutil
 from collections.abc import Callable
@@ -106,11 +107,19 @@ def terms_source(model: ControlAffineModel) -> str:
     return head
 
 
+@functools.cache
+def _fixed_key():
+    """The hash of what every kernel shares (the fixed C files, the layout tables, the
+    expression functions' C forms), made once per process: a run's set-up hashes only its
+    model on top."""
+    return hashlib.sha256((template("inverse.c") + template("kernel.c") + template("master.c") +
+                           layout.fingerprint() + functions.signature()).encode())
+
+
 def model_key(model: ControlAffineModel) -> str:
     """A hash of what the kernel depends on: the model's expressions, the fixed C files, the
     layout tables and the C forms of the expression functions."""
-    h = hashlib.sha256((template("inverse.c") + template("kernel.c") + template("master.c") +
-                        layout.fingerprint() + functions.signature()).encode())
+    h = _fixed_key().copy()
     h.update(sp.srepr([list(model.symbols), _flat(model)]).encode())
     return h.hexdigest()
 
@@ -139,6 +148,9 @@ def load(model: ControlAffineModel) -> ctypes.CDLL:
         lib.cv_master_cs.argtypes = [c_void_p, c_void_p, c_double, c_double, c_void_p, c_void_p, c_void_p, c_void_p,
                                      c_int64, c_int64]
         lib.cv_master_cs.restype = c_int
+        lib.cv_run_cs.argtypes = [c_void_p, c_void_p, c_int64, c_int64, c_int64, c_double, c_int64, c_void_p, c_void_p,
+                                  c_int64, c_int64, c_void_p, c_void_p, c_void_p, c_int64, c_void_p]
+        lib.cv_run_cs.restype = c_int
         lib.cv_offer.argtypes = [c_void_p, c_void_p, c_void_p]
         lib.cv_offer.restype = c_int
         lib.cv_terms_at.argtypes = [c_void_p, c_void_p]
