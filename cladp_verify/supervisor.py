@@ -90,7 +90,8 @@ def _interrupt_once(signum, frame):
     raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 
-def _child(conn, parent: int, func: Callable[..., Any], args: tuple, interruptible: bool) -> None:
+def _settle(parent: int, interruptible: bool) -> None:
+    """A supervised child's set-up, first thing after it starts."""
     gc.freeze()           # what the fork inherited is never collected here: the collector would touch, and so
     _die_with_parent(parent)  # copy, every page of the parent's heap (a sweep run took 0.37 s instead of 0.11 s)
     try:
@@ -102,6 +103,10 @@ def _child(conn, parent: int, func: Callable[..., Any], args: tuple, interruptib
     handler = _interrupt_once if interruptible else signal.SIG_IGN   # the Python stacks (pytest enables it)
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+
+
+def _answer(conn, func: Callable[..., Any], args: tuple) -> None:
+    """Do ``func(*args)`` and send the parent its value or what it raised."""
     try:
         message: Any = ("value", func(*args))
     except BaseException as e:  # noqa: BLE001 - everything the work raised goes to the parent
@@ -110,6 +115,26 @@ def _child(conn, parent: int, func: Callable[..., Any], args: tuple, interruptib
         conn.send(message)
     except Exception as e:  # noqa: BLE001 - an exception that does not pickle goes as text
         conn.send(("raised", RuntimeError(f"{type(message[1]).__name__}: {message[1]}"), str(e)))
+
+
+def _child(conn, parent: int, func: Callable[..., Any], args: tuple, interruptible: bool) -> None:
+    _settle(parent, interruptible)
+    _answer(conn, func, args)
+    conn.close()
+
+
+def _serve(conn, parent: int, interruptible: bool) -> None:
+    """A :class:`Server`'s child: the calls its parent sends, one after the other, until
+    the parent sends None or closes its end."""
+    _settle(parent, interruptible)
+    while True:
+        try:
+            request = conn.recv()
+        except (EOFError, OSError):
+            break
+        if request is None:
+            break
+        _answer(conn, *request)
     conn.close()
 
 
@@ -168,8 +193,9 @@ def _may_have_children():
             config.pop("daemon", None)
 
 
-def _wait(proc, receive, deadline: float | None) -> Any:
-    """What the child sends, or how it ended; it is killed at ``deadline``."""
+def _wait(proc, receive, deadline: float | None, exits: bool = True) -> Any:
+    """What the child sends, or how it ended; it is killed at ``deadline``. A child that
+    ``exits`` after it sent its answer is joined."""
     from multiprocessing.connection import wait
     while True:
         left = None if deadline is None else max(0.0, deadline - time.monotonic())
@@ -180,7 +206,8 @@ def _wait(proc, receive, deadline: float | None) -> Any:
             except EOFError:                          # it died after closing its end: see how below
                 ready = [proc.sentinel]
             else:
-                proc.join(GRACE)                      # it is exiting; one stuck in its exit is killed by call()
+                if exits:
+                    proc.join(GRACE)                  # it is exiting; one stuck in its exit is killed by call()
                 return message[1] if message[0] == "value" else Raised(message[1], message[2])
         if proc.sentinel in ready:
             proc.join()
@@ -191,3 +218,84 @@ def _wait(proc, receive, deadline: float | None) -> Any:
             proc.kill()
             proc.join()
             return Ended("timeout", "killed at the time limit")
+
+
+class Server:
+    """A supervised child that does many calls one after the other, as :func:`call` does
+    one: each :meth:`call` returns the value, a :class:`Raised` or an :class:`Ended`. The
+    child lives on between calls, so what a call leaves in it (imported modules, loaded
+    libraries, caches) serves the next: a sweep's runs of one scenario in a worker. A
+    child that crashed, exited or passed its time limit (killed) ends only that call; the
+    next call forks a new child. After ``max_calls`` calls the child is replaced by a
+    fresh one, so that whatever the calls leak (an FMU's native memory) stays bounded.
+    :meth:`close` ends the child (a child also dies with its parent, as :func:`call`'s)."""
+
+    def __init__(self, interruptible: bool = False, max_calls: int | None = 1000):
+        self.interruptible, self.max_calls = interruptible, max_calls
+        self._proc: Any = None
+        self._conn: Any = None
+        self.calls = 0                        # calls answered by the current child
+        self.started = 0                      # children started
+
+    def _start(self) -> None:
+        self.close()
+        ctx = _context()
+        mine, theirs = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_serve, args=(theirs, os.getpid(), self.interruptible), daemon=True)
+        for stream in (sys.stdout, sys.stderr):     # a forked child would print the parent's buffered text again
+            try:
+                stream.flush()
+            except (OSError, ValueError, AttributeError):
+                pass
+        with _may_have_children(), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks",
+                                    category=DeprecationWarning)
+            proc.start()
+        theirs.close()
+        self._proc, self._conn, self.calls = proc, mine, 0
+        self.started += 1
+
+    def alive(self) -> bool:
+        """Whether the next call goes to the child that answered the last one."""
+        return (self._proc is not None and self._proc.is_alive()
+                and not (self.max_calls and self.calls >= self.max_calls))
+
+    def call(self, func: Callable[..., Any], args: tuple = (), time_limit: float | None = None) -> Any:
+        """``func(*args)`` in the child, as :func:`call` (``func`` and ``args`` pickle)."""
+        if not self.alive():
+            self._start()
+        proc, conn = self._proc, self._conn
+        try:
+            conn.send((func, args))
+        except (BrokenPipeError, ConnectionResetError, EOFError):   # it died between calls: a fresh one
+            self._start()
+            proc, conn = self._proc, self._conn
+            conn.send((func, args))
+        try:
+            outcome = _wait(proc, conn, None if time_limit is None else time.monotonic() + time_limit, exits=False)
+        except KeyboardInterrupt as e:
+            if proc.is_alive() and proc.pid is not None:
+                os.kill(proc.pid, signal.SIGTERM if isinstance(e, Terminated) else signal.SIGINT)
+                _wait(proc, conn, time.monotonic() + GRACE, exits=False)
+            self.close()
+            raise
+        self.calls += 1
+        if isinstance(outcome, Ended):
+            self.close()
+        return outcome
+
+    def close(self) -> None:
+        """End the child (asked to stop, killed after :data:`GRACE` seconds)."""
+        proc, conn, self._proc, self._conn = self._proc, self._conn, None, None
+        if proc is None:
+            return
+        if proc.is_alive():
+            try:
+                conn.send(None)
+            except (OSError, ValueError):
+                pass
+            proc.join(GRACE)
+        if proc.is_alive():
+            proc.kill()
+        proc.join()
+        conn.close()

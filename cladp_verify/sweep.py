@@ -14,13 +14,17 @@ them and ``--resume`` runs only the rest.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import re
 import sys
+import threading
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -76,10 +80,15 @@ class Variation:
 
 def plan(scn, variations: list[Variation], runs: int, seed: int) -> list[dict]:
     """The overrides of every run, seeded: run i always gets the same draws."""
+    return list(planned(scn, variations, range(runs), seed))
+
+
+def planned(scn, variations: list[Variation], numbers: Iterable[int], seed: int) -> Iterator[dict]:
+    """The jobs of runs ``numbers``, drawn one at a time as they are asked for (a plan of
+    10^5 runs is never held whole); run i's draws come from ``default_rng([seed, i])``."""
     cfg = scn.config
-    out = []
     info = None                                   # the FMU's parameters, read once for every run
-    for i in range(runs):
+    for i in numbers:
         rng = np.random.default_rng([seed, i])
         sets, values = [], {}
         for v in variations:
@@ -106,14 +115,31 @@ def plan(scn, variations: list[Variation], runs: int, seed: int) -> list[dict]:
                 value = v.draw(rng, i)
                 sets.append(f"{v.key}={value!r}")
                 values[v.key] = value
-        out.append({"run": i, "seed": seed, "overrides": sets, "values": values})
-    return out
+        yield {"run": i, "seed": seed, "overrides": sets, "values": values}
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A sweep's seeded jobs, each with the sweep's ``--set`` items first: drawn anew each
+    time it is iterated (:func:`planned`), so that its memory does not grow with ``runs``."""
+
+    scn: Any
+    variations: tuple
+    runs: int
+    seed: int
+    sets: tuple = ()
+
+    def __len__(self) -> int:
+        return self.runs
+
+    def __iter__(self) -> Iterator[dict]:
+        for job in planned(self.scn, list(self.variations), range(self.runs), self.seed):
+            job["overrides"] = [*self.sets, *job["overrides"]]
+            yield job
 
 
 def _fmu_parameters(scn) -> dict:
     from .fmu.info import read_info
-    from .fmu.system import refuse_system
-    refuse_system(scn, "a sweep (it ships the plant's file to its workers)", ssp=True)
     if scn.system is not None:
         from .fmu.system import facts
         info = facts(scn.system).info
@@ -122,65 +148,93 @@ def _fmu_parameters(scn) -> dict:
     return {p: info.variables[p].start for p in info.parameters}
 
 
+def _packed(path: Path) -> tuple[bytes, str]:
+    """An FMU's (or an SSP's) bytes and file name as they travel: an archive as it is, an
+    unzipped FMU folder zipped (nothing but files in it; within the archive limits)."""
+    import io
+    import zipfile
+
+    from .files import read_input
+    from .fmu.build import MAX_ARCHIVE, FMUError, checked_fmu
+    listed = checked_fmu(path)
+    if listed is None:
+        return read_input(path, what="FMU archive", limit=MAX_ARCHIVE, error=FMUError), path.name
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        for f in listed:
+            z.write(f, f.relative_to(path.absolute()).as_posix())
+    return buf.getvalue(), path.name + ".fmu"
+
+
+def plant_hash(scn) -> str:
+    """The content hash of the scenario's plant: its FMU's (or SSP file's), or for a plant
+    given as ``[[plant.components]]`` one over every component's name and content hash."""
+    import hashlib
+
+    from .fmu.build import content_hash
+    if scn.system is None or scn.config.plant.ssp:
+        return content_hash(scn.fmu_path)
+    h = hashlib.sha256()
+    for name, path in scn.system.components.items():
+        h.update(f"{name}\0{content_hash(path)}\0".encode())
+    return h.hexdigest()
+
+
 @dataclass(frozen=True)
 class Bundle:
     """What a worker needs for the runs of a sweep, shipped to it so that workers on other
-    machines need nothing but the installed toolkit: the scenario's text, the FMU's bytes
-    (keyed by content hash) and the SSV parameter files."""
+    machines need nothing but the installed toolkit: the scenario's text, the plant's files
+    (its FMU or SSP file, or every component's FMU of a plant given as
+    ``[[plant.components]]``: ``(component name or "", file name, bytes)``, keyed together
+    by the plant's content hash) and the SSV parameter files."""
 
     name: str
     scenario: bytes
-    fmu_sha256: str
-    fmu_name: str
-    fmu: bytes
+    plant_sha256: str
+    plant: tuple                          # (component name, or "" for the one FMU or SSP file; file name; bytes)
     parameter_files: tuple = ()          # (key, file name, bytes)
 
     @classmethod
     def of(cls, scn) -> Bundle:
-        import io
-        import zipfile
-
         from .files import read_input
-        from .fmu.build import MAX_ARCHIVE, FMUError, checked_fmu, content_hash
-        from .fmu.system import refuse_system
-        refuse_system(scn, "a sweep (it ships the plant's file to its workers)", ssp=True)
-        path = scn.fmu_path                # an FMU, or an SSP file with its components inside
-        listed = checked_fmu(path)        # nothing but files in a folder; an archive within the limits
-        if listed is not None:            # an unzipped FMU travels as an archive
-            buf = io.BytesIO()
-            with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-                for f in listed:
-                    z.write(f, f.relative_to(path.absolute()).as_posix())
-            data, name = buf.getvalue(), path.name + ".fmu"
-        else:
-            data, name = read_input(path, what="FMU archive", limit=MAX_ARCHIVE, error=FMUError), path.name
+        if scn.system is not None and not scn.config.plant.ssp:        # components: each FMU travels
+            plant = tuple((name, f"{k}_{name}_" + packed[1], packed[0])
+                          for k, (name, path) in enumerate(scn.system.components.items())
+                          for packed in [_packed(Path(path))])
+        else:                                 # an FMU, or an SSP file with its components inside
+            data, name = _packed(scn.fmu_path)
+            plant = (("", name, data),)
         files = tuple((i, Path(f).name, read_input(scn.path.parent / f, f"plant.parameter_files.{i}",
                                                    "SSV parameter file"))
                       for i, f in enumerate(scn.config.plant.parameter_files))
-        return cls(scn.path.name, read_input(scn.path, what="scenario file"), content_hash(path), name, data, files)
+        return cls(scn.path.name, read_input(scn.path, what="scenario file"), plant_hash(scn), plant, files)
 
     def materialize(self) -> tuple[Path, list[str]]:
         """The scenario and its files on this worker (written once, in the worker's cache,
-        under the FMU's content hash), and the overrides that point the scenario at them."""
+        under the plant's content hash), and the overrides that point the scenario at them."""
         import hashlib
         import json as json_mod
 
         from .fmu.build import cache_root
-        key = hashlib.sha256(self.scenario + self.fmu_sha256.encode()).hexdigest()[:24]
+        key = hashlib.sha256(self.scenario + self.plant_sha256.encode()).hexdigest()[:24]
         folder = cache_root() / "bundles" / key
         scenario = folder / self.name
         if not scenario.exists():
             folder.mkdir(parents=True, exist_ok=True)
-            fmu = folder / self.fmu_name
-            if not fmu.exists():
-                fmu.write_bytes(self.fmu)
+            for _, name, data in self.plant:
+                if not (folder / name).exists():
+                    (folder / name).write_bytes(data)
             for _, name, data in self.parameter_files:
                 (folder / name).write_bytes(data)
             tmp = folder / f".{self.name}.{time.time_ns()}"
             tmp.write_bytes(self.scenario)
             tmp.replace(scenario)
-        plant = "plant.ssp" if self.fmu_name.endswith(".ssp") else "plant.fmu"
-        sets = [f"{plant}={json_mod.dumps(str(folder / self.fmu_name))}"]
+        component, name, _ = self.plant[0]
+        if component:
+            from .scenario import override_items
+            sets = override_items({"plant.components": [{"name": c, "fmu": str(folder / n)} for c, n, _ in self.plant]})
+        else:
+            sets = [f"{'plant.ssp' if name.endswith('.ssp') else 'plant.fmu'}={json_mod.dumps(str(folder / name))}"]
         if self.parameter_files:
             sets.append("plant.parameter_files=" + json_mod.dumps([str(folder / n) for _, n, _ in self.parameter_files]))
         return scenario, sets
@@ -193,7 +247,8 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
 
     The run is supervised (:func:`supervisor.call`), as ``gate``'s are: it runs in a child
     process that is killed at ``time_limit`` (a hang inside the FMU's C code is stopped
-    too) and whose crash fails this run only, never the worker or the runs queued on it."""
+    too) and whose crash fails this run only, never the worker or the runs queued on it.
+    A sweep's workers run theirs with :func:`run_many` instead (one child for many runs)."""
     from . import supervisor
     t0 = time.perf_counter()
     if isinstance(scenario_path, Bundle):
@@ -201,7 +256,50 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
         overrides = list(overrides) + sets
     _warm(scenario_path, overrides)
     outcome = supervisor.call(_row, (scenario_path, overrides), time_limit, interruptible=False)
-    wall = time.perf_counter() - t0
+    return _outcome_row(outcome, time_limit, time.perf_counter() - t0)
+
+
+def run_many(scenario_path, overrides: list[list[str]], time_limit: float | None) -> list[dict]:
+    """Runs of one scenario in a worker (a sweep's task), one row each, as :func:`run_one`
+    gives them, one after the other in this worker thread's supervised child
+    (:class:`supervisor.Server`): that child lives on between runs, so the imports, the
+    FMU's and the kernel's loaded libraries, SymPy's caches and the bounds that depend only
+    on the model and chi (``bounds._MEMO``) serve every run after the first, where a child
+    per run rebuilt them each time (1.7 s a run instead of 0.6 s for the flagship). Each
+    run is still supervised: killed at ``time_limit``, and a crash (or that kill) fails
+    that run only; the next run gets a fresh child, forked from the worker with the shared
+    bounds the runs before sent back (:func:`_keep_shared`)."""
+    extra: list[str] = []
+    if isinstance(scenario_path, Bundle):
+        scenario_path, extra = scenario_path.materialize()
+    rows = []
+    server = _server()
+    for sets in overrides:
+        t0 = time.perf_counter()
+        sets = list(sets) + extra
+        if not server.alive():
+            _warm(scenario_path, sets)
+        rows.append(_outcome_row(server.call(_row, (scenario_path, sets), time_limit), time_limit,
+                                 time.perf_counter() - t0))
+    return rows
+
+
+_LOCAL = threading.local()
+
+
+def _server():
+    """This worker thread's :class:`supervisor.Server` for its runs (a worker with several
+    threads runs one child per thread)."""
+    from . import supervisor
+    server = getattr(_LOCAL, "server", None)
+    if server is None:
+        server = _LOCAL.server = supervisor.Server(interruptible=False)
+    return server
+
+
+def _outcome_row(outcome, time_limit: float | None, wall: float) -> dict:
+    """A run's row from what its supervised child gave: the row, or why it failed."""
+    from . import supervisor
     if isinstance(outcome, dict):
         _keep_shared(outcome.pop("shared_bounds", {}))
         return {**outcome, "wall_time": wall}
@@ -217,6 +315,7 @@ def run_one(scenario_path, overrides: list[str], time_limit: float | None) -> di
     return {"status": "failed", "reason": reason, "passed": False, "detail": detail, "wall_time": wall}
 
 
+MEMO_LIMIT = 256     # shared bounds a worker keeps (bounds._memo's own limit)
 _WARMED: set[str] = set()
 
 
@@ -247,7 +346,10 @@ def _keep_shared(found: dict) -> None:
     the runs one after the other would have them, instead of each child computing them
     again and losing them when it exits."""
     if found:
-        _shared_bounds().update(found)
+        memo = _shared_bounds()
+        if len(memo) + len(found) > MEMO_LIMIT:         # as bounds._memo does: per-run bounds (L_f of each
+            memo.clear()                                # run's theta direction) must not pile up in a long sweep
+        memo.update(found)
 
 
 def _row(scenario_path, overrides: list[str]) -> dict:
@@ -294,15 +396,17 @@ def _new_bounds(inherited: set) -> dict:
 def read_rows(path: Path) -> list[dict]:
     """The rows of a ``runs.csv`` written by :func:`execute`; a row cut short by a kill is
     left out (its run is run again on ``--resume``) and said so on stderr."""
-    import io
-    import sys
+    return list(iter_rows(path))
 
-    from .files import read_input
+
+def iter_rows(path: Path, quiet: bool = False) -> Iterator[dict]:
+    """The rows of :func:`read_rows`, read one at a time (a ``runs.csv`` of 10^5 rows is
+    never held whole); none when there is no file. ``quiet``: a damaged row is left out
+    without a word (it was said when the sweep read it)."""
+    from .files import input_file
     if not path.exists():
-        return []
-    with io.StringIO(read_input(path, "--resume", "runs.csv", limit=2 ** 30).decode("utf-8", "replace"),
-                     newline="") as f:
-        rows = []
+        return
+    with open(input_file(path, "--resume", "runs.csv"), newline="", encoding="utf-8", errors="replace") as f:
         for line, r in enumerate(csv.DictReader(f), start=2):
             try:
                 r["run"] = int(r["run"])
@@ -312,12 +416,24 @@ def read_rows(path: Path) -> list[dict]:
                 r["passed"] = r["passed"] == "True"
                 for k in ("critic_error", "parameter_error", "final_state_norm", "convergence_time", "wall_time"):
                     r[k] = float(r[k]) if r.get(k) not in (None, "", "None") else None
-            except (TypeError, ValueError, KeyError):
-                print(f"{path}:{line}: a damaged row (cut short by a kill?) is left out and its run done again",
-                      file=sys.stderr)
+            except (TypeError, ValueError, KeyError, AttributeError):
+                if not quiet:
+                    print(f"{path}:{line}: a damaged row (cut short by a kill?) is left out and its run done again",
+                          file=sys.stderr)
                 continue
-            rows.append(r)
-        return rows
+            yield r
+
+
+class Rows:
+    """The rows of a ``runs.csv`` as a collection read anew from the file each time it is
+    iterated (:func:`iter_rows`): what the sweep's page is drawn from, without a list of
+    every row in memory."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def __iter__(self) -> Iterator[dict]:
+        return iter_rows(self.path, quiet=True)
 
 
 FIELDS = ("run", "seed", "status", "reason", "passed", "critic_error", "parameter_error", "final_state_norm",
@@ -370,11 +486,15 @@ def start_worker_server() -> bool:
     return True
 
 
-def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = None,
-            scheduler: str | None = None, time_limit: float | None = None, progress: bool = True) -> list[dict]:
-    """Run ``jobs`` on Dask, appending each finished row to ``out/runs.csv``.
+def execute(scenario_path, jobs: Iterable[dict], out: Path, workers: int | None = None,
+            scheduler: str | None = None, time_limit: float | None = None, progress: bool = True,
+            tally: Tally | None = None, total: int | None = None) -> Tally:
+    """Run ``jobs`` on Dask, appending each finished row to ``out/runs.csv`` and to
+    ``tally`` (what the summary needs, returned); no row is kept otherwise, and the jobs
+    are taken from the iterable as workers become free, so memory does not grow with the
+    number of runs (``total``: how many there are, for the progress bar).
     ``scenario_path`` is a path or a :class:`Bundle`; a bundle is scattered to every worker
-    once, so the FMU's bytes cross the wire once per worker, not once per run."""
+    once, so the plant's bytes cross the wire once per worker, not once per run."""
     _require_dask()
     import dask
     from dask.distributed import Client, LocalCluster, as_completed
@@ -383,7 +503,7 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
     from tqdm import tqdm
 
     csv_path = out / "runs.csv"
-    rows: list[dict] = []
+    tally = tally if tally is not None else Tally()
     closing: list = []
     dask.config.set({"distributed.scheduler.allowed-failures": 0,
                      "distributed.worker.daemon": False})
@@ -401,33 +521,37 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
     try:
         runs = _InFlight(client, scenario_path, jobs, time_limit)
         failures = 0
-        import sys
 
         from .text import raw_stream
-        bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="sweep", file=raw_stream(sys.stderr))
+        bar = tqdm(total=total, disable=not progress, unit="run", desc="sweep", file=raw_stream(sys.stderr))
         closing.append(bar.close)
         finished = as_completed(runs.submit())
         for fut in finished:
-            job = runs.futures.pop(fut)
+            batch = runs.futures.pop(fut)
             try:
-                row = fut.result()
-            except KilledWorker:
-                row = {"status": "failed", "reason": "crash", "passed": False,
-                       "detail": "the worker process died while running this run (killed, or out of memory?)"}
+                rows: list[dict | None] = list(fut.result())
+            except KilledWorker:                   # a batch's runs again, each alone; a run alone fails
+                rows = [None if len(batch) > 1 and runs.again(job) else {
+                    "status": "failed", "reason": "crash", "passed": False,
+                    "detail": "the worker process died while running this run (killed, or out of memory?)"}
+                    for job in batch]
             except FutureCancelledError as e:
-                if runs.again(job):                # it never ran: its bundle was on a worker that died
-                    row = None
-                else:
-                    row = {"status": "failed", "reason": "error", "passed": False, "detail": f"cancelled: {e}"}
-            except Exception as e:  # noqa: BLE001 - recorded in the row, the sweep goes on
-                row = {"status": "failed", "reason": "error", "passed": False, "detail": f"{type(e).__name__}: {e}"}
-            if row is not None:
+                rows = [None if runs.again(job) else {"status": "failed", "reason": "error", "passed": False,
+                                                      "detail": f"cancelled: {e}"} for job in batch]
+            except Exception as e:  # noqa: BLE001 - recorded in the rows, the sweep goes on
+                rows = [{"status": "failed", "reason": "error", "passed": False,
+                         "detail": f"{type(e).__name__}: {e}"}] * len(batch)
+            done = [(job, dict(row)) for job, row in zip(batch, rows) if row is not None]
+            if done:
+                runs.measured([row for _, row in done])
+            for job, row in done:
                 row.update(run=job["run"], seed=job["seed"], overrides=job["overrides"], values=job["values"])
                 _append(csv_path, row)
-                rows.append(row)
+                tally.add(row)
                 failures += row["status"] != "completed"
+            if done:
                 bar.set_postfix(failed=failures)
-                bar.update()
+                bar.update(len(done))
             for new in runs.submit():
                 finished.add(new)
     finally:
@@ -436,41 +560,65 @@ def execute(scenario_path, jobs: list[dict], out: Path, workers: int | None = No
         client.close()
         if cluster is not None:
             cluster.close()
-    return rows
+    return tally
+
+
+#: Seconds of runs a task aims at: tasks of several short runs (one Dask round trip for
+#: many), yet few enough that a worker that dies loses little and the bar moves.
+TASK_SECONDS = 2.0
+#: The most runs in one task.
+MAX_BATCH = 64
 
 
 class _InFlight:
-    """The runs of :func:`execute` in flight, at most one per worker thread: a worker holds
-    only the run it executes, so a worker that dies (killed) fails that run only, none
-    queued behind it. A :class:`Bundle` is scattered to every worker once, and again when
-    the workers that held it died (the runs that were waiting for it are submitted again)."""
+    """The runs of :func:`execute` in flight, at most one task per worker thread: a worker
+    holds only the task it executes, so a worker that dies (killed) fails that task's runs
+    only, none queued behind it. A task is a batch of runs (:func:`run_many`), sized from
+    the rows' measured run time to take about :data:`TASK_SECONDS` (one run at first); the
+    runs of a batch whose worker died are run again, each alone, and a run that kills its
+    worker alone fails (a deterministic kill is not repeated). A :class:`Bundle` is
+    scattered to every worker once, and again when the workers that held it died (the
+    runs that were waiting for it are submitted again, once)."""
 
-    def __init__(self, client, scenario_path, jobs: list[dict], time_limit: float | None):
+    def __init__(self, client, scenario_path, jobs: Iterable[dict], time_limit: float | None):
+        from collections import deque
         self.client, self.bundle, self.time_limit = client, scenario_path, time_limit
-        self.queue: list[dict] = list(reversed(jobs))
-        self.futures: dict = {}                   # future -> job
+        self.jobs = iter(jobs)
+        self.retry: deque[dict] = deque()         # jobs to run again, each alone
+        self.futures: dict = {}                   # future -> its batch of jobs
         self.retried: set[int] = set()
+        self.size = 1                             # runs per task
         self.shipped = client.scatter(scenario_path, broadcast=True) if isinstance(scenario_path, Bundle) else None
 
     def again(self, job: dict) -> bool:
-        """Queue ``job`` once more (once only), after its input was lost; whether it was."""
+        """Queue ``job`` once more (once only), alone, after its input was lost or its
+        worker died; whether it was."""
         if job["run"] in self.retried:
             return False
         self.retried.add(job["run"])
-        self.queue.append(job)
+        self.retry.append(job)
         return True
 
+    def measured(self, rows: list[dict]) -> None:
+        """Size the next tasks from the run time of these rows."""
+        times = [r["wall_time"] for r in rows if isinstance(r.get("wall_time"), float) and r["wall_time"] > 0]
+        if times:
+            per = sum(times) / len(times)
+            self.size = max(1, min(MAX_BATCH, int(TASK_SECONDS / per)))
+
     def submit(self) -> list:
-        """Submit queued jobs up to the number of worker threads; the new futures."""
+        """Submit tasks up to the number of worker threads; the new futures."""
         new, slots = [], max(1, sum(self.client.nthreads().values()))
-        while len(self.futures) < slots and self.queue:
+        while len(self.futures) < slots:
+            batch = [self.retry.popleft()] if self.retry else list(itertools.islice(self.jobs, self.size))
+            if not batch:
+                break
             if self.shipped is not None and self.shipped.status != "finished":
                 self.shipped = self.client.scatter(self.bundle, broadcast=True)
-            job = self.queue.pop()
-            fut = self.client.submit(run_one, self.shipped if self.shipped is not None else self.bundle,
-                                     job["overrides"], self.time_limit, pure=False,
-                                     key=f"cladp-run-{job['run']}-{time.time_ns()}")
-            self.futures[fut] = job
+            fut = self.client.submit(run_many, self.shipped if self.shipped is not None else self.bundle,
+                                     [job["overrides"] for job in batch], self.time_limit, pure=False,
+                                     key=f"cladp-runs-{batch[0]['run']}-{time.time_ns()}")
+            self.futures[fut] = batch
             new.append(fut)
         return new
 
@@ -505,33 +653,70 @@ def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     return (float(ci.low), float(ci.high))
 
 
-def summarize(rows: list[dict], scenario_path: str, spec: dict) -> dict:
-    n = len(rows)
-    names = sorted({g for r in rows for g in (r.get("gates") or {})})
-    rates = {}
-    names = [g for g in names if g != "completed"]
-    for g in ["completed"] + names + ["all gates"]:
-        if g == "completed":
-            k = sum(1 for r in rows if r["status"] == "completed")
-        elif g == "all gates":
-            k = sum(1 for r in rows if r["passed"])
-        else:          # a run that failed fails every gate
-            k = sum(1 for r in rows if (r.get("gates") or {}).get(g))
-        lo, hi = wilson(k, n)
-        rates[g] = {"passed": k, "runs": n, "rate": k / n if n else float("nan"), "ci95": [lo, hi]}
-    failed = [r for r in rows if r["status"] != "completed"]
-    reasons: dict[str, int] = {}
-    for r in failed:
-        reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+class Tally:
+    """What a sweep's summary needs of its rows, gathered one row at a time (a sweep of
+    10^5 runs keeps no list of rows): the runs, those completed and those that passed every
+    gate, each gate's passes, the failures' reasons, and the :data:`WORST` worst runs."""
 
-    def rerun(r):
+    WORST = 10
+
+    def __init__(self):
+        self.runs = self.completed = self.passed = 0
+        self.gates: dict[str, int] = {}
+        self.reasons: dict[str, int] = {}
+        self.worst: list[tuple] = []
+
+    def add(self, row: dict) -> None:
+        self.runs += 1
+        completed = row["status"] == "completed"
+        self.completed += completed
+        self.passed += bool(row["passed"])
+        for g, ok in (row.get("gates") or {}).items():
+            self.gates[g] = self.gates.get(g, 0) + bool(ok)
+        if not completed:
+            self.reasons[row["reason"]] = self.reasons.get(row["reason"], 0) + 1
+        self.worst.append((_rank(row), {k: row.get(k) for k in ("run", "status", "reason", "critic_error", "detail",
+                                                               "overrides")}))
+        if len(self.worst) > 10 * self.WORST:
+            self._trim()
+
+    def _trim(self) -> None:
+        self.worst.sort(key=lambda w: w[0])
+        del self.worst[self.WORST:]
+
+    def summary(self, scenario_path: str, spec: dict) -> dict:
+        """The sweep's summary (``sweep.json``): success rates with their Wilson intervals,
+        failures by reason, and the worst runs with the command that re-runs each."""
         import shlex
-        return shlex.join(["cladp-verify", "run", scenario_path, *[a for s in r["overrides"] for a in ("--set", s)]])
-    ranked = sorted(rows, key=lambda r: (r["status"] == "completed", -(r.get("critic_error") or math.inf)))
-    worst = [{"run": r["run"], "status": r["status"], "reason": r.get("reason"), "critic_error": r.get("critic_error"),
-              "detail": r.get("detail"), "command": rerun(r)} for r in ranked[:10]]
-    return {"spec": spec, "runs": n, "failed": len(failed), "failure_reasons": reasons, "success": rates,
-            "worst": worst}
+        n = self.runs
+        rates = {}
+        for g in ["completed"] + sorted(g for g in self.gates if g != "completed") + ["all gates"]:
+            k = self.completed if g == "completed" else self.passed if g == "all gates" else self.gates[g]
+            lo, hi = wilson(k, n)          # a run that failed fails every gate (it has no verdict, counted as 0)
+            rates[g] = {"passed": k, "runs": n, "rate": k / n if n else float("nan"), "ci95": [lo, hi]}
+        self._trim()
+        worst = [{"run": r["run"], "status": r["status"], "reason": r.get("reason"), "critic_error": r.get("critic_error"),
+                  "detail": r.get("detail"), "command": shlex.join(["cladp-verify", "run", scenario_path,
+                                                                     *[a for s in r["overrides"] for a in ("--set", s)]])}
+                 for _, r in self.worst]
+        return {"spec": spec, "runs": n, "failed": n - self.completed, "failure_reasons": dict(self.reasons),
+                "success": rates, "worst": worst}
+
+
+def _rank(row: dict) -> tuple:
+    """Worst first: failed runs, then the largest final critic error (none, or not a
+    number, counts as the largest), ties by run number."""
+    err = row.get("critic_error")
+    err = math.inf if err is None or not math.isfinite(err) else err
+    return (row["status"] == "completed", -err, row.get("run", 0))
+
+
+def summarize(rows: Iterable[dict], scenario_path: str, spec: dict) -> dict:
+    """:meth:`Tally.summary` of ``rows``."""
+    tally = Tally()
+    for r in rows:
+        tally.add(r)
+    return tally.summary(scenario_path, spec)
 
 
 class Interrupted(Exception):
@@ -543,7 +728,9 @@ class Interrupted(Exception):
 
 
 def _jobs(scenario_path: str, sets: list[str], vary: list[str], runs: int | None, seed: int | None):
-    """The scenario, the variations' specs, the seeded jobs and the run count and seed."""
+    """The scenario, the variations' specs, the seeded jobs (a :class:`Plan`, drawn as it is
+    iterated), and the run count and seed. Every drawn value is checked before anything
+    runs: the jobs holding each key's extremes are loaded (:func:`_extremes`)."""
     from . import scenario
     scn = scenario.load(scenario_path, sets)
     sc = scn.config.sweep
@@ -556,20 +743,22 @@ def _jobs(scenario_path: str, sets: list[str], vary: list[str], runs: int | None
     seed = sc.seed if seed is None else seed
     if runs < 1:
         raise InputError("--runs must be at least 1", key="--runs")
-    jobs = plan(scn, variations, runs, seed)
-    for job in _extremes(jobs):               # every key and every value's range, before anything runs
+    for job in _extremes(planned(scn, variations, range(runs), seed)):
         scenario.load(scenario_path, sets + job["overrides"])
-    for job in jobs:
-        job["overrides"] = list(sets) + job["overrides"]
-    return scn, specs, jobs, runs, seed
+    return scn, specs, Plan(scn, tuple(variations), runs, seed, tuple(sets)), runs, seed
 
 
-def _extremes(jobs: list[dict]) -> list[dict]:
-    """The jobs holding each override key's smallest and largest value (and the first and
-    last job): validating these checks every drawn value against the schema's bounds."""
-    pick = {0, len(jobs) - 1}
-    by_key: dict[str, list[tuple[float, int]]] = {}
+def _extremes(jobs: Iterable[dict]) -> list[dict]:
+    """The jobs holding each override key's smallest and largest value (the first of equal
+    smallest, the last of equal largest) and the first and last job, in one pass that keeps
+    only those: validating these checks every drawn value against the schema's bounds."""
+    low: dict[str, tuple[float, int, dict]] = {}
+    high: dict[str, tuple[float, int, dict]] = {}
+    first: tuple[int, dict] | None = None
+    last: tuple[int, dict] | None = None
     for k, job in enumerate(jobs):
+        first = first or (k, job)
+        last = (k, job)
         for item in job["overrides"]:
             key, _, value = item.partition("=")
             try:
@@ -578,21 +767,28 @@ def _extremes(jobs: list[dict]) -> list[dict]:
                 continue
             for v in (nums if isinstance(nums, list) else [nums]):
                 if isinstance(v, (int, float)):
-                    by_key.setdefault(key, []).append((float(v), k))
-    for values in by_key.values():
-        pick |= {min(values)[1], max(values)[1]}
-    return [jobs[k] for k in sorted(pick) if 0 <= k < len(jobs)]
+                    v = float(v)
+                    if key not in low or v < low[key][0]:
+                        low[key] = (v, k, job)
+                    if key not in high or v >= high[key][0]:
+                        high[key] = (v, k, job)
+    picked: dict[int, dict] = dict(e for e in (first, last) if e is not None)
+    for _, k, job in [*low.values(), *high.values()]:
+        picked[k] = job
+    return [picked[k] for k in sorted(picked)]
 
 
-def _previous(out: Path, spec: dict, resume: bool) -> list[dict]:
-    """The rows an interrupted sweep in ``out`` kept (``--resume``), after checking that it
-    is the same sweep; without ``--resume`` an old ``runs.csv`` is removed."""
+def _previous(out: Path, spec: dict, resume: bool) -> tuple[Tally, set[int]]:
+    """What an interrupted sweep in ``out`` kept (``--resume``), after checking that it is
+    the same sweep: its rows in a :class:`Tally` and their run numbers; without
+    ``--resume`` an old ``runs.csv`` is removed."""
     from .files import output_file, read_input
     for name in ("runs.csv", "sweep.json"):         # a FIFO or a folder here would hang or break the sweep
         output_file(out / name, "--out")
+    tally, finished = Tally(), set[int]()
     if not resume:
         (out / "runs.csv").unlink(missing_ok=True)
-        return []
+        return tally, finished
     old = out / "sweep.json"
     if not old.exists():
         raise InputError("nothing to resume: no sweep.json", file=str(out), key="--resume")
@@ -603,14 +799,20 @@ def _previous(out: Path, spec: dict, resume: bool) -> list[dict]:
     if previous != spec:
         raise InputError("--resume needs the same scenario and FMU (content), toolkit version, runs, seed, "
                          "variations and --set as the interrupted sweep", file=str(old), key="--resume")
-    return read_rows(out / "runs.csv")
+    for r in iter_rows(out / "runs.csv"):
+        if r["run"] not in finished:
+            finished.add(r["run"])
+            tally.add(r)
+    return tally, finished
 
 
 def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None = None, seed: int | None = None,
         out: str | Path | None = None, resume: bool = False, workers: int | None = None,
         scheduler: str | None = None, time_limit: float | None = None, progress: bool = True):
     """Plan, run (or resume) and summarize a sweep into ``out`` (``runs.csv``,
-    ``sweep.json``, ``sweep.html``); returns ``(scenario, out, summary)``."""
+    ``sweep.json``, ``sweep.html``); returns ``(scenario, out, summary)``. The jobs are
+    drawn as workers take them and each row goes to ``runs.csv`` and a :class:`Tally`, so
+    the sweep's memory does not grow with its runs; the page is drawn from ``runs.csv``."""
     import hashlib
 
     from .files import write_text
@@ -619,36 +821,31 @@ def run(scenario_path: str, sets: list[str], vary: list[str], runs: int | None =
     if scheduler is None:
         start_worker_server()                     # workers import while the sweep is planned
     scn, specs, jobs, runs, seed = _jobs(scenario_path, list(sets), vary, runs, seed)
-    from .fmu.system import refuse_system
-    refuse_system(scn, "a sweep (it ships the plant's file to its workers)", ssp=True)
     from .files import claim, mark
     from .pipeline import folder_name
     out = claim(out or Path("reports") / f"sweep_{folder_name(scn.name)}")     # new, empty or a sweep's: refused else
     from . import __version__
     from .files import read_input
-    from .fmu.build import content_hash
     spec = {"scenario": str(scenario_path), "sha256": hashlib.sha256(read_input(scenario_path,
                                                                                 what="scenario file")).hexdigest(),
-            "fmu_sha256": content_hash(scn.fmu_path), "toolkit_version": __version__,
+            "fmu_sha256": plant_hash(scn), "toolkit_version": __version__,
             "runs": runs, "seed": seed, "vary": specs, "set": list(sets)}
-    done = _previous(out, spec, resume)
+    tally, finished = _previous(out, spec, resume)
     out.mkdir(parents=True, exist_ok=True)
     mark(out, "sweep")
     write_text(out / "sweep.json", json.dumps({"spec": spec}, indent=2))
-    finished = {r["run"] for r in done}
     t0 = time.perf_counter()
     try:
-        rows = done + execute(Bundle.of(scn), [j for j in jobs if j["run"] not in finished], out,
-                              workers=workers, scheduler=scheduler,
-                              time_limit=time_limit or scn.config.sweep.time_limit, progress=progress)
+        execute(Bundle.of(scn), (j for j in jobs if j["run"] not in finished), out, workers=workers,
+                scheduler=scheduler, time_limit=time_limit or scn.config.sweep.time_limit, progress=progress,
+                tally=tally, total=runs - len(finished))
     except KeyboardInterrupt:
-        kept = len(read_rows(out / "runs.csv"))
+        kept = sum(1 for _ in iter_rows(out / "runs.csv", quiet=True))
         write_text(out / "sweep.json", json.dumps({"spec": spec, "interrupted": True, "finished_runs": kept,
                                                    "runs": runs}, indent=2))
         raise Interrupted(out / "runs.csv") from None
-    rows.sort(key=lambda r: r["run"])
-    summary = summarize(rows, str(scenario_path), spec)
+    summary = tally.summary(str(scenario_path), spec)
     summary["wall_time"] = time.perf_counter() - t0
     write_text(out / "sweep.json", json.dumps(summary, indent=2, default=float))
-    write_sweep_report(out, summary, rows, list(scn.config.system.states))
+    write_sweep_report(out, summary, Rows(out / "runs.csv"), list(scn.config.system.states))   # type: ignore[arg-type]
     return scn, out, summary
