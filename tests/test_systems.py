@@ -308,8 +308,8 @@ def test_fmu_inspect_on_an_ssp_lists_components_connections_and_the_inputs_to_dr
     assert "sub1._D_outputAlias_x1" in out                   # the system's states, as one FMU's
 
 
-@pytest.mark.parametrize("command", [["export", "RESULTS", "-o", "p.fmu", "--ssp", "loop.ssp"],
-                                     ["sweep", "SCENARIO", "--runs", "2", "--vary", "x0=uniform(-1,1)"]])
+@pytest.mark.parametrize("command", [["export", "RESULTS", "-o", "p.fmu", "--ssp", "loop.ssp"]])   # sweeps ship
+# every component (tests/test_sweep_stream.py)
 def test_commands_that_take_one_plant_fmu_refuse_a_system_in_one_line(made, tmp_path, capsys, command):
     path = tmp_path / "split.toml"
     path.write_text(tomli_w.dumps(split_scenario(_flagship(), made["a"], made["b"], x0=[-1.0, -1.0])))
