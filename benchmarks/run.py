@@ -546,74 +546,116 @@ def bench_phases(repeat: int = 3):
 SWEEP_RUNS = 1000
 
 
+def _proc_tree_watch(cmd: list[str], every: float = 0.25) -> dict:
+    """Run ``cmd`` as a process and poll it and every process under it (the Dask workers,
+    their supervised children) until it ends: its wall time, and per process the last
+    VmHWM (peak resident set, a high-water mark, so polling misses only what a process
+    grew in its last ``every`` seconds) and own CPU seconds (utime + stime) seen."""
+    import psutil
+    tick = os.sysconf("SC_CLK_TCK")
+    seen: dict[int, dict] = {}
+
+    def look(pid: int) -> None:
+        try:
+            with open(f"/proc/{pid}/status") as f:
+                hwm = next(int(line.split()[1]) for line in f if line.startswith("VmHWM"))
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            cpu = (int(fields[11]) + int(fields[12])) / tick
+        except (OSError, StopIteration, IndexError, ValueError):
+            return
+        entry = seen.setdefault(pid, {"mb": 0.0, "cpu": 0.0})
+        entry["mb"], entry["cpu"] = max(entry["mb"], hwm / 1024), max(entry["cpu"], cpu)
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    top = psutil.Process(proc.pid)
+    while proc.poll() is None:
+        look(proc.pid)
+        try:
+            for child in top.children(recursive=True):
+                look(child.pid)
+        except psutil.Error:
+            pass
+        time.sleep(every)
+    out, err = proc.communicate()
+    if proc.returncode not in (0, 1):
+        raise RuntimeError(f"{cmd} exited {proc.returncode}: {err[-2000:]}")
+    children = [v for k, v in seen.items() if k != proc.pid]
+    return {"wall": time.perf_counter() - t0, "parent_mb": seen.get(proc.pid, {"mb": float("nan")})["mb"],
+            "children_mb": max((c["mb"] for c in children), default=float("nan")),
+            "cpu": sum(v["cpu"] for v in seen.values()), "processes": len(seen), "stdout": out}
+
+
+def _sweep_cmd(runs: int, workers: int, out: str, args: list[str]) -> list[str]:
+    return [sys.executable, "-c", f"import sys; sys.path.insert(0, {str(ROOT)!r}); from cladp_verify.cli import main; "
+            f"sys.exit(main({['sweep', str(FLAGSHIP), '--runs', str(runs), *args, '--workers', str(workers), '--out', out, '--no-progress', '-q']!r}))"]
+
+
+def _load() -> str:
+    return "load " + "/".join(f"{x:.1f}" for x in os.getloadavg())
+
+
 def bench_sweep_per_run(runs: int | None = None):
     """Issue 28: the flagship ``imex`` sweep (row 8's variations) on 2 local workers,
     verification as the scenario sets it: worker time per run (wall x workers / runs,
     the cluster's start included) against one such run's simulation alone (median of 5 in
-    this process, after a warm-up)."""
-    from cladp_verify.cli import main as cli
+    this process, after a warm-up). The note gives the CPU seconds per run of the whole
+    process tree too (the sweep, its workers and their children), which the machine's
+    other tenants do not inflate as they do the wall time, and the load average."""
     runs = runs or SWEEP_RUNS
     scn = scenario.load(FLAGSHIP, ['plant.integrator="imex"'])
     simulation.simulate(scn)
     sim = median_time(lambda: simulation.simulate(scn), 5)
+    before = _load()
     with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
-        cli(["sweep", str(FLAGSHIP), "--runs", str(runs), *SWEEP, "--workers", "2", "--out", d, "--no-progress", "-q"])
-        wall = time.perf_counter() - t0
-        summary = json.loads((Path(d) / "sweep.json").read_text())
-    per = wall * 2 / runs
+        w = _proc_tree_watch(_sweep_cmd(runs, 2, d + "/s", SWEEP))
+        summary = json.loads((Path(d) / "s" / "sweep.json").read_text())
+    per = w["wall"] * 2 / runs
     r = per / sim
     report(f"28 flagship {runs}-run imex sweep, 2 workers: worker time per run / one simulation", r, "<= 3x", r <= 3,
-           "x", f"{wall:.1f} s wall, {per:.3f} s per run x worker; simulation alone {sim:.3f} s; "
-                f"{summary['runs'] - summary['failed']}/{summary['runs']} completed")
+           "x", f"{w['wall']:.1f} s wall, {per:.3f} s per run x worker; CPU {w['cpu'] / runs:.3f} s per run "
+                f"({w['cpu'] / runs / sim:.2f}x); simulation alone {sim:.3f} s; "
+                f"{summary['runs'] - summary['failed']}/{summary['runs']} completed; {before} before, {_load()} after")
 
 
 PLAN_RUNS = 100_000        # the plan alone (seeded draws and overrides of every run, validated at the extremes)
-PLAN_SWEEP_RUNS = 1000     # the plan run on 2 workers, rows streamed to runs.csv (10^5 would take hours)
+PLAN_SWEEP_RUNS = (1000, 10_000)     # the plan run on 2 workers, rows streamed to runs.csv
 PLAN_ONLY = """
 import sys, json
 sys.path.insert(0, {root!r})
 from cladp_verify import sweep
 scn, specs, jobs, runs, seed = sweep._jobs({path!r}, ["duration=0.1"], ["x0=uniform(-2,2)"], {runs}, None)
+count = sum(1 for _ in jobs)              # every job drawn, as the sweep draws them
 hwm = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM"))
-print(json.dumps({{"mb": hwm / 1024, "jobs": len(jobs)}}))
-"""
-PLAN_MEMORY = """
-import sys, json, resource, tempfile
-sys.path.insert(0, {root!r})
-from cladp_verify.cli import main
-with tempfile.TemporaryDirectory() as d:
-    main(["sweep", {path!r}, "--runs", "{runs}", "--vary", "x0=uniform(-2,2)", "--set", "duration=0.1",
-          "--workers", "2", "--out", d + "/sweep", "--no-progress", "-q"])
-    rows = sum(1 for _ in open(d + "/sweep/runs.csv")) - 1
-hwm = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM"))
-children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-print(json.dumps({{"parent_mb": hwm / 1024, "children_mb": children / 1024, "rows": rows}}))
+print(json.dumps({{"mb": hwm / 1024, "jobs": count}}))
 """
 
 
-def bench_plan_memory(runs: int | None = None, sweep_runs: int | None = None):
+def bench_plan_memory(runs: int | None = None, sweep_runs: list[int] | tuple[int, ...] | None = None):
     """Issue 28: the peak resident set (VmHWM) of a process that plans ``runs`` flagship
-    runs of 0.1 s (the plan alone, 10^5 by default), and of the process that plans, runs on
-    2 local workers and collects ``sweep_runs`` of them, with the largest of its child
-    processes (the workers, ``RUSAGE_CHILDREN``'s ``ru_maxrss``)."""
+    runs of 0.1 s (the plan alone, 10^5 by default: validated at its extremes and every
+    job drawn), and, for each size of ``sweep_runs``, of the sweep that plans, runs on 2
+    local workers and summarizes them (its process, and the largest process under it:
+    a Dask worker or a worker's supervised child; polled from /proc). Memory flat in the
+    number of runs is what lets a 10^5-run sweep stay within the target."""
     runs = runs or PLAN_RUNS
     t0 = time.perf_counter()
     plan = json.loads(subprocess.run([sys.executable, "-c", PLAN_ONLY.format(root=str(ROOT), path=str(FLAGSHIP),
                                                                                runs=runs)],
                                      capture_output=True, text=True, check=True, cwd=ROOT).stdout.strip().splitlines()[-1])
     report(f"28 peak memory of a {runs}-run plan (runs of 0.1 s), planned alone, VmHWM", plan["mb"], "<= 500 MB",
-           plan["mb"] <= 500, "MB", f"{plan['jobs']} jobs planned in {time.perf_counter() - t0:.0f} s")
-    runs = sweep_runs or PLAN_SWEEP_RUNS
-    code = PLAN_MEMORY.format(root=str(ROOT), path=str(FLAGSHIP), runs=runs)
-    t0 = time.perf_counter()
-    out = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                                    cwd=ROOT).stdout.strip().splitlines()[-1])
-    wall = time.perf_counter() - t0
-    peak = max(out["parent_mb"], out["children_mb"])
-    report(f"28 peak memory of a {runs}-run plan (runs of 0.1 s) run on 2 workers, VmHWM", peak, "<= 500 MB", peak <= 500, "MB",
-           f"sweep process {out['parent_mb']:.0f} MB, largest child {out['children_mb']:.0f} MB; "
-           f"{out['rows']} rows; {wall:.0f} s")
+           plan["mb"] <= 500, "MB", f"{plan['jobs']} jobs drawn in {time.perf_counter() - t0:.0f} s")
+    for n in sweep_runs or PLAN_SWEEP_RUNS:
+        before = _load()
+        with tempfile.TemporaryDirectory() as d:
+            w = _proc_tree_watch(_sweep_cmd(n, 2, d + "/s", ["--vary", "x0=uniform(-2,2)", "--set", "duration=0.1"]))
+            rows = sum(1 for _ in open(Path(d) / "s" / "runs.csv")) - 1
+        peak = max(w["parent_mb"], w["children_mb"])
+        report(f"28 peak memory of a {n}-run sweep (runs of 0.1 s) on 2 workers, VmHWM", peak, "<= 500 MB", peak <= 500,
+               "MB", f"sweep process {w['parent_mb']:.0f} MB, largest process under it {w['children_mb']:.0f} MB "
+                     f"({w['processes']} processes); {rows} rows; {w['wall']:.0f} s wall, "
+                     f"{w['wall'] * 2 / n * 1000:.0f} ms per run x worker; {before} before, {_load()} after")
 
 
 BENCHES = {"command": bench_command, "imports": bench_imports, "phases": bench_phases,
@@ -629,8 +671,8 @@ def main():
     ap.add_argument("--only", nargs="+", choices=sorted(BENCHES), help="run only these (merged into results.json)")
     ap.add_argument("--sweep-runs", type=int, default=SWEEP_RUNS, help="runs of the sweep_per_run row (issue 28: 1000)")
     ap.add_argument("--plan-runs", type=int, default=PLAN_RUNS, help="runs of the plan_memory row's plan (10^5)")
-    ap.add_argument("--plan-sweep-runs", type=int, default=PLAN_SWEEP_RUNS,
-                    help="runs of the plan_memory row's sweep (1000)")
+    ap.add_argument("--plan-sweep-runs", type=int, nargs="+", default=list(PLAN_SWEEP_RUNS),
+                    help="runs of the plan_memory row's sweeps, one row each (1000 10000)")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"numpy {np.__version__}, kernel compiler {os.environ.get('CC', 'cc')}")

@@ -12,6 +12,10 @@ interrupted (after :data:`GRACE` seconds in which it may save what it has), and,
 Linux, killed by the kernel when its parent dies (``PR_SET_PDEATHSIG``), even by ``kill
 -9``. Where ``fork`` is available the child is forked (a few milliseconds: it inherits the
 imported toolkit); elsewhere it is spawned.
+
+A :class:`Server` is such a child kept for many calls, one after the other (a sweep's
+runs in a worker): each call is supervised as :func:`call`'s, and a child that crashed or
+was killed at a call's time limit is replaced by a fresh one for the next call.
 """
 from __future__ import annotations
 

@@ -5,11 +5,20 @@ variation specs (distributions, lists, grids). Runs execute in Dask workers (a l
 cluster of single-threaded processes by default, or ``--scheduler ADDRESS``). What a run
 needs travels with it (:class:`Bundle`: the scenario's text, the FMU's bytes keyed by
 content hash, the SSV files), scattered once to every worker and written once into its
-cache, so workers on other machines need nothing but the installed toolkit. A worker that
-dies (a native crash in the FMU) fails only its run: the scheduler is told not to retry
-tasks whose worker died (``allowed-failures = 0``), so a deterministic crash is not
-repeated. Rows are appended to ``runs.csv`` as runs finish, so an interrupted sweep keeps
-them and ``--resume`` runs only the rest.
+cache, so workers on other machines need nothing but the installed toolkit; a plant given
+as ``[[plant.components]]`` ships every component's FMU.
+
+A worker runs its runs one after the other in one supervised child
+(:class:`supervisor.Server`) that lives on between them, so imports, loaded libraries and
+the bounds that depend only on the model and chi serve every run; a run that crashes the
+child (a native crash in the FMU) or passes its time limit fails alone, and the next run
+gets a fresh child. Tasks hold batches of runs sized to take about :data:`TASK_SECONDS`;
+the scheduler is told not to retry tasks whose worker died (``allowed-failures = 0``):
+the runs of such a batch are run again each alone, and a run that kills its worker alone
+fails, so a deterministic kill is not repeated. The jobs are drawn from the seeded plan as
+workers take them, and rows are appended to ``runs.csv`` as runs finish and counted in a
+:class:`Tally` (no list of rows is kept), so a sweep's memory does not grow with its runs,
+an interrupted sweep keeps its rows and ``--resume`` runs only the rest.
 """
 from __future__ import annotations
 
