@@ -435,14 +435,19 @@ def iter_rows(path: Path, quiet: bool = False) -> Iterator[dict]:
 
 class Rows:
     """The rows of a ``runs.csv`` as a collection read anew from the file each time it is
-    iterated (:func:`iter_rows`): what the sweep's page is drawn from, without a list of
+    iterated (:func:`iter_rows`), each with only what the sweep's page draws (:data:`PAGE`,
+    and of the values the initial state): what the page is drawn from, without a list of
     every row in memory."""
+
+    PAGE = ("run", "status", "passed", "detail", "critic_error", "parameter_error", "convergence_time")
 
     def __init__(self, path: Path):
         self.path = path
 
     def __iter__(self) -> Iterator[dict]:
-        return iter_rows(self.path, quiet=True)
+        for r in iter_rows(self.path, quiet=True):
+            x0 = (r.get("values") or {}).get("x0")
+            yield {**{k: r.get(k) for k in self.PAGE}, "values": {"x0": x0} if x0 else {}}
 
 
 FIELDS = ("run", "seed", "status", "reason", "passed", "critic_error", "parameter_error", "final_state_norm",
