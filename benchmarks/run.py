@@ -599,23 +599,27 @@ def _load() -> str:
 def bench_sweep_per_run(runs: int | None = None):
     """Issue 28: the flagship ``imex`` sweep (row 8's variations) on 2 local workers,
     verification as the scenario sets it: worker time per run (wall x workers / runs,
-    the cluster's start included) against one such run's simulation alone (median of 5 in
-    this process, after a warm-up). The note gives the CPU seconds per run of the whole
+    the cluster's start included) against one such run's simulation alone (median of 7 in
+    this process, after a warm-up; the smaller of the medians before and after the sweep).
+    The note gives the CPU seconds per run of the whole
     process tree too (the sweep, its workers and their children), which the machine's
     other tenants do not inflate as they do the wall time, and the load average."""
     runs = runs or SWEEP_RUNS
     scn = scenario.load(FLAGSHIP, ['plant.integrator="imex"'])
     simulation.simulate(scn)
-    sim = median_time(lambda: simulation.simulate(scn), 5)
+    sims = [median_time(lambda: simulation.simulate(scn), 7)]
     before = _load()
     with tempfile.TemporaryDirectory() as d:
         w = _proc_tree_watch(_sweep_cmd(runs, 2, d + "/s", SWEEP))
         summary = json.loads((Path(d) / "s" / "sweep.json").read_text())
+    sims.append(median_time(lambda: simulation.simulate(scn), 7))
+    sim = min(sims)        # the simulation's cost on a quiet minute (0.16 to 0.29 s on this machine within minutes)
     per = w["wall"] * 2 / runs
     r = per / sim
     report(f"28 flagship {runs}-run imex sweep, 2 workers: worker time per run / one simulation", r, "<= 3x", r <= 3,
            "x", f"{w['wall']:.1f} s wall, {per:.3f} s per run x worker; CPU {w['cpu'] / runs:.3f} s per run "
-                f"({w['cpu'] / runs / sim:.2f}x); simulation alone {sim:.3f} s; "
+                f"({w['cpu'] / runs / sim:.2f}x); simulation alone {sim:.3f} s (medians of 7 before and after: "
+                f"{sims[0]:.3f}, {sims[1]:.3f} s); "
                 f"{summary['runs'] - summary['failed']}/{summary['runs']} completed; {before} before, {_load()} after")
 
 

@@ -52,7 +52,7 @@ def test_a_server_keeps_its_child_between_calls_and_a_crash_or_hang_ends_only_th
     server = supervisor.Server(max_calls=3)
     try:
         (pid, seen), (pid2, seen2) = server.call(_count, (1,)), server.call(_count, (2,))
-        assert pid == pid2 != os.getpid() and seen2 == [1, 2] and _CALLS == []   # the child's state, not ours
+        assert pid == pid2 != os.getpid() and seen == [1] and seen2 == [1, 2] and _CALLS == []   # the child's state
         died = server.call(_crash)
         assert isinstance(died, supervisor.Ended) and died.reason == "crash" and died.how == "signal 9"
         pid3, seen3 = server.call(_count, (3,))
