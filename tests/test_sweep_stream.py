@@ -229,3 +229,36 @@ def test_bundle_materializes_components_as_overrides_that_load(tmp_path, n):
     scn = scenario.load(where, sets)
     assert [p.read_bytes() for p in scn.system.components.values()] == [a.read_bytes(), b.read_bytes()]
     assert all(str(where.parent) in str(p) for p in scn.system.components.values())
+
+
+# ---- a run that kills its worker ----------------------------------------------------------
+
+def test_a_run_that_kills_its_worker_fails_alone_and_the_rest_of_its_batch_completes(make_fmu, tmp_path):
+    """An FMU that kills the Dask worker its run's child was forked from (as an out-of-memory
+    kill would): the batch that held it is lost with the worker, its runs are run again
+    each alone, and only the killing runs fail (a deterministic kill is not repeated more
+    than once alone); every run has one row."""
+    fmu = make_fmu("two_state", "kills_its_worker", '''
+#include <signal.h>
+#include <unistd.h>
+int model_derivatives(double t, const double *x, const double *u, const double *p, double *dx) {
+    const double g = cos(2.0 * x[X_x1]) + 2.0;
+    if (p[P_theta1] > 0.0 && t > 0.05) kill(getppid(), SIGKILL);    /* the worker, not the run's child */
+    dx[X_x1] = p[P_theta1] * x[X_x1] + p[P_theta2] * x[X_x2];
+    dx[X_x2] = p[P_theta3] * x[X_x1] + p[P_theta4] * x[X_x2] * (1.0 - g * g) + g * u[U_u];
+    return 0;
+}
+''')
+    text = (SCENARIOS / "paper_two_state_published_code.toml").read_text()
+    path = tmp_path / "killer.toml"
+    path.write_text(text.replace('fmu = "../fmus/two_state.fmu"', f'fmu = "{fmu}"'))
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(path), "--runs", "6", "--vary", "plant.parameters.theta1=[-1, -1, 0.5]",
+                 "--set", "duration=0.3", "--workers", "2", "--out", str(out), "--no-progress", "-q"]) == 0
+    rows = {int(r["run"]): r for r in csv.DictReader((out / "runs.csv").open())}
+    assert sorted(rows) == list(range(6))
+    for k, r in rows.items():
+        if k % 3 == 2:
+            assert r["status"] == "failed" and r["reason"] == "crash" and "worker process died" in r["detail"], r
+        else:
+            assert r["status"] == "completed", r["detail"]
