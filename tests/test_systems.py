@@ -327,15 +327,6 @@ def test_fmu_inspect_on_an_ssp_lists_components_connections_and_the_inputs_to_dr
     assert "sub1._D_outputAlias_x1" in out                   # the system's states, as one FMU's
 
 
-def test_a_sweep_refuses_a_system_given_as_components_in_one_line(made, tmp_path, capsys):
-    """(`export --ssp` takes a system now: tests/test_system_export.py.)"""
-    path = tmp_path / "split.toml"
-    path.write_text(tomli_w.dumps(split_scenario(_flagship(), made["a"], made["b"], x0=[-1.0, -1.0])))
-    args = ["sweep", str(path), "--runs", "2", "--vary", "x0=uniform(-1,1)", "--out", str(tmp_path / "sw")]
-    assert main(args) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "[plant.components]" in err and "a plant made of several FMUs" in err, err
-    assert "not supported there yet" in err
 
 
 def _archive(path: Path, members: dict[str, bytes]) -> Path:
