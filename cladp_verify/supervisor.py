@@ -142,6 +142,16 @@ def _serve(conn, parent: int, interruptible: bool) -> None:
     conn.close()
 
 
+def _flush_streams() -> None:
+    """Flush stdout and stderr before a fork: a forked child would print the parent's
+    buffered text again."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+
+
 def call(func: Callable[..., Any], args: tuple = (), time_limit: float | None = None,
          interruptible: bool = True) -> Any:
     """``func(*args)`` in a supervised child process: its return value, a :class:`Raised`
@@ -154,11 +164,7 @@ def call(func: Callable[..., Any], args: tuple = (), time_limit: float | None = 
     ctx = _context()
     receive, send = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_child, args=(send, os.getpid(), func, args, interruptible), daemon=True)
-    for stream in (sys.stdout, sys.stderr):         # a forked child would print the parent's buffered text again
-        try:
-            stream.flush()
-        except (OSError, ValueError, AttributeError):
-            pass
+    _flush_streams()
     with _may_have_children(), warnings.catch_warnings():
         # Python 3.12+ warns on fork in a threaded process (a Dask worker): the child runs one run
         # (numpy, the FMU) and exits, touching none of the worker's own machinery; one stuck anyway
@@ -246,11 +252,7 @@ class Server:
         ctx = _context()
         mine, theirs = ctx.Pipe(duplex=True)
         proc = ctx.Process(target=_serve, args=(theirs, os.getpid(), self.interruptible), daemon=True)
-        for stream in (sys.stdout, sys.stderr):     # a forked child would print the parent's buffered text again
-            try:
-                stream.flush()
-            except (OSError, ValueError, AttributeError):
-                pass
+        _flush_streams()
         with _may_have_children(), warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks",
                                     category=DeprecationWarning)

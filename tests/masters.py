@@ -262,6 +262,25 @@ def jacobi_loop(plant_dir, ctrl_dir, start: dict, wires: list, record: list, obs
     return trace, final
 
 
+def _libcosim_execution(ssp, osp, dt: float):
+    """A libcosim execution of ``ssp`` at step ``dt`` (or of the OspSystemStructure.xml
+    ``osp``, which sets its own step), with a last-value observer: ``(execution, observer,
+    component name -> slave index, component -> variable name -> reference)``."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.ERROR)
+    if osp is not None:
+        ex = CosimExecution.from_osp_config_file(str(osp))
+    else:
+        ex = CosimExecution.from_ssp_file(str(ssp), step_size=round(dt * 1e9))  # nanoseconds
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    index = {s.name.decode(): s.index for s in ex.slave_infos()}
+    refs = {k: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for k, i in index.items()}
+    return ex, obs, index, refs
+
+
 def libcosim_run(ssp, dt: float, steps: int, record: list, observed: list, start: dict, osp=None):
     """The SSP ``ssp`` in libcosim (libcosimpy), fixed step ``dt``, with the plant's
     ``start`` values set through libcosim's initial-value call (its SSP loader applies a
@@ -269,18 +288,9 @@ def libcosim_run(ssp, dt: float, steps: int, record: list, observed: list, start
     unzipped SSP folder), its OspSystemStructure.xml loaded, start values and all, with no
     call of the test's. Returns the plant's ``record`` after each step and the
     controller's ``observed`` at the end."""
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
-    log_output_level(CosimLogLevel.ERROR)
+    ex, obs, index, refs = _libcosim_execution(ssp, osp, dt)
     if osp is not None:
-        ex, start = CosimExecution.from_osp_config_file(str(osp)), {}
-    else:
-        ex = CosimExecution.from_ssp_file(str(ssp), step_size=round(dt * 1e9))  # nanoseconds
-    obs = CosimObserver.create_last_value()
-    ex.add_observer(obs)
-    index = {s.name.decode(): s.index for s in ex.slave_infos()}
-    refs = {k: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for k, i in index.items()}
+        start = {}
     ctrl = next(k for k in index if k != "plant")
     for name, value in start.items():
         assert ex.real_initial_value(index["plant"], refs["plant"][name], float(value))
@@ -375,18 +385,9 @@ def system_libcosim_run(ssp, dt: float, steps: int, record: list, observed: list
     """:func:`libcosim_run` on a system SSP: ``record`` and ``observed`` are ``(component,
     variable)``, ``start`` component -> values set by libcosim's initial-value call (or,
     with ``osp``, none: the OspSystemStructure.xml's)."""
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
-    log_output_level(CosimLogLevel.ERROR)
+    ex, obs, index, refs = _libcosim_execution(ssp, osp, dt)
     if osp is not None:
-        ex, start = CosimExecution.from_osp_config_file(str(osp)), {}
-    else:
-        ex = CosimExecution.from_ssp_file(str(ssp), step_size=round(dt * 1e9))  # nanoseconds
-    obs = CosimObserver.create_last_value()
-    ex.add_observer(obs)
-    index = {s.name.decode(): s.index for s in ex.slave_infos()}
-    refs = {k: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for k, i in index.items()}
+        start = {}
     for comp, values in start.items():
         for name, value in values.items():
             assert ex.real_initial_value(index[comp], refs[comp][name], float(value))
