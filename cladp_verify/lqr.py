@@ -7,6 +7,8 @@ above :data:`EXACT` means the basis cannot represent the quadratic form.
 """
 from __future__ import annotations
 
+import functools
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,10 +40,15 @@ def _solve(A, B, Q, R) -> LQR:
     return LQR(np.asarray(K), np.asarray(S), np.asarray(E))
 
 
+@functools.cache
+def _versions() -> bytes:
+    from importlib.metadata import version
+    return "\0".join(version(d) for d in ("control", "scipy", "numpy")).encode()
+
+
 def _key(arrays: list[np.ndarray]) -> str:
     import hashlib
-    from importlib.metadata import version
-    h = hashlib.sha256("\0".join(version(d) for d in ("control", "scipy", "numpy")).encode())
+    h = hashlib.sha256(_versions())
     for M in arrays:
         h.update(repr(M.shape).encode())
         h.update(M.tobytes())
@@ -49,12 +56,14 @@ def _key(arrays: list[np.ndarray]) -> str:
 
 
 _MEMO: dict[str, LQR] = {}
+MAX_ENTRIES = 4096     # baselines kept on disk (and in a process): a sweep over plant errors makes one per run
 
 
 def _cached(arrays: list[np.ndarray], solve) -> LQR:
     """``solve()``, memoized in the process and kept in the cache folder as JSON (doubles
-    round-trip exactly through their shortest repr), first line its text's SHA-256; a
-    cache that cannot be read or written is only slower."""
+    round-trip exactly through their shortest repr), first line its text's SHA-256; at most
+    :data:`MAX_ENTRIES` of them each (beyond, a baseline is solved every time); a cache that
+    cannot be read or written is only slower."""
     import hashlib
     import json
 
@@ -70,12 +79,20 @@ def _cached(arrays: list[np.ndarray], solve) -> LQR:
             d = json.loads(text)
             poles = np.asarray(d["poles_re"]) + 1j * np.asarray(d["poles_im"]) if d["complex"] else \
                 np.asarray(d["poles_re"])
-            _MEMO[key] = out = LQR(np.asarray(d["K"]), np.asarray(d["P"]), poles)
+            out = LQR(np.asarray(d["K"]), np.asarray(d["P"]), poles)
+            if len(_MEMO) < MAX_ENTRIES:
+                _MEMO[key] = out
             return out
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
         pass
     out = solve()
-    _MEMO[key] = out
+    if len(_MEMO) < MAX_ENTRIES:
+        _MEMO[key] = out
+    try:
+        if sum(1 for _ in os.scandir(path.parent)) >= MAX_ENTRIES:
+            return out
+    except OSError:
+        pass
     complex_poles = np.iscomplexobj(out.poles)
     text = json.dumps({"K": out.K.tolist(), "P": out.P.tolist(), "poles_re": np.real(out.poles).tolist(),
                        "poles_im": np.imag(out.poles).tolist(), "complex": bool(complex_poles)})

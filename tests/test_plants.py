@@ -401,6 +401,10 @@ def test_the_lqr_baseline_is_python_controls_solution_kept_bit_for_bit(tmp_path,
     p = (a + np.sqrt(a * a + b * b * q / r)) * r / b ** 2
     scalar = lqr.lqr([[a]], [[b]], [[q]], [[r]])
     assert abs(scalar.P[0, 0] - p) < 1e-12 * p and abs(scalar.K[0, 0] - b * p / r) < 1e-12 * p
+    monkeypatch.setattr(lqr, "MAX_ENTRIES", 2)              # a sweep over plant errors: one baseline per run
+    for q in (4.0, 5.0, 6.0):
+        lqr.lqr([[a]], [[b]], [[q]], [[r]])
+    assert len(list((tmp_path / "lqr").glob("*.json"))) == 2 and len(lqr._MEMO) == 2
 
 
 def test_a_run_whose_lqr_baseline_is_cached_does_not_import_python_control(tmp_path):
