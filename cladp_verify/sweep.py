@@ -283,7 +283,9 @@ def run_many(scenario_path, overrides: list[list[str]], time_limit: float | None
         scenario_path, extra = scenario_path.materialize()
     rows = []
     server = _server()
-    for sets in overrides:
+    started = _start_reporter()
+    for i, sets in enumerate(overrides):
+        started(i)
         t0 = time.perf_counter()
         sets = list(sets) + extra
         if not server.alive():
@@ -294,6 +296,22 @@ def run_many(scenario_path, overrides: list[list[str]], time_limit: float | None
 
 
 _LOCAL = threading.local()
+STARTED = "cladp-verify-run-started"
+"""The Dask event topic on which a worker says which run of its task it starts
+(``{"key": task key, "index": i}``): when the worker dies, the run it was running is the
+one that failed, and the others of its task are run again."""
+
+
+def _start_reporter():
+    """``started(i)``: in a Dask worker, log on :data:`STARTED` that run ``i`` of this task
+    starts; elsewhere nothing."""
+    try:
+        from distributed import get_worker
+        worker = get_worker()
+        key = str(worker.get_current_task())
+    except (ImportError, ValueError):
+        return lambda i: None
+    return lambda i: worker.log_event(STARTED, {"key": key, "index": i})
 
 
 def _server():
@@ -544,11 +562,12 @@ def execute(scenario_path, jobs: Iterable[dict], out: Path, workers: int | None 
             batch = runs.futures.pop(fut)
             try:
                 rows: list[dict | None] = list(fut.result())
-            except KilledWorker:                   # a batch's runs again, each alone; a run alone fails
-                rows = [None if len(batch) > 1 and runs.again(job) else {
+            except KilledWorker:                   # the run it was running fails; the others run again, alone
+                running = runs.running(fut.key)
+                rows = [None if len(batch) > 1 and i != running and runs.again(job) else {
                     "status": "failed", "reason": "crash", "passed": False,
                     "detail": "the worker process died while running this run (killed, or out of memory?)"}
-                    for job in batch]
+                    for i, job in enumerate(batch)]
             except FutureCancelledError as e:
                 rows = [None if runs.again(job) else {"status": "failed", "reason": "error", "passed": False,
                                                       "detail": f"cancelled: {e}"} for job in batch]
@@ -588,9 +607,10 @@ class _InFlight:
     """The runs of :func:`execute` in flight, at most one task per worker thread: a worker
     holds only the task it executes, so a worker that dies (killed) fails that task's runs
     only, none queued behind it. A task is a batch of runs (:func:`run_many`), sized from
-    the rows' measured run time to take about :data:`TASK_SECONDS` (one run at first); the
-    runs of a batch whose worker died are run again, each alone, and a run that kills its
-    worker alone fails (a deterministic kill is not repeated). A :class:`Bundle` is
+    the rows' measured run time to take about :data:`TASK_SECONDS` (one run at first); when
+    a batch's worker dies, the run it said it started last (:data:`STARTED`) fails as a
+    crash and the batch's other runs are run again, each alone (every run, when no word
+    arrived); a run that kills its worker alone fails (a deterministic kill is not repeated). A :class:`Bundle` is
     scattered to every worker once, and again when the workers that held it died (the
     runs that were waiting for it are submitted again, once)."""
 
@@ -603,6 +623,15 @@ class _InFlight:
         self.retried: set[int] = set()
         self.size = 1                             # runs per task
         self.shipped = client.scatter(scenario_path, broadcast=True) if isinstance(scenario_path, Bundle) else None
+
+    def running(self, key) -> int | None:
+        """The run of task ``key`` its worker last said it started (:data:`STARTED`), or
+        None when no word of it arrived."""
+        try:
+            said = [msg["index"] for _, msg in self.client.get_events(STARTED) if msg.get("key") == str(key)]
+        except Exception:  # noqa: BLE001 - no events: every run of the task runs again
+            return None
+        return max(said) if said else None
 
     def again(self, job: dict) -> bool:
         """Queue ``job`` once more (once only), alone, after its input was lost or its

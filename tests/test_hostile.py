@@ -786,7 +786,7 @@ MARKED = [   # (case, the edit of BASE, what the refusal names)
      ["system.Y (line 15)"]),
     ("table-header", [("[gains]", "[gains]  # FILL IN")], ["gains (line 33)"]),
     ("array-of-tables-header", [("[[gates]]\nkind = \"critic_weights\"", "[[gates]]  # FILL IN\nkind = \"critic_weights\"")],
-     ["gates.0 (line 76)"]),
+     ["gates.0 (line 77)"]),
     ("top-level-key", [("dt = 0.001", "dt = 0.001  # FILL IN")], ["dt (line 8)"]),
     ("own-line-above-its-key", [("Q = [[1, 0], [0, 1]]", "# FILL IN: your weights\nQ = [[1, 0], [0, 1]]")],
      ["system.Q (line 18)"]),

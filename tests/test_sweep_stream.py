@@ -262,3 +262,38 @@ int model_derivatives(double t, const double *x, const double *u, const double *
             assert r["status"] == "failed" and r["reason"] == "crash" and "worker process died" in r["detail"], r
         else:
             assert r["status"] == "completed", r["detail"]
+
+
+def _second_run_hangs(n: int) -> int:
+    """A task of ``n`` runs whose second one hangs (the worker is killed during it)."""
+    started = sweep._start_reporter()
+    for i in range(n):
+        started(i)
+        if i == 1:
+            time.sleep(600)
+    return n
+
+
+def test_when_a_worker_dies_the_run_it_was_running_is_the_one_that_failed():
+    """A batched task says on a Dask event topic which of its runs it starts; when its worker
+    is killed during run 1 of 3, the sweep knows run 1 was running (it fails, as a crash),
+    so runs 0 and 2 are run again alone instead of every run of the task, run 1 included,
+    which would hang again (a kill in CI found the sweep hung on its re-run)."""
+    import dask
+    from dask.distributed import Client, LocalCluster
+    from distributed.scheduler import KilledWorker
+    dask.config.set({"distributed.scheduler.allowed-failures": 0})
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                      silence_logs=40) as cluster, Client(cluster) as client:
+        flight = sweep._InFlight(client, "unused", iter(()), None)
+        fut = client.submit(_second_run_hangs, 3, pure=False)
+        deadline = time.monotonic() + 60
+        while flight.running(fut.key) != 1:
+            assert time.monotonic() < deadline, "no word of run 1 starting"
+            time.sleep(0.05)
+        (pid,) = client.run(os.getpid).values()
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(KilledWorker):
+            fut.result(timeout=60)
+        assert flight.running(fut.key) == 1
+        assert flight.running("another task") is None
