@@ -75,8 +75,10 @@ class Iv:
 
     @staticmethod
     def clean(lo: np.ndarray, hi: np.ndarray) -> Iv:
-        """An interval from computed endpoints: an undefined endpoint (nan) becomes infinite."""
-        return Iv(np.where(np.isnan(lo), -_INF, lo), np.where(np.isnan(hi), _INF, hi))
+        """An interval from computed endpoints: an undefined endpoint (nan) becomes infinite
+        (``fmax(nan, -inf) = -inf``, and every other value, the signed zeros and the
+        infinities included, is kept as it is: one ufunc per endpoint instead of two)."""
+        return Iv(np.fmax(lo, -_INF), np.fmin(hi, _INF))
 
     def __add__(self, o: Iv) -> Iv:
         return Iv.clean(down(self.lo + o.lo), up(self.hi + o.hi))
