@@ -14,8 +14,9 @@ the bounds that depend only on the model and chi serve every run; a run that cra
 child (a native crash in the FMU) or passes its time limit fails alone, and the next run
 gets a fresh child. Tasks hold batches of runs sized to take about :data:`TASK_SECONDS`;
 the scheduler is told not to retry tasks whose worker died (``allowed-failures = 0``):
-the runs of such a batch are run again each alone, and a run that kills its worker alone
-fails, so a deterministic kill is not repeated. The jobs are drawn from the seeded plan as
+the run such a batch's worker said it started last (:data:`STARTED`) fails as a crash, the
+batch's other runs are run again each alone, and a run that kills its worker alone fails,
+so a deterministic kill (or a run that hung and was killed) is not repeated. The jobs are drawn from the seeded plan as
 workers take them, and rows are appended to ``runs.csv`` as runs finish and counted in a
 :class:`Tally` (no list of rows is kept), so a sweep's memory does not grow with its runs,
 an interrupted sweep keeps its rows and ``--resume`` runs only the rest.
@@ -610,9 +611,9 @@ class _InFlight:
     the rows' measured run time to take about :data:`TASK_SECONDS` (one run at first); when
     a batch's worker dies, the run it said it started last (:data:`STARTED`) fails as a
     crash and the batch's other runs are run again, each alone (every run, when no word
-    arrived); a run that kills its worker alone fails (a deterministic kill is not repeated). A :class:`Bundle` is
-    scattered to every worker once, and again when the workers that held it died (the
-    runs that were waiting for it are submitted again, once)."""
+    arrived); a run that kills its worker alone fails (a deterministic kill is not
+    repeated). A :class:`Bundle` is scattered to every worker once, and again when the
+    workers that held it died (the runs that were waiting for it are submitted again, once)."""
 
     def __init__(self, client, scenario_path, jobs: Iterable[dict], time_limit: float | None):
         from collections import deque
