@@ -155,7 +155,8 @@ def _kinds(c: Constants, scn: Scenario, ref: Reference, theta_star: np.ndarray, 
             c.kinds[k].how += "; not proven: no finite interval bound (F(0) != 0, or a singular expression)"
             continue
         setattr(c, k, max(b.upper, sampled[k]))
-        c.kinds[k] = ConstantKind(PROVEN, f"interval branch and bound over {b.boxes} boxes covering chi",
+        c.kinds[k] = ConstantKind(PROVEN, f"interval branch and bound over {b.boxes} "
+                                  f"{'box' if b.boxes == 1 else 'boxes'} covering chi",
                                   sampled=sampled[k], bound=b.as_dict())
 
 
