@@ -593,11 +593,34 @@ def _basis_warnings(model: ControlAffineModel, file: str) -> list[str]:
     return out
 
 
+MAX_MODELS = 32
+"""Models :func:`_model` keeps in a process: the runs of a sweep load one scenario with other
+gains, initial states and plant parameters, and the same ``[system]``."""
+_MODELS: dict[tuple[str, str], tuple[dict[str, sp.Symbol], dict[str, sp.Expr], ControlAffineModel, list[str]]] = {}
+
+
+def _model(cfg: ScenarioConfig, file: str
+           ) -> tuple[dict[str, sp.Symbol], dict[str, sp.Expr], ControlAffineModel, list[str]]:
+    """:func:`_expressions` and :func:`_basis_warnings` of ``cfg.system``, built once per
+    process for each ``[system]`` table (its validated form, as JSON, is the key: the model
+    is a function of it alone). The model and its compiled programs are only read after
+    they are built, so the scenarios of one ``[system]`` share them; each gets its own copy
+    of the warnings."""
+    key = (file, cfg.system.model_dump_json())
+    if key not in _MODELS:
+        symbols, defs, model = _expressions(cfg, file)
+        if len(_MODELS) >= MAX_MODELS:
+            _MODELS.clear()
+        _MODELS[key] = symbols, defs, model, _basis_warnings(model, file)
+    symbols, defs, model, warnings = _MODELS[key]
+    return dict(symbols), dict(defs), model, list(warnings)
+
+
 def build(cfg: ScenarioConfig, path: Path, sha256: str, file: str | None = None) -> Scenario:
     """Turn a validated config into a :class:`Scenario` (expressions, matrices, FMU names);
     ``file`` is what errors name (the path by default)."""
     file = str(path) if file is None else file
-    symbols, defs, model = _expressions(cfg, file)
+    symbols, defs, model, warnings = _model(cfg, file)
     gc, M = cfg.gains, cfg.matrices
     gains = Gains(eta_c1=gc.eta_c1, eta_c2=gc.eta_c2, eta_a1=gc.eta_a1, eta_a2=gc.eta_a2, beta=gc.beta,
                   nu=gc.nu, Gamma_bar=gc.Gamma_bar, k_theta=gc.k_theta, k_x=M["k_x"], Gamma_theta=M["Gamma_theta"])
@@ -622,7 +645,6 @@ def build(cfg: ScenarioConfig, path: Path, sha256: str, file: str | None = None)
     state_vars = [cfg.plant.variables.get(x, x) for x in cfg.system.states]
     input_vars = [cfg.plant.variables.get(u, u) for u in cfg.system.inputs]
     _check_fmu_names(cfg, fmu_path, state_vars, input_vars, system)
-    warnings = _basis_warnings(model, file)
     N = cfg.extrapolation.size()
     if N < model.L:
         warnings.append(f"{file} [extrapolation]: {N} points for {model.L} basis terms; the rank condition "

@@ -234,3 +234,63 @@ def test_co_simulation_only_fmu_cannot_be_linearized(tmp_path):
             zout.writestr(item, data)
     with pytest.raises(FMUError, match="only Co-Simulation"):
         linearize(out, ["u"])
+
+
+@pytest.mark.parametrize("kind", ["ME", "CS"])
+def test_a_reopened_plant_reuses_the_loaded_binary_and_steps_as_a_fresh_one(kind):
+    """A plant closed gives fmpy's object (the loaded library) to the next plant of that FMU;
+    that plant steps bit for bit as the first one did, and two plants open at once never
+    share an object: each steps from its own initial state."""
+    fmu, _, states, inputs, _ = PLANTS["two_state"]
+
+    def steps(plant, x0):
+        plant.setup()
+        xs, us = plant.select(states), plant.select(inputs)
+        plant.set_states(np.asarray(x0, float)) if kind == "ME" else None
+        out = []
+        for k in range(200):
+            plant.set(us, input_signal(np.array(k * 1e-3), 1))
+            if kind == "ME":
+                x = plant.get(xs) + 1e-3 * plant.derivatives()
+                plant.set_states(x, (k + 1) * 1e-3)
+                plant.completed_step()
+            else:
+                plant.advance(1e-3, k * 1e-3)
+            out.append(plant.get(xs))
+        return np.array(out)
+    first = Plant(FMUS / fmu, kind)
+    loaded = first._fmi.fmu
+    a = steps(first, [1.0, 1.0])
+    first.close()
+    with Plant(FMUS / fmu, kind) as second:
+        assert second._fmi.fmu is loaded                     # reused, not loaded again
+        assert np.array_equal(steps(second, [1.0, 1.0]), a)
+        with Plant(FMUS / fmu, kind) as third:               # open beside it: an object of its own
+            assert third._fmi.fmu is not second._fmi.fmu
+            if kind == "ME":
+                c = steps(third, [-1.0, 0.5])
+                assert not np.array_equal(c, a)
+            assert np.array_equal(steps(second, [1.0, 1.0]), a)
+
+
+def test_the_model_description_is_read_again_when_the_fmu_changes(tmp_path):
+    """read_info keeps a description per process, but an FMU rewritten in place is read again."""
+    import os
+    import shutil
+    import zipfile
+
+    from cladp_verify.fmu.info import read_info
+    fmu = tmp_path / "plant.fmu"
+    shutil.copy(FMUS / PLANTS["two_state"][0], fmu)
+    before = read_info(fmu, fmu)
+    assert read_info(fmu, fmu) is before                     # kept
+    with zipfile.ZipFile(fmu) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    members["modelDescription.xml"] = members["modelDescription.xml"].replace(
+        f'modelName="{before.model_name}"'.encode(), b'modelName="renamed"')
+    with zipfile.ZipFile(fmu, "w") as z:
+        for n, data in members.items():
+            z.writestr(n, data)
+    os.utime(fmu, ns=(1, 1))                                 # even with an older time: the size or inode moved
+    after = read_info(fmu, fmu)
+    assert before.model_name != "renamed" and after.model_name == "renamed"

@@ -281,3 +281,18 @@ def test_gate_of_only_unloadable_scenarios_is_bad_input_one_line_each(tmp_path, 
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 2 and "junk_fmu.toml" in lines[0] and "missing_fmu.toml" in lines[1]
     assert not (tmp_path / "r").exists()
+
+
+def test_scenarios_of_one_system_share_its_model_and_another_system_gets_its_own():
+    """A sweep loads one scenario with other gains and initial states: the model (SymPy trees,
+    compiled programs) is built once for its [system]; a changed [system] builds a new one,
+    and each scenario has its own list of warnings."""
+    path = SCENARIOS / "paper_two_state.toml"
+    a = scenario.load(path)
+    b = scenario.load(path, ["gains.eta_c2=5", "plant.x0=[0.5, -1]"])
+    c = scenario.load(path, ['system.basis=["x1**2", "x1*x2", "x2**2 + x1**4"]'])
+    assert b.model is a.model and b.warnings is not a.warnings
+    assert c.model is not a.model
+    x = np.array([0.3, -0.7])
+    assert np.allclose(c.model.sigma_at(x[None])[0], [0.09, -0.21, 0.49 + 0.0081])
+    assert np.allclose(a.model.sigma_at(x[None])[0], [0.09, -0.21, 0.49])

@@ -213,10 +213,46 @@ def _elements(name: str, size: int) -> list[str]:
     return [name] if size == 1 else [f"{name}[{k}]" for k in range(1, size + 1)]
 
 
+MAX_READ = 64
+"""Model descriptions :func:`read_info` keeps in a process (a sweep's worker opens the same
+FMU a few times in every run: the simulation, the verification's true rates and its
+linearization)."""
+_READ: dict[tuple, FMUInfo] = {}
+
+
+def _signature(folder: Path) -> tuple | None:
+    """What identifies the model description's bytes on disk: the description file's (or the
+    archive's) device, inode, size and modification time in nanoseconds; None when it
+    cannot be read (the read then reports why)."""
+    try:
+        st = (folder / "modelDescription.xml" if folder.is_dir() else folder).stat()
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
 def read_info(folder: str | Path, origin: str | Path, structural: dict[str, int] | None = None) -> FMUInfo:
     """Read :class:`FMUInfo` from an unzipped FMU ``folder`` (or an archive); ``origin``
-    names it in errors; ``structural`` overrides structural parameters' start values."""
+    names it in errors; ``structural`` overrides structural parameters' start values.
+
+    Read once per process for each description (validated by fmpy against the FMI schema,
+    about 5 ms): the result is kept while the file's :func:`_signature` is unchanged, so
+    an FMU rewritten in place is read again. :class:`FMUInfo` is frozen and its callers
+    only read it."""
     origin, folder = Path(origin), Path(folder)
+    sig = _signature(folder)
+    key = (str(folder), str(origin), tuple(sorted((structural or {}).items())), sig)
+    if sig is not None and key in _READ:
+        return _READ[key]
+    info = _read_info(folder, origin, structural)
+    if sig is not None:
+        if len(_READ) >= MAX_READ:
+            _READ.clear()
+        _READ[key] = info
+    return info
+
+
+def _read_info(folder: Path, origin: Path, structural: dict[str, int] | None) -> FMUInfo:
     md = read_model_description_checked(folder, origin)
     kinds, ident = [], {}
     if md.modelExchange is not None:

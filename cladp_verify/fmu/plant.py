@@ -166,8 +166,10 @@ class Plant:
         self._initialized = False
 
     def close(self) -> None:
-        """Terminate and free the instance; safe to call more than once."""
+        """Terminate and free the instance; safe to call more than once. fmpy's object for
+        the binary is kept for the next plant of this FMU (:meth:`_Adapter.release`)."""
         self._fmi.close(self._initialized)
+        self._fmi.release()
         self._initialized = False
 
     def __enter__(self):
@@ -319,15 +321,38 @@ class _Adapter:
 
     def __init__(self, info: FMUInfo, folder: Path, kind: str, instance_name: str):
         self.info, self.kind = info, kind
-        ident = info.model_identifier[kind]
-        cls = self.classes[kind]
-        try:
-            self.fmu = cls(guid=info.guid, unzipDirectory=str(folder), modelIdentifier=ident,
-                           instanceName=instance_name)
-        except Exception as e:
-            raise FMUError(f"cannot load the FMU's binary: {e}", file=str(info.path)) from None
+        self._key = (self.classes[kind], info.guid, str(folder), info.model_identifier[kind], instance_name)
+        self.fmu = self._acquire()
         self.last_message = ""
         self._instantiated = False
+
+    def _acquire(self):
+        """fmpy's object for this FMU's binary: one an earlier plant of this process
+        released (:meth:`release`), else a new one (the library loaded and its FMI
+        functions bound, about 4 ms: a sweep's runs open the same FMU a few times each)."""
+        free = _RELEASED.get(self._key)
+        if free:
+            return free.pop()
+        cls, guid, folder, ident, instance_name = self._key
+        try:
+            return cls(guid=guid, unzipDirectory=folder, modelIdentifier=ident, instanceName=instance_name)
+        except Exception as e:
+            raise FMUError(f"cannot load the FMU's binary: {e}", file=str(self.info.path)) from None
+
+    def release(self) -> None:
+        """Give fmpy's object back for the next plant of this FMU (its instance freed
+        first); the library stays loaded. Past :data:`MAX_RELEASED` objects of one FMU the
+        library is unloaded as fmpy's ``freeInstance`` would. Safe to call more than once;
+        a later :meth:`instantiate` acquires an object again."""
+        if self.fmu is None:
+            return
+        self.close(False)
+        free = _RELEASED.setdefault(self._key, [])
+        if len(free) < MAX_RELEASED:
+            free.append(self.fmu)
+        else:
+            self.fmu.freeLibrary()
+        self.fmu = None
 
     def _log(self, message: bytes | None) -> None:
         """Keep the FMU's message, its control characters escaped (:func:`printable`): it
@@ -358,6 +383,8 @@ class _Adapter:
         (``_instantiate``)."""
         if self._instantiated:
             self.close(False)
+        if self.fmu is None:
+            self.fmu = self._acquire()
         try:
             self._instantiate()
         except Exception as e:
@@ -432,8 +459,19 @@ class _Adapter:
                 self.fmu.terminate()
         except FMICallException:
             pass
-        self.fmu.freeInstance()
+        self._free_instance()
+        self.fmu.component = None
         self._instantiated = False
+
+    def _free_instance(self) -> None:
+        """The version's FMI free-instance call (fmpy's ``freeInstance`` also unloads the
+        library, which :meth:`release` keeps for the next plant)."""
+        raise NotImplementedError
+
+
+MAX_RELEASED = 4
+"""fmpy objects kept per FMU binary and instance name for reuse (:meth:`_Adapter.release`)."""
+_RELEASED: dict[tuple, list[Any]] = {}
 
 
 class _LogTargets:
@@ -505,6 +543,9 @@ class _Fmi2(_Adapter):
         self._callbacks = cb            # keep alive
         self.fmu.instantiate(callbacks=cb)
 
+    def _free_instance(self):
+        self.fmu.fmi2FreeInstance(self.fmu.component)
+
     def initialize(self, t0):
         self.fmu.setupExperiment(startTime=t0)
         self.fmu.enterInitializationMode()
@@ -527,6 +568,9 @@ class _Fmi3(_Adapter):
 
     def _instantiate(self):
         self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self._log(msg))
+
+    def _free_instance(self):
+        self.fmu.fmi3FreeInstance(self.fmu.component)
 
     def initialize(self, t0):
         self.fmu.enterInitializationMode(startTime=t0)
