@@ -1,7 +1,8 @@
 """One compiler of SymPy trees, parameterized by the arithmetic the numbers are computed in.
 
-:class:`Tree` splits a list of expressions into common subexpressions (``sp.cse``), each a
-slot of an environment list after the inputs; :meth:`Tree.compile` turns every node into a
+:class:`Tree` splits a list of expressions into common subexpressions (``sp.cse``, or
+SymEngine's for the interval programs: :func:`_symengine_cse`), each a slot of an
+environment list after the inputs; :meth:`Tree.compile` turns every node into a
 closure over that environment, asking an :class:`Arithmetic` how to compute constants,
 sums, products, powers and the functions of :data:`cladp_verify.functions.TABLE`. Two
 arithmetics are in use:
@@ -126,9 +127,15 @@ class Tree:
     evaluation order stays as it was).
     """
 
-    def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], prefix: str):
-        self.subs, self.reduced = sp.cse(list(exprs), symbols=sp.numbered_symbols(prefix))
-        self.slot = {s: i for i, s in enumerate(symbols)}
+    def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], prefix: str,
+                 engine: str = "sympy"):
+        found = _symengine_cse(exprs, symbols) if engine == "symengine" else None
+        if found is not None:
+            inputs, self.subs, self.reduced = found
+        else:
+            inputs = list(symbols)
+            self.subs, self.reduced = sp.cse(list(exprs), symbols=sp.numbered_symbols(prefix))
+        self.slot = {s: i for i, s in enumerate(inputs)}
         for s, _ in self.subs:
             self.slot[s] = len(self.slot)
         self.n_in, self.n_out, self.n_env = len(symbols), len(self.reduced), len(self.slot)
@@ -136,6 +143,38 @@ class Tree:
     def compile(self, arithmetic: Arithmetic) -> Steps:
         return Steps([(self.slot[s], compile_tree(e, self.slot, arithmetic)) for s, e in self.subs],
                      [compile_tree(e, self.slot, arithmetic) for e in self.reduced])
+
+
+def _symengine_cse(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]) -> tuple[list, list, list] | None:
+    """``(inputs, subs, reduced)``: the common subexpressions of ``exprs`` found by
+    SymEngine (its C++ ``cse``, about 2x SymPy's on the proofs' trees), back as SymPy
+    trees, with the inputs renamed ``_in0, _in1, ...`` (SymEngine's symbols carry no
+    assumptions, and its subexpressions are named ``x0, x1, ...``, which a model's own
+    states may be called); None when a tree does not survive the round trip (a function
+    SymEngine does not know), and the caller takes SymPy's. The trees are the same
+    functions, regrouped (SymEngine distributes a number over a sum): for the interval
+    programs, whose every result encloses the true range whatever the order, not for the
+    run's, whose order is fixed."""
+    if any(not sp.sympify(e).free_symbols <= set(symbols) for e in exprs):
+        return None                               # a tree of other symbols: its names could meet ours
+    try:
+        import symengine as se
+        plain = [sp.Symbol(f"_in{i}") for i in range(len(symbols))]
+        rename = dict(zip(symbols, plain))
+        subs, reduced = se.cse([se.sympify(sp.sympify(e).xreplace(rename)) for e in exprs])
+        back = [(sp.sympify(a), sp.sympify(b)) for a, b in subs], [sp.sympify(r) for r in reduced]
+    except Exception:  # noqa: BLE001 - any failure of the round trip: SymPy's cse instead
+        return None
+    known = set(plain) | {a for a, _ in back[0]}
+    trees = [b for _, b in back[0]] + back[1]
+    if any(not t.free_symbols <= known or _foreign(t) for t in trees):
+        return None
+    return plain, *back
+
+
+def _foreign(tree: sp.Basic) -> bool:
+    """Whether ``tree`` holds a function outside :data:`cladp_verify.functions.TABLE`."""
+    return any(f.func not in functions.BY_SYMPY for f in tree.atoms(sp.Function))
 
 
 # ---- floats and arrays: the run ---------------------------------------------------------------

@@ -333,7 +333,7 @@ class BoxProgram:
     its double (:func:`cladp_verify.arithmetic.exact`); common subexpressions are shared."""
 
     def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
-        tree = Tree([exact(e) for e in exprs], list(symbols), "_bx")
+        tree = Tree([exact(e) for e in exprs], list(symbols), "_bx", engine="symengine")
         self.n_in, self.n_env, self.n_out = tree.n_in, tree.n_env, tree.n_out
         self._steps = tree.compile(ARITHMETIC)
 

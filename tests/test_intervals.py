@@ -129,3 +129,30 @@ def test_jacobian_equals_sympys_derivatives():
             for point in ({x: sp.Rational(1, 3), y: sp.Rational(-7, 5)}, {x: sp.Rational(2, 7), y: sp.Rational(1, 2)}):
                 want = sp.diff(e, s).subs(point).evalf(40)
                 assert abs(d.subs(point).evalf(40) - want) <= 1e-35 * (1 + abs(want)), (e, s)
+
+
+def test_programs_share_subexpressions_through_symengine_and_enclose_the_exact_values():
+    """BoxPrograms find their common subexpressions with SymEngine: with states named as
+    SymEngine names its subexpressions (x0, x1, x2), the program's enclosure at points
+    holds the exact rational value of each expression (computed here with SymPy from the
+    trees as given), and the trees are shared (fewer slots than SymPy's would need without
+    sharing). A tree SymEngine cannot take back whole is compiled through SymPy's cse."""
+    from cladp_verify.arithmetic import Tree, _symengine_cse
+    x0, x1, x2 = sp.symbols("x0 x1 x2", real=True)
+    s = (x0 + 2 * x1 - x2) ** 2
+    exprs = [s * sp.sin(x0 + 2 * x1 - x2) + x2, sp.Rational(1, 3) * s + sp.exp(x0 * x1), sp.tanh(x0 * x1) - s ** 2]
+    found = _symengine_cse(exprs, [x0, x1, x2])
+    assert found is not None and len(found[1]) >= 2                 # the sum and x0*x1 at least, shared
+    prog = BoxProgram(exprs, [x0, x1, x2])
+    P = np.array([[0.5, -0.25, 1.0], [-1.5, 0.75, 0.125], [2.0, 1.0, -3.0]])
+    out = prog(P, P)
+    for k, e in enumerate(exprs):
+        for i, p in enumerate(P.tolist()):
+            exact = e.subs({x0: sp.Rational(p[0]), x1: sp.Rational(p[1]), x2: sp.Rational(p[2])}).evalf(40)
+            assert out[k].lo[i] <= exact <= out[k].hi[i]
+            assert out[k].hi[i] - out[k].lo[i] <= 1e-12 * (1 + abs(float(exact)))
+    other = sp.Function("mystery")(x0) + x1                          # not a function of the table
+    assert _symengine_cse([other], [x0, x1]) is None
+    y = sp.Symbol("y")                                               # a symbol that is not an input
+    assert _symengine_cse([x0 + y], [x0]) is None
+    assert Tree([x0 * x1 + sp.sin(x0 * x1)], [x0, x1], "_t", engine="symengine").n_env == 3
