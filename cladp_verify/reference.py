@@ -7,6 +7,7 @@ basis. ``weights``: given explicitly.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -43,11 +44,18 @@ def analytic_program(scn: Scenario, gradient: bool = False) -> Program:
     """``V*`` of ``reference.value`` (and its gradient, as the next n outputs), compiled.
     (SymPy, through :mod:`expressions`, is imported here: a saved run's report, which
     reads a :class:`Reference`, does not need it.)"""
-    from .expressions import Program, parse
     value = scn.config.reference.value
     assert value is not None                    # the schema requires it for source = "analytic"
-    expr = parse(value, {**scn.symbols, **scn.definitions}, scn.file, "reference.value")
-    syms = list(scn.symbols.values())
+    return _analytic(value, tuple(scn.symbols.items()), tuple(scn.definitions.items()), scn.file, gradient)
+
+
+@functools.lru_cache(maxsize=32)
+def _analytic(value: str, symbols: tuple, definitions: tuple, file: str, gradient: bool) -> Program:
+    """:func:`analytic_program`, compiled once per process for each expression and model
+    (a sweep's runs share it; a :class:`Program` is only read once built)."""
+    from .expressions import Program, parse
+    expr = parse(value, dict(symbols + definitions), file, "reference.value")
+    syms = [s for _, s in symbols]
     return Program([expr] + ([expr.diff(s) for s in syms] if gradient else []), syms)
 
 
