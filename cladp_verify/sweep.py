@@ -483,6 +483,13 @@ def _append(path: Path, row: dict) -> None:
         f.flush()
 
 
+#: Dask's diagnostics a sweep does without, as defaults (a user's Dask configuration still
+#: decides): the statistical profiler samples each worker thread every 10 ms and the GIL
+#: monitor wakes every 1 ms, for a dashboard a sweep does not show; on a machine whose
+#: every core runs a worker, their CPU comes out of the runs.
+QUIET_WORKERS = {"distributed": {"worker": {"profile": {"enabled": False}},
+                                 "admin": {"system-monitor": {"gil": {"enabled": False}}}}}
+
 #: What every local worker imports once, in the fork server it is forked from.
 WORKER_PRELOAD = ("distributed", "numpy", "scipy.linalg", "cvxpy", "control", "cladp_verify.pipeline",
                   "cladp_verify.verify", "cladp_verify.bounds")
@@ -540,6 +547,7 @@ def execute(scenario_path, jobs: Iterable[dict], out: Path, workers: int | None 
     closing: list = []
     dask.config.set({"distributed.scheduler.allowed-failures": 0,
                      "distributed.worker.daemon": False})
+    dask.config.update_defaults(QUIET_WORKERS)
     cluster = None
     if scheduler:
         client = Client(scheduler)
