@@ -21,10 +21,8 @@ def decay_lmi_feasible(A: np.ndarray, alpha: float, margin: float = 1e-7):
     """
     import cvxpy as cp
     n = A.shape[0]
-    P = cp.Variable((n, n), symmetric=True)
-    M = A.T @ P + P @ A + 2 * alpha * P
-    cons = [P >> np.eye(n), (M + M.T) / 2 << -margin * np.eye(n)]
-    prob = cp.Problem(cp.Minimize(cp.trace(P)), cons)
+    prob, A_par, alpha_par, margin_par, P = _decay_lmi(n)
+    A_par.value, alpha_par.value, margin_par.value = np.asarray(A, float), float(alpha), float(margin)
     import warnings
     try:
         with warnings.catch_warnings():      # "solution may be inaccurate": the eigenvalue check below decides
@@ -39,6 +37,25 @@ def decay_lmi_feasible(A: np.ndarray, alpha: float, margin: float = 1e-7):
     if np.linalg.eigvalsh(Pv)[0] < 1 - 1e-6 or np.linalg.eigvalsh((Mv + Mv.T) / 2)[-1] >= 0:
         return None
     return Pv
+
+
+_DECAY_LMIS: dict[int, tuple] = {}
+
+
+def _decay_lmi(n: int) -> tuple:
+    """The decay LMI of size ``n`` as a cvxpy problem of parameters ``A``, ``alpha`` and
+    ``margin`` (disciplined parametrized programming: cvxpy reduces it to the solver's form
+    once, and each solve after the first only fills in the numbers, where building the
+    problem anew took most of a solve's time). Built once per size and process; returns
+    ``(problem, A, alpha, margin, P)``."""
+    if n not in _DECAY_LMIS:
+        import cvxpy as cp
+        A, alpha, margin = cp.Parameter((n, n)), cp.Parameter(), cp.Parameter()
+        P = cp.Variable((n, n), symmetric=True)
+        M = A.T @ P + P @ A + 2 * alpha * P
+        cons = [P >> np.eye(n), (M + M.T) / 2 << -margin * np.eye(n)]
+        _DECAY_LMIS[n] = cp.Problem(cp.Minimize(cp.trace(P)), cons), A, alpha, margin, P
+    return _DECAY_LMIS[n]
 
 
 def decay_rate(A: np.ndarray, tol: float = 1e-4) -> dict:

@@ -247,23 +247,30 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta,
         out["notes"].append("a rank condition is not positive on the run, so eq:conditions1 cannot hold")
         out["margins"] = {"q": {"value": c.q_lower, "bound": v.v1, "margin": m3}}
         return out
-    z1, s, r = cp.Variable(pos=True), cp.Variable(pos=True), cp.Variable()
     g1 = max(eta_a2, 1e-12)
-    m1 = (eta_a2 + eta_a1 / 2 - v.v7 * W * (1 + s)) / g1
-    m2 = (k_theta - v.v2 / y * cp.inv_pos(z1) - v.v3 * Z / y) / k_theta
-    m4 = (eta_c2 - (v.v7 * W * cp.inv_pos(s) / 2 + eta_a1 + 2 * (v.v1 + z1 * v.v2 + v.v3 * Z)) / (2 * cb)) / eta_c2
-    prob = cp.Problem(cp.Maximize(r), [m1 >= r, m2 >= r, m4 >= r, z1 <= 1e8, s <= 1e8, z1 >= 1e-8, s >= 1e-8])
+    coefficients = {                # the three margins, m = a - b * (term), as _margin_program takes them
+        "a1": (eta_a2 + eta_a1 / 2 - v.v7 * W) / g1, "b1": v.v7 * W / g1,
+        "a2": (k_theta - v.v3 * Z / y) / k_theta, "b2": v.v2 / y / k_theta,
+        "a4": (eta_c2 - (eta_a1 + 2 * (v.v1 + v.v3 * Z)) / (2 * cb)) / eta_c2,
+        "b4": v.v7 * W / 2 / (2 * cb) / eta_c2, "c4": 2 * v.v2 / (2 * cb) / eta_c2}
     start = []
-    for solver in (cp.CLARABEL, None):
-        try:
-            with warnings.catch_warnings():          # an inaccurate solution is polished below
-                warnings.simplefilter("ignore", UserWarning)
-                prob.solve(solver=solver) if solver else prob.solve()
-        except cp.error.SolverError:
-            continue
-        if z1.value is not None and s.value is not None:
-            start.append((float(z1.value), float(1 / (2 * s.value))))
-            break
+    status = "not solved: a coefficient is not finite or has the wrong sign"
+    if all(np.isfinite(x) for x in coefficients.values()) and min(coefficients["b1"], coefficients["b2"],
+                                                                     coefficients["b4"], coefficients["c4"]) >= 0:
+        prob, params, z1, s = _margin_program()
+        for name, value in coefficients.items():
+            params[name].value = float(value)
+        for solver in (cp.CLARABEL, None):
+            try:
+                with warnings.catch_warnings():          # an inaccurate solution is polished below
+                    warnings.simplefilter("ignore", UserWarning)
+                    prob.solve(solver=solver) if solver else prob.solve()
+            except cp.error.SolverError:
+                continue
+            if z1.value is not None and s.value is not None:
+                start.append((float(z1.value), float(1 / (2 * s.value))))
+                break
+        status = prob.status
     # a coarse global grid as well: the solver can stop short on badly scaled constants
     grid = np.logspace(-8, 8, 33)
     G1, G2 = np.meshgrid(grid, 1 / (2 * grid), indexing="ij")
@@ -278,7 +285,7 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta,
                "q": {"value": c.q_lower, "bound": v.v1, "margin": m3},
                "eta_c2": {"value": eta_c2, "bound": b4, "margin": eta_c2 - b4}}
     feasible = all(m["margin"] > 0 for m in margins.values())
-    out.update(zeta_1=zeta1, zeta_2=zeta2, margins=margins, feasible=feasible, status=prob.status,
+    out.update(zeta_1=zeta1, zeta_2=zeta2, margins=margins, feasible=feasible, status=status,
                solver_found_start=len(start) == 2)
     iota_c = eta_c2 * cb - v.v1 - zeta1 * v.v2 - (zeta2 * v.v7 * W + eta_a1) / 2 - v.v3 * Z
     iota_a = eta_a1 / 2 + eta_a2 - v.v7 * W * (2 * zeta2 + 1) / (2 * zeta2)
@@ -298,6 +305,26 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta,
             out["ultimate_bound_note"] = ("the ultimate bound on ||Z||: sqrt(iota/kappa) times sqrt(v_bar/v_lower), the "
                                           "ratio of the class-K bounds of V_L (eq:VLBound), quadratic on chi")
     return out
+
+
+_MARGIN_PROGRAM: list = []
+
+
+def _margin_program() -> tuple:
+    """The convex program of :func:`gain_conditions` with its data as cvxpy parameters:
+    maximize ``r`` subject to ``a1 - b1 s >= r``, ``a2 - b2 / zeta_1 >= r`` and ``a4 - b4 / s
+    - c4 zeta_1 >= r`` (the relative margins of `eq:conditions1`, ``s = 1/(2 zeta_2)``;
+    ``b``, ``c`` nonnegative). Parametrized (DPP), cvxpy reduces it to the solver's form
+    once per process and each run only fills in its numbers. Returns ``(problem,
+    parameters by name, zeta_1, s)``."""
+    if not _MARGIN_PROGRAM:
+        import cvxpy as cp
+        z1, s, r = cp.Variable(pos=True), cp.Variable(pos=True), cp.Variable()
+        p = {k: cp.Parameter(nonneg=k[0] in "bc") for k in ("a1", "b1", "a2", "b2", "a4", "b4", "c4")}
+        cons = [p["a1"] - p["b1"] * s >= r, p["a2"] - p["b2"] * cp.inv_pos(z1) >= r,
+                p["a4"] - p["b4"] * cp.inv_pos(s) - p["c4"] * z1 >= r, z1 <= 1e8, s <= 1e8, z1 >= 1e-8, s >= 1e-8]
+        _MARGIN_PROGRAM.append((cp.Problem(cp.Maximize(r), cons), p, z1, s))
+    return _MARGIN_PROGRAM[0]
 
 
 def _bounds(z1, z2, c: Constants, v: Varthetas, eta_a1):

@@ -25,6 +25,41 @@ def test_lmi_decay_rate_matches_the_eigenvalue_closed_form(A):
     assert np.linalg.eigvalsh(M)[-1] < 0 and np.linalg.eigvalsh(P)[0] >= 1 - 1e-6
 
 
+def test_the_decay_lmi_built_once_gives_each_matrix_its_own_rate_in_turn():
+    """The parametrized decay LMI is one cvxpy problem per size, its numbers filled in per
+    call: solved for matrices of sizes 2, 3 and 2 again in turn, each rate is its own
+    closed-form eigenvalue bound (none is left from the matrix before)."""
+    rng = np.random.default_rng(4)
+    mats = [np.array([[-1.0, 2.0], [0.0, -3.0]]), np.diag([-0.2, -5.0, -1.0]) + np.triu(rng.normal(size=(3, 3)), 1),
+            np.array([[0.0, 1.0], [-2.0, -0.4]]), np.array([[-4.0, 0.0], [1.0, -6.0]])]
+    for A in mats:
+        res = certificates.decay_rate(A, tol=1e-5)
+        alpha_star = -np.max(np.linalg.eigvals(A).real)
+        assert res["certified"] and res["alpha"] <= alpha_star
+        assert res["alpha"] == pytest.approx(alpha_star, rel=2e-3)
+    assert certificates._decay_lmi(2)[0] is certificates._decay_lmi(2)[0]
+
+
+def test_the_gain_conditions_program_finds_the_grid_optimum_of_its_margins():
+    """The parametrized program of eq:conditions1's margins (max r: a1 - b1 s, a2 - b2 / z,
+    a4 - b4 / s - c4 z all >= r) against a dense log grid of (z, s), for three sets of
+    coefficients solved one after the other in the one problem."""
+    import cvxpy as cp
+    grid = np.logspace(-4, 4, 1601)
+    Z, S = np.meshgrid(grid, grid, indexing="ij")
+    for co in ({"a1": 1.0, "b1": 0.3, "a2": 0.9, "b2": 0.05, "a4": 0.8, "b4": 0.02, "c4": 0.4},
+               {"a1": 2.0, "b1": 4.0, "a2": 1.0, "b2": 0.5, "a4": 1.5, "b4": 0.1, "c4": 0.01},
+               {"a1": 0.5, "b1": 0.01, "a2": 0.7, "b2": 2.0, "a4": 0.6, "b4": 1.0, "c4": 0.2}):
+        prob, params, z1, s = conditions._margin_program()
+        for k, v in co.items():
+            params[k].value = v
+        prob.solve(solver=cp.CLARABEL)
+        best = np.max(np.minimum(np.minimum(co["a1"] - co["b1"] * S, co["a2"] - co["b2"] / Z),
+                                 co["a4"] - co["b4"] / S - co["c4"] * Z))
+        assert prob.value == pytest.approx(best, abs=2e-3 * (1 + abs(best)))
+        assert prob.value >= best - 1e-6
+
+
 def test_exact_decay_proof_holds_below_the_rate_and_refuses_it_at_the_rate():
     """A = diag(-1, -2), P = I: A'P + PA + 2 alpha P = diag(2 alpha - 2, 2 alpha - 4), negative
     definite exactly for alpha < 1. At alpha = 1 a pivot is exactly 0 (refused, where a
