@@ -438,16 +438,20 @@ def bench_command(pairs: int = 5):
         with tempfile.TemporaryDirectory() as d:
             run_cmd = [str(exe), "run", str(FLAGSHIP), "--out", str(Path(d) / "run"), "-q"]
             fmpy_cmd = _fmpy_simulate_cmd(scn, Path(d) / "fmpy.csv")
+            cvxpy_cmd = [sys.executable, "-c", "import cvxpy"]        # what the run's gain and LMI checks import
             _wall(run_cmd, env), _wall(fmpy_cmd, env)                     # warm the FMU and kernel caches
+            floor = []
             for _ in range(pairs):
                 ours.append(_wall(run_cmd, env))
                 theirs.append(_wall(fmpy_cmd, env))
                 ratios.append(ours[-1] / theirs[-1])
+                floor.append(_wall(cvxpy_cmd, env) / theirs[-1])
         r = statistics.median(ratios)
         report(f"28 flagship `cladp-verify run` / `fmpy simulate`, whole processes (bytecode "
                f"{'present' if present else 'absent'})", r, "<= 2x", r <= 2, "x",
                f"median of {pairs} pairs; run {statistics.median(ours):.2f} s, fmpy {statistics.median(theirs):.2f} s "
-               f"(ME, Euler {scn.config.dt * 1e3:g} ms, {scn.config.duration:g} s, CSV)")
+               f"(ME, Euler {scn.config.dt * 1e3:g} ms, {scn.config.duration:g} s, CSV); a process that only imports "
+               f"cvxpy: {statistics.median(floor):.2f}x fmpy's whole simulate")
     _pyc(True)
 
 
@@ -483,11 +487,15 @@ def bench_imports(repeat: int = 5):
     try:
         cmd = [sys.executable, "-c", IMPORT_ALL, f.name]
         numpy_cmd = [sys.executable, "-c", "import numpy"]
+        floors = {name: [sys.executable, "-c", f"import {name}"] for name in ("cvxpy", "sympy")}
         _wall(cmd, env), _wall(numpy_cmd, env)
         ours, theirs = [], []
+        alone: dict[str, list[float]] = {name: [] for name in floors}
         for _ in range(repeat):
             ours.append(_wall(cmd, env))
             theirs.append(_wall(numpy_cmd, env))
+            for name, floor in floors.items():
+                alone[name].append(_wall(floor, env))
         trace = subprocess.run([sys.executable, "-X", "importtime", "-c", IMPORT_ALL, f.name], env=env,
                                capture_output=True, text=True, check=True).stderr
     finally:
@@ -502,7 +510,10 @@ def bench_imports(repeat: int = 5):
     r = t_all / t_np
     report("28 import of everything a flagship `run` needs / `python -c 'import numpy'`", r, "<= 3x", r <= 3, "x",
            f"{t_all * 1e3:.0f} ms vs {t_np * 1e3:.0f} ms ({len(modules)} modules); largest (-X importtime, "
-           f"cumulative): " + ", ".join(f"{name} {us / 1e3:.0f} ms" for us, name in top[:6]))
+           f"cumulative): " + ", ".join(f"{name} {us / 1e3:.0f} ms" for us, name in top[:6])
+           + "; alone, as whole processes: " + ", ".join(
+               f"`import {name}` {statistics.median(ts) * 1e3:.0f} ms ({statistics.median(ts) / t_np:.1f}x)"
+               for name, ts in alone.items()))
 
 
 PHASES = """
