@@ -5,6 +5,8 @@ Every LMI solution is checked numerically with eigenvalues before it is reported
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import actor
@@ -27,7 +29,7 @@ def decay_lmi_feasible(A: np.ndarray, alpha: float, margin: float = 1e-7):
     try:
         with warnings.catch_warnings():      # "solution may be inaccurate": the eigenvalue check below decides
             warnings.simplefilter("ignore", UserWarning)
-            prob.solve(solver=cp.CLARABEL)
+            prob.solve(solver=cp.CLARABEL, warm_start=False)     # from the previous solution: history-dependent bits
     except cp.error.SolverError:
         return None
     if prob.status not in ("optimal", "optimal_inaccurate") or P.value is None:
@@ -39,23 +41,22 @@ def decay_lmi_feasible(A: np.ndarray, alpha: float, margin: float = 1e-7):
     return Pv
 
 
-_DECAY_LMIS: dict[int, tuple] = {}
-
-
+@functools.cache
 def _decay_lmi(n: int) -> tuple:
     """The decay LMI of size ``n`` as a cvxpy problem of parameters ``A``, ``alpha`` and
     ``margin`` (disciplined parametrized programming: cvxpy reduces it to the solver's form
     once, and each solve after the first only fills in the numbers, where building the
     problem anew took most of a solve's time). Built once per size and process; returns
-    ``(problem, A, alpha, margin, P)``."""
-    if n not in _DECAY_LMIS:
-        import cvxpy as cp
-        A, alpha, margin = cp.Parameter((n, n)), cp.Parameter(), cp.Parameter()
-        P = cp.Variable((n, n), symmetric=True)
-        M = A.T @ P + P @ A + 2 * alpha * P
-        cons = [P >> np.eye(n), (M + M.T) / 2 << -margin * np.eye(n)]
-        _DECAY_LMIS[n] = cp.Problem(cp.Minimize(cp.trace(P)), cons), A, alpha, margin, P
-    return _DECAY_LMIS[n]
+    ``(problem, A, alpha, margin, P)``. It is solved with ``warm_start=False``: cvxpy's
+    default starts from the previous solve's solution, which would make a run's
+    certificate depend on the runs before it in the process (a sweep's row would not be
+    the run alone)."""
+    import cvxpy as cp
+    A, alpha, margin = cp.Parameter((n, n)), cp.Parameter(), cp.Parameter()
+    P = cp.Variable((n, n), symmetric=True)
+    M = A.T @ P + P @ A + 2 * alpha * P
+    cons = [P >> np.eye(n), (M + M.T) / 2 << -margin * np.eye(n)]
+    return cp.Problem(cp.Minimize(cp.trace(P)), cons), A, alpha, margin, P
 
 
 def decay_rate(A: np.ndarray, tol: float = 1e-4) -> dict:

@@ -16,6 +16,7 @@ a sampled supremum is an estimate, never a proof, and the report says so.
 """
 from __future__ import annotations
 
+import functools
 import warnings
 from typing import TYPE_CHECKING, Any
 
@@ -264,7 +265,7 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta,
             try:
                 with warnings.catch_warnings():          # an inaccurate solution is polished below
                     warnings.simplefilter("ignore", UserWarning)
-                    prob.solve(solver=solver) if solver else prob.solve()
+                    prob.solve(solver=solver, warm_start=False) if solver else prob.solve(warm_start=False)
             except cp.error.SolverError:
                 continue
             if z1.value is not None and s.value is not None:
@@ -307,24 +308,21 @@ def gain_conditions(c: Constants, v: Varthetas, eta_a1, eta_a2, eta_c2, k_theta,
     return out
 
 
-_MARGIN_PROGRAM: list = []
-
-
+@functools.cache
 def _margin_program() -> tuple:
     """The convex program of :func:`gain_conditions` with its data as cvxpy parameters:
     maximize ``r`` subject to ``a1 - b1 s >= r``, ``a2 - b2 / zeta_1 >= r`` and ``a4 - b4 / s
     - c4 zeta_1 >= r`` (the relative margins of `eq:conditions1`, ``s = 1/(2 zeta_2)``;
     ``b``, ``c`` nonnegative). Parametrized (DPP), cvxpy reduces it to the solver's form
-    once per process and each run only fills in its numbers. Returns ``(problem,
-    parameters by name, zeta_1, s)``."""
-    if not _MARGIN_PROGRAM:
-        import cvxpy as cp
-        z1, s, r = cp.Variable(pos=True), cp.Variable(pos=True), cp.Variable()
-        p = {k: cp.Parameter(nonneg=k[0] in "bc") for k in ("a1", "b1", "a2", "b2", "a4", "b4", "c4")}
-        cons = [p["a1"] - p["b1"] * s >= r, p["a2"] - p["b2"] * cp.inv_pos(z1) >= r,
-                p["a4"] - p["b4"] * cp.inv_pos(s) - p["c4"] * z1 >= r, z1 <= 1e8, s <= 1e8, z1 >= 1e-8, s >= 1e-8]
-        _MARGIN_PROGRAM.append((cp.Problem(cp.Maximize(r), cons), p, z1, s))
-    return _MARGIN_PROGRAM[0]
+    once per process and each run only fills in its numbers (solved with
+    ``warm_start=False``, so that the answer does not depend on the runs before it).
+    Returns ``(problem, parameters by name, zeta_1, s)``."""
+    import cvxpy as cp
+    z1, s, r = cp.Variable(pos=True), cp.Variable(pos=True), cp.Variable()
+    p = {k: cp.Parameter(nonneg=k[0] in "bc") for k in ("a1", "b1", "a2", "b2", "a4", "b4", "c4")}
+    cons = [p["a1"] - p["b1"] * s >= r, p["a2"] - p["b2"] * cp.inv_pos(z1) >= r,
+            p["a4"] - p["b4"] * cp.inv_pos(s) - p["c4"] * z1 >= r, z1 <= 1e8, s <= 1e8, z1 >= 1e-8, s >= 1e-8]
+    return cp.Problem(cp.Maximize(r), cons), p, z1, s
 
 
 def _bounds(z1, z2, c: Constants, v: Varthetas, eta_a1):

@@ -38,6 +38,14 @@ def test_the_decay_lmi_built_once_gives_each_matrix_its_own_rate_in_turn():
         assert res["certified"] and res["alpha"] <= alpha_star
         assert res["alpha"] == pytest.approx(alpha_star, rel=2e-3)
     assert certificates._decay_lmi(2)[0] is certificates._decay_lmi(2)[0]
+    # the reused problem does not carry its solver over from the solves before it: a matrix
+    # in the problem's first solve and after others gets the same certificate to the bit
+    A = np.array([[-0.3, 1.2], [-0.7, -1.1]])
+    certificates._decay_lmi.cache_clear()
+    first = certificates.decay_rate(A)
+    certificates.decay_rate(mats[0])
+    certificates.decay_rate(mats[3])
+    assert certificates.decay_rate(A) == first
 
 
 def test_the_gain_conditions_program_finds_the_grid_optimum_of_its_margins():
@@ -53,7 +61,7 @@ def test_the_gain_conditions_program_finds_the_grid_optimum_of_its_margins():
         prob, params, z1, s = conditions._margin_program()
         for k, v in co.items():
             params[k].value = v
-        prob.solve(solver=cp.CLARABEL)
+        prob.solve(solver=cp.CLARABEL, warm_start=False)
         best = np.max(np.minimum(np.minimum(co["a1"] - co["b1"] * S, co["a2"] - co["b2"] / Z),
                                  co["a4"] - co["b4"] / S - co["c4"] * Z))
         assert prob.value == pytest.approx(best, abs=2e-3 * (1 + abs(best)))
