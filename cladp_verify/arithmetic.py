@@ -155,13 +155,14 @@ def _symengine_cse(exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]) -> tu
     functions, regrouped (SymEngine distributes a number over a sum): for the interval
     programs, whose every result encloses the true range whatever the order, not for the
     run's, whose order is fixed."""
-    if any(not sp.sympify(e).free_symbols <= set(symbols) for e in exprs):
+    given = [sp.sympify(e) for e in exprs]
+    if any(not e.free_symbols <= set(symbols) for e in given):
         return None                               # a tree of other symbols: its names could meet ours
     try:
         import symengine as se
         plain = [sp.Symbol(f"_in{i}") for i in range(len(symbols))]
         rename = dict(zip(symbols, plain))
-        subs, reduced = se.cse([se.sympify(sp.sympify(e).xreplace(rename)) for e in exprs])
+        subs, reduced = se.cse([se.sympify(e.xreplace(rename)) for e in given])
         back = [(sp.sympify(a), sp.sympify(b)) for a, b in subs], [sp.sympify(r) for r in reduced]
     except Exception:  # noqa: BLE001 - any failure of the round trip: SymPy's cse instead
         return None

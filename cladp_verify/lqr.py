@@ -64,44 +64,55 @@ def _cached(arrays: list[np.ndarray], solve) -> LQR:
     round-trip exactly through their shortest repr), first line its text's SHA-256; at most
     :data:`MAX_ENTRIES` of them each (beyond, a baseline is solved every time); a cache that
     cannot be read or written is only slower."""
-    import hashlib
-    import json
-
-    from .errors import InputError
-    from .files import atomic_path, cache_root
+    from .files import cache_root
     key = _key(arrays)
     if key in _MEMO:
         return _MEMO[key]
     path = cache_root() / "lqr" / f"{key[:32]}.json"
-    try:
-        check, _, text = path.read_text("utf-8").partition("\n")
-        if check == hashlib.sha256(text.encode()).hexdigest():
-            d = json.loads(text)
-            poles = np.asarray(d["poles_re"]) + 1j * np.asarray(d["poles_im"]) if d["complex"] else \
-                np.asarray(d["poles_re"])
-            out = LQR(np.asarray(d["K"]), np.asarray(d["P"]), poles)
-            if len(_MEMO) < MAX_ENTRIES:
-                _MEMO[key] = out
-            return out
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
-        pass
-    out = solve()
+    out = _read(path)
+    if out is None:
+        out = solve()
+        _write(path, out)
     if len(_MEMO) < MAX_ENTRIES:
         _MEMO[key] = out
+    return out
+
+
+def _read(path) -> LQR | None:
+    """The baseline kept at ``path``, or None when there is none or its digest does not check."""
+    import hashlib
+    import json
+    try:
+        check, _, text = path.read_text("utf-8").partition("\n")
+        if check != hashlib.sha256(text.encode()).hexdigest():
+            return None
+        d = json.loads(text)
+        poles = np.asarray(d["poles_re"]) + 1j * np.asarray(d["poles_im"]) if d["complex"] else \
+            np.asarray(d["poles_re"])
+        return LQR(np.asarray(d["K"]), np.asarray(d["P"]), poles)
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _write(path, out: LQR) -> None:
+    """Keep ``out`` at ``path`` (atomically), unless the folder holds :data:`MAX_ENTRIES` already."""
+    import hashlib
+    import json
+
+    from .errors import InputError
+    from .files import atomic_path
     try:
         if sum(1 for _ in os.scandir(path.parent)) >= MAX_ENTRIES:
-            return out
+            return
     except OSError:
         pass
-    complex_poles = np.iscomplexobj(out.poles)
     text = json.dumps({"K": out.K.tolist(), "P": out.P.tolist(), "poles_re": np.real(out.poles).tolist(),
-                       "poles_im": np.imag(out.poles).tolist(), "complex": bool(complex_poles)})
+                       "poles_im": np.imag(out.poles).tolist(), "complex": bool(np.iscomplexobj(out.poles))})
     try:
         with atomic_path(path) as tmp:
             tmp.write_text(f"{hashlib.sha256(text.encode()).hexdigest()}\n{text}", "utf-8")
     except (OSError, InputError):
         pass
-    return out
 
 
 RELATIVE_RESIDUAL = 1e-6     # an ARE solution whose residual is above this, relative to its terms, is refused

@@ -142,14 +142,28 @@ def _serve(conn, parent: int, interruptible: bool) -> None:
     conn.close()
 
 
-def _flush_streams() -> None:
-    """Flush stdout and stderr before a fork: a forked child would print the parent's
-    buffered text again."""
+def _launch(proc) -> None:
+    """Start the supervised child ``proc``: stdout and stderr flushed first (a forked child
+    would print the parent's buffered text again), allowed from a daemonic process."""
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except (OSError, ValueError, AttributeError):
             pass
+    with _may_have_children(), warnings.catch_warnings():
+        # Python 3.12+ warns on fork in a threaded process (a Dask worker): the child runs one run
+        # (numpy, the FMU) and exits, touching none of the worker's own machinery; one stuck anyway
+        # would be killed at the time limit like a hung FMU
+        warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks", category=DeprecationWarning)
+        proc.start()
+
+
+def _pass_on(e: KeyboardInterrupt, proc, conn, exits: bool) -> None:
+    """Pass the parent's interrupt ``e`` on to the child (SIGTERM for :class:`Terminated`,
+    else SIGINT) and give it :data:`GRACE` seconds to stop and save what it has."""
+    if proc.is_alive() and proc.pid is not None:
+        os.kill(proc.pid, signal.SIGTERM if isinstance(e, Terminated) else signal.SIGINT)
+        _wait(proc, conn, time.monotonic() + GRACE, exits=exits)
 
 
 def call(func: Callable[..., Any], args: tuple = (), time_limit: float | None = None,
@@ -164,20 +178,12 @@ def call(func: Callable[..., Any], args: tuple = (), time_limit: float | None = 
     ctx = _context()
     receive, send = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_child, args=(send, os.getpid(), func, args, interruptible), daemon=True)
-    _flush_streams()
-    with _may_have_children(), warnings.catch_warnings():
-        # Python 3.12+ warns on fork in a threaded process (a Dask worker): the child runs one run
-        # (numpy, the FMU) and exits, touching none of the worker's own machinery; one stuck anyway
-        # would be killed at the time limit like a hung FMU
-        warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks", category=DeprecationWarning)
-        proc.start()
+    _launch(proc)
     send.close()
     try:
         return _wait(proc, receive, None if time_limit is None else time.monotonic() + time_limit)
     except KeyboardInterrupt as e:
-        if proc.is_alive() and proc.pid is not None:
-            os.kill(proc.pid, signal.SIGTERM if isinstance(e, Terminated) else signal.SIGINT)
-            _wait(proc, receive, time.monotonic() + GRACE)
+        _pass_on(e, proc, receive, exits=True)
         raise
     finally:
         if proc.is_alive():
@@ -252,11 +258,7 @@ class Server:
         ctx = _context()
         mine, theirs = ctx.Pipe(duplex=True)
         proc = ctx.Process(target=_serve, args=(theirs, os.getpid(), self.interruptible), daemon=True)
-        _flush_streams()
-        with _may_have_children(), warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks",
-                                    category=DeprecationWarning)
-            proc.start()
+        _launch(proc)
         theirs.close()
         self._proc, self._conn, self.calls = proc, mine, 0
         self.started += 1
@@ -280,9 +282,7 @@ class Server:
         try:
             outcome = _wait(proc, conn, None if time_limit is None else time.monotonic() + time_limit, exits=False)
         except KeyboardInterrupt as e:
-            if proc.is_alive() and proc.pid is not None:
-                os.kill(proc.pid, signal.SIGTERM if isinstance(e, Terminated) else signal.SIGINT)
-                _wait(proc, conn, time.monotonic() + GRACE, exits=False)
+            _pass_on(e, proc, conn, exits=False)
             self.close()
             raise
         self.calls += 1
